@@ -1,0 +1,293 @@
+//! The [`Env`] trait: Gymnasium's `reset`/`step` semantics in Rust.
+//!
+//! `terminated` means the MDP reached a terminal state (do not bootstrap from it);
+//! `truncated` means something outside the MDP, usually a time limit, cut the episode
+//! (bootstrap from the real final observation).
+//!
+//! The hot path is allocation-free: [`Env::reset_into`] and [`Env::step_into`] write the
+//! observation into a caller's slice. [`Env::reset`] and [`Env::step`] are conveniences
+//! that allocate.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{CoreError, Result};
+use crate::render::RgbFrame;
+use crate::space::Space;
+use crate::tabular::TabularMdp;
+
+/// An action, tagged with the kind of space it belongs to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Action {
+    /// An index into a `Discrete` space.
+    Discrete(usize),
+    /// A point of a `Box` space.
+    Continuous(Vec<f32>),
+    /// An element of a `MultiDiscrete` space.
+    MultiDiscrete(Vec<usize>),
+    /// An element of a `MultiBinary` space.
+    MultiBinary(Vec<bool>),
+}
+
+impl Action {
+    /// The discrete index, if this is a discrete action.
+    pub fn as_discrete(&self) -> Option<usize> {
+        match self {
+            Action::Discrete(a) => Some(*a),
+            _ => None,
+        }
+    }
+
+    /// The continuous values, if this is a continuous action.
+    pub fn as_continuous(&self) -> Option<&[f32]> {
+        match self {
+            Action::Continuous(v) => Some(v),
+            _ => None,
+        }
+    }
+
+    /// Number of f32 values in the flat encoding.
+    pub fn flat_len(&self) -> usize {
+        match self {
+            Action::Discrete(_) => 1,
+            Action::Continuous(v) => v.len(),
+            Action::MultiDiscrete(v) => v.len(),
+            Action::MultiBinary(v) => v.len(),
+        }
+    }
+
+    /// Writes the flat f32 encoding into `out` (which must have `flat_len()` values).
+    pub fn write_flat(&self, out: &mut [f32]) {
+        match self {
+            Action::Discrete(a) => out[0] = *a as f32,
+            Action::Continuous(v) => out.copy_from_slice(v),
+            Action::MultiDiscrete(v) => out.iter_mut().zip(v).for_each(|(o, a)| *o = *a as f32),
+            Action::MultiBinary(v) => out.iter_mut().zip(v).for_each(|(o, a)| *o = f32::from(u8::from(*a))),
+        }
+    }
+
+    pub(crate) fn kind(&self) -> &'static str {
+        match self {
+            Action::Discrete(_) => "Discrete",
+            Action::Continuous(_) => "continuous",
+            Action::MultiDiscrete(_) => "MultiDiscrete",
+            Action::MultiBinary(_) => "MultiBinary",
+        }
+    }
+}
+
+impl fmt::Display for Action {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Action::Discrete(a) => write!(f, "{a}"),
+            Action::Continuous(v) => write!(f, "{v:?}"),
+            Action::MultiDiscrete(v) => write!(f, "{v:?}"),
+            Action::MultiBinary(v) => write!(f, "{v:?}"),
+        }
+    }
+}
+
+/// What `step` returns besides the observation.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepOutcome {
+    /// Reward for the transition.
+    pub reward: f64,
+    /// The MDP reached a terminal state.
+    pub terminated: bool,
+    /// The episode was cut short (time limit); the observation is still a valid state.
+    pub truncated: bool,
+}
+
+impl StepOutcome {
+    /// Whether the episode ended, for either reason.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// One step's result with an owned observation (see [`Env::step`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    /// Observation after the step.
+    pub obs: Vec<f32>,
+    /// Reward for the transition.
+    pub reward: f64,
+    /// The MDP reached a terminal state.
+    pub terminated: bool,
+    /// The episode was cut short (time limit).
+    pub truncated: bool,
+}
+
+/// Static facts about an environment, as Gymnasium's `EnvSpec`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    /// Registered id, e.g. `CartPole-v1`.
+    pub id: String,
+    /// Time limit applied by the registry (`TimeLimit` wrapper), if any.
+    pub max_episode_steps: Option<usize>,
+    /// Return at which the task counts as solved, if defined.
+    pub reward_threshold: Option<f64>,
+}
+
+impl EnvSpec {
+    /// A spec with the given id and no time limit or threshold.
+    pub fn new(id: impl Into<String>) -> Self {
+        Self { id: id.into(), max_episode_steps: None, reward_threshold: None }
+    }
+}
+
+/// A reinforcement-learning environment with Gymnasium semantics.
+///
+/// Implementors write [`reset_into`](Env::reset_into) and [`step_into`](Env::step_into);
+/// everything else has defaults. The trait is object-safe: `Box<dyn Env>` works, so an
+/// environment implemented outside Rust can stand behind it.
+///
+/// A `step` with an action the action space cannot hold (wrong kind or length, an index
+/// out of range, a NaN or infinite value) returns [`CoreError::InvalidAction`]; use
+/// [`check_action`] to produce it.
+pub trait Env: Send {
+    /// Static facts: id, time limit, reward threshold.
+    fn spec(&self) -> &EnvSpec;
+
+    /// The space observations live in.
+    fn observation_space(&self) -> &Space;
+
+    /// The space actions live in.
+    fn action_space(&self) -> &Space;
+
+    /// Starts a new episode and writes the first observation into `obs`
+    /// (`observation_space().flat_dim()` values). `Some(seed)` reseeds the environment's
+    /// random generator first, as Gymnasium's `reset(seed=...)`.
+    fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()>;
+
+    /// Applies `action` and writes the next observation into `obs`.
+    fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome>;
+
+    /// Starts a new episode and returns the first observation.
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>> {
+        let mut obs = vec![0.0; self.observation_space().flat_dim()];
+        self.reset_into(seed, &mut obs)?;
+        Ok(obs)
+    }
+
+    /// Applies `action` and returns the observation, reward and episode flags.
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        let mut obs = vec![0.0; self.observation_space().flat_dim()];
+        let o = self.step_into(action, &mut obs)?;
+        Ok(Step { obs, reward: o.reward, terminated: o.terminated, truncated: o.truncated })
+    }
+
+    /// An RGB picture of the current state, if the environment can draw itself.
+    fn render(&self) -> Option<RgbFrame> {
+        None
+    }
+
+    /// The physical state (e.g. CartPole's `[x, ẋ, θ, θ̇]`), where that makes sense.
+    fn state(&self) -> Option<Vec<f64>> {
+        None
+    }
+
+    /// Puts the environment into a physical state (as returned by [`state`](Env::state))
+    /// and writes the corresponding observation into `obs`.
+    fn set_state(&mut self, _state: &[f64], _obs: &mut [f32]) -> Result<()> {
+        Err(CoreError::Unsupported { env: self.spec().id.clone(), what: "setting the state".into() })
+    }
+
+    /// A boxed copy of the environment (simulator state included), if it can be copied.
+    /// Built-in environments all can; planners use this to look ahead.
+    fn boxed_clone(&self) -> Option<Box<dyn Env>> {
+        None
+    }
+
+    /// Number of elapsed steps in the current episode, where a wrapper tracks it.
+    fn elapsed_steps(&self) -> Option<usize> {
+        None
+    }
+
+    /// Statistics of the last finished episode, where `RecordEpisodeStatistics` wraps
+    /// the environment: `(return, length)`.
+    fn last_episode(&self) -> Option<(f64, usize)> {
+        None
+    }
+
+    /// The explicit MDP (transition table), for tabular environments.
+    fn mdp(&self) -> Option<&TabularMdp> {
+        None
+    }
+
+    /// The current discrete state index, for tabular environments.
+    fn tabular_state(&self) -> Option<usize> {
+        None
+    }
+}
+
+impl Env for Box<dyn Env> {
+    fn spec(&self) -> &EnvSpec {
+        (**self).spec()
+    }
+    fn observation_space(&self) -> &Space {
+        (**self).observation_space()
+    }
+    fn action_space(&self) -> &Space {
+        (**self).action_space()
+    }
+    fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
+        (**self).reset_into(seed, obs)
+    }
+    fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome> {
+        (**self).step_into(action, obs)
+    }
+    fn render(&self) -> Option<RgbFrame> {
+        (**self).render()
+    }
+    fn state(&self) -> Option<Vec<f64>> {
+        (**self).state()
+    }
+    fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
+        (**self).set_state(state, obs)
+    }
+    fn boxed_clone(&self) -> Option<Box<dyn Env>> {
+        (**self).boxed_clone()
+    }
+    fn elapsed_steps(&self) -> Option<usize> {
+        (**self).elapsed_steps()
+    }
+    fn last_episode(&self) -> Option<(f64, usize)> {
+        (**self).last_episode()
+    }
+    fn mdp(&self) -> Option<&TabularMdp> {
+        (**self).mdp()
+    }
+    fn tabular_state(&self) -> Option<usize> {
+        (**self).tabular_state()
+    }
+}
+
+/// Checks `action` against `space`, producing the error `step` must return for an
+/// action the space cannot hold.
+pub fn check_action(env_id: &str, space: &Space, action: &Action) -> Result<()> {
+    space.check(action).map_err(|reason| CoreError::InvalidAction {
+        env: env_id.to_string(),
+        space: space.to_string(),
+        action: action.to_string(),
+        reason,
+    })
+}
+
+/// Checks that a state slice has the expected length and finite values.
+pub fn check_state(env_id: &str, state: &[f64], expected_len: usize) -> Result<()> {
+    if state.len() != expected_len {
+        return Err(CoreError::InvalidState {
+            env: env_id.to_string(),
+            reason: format!("expected {expected_len} values, got {}", state.len()),
+        });
+    }
+    if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+        return Err(CoreError::InvalidState {
+            env: env_id.to_string(),
+            reason: format!("value {} at index {i} is not finite", state[i]),
+        });
+    }
+    Ok(())
+}

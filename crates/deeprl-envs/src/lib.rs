@@ -1,1 +1,21 @@
-//! placeholder
+//! # deeprl-envs
+//!
+//! Built-in environments, registered by their Gymnasium ids so `make("CartPole-v1")`
+//! works as a Gymnasium user expects:
+//!
+//! - [`classic`]: CartPole-v1, Acrobot-v1, MountainCar-v0, MountainCarContinuous-v0,
+//!   Pendulum-v1, exactly as Gymnasium 1.4.0;
+//! - [`toy_text`]: FrozenLake-v1, CliffWalking-v1, Taxi-v4, with their transition tables;
+//! - [`gridworld`]: a configurable tabular MDP for inverse RL and exploration;
+//! - [`bandit`]: Bernoulli and Gaussian k-armed bandits;
+//! - [`linear_gaussian`]: a linear-Gaussian system with quadratic cost (for LQR);
+//! - [`registry`]: `make`, the list of ids, and suggestions for unknown ids.
+
+pub mod bandit;
+pub mod classic;
+pub mod gridworld;
+pub mod linear_gaussian;
+pub mod registry;
+pub mod toy_text;
+
+pub use registry::{EnvInfo, list_envs, make};

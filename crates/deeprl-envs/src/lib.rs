@@ -13,6 +13,7 @@
 
 pub mod bandit;
 pub mod classic;
+pub mod golden;
 pub mod gridworld;
 pub mod linear_gaussian;
 pub mod registry;

@@ -1,14 +1,385 @@
-//! (being written)
+//! The environment registry: `make("CartPole-v1")` as `gymnasium.make`.
+//!
+//! [`make`] builds a registered environment wrapped in a
+//! [`TimeLimit`](deeprl_core::wrappers::TimeLimit) of its spec's `max_episode_steps`, as
+//! `gymnasium.make` does; [`make_unwrapped`] leaves the time limit off. Environments that
+//! take keyword arguments (Gymnasium's `gym.make(id, **kwargs)`) get them as string
+//! key/value pairs through [`make_with`] / [`EnvOptions`]; unknown keys are errors listing
+//! the valid ones. An unknown id is an error suggesting the closest registered ids.
+//!
+//! Registering an environment is one [`EnvEntry`] row in the table at the bottom of this
+//! file: id, one-line description, accepted options and a builder that turns
+//! [`EnvOptions`] into the environment (ending in [`finish`] to apply the time limit).
 
-/// Facts about a registered environment (being written).
-pub struct EnvInfo;
+use std::fmt;
 
-/// Lists registered environments (being written).
-pub fn list_envs() -> Vec<EnvInfo> {
-    Vec::new()
+use deeprl_core::wrappers::TimeLimit;
+use deeprl_core::{CoreError, Env, Result, Space};
+use serde::Serialize;
+
+use crate::classic::{Acrobot, CartPole, MountainCar, MountainCarContinuous, Pendulum};
+
+/// Facts about a registered environment, as listed by `deeprl envs`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EnvInfo {
+    /// Registered id, e.g. `CartPole-v1`.
+    pub id: String,
+    /// One-line description.
+    pub description: String,
+    /// Observation space (with default options).
+    pub observation_space: Space,
+    /// Action space (with default options).
+    pub action_space: Space,
+    /// Time limit [`make`] applies, if any.
+    pub max_episode_steps: Option<usize>,
+    /// Return at which the task counts as solved, if defined.
+    pub reward_threshold: Option<f64>,
+    /// Options [`make_with`] accepts.
+    pub options: Vec<EnvOption>,
 }
 
-/// Makes an environment by id (being written).
-pub fn make(id: &str) -> Result<Box<dyn deeprl_core::Env>, deeprl_core::CoreError> {
-    Err(deeprl_core::CoreError::InvalidArgument(format!("unknown env {id}")))
+/// An option (Gymnasium keyword argument) an environment accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct EnvOption {
+    /// The key, e.g. `map_name`.
+    pub key: &'static str,
+    /// The default value, as text.
+    pub default: &'static str,
+    /// What it does.
+    pub help: &'static str,
+}
+
+impl EnvOption {
+    /// An option with its default value and help text.
+    pub const fn new(key: &'static str, default: &'static str, help: &'static str) -> Self {
+        Self { key, default, help }
+    }
+}
+
+impl fmt::Display for EnvOption {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} (default {})", self.key, self.default)
+    }
+}
+
+/// String key/value options for an environment, e.g. `map_name=8x8, is_slippery=false`.
+///
+/// Builders read them with the typed accessors, which fall back to a default when the key
+/// is absent and error (naming the key and value) when the value does not parse.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct EnvOptions {
+    pairs: Vec<(String, String)>,
+}
+
+impl EnvOptions {
+    /// No options.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Options from key/value pairs; a key given twice is an error.
+    pub fn from_pairs<K: AsRef<str>, V: AsRef<str>>(pairs: &[(K, V)]) -> Result<Self> {
+        let mut options = Self::new();
+        for (k, v) in pairs {
+            options.insert(k.as_ref(), v.as_ref())?;
+        }
+        Ok(options)
+    }
+
+    /// Parses `key=value` pairs separated by commas (`"map_name=8x8,is_slippery=false"`);
+    /// the empty string gives no options.
+    pub fn parse(text: &str) -> Result<Self> {
+        let mut options = Self::new();
+        for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let (k, v) = item.split_once('=').ok_or_else(|| {
+                CoreError::InvalidArgument(format!("environment option `{item}` is not of the form key=value"))
+            })?;
+            options.insert(k.trim(), v.trim())?;
+        }
+        Ok(options)
+    }
+
+    /// Adds an option; a key already present is an error.
+    pub fn insert(&mut self, key: &str, value: &str) -> Result<()> {
+        if key.is_empty() {
+            return Err(CoreError::InvalidArgument(format!("environment option `={value}` has an empty key")));
+        }
+        if self.get(key).is_some() {
+            return Err(CoreError::InvalidArgument(format!("environment option `{key}` is given twice")));
+        }
+        self.pairs.push((key.to_string(), value.to_string()));
+        Ok(())
+    }
+
+    /// The value of `key`, if given.
+    pub fn get(&self, key: &str) -> Option<&str> {
+        self.pairs.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str())
+    }
+
+    /// The keys given, in order.
+    pub fn keys(&self) -> impl Iterator<Item = &str> {
+        self.pairs.iter().map(|(k, _)| k.as_str())
+    }
+
+    /// Whether no option is given.
+    pub fn is_empty(&self) -> bool {
+        self.pairs.is_empty()
+    }
+
+    /// The value of `key` as text, or `default`.
+    pub fn str_or<'a>(&'a self, key: &str, default: &'a str) -> &'a str {
+        self.get(key).unwrap_or(default)
+    }
+
+    /// The value of `key` as a boolean (`true`/`false`, `True`/`False`, `1`/`0`), or `default`.
+    pub fn bool_or(&self, key: &str, default: bool) -> Result<bool> {
+        match self.get(key) {
+            None => Ok(default),
+            Some("true" | "True" | "1") => Ok(true),
+            Some("false" | "False" | "0") => Ok(false),
+            Some(v) => Err(bad_value(key, v, "true or false")),
+        }
+    }
+
+    /// The value of `key` as a finite number, or `default`.
+    pub fn f64_or(&self, key: &str, default: f64) -> Result<f64> {
+        match self.get(key) {
+            None => Ok(default),
+            Some(v) => {
+                v.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| bad_value(key, v, "a finite number"))
+            }
+        }
+    }
+
+    /// The value of `key` as a non-negative integer, or `default`.
+    pub fn usize_or(&self, key: &str, default: usize) -> Result<usize> {
+        match self.get(key) {
+            None => Ok(default),
+            Some(v) => v.parse::<usize>().map_err(|_| bad_value(key, v, "a non-negative integer")),
+        }
+    }
+}
+
+impl fmt::Display for EnvOptions {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let items: Vec<String> = self.pairs.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        write!(f, "{}", items.join(","))
+    }
+}
+
+fn bad_value(key: &str, value: &str, expected: &str) -> CoreError {
+    CoreError::InvalidArgument(format!("environment option {key}={value}: expected {expected}"))
+}
+
+/// Builds an environment from its options; `time_limit` says whether to wrap it in a
+/// `TimeLimit` (pass it on to [`finish`]).
+pub type EnvBuilder = fn(options: &EnvOptions, time_limit: bool) -> Result<Box<dyn Env>>;
+
+/// One row of the registry.
+#[derive(Clone, Copy, Debug)]
+pub struct EnvEntry {
+    /// Registered id, e.g. `CartPole-v1`.
+    pub id: &'static str,
+    /// One-line description.
+    pub description: &'static str,
+    /// Options the builder reads; any other key is rejected before it runs.
+    pub options: &'static [EnvOption],
+    /// The builder.
+    pub build: EnvBuilder,
+}
+
+/// Boxes `env`, wrapped in a `TimeLimit` of its spec's `max_episode_steps` when
+/// `time_limit` is set (and the spec has one). Builders end with this, so the wrapper
+/// holds the concrete environment and `step` costs one dynamic call.
+pub fn finish<E: Env + 'static>(env: E, time_limit: bool) -> Box<dyn Env> {
+    match env.spec().max_episode_steps {
+        Some(limit) if time_limit => Box::new(TimeLimit::new(env, limit)),
+        _ => Box::new(env),
+    }
+}
+
+/// The registered entries, in listing order.
+pub fn entries() -> &'static [EnvEntry] {
+    REGISTRY
+}
+
+/// The entry registered under `id`, or an error suggesting the closest ids.
+pub fn entry(id: &str) -> Result<&'static EnvEntry> {
+    REGISTRY.iter().find(|e| e.id == id).ok_or_else(|| unknown_id(id))
+}
+
+/// Makes the environment registered under `id` with default options, wrapped in its time
+/// limit (as `gymnasium.make(id)`).
+pub fn make(id: &str) -> Result<Box<dyn Env>> {
+    make_with_options(id, &EnvOptions::new())
+}
+
+/// [`make`] with options as key/value pairs, e.g.
+/// `make_with("FrozenLake-v1", &[("map_name", "8x8"), ("is_slippery", "false")])`.
+pub fn make_with(id: &str, options: &[(&str, &str)]) -> Result<Box<dyn Env>> {
+    make_with_options(id, &EnvOptions::from_pairs(options)?)
+}
+
+/// [`make`] with parsed [`EnvOptions`].
+pub fn make_with_options(id: &str, options: &EnvOptions) -> Result<Box<dyn Env>> {
+    build(id, options, true)
+}
+
+/// Makes the environment registered under `id` without the time limit.
+pub fn make_unwrapped(id: &str) -> Result<Box<dyn Env>> {
+    build(id, &EnvOptions::new(), false)
+}
+
+/// [`make_unwrapped`] with options.
+pub fn make_unwrapped_with_options(id: &str, options: &EnvOptions) -> Result<Box<dyn Env>> {
+    build(id, options, false)
+}
+
+fn build(id: &str, options: &EnvOptions, time_limit: bool) -> Result<Box<dyn Env>> {
+    let entry = entry(id)?;
+    if let Some(key) = options.keys().find(|k| !entry.options.iter().any(|o| o.key == *k)) {
+        let valid = if entry.options.is_empty() {
+            format!("{id} takes no options")
+        } else {
+            let list: Vec<String> = entry.options.iter().map(ToString::to_string).collect();
+            format!("valid options: {}", list.join(", "))
+        };
+        return Err(CoreError::InvalidArgument(format!("{id}: unknown option `{key}`; {valid}")));
+    }
+    (entry.build)(options, time_limit)
+}
+
+/// Every registered environment, with its spaces, limits and options.
+pub fn list_envs() -> Vec<EnvInfo> {
+    REGISTRY
+        .iter()
+        .filter_map(|e| {
+            // Default options always build; a registry row that did not would be caught
+            // by the registry tests.
+            let env = (e.build)(&EnvOptions::new(), false).ok()?;
+            Some(EnvInfo {
+                id: e.id.to_string(),
+                description: e.description.to_string(),
+                observation_space: env.observation_space().clone(),
+                action_space: env.action_space().clone(),
+                max_episode_steps: env.spec().max_episode_steps,
+                reward_threshold: env.spec().reward_threshold,
+                options: e.options.to_vec(),
+            })
+        })
+        .collect()
+}
+
+/// Registered ids closest to `id` by edit distance (case-insensitive), best first.
+pub fn suggestions(id: &str) -> Vec<&'static str> {
+    let wanted = id.to_lowercase();
+    let limit = (wanted.chars().count() / 3).max(2);
+    let mut scored: Vec<(usize, usize, &'static str)> = REGISTRY
+        .iter()
+        .enumerate()
+        .map(|(i, e)| (edit_distance(&wanted, &e.id.to_lowercase()), i, e.id))
+        .filter(|(d, _, _)| *d <= limit)
+        .collect();
+    scored.sort_unstable();
+    scored.into_iter().take(3).map(|(_, _, id)| id).collect()
+}
+
+fn unknown_id(id: &str) -> CoreError {
+    let close = suggestions(id);
+    let hint = if close.is_empty() {
+        let all: Vec<&str> = REGISTRY.iter().map(|e| e.id).collect();
+        format!("registered ids: {}", all.join(", "))
+    } else {
+        format!("did you mean {}?", close.join(", "))
+    };
+    CoreError::InvalidArgument(format!("unknown environment id `{id}`; {hint}"))
+}
+
+/// Levenshtein distance between two strings, by characters.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    let mut cur = vec![0; b.len() + 1];
+    for (i, ca) in a.chars().enumerate() {
+        cur[0] = i + 1;
+        for (j, cb) in b.iter().enumerate() {
+            let substitution = prev[j] + usize::from(ca != *cb);
+            cur[j + 1] = substitution.min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        std::mem::swap(&mut prev, &mut cur);
+    }
+    prev[b.len()]
+}
+
+const CARTPOLE_OPTIONS: &[EnvOption] =
+    &[EnvOption::new("sutton_barto_reward", "false", "reward 0 per step and -1 on termination instead of +1 per step")];
+const GOAL_VELOCITY: &[EnvOption] =
+    &[EnvOption::new("goal_velocity", "0", "velocity the car needs at the flag to finish")];
+const PENDULUM_OPTIONS: &[EnvOption] = &[EnvOption::new("g", "10.0", "gravitational acceleration")];
+
+/// The registry table: one row per id.
+static REGISTRY: &[EnvEntry] = &[
+    EnvEntry {
+        id: "CartPole-v1",
+        description: "balance a pole on a cart pushed left or right; +1 per step, 500 steps",
+        options: CARTPOLE_OPTIONS,
+        build: |o, t| Ok(finish(CartPole::new().with_sutton_barto_reward(o.bool_or("sutton_barto_reward", false)?), t)),
+    },
+    EnvEntry {
+        id: "CartPole-v0",
+        description: "CartPole with a 200-step limit",
+        options: CARTPOLE_OPTIONS,
+        build: |o, t| Ok(finish(CartPole::v0().with_sutton_barto_reward(o.bool_or("sutton_barto_reward", false)?), t)),
+    },
+    EnvEntry {
+        id: "Acrobot-v1",
+        description: "swing the tip of a two-link pendulum above a line by torquing the elbow",
+        options: &[],
+        build: |_, t| Ok(finish(Acrobot::new(), t)),
+    },
+    EnvEntry {
+        id: "MountainCar-v0",
+        description: "rock an under-powered car up a hill with 3 discrete pushes; -1 per step",
+        options: GOAL_VELOCITY,
+        build: |o, t| Ok(finish(MountainCar::new().with_goal_velocity(o.f64_or("goal_velocity", 0.0)?), t)),
+    },
+    EnvEntry {
+        id: "MountainCarContinuous-v0",
+        description: "the mountain car with a continuous force, an energy penalty and +100 at the flag",
+        options: GOAL_VELOCITY,
+        build: |o, t| Ok(finish(MountainCarContinuous::new().with_goal_velocity(o.f64_or("goal_velocity", 0.0)?), t)),
+    },
+    EnvEntry {
+        id: "Pendulum-v1",
+        description: "swing up and hold an inverted pendulum with a bounded torque",
+        options: PENDULUM_OPTIONS,
+        build: |o, t| Ok(finish(Pendulum::new().with_gravity(o.f64_or("g", 10.0)?), t)),
+    },
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edit_distance_hand_values() {
+        assert_eq!(edit_distance("kitten", "sitting"), 3);
+        assert_eq!(edit_distance("", "abc"), 3);
+        assert_eq!(edit_distance("cartpole-v2", "cartpole-v1"), 1);
+        assert_eq!(edit_distance("same", "same"), 0);
+    }
+
+    #[test]
+    fn options_parse_and_reject_bad_values() {
+        let o = EnvOptions::parse("map_name=8x8, is_slippery=False").unwrap();
+        assert_eq!(o.str_or("map_name", "4x4"), "8x8");
+        assert!(!o.bool_or("is_slippery", true).unwrap());
+        assert!(o.bool_or("absent", true).unwrap());
+        assert_eq!(o.to_string(), "map_name=8x8,is_slippery=False");
+        assert!(EnvOptions::parse("a=1,a=2").unwrap_err().to_string().contains("twice"));
+        assert!(EnvOptions::parse("novalue").unwrap_err().to_string().contains("key=value"));
+        let bad = EnvOptions::from_pairs(&[("g", "heavy")]).unwrap();
+        assert!(bad.f64_or("g", 10.0).unwrap_err().to_string().contains("g=heavy"));
+        assert!(EnvOptions::parse("").unwrap().is_empty());
+    }
 }

@@ -1,1 +1,37 @@
-//! (being written)
+//! The training harness shared by every algorithm: configs, run directories, metrics (CSV and
+//! TensorBoard), plots, progress, callbacks, evaluation and Ctrl-C handling.
+//!
+//! - [`config`]: serde configs with defaults, zoo presets, TOML files and `--set` overrides;
+//! - [`run_dir`]: `runs/ALGO-ENV-SEED-TIMESTAMP/` with checkpoints and atomic writes;
+//! - [`metrics`]: the `MetricsLogger` (long-format `metrics.csv` + TensorBoard events);
+//! - [`tfevents`]: TensorBoard event files written by hand;
+//! - [`plot`]: `learning_curve.png` and multi-run overlays;
+//! - [`progress`]: progress bar or rate-limited JSON lines;
+//! - [`agent`]: the [`Agent`] trait every algorithm implements;
+//! - [`callbacks`]: [`TrainContext`], [`train`], evaluation/checkpoint/threshold callbacks;
+//! - [`evaluate`]: deterministic evaluation and `eval.json`;
+//! - [`interrupt`]: the Ctrl-C handler.
+
+pub mod agent;
+pub mod callbacks;
+pub mod config;
+pub mod error;
+pub mod evaluate;
+pub mod interrupt;
+pub mod metrics;
+pub mod plot;
+pub mod progress;
+pub mod run_dir;
+pub mod tfevents;
+
+pub use agent::Agent;
+pub use callbacks::{
+    Callback, CallbackContext, CheckpointCallback, EpisodeStats, EvalCallback, StopOnReturn, StopReason, TrainContext,
+    TrainOptions, TrainSummary, train,
+};
+pub use config::{AlgoConfig, ConfigBuilder, load_config};
+pub use error::{HarnessError, Result};
+pub use evaluate::{EvalReport, evaluate, evaluate_agent};
+pub use metrics::MetricsLogger;
+pub use progress::{Progress, ProgressMode};
+pub use run_dir::{CheckpointKind, RunDir};

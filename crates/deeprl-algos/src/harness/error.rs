@@ -1,0 +1,106 @@
+//! The harness error type.
+
+use std::path::{Path, PathBuf};
+
+use deeprl_core::CoreError;
+use thiserror::Error;
+
+/// Everything that can go wrong while configuring, running, logging or plotting a training run.
+#[derive(Debug, Error)]
+pub enum HarnessError {
+    /// A configuration key that the algorithm's config does not have.
+    #[error("unknown config key `{key}`{}; valid keys: {}", suggestion_text(.suggestion), .valid.join(", "))]
+    UnknownKey {
+        /// The key as given (dotted path for nested keys).
+        key: String,
+        /// Every key the config accepts (dotted paths).
+        valid: Vec<String>,
+        /// The valid key closest to the one given, if any is close.
+        suggestion: Option<String>,
+    },
+    /// A configuration value of the wrong type.
+    #[error("config key `{key}`: expected {expected}, got {found}")]
+    ConfigType {
+        /// The key (dotted path).
+        key: String,
+        /// The type the key takes, e.g. `a float`.
+        expected: String,
+        /// What was given, e.g. `a string ("fast")`.
+        found: String,
+    },
+    /// A malformed configuration source (bad `--set`, unparsable TOML, a rejected value).
+    #[error("config: {0}")]
+    Config(String),
+    /// The config parsed but its `validate()` rejected it.
+    #[error("invalid config: {0}")]
+    InvalidConfig(String),
+    /// A file or folder could not be read or written.
+    #[error("{}: {source}", .path.display())]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file's content could not be parsed.
+    #[error("{}: {reason}", .path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Drawing a plot failed.
+    #[error("plot {}: {reason}", .path.display())]
+    Plot {
+        /// The image being drawn.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// An invalid argument to a harness function (e.g. a metric key with a comma).
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    /// An environment error (invalid action, reset needed, ...).
+    #[error(transparent)]
+    Env(#[from] CoreError),
+    /// An error from an algorithm's own machinery (networks, tensors, optimisers), with what
+    /// was being done.
+    #[error("{context}: {source}")]
+    Algorithm {
+        /// What was being done, e.g. `policy forward pass`.
+        context: String,
+        /// The underlying error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+}
+
+fn suggestion_text(s: &Option<String>) -> String {
+    match s {
+        Some(s) => format!(" (did you mean `{s}`?)"),
+        None => String::new(),
+    }
+}
+
+impl HarnessError {
+    /// An [`HarnessError::Io`] for `path`.
+    pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
+        HarnessError::Io { path: path.as_ref().to_path_buf(), source }
+    }
+
+    /// An [`HarnessError::Parse`] for `path`.
+    pub fn parse(path: impl AsRef<Path>, reason: impl Into<String>) -> Self {
+        HarnessError::Parse { path: path.as_ref().to_path_buf(), reason: reason.into() }
+    }
+
+    /// Wraps an algorithm-side error (e.g. from the network layer) with what was being done:
+    /// `result.map_err(|e| HarnessError::algorithm("policy update", e))?`.
+    pub fn algorithm(context: impl Into<String>, source: impl std::error::Error + Send + Sync + 'static) -> Self {
+        HarnessError::Algorithm { context: context.into(), source: Box::new(source) }
+    }
+}
+
+/// `Result` with [`HarnessError`].
+pub type Result<T, E = HarnessError> = std::result::Result<T, E>;

@@ -1,0 +1,326 @@
+//! Learning-curve plots (PNG, drawn with plotters and the bundled DejaVu Sans font, so no
+//! system fonts are needed).
+//!
+//! - [`plot_learning_curve`]: one run's episode returns, their running mean and the
+//!   evaluation returns against environment steps;
+//! - [`plot_runs`]: several runs overlaid, grouped by (algorithm, env): the mean over seeds on a
+//!   common step grid (linear interpolation), with the min–max range across seeds shaded.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+
+use super::error::{HarnessError, Result};
+use super::metrics::{MetricRow, keys, read_metrics, series};
+use super::run_dir::RunDir;
+
+/// DejaVu Sans (Bitstream Vera licence, see `assets/DejaVuSans-LICENSE.txt`).
+static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+
+/// Plot size in pixels.
+pub const PLOT_SIZE: (u32, u32) = (1024, 640);
+
+/// Matplotlib's "tab10" colours, for telling series apart.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// Colour of series number `i`.
+pub fn palette(i: usize) -> RGBColor {
+    PALETTE[i % PALETTE.len()]
+}
+
+fn ensure_font() -> Result<()> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok());
+    if ok { Ok(()) } else { Err(HarnessError::InvalidArgument("the bundled font could not be loaded".into())) }
+}
+
+fn plot_err(path: &Path, e: impl std::fmt::Display) -> HarnessError {
+    HarnessError::Plot { path: path.to_path_buf(), reason: e.to_string() }
+}
+
+/// A y range covering `values` with a 5% margin (a unit range around a constant).
+fn y_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if !lo.is_finite() {
+        return None;
+    }
+    if hi - lo < 1e-12 {
+        return Some((lo - 1.0, hi + 1.0));
+    }
+    let pad = 0.05 * (hi - lo);
+    Some((lo - pad, hi + pad))
+}
+
+/// Draws to a temporary PNG beside `out` and renames it into place, so readers never see a
+/// half-written image.
+fn render_png(
+    out: &Path,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
+    ensure_font()?;
+    let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "plot".into());
+    let tmp: PathBuf = out.with_file_name(format!(".{stem}.tmp{}.png", std::process::id()));
+    {
+        let root = BitMapBackend::new(&tmp, PLOT_SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(out, e))?;
+        draw(&root)?;
+        root.present().map_err(|e| plot_err(out, e))?;
+    }
+    std::fs::rename(&tmp, out).map_err(|e| HarnessError::io(out, e))
+}
+
+/// One run's learning curve: each training episode's return (faint), the running mean of
+/// recent episodes, and the evaluation mean returns (with markers), against environment steps.
+/// Errors if `rows` hold none of these series.
+pub fn plot_learning_curve(rows: &[MetricRow], title: &str, out: &Path) -> Result<()> {
+    let to_f = |s: Vec<(u64, f64)>| s.into_iter().map(|(x, y)| (x as f64, y)).collect::<Vec<(f64, f64)>>();
+    let episodes = to_f(series(rows, keys::EPISODE_RETURN));
+    let running = to_f(series(rows, keys::RETURN_MEAN));
+    let eval = to_f(series(rows, keys::EVAL_MEAN_RETURN));
+    let all = || episodes.iter().chain(&running).chain(&eval);
+    let (y_lo, y_hi) = y_range(all().map(|p| p.1)).ok_or_else(|| {
+        plot_err(out, format!("no `{}`, `{}` or `{}` values to plot", keys::EPISODE_RETURN, keys::RETURN_MEAN, keys::EVAL_MEAN_RETURN))
+    })?;
+    let x_hi = all().map(|p| p.0).fold(1.0, f64::max);
+    render_png(out, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 28))
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(72)
+            .build_cartesian_2d(0.0..x_hi, y_lo..y_hi)
+            .map_err(|e| plot_err(out, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("return")
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 18))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        if !episodes.is_empty() {
+            let faint = palette(0).mix(0.25);
+            chart
+                .draw_series(LineSeries::new(episodes.iter().copied(), faint))
+                .map_err(|e| plot_err(out, e))?
+                .label("episode return")
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], faint));
+        }
+        if !running.is_empty() {
+            let style = palette(0).stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(running.iter().copied(), style))
+                .map_err(|e| plot_err(out, e))?
+                .label("mean of recent episodes")
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], style));
+        }
+        if !eval.is_empty() {
+            let color = palette(3);
+            chart
+                .draw_series(LineSeries::new(eval.iter().copied(), color.stroke_width(2)))
+                .map_err(|e| plot_err(out, e))?
+                .label("evaluation mean return")
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+            chart
+                .draw_series(eval.iter().map(|p| Circle::new(*p, 4, color.filled())))
+                .map_err(|e| plot_err(out, e))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        Ok(())
+    })
+}
+
+/// Writes `learning_curve.png` of a run from its `metrics.csv`; `Ok(false)` (and no file) when
+/// there is nothing to plot yet.
+pub fn write_learning_curve(run: &RunDir) -> Result<bool> {
+    let rows = read_metrics(&run.metrics_path())?;
+    let has_data = rows.iter().any(|r| {
+        r.value.is_finite() && [keys::EPISODE_RETURN, keys::RETURN_MEAN, keys::EVAL_MEAN_RETURN].contains(&r.key.as_str())
+    });
+    if !has_data {
+        return Ok(false);
+    }
+    let title = match run.info() {
+        Ok(info) => format!("{} on {} (seed {})", info.algo, info.env_id, info.seed),
+        Err(_) => "learning curve".to_string(),
+    };
+    plot_learning_curve(&rows, &title, &run.learning_curve_path())?;
+    Ok(true)
+}
+
+/// Linear interpolation of a curve (points sorted by x) at `x`, held constant beyond its ends;
+/// `None` for an empty curve.
+pub fn interpolate(points: &[(f64, f64)], x: f64) -> Option<f64> {
+    let first = points.first()?;
+    let last = points.last()?;
+    if x <= first.0 {
+        return Some(first.1);
+    }
+    if x >= last.0 {
+        return Some(last.1);
+    }
+    // First point with abscissa > x; it exists and is not the first, since first.0 < x < last.0.
+    let i = points.partition_point(|p| p.0 <= x);
+    let (x0, y0) = points[i - 1];
+    let (x1, y1) = points[i];
+    if x1 <= x0 { Some(y1) } else { Some(y0 + (y1 - y0) * (x - x0) / (x1 - x0)) }
+}
+
+/// Several runs' curves on one step grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AggregateCurve {
+    /// The grid of steps.
+    pub steps: Vec<f64>,
+    /// Mean over runs at each grid step.
+    pub mean: Vec<f64>,
+    /// Population standard deviation over runs.
+    pub std: Vec<f64>,
+    /// Least value over runs.
+    pub min: Vec<f64>,
+    /// Largest value over runs.
+    pub max: Vec<f64>,
+}
+
+/// Interpolates each curve (sorted by step) onto `n_points` evenly spaced steps spanning the
+/// range all curves cover (from the latest first step to the earliest last step) and
+/// aggregates across curves. `None` if there is no curve or an empty one.
+pub fn aggregate_curves(curves: &[Vec<(f64, f64)>], n_points: usize) -> Option<AggregateCurve> {
+    if curves.is_empty() || curves.iter().any(Vec::is_empty) {
+        return None;
+    }
+    let lo = curves.iter().filter_map(|c| c.first()).map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+    let hi = curves.iter().filter_map(|c| c.last()).map(|p| p.0).fold(f64::INFINITY, f64::min);
+    let (lo, hi) = if hi > lo { (lo, hi) } else { (lo, lo) };
+    let n = if hi > lo { n_points.max(2) } else { 1 };
+    let mut out = AggregateCurve { steps: Vec::new(), mean: Vec::new(), std: Vec::new(), min: Vec::new(), max: Vec::new() };
+    let mut values = Vec::with_capacity(curves.len());
+    for k in 0..n {
+        let x = if n == 1 { lo } else { lo + (hi - lo) * k as f64 / (n - 1) as f64 };
+        values.clear();
+        values.extend(curves.iter().filter_map(|c| interpolate(c, x)));
+        let m = values.iter().sum::<f64>() / values.len() as f64;
+        let var = values.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / values.len() as f64;
+        out.steps.push(x);
+        out.mean.push(m);
+        out.std.push(var.sqrt());
+        out.min.push(values.iter().copied().fold(f64::INFINITY, f64::min));
+        out.max.push(values.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    }
+    Some(out)
+}
+
+/// Overlays several runs in one PNG: runs are grouped by (algorithm, env id); each group is
+/// drawn as the mean over its seeds with the min–max range shaded. The series plotted is
+/// `eval/mean_return` when every run has at least two evaluations, else the running mean of
+/// training returns, else the raw episode returns.
+pub fn plot_runs(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
+    if run_dirs.is_empty() {
+        return Err(HarnessError::InvalidArgument("plot_runs needs at least one run folder".into()));
+    }
+    let mut runs = Vec::new();
+    for dir in run_dirs {
+        let run = RunDir::open(dir)?;
+        let info = run.info()?;
+        let rows = read_metrics(&run.metrics_path())?;
+        runs.push((info, rows));
+    }
+    let key = [keys::EVAL_MEAN_RETURN, keys::RETURN_MEAN, keys::EPISODE_RETURN]
+        .into_iter()
+        .find(|k| {
+            let needed = if *k == keys::EVAL_MEAN_RETURN { 2 } else { 1 };
+            runs.iter().all(|(_, rows)| rows.iter().filter(|r| r.key == *k).count() >= needed)
+        })
+        .ok_or_else(|| plot_err(out, "some runs have no return series to plot"))?;
+    plot_runs_metric(run_dirs, key, out)
+}
+
+/// As [`plot_runs`] for a chosen metric key.
+pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<()> {
+    let mut groups: BTreeMap<(String, String), Vec<Vec<(f64, f64)>>> = BTreeMap::new();
+    for dir in run_dirs {
+        let run = RunDir::open(dir)?;
+        let info = run.info()?;
+        let rows = read_metrics(&run.metrics_path())?;
+        let mut curve: Vec<(f64, f64)> =
+            series(&rows, key).into_iter().filter(|p| p.1.is_finite()).map(|(x, y)| (x as f64, y)).collect();
+        if curve.is_empty() {
+            return Err(plot_err(out, format!("{} has no `{key}` values", dir.display())));
+        }
+        curve.sort_by(|a, b| a.0.total_cmp(&b.0));
+        groups.entry((info.algo, info.env_id)).or_default().push(curve);
+    }
+    let aggregates: Vec<((String, String), usize, AggregateCurve)> = groups
+        .into_iter()
+        .filter_map(|(name, curves)| aggregate_curves(&curves, 200).map(|a| (name, curves.len(), a)))
+        .collect();
+    let (y_lo, y_hi) = y_range(aggregates.iter().flat_map(|(_, _, a)| a.min.iter().chain(&a.max).copied()))
+        .ok_or_else(|| plot_err(out, format!("no finite `{key}` values")))?;
+    let x_hi = aggregates.iter().flat_map(|(_, _, a)| a.steps.iter().copied()).fold(1.0, f64::max);
+    render_png(out, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(format!("{key}: mean over seeds, min-max shaded"), ("sans-serif", 26))
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(72)
+            .build_cartesian_2d(0.0..x_hi, y_lo..y_hi)
+            .map_err(|e| plot_err(out, e))?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("return")
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 18))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        for (i, ((algo, env), n_seeds, agg)) in aggregates.iter().enumerate() {
+            let color = palette(i);
+            let band: Vec<(f64, f64)> = agg
+                .steps
+                .iter()
+                .zip(&agg.max)
+                .map(|(x, y)| (*x, *y))
+                .chain(agg.steps.iter().zip(&agg.min).rev().map(|(x, y)| (*x, *y)))
+                .collect();
+            chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2)))).map_err(|e| plot_err(out, e))?;
+            let line: Vec<(f64, f64)> = agg.steps.iter().copied().zip(agg.mean.iter().copied()).collect();
+            let style = color.stroke_width(2);
+            let seeds = if *n_seeds == 1 { "1 seed".to_string() } else { format!("{n_seeds} seeds") };
+            chart
+                .draw_series(LineSeries::new(line, style))
+                .map_err(|e| plot_err(out, e))?
+                .label(format!("{algo} / {env} ({seeds})"))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], style));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        Ok(())
+    })
+}

@@ -1,0 +1,301 @@
+//! [`ThreadedVecEnv`]: environments spread over worker threads.
+
+use std::any::Any;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+
+use crate::env::{Action, Env, EnvSpec};
+use crate::error::{CoreError, Result};
+use crate::space::Space;
+use crate::vec_env::{SyncVecEnv, VecBatch, VecEnv};
+
+/// What the main thread asks a worker to do.
+#[derive(Clone, Copy, Debug)]
+enum Command {
+    Reset(Option<u64>),
+    Step,
+    Shutdown,
+}
+
+/// A worker's environments and the actions for its next step, shared with the main
+/// thread (which only touches it while the worker is idle).
+struct Shared<E> {
+    envs: SyncVecEnv<E>,
+    actions: Vec<Action>,
+}
+
+struct Worker<E> {
+    /// Global index of the worker's first environment.
+    first: usize,
+    count: usize,
+    shared: Arc<Mutex<Shared<E>>>,
+    commands: SyncSender<Command>,
+    results: Receiver<Result<()>>,
+    handle: Option<JoinHandle<()>>,
+}
+
+impl<E> Worker<E> {
+    fn lock(&self) -> Result<MutexGuard<'_, Shared<E>>> {
+        self.shared.lock().map_err(|_| CoreError::Worker {
+            index: self.first,
+            reason: "the worker panicked earlier and its environments are unusable".into(),
+        })
+    }
+}
+
+/// Steps its environments on worker threads, each owning a contiguous slice of them.
+///
+/// Results are bit-identical to [`SyncVecEnv`] with the same environments and seed:
+/// seeds depend on the global environment index, not on the worker. An environment
+/// error comes back as the same error `SyncVecEnv` would return (naming the
+/// environment index); a panicking or vanished worker comes back as
+/// [`CoreError::Worker`]. Dropping the vector stops and joins the workers.
+pub struct ThreadedVecEnv<E: Env + 'static = Box<dyn Env>> {
+    workers: Vec<Worker<E>>,
+    num_envs: usize,
+    spec: EnvSpec,
+    observation_space: Space,
+    action_space: Space,
+    batch: VecBatch,
+}
+
+fn panic_message(payload: &(dyn Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "unknown panic payload".to_string()
+    }
+}
+
+fn worker_loop<E: Env>(
+    first: usize,
+    shared: &Mutex<Shared<E>>,
+    commands: &Receiver<Command>,
+    results: &SyncSender<Result<()>>,
+) {
+    while let Ok(command) = commands.recv() {
+        let run = |f: &mut dyn FnMut(&mut Shared<E>) -> Result<()>| -> Result<()> {
+            let mut guard = shared.lock().map_err(|_| CoreError::Worker {
+                index: first,
+                reason: "the worker panicked earlier and its environments are unusable".into(),
+            })?;
+            // Caught while the lock is held, so the mutex is not poisoned; the interrupted
+            // `SyncVecEnv` is left needing a reset, so later steps fail cleanly.
+            catch_unwind(AssertUnwindSafe(|| f(&mut guard))).map_err(|payload| CoreError::Worker {
+                index: first,
+                reason: format!("an environment panicked: {}", panic_message(payload.as_ref())),
+            })?
+        };
+        let outcome = match command {
+            Command::Shutdown => break,
+            Command::Reset(seed) => run(&mut |s| s.envs.reset(seed).map(|_| ())),
+            Command::Step => run(&mut |s| {
+                let Shared { envs, actions } = s;
+                envs.step(actions).map(|_| ())
+            }),
+        };
+        if results.send(outcome).is_err() {
+            break;
+        }
+    }
+}
+
+/// Overwrites `dst` with `src`, reusing `dst`'s allocation where both hold vectors.
+fn assign_action(dst: &mut Action, src: &Action) {
+    match (dst, src) {
+        (Action::Continuous(d), Action::Continuous(s)) => {
+            d.clear();
+            d.extend_from_slice(s);
+        }
+        (Action::MultiDiscrete(d), Action::MultiDiscrete(s)) => {
+            d.clear();
+            d.extend_from_slice(s);
+        }
+        (Action::MultiBinary(d), Action::MultiBinary(s)) => {
+            d.clear();
+            d.extend_from_slice(s);
+        }
+        (d, s) => *d = s.clone(),
+    }
+}
+
+impl<E: Env + 'static> ThreadedVecEnv<E> {
+    /// Spreads `envs` over `num_workers` threads (at most one per environment); errors if
+    /// `envs` is empty, `num_workers` is 0, the spaces differ, or a thread cannot start.
+    pub fn new(envs: Vec<E>, num_workers: usize) -> Result<Self> {
+        if num_workers == 0 {
+            return Err(CoreError::InvalidArgument("a threaded vector env needs at least one worker".into()));
+        }
+        // Validates emptiness and spaces once, over all environments.
+        let all = SyncVecEnv::new(envs)?;
+        let spec = all.spec().clone();
+        let observation_space = all.observation_space().clone();
+        let action_space = all.action_space().clone();
+        let mut envs = all.into_envs();
+        let num_envs = envs.len();
+        let num_workers = num_workers.min(num_envs);
+
+        let mut workers = Vec::with_capacity(num_workers);
+        let mut first = 0;
+        for w in 0..num_workers {
+            // Balanced contiguous slices: the first `num_envs % num_workers` get one more.
+            let count = num_envs / num_workers + usize::from(w < num_envs % num_workers);
+            let rest = envs.split_off(count);
+            let chunk = std::mem::replace(&mut envs, rest);
+            let shared =
+                Arc::new(Mutex::new(Shared { envs: SyncVecEnv::with_offset(chunk, first)?, actions: Vec::new() }));
+            let (command_tx, command_rx) = sync_channel::<Command>(1);
+            let (result_tx, result_rx) = sync_channel::<Result<()>>(1);
+            let thread_shared = Arc::clone(&shared);
+            let handle = std::thread::Builder::new()
+                .name(format!("deeprl-vec-env-{w}"))
+                .spawn(move || worker_loop(first, &thread_shared, &command_rx, &result_tx))
+                .map_err(|e| CoreError::Worker { index: first, reason: format!("cannot start worker thread: {e}") })?;
+            workers.push(Worker {
+                first,
+                count,
+                shared,
+                commands: command_tx,
+                results: result_rx,
+                handle: Some(handle),
+            });
+            first += count;
+        }
+        Ok(Self {
+            batch: VecBatch::new(num_envs, observation_space.flat_dim()),
+            workers,
+            num_envs,
+            spec,
+            observation_space,
+            action_space,
+        })
+    }
+
+    /// `num_envs` environments built by `make(i)`, spread over `num_workers` threads.
+    pub fn from_fn(num_envs: usize, num_workers: usize, make: impl FnMut(usize) -> Result<E>) -> Result<Self> {
+        Self::new((0..num_envs).map(make).collect::<Result<_>>()?, num_workers)
+    }
+
+    /// A sensible worker count: the machine's available parallelism (1 if unknown).
+    pub fn default_workers() -> usize {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    }
+
+    /// Number of worker threads.
+    pub fn num_workers(&self) -> usize {
+        self.workers.len()
+    }
+
+    /// Sends `command` to every worker, waits for all answers, and on success gathers
+    /// their batches. The first error (in environment order) is returned, after every
+    /// worker that received the command has answered, so the protocol stays in step.
+    fn broadcast(&mut self, command: Command) -> Result<()> {
+        let mut sent = vec![false; self.workers.len()];
+        let mut first_error = None;
+        for (w, worker) in self.workers.iter().enumerate() {
+            match worker.commands.send(command) {
+                Ok(()) => sent[w] = true,
+                Err(_) => {
+                    first_error.get_or_insert(CoreError::Worker {
+                        index: worker.first,
+                        reason: "the worker thread has exited".into(),
+                    });
+                }
+            }
+        }
+        let mut answers = Vec::with_capacity(self.workers.len());
+        for (w, worker) in self.workers.iter().enumerate() {
+            let answer = if sent[w] {
+                worker.results.recv().unwrap_or_else(|_| {
+                    Err(CoreError::Worker { index: worker.first, reason: "the worker thread has exited".into() })
+                })
+            } else {
+                Ok(())
+            };
+            answers.push(answer);
+        }
+        for answer in answers {
+            if let Err(e) = answer {
+                first_error.get_or_insert(e);
+            }
+        }
+        if let Some(e) = first_error {
+            return Err(e);
+        }
+        self.batch.clear_step();
+        for worker in &self.workers {
+            let shared = worker.lock()?;
+            self.batch.copy_part(worker.first, shared.envs.batch());
+        }
+        Ok(())
+    }
+}
+
+impl<E: Env + 'static> VecEnv for ThreadedVecEnv<E> {
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Result<&VecBatch> {
+        self.broadcast(Command::Reset(seed))?;
+        Ok(&self.batch)
+    }
+
+    fn step(&mut self, actions: &[Action]) -> Result<&VecBatch> {
+        if actions.len() != self.num_envs {
+            return Err(CoreError::Shape(format!(
+                "{} actions for a vector of {} environments",
+                actions.len(),
+                self.num_envs
+            )));
+        }
+        // Check every action first so an invalid one steps no environment, as SyncVecEnv.
+        for worker in &self.workers {
+            let mut shared = worker.lock()?;
+            let mine = &actions[worker.first..worker.first + worker.count];
+            shared.envs.check_actions(mine)?;
+            if shared.actions.len() == mine.len() {
+                shared.actions.iter_mut().zip(mine).for_each(|(d, s)| assign_action(d, s));
+            } else {
+                shared.actions = mine.to_vec();
+            }
+        }
+        self.broadcast(Command::Step)?;
+        Ok(&self.batch)
+    }
+
+    fn batch(&self) -> &VecBatch {
+        &self.batch
+    }
+}
+
+impl<E: Env + 'static> Drop for ThreadedVecEnv<E> {
+    fn drop(&mut self) {
+        for worker in &self.workers {
+            // Never blocks: every earlier command has been answered, so the slot is free.
+            let _ = worker.commands.try_send(Command::Shutdown);
+        }
+        for worker in &mut self.workers {
+            if let Some(handle) = worker.handle.take() {
+                // A worker that panicked outside `catch_unwind` has nothing left to report.
+                let _ = handle.join();
+            }
+        }
+    }
+}

@@ -14,8 +14,8 @@ pub fn write_gif(path: &Path, frames: &[RgbFrame], fps: u32) -> Result<()> {
     let tmp = path.with_extension("gif.tmp");
     {
         let file = File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        let mut enc = gif::Encoder::new(BufWriter::new(file), w, h, &[])
-            .with_context(|| format!("writing {}", tmp.display()))?;
+        let mut enc =
+            gif::Encoder::new(BufWriter::new(file), w, h, &[]).with_context(|| format!("writing {}", tmp.display()))?;
         enc.set_repeat(gif::Repeat::Infinite)?;
         // GIF delays are in hundredths of a second.
         let delay = (100 / fps.max(1)).max(2) as u16;

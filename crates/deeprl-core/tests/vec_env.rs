@@ -7,6 +7,43 @@ use deeprl_core::vec_env::{FinishedEpisode, SyncVecEnv, ThreadedVecEnv, VecBatch
 use deeprl_core::wrappers::EnvExt;
 use deeprl_core::{Action, BoxSpace, CoreError, Env, EnvSpec, Result, Space, StepOutcome};
 use rand::RngExt;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+thread_local! {
+    /// Heap allocations made by the current thread (each test runs on its own thread).
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+/// The system allocator, counting allocations per thread so tests can assert that a
+/// hot loop allocates nothing.
+struct CountingAllocator;
+
+// SAFETY: every call is forwarded unchanged to `System`; the counter is a const-initialised
+// thread-local `Cell`, which never allocates or re-enters the allocator.
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
 
 /// Each episode starts at a random `s` in `0..1000` drawn from the env's generator;
 /// after `t` steps the observation is `[s + t, t]`. Action `a` earns reward `a + 1`;
@@ -235,5 +272,35 @@ fn construction_errors_and_flat_actions() -> Result<()> {
     actions_from_flat(&Space::Discrete(3), &[2.0, 0.0], &mut actions)?;
     assert_eq!(actions, discrete(&[2, 0]));
     assert!(actions_from_flat(&Space::Discrete(3), &[3.0], &mut actions).is_err());
+    Ok(())
+}
+
+#[test]
+fn stepping_wrapped_envs_allocates_nothing() -> Result<()> {
+    let make = |i: usize| {
+        Ok(Countdown::new(3 + i)
+            .time_limit(4)
+            .record_stats()
+            .normalize_obs()?
+            .normalize_reward(0.99)?
+            .frame_stack(3)?
+            .transform_reward(|r| 0.5 * r)
+            .boxed())
+    };
+    let actions = discrete(&[0, 1, 0]);
+    let mut sync = SyncVecEnv::from_fn(3, make)?;
+    let mut threaded = ThreadedVecEnv::from_fn(3, 2, make)?;
+    for (name, venv) in [("sync", &mut sync as &mut dyn VecEnv), ("threaded", &mut threaded)] {
+        venv.reset(Some(5))?;
+        // Warm-up: the threaded env copies its first actions and parks once.
+        venv.step(&actions)?;
+        let before = allocations();
+        let mut episodes = 0;
+        for _ in 0..40 {
+            episodes += venv.step(&actions)?.episodes().len();
+        }
+        assert_eq!(allocations() - before, 0, "{name}: steps with {episodes} auto-resets allocated");
+        assert!(episodes >= 20);
+    }
     Ok(())
 }

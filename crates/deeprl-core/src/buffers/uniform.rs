@@ -11,23 +11,28 @@ use crate::error::{CoreError, Result};
 ///
 /// Once full, each new transition overwrites the oldest. Indices (as in
 /// [`Batch::indices`] and [`ReplayBuffer::get`]) are storage slots in `0..len()`, not ages.
+///
+/// Each slot is one contiguous f32 row `[obs | next_obs | action | reward | flags | discount?]`
+/// (flags packed into one f32: 1 = terminated, 2 = truncated), so sampling a transition
+/// touches a few adjacent cache lines instead of one line per column.
 #[derive(Clone, Debug)]
 pub struct ReplayBuffer {
     capacity: usize,
     obs_dim: usize,
     action_dim: usize,
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
-    actions: Vec<f32>,
-    rewards: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    /// Per-transition bootstrap discount; empty unless the buffer stores n-step transitions.
-    discounts: Vec<f32>,
+    /// f32 values per slot.
+    row_len: usize,
+    /// Whether rows end with a bootstrap discount (n-step storage).
+    with_discounts: bool,
+    /// `[capacity][row_len]`.
+    rows: Vec<f32>,
     /// Slot the next transition goes to.
     next_slot: usize,
     len: usize,
 }
+
+const TERMINATED_BIT: u8 = 1;
+const TRUNCATED_BIT: u8 = 2;
 
 impl ReplayBuffer {
     /// An empty buffer for `capacity` transitions with `obs_dim`-value observations and
@@ -36,33 +41,46 @@ impl ReplayBuffer {
         Self::allocate(capacity, obs_dim, action_dim, false)
     }
 
-    /// As [`ReplayBuffer::new`], optionally with a per-transition discount column.
+    /// As [`ReplayBuffer::new`], optionally with a per-transition discount.
     pub(crate) fn allocate(capacity: usize, obs_dim: usize, action_dim: usize, with_discounts: bool) -> Result<Self> {
         for (what, value) in [("capacity", capacity), ("obs_dim", obs_dim), ("action_dim", action_dim)] {
             if value == 0 {
                 return Err(CoreError::InvalidArgument(format!("replay buffer {what} must be at least 1")));
             }
         }
-        let obs_len = capacity
-            .checked_mul(obs_dim)
-            .ok_or_else(|| CoreError::InvalidArgument(format!("replay buffer of {capacity} x {obs_dim} is too big")))?;
-        let action_len = capacity.checked_mul(action_dim).ok_or_else(|| {
-            CoreError::InvalidArgument(format!("replay buffer of {capacity} x {action_dim} actions is too big"))
-        })?;
+        let too_big = || {
+            CoreError::InvalidArgument(format!(
+                "replay buffer of {capacity} transitions with obs_dim {obs_dim} and action_dim {action_dim} is too big"
+            ))
+        };
+        let row_len = obs_dim
+            .checked_mul(2)
+            .and_then(|x| x.checked_add(action_dim))
+            .and_then(|x| x.checked_add(2 + usize::from(with_discounts)))
+            .ok_or_else(too_big)?;
+        let total = capacity.checked_mul(row_len).ok_or_else(too_big)?;
         Ok(Self {
             capacity,
             obs_dim,
             action_dim,
-            obs: vec![0.0; obs_len],
-            next_obs: vec![0.0; obs_len],
-            actions: vec![0.0; action_len],
-            rewards: vec![0.0; capacity],
-            terminated: vec![false; capacity],
-            truncated: vec![false; capacity],
-            discounts: if with_discounts { vec![0.0; capacity] } else { Vec::new() },
+            row_len,
+            with_discounts,
+            rows: vec![0.0; total],
             next_slot: 0,
             len: 0,
         })
+    }
+
+    fn row(&self, slot: usize) -> &[f32] {
+        &self.rows[slot * self.row_len..(slot + 1) * self.row_len]
+    }
+
+    /// Offsets of next_obs, action, reward, flags and discount within a row.
+    fn offsets(&self) -> (usize, usize, usize, usize, usize) {
+        let next = self.obs_dim;
+        let action = 2 * self.obs_dim;
+        let reward = action + self.action_dim;
+        (next, action, reward, reward + 1, reward + 2)
     }
 
     /// Maximum number of transitions held.
@@ -92,7 +110,7 @@ impl ReplayBuffer {
 
     /// Whether transitions carry their own bootstrap discount (n-step storage).
     pub fn has_discounts(&self) -> bool {
-        !self.discounts.is_empty()
+        self.with_discounts
     }
 
     /// The slot the next added transition will occupy.
@@ -100,12 +118,9 @@ impl ReplayBuffer {
         self.next_slot
     }
 
-    /// Bytes of transition storage allocated (all columns at full capacity).
+    /// Bytes of transition storage allocated (all slots at full capacity).
     pub fn memory_bytes(&self) -> usize {
-        (self.obs.capacity() + self.next_obs.capacity() + self.actions.capacity() + self.rewards.capacity())
-            * size_of::<f32>()
-            + (self.terminated.capacity() + self.truncated.capacity()) * size_of::<bool>()
-            + self.discounts.capacity() * size_of::<f32>()
+        self.rows.capacity() * size_of::<f32>()
     }
 
     /// The raw size of `capacity` transitions: obs, next obs, action and reward as f32 plus
@@ -125,20 +140,22 @@ impl ReplayBuffer {
         if index >= self.len {
             return None;
         }
-        let (o, a) = (index * self.obs_dim, index * self.action_dim);
+        let row = self.row(index);
+        let (next, action, reward, flags, _) = self.offsets();
+        let flags = row[flags] as u8;
         Some(Transition {
-            obs: &self.obs[o..o + self.obs_dim],
-            action: &self.actions[a..a + self.action_dim],
-            reward: self.rewards[index],
-            next_obs: &self.next_obs[o..o + self.obs_dim],
-            terminated: self.terminated[index],
-            truncated: self.truncated[index],
+            obs: &row[..next],
+            action: &row[action..reward],
+            reward: row[reward],
+            next_obs: &row[next..action],
+            terminated: flags & TERMINATED_BIT != 0,
+            truncated: flags & TRUNCATED_BIT != 0,
         })
     }
 
     /// The bootstrap discount stored with slot `index` (n-step storage only).
     pub fn discount(&self, index: usize) -> Option<f32> {
-        if index < self.len { self.discounts.get(index).copied() } else { None }
+        (self.with_discounts && index < self.len).then(|| self.row(index)[self.offsets().4])
     }
 
     /// Checks that a transition fits this buffer.
@@ -177,15 +194,17 @@ impl ReplayBuffer {
     /// Writes a checked transition into the next slot and returns that slot.
     pub(crate) fn push(&mut self, t: &Transition<'_>, discount: f32) -> usize {
         let slot = self.next_slot;
-        let (o, a) = (slot * self.obs_dim, slot * self.action_dim);
-        self.obs[o..o + self.obs_dim].copy_from_slice(t.obs);
-        self.next_obs[o..o + self.obs_dim].copy_from_slice(t.next_obs);
-        self.actions[a..a + self.action_dim].copy_from_slice(t.action);
-        self.rewards[slot] = t.reward;
-        self.terminated[slot] = t.terminated;
-        self.truncated[slot] = t.truncated;
-        if let Some(d) = self.discounts.get_mut(slot) {
-            *d = discount;
+        let (next, action, reward, flags, disc) = self.offsets();
+        let with_discounts = self.with_discounts;
+        let row = &mut self.rows[slot * self.row_len..(slot + 1) * self.row_len];
+        row[..next].copy_from_slice(t.obs);
+        row[next..action].copy_from_slice(t.next_obs);
+        row[action..reward].copy_from_slice(t.action);
+        row[reward] = t.reward;
+        let bits = if t.terminated { TERMINATED_BIT } else { 0 } | if t.truncated { TRUNCATED_BIT } else { 0 };
+        row[flags] = f32::from(bits);
+        if with_discounts {
+            row[disc] = discount;
         }
         self.next_slot = (slot + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
@@ -247,15 +266,17 @@ impl ReplayBuffer {
 
     /// Appends slot `index` (checked by the caller) to `batch`, weight excluded.
     pub(crate) fn append_row(&self, index: usize, batch: &mut Batch) {
-        let (o, a) = (index * self.obs_dim, index * self.action_dim);
-        batch.obs.extend_from_slice(&self.obs[o..o + self.obs_dim]);
-        batch.next_obs.extend_from_slice(&self.next_obs[o..o + self.obs_dim]);
-        batch.actions.extend_from_slice(&self.actions[a..a + self.action_dim]);
-        batch.rewards.push(self.rewards[index]);
-        batch.terminated.push(f32::from(u8::from(self.terminated[index])));
-        batch.truncated.push(f32::from(u8::from(self.truncated[index])));
-        if let Some(&d) = self.discounts.get(index) {
-            batch.discounts.push(d);
+        let row = self.row(index);
+        let (next, action, reward, flags, disc) = self.offsets();
+        batch.obs.extend_from_slice(&row[..next]);
+        batch.next_obs.extend_from_slice(&row[next..action]);
+        batch.actions.extend_from_slice(&row[action..reward]);
+        batch.rewards.push(row[reward]);
+        let bits = row[flags] as u8;
+        batch.terminated.push(f32::from(bits & TERMINATED_BIT));
+        batch.truncated.push(f32::from((bits & TRUNCATED_BIT) >> 1));
+        if self.with_discounts {
+            batch.discounts.push(row[disc]);
         }
         batch.indices.push(index);
     }

@@ -212,7 +212,7 @@ impl VecEnv for Box<dyn VecEnv> {
 /// such as a policy's output, reusing the existing allocations.
 pub fn actions_from_flat(space: &Space, flat: &[f32], actions: &mut Vec<Action>) -> Result<()> {
     let d = space.flat_dim();
-    if d == 0 || flat.len() % d != 0 {
+    if d == 0 || !flat.len().is_multiple_of(d) {
         return Err(CoreError::Shape(format!(
             "{} action values do not split into actions of {d} for {space}",
             flat.len()

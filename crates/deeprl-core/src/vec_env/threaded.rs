@@ -59,6 +59,8 @@ pub struct ThreadedVecEnv<E: Env + 'static = Box<dyn Env>> {
     observation_space: Space,
     action_space: Space,
     batch: VecBatch,
+    /// Per worker: whether the current command reached it (reused, so steps do not allocate).
+    sent: Vec<bool>,
 }
 
 fn panic_message(payload: &(dyn Any + Send)) -> String {
@@ -167,6 +169,7 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
         }
         Ok(Self {
             batch: VecBatch::new(num_envs, observation_space.flat_dim()),
+            sent: vec![false; workers.len()],
             workers,
             num_envs,
             spec,
@@ -194,31 +197,23 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
     /// their batches. The first error (in environment order) is returned, after every
     /// worker that received the command has answered, so the protocol stays in step.
     fn broadcast(&mut self, command: Command) -> Result<()> {
-        let mut sent = vec![false; self.workers.len()];
         let mut first_error = None;
-        for (w, worker) in self.workers.iter().enumerate() {
-            match worker.commands.send(command) {
-                Ok(()) => sent[w] = true,
-                Err(_) => {
-                    first_error.get_or_insert(CoreError::Worker {
-                        index: worker.first,
-                        reason: "the worker thread has exited".into(),
-                    });
-                }
+        for (worker, sent) in self.workers.iter().zip(self.sent.iter_mut()) {
+            *sent = worker.commands.send(command).is_ok();
+            if !*sent {
+                first_error.get_or_insert(CoreError::Worker {
+                    index: worker.first,
+                    reason: "the worker thread has exited".into(),
+                });
             }
         }
-        let mut answers = Vec::with_capacity(self.workers.len());
-        for (w, worker) in self.workers.iter().enumerate() {
-            let answer = if sent[w] {
-                worker.results.recv().unwrap_or_else(|_| {
-                    Err(CoreError::Worker { index: worker.first, reason: "the worker thread has exited".into() })
-                })
-            } else {
-                Ok(())
-            };
-            answers.push(answer);
-        }
-        for answer in answers {
+        for (worker, sent) in self.workers.iter().zip(&self.sent) {
+            if !*sent {
+                continue;
+            }
+            let answer = worker.results.recv().unwrap_or_else(|_| {
+                Err(CoreError::Worker { index: worker.first, reason: "the worker thread has exited".into() })
+            });
             if let Err(e) = answer {
                 first_error.get_or_insert(e);
             }

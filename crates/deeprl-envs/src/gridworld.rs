@@ -207,7 +207,10 @@ impl GridWorldBuilder {
                 }
                 let dim = f[0].len();
                 if let Some(s) = f.iter().position(|v| v.len() != dim) {
-                    return Err(bad(format!("feature vector of state {s} has {} values, state 0 has {dim}", f[s].len())));
+                    return Err(bad(format!(
+                        "feature vector of state {s} has {} values, state 0 has {dim}",
+                        f[s].len()
+                    )));
                 }
                 if let Some(s) = f.iter().position(|v| v.iter().any(|x| !x.is_finite())) {
                     return Err(bad(format!("feature vector of state {s} has a non-finite value")));
@@ -293,7 +296,12 @@ impl GridWorld {
 
     /// The builder of [`GridWorld::v0`], to change some of its options.
     pub fn v0_builder() -> GridWorldBuilder {
-        Self::builder(5, 5).walls([(1, 1), (1, 3), (3, 1)]).goal(4, 4, 1.0).goal(2, 2, -1.0).step_reward(-0.01).slip(0.1)
+        Self::builder(5, 5)
+            .walls([(1, 1), (1, 3), (3, 1)])
+            .goal(4, 4, 1.0)
+            .goal(2, 2, -1.0)
+            .step_reward(-0.01)
+            .slip(0.1)
     }
 
     /// Number of columns.
@@ -349,14 +357,14 @@ impl Env for GridWorld {
         let side = (512 / self.width.max(self.height)).clamp(1, 32);
         let mut frame = RgbFrame::new(self.width * side, self.height * side, FREE);
         let initial = &self.core.table().initial;
-        for s in 0..self.width * self.height {
+        for (s, &start_prob) in initial.iter().enumerate() {
             let colour = if self.is_wall[s] {
                 WALL
             } else if self.cell_reward[s] > 0.0 {
                 GOOD
             } else if self.cell_reward[s] < 0.0 {
                 BAD
-            } else if initial[s] > 0.0 {
+            } else if start_prob > 0.0 {
                 START
             } else {
                 FREE

@@ -30,7 +30,11 @@ impl Matrix {
     /// A `rows x cols` matrix from row-major `data`; errors if the length does not fit.
     pub fn new(rows: usize, cols: usize, data: Vec<f64>) -> Result<Self> {
         if data.len() != rows * cols {
-            return Err(CoreError::Shape(format!("a {rows}x{cols} matrix needs {} values, got {}", rows * cols, data.len())));
+            return Err(CoreError::Shape(format!(
+                "a {rows}x{cols} matrix needs {} values, got {}",
+                rows * cols,
+                data.len()
+            )));
         }
         Ok(Self { rows, cols, data })
     }
@@ -451,6 +455,9 @@ pub(crate) fn build_linear_gaussian(options: &EnvOptions, time_limit: bool) -> R
     let mut config = LinearGaussianConfig::double_integrator();
     config.horizon = Some(options.usize_or("horizon", 100)?);
     let std = options.f64_or("noise_std", 0.01)?;
+    if std < 0.0 {
+        return Err(CoreError::InvalidArgument(format!("LinearGaussian-v0: noise_std {std} is negative")));
+    }
     config.noise_cov = Matrix::diagonal(&[std * std, std * std]);
     Ok(finish(LinearGaussian::new(config)?, time_limit))
 }
@@ -465,8 +472,16 @@ mod tests {
         let l = m.cholesky_psd().unwrap();
         assert_eq!(l.data(), &[2.0, 0.0, 1.0, 2.0f64.sqrt()]);
         assert!(Matrix::zeros(2, 2).cholesky_psd().unwrap().data().iter().all(|v| *v == 0.0));
-        assert!(Matrix::from_rows(&[&[1.0, 2.0], &[2.0, 1.0]]).unwrap().cholesky_psd().unwrap_err().contains("semi-definite"));
-        assert!(Matrix::from_rows(&[&[1.0, 2.0], &[0.0, 1.0]]).unwrap().cholesky_psd().unwrap_err().contains("symmetric"));
+        assert!(
+            Matrix::from_rows(&[&[1.0, 2.0], &[2.0, 1.0]])
+                .unwrap()
+                .cholesky_psd()
+                .unwrap_err()
+                .contains("semi-definite")
+        );
+        assert!(
+            Matrix::from_rows(&[&[1.0, 2.0], &[0.0, 1.0]]).unwrap().cholesky_psd().unwrap_err().contains("symmetric")
+        );
         assert!(Matrix::new(2, 2, vec![1.0]).is_err());
     }
 

@@ -263,3 +263,23 @@ fn linear_gaussian_validates_and_exposes_matrices() {
     assert_eq!(obs, [3.0, 4.0]);
     assert!(env.set_state(&[3.0], &mut obs).is_err());
 }
+
+#[test]
+fn registry_builds_simple_envs() {
+    use deeprl_envs::registry::{make, make_with};
+    let g = make("GridWorld-v0").unwrap();
+    assert_eq!((g.observation_space().n(), g.spec().max_episode_steps), (Some(25), Some(100)));
+    let still = make_with("GridWorld-v0", &[("slip", "0")]).unwrap();
+    assert_eq!(still.mdp().unwrap().transitions[0][2].len(), 1);
+    let mut b = make_with("BernoulliBandit-v0", &[("k", "4"), ("horizon", "2")]).unwrap();
+    assert_eq!(b.action_space().n(), Some(4));
+    b.reset(Some(0)).unwrap();
+    assert!(!b.step(&Action::Discrete(0)).unwrap().terminated);
+    assert!(b.step(&Action::Discrete(0)).unwrap().terminated);
+    assert_eq!(make("GaussianBandit-v0").unwrap().action_space().n(), Some(10));
+    let mut lq = make_with("LinearGaussian-v0", &[("horizon", "3"), ("noise_std", "0")]).unwrap();
+    lq.reset(Some(0)).unwrap();
+    let flags: Vec<bool> = (0..3).map(|_| lq.step(&Action::Continuous(vec![0.0])).unwrap().truncated).collect();
+    assert_eq!(flags, vec![false, false, true]);
+    assert!(make_with("LinearGaussian-v0", &[("noise_std", "-1")]).is_err());
+}

@@ -18,7 +18,8 @@ fn assert_table_equals(name: &str, mdp: &TabularMdp) {
     let g = golden(name);
     assert_eq!(g["n_states"].as_u64(), Some(mdp.n_states as u64), "{name}: n_states");
     assert_eq!(g["n_actions"].as_u64(), Some(mdp.n_actions as u64), "{name}: n_actions");
-    let initial: Vec<f64> = g["initial_state_distrib"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let initial: Vec<f64> =
+        g["initial_state_distrib"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     assert_eq!(initial, mdp.initial, "{name}: initial_state_distrib");
     let p = g["P"].as_object().unwrap();
     assert_eq!(p.len(), mdp.n_states, "{name}: states in P");
@@ -248,4 +249,33 @@ fn renders_have_expected_sizes() {
         let first = f.get(0, 0);
         assert!((0..f.height).any(|y| (0..f.width).any(|x| f.get(x, y) != first)), "a blank frame");
     }
+}
+
+#[test]
+fn registry_builds_toy_text_with_options() {
+    use deeprl_envs::registry::{make, make_with};
+    let mut lake = make_with("FrozenLake-v1", &[("map_name", "8x8"), ("is_slippery", "false")]).unwrap();
+    assert_table_equals(
+        "FrozenLake-v1-map_name=4x4-is_slippery=False.json",
+        make_with("FrozenLake-v1", &[("is_slippery", "False")]).unwrap().mdp().unwrap(),
+    );
+    assert_eq!(lake.observation_space().n(), Some(64));
+    assert_eq!(lake.spec().max_episode_steps, Some(100), "Gymnasium keeps FrozenLake-v1's limit for 8x8");
+    // Walking into the top wall forever is truncated by the registry's time limit.
+    lake.reset(Some(0)).unwrap();
+    let last = (0..100).map(|_| lake.step(&Action::Discrete(3)).unwrap()).last().unwrap();
+    assert!(last.truncated && !last.terminated);
+    let custom = make_with("FrozenLake-v1", &[("desc", "SH/FG"), ("is_slippery", "false")]).unwrap();
+    let mdp = custom.mdp().unwrap();
+    assert_eq!((mdp.n_states, mdp.transitions[2][2][0].next_state, mdp.transitions[2][2][0].reward), (4, 3, 1.0));
+    assert!(make_with("FrozenLake-v1", &[("desc", "SX/FG")]).is_err());
+    let unknown = make_with("FrozenLake-v1", &[("map_size", "8x8")]).err().map(|e| e.to_string());
+    assert!(unknown.is_some_and(|e| e.contains("map_name")));
+    assert_eq!(make("FrozenLake8x8-v1").unwrap().spec().max_episode_steps, Some(200));
+    assert_table_equals("CliffWalking-v1.json", make("CliffWalking-v1").unwrap().mdp().unwrap());
+    let slippery = make("CliffWalkingSlippery-v1").unwrap();
+    assert_eq!(slippery.mdp().unwrap().transitions[0][0].len(), 3);
+    assert_table_equals("Taxi-v4.json", make("Taxi-v4").unwrap().mdp().unwrap());
+    let rainy = make_with("Taxi-v4", &[("is_rainy", "true")]).unwrap();
+    assert_eq!(rainy.mdp().unwrap().transitions[0][0].len(), 3);
 }

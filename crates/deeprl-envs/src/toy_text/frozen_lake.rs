@@ -97,7 +97,10 @@ impl FrozenLake {
                 return Err(bad(format!("desc row {r} has {} tiles, row 0 has {ncol}", row.len())));
             }
             if let Some(c) = row.iter().position(|b| !b"SFHG".contains(b)) {
-                return Err(bad(format!("desc row {r} column {c}: unknown tile {:?} (expected S, F, H or G)", row[c] as char)));
+                return Err(bad(format!(
+                    "desc row {r} column {c}: unknown tile {:?} (expected S, F, H or G)",
+                    row[c] as char
+                )));
             }
         }
         if !(0.0..=1.0).contains(&config.success_rate) {
@@ -168,12 +171,12 @@ fn build_mdp(desc: &[Vec<u8>], config: &FrozenLakeConfig) -> TabularMdp {
         Transition { prob, next_state: r * ncol + c, reward, terminated: letter == b'G' || letter == b'H' }
     };
     let mut transitions = Vec::with_capacity(n_states);
-    for row in 0..nrow {
-        for col in 0..ncol {
+    for (row, tiles) in desc.iter().enumerate() {
+        for (col, &letter) in tiles.iter().enumerate() {
             let s = row * ncol + col;
             let actions = (0..4)
                 .map(|a| {
-                    if matches!(desc[row][col], b'G' | b'H') {
+                    if matches!(letter, b'G' | b'H') {
                         vec![Transition { prob: 1.0, next_state: s, reward: 0.0, terminated: true }]
                     } else if config.is_slippery {
                         // Gymnasium's order: the direction counter-clockwise of `a`, `a`, then clockwise.

@@ -65,7 +65,10 @@ impl TabularEnv {
     pub fn new(spec: EnvSpec, mdp: TabularMdp) -> Result<Self> {
         mdp.validate().map_err(|reason| CoreError::InvalidArgument(format!("{}: invalid MDP: {reason}", spec.id)))?;
         if mdp.n_states == 0 || mdp.n_actions == 0 {
-            return Err(CoreError::InvalidArgument(format!("{}: the MDP needs at least one state and action", spec.id)));
+            return Err(CoreError::InvalidArgument(format!(
+                "{}: the MDP needs at least one state and action",
+                spec.id
+            )));
         }
         Ok(Self {
             observation_space: Space::Discrete(mdp.n_states),

@@ -10,15 +10,8 @@ use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
 use super::{TabularEnv, paint_cell};
 
 /// The map; `:` is an open passage between two cells, `|` a wall.
-const MAP: [&[u8; 11]; 7] = [
-    b"+---------+",
-    b"|R: | : :G|",
-    b"| : | : : |",
-    b"| : : : : |",
-    b"| | : | : |",
-    b"|Y| : |B: |",
-    b"+---------+",
-];
+const MAP: [&[u8; 11]; 7] =
+    [b"+---------+", b"|R: | : :G|", b"| : | : : |", b"| : : : : |", b"| | : | : |", b"|Y| : |B: |", b"+---------+"];
 /// Stands Red, Green, Yellow, Blue as `(row, col)`.
 const LOCS: [(usize, usize); 4] = [(0, 0), (0, 4), (4, 0), (4, 3)];
 const LOC_COLOURS: [Rgb; 4] = [[255, 0, 0], [0, 255, 0], [255, 255, 0], [0, 0, 255]];
@@ -120,12 +113,8 @@ fn rainy_transitions(
     config: &TaxiConfig,
 ) -> Vec<Transition> {
     // (forward, left, right) per heading: south, north, east, west.
-    const MOVES: [[(isize, isize); 3]; 4] = [
-        [(1, 0), (0, 1), (0, -1)],
-        [(-1, 0), (0, -1), (0, 1)],
-        [(0, 1), (-1, 0), (1, 0)],
-        [(0, -1), (1, 0), (-1, 0)],
-    ];
+    const MOVES: [[(isize, isize); 3]; 4] =
+        [[(1, 0), (0, 1), (0, -1)], [(-1, 0), (0, -1), (0, 1)], [(0, 1), (-1, 0), (1, 0)], [(0, -1), (1, 0), (-1, 0)]];
     if action >= 4 {
         return vec![dry_transition(row, col, pass, dest, action)];
     }
@@ -138,8 +127,7 @@ fn rainy_transitions(
     // A blocked move does not drift either: all three outcomes stay put.
     let (forward, left, right) = if possible {
         let [f, l, r] = MOVES[action];
-        let forward =
-            (row.saturating_add_signed(f.0).min(MAX_ROW), col.saturating_add_signed(f.1).min(MAX_COL));
+        let forward = (row.saturating_add_signed(f.0).min(MAX_ROW), col.saturating_add_signed(f.1).min(MAX_COL));
         (forward, drift(row, col, l), drift(row, col, r))
     } else {
         ((row, col), (row, col), (row, col))
@@ -147,7 +135,12 @@ fn rainy_transitions(
     let lateral = (1.0 - config.rainy_probability) / 2.0;
     [(config.rainy_probability, forward), (lateral, left), (lateral, right)]
         .into_iter()
-        .map(|(prob, (r, c))| Transition { prob, next_state: Taxi::encode(r, c, pass, dest), reward: -1.0, terminated: false })
+        .map(|(prob, (r, c))| Transition {
+            prob,
+            next_state: Taxi::encode(r, c, pass, dest),
+            reward: -1.0,
+            terminated: false,
+        })
         .collect()
 }
 
@@ -183,7 +176,8 @@ fn build_mdp(config: &TaxiConfig) -> TabularMdp {
 impl Taxi {
     /// The taxi world; errors if a probability lies outside `[0, 1]`.
     pub fn new(config: TaxiConfig) -> Result<Self> {
-        for (name, p) in [("rainy_probability", config.rainy_probability), ("fickle_probability", config.fickle_probability)]
+        for (name, p) in
+            [("rainy_probability", config.rainy_probability), ("fickle_probability", config.fickle_probability)]
         {
             if !(0.0..=1.0).contains(&p) {
                 return Err(CoreError::InvalidArgument(format!("Taxi-v4: {name} {p} is outside [0, 1]")));
@@ -250,7 +244,8 @@ impl Env for Taxi {
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         self.core.reset_index(seed);
         // Gymnasium draws the fickle coin only when the passenger can be fickle.
-        self.fickle_step = self.config.fickle_passenger && self.core.rng_mut().random::<f64>() < self.config.fickle_probability;
+        self.fickle_step =
+            self.config.fickle_passenger && self.core.rng_mut().random::<f64>() < self.config.fickle_probability;
         self.core.write_obs(obs)
     }
 
@@ -259,7 +254,10 @@ impl Env for Taxi {
         let t = self.core.step_index(action)?;
         let (prev_row, prev_col, prev_pass, prev_dest) = Self::decode(before);
         let (row, col, pass, _) = Self::decode(t.next_state);
-        if self.config.fickle_passenger && self.fickle_step && prev_pass == IN_TAXI && (row, col) != (prev_row, prev_col)
+        if self.config.fickle_passenger
+            && self.fickle_step
+            && prev_pass == IN_TAXI
+            && (row, col) != (prev_row, prev_col)
         {
             self.fickle_step = false;
             // A uniformly chosen destination other than the current one.
@@ -301,7 +299,13 @@ impl Env for Taxi {
             frame.fill_rect(x + inset, y + inset, x + CELL as f64 - inset, y + CELL as f64 - inset, LOC_COLOURS[i]);
             if i == dest {
                 // Destination: a ring of its colour around a lighter centre.
-                frame.fill_rect(x + 8.0, y + 8.0, x + CELL as f64 - 8.0, y + CELL as f64 - 8.0, lighten(LOC_COLOURS[i]));
+                frame.fill_rect(
+                    x + 8.0,
+                    y + 8.0,
+                    x + CELL as f64 - 8.0,
+                    y + CELL as f64 - 8.0,
+                    lighten(LOC_COLOURS[i]),
+                );
             }
         }
         let (tx, ty) = cell_origin((row, col));
@@ -379,7 +383,14 @@ mod tests {
         let s = Taxi::encode(2, 2, 0, 1);
         let next: Vec<(f64, usize)> = mdp.transitions[s][0].iter().map(|t| (t.prob, t.next_state)).collect();
         let lateral = (1.0 - 0.8) / 2.0;
-        assert_eq!(next, vec![(0.8, Taxi::encode(3, 2, 0, 1)), (lateral, Taxi::encode(2, 3, 0, 1)), (lateral, Taxi::encode(2, 1, 0, 1))]);
+        assert_eq!(
+            next,
+            vec![
+                (0.8, Taxi::encode(3, 2, 0, 1)),
+                (lateral, Taxi::encode(2, 3, 0, 1)),
+                (lateral, Taxi::encode(2, 1, 0, 1))
+            ]
+        );
         // Blocked east at (0, 1) (wall): all three outcomes stay.
         let s = Taxi::encode(0, 1, 0, 1);
         assert!(mdp.transitions[s][2].iter().all(|t| t.next_state == s));

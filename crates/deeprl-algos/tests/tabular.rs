@@ -344,8 +344,10 @@ fn maxent_irl_recovers_the_experts_behaviour_on_a_grid_world() {
     let options = MaxEntIrlOptions {
         reward_model: RewardModel::StateFeatures,
         horizon: IrlHorizon::Discounted { gamma },
-        iterations: 150,
-        optimizer: Optimizer::Adam { learning_rate: 0.1 },
+        // A deterministic expert pushes the reward's scale up without bound; 500 Adam
+        // steps get the behaviour right long before that matters.
+        iterations: 500,
+        optimizer: Optimizer::Adam { learning_rate: 0.3 },
         ..MaxEntIrlOptions::default()
     };
     let result = maxent_irl(&mdp, &demos, &options).unwrap();
@@ -418,31 +420,25 @@ fn maxent_irl_rejects_bad_demonstrations() {
 }
 
 #[test]
-#[ignore]
-fn scratch_irl_sweep() {
-    let (mdp, _) = irl_grid();
-    let gamma = 0.9;
-    let expert = value_iteration(&mdp, &DpOptions { gamma, ..DpOptions::default() }).unwrap();
-    let expert_policy = StochasticPolicy::from_deterministic(&expert.policy, 4).unwrap();
-    for n_demos in [300, 1000] {
-        let demos = sample_demonstrations(&mdp, &expert_policy, n_demos, 60, 2024).unwrap();
-        for iterations in [150, 500, 2000] {
-            for lr in [0.1, 0.3] {
-                let options = MaxEntIrlOptions {
-                    horizon: IrlHorizon::Discounted { gamma },
-                    iterations,
-                    optimizer: Optimizer::Adam { learning_rate: lr },
-                    ..MaxEntIrlOptions::default()
-                };
-                let result = maxent_irl(&mdp, &demos, &options).unwrap();
-                let learned = result.policy.mode();
-                let goal = mdp.n_states - 1;
-                let agree = (0..mdp.n_states)
-                    .filter(|&s| s != goal)
-                    .filter(|&s| expert.q.get(s, learned[s]) >= expert.q.max_value(s) - 1e-9)
-                    .count();
-                println!("demos {n_demos} it {iterations} lr {lr}: agree {agree}/63 params {:?} grad {:?}", result.params, result.gradient_norms.last());
-            }
-        }
-    }
+fn run_tabular_makes_registered_envs_by_id_and_names_what_is_wrong() {
+    use deeprl_algos::tabular::{run_tabular, run_tabular_with};
+    use deeprl_envs::registry::EnvOptions;
+    let mut options = TabularOptions { gamma: 0.9, eval_episodes: 2, ..TabularOptions::default() };
+    let env_options = EnvOptions::parse("map_name=4x4,is_slippery=false").unwrap();
+    let report = run_tabular_with("value-iteration", "FrozenLake-v1", &env_options, &options).unwrap();
+    assert!((report.greedy_start_value.unwrap() - 0.9f64.powi(5)).abs() < 1e-9);
+    assert_eq!(report.eval_returns, vec![1.0, 1.0]);
+    // Q-learning through `make`, time limit included, with the default slippery lake: it
+    // must at least beat the uniform random policy's success rate (about 1.5%).
+    options.episodes = 3000;
+    options.eval_episodes = 200;
+    let report = run_tabular("q-learning", "FrozenLake-v1", &options).unwrap();
+    assert!(report.mean_eval_return().unwrap() > 0.3, "{}", report.summary());
+    assert_eq!(report.episode_returns.len(), 3000);
+    let err = run_tabular("sarsa", "CartPole-v1", &options).unwrap_err().to_string();
+    assert!(err.contains("not tabular") && err.contains("Discrete"), "{err}");
+    let err = run_tabular("value-iteration", "FrozenLak-v1", &options).unwrap_err().to_string();
+    assert!(err.contains("FrozenLake-v1"), "{err}");
+    let err = run_tabular("value-iteration", "Taxi-v4", &TabularOptions { tolerance: -1.0, ..options }).unwrap_err();
+    assert!(err.to_string().contains("tolerance"), "{err}");
 }

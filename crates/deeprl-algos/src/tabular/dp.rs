@@ -90,7 +90,7 @@ pub fn evaluate_policy_iterative(mdp: &TabularMdp, policy: &StochasticPolicy, op
 
 /// Evaluates `policy` exactly: solves `(I − γ P_π) V = r_π` by Gaussian elimination with
 /// partial pivoting. Errors with [`TabularError::Singular`] when `γ = 1` and the policy can
-/// run forever without terminating.
+/// run forever without terminating, and for more than [`MAX_EXACT_STATES`] states.
 pub fn evaluate_policy_exact(mdp: &TabularMdp, policy: &StochasticPolicy, gamma: f64) -> Result<Vec<f64>> {
     check_gamma(gamma)?;
     let m = CompiledMdp::new(mdp)?;
@@ -247,9 +247,19 @@ fn policy_reward(m: &CompiledMdp, probs: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// The most states exact evaluation accepts: its dense `S × S` matrix and `O(S³)`
+/// elimination grow quickly (2000 states: 32 MB, a few seconds).
+pub const MAX_EXACT_STATES: usize = 2000;
+
 /// Exact evaluation: builds `I − γ P_π` densely and solves for `V`.
 pub(crate) fn exact_evaluation(m: &CompiledMdp, probs: &[f64], gamma: f64) -> Result<Vec<f64>> {
     let n = m.n_states;
+    if n > MAX_EXACT_STATES {
+        return Err(invalid_option(
+            "evaluation",
+            format!("exact evaluation is limited to {MAX_EXACT_STATES} states, the MDP has {n}; use iterative"),
+        ));
+    }
     let mut matrix = vec![0.0; n * n];
     for s in 0..n {
         matrix[s * n + s] = 1.0;

@@ -121,7 +121,7 @@ impl MaxEntIrlOptions {
     /// Checks every field, naming the first one out of range.
     pub fn validate(&self) -> Result<()> {
         match self.horizon {
-            IrlHorizon::Finite { steps } if steps == 0 => {
+            IrlHorizon::Finite { steps: 0 } => {
                 return Err(invalid_option("horizon", "needs at least 1 step"));
             }
             IrlHorizon::Discounted { gamma } if !(gamma.is_finite() && (0.0..1.0).contains(&gamma)) => {
@@ -437,13 +437,13 @@ impl SoftModel {
         for t in 0..steps {
             let pi = self.policy_at(t);
             d_next.iter_mut().for_each(|x| *x = 0.0);
-            for s in 0..n_s {
-                if d[s] == 0.0 {
+            for (s, &ds) in d.iter().enumerate() {
+                if ds == 0.0 {
                     continue;
                 }
                 for a in 0..n_a {
                     let sa = s * n_a + a;
-                    let flow = d[s] * pi[sa];
+                    let flow = ds * pi[sa];
                     mu[sa] += weight * flow;
                     for k in m.offsets[sa]..m.offsets[sa + 1] {
                         d_next[m.next[k]] += flow * m.prob[k];

@@ -2,9 +2,9 @@
 //!
 //! - [`dp`]: policy evaluation (iterative and exact), policy iteration, value iteration;
 //! - [`soft_vi`]: soft value iteration and the soft-optimal stochastic policy;
-//! - [`q_learning`] and [`sarsa`]: model-free TD control on any tabular [`Env`](deeprl_core::Env);
+//! - [`mod@q_learning`] and [`mod@sarsa`]: model-free TD control on any tabular [`Env`](deeprl_core::Env);
 //! - [`exploration`]: ε-greedy and Boltzmann action selection with decay schedules;
-//! - [`maxent_irl`]: maximum-entropy inverse RL from expert (state, action) trajectories;
+//! - [`mod@maxent_irl`]: maximum-entropy inverse RL from expert (state, action) trajectories;
 //! - [`run`]: [`run_tabular`], one entry point for the command line.
 //!
 //! Everything works on [`TabularMdp`]; model-free methods need only an environment whose

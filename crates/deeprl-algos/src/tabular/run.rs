@@ -419,10 +419,14 @@ pub fn run_tabular_on<E: Env + ?Sized>(
         }
     };
     if let Some(mdp) = env.mdp() {
-        // A singular system only means the greedy policy's undiscounted value is infinite.
-        report.greedy_start_value = dp::evaluate_deterministic_policy(mdp, &report.policy, options.gamma)
-            .ok()
-            .map(|v| v.iter().zip(&mdp.initial).map(|(v, p)| v * p).sum());
+        // An error here only means the greedy policy's undiscounted value is infinite.
+        let policy = StochasticPolicy::from_deterministic(&report.policy, mdp.n_actions)?;
+        let values = if mdp.n_states <= dp::MAX_EXACT_STATES {
+            dp::evaluate_policy_exact(mdp, &policy, options.gamma)
+        } else {
+            dp::evaluate_policy_iterative(mdp, &policy, &options.dp())
+        };
+        report.greedy_start_value = values.ok().map(|v| v.iter().zip(&mdp.initial).map(|(v, p)| v * p).sum());
     }
     if options.eval_episodes > 0 {
         report.eval_returns =

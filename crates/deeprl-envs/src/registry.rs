@@ -1,7 +1,7 @@
 //! The environment registry: `make("CartPole-v1")` as `gymnasium.make`.
 //!
 //! [`make`] builds a registered environment wrapped in a
-//! [`TimeLimit`](deeprl_core::wrappers::TimeLimit) of its spec's `max_episode_steps`, as
+//! [`deeprl_core::wrappers::TimeLimit`] of its spec's `max_episode_steps`, as
 //! `gymnasium.make` does; [`make_unwrapped`] leaves the time limit off. Environments that
 //! take keyword arguments (Gymnasium's `gym.make(id, **kwargs)`) get them as string
 //! key/value pairs through [`make_with`] / [`EnvOptions`]; unknown keys are errors listing
@@ -354,6 +354,60 @@ static REGISTRY: &[EnvEntry] = &[
         description: "swing up and hold an inverted pendulum with a bounded torque",
         options: PENDULUM_OPTIONS,
         build: |o, t| Ok(finish(Pendulum::new().with_gravity(o.f64_or("g", 10.0)?), t)),
+    },
+    EnvEntry {
+        id: "FrozenLake-v1",
+        description: "cross a frozen lake to the goal without falling into a hole; slippery ice",
+        options: crate::toy_text::FROZEN_LAKE_OPTIONS,
+        build: crate::toy_text::build_frozen_lake,
+    },
+    EnvEntry {
+        id: "FrozenLake8x8-v1",
+        description: "FrozenLake on the 8x8 map with a 200-step limit",
+        options: crate::toy_text::FROZEN_LAKE_OPTIONS,
+        build: crate::toy_text::build_frozen_lake_8x8,
+    },
+    EnvEntry {
+        id: "CliffWalking-v1",
+        description: "walk along a cliff to the goal; -1 per step, -100 and back to start for falling",
+        options: crate::toy_text::CLIFF_WALKING_OPTIONS,
+        build: crate::toy_text::build_cliff_walking,
+    },
+    EnvEntry {
+        id: "CliffWalkingSlippery-v1",
+        description: "CliffWalking where moves may slip sideways",
+        options: crate::toy_text::CLIFF_WALKING_OPTIONS,
+        build: crate::toy_text::build_cliff_walking_slippery,
+    },
+    EnvEntry {
+        id: "Taxi-v4",
+        description: "pick up a passenger and drop them at their destination on a 5x5 grid with walls",
+        options: crate::toy_text::TAXI_OPTIONS,
+        build: crate::toy_text::build_taxi,
+    },
+    EnvEntry {
+        id: "GridWorld-v0",
+        description: "a 5x5 grid with walls, a +1 goal and a -1 pit; slippery moves",
+        options: crate::gridworld::GRIDWORLD_OPTIONS,
+        build: crate::gridworld::build_gridworld,
+    },
+    EnvEntry {
+        id: "BernoulliBandit-v0",
+        description: "a k-armed bandit paying 0 or 1 with a random probability per arm",
+        options: crate::bandit::BANDIT_OPTIONS,
+        build: crate::bandit::build_bernoulli_bandit,
+    },
+    EnvEntry {
+        id: "GaussianBandit-v0",
+        description: "the k-armed testbed: arm means drawn from N(0, 1), unit-variance rewards",
+        options: crate::bandit::BANDIT_OPTIONS,
+        build: crate::bandit::build_gaussian_bandit,
+    },
+    EnvEntry {
+        id: "LinearGaussian-v0",
+        description: "a noisy double integrator with quadratic cost, solvable exactly by LQR",
+        options: crate::linear_gaussian::LINEAR_GAUSSIAN_OPTIONS,
+        build: crate::linear_gaussian::build_linear_gaussian,
     },
 ];
 

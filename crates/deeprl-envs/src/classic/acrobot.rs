@@ -110,8 +110,8 @@ impl Acrobot {
             std::array::from_fn(|i| state[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
         ns[0] = wrap(ns[0], -PI, PI);
         ns[1] = wrap(ns[1], -PI, PI);
-        ns[2] = ns[2].max(-Self::MAX_VEL_1).min(Self::MAX_VEL_1);
-        ns[3] = ns[3].max(-Self::MAX_VEL_2).min(Self::MAX_VEL_2);
+        ns[2] = ns[2].clamp(-Self::MAX_VEL_1, Self::MAX_VEL_1);
+        ns[3] = ns[3].clamp(-Self::MAX_VEL_2, Self::MAX_VEL_2);
         ns
     }
 

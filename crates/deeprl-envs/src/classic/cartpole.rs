@@ -119,10 +119,8 @@ impl CartPole {
     #[inline]
     pub fn is_terminal(state: &[f64; 4]) -> bool {
         let [x, _, theta, _] = *state;
-        x < -Self::X_THRESHOLD
-            || x > Self::X_THRESHOLD
-            || theta < -Self::THETA_THRESHOLD
-            || theta > Self::THETA_THRESHOLD
+        !(-Self::X_THRESHOLD..=Self::X_THRESHOLD).contains(&x)
+            || !(-Self::THETA_THRESHOLD..=Self::THETA_THRESHOLD).contains(&theta)
     }
 
     /// Steps taken since the step that first returned `terminated` (`None` before it).

@@ -16,7 +16,9 @@ use super::{check_obs_len, default_rng, invalid_action, maybe_reseed, needs_rese
 /// `velocity >= goal_velocity`, which terminates the episode.
 ///
 /// As in Gymnasium, the state is stored as float32 after every step (the reset state is
-/// float64).
+/// float64), and a step from a float32 state computes in float32 as NumPy 2 does for a
+/// float32 state and a Python-float or float32 force: `3 x`, the velocity and position
+/// updates and the comparisons are rounded to float32 (see [`Self::dynamics_f32`]).
 #[derive(Clone, Debug)]
 pub struct MountainCarContinuous {
     spec: EnvSpec,
@@ -24,6 +26,9 @@ pub struct MountainCarContinuous {
     action_space: Space,
     goal_velocity: f64,
     state: [f64; 2],
+    /// Whether `state` holds float32 values (after a step), which selects NumPy's float32
+    /// arithmetic for the next step.
+    float32_state: bool,
     ready: bool,
     rng: DeepRng,
 }
@@ -67,6 +72,7 @@ impl MountainCarContinuous {
             action_space: Space::Box(BoxSpace::uniform(Self::MIN_ACTION as f32, Self::MAX_ACTION as f32, &[1])),
             goal_velocity: 0.0,
             state: [0.0; 2],
+            float32_state: false,
             ready: false,
             rng: default_rng(),
         }
@@ -83,7 +89,7 @@ impl MountainCarContinuous {
     #[inline]
     pub fn dynamics(state: [f64; 2], force: f64) -> [f64; 2] {
         let [mut position, mut velocity] = state;
-        let force = force.max(Self::MIN_ACTION).min(Self::MAX_ACTION);
+        let force = force.clamp(Self::MIN_ACTION, Self::MAX_ACTION);
         velocity += force * Self::POWER - Self::GRAVITY * (3.0 * position).cos();
         velocity = velocity.clamp(-Self::MAX_SPEED, Self::MAX_SPEED);
         position += velocity;
@@ -92,6 +98,26 @@ impl MountainCarContinuous {
             velocity = 0.0;
         }
         [position, velocity]
+    }
+
+    /// One step from a float32 state, in Gymnasium's arithmetic for that case: NumPy 2
+    /// keeps `float32 ± Python float` in float32, so `3 x`, the velocity and position sums
+    /// and the clipping comparisons are float32 operations; returns the next state and
+    /// whether it reaches the flag with at least `goal_velocity`.
+    #[inline]
+    pub fn dynamics_f32(state: [f32; 2], force: f64, goal_velocity: f64) -> ([f32; 2], bool) {
+        let [position, velocity] = state;
+        let force = force.clamp(Self::MIN_ACTION, Self::MAX_ACTION);
+        let slope = f64::from(3.0f32 * position).cos();
+        let mut velocity = velocity + (force * Self::POWER - Self::GRAVITY * slope) as f32;
+        let max_speed = Self::MAX_SPEED as f32;
+        velocity = velocity.clamp(-max_speed, max_speed);
+        let position = (position + velocity).clamp(Self::MIN_POSITION as f32, Self::MAX_POSITION as f32);
+        if position == Self::MIN_POSITION as f32 && velocity < 0.0 {
+            velocity = 0.0;
+        }
+        let terminated = position >= Self::GOAL_POSITION as f32 && velocity >= goal_velocity as f32;
+        ([position, velocity], terminated)
     }
 
     /// Whether the car is at the flag with at least the goal velocity.
@@ -119,10 +145,15 @@ impl MountainCarContinuous {
         if !self.ready {
             return Err(needs_reset(&self.spec.id));
         }
-        let next = Self::dynamics(self.state, force);
-        let terminated = self.is_terminal(&next);
+        let (next, terminated) = if self.float32_state {
+            Self::dynamics_f32([self.state[0] as f32, self.state[1] as f32], force, self.goal_velocity)
+        } else {
+            let next = Self::dynamics(self.state, force);
+            ([next[0] as f32, next[1] as f32], self.is_terminal(&next))
+        };
         // Gymnasium keeps this environment's state as a float32 array.
-        self.state = [f64::from(next[0] as f32), f64::from(next[1] as f32)];
+        self.state = [f64::from(next[0]), f64::from(next[1])];
+        self.float32_state = true;
         self.write_obs(obs);
         Ok(StepOutcome { reward: Self::reward(force, terminated), terminated, truncated: false })
     }
@@ -151,6 +182,7 @@ impl Env for MountainCarContinuous {
         check_obs_len(&self.spec.id, obs, 2)?;
         maybe_reseed(&mut self.rng, seed);
         self.state = [uniform(&mut self.rng, -0.6, -0.4), 0.0];
+        self.float32_state = false;
         self.ready = true;
         self.write_obs(obs);
         Ok(())
@@ -176,6 +208,8 @@ impl Env for MountainCarContinuous {
         check_state(&self.spec.id, state, 2)?;
         check_obs_len(&self.spec.id, obs, 2)?;
         self.state.copy_from_slice(state);
+        // A state read back from a stepped env (float32 values) continues in float32.
+        self.float32_state = state.iter().all(|v| f64::from(*v as f32) == *v);
         self.ready = true;
         self.write_obs(obs);
         Ok(())

@@ -2,7 +2,7 @@
 //! same constants, integrators, clipping order, termination rules, rewards and reset
 //! distributions. The physical state is kept in f64 (as NumPy does); observations are f32.
 //!
-//! Each environment owns a seeded [`DeepRng`](deeprl_core::seeding::DeepRng) (seed 0 until
+//! Each environment owns a seeded [`deeprl_core::seeding::DeepRng`] (seed 0 until
 //! `reset_into(Some(seed), ..)` reseeds it), exposes its state through
 //! [`Env::state`](deeprl_core::Env::state) / [`Env::set_state`](deeprl_core::Env::set_state)
 //! with the layouts of Gymnasium's `env.unwrapped.state`, and offers its transition function

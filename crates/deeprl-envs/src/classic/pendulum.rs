@@ -132,7 +132,9 @@ impl Pendulum {
 /// `((x + π) mod 2π) - π` with a floored modulo, as NumPy's `%`.
 #[inline]
 pub(crate) fn angle_normalize(x: f64) -> f64 {
-    (x + PI).rem_euclid(2.0 * PI) - PI
+    let shifted = x + PI;
+    // Within one period the modulo is the identity (exactly), so skip the slow fmod.
+    if (0.0..2.0 * PI).contains(&shifted) { shifted - PI } else { shifted.rem_euclid(2.0 * PI) - PI }
 }
 
 impl Env for Pendulum {

@@ -17,7 +17,9 @@ use deeprl_algos::harness::config::{
 use deeprl_algos::harness::evaluate::{EvalReport, evaluate, evaluate_with_limit};
 use deeprl_algos::harness::interrupt::{self, InterruptFlag, SignalAction};
 use deeprl_algos::harness::metrics::{CSV_HEADER, MetricRow, MetricsLogger, keys, read_metrics, series};
-use deeprl_algos::harness::plot::{aggregate_curves, interpolate, palette, plot_learning_curve, plot_runs};
+use deeprl_algos::harness::plot::{
+    aggregate_curves, format_steps, interpolate, palette, plot_learning_curve, plot_runs,
+};
 use deeprl_algos::harness::progress::{Progress, ProgressSnapshot, RateLimiter, json_line};
 use deeprl_algos::harness::run_dir::{
     CheckpointKind, CheckpointMeta, RunDir, civil_from_days, parse_run_name, run_name, utc_timestamp, write_atomic,
@@ -255,9 +257,7 @@ fn config_type_errors_name_key_and_expected_type() {
     };
     assert_eq!((key.as_str(), expected.as_str()), ("optim.learning_rate", "a float"));
     // An array element of the wrong type names its index.
-    let Err(HarnessError::ConfigType { key, expected, .. }) = builder().set("hidden_sizes=[64, 1.5]") else {
-        panic!()
-    };
+    let Err(HarnessError::ConfigType { key, expected, .. }) = builder().set("hidden_sizes=[64, 1.5]") else { panic!() };
     assert_eq!((key.as_str(), expected.as_str()), ("hidden_sizes[1]", "an integer"));
     // A float where an integer is expected is not silently truncated.
     assert!(matches!(builder().set("batch_size=64.0"), Err(HarnessError::ConfigType { .. })));
@@ -432,6 +432,8 @@ fn crc32c_bitwise(data: &[u8]) -> u32 {
     !crc
 }
 
+/// TFRecord's mask, written as the format documents it (not with `rotate_right`, on purpose).
+#[allow(clippy::manual_rotate)]
 fn mask(crc: u32) -> u32 {
     ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8)
 }
@@ -574,9 +576,19 @@ fn synthetic_rows(scale: f64, offset: f64) -> Vec<MetricRow> {
         let step = i * 200;
         let ret = offset + scale * (i as f64).sqrt() + if i % 2 == 0 { 3.0 } else { -3.0 };
         rows.push(MetricRow { step, time: i as f64, key: keys::EPISODE_RETURN.into(), value: ret });
-        rows.push(MetricRow { step, time: i as f64, key: keys::RETURN_MEAN.into(), value: offset + scale * (i as f64).sqrt() });
+        rows.push(MetricRow {
+            step,
+            time: i as f64,
+            key: keys::RETURN_MEAN.into(),
+            value: offset + scale * (i as f64).sqrt(),
+        });
         if i % 10 == 0 {
-            rows.push(MetricRow { step, time: i as f64, key: keys::EVAL_MEAN_RETURN.into(), value: offset + scale * (i as f64).sqrt() + 5.0 });
+            rows.push(MetricRow {
+                step,
+                time: i as f64,
+                key: keys::EVAL_MEAN_RETURN.into(),
+                value: offset + scale * (i as f64).sqrt() + 5.0,
+            });
         }
     }
     rows
@@ -656,6 +668,15 @@ fn curves_aggregate_on_a_common_grid() {
     assert_eq!(agg.steps, vec![2.0, 3.0, 4.0, 5.0, 6.0]);
     assert_eq!(agg.mean[0], 1.5);
     assert!(aggregate_curves(&[], 5).is_none());
+}
+
+#[test]
+fn step_axis_labels_are_short() {
+    assert_eq!(format_steps(0.0), "0");
+    assert_eq!(format_steps(950.0), "950");
+    assert_eq!(format_steps(2500.0), "2.5k");
+    assert_eq!(format_steps(1_000_000.0), "1M");
+    assert_eq!(format_steps(1_250_000.0), "1.25M");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -756,7 +777,10 @@ fn evaluate_gives_the_hand_computed_returns() {
     assert_eq!(report.returns, vec![15.0, 15.0]);
 
     // Errors: no episodes, an invalid action, a failing policy.
-    assert!(matches!(evaluate(&mut env, 0, 0, &mut |_| Ok(Action::Discrete(0))), Err(HarnessError::InvalidArgument(_))));
+    assert!(matches!(
+        evaluate(&mut env, 0, 0, &mut |_| Ok(Action::Discrete(0))),
+        Err(HarnessError::InvalidArgument(_))
+    ));
     let Err(err) = evaluate(&mut env, 1, 0, &mut |_| Ok(Action::Discrete(5))) else { panic!() };
     assert!(matches!(err, HarnessError::Env(_)) && err.to_string().contains("out of range"), "{err}");
     assert!(evaluate(&mut env, 1, 0, &mut |_| Err(HarnessError::InvalidArgument("boom".into()))).is_err());
@@ -869,7 +893,10 @@ fn train_writes_metrics_checkpoints_and_plot() {
     let run = RunDir::open(&run_path).unwrap();
     let kinds: Vec<CheckpointKind> = run.checkpoints().unwrap().into_iter().map(|c| c.meta.kind).collect();
     // Periodic at 25 and 50 (keep 2), best at the first evaluation (20; later ones only tie).
-    assert_eq!(kinds, vec![CheckpointKind::Best, CheckpointKind::Step(25), CheckpointKind::Step(50), CheckpointKind::Final]);
+    assert_eq!(
+        kinds,
+        vec![CheckpointKind::Best, CheckpointKind::Step(25), CheckpointKind::Step(50), CheckpointKind::Final]
+    );
     let best = run.checkpoint_path(CheckpointKind::Best);
     assert_eq!(std::fs::read_to_string(best.join("agent.json")).unwrap(), "{\"steps\":20}");
     let latest = run.latest_checkpoint().unwrap().unwrap();
@@ -903,15 +930,16 @@ fn a_stop_request_ends_learning_with_a_resumable_checkpoint() {
     assert_eq!(std::fs::read_to_string(latest.path.join("agent.json")).unwrap(), "{\"steps\":37}");
 
     // Resuming appends to metrics.csv; a budget already spent is refused.
-    let mut ctx = TrainContext::for_run(
-        RunDir::open(&run_path).unwrap(),
-        TrainOptions { start_step: 37, ..quiet_options(40) },
-    )
-    .unwrap();
+    let mut ctx =
+        TrainContext::for_run(RunDir::open(&run_path).unwrap(), TrainOptions { start_step: 37, ..quiet_options(45) })
+            .unwrap();
+    // Periods align to the resumed step: evaluations at 40 and 45, not at once at 38.
+    ctx.add_callback(EvalCallback::new(Box::new(Countdown::new()), 5, 1, 0));
     let mut resumed = ScriptedAgent { steps: 37, ..ScriptedAgent::new() };
-    assert_eq!(train(&mut resumed, &mut ctx).unwrap().steps, 40);
+    assert_eq!(train(&mut resumed, &mut ctx).unwrap().steps, 45);
     let rows = read_metrics(&run_path.join("metrics.csv")).unwrap();
-    assert_eq!(rows.iter().map(|r| r.step).max(), Some(40));
+    assert_eq!(rows.iter().map(|r| r.step).max(), Some(45));
+    assert_eq!(series(&rows, keys::EVAL_MEAN_RETURN).iter().map(|e| e.0).collect::<Vec<_>>(), vec![40, 45]);
     let mut ctx = TrainContext::in_memory(TrainOptions { start_step: 50, ..quiet_options(40) });
     assert!(matches!(train(&mut ScriptedAgent::new(), &mut ctx), Err(HarnessError::InvalidArgument(_))));
     std::fs::remove_dir_all(&base).unwrap();

@@ -164,6 +164,16 @@ pub trait Env: Send {
     /// Applies `action` and writes the next observation into `obs`.
     fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome>;
 
+    /// Applies a continuous action given in f64, as recordings from Python hold them.
+    ///
+    /// The default rounds to f32 and calls [`step_into`](Env::step_into). Environments whose
+    /// dynamics amplify that rounding (Pendulum near upright) override it so a golden replay
+    /// can apply the recorded values exactly; wrappers that count steps forward it.
+    fn step_f64_into(&mut self, action: &[f64], obs: &mut [f32]) -> Result<StepOutcome> {
+        let action = Action::Continuous(action.iter().map(|v| *v as f32).collect());
+        self.step_into(&action, obs)
+    }
+
     /// Starts a new episode and returns the first observation.
     fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>> {
         let mut obs = vec![0.0; self.observation_space().flat_dim()];
@@ -237,6 +247,9 @@ impl Env for Box<dyn Env> {
     }
     fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome> {
         (**self).step_into(action, obs)
+    }
+    fn step_f64_into(&mut self, action: &[f64], obs: &mut [f32]) -> Result<StepOutcome> {
+        (**self).step_f64_into(action, obs)
     }
     fn render(&self) -> Option<RgbFrame> {
         (**self).render()

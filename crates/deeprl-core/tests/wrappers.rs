@@ -113,6 +113,9 @@ impl Env for Ring {
         obs[0] = (self.t % self.obs_space.one_hot_dim()) as f32;
         Ok(StepOutcome { reward: 0.0, terminated: false, truncated: false })
     }
+    fn tabular_state(&self) -> Option<usize> {
+        Some(self.t % self.obs_space.one_hot_dim())
+    }
 }
 
 fn act(a: f32, b: f32) -> Action {
@@ -375,6 +378,7 @@ fn one_hot_and_flatten_encode_discrete_observations() -> Result<()> {
     assert_eq!(env.step(&Action::Discrete(0))?.obs, vec![0.0, 1.0, 0.0]);
     assert_eq!(env.step(&Action::Discrete(1))?.obs, vec![0.0, 0.0, 1.0]);
     assert_eq!(env.step(&Action::Discrete(1))?.obs, vec![1.0, 0.0, 0.0]);
+    assert_eq!(env.tabular_state(), Some(0), "tabular_state is forwarded");
     assert!(OneHot::new(Probe::new(None)).is_err(), "a Box observation cannot be one-hot encoded");
 
     let mut flat = FlattenObservation::new(Ring::new(4));
@@ -438,4 +442,25 @@ fn wrappers_forward_state_and_clone_with_the_inner_env() -> Result<()> {
     assert!(build(uncloneable)?.boxed_clone().is_none(), "no clone when the inner env has none");
     assert!(Probe::new(None).set_state(&[0.0], &mut [0.0; 2]).is_err());
     Ok(())
+}
+
+#[test]
+fn running_mean_std_batch_update_equals_sequential_updates() {
+    let rows: Vec<Vec<f32>> = (0..9).map(|k| vec![k as f32 * 0.5 - 1.0, (k * k) as f32, 3.0]).collect();
+    let mut sequential = RunningMeanStd::new(3);
+    rows.iter().for_each(|r| sequential.update(r));
+    let mut batched = RunningMeanStd::new(3);
+    // Two batches of 4 and 5 rows, merged with the parallel formula.
+    let flat: Vec<f32> = rows.iter().flatten().copied().collect();
+    batched.update_batch(&flat[..12]);
+    batched.update_batch(&flat[12..]);
+    let (mean, var) = pooled_stats(&rows, 3);
+    for j in 0..3 {
+        assert!((sequential.mean[j] - mean[j]).abs() < 1e-9 && (batched.mean[j] - mean[j]).abs() < 1e-9);
+        assert!((sequential.var[j] - var[j]).abs() < 1e-9 && (batched.var[j] - var[j]).abs() < 1e-9);
+    }
+    assert!((batched.count - 9.0001).abs() < 1e-12);
+    let mut scalar = RunningMeanStd::new(1);
+    [1.0, 2.5, 3.0].iter().for_each(|g| scalar.update_scalar(*g));
+    assert!((scalar.var[0] - 0.7223879522227539).abs() < 1e-12);
 }

@@ -369,7 +369,8 @@ fn deviation(ours: &[f32], recorded: &[f64]) -> (f64, usize) {
 }
 
 /// Replays one recorded episode on `env`: `reset`, `set_state` to the recorded state,
-/// then the recorded actions (as f32 [`Action`]s of the env's action space), comparing
+/// then the recorded actions (discrete ones as [`Action`]s, continuous ones in f64 through
+/// [`Env::step_f64_into`]), comparing
 /// everything `step` returns.
 ///
 /// Errors if the environment cannot set its state, if the recording does not fit the
@@ -382,6 +383,10 @@ pub fn replay_episode<E: Env + ?Sized>(
 ) -> Result<EpisodeReport> {
     let id = env.spec().id.clone();
     replay_episode_with(env, episode, tolerance, |env, t, recorded, obs| {
+        // Continuous actions go in at the recording's f64 precision (see `Env::step_f64_into`).
+        if let (GoldenAction::Continuous(values), Space::Box(_)) = (recorded, env.action_space()) {
+            return env.step_f64_into(values, obs);
+        }
         let action = recorded
             .to_action(env.action_space())
             .map_err(|e| CoreError::InvalidArgument(format!("golden episode for {id}, step {t}: {e}")))?;

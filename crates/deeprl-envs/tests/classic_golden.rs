@@ -131,3 +131,12 @@ fn mujoco_recordings_parse() {
     assert_eq!(ep.state, ep.obs0);
     assert_eq!(file.tolerance(), Tolerance::MUJOCO);
 }
+
+/// Continuous-action envs through `make(id)` and the `Env` API: `replay_episode` applies the
+/// recorded f64 actions via `Env::step_f64_into`, forwarded by the time limit, so every
+/// episode matches as it does for the discrete envs.
+#[test]
+fn continuous_envs_match_gymnasium_through_make() {
+    check("Pendulum-v1");
+    check("MountainCarContinuous-v0");
+}

@@ -138,6 +138,10 @@ impl CallbackContext<'_> {
 
 /// Something run during training at [`TrainContext::on_step`].
 pub trait Callback {
+    /// Called when the callback is added to a context whose training starts at `start_step`
+    /// (non-zero on resume), so periodic callbacks can align to it.
+    fn on_start(&mut self, _start_step: u64) {}
+
     /// Called at every `on_step`; return `ControlFlow::Break` to stop training.
     fn on_step(&mut self, ctx: &mut CallbackContext<'_>) -> Result<ControlFlow<StopReason>>;
 
@@ -158,6 +162,13 @@ impl Period {
     /// Every `every` steps (0 never fires).
     fn new(every: u64) -> Self {
         Self { every, next: every }
+    }
+
+    /// Moves the next firing to the first multiple of the period after `step`.
+    fn start_after(&mut self, step: u64) {
+        if let Some(k) = step.checked_div(self.every) {
+            self.next = (k + 1) * self.every;
+        }
     }
 
     fn due(&mut self, step: u64) -> bool {
@@ -230,6 +241,10 @@ impl EvalCallback {
 }
 
 impl Callback for EvalCallback {
+    fn on_start(&mut self, start_step: u64) {
+        self.period.start_after(start_step);
+    }
+
     fn on_step(&mut self, ctx: &mut CallbackContext<'_>) -> Result<ControlFlow<StopReason>> {
         if self.period.due(ctx.step) { self.run(ctx) } else { Ok(ControlFlow::Continue(())) }
     }
@@ -249,6 +264,10 @@ impl CheckpointCallback {
 }
 
 impl Callback for CheckpointCallback {
+    fn on_start(&mut self, start_step: u64) {
+        self.period.start_after(start_step);
+    }
+
     fn on_step(&mut self, ctx: &mut CallbackContext<'_>) -> Result<ControlFlow<StopReason>> {
         if self.period.due(ctx.step) {
             ctx.save_checkpoint(CheckpointKind::Step(ctx.step), None)?;
@@ -357,8 +376,11 @@ impl TrainContext {
     /// A context writing `metrics.csv` and TensorBoard events into `run` (appending to them when
     /// `options.start_step > 0`, i.e. on resume).
     pub fn for_run(run: RunDir, options: TrainOptions) -> Result<Self> {
-        let logger =
-            if options.start_step > 0 { MetricsLogger::resume(run.path())? } else { MetricsLogger::create(run.path())? };
+        let logger = if options.start_step > 0 {
+            MetricsLogger::resume(run.path())?
+        } else {
+            MetricsLogger::create(run.path())?
+        };
         Ok(Self::new(Some(run), logger, options))
     }
 
@@ -371,9 +393,8 @@ impl TrainContext {
     /// A context from its parts.
     pub fn new(run_dir: Option<RunDir>, logger: MetricsLogger, options: TrainOptions) -> Self {
         let mut log_period = Period::new(options.log_every);
-        if options.log_every > 0 {
-            log_period.next = (options.start_step / options.log_every + 1) * options.log_every;
-        }
+        // On resume, the next rollout row is at the first multiple after the start.
+        log_period.start_after(options.start_step);
         Self {
             progress: Progress::new(options.progress, options.total_steps, options.start_step),
             options,
@@ -389,7 +410,8 @@ impl TrainContext {
     }
 
     /// Adds a callback; callbacks run in the order added.
-    pub fn add_callback(&mut self, callback: impl Callback + 'static) {
+    pub fn add_callback(&mut self, mut callback: impl Callback + 'static) {
+        callback.on_start(self.options.start_step);
         self.callbacks.push(Box::new(callback));
     }
 

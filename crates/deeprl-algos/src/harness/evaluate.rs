@@ -39,7 +39,11 @@ impl EvalReport {
 
     /// Mean episode length.
     pub fn mean_length(&self) -> f64 {
-        if self.lengths.is_empty() { 0.0 } else { self.lengths.iter().sum::<usize>() as f64 / self.lengths.len() as f64 }
+        if self.lengths.is_empty() {
+            0.0
+        } else {
+            self.lengths.iter().sum::<usize>() as f64 / self.lengths.len() as f64
+        }
     }
 
     /// Writes the report as pretty JSON (atomically), e.g. to a run's `eval.json`.

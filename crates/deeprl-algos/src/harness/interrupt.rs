@@ -56,7 +56,9 @@ pub fn install_handler() -> Result<()> {
         .get_or_init(|| {
             ctrlc::set_handler(|| match FLAG.on_signal() {
                 SignalAction::RequestStop => {
-                    eprintln!("\ninterrupted: finishing the current update and saving a checkpoint (Ctrl-C again to quit now)");
+                    eprintln!(
+                        "\ninterrupted: finishing the current update and saving a checkpoint (Ctrl-C again to quit now)"
+                    );
                 }
                 SignalAction::Exit => std::process::exit(130),
             })

@@ -214,7 +214,8 @@ pub fn read_metrics(path: &Path) -> Result<Vec<MetricRow>> {
         }
         let bad = |what: &str| HarnessError::parse(path, format!("line {}: {what}: `{line}`", i + 1));
         let mut fields = line.splitn(4, ',');
-        let (Some(step), Some(time), Some(key), Some(value)) = (fields.next(), fields.next(), fields.next(), fields.next())
+        let (Some(step), Some(time), Some(key), Some(value)) =
+            (fields.next(), fields.next(), fields.next(), fields.next())
         else {
             return Err(bad("expected 4 fields"));
         };

@@ -9,7 +9,7 @@
 //! - [`progress`]: progress bar or rate-limited JSON lines;
 //! - [`agent`]: the [`Agent`] trait every algorithm implements;
 //! - [`callbacks`]: [`TrainContext`], [`train`], evaluation/checkpoint/threshold callbacks;
-//! - [`evaluate`]: deterministic evaluation and `eval.json`;
+//! - [`evaluate`](mod@evaluate): deterministic evaluation and `eval.json`;
 //! - [`interrupt`]: the Ctrl-C handler.
 
 pub mod agent;

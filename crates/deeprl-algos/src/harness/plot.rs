@@ -19,6 +19,9 @@ use super::run_dir::RunDir;
 /// DejaVu Sans (Bitstream Vera licence, see `assets/DejaVuSans-LICENSE.txt`).
 static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 
+/// A series of `(step, value)` points.
+type Curve = Vec<(f64, f64)>;
+
 /// Plot size in pixels.
 pub const PLOT_SIZE: (u32, u32) = (1024, 640);
 
@@ -51,11 +54,27 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> HarnessError {
     HarnessError::Plot { path: path.to_path_buf(), reason: e.to_string() }
 }
 
+/// A step count for an axis label: `950`, `2.5k`, `1M`.
+pub fn format_steps(x: f64) -> String {
+    let trim = |v: f64, unit: &str| {
+        let s = format!("{v:.2}");
+        let s = s.trim_end_matches('0').trim_end_matches('.');
+        format!("{s}{unit}")
+    };
+    let a = x.abs();
+    if a >= 1e6 {
+        trim(x / 1e6, "M")
+    } else if a >= 1e3 {
+        trim(x / 1e3, "k")
+    } else {
+        trim(x, "")
+    }
+}
+
 /// A y range covering `values` with a 5% margin (a unit range around a constant).
 fn y_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
-    let (lo, hi) = values
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) =
+        values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
     if !lo.is_finite() {
         return None;
     }
@@ -94,7 +113,15 @@ pub fn plot_learning_curve(rows: &[MetricRow], title: &str, out: &Path) -> Resul
     let eval = to_f(series(rows, keys::EVAL_MEAN_RETURN));
     let all = || episodes.iter().chain(&running).chain(&eval);
     let (y_lo, y_hi) = y_range(all().map(|p| p.1)).ok_or_else(|| {
-        plot_err(out, format!("no `{}`, `{}` or `{}` values to plot", keys::EPISODE_RETURN, keys::RETURN_MEAN, keys::EVAL_MEAN_RETURN))
+        plot_err(
+            out,
+            format!(
+                "no `{}`, `{}` or `{}` values to plot",
+                keys::EPISODE_RETURN,
+                keys::RETURN_MEAN,
+                keys::EVAL_MEAN_RETURN
+            ),
+        )
     })?;
     let x_hi = all().map(|p| p.0).fold(1.0, f64::max);
     render_png(out, |root| {
@@ -108,6 +135,7 @@ pub fn plot_learning_curve(rows: &[MetricRow], title: &str, out: &Path) -> Resul
         chart
             .configure_mesh()
             .x_desc("environment steps")
+            .x_label_formatter(&|x| format_steps(*x))
             .y_desc("return")
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 18))
@@ -136,9 +164,7 @@ pub fn plot_learning_curve(rows: &[MetricRow], title: &str, out: &Path) -> Resul
                 .map_err(|e| plot_err(out, e))?
                 .label("evaluation mean return")
                 .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
-            chart
-                .draw_series(eval.iter().map(|p| Circle::new(*p, 4, color.filled())))
-                .map_err(|e| plot_err(out, e))?;
+            chart.draw_series(eval.iter().map(|p| Circle::new(*p, 4, color.filled()))).map_err(|e| plot_err(out, e))?;
         }
         chart
             .configure_series_labels()
@@ -157,7 +183,8 @@ pub fn plot_learning_curve(rows: &[MetricRow], title: &str, out: &Path) -> Resul
 pub fn write_learning_curve(run: &RunDir) -> Result<bool> {
     let rows = read_metrics(&run.metrics_path())?;
     let has_data = rows.iter().any(|r| {
-        r.value.is_finite() && [keys::EPISODE_RETURN, keys::RETURN_MEAN, keys::EVAL_MEAN_RETURN].contains(&r.key.as_str())
+        r.value.is_finite()
+            && [keys::EPISODE_RETURN, keys::RETURN_MEAN, keys::EVAL_MEAN_RETURN].contains(&r.key.as_str())
     });
     if !has_data {
         return Ok(false);
@@ -214,7 +241,8 @@ pub fn aggregate_curves(curves: &[Vec<(f64, f64)>], n_points: usize) -> Option<A
     let hi = curves.iter().filter_map(|c| c.last()).map(|p| p.0).fold(f64::INFINITY, f64::min);
     let (lo, hi) = if hi > lo { (lo, hi) } else { (lo, lo) };
     let n = if hi > lo { n_points.max(2) } else { 1 };
-    let mut out = AggregateCurve { steps: Vec::new(), mean: Vec::new(), std: Vec::new(), min: Vec::new(), max: Vec::new() };
+    let mut out =
+        AggregateCurve { steps: Vec::new(), mean: Vec::new(), std: Vec::new(), min: Vec::new(), max: Vec::new() };
     let mut values = Vec::with_capacity(curves.len());
     for k in 0..n {
         let x = if n == 1 { lo } else { lo + (hi - lo) * k as f64 / (n - 1) as f64 };
@@ -258,7 +286,7 @@ pub fn plot_runs(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
 
 /// As [`plot_runs`] for a chosen metric key.
 pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<()> {
-    let mut groups: BTreeMap<(String, String), Vec<Vec<(f64, f64)>>> = BTreeMap::new();
+    let mut groups: BTreeMap<(String, String), Vec<Curve>> = BTreeMap::new();
     for dir in run_dirs {
         let run = RunDir::open(dir)?;
         let info = run.info()?;
@@ -289,6 +317,7 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
         chart
             .configure_mesh()
             .x_desc("environment steps")
+            .x_label_formatter(&|x| format_steps(*x))
             .y_desc("return")
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 18))

@@ -134,8 +134,7 @@ impl RunDir {
         let run = RunDir { root };
         let checkpoints = run.checkpoints_dir();
         fs::create_dir(&checkpoints).map_err(|e| HarnessError::io(&checkpoints, e))?;
-        let info =
-            RunInfo { algo: algo.to_string(), env_id: env_id.to_string(), seed, created: utc_timestamp(time) };
+        let info = RunInfo { algo: algo.to_string(), env_id: env_id.to_string(), seed, created: utc_timestamp(time) };
         write_json_atomic(&run.root.join(RUN_INFO_FILE), &info)?;
         Ok(run)
     }
@@ -143,7 +142,10 @@ impl RunDir {
     /// Opens an existing run directory (for resume, evaluation or plotting).
     pub fn open(path: &Path) -> Result<Self> {
         if !path.is_dir() {
-            return Err(HarnessError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such run folder")));
+            return Err(HarnessError::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such run folder"),
+            ));
         }
         Ok(RunDir { root: path.to_path_buf() })
     }
@@ -256,17 +258,13 @@ impl RunDir {
     /// The checkpoint to resume from: the complete periodic or final checkpoint with the most
     /// steps (`best` is never a resume point: it may be older than the latest state).
     pub fn latest_checkpoint(&self) -> Result<Option<CheckpointInfo>> {
-        Ok(self
-            .checkpoints()?
-            .into_iter()
-            .filter(|c| !matches!(c.meta.kind, CheckpointKind::Best))
-            .max_by(|a, b| {
-                // On equal steps prefer `final`.
-                a.meta.step.cmp(&b.meta.step).then_with(|| {
-                    let rank = |c: &CheckpointInfo| u8::from(matches!(c.meta.kind, CheckpointKind::Final));
-                    rank(a).cmp(&rank(b))
-                })
-            }))
+        Ok(self.checkpoints()?.into_iter().filter(|c| !matches!(c.meta.kind, CheckpointKind::Best)).max_by(|a, b| {
+            // On equal steps prefer `final`.
+            a.meta.step.cmp(&b.meta.step).then_with(|| {
+                let rank = |c: &CheckpointInfo| u8::from(matches!(c.meta.kind, CheckpointKind::Final));
+                rank(a).cmp(&rank(b))
+            })
+        }))
     }
 
     /// Deletes all but the `keep_last` newest periodic `step_N` checkpoints (`0` keeps all).
@@ -309,7 +307,8 @@ pub fn parse_run_name(name: &str) -> Option<RunInfo> {
     let date = tail.next()?;
     let seed = tail.next()?.parse().ok()?;
     let (algo, env_id) = tail.next()?.split_once('-')?;
-    let well_formed = date.len() == 8 && time.len() == 6 && (date.bytes().chain(time.bytes())).all(|b| b.is_ascii_digit());
+    let well_formed =
+        date.len() == 8 && time.len() == 6 && (date.bytes().chain(time.bytes())).all(|b| b.is_ascii_digit());
     (well_formed && !algo.is_empty() && !env_id.is_empty()).then(|| RunInfo {
         algo: algo.to_string(),
         env_id: env_id.to_string(),

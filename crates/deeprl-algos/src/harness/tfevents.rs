@@ -17,6 +17,7 @@
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use prost::Message;
@@ -85,10 +86,7 @@ impl Event {
             Some(EventWhat::Summary(s)) => s
                 .value
                 .iter()
-                .filter_map(|v| match v.value {
-                    Some(SummaryValueKind::SimpleValue(x)) => Some((v.tag.as_str(), x)),
-                    None => None,
-                })
+                .filter_map(|v| v.value.as_ref().map(|SummaryValueKind::SimpleValue(x)| (v.tag.as_str(), *x)))
                 .collect(),
             _ => Vec::new(),
         }
@@ -157,7 +155,7 @@ fn hostname() -> String {
     if name.is_empty() { "localhost".into() } else { name }
 }
 
-/// Writes scalars to `events.out.tfevents.<unix seconds>.<host>.<pid>` in a folder.
+/// Writes scalars to `events.out.tfevents.<unix seconds>.<host>.<pid>.<n>` in a folder.
 pub struct EventWriter {
     out: BufWriter<File>,
     path: PathBuf,
@@ -166,12 +164,22 @@ pub struct EventWriter {
 }
 
 impl EventWriter {
-    /// Creates a new event file in `dir` and writes the `brain.Event:2` header.
+    /// Creates a new event file in `dir` and writes the `brain.Event:2` header. The name ends
+    /// in a per-process counter, so two writers started in the same second never collide.
     pub fn create(dir: &Path) -> Result<Self> {
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
         let now = SystemTime::now();
         let secs = now.duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-        let path = dir.join(format!("events.out.tfevents.{secs}.{}.{}", hostname(), std::process::id()));
-        Self::create_file(&path, now)
+        let host = hostname();
+        let pid = std::process::id();
+        loop {
+            let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+            let path = dir.join(format!("events.out.tfevents.{secs}.{host}.{pid}.{n}"));
+            match Self::create_file(&path, now) {
+                Err(HarnessError::Io { source, .. }) if source.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                other => return other,
+            }
+        }
     }
 
     /// Creates the event file `path` (its name should contain `tfevents` for TensorBoard to
@@ -179,7 +187,8 @@ impl EventWriter {
     pub fn create_file(path: &Path, now: SystemTime) -> Result<Self> {
         let file = OpenOptions::new().write(true).create_new(true).open(path).map_err(|e| HarnessError::io(path, e))?;
         let mut writer = EventWriter { out: BufWriter::new(file), path: path.to_path_buf(), buf: Vec::new() };
-        let header = Event { wall_time: unix_time(now), step: 0, what: Some(EventWhat::FileVersion(FILE_VERSION.into())) };
+        let header =
+            Event { wall_time: unix_time(now), step: 0, what: Some(EventWhat::FileVersion(FILE_VERSION.into())) };
         writer.write_event(&header)?;
         writer.flush()?;
         Ok(writer)

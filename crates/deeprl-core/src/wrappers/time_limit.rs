@@ -66,6 +66,13 @@ impl<E: Env> Env for TimeLimit<E> {
         Ok(outcome)
     }
 
+    fn step_f64_into(&mut self, action: &[f64], obs: &mut [f32]) -> Result<StepOutcome> {
+        let mut outcome = self.inner.step_f64_into(action, obs)?;
+        self.elapsed += 1;
+        outcome.truncated = outcome.truncated || self.elapsed >= self.max_episode_steps;
+        Ok(outcome)
+    }
+
     fn elapsed_steps(&self) -> Option<usize> {
         Some(self.elapsed)
     }

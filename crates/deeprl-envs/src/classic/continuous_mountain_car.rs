@@ -196,6 +196,16 @@ impl Env for MountainCarContinuous {
         }
     }
 
+    fn step_f64_into(&mut self, action: &[f64], obs: &mut [f32]) -> Result<StepOutcome> {
+        match action {
+            [u] if u.is_finite() => self.step_force(*u, obs),
+            _ => {
+                let rounded = Action::Continuous(action.iter().map(|v| *v as f32).collect());
+                Err(invalid_action(&self.spec.id, &self.action_space, &rounded))
+            }
+        }
+    }
+
     fn render(&self) -> Option<RgbFrame> {
         Some(render_mountain(self.state[0], Self::GOAL_POSITION))
     }

@@ -170,6 +170,16 @@ impl Env for Pendulum {
         }
     }
 
+    fn step_f64_into(&mut self, action: &[f64], obs: &mut [f32]) -> Result<StepOutcome> {
+        match action {
+            [u] if u.is_finite() => self.step_torque(*u, obs),
+            _ => {
+                let rounded = Action::Continuous(action.iter().map(|v| *v as f32).collect());
+                Err(invalid_action(&self.spec.id, &self.action_space, &rounded))
+            }
+        }
+    }
+
     fn render(&self) -> Option<RgbFrame> {
         const DIM: usize = 500;
         let scale = DIM as f64 / (2.2 * 2.0);

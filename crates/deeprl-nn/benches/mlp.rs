@@ -51,6 +51,40 @@ fn bench_update(widths: &[usize], activation: Activation, batch: usize, anchor: 
         "{name} {activation:?} batch {batch}: {rate:>9.0} updates/s  {gflops:>6.2} GFLOP/s  ({:.2}x the candle anchor {anchor:.0}/s)",
         rate / anchor
     );
+
+    // Same network and data through candle-nn's own Linear and AdamW (weight decay 0), measured
+    // now on this machine, so the comparison does not depend on the machine's load.
+    let layers: Vec<candle_nn::Linear> = net
+        .layers()
+        .iter()
+        .map(|l| candle_nn::Linear::new(l.weight().as_tensor().clone(), l.bias().map(|b| b.as_tensor().clone())))
+        .collect();
+    let params = candle_nn::ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };
+    let mut adamw = <candle_nn::AdamW as candle_nn::Optimizer>::new(store.vars(), params)?;
+    let act = |x: &Tensor| -> candle_core::Result<Tensor> {
+        match activation {
+            Activation::Relu => x.relu(),
+            _ => x.tanh(),
+        }
+    };
+    let baseline = median_rate(|| {
+        let mut h = x.clone();
+        for (i, layer) in layers.iter().enumerate() {
+            h = candle_core::Module::forward(layer, &h)?;
+            if i + 1 < layers.len() {
+                h = act(&h)?;
+            }
+        }
+        let loss = (h - &y)?.sqr()?.mean_all()?;
+        candle_nn::Optimizer::backward_step(&mut adamw, &loss)?;
+        Ok(())
+    })?;
+    println!(
+        "{:>width$}  {baseline:>9.0} updates/s with candle-nn Linear + AdamW (ours: {:.2}x)",
+        "",
+        rate / baseline,
+        width = name.len() + 20
+    );
     Ok(())
 }
 

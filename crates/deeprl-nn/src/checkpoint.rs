@@ -187,7 +187,10 @@ fn from_raw(dtype: StDtype, shape: &[usize], data: &[u8], device: &candle_core::
 
 /// Serialises named tensors to safetensors bytes, with optional string metadata in the header
 /// (a parameter set or a batch crossing a process boundary).
-pub fn tensors_to_safetensors(tensors: &[(String, Tensor)], metadata: Option<HashMap<String, String>>) -> Result<Vec<u8>> {
+pub fn tensors_to_safetensors(
+    tensors: &[(String, Tensor)],
+    metadata: Option<HashMap<String, String>>,
+) -> Result<Vec<u8>> {
     let raws: Vec<(String, RawTensor)> =
         tensors.iter().map(|(n, t)| Ok((n.clone(), to_raw(n, t)?))).collect::<Result<_>>()?;
     safetensors::tensor::serialize(raws.iter().map(|(n, r)| (n.as_str(), r)), metadata)

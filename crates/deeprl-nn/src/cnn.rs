@@ -160,7 +160,8 @@ impl CnnEncoder {
             )));
         }
         let batch = dims[0];
-        let mut h = if c.input_scale == 1.0 { x.clone() } else { (x * c.input_scale).ctx(|| "input scaling".into())? };
+        let mut h =
+            if c.input_scale == 1.0 { x.clone() } else { (x * c.input_scale).ctx(|| "input scaling".into())? };
         for (i, conv) in self.convs.iter().enumerate() {
             let s = conv.spec;
             h = h

@@ -136,12 +136,17 @@ impl Distribution for Categorical {
     fn log_prob(&self, actions: &Tensor) -> Result<Tensor> {
         let (b, k) = (self.log_probs.dims()[0], self.num_categories());
         if actions.dims() != [b] {
-            return Err(NnError::Shape(format!("Categorical log_prob: actions of shape {:?}, expected [{b}]", actions.dims())));
+            return Err(NnError::Shape(format!(
+                "Categorical log_prob: actions of shape {:?}, expected [{b}]",
+                actions.dims()
+            )));
         }
         let index = actions.to_dtype(DType::U32).ctx(|| "Categorical actions to u32".into())?;
         let max = index.max_all()?.to_scalar::<u32>()? as usize;
         if max >= k {
-            return Err(NnError::InvalidArgument(format!("Categorical log_prob: action {max} out of range for {k} categories")));
+            return Err(NnError::InvalidArgument(format!(
+                "Categorical log_prob: action {max} out of range for {k} categories"
+            )));
         }
         let picked = self.log_probs.gather(&index.unsqueeze(1)?, 1).ctx(|| "Categorical gather".into())?;
         Ok(picked.squeeze(1)?)

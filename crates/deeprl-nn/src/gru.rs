@@ -81,7 +81,8 @@ impl GruEncoder {
 
     /// One step: `x [B, D]`, `h [B, H]` → `h' [B, H]`.
     pub fn step(&self, x: &Tensor, h: &Tensor) -> Result<Tensor> {
-        let gi = x.matmul(&self.weight_ih.t()?).and_then(|g| g.broadcast_add(&self.bias_ih)).ctx(|| self.at("input"))?;
+        let gi =
+            x.matmul(&self.weight_ih.t()?).and_then(|g| g.broadcast_add(&self.bias_ih)).ctx(|| self.at("input"))?;
         self.cell(&gi, h)
     }
 

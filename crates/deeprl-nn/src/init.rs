@@ -50,7 +50,14 @@ pub fn standard_normal(rng: &mut DeepRng, shape: &[usize], dtype: DType, device:
 }
 
 /// A tensor of U(low, high) values of the given shape, dtype and device, drawn from `rng`.
-pub fn uniform(rng: &mut DeepRng, shape: &[usize], low: f64, high: f64, dtype: DType, device: &Device) -> Result<Tensor> {
+pub fn uniform(
+    rng: &mut DeepRng,
+    shape: &[usize],
+    low: f64,
+    high: f64,
+    dtype: DType,
+    device: &Device,
+) -> Result<Tensor> {
     let n: usize = shape.iter().product();
     let values: Vec<f64> = (0..n).map(|_| low + (high - low) * rng.random::<f64>()).collect();
     Tensor::from_vec(values, shape, device)
@@ -121,7 +128,8 @@ pub fn weight_and_bias_f64(rng: &mut DeepRng, shape: &[usize], init: Init) -> Re
         Init::Orthogonal { gain } => Ok((orthogonal_f64(rng, fan_out, fan_in, gain)?, vec![0.0; fan_out])),
         Init::TorchDefault => {
             let bound = 1.0 / (fan_in as f64).sqrt();
-            let mut draw = |n: usize| -> Vec<f64> { (0..n).map(|_| bound * (2.0 * rng.random::<f64>() - 1.0)).collect() };
+            let mut draw =
+                |n: usize| -> Vec<f64> { (0..n).map(|_| bound * (2.0 * rng.random::<f64>() - 1.0)).collect() };
             let weight = draw(fan_out * fan_in);
             let bias = draw(fan_out);
             Ok((weight, bias))

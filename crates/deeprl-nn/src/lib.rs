@@ -31,6 +31,7 @@ pub mod checkpoint;
 pub mod cnn;
 pub mod distributions;
 pub mod error;
+pub mod fast;
 pub mod gru;
 pub mod init;
 pub mod mlp;
@@ -39,12 +40,12 @@ pub mod params;
 
 pub use checkpoint::{CheckpointMeta, load_checkpoint, read_checkpoint_meta, save_checkpoint};
 pub use cnn::{CnnConfig, CnnEncoder, ConvSpec};
-pub use error::{NnError, Result};
-pub use gru::GruEncoder;
-pub use init::Init;
 pub use distributions::{
     ActionDistribution, Bernoulli, Categorical, DiagGaussian, Distribution, GaussianMixture, TanhGaussian,
 };
+pub use error::{NnError, Result};
+pub use gru::GruEncoder;
+pub use init::Init;
 pub use mlp::{Activation, Linear, Mlp, MlpConfig, MlpInit};
 pub use optim::{
     Adam, AdamConfig, Optimizer, RmsProp, Schedule, Sgd, clip_grad_norm, flatten_grads, flatten_params, grad_norm,

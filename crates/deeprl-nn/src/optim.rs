@@ -62,12 +62,60 @@ impl Default for AdamConfig {
     }
 }
 
+/// Adam's moment estimates: host vectors for f32 CPU parameters (one fused loop instead of a
+/// dozen small tensor ops, which dominate the cost on RL-sized networks), tensors otherwise.
+enum AdamMoments {
+    Host { m: Vec<f32>, v: Vec<f32> },
+    Tensors { m: Tensor, v: Tensor },
+}
+
 struct AdamSlot {
     name: String,
     var: Var,
-    m: Tensor,
-    v: Tensor,
+    moments: AdamMoments,
     step: i32,
+}
+
+impl AdamSlot {
+    fn new(name: String, var: Var) -> candle_core::Result<Self> {
+        let moments = if var.device().is_cpu() && var.dtype() == DType::F32 {
+            AdamMoments::Host { m: vec![0.0; var.elem_count()], v: vec![0.0; var.elem_count()] }
+        } else {
+            AdamMoments::Tensors { m: var.zeros_like()?, v: var.zeros_like()? }
+        };
+        Ok(Self { name, var, moments, step: 0 })
+    }
+
+    fn update(&mut self, g: &Tensor, c: &AdamConfig) -> candle_core::Result<()> {
+        self.step += 1;
+        let bias1 = 1.0 - c.beta1.powi(self.step);
+        let bias2 = 1.0 - c.beta2.powi(self.step);
+        let theta = self.var.as_tensor();
+        match &mut self.moments {
+            AdamMoments::Host { m, v } => {
+                let grad: Vec<f32> = g.flatten_all()?.to_vec1()?;
+                let mut values: Vec<f32> = theta.flatten_all()?.to_vec1()?;
+                let (b1, b2, eps, wd) = (c.beta1 as f32, c.beta2 as f32, c.eps as f32, c.weight_decay as f32);
+                let step_size = (c.lr / bias1) as f32;
+                let inv_sqrt_bias2 = (1.0 / bias2.sqrt()) as f32;
+                for i in 0..values.len() {
+                    let gi = grad[i] + wd * values[i];
+                    m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                    v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                    values[i] -= step_size * m[i] / (v[i].sqrt() * inv_sqrt_bias2 + eps);
+                }
+                self.var.set(&Tensor::from_vec(values, theta.shape(), theta.device())?)
+            }
+            AdamMoments::Tensors { m, v } => {
+                let g = if c.weight_decay != 0.0 { (g + (theta * c.weight_decay)?)? } else { g.clone() };
+                *m = ((&*m * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
+                *v = ((&*v * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
+                let denom = (v.sqrt()? * (1.0 / bias2.sqrt()))?.affine(1.0, c.eps)?;
+                let update = ((&*m / denom)? * (c.lr / bias1))?;
+                self.var.set(&(theta - update)?)
+            }
+        }
+    }
 }
 
 /// Adam (Kingma & Ba) with bias correction, as torch computes it:
@@ -82,15 +130,13 @@ impl Adam {
     pub fn new(params: &ParamStore, config: AdamConfig) -> Result<Self> {
         check_lr(config.lr, "Adam")?;
         if !(0.0..1.0).contains(&config.beta1) || !(0.0..1.0).contains(&config.beta2) || config.eps < 0.0 {
-            return Err(NnError::InvalidArgument(format!("Adam: betas must be in [0, 1) and eps >= 0, got {config:?}")));
+            return Err(NnError::InvalidArgument(format!(
+                "Adam: betas must be in [0, 1) and eps >= 0, got {config:?}"
+            )));
         }
         let slots = named_vars(params)
             .into_iter()
-            .map(|(name, var)| {
-                let m = var.zeros_like()?;
-                let v = var.zeros_like()?;
-                Ok(AdamSlot { name, var, m, v, step: 0 })
-            })
+            .map(|(name, var)| AdamSlot::new(name, var))
             .collect::<candle_core::Result<Vec<_>>>()?;
         Ok(Self { config, slots })
     }
@@ -111,19 +157,7 @@ impl Optimizer for Adam {
         let c = self.config;
         for slot in &mut self.slots {
             let Some(g) = grads.get(slot.var.as_tensor()) else { continue };
-            let run = |slot: &mut AdamSlot| -> candle_core::Result<()> {
-                let theta = slot.var.as_tensor();
-                let g = if c.weight_decay != 0.0 { (g + (theta * c.weight_decay)?)? } else { g.clone() };
-                slot.step += 1;
-                let bias1 = 1.0 - c.beta1.powi(slot.step);
-                let bias2 = 1.0 - c.beta2.powi(slot.step);
-                slot.m = ((&slot.m * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
-                slot.v = ((&slot.v * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
-                let denom = (slot.v.sqrt()? * (1.0 / bias2.sqrt()))?.affine(1.0, c.eps)?;
-                let update = ((&slot.m / denom)? * (c.lr / bias1))?;
-                slot.var.set(&(theta - update)?)
-            };
-            let result = run(slot);
+            let result = slot.update(g, &c);
             result.ctx(|| format!("Adam step on {:?}", slot.name))?;
         }
         Ok(())

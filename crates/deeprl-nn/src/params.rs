@@ -126,7 +126,8 @@ impl ParamStore {
     /// The parameters whose names start with `prefix` (sharing the same variables), e.g. only the
     /// actor's for a separate optimiser.
     pub fn subset(&self, prefix: &str) -> ParamStore {
-        let vars = self.vars.iter().filter(|(k, _)| k.starts_with(prefix)).map(|(k, v)| (k.clone(), v.clone())).collect();
+        let vars =
+            self.vars.iter().filter(|(k, _)| k.starts_with(prefix)).map(|(k, v)| (k.clone(), v.clone())).collect();
         ParamStore { vars, dtype: self.dtype, device: self.device.clone() }
     }
 

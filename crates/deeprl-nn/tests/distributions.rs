@@ -4,7 +4,9 @@
 use candle_core::{DType, Device, Tensor, Var};
 use deeprl_core::seeding::rng_from_seed;
 use deeprl_nn::distributions::softplus;
-use deeprl_nn::{ActionDistribution, Bernoulli, Categorical, DiagGaussian, Distribution, GaussianMixture, TanhGaussian};
+use deeprl_nn::{
+    ActionDistribution, Bernoulli, Categorical, DiagGaussian, Distribution, GaussianMixture, TanhGaussian,
+};
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
@@ -33,7 +35,11 @@ fn repeat_rows(row: &[f32], n: usize) -> Tensor {
 fn categorical_log_prob_entropy_mode_and_kl_match_closed_forms() {
     let p: [f64; 3] = [1.0 / 6.0, 2.0 / 6.0, 3.0 / 6.0];
     // logits = ln p + 5 (a shift must not matter); second row uniform.
-    let d = Categorical::from_logits(&t2(&[&[(p[0] as f32).ln() + 5.0, (p[1] as f32).ln() + 5.0, (p[2] as f32).ln() + 5.0], &[0.0, 0.0, 0.0]])).unwrap();
+    let d = Categorical::from_logits(&t2(&[
+        &[(p[0] as f32).ln() + 5.0, (p[1] as f32).ln() + 5.0, (p[2] as f32).ln() + 5.0],
+        &[0.0, 0.0, 0.0],
+    ]))
+    .unwrap();
     let lp = v1(&d.log_prob(&Tensor::new(&[2u32, 0], &Device::Cpu).unwrap()).unwrap());
     close(lp[0], 0.5f64.ln(), 1e-6, "log p(2)");
     close(lp[1], -(3f64.ln()), 1e-6, "uniform log p");
@@ -72,7 +78,8 @@ fn categorical_kl_matches_monte_carlo() {
     let p = Categorical::from_logits(&repeat_rows(&[1.0, -0.5, 0.3, 2.0], n)).unwrap();
     let q = Categorical::from_logits(&repeat_rows(&[0.0, 0.5, -1.0, 1.0], n)).unwrap();
     let x = p.sample(&mut rng_from_seed(11)).unwrap();
-    let mc = v1(&(p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().unsqueeze(0).unwrap())[0];
+    let mc =
+        v1(&(p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().unsqueeze(0).unwrap())[0];
     let exact = v1(&p.kl(&q).unwrap())[0];
     close(mc, exact, 0.02, "categorical KL vs MC");
 }
@@ -102,7 +109,8 @@ fn diag_gaussian_kl_and_moments_match_monte_carlo() {
     let x = p.sample(&mut rng_from_seed(5)).unwrap();
     let mean: Vec<f32> = x.mean(0).unwrap().to_vec1().unwrap();
     close(mean[0] as f64, 0.3, 0.01, "sample mean");
-    let mc = (p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
+    let mc =
+        (p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
     let exact = v1(&p.kl(&q).unwrap())[0];
     close(mc as f64, exact, 0.02, "gaussian KL vs MC");
 }
@@ -122,7 +130,9 @@ fn diag_gaussian_rsample_carries_gradients_to_mean_and_log_std() {
         close(*a as f64, *b as f64, 1e-6, "d x / d log_std");
     }
     // `sample` is detached.
-    assert!(d.sample(&mut rng_from_seed(3)).unwrap().sum_all().unwrap().backward().unwrap().get(mean.as_tensor()).is_none());
+    assert!(
+        d.sample(&mut rng_from_seed(3)).unwrap().sum_all().unwrap().backward().unwrap().get(mean.as_tensor()).is_none()
+    );
 }
 
 #[test]
@@ -175,7 +185,10 @@ fn bernoulli_matches_closed_forms_and_monte_carlo() {
     assert_eq!(d.mode().unwrap().to_vec2::<f32>().unwrap(), vec![vec![0.0, 1.0]]);
     // q: p = [0.25, 0.5].
     let q = Bernoulli::from_logits(&t2(&[&[-(3f32.ln()), 0.0]])).unwrap();
-    let kl = 0.5 * (0.5f64 / 0.25).ln() + 0.5 * (0.5f64 / 0.75).ln() + 0.75 * (0.75f64 / 0.5).ln() + 0.25 * (0.25f64 / 0.5).ln();
+    let kl = 0.5 * (0.5f64 / 0.25).ln()
+        + 0.5 * (0.5f64 / 0.75).ln()
+        + 0.75 * (0.75f64 / 0.5).ln()
+        + 0.25 * (0.25f64 / 0.5).ln();
     close(v1(&d.kl(&q).unwrap())[0], kl, 1e-6, "kl");
 
     let n = 20_000;
@@ -184,7 +197,8 @@ fn bernoulli_matches_closed_forms_and_monte_carlo() {
     let x = p.sample(&mut rng_from_seed(2)).unwrap();
     let freq: Vec<f32> = x.mean(0).unwrap().to_vec1().unwrap();
     close(freq[1] as f64, 0.75, 0.015, "frequency");
-    let mc = (p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
+    let mc =
+        (p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
     close(mc as f64, kl, 0.02, "bernoulli KL vs MC");
 }
 
@@ -258,7 +272,8 @@ fn gaussian_mixture_kl_is_exact_for_one_component_and_near_monte_carlo() {
     let q_means = Tensor::new(vec![vec![vec![-0.5f32], vec![1.5]]; n], &Device::Cpu).unwrap();
     let q = GaussianMixture::new(&q_logits, &q_means, &Tensor::new(&[[0.2f32], [0.0]], &Device::Cpu).unwrap()).unwrap();
     let x = p.sample(&mut rng_from_seed(6)).unwrap();
-    let mc = (p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
+    let mc =
+        (p.log_prob(&x).unwrap() - q.log_prob(&x).unwrap()).unwrap().mean_all().unwrap().to_scalar::<f32>().unwrap();
     let approx = v1(&p.kl(&q).unwrap())[0];
     close(approx, mc as f64, 0.1, "variational KL vs MC");
 }

@@ -223,9 +223,35 @@ fn flatten_unflatten_round_trip() {
     let shifted = (&flat + 10.0).unwrap();
     unflatten_into(&other, &shifted).unwrap();
     assert_eq!(flatten_params(&other).unwrap().to_vec1::<f32>().unwrap(), vec![13.0, 11.0, 12.0]);
-    assert_eq!(flatten_params(&store).unwrap().to_vec1::<f32>().unwrap(), vec![3.0, 1.0, 2.0], "deep clone is independent");
+    assert_eq!(
+        flatten_params(&store).unwrap().to_vec1::<f32>().unwrap(),
+        vec![3.0, 1.0, 2.0],
+        "deep clone is independent"
+    );
     unflatten_into(&other, &flat).unwrap();
     assert_eq!(flatten_params(&other).unwrap().to_vec1::<f32>().unwrap(), flat.to_vec1::<f32>().unwrap());
     let err = unflatten_into(&other, &Tensor::zeros(4, DType::F32, &Device::Cpu).unwrap()).unwrap_err();
     assert!(err.to_string().contains("need [3]"), "{err}");
+}
+
+#[test]
+fn adam_f32_fast_path_agrees_with_the_f64_tensor_path() {
+    // f32 CPU parameters take the fused host loop; f64 ones the tensor ops. Same steps, with L2.
+    let config = AdamConfig { lr: 0.05, weight_decay: 0.1, ..AdamConfig::default() };
+    let run = |dtype: DType| {
+        let mut store = ParamStore::new(dtype, Device::Cpu);
+        store.insert_f64("theta", &[3], vec![0.7, -1.3, 2.2]).unwrap();
+        let mut adam = Adam::new(&store, config).unwrap();
+        let c = Tensor::new(&[0.5f64, -2.0, 1.0], &Device::Cpu).unwrap().to_dtype(dtype).unwrap();
+        for _ in 0..3 {
+            let t = store.get("theta").unwrap().as_tensor();
+            // L = Σ c θ³ / 3 → g = c θ²: gradients change every step.
+            let loss = ((t.powf(3.0).unwrap() * &c).unwrap().sum_all().unwrap() / 3.0).unwrap();
+            adam.backward_step(&loss).unwrap();
+        }
+        store.get("theta").unwrap().as_tensor().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap()
+    };
+    let (a, b) = (run(DType::F32), run(DType::F64));
+    assert_close(&a, &b, 1e-5, "f32 host Adam vs f64 tensor Adam");
+    assert!((a[0] - 0.7).abs() > 0.1, "the parameters moved: {a:?}");
 }

@@ -1,0 +1,247 @@
+//! Throughput of the hand-written MLP path (`deeprl_nn::fast`) on one thread against candle on
+//! the same shapes and weights, and against the figures in shared/reference/ANCHORS.md
+//! (hand-written GEMM 4,871 updates/s at 8-64-64-4 tanh batch 64, 440/s at 17-256-256-6 relu
+//! batch 256; one-thread fp32 GEMM ceiling ≈ 207 GFLOP/s). An update is forward + backward +
+//! Adam on a mean-squared-error loss. Run with `cargo bench -p deeprl-nn --bench fast_mlp`.
+
+use std::time::{Duration, Instant};
+
+use candle_core::{Device, Tensor};
+use deeprl_core::seeding::rng_from_seed;
+use deeprl_nn::fast::gemm::{Mat, matmul};
+use deeprl_nn::fast::{self, FastMlp, Workspace};
+use deeprl_nn::init::standard_normal_f64;
+use deeprl_nn::{Activation, MlpConfig, Result};
+
+const REPEATS: usize = 7;
+const REPEAT_TIME: Duration = Duration::from_millis(300);
+const CEILING_GFLOPS: f64 = 207.0;
+
+/// Median rate (calls per second) of `f` over `REPEATS` windows of about `REPEAT_TIME`.
+fn median_rate(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    for _ in 0..20 {
+        f()?;
+    }
+    let mut rates = Vec::with_capacity(REPEATS);
+    for _ in 0..REPEATS {
+        let start = Instant::now();
+        let mut n = 0u64;
+        while start.elapsed() < REPEAT_TIME {
+            f()?;
+            n += 1;
+        }
+        rates.push(n as f64 / start.elapsed().as_secs_f64());
+    }
+    rates.sort_by(f64::total_cmp);
+    Ok(rates[REPEATS / 2])
+}
+
+fn normal_f32(seed: u64, n: usize) -> Vec<f32> {
+    standard_normal_f64(&mut rng_from_seed(seed), n).into_iter().map(|v| v as f32).collect()
+}
+
+/// One network trained on a fixed regression batch, on the fast path.
+struct FastLearner {
+    net: FastMlp,
+    ws: Workspace,
+    grads: Vec<f32>,
+    adam: fast::Adam,
+    x: Vec<f32>,
+    y: Vec<f32>,
+    grad_out: Vec<f32>,
+    batch: usize,
+}
+
+impl FastLearner {
+    fn new(config: &MlpConfig, batch: usize, seed: u64) -> Result<Self> {
+        let net = FastMlp::new(config, &mut rng_from_seed(seed))?;
+        Ok(Self {
+            ws: net.workspace(batch)?,
+            grads: net.zero_grads(),
+            adam: fast::Adam::with_lr(net.num_params(), 1e-4)?,
+            x: normal_f32(seed + 1, batch * config.input_dim),
+            y: normal_f32(seed + 2, batch * config.output_dim),
+            grad_out: vec![0.0; batch * config.output_dim],
+            batch,
+            net,
+        })
+    }
+
+    /// Forward, ∂MSE/∂output, backward, Adam.
+    fn update(&mut self) -> Result<()> {
+        let out = self.net.forward_ws(&self.x, self.batch, &mut self.ws)?;
+        let scale = 2.0 / out.len() as f32;
+        for ((g, o), y) in self.grad_out.iter_mut().zip(out).zip(&self.y) {
+            *g = scale * (o - y);
+        }
+        self.net.backward(&mut self.ws, &self.grad_out, &mut self.grads, None)?;
+        self.adam.step(self.net.params_mut(), &self.grads)
+    }
+}
+
+/// The same networks and data through candle-nn's Linear and AdamW (weight decay 0).
+struct CandleLearner {
+    nets: Vec<(Vec<candle_nn::Linear>, Activation, Tensor, Tensor)>,
+    adamw: candle_nn::AdamW,
+}
+
+impl CandleLearner {
+    fn new(fast: &[&FastLearner]) -> Result<Self> {
+        let mut vars = Vec::new();
+        let mut nets = Vec::new();
+        for (k, learner) in fast.iter().enumerate() {
+            let store = learner.net.to_param_store(&format!("net{k}"))?;
+            let layers = (0..learner.net.layers().len())
+                .map(|i| -> Result<candle_nn::Linear> {
+                    let w = store.require(&format!("net{k}.{i}.weight"))?.as_tensor().clone();
+                    let b = store.require(&format!("net{k}.{i}.bias"))?.as_tensor().clone();
+                    Ok(candle_nn::Linear::new(w, Some(b)))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            vars.extend(store.vars());
+            let dims = |n: usize, d: usize| (n / d, d);
+            let x = Tensor::from_slice(&learner.x, dims(learner.x.len(), learner.net.input_dim()), &Device::Cpu)?;
+            let y = Tensor::from_slice(&learner.y, dims(learner.y.len(), learner.net.output_dim()), &Device::Cpu)?;
+            nets.push((layers, learner.net.activation(), x, y));
+        }
+        let params = candle_nn::ParamsAdamW { lr: 1e-4, weight_decay: 0.0, ..Default::default() };
+        let adamw = <candle_nn::AdamW as candle_nn::Optimizer>::new(vars, params)?;
+        Ok(Self { nets, adamw })
+    }
+
+    fn update(&mut self) -> Result<()> {
+        let mut total: Option<Tensor> = None;
+        for (layers, activation, x, y) in &self.nets {
+            let mut h = x.clone();
+            for (i, layer) in layers.iter().enumerate() {
+                h = candle_core::Module::forward(layer, &h)?;
+                if i + 1 < layers.len() {
+                    h = match activation {
+                        Activation::Relu => h.relu()?,
+                        _ => h.tanh()?,
+                    };
+                }
+            }
+            let loss = (h - y)?.sqr()?.mean_all()?;
+            total = Some(match total {
+                Some(t) => (t + loss)?,
+                None => loss,
+            });
+        }
+        if let Some(loss) = total {
+            candle_nn::Optimizer::backward_step(&mut self.adamw, &loss)?;
+        }
+        Ok(())
+    }
+}
+
+/// Multiply–accumulates of one forward pass per row.
+fn macs(widths: &[usize]) -> usize {
+    widths.windows(2).map(|w| w[0] * w[1]).sum()
+}
+
+fn bench_update(
+    label: &str,
+    configs: &[MlpConfig],
+    batch: usize,
+    anchor: Option<(f64, f64)>,
+    ppo_steps: Option<f64>,
+) -> Result<()> {
+    let mut learners =
+        configs.iter().enumerate().map(|(k, c)| FastLearner::new(c, batch, 10 * k as u64)).collect::<Result<Vec<_>>>()?;
+    let mut candle = CandleLearner::new(&learners.iter().collect::<Vec<_>>())?;
+    let rate = median_rate(|| learners.iter_mut().try_for_each(FastLearner::update))?;
+    let baseline = median_rate(|| candle.update())?;
+    // Forward 2·B·Σ in·out, backward twice that (input and weight gradients).
+    let flops_per_update: f64 = learners.iter().map(|l| 6.0 * (batch * macs(l.net.widths())) as f64).sum();
+    let gflops = flops_per_update * rate / 1e9;
+    println!(
+        "{label}: {rate:>8.0} updates/s  {gflops:>6.1} GFLOP/s ({:>4.1}% of the {CEILING_GFLOPS:.0} ceiling) | candle {baseline:>7.0}/s: {:.2}x",
+        100.0 * gflops / CEILING_GFLOPS,
+        rate / baseline
+    );
+    if let Some((hand, candle_anchor)) = anchor {
+        println!(
+            "{:>w$}anchors: hand-written {hand:.0}/s ({:.2}x), candle {candle_anchor:.0}/s ({:.2}x)",
+            "",
+            rate / hand,
+            rate / candle_anchor,
+            w = label.len() + 2
+        );
+    }
+    if let Some(steps) = ppo_steps {
+        println!(
+            "{:>w$}{steps:.0} such steps (PPO CartPole 100k): {:.2} s of network updates (candle {:.2} s)",
+            "",
+            steps / rate,
+            steps / baseline,
+            w = label.len() + 2
+        );
+    }
+    Ok(())
+}
+
+fn bench_forward_batch1() -> Result<()> {
+    let config = MlpConfig::new(8, &[64, 64], 4);
+    let net = FastMlp::new(&config, &mut rng_from_seed(0))?;
+    let mut ws = net.workspace(1)?;
+    let x = normal_f32(1, 8);
+    let mut out = [0.0f32; 4];
+    let rate = median_rate(|| net.forward(&x, 1, &mut ws, &mut out))?;
+    let store = net.to_param_store("net")?;
+    let layers = (0..3)
+        .map(|i| -> Result<candle_nn::Linear> {
+            let w = store.require(&format!("net.{i}.weight"))?.as_tensor().clone();
+            let b = store.require(&format!("net.{i}.bias"))?.as_tensor().clone();
+            Ok(candle_nn::Linear::new(w, Some(b)))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let xt = Tensor::from_slice(&x, (1, 8), &Device::Cpu)?;
+    let baseline = median_rate(|| {
+        let mut h = xt.clone();
+        for (i, layer) in layers.iter().enumerate() {
+            h = candle_core::Module::forward(layer, &h)?;
+            if i + 1 < layers.len() {
+                h = h.tanh()?;
+            }
+        }
+        Ok(())
+    })?;
+    let gflops = 2.0 * macs(net.widths()) as f64 * rate / 1e9;
+    println!(
+        "8-64-64-4 tanh forward, batch 1: {rate:>9.0} /s  {gflops:>5.2} GFLOP/s | candle {baseline:>7.0}/s: {:.2}x | anchors: hand-written 230k/s ({:.2}x), candle 168k/s",
+        rate / baseline,
+        rate / 230e3
+    );
+    Ok(())
+}
+
+fn bench_gemm(m: usize, n: usize, k: usize) -> Result<()> {
+    let a = normal_f32(1, m * k);
+    let b = normal_f32(2, k * n);
+    let mut c = vec![0.0f32; m * n];
+    let rate = median_rate(|| matmul(1.0, Mat::new(&a, m, k)?, Mat::new(&b, k, n)?, 0.0, &mut c))?;
+    let gflops = 2.0 * (m * n * k) as f64 * rate / 1e9;
+    println!(
+        "gemm {m}x{n}x{k}: {gflops:>6.1} GFLOP/s ({:>4.1}% of {CEILING_GFLOPS:.0})",
+        100.0 * gflops / CEILING_GFLOPS
+    );
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    // SAFETY: first statement of main, before any other thread exists.
+    unsafe { deeprl_nn::set_num_threads(1)? };
+    println!("fast::gemm threads: {}, candle threads: {}", fast::gemm::threads(), deeprl_nn::num_threads());
+    for (m, n, k) in [(256, 64, 64), (64, 256, 256), (256, 256, 256), (256, 400, 300)] {
+        bench_gemm(m, n, k)?;
+    }
+    bench_update("8-64-64-4 tanh, batch 64", &[MlpConfig::new(8, &[64, 64], 4)], 64, Some((4871.0, 2687.0)), None)?;
+    let relu = MlpConfig::new(17, &[256, 256], 6).activation(Activation::Relu);
+    bench_update("17-256-256-6 relu, batch 256", &[relu], 256, Some((440.0, 203.0)), None)?;
+    let ppo = [MlpConfig::new(4, &[64, 64], 2), MlpConfig::new(4, &[64, 64], 1)];
+    bench_update("PPO-like 4-64-64-{2,1} tanh x2, batch 256", &ppo, 256, None, Some(7800.0))?;
+    let td3 = MlpConfig::new(4, &[400, 300], 1).activation(Activation::Relu);
+    bench_update("4-400-300-1 relu, batch 256", &[td3], 256, None, None)?;
+    bench_forward_batch1()
+}

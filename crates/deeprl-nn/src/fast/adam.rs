@@ -1,0 +1,250 @@
+//! In-place optimiser steps, gradient clipping and target-network updates over flat f32 buffers
+//! (the layout of [`FastMlp::params`] and of its gradients).
+
+use super::mlp::FastMlp;
+use super::mlp::kernels::multiversion;
+use crate::error::{NnError, Result};
+use crate::optim::AdamConfig;
+
+fn check_lengths(who: &str, params: usize, grads: usize) -> Result<()> {
+    if params != grads {
+        return Err(NnError::Shape(format!("{who}: {params} parameters but {grads} gradient values")));
+    }
+    Ok(())
+}
+
+/// Adam with torch's semantics (bias correction; ε added outside the square root; `weight_decay`
+/// as an L2 term added to the gradient): with g ← g + λθ, m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g²,
+/// θ ← θ − (lr/(1−β₁ᵗ))·m / (√v/√(1−β₂ᵗ) + ε).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Adam {
+    config: AdamConfig,
+    m: Vec<f32>,
+    v: Vec<f32>,
+    steps: u64,
+}
+
+/// The scalars of one Adam step, computed once in f64.
+#[derive(Clone, Copy)]
+pub(crate) struct AdamScalars {
+    beta1: f32,
+    one_minus_beta1: f32,
+    beta2: f32,
+    one_minus_beta2: f32,
+    step_size: f32,
+    inv_sqrt_bias2: f32,
+    eps: f32,
+    weight_decay: f32,
+}
+
+multiversion! {
+    fn adam_kernel(params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], s: AdamScalars) {
+        for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let g = if s.weight_decay != 0.0 { g + s.weight_decay * *p } else { g };
+            *m = s.beta1 * *m + s.one_minus_beta1 * g;
+            *v = s.beta2 * *v + s.one_minus_beta2 * (g * g);
+            let denom = v.sqrt() * s.inv_sqrt_bias2 + s.eps;
+            *p -= s.step_size * (*m / denom);
+        }
+    }
+}
+
+impl Adam {
+    /// Adam for `num_params` parameters; errors on a non-finite or negative learning rate, β
+    /// outside [0, 1), or negative ε / weight decay.
+    pub fn new(num_params: usize, config: AdamConfig) -> Result<Self> {
+        let AdamConfig { lr, beta1, beta2, eps, weight_decay } = config;
+        let problem = if !(lr.is_finite() && lr >= 0.0) {
+            Some(format!("lr {lr} must be finite and >= 0"))
+        } else if !(0.0..1.0).contains(&beta1) || !(0.0..1.0).contains(&beta2) {
+            Some(format!("betas ({beta1}, {beta2}) must lie in [0, 1)"))
+        } else if !(eps.is_finite() && eps >= 0.0) {
+            Some(format!("eps {eps} must be finite and >= 0"))
+        } else if !(weight_decay.is_finite() && weight_decay >= 0.0) {
+            Some(format!("weight_decay {weight_decay} must be finite and >= 0"))
+        } else {
+            None
+        };
+        if let Some(problem) = problem {
+            return Err(NnError::InvalidArgument(format!("fast::Adam: {problem}")));
+        }
+        Ok(Self { config, m: vec![0.0; num_params], v: vec![0.0; num_params], steps: 0 })
+    }
+
+    /// Adam with torch's defaults and learning rate `lr`.
+    pub fn with_lr(num_params: usize, lr: f64) -> Result<Self> {
+        Self::new(num_params, AdamConfig { lr, ..AdamConfig::default() })
+    }
+
+    /// The hyperparameters.
+    pub fn config(&self) -> &AdamConfig {
+        &self.config
+    }
+
+    /// The learning rate.
+    pub fn learning_rate(&self) -> f64 {
+        self.config.lr
+    }
+
+    /// Sets the learning rate (for a schedule).
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.config.lr = lr;
+    }
+
+    /// Steps taken so far (t in the bias corrections).
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The moment estimates (m, v), for checkpointing.
+    pub fn moments(&self) -> (&[f32], &[f32]) {
+        (&self.m, &self.v)
+    }
+
+    /// Restores the moments and step count saved by [`Adam::moments`] / [`Adam::steps`].
+    pub fn restore(&mut self, m: &[f32], v: &[f32], steps: u64) -> Result<()> {
+        if m.len() != self.m.len() || v.len() != self.v.len() {
+            return Err(NnError::Shape(format!(
+                "fast::Adam::restore: moments of {} and {} values for {} parameters",
+                m.len(),
+                v.len(),
+                self.m.len()
+            )));
+        }
+        self.m.copy_from_slice(m);
+        self.v.copy_from_slice(v);
+        self.steps = steps;
+        Ok(())
+    }
+
+    /// One step: updates `params` in place from `grads` (same length as at construction).
+    pub fn step(&mut self, params: &mut [f32], grads: &[f32]) -> Result<()> {
+        check_lengths("fast::Adam::step", params.len(), grads.len())?;
+        check_lengths("fast::Adam::step (optimiser state)", self.m.len(), params.len())?;
+        self.steps += 1;
+        let c = self.config;
+        let t = i32::try_from(self.steps).unwrap_or(i32::MAX);
+        let bias1 = 1.0 - c.beta1.powi(t);
+        let bias2 = 1.0 - c.beta2.powi(t);
+        let scalars = AdamScalars {
+            beta1: c.beta1 as f32,
+            one_minus_beta1: (1.0 - c.beta1) as f32,
+            beta2: c.beta2 as f32,
+            one_minus_beta2: (1.0 - c.beta2) as f32,
+            step_size: (c.lr / bias1) as f32,
+            inv_sqrt_bias2: (1.0 / bias2.sqrt()) as f32,
+            eps: c.eps as f32,
+            weight_decay: c.weight_decay as f32,
+        };
+        adam_kernel(params, grads, &mut self.m, &mut self.v, scalars);
+        Ok(())
+    }
+}
+
+/// Stochastic gradient descent with optional torch-style momentum: b ← μb + g (b = g on the
+/// first step), θ ← θ − lr·b, or with Nesterov θ ← θ − lr·(g + μb).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sgd {
+    lr: f64,
+    momentum: f64,
+    nesterov: bool,
+    buffer: Vec<f32>,
+    started: bool,
+}
+
+impl Sgd {
+    /// SGD for `num_params` parameters; errors on a negative or non-finite `lr`, `momentum`
+    /// outside [0, 1), or Nesterov without momentum.
+    pub fn new(num_params: usize, lr: f64, momentum: f64, nesterov: bool) -> Result<Self> {
+        if !(lr.is_finite() && lr >= 0.0) {
+            return Err(NnError::InvalidArgument(format!("fast::Sgd: lr {lr} must be finite and >= 0")));
+        }
+        if !(0.0..1.0).contains(&momentum) {
+            return Err(NnError::InvalidArgument(format!("fast::Sgd: momentum {momentum} must lie in [0, 1)")));
+        }
+        if nesterov && momentum == 0.0 {
+            return Err(NnError::InvalidArgument("fast::Sgd: Nesterov needs momentum > 0".into()));
+        }
+        let buffer = if momentum > 0.0 { vec![0.0; num_params] } else { Vec::new() };
+        Ok(Self { lr, momentum, nesterov, buffer, started: false })
+    }
+
+    /// The learning rate.
+    pub fn learning_rate(&self) -> f64 {
+        self.lr
+    }
+
+    /// Sets the learning rate.
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
+    /// One step, in place.
+    pub fn step(&mut self, params: &mut [f32], grads: &[f32]) -> Result<()> {
+        check_lengths("fast::Sgd::step", params.len(), grads.len())?;
+        let lr = self.lr as f32;
+        if self.momentum == 0.0 {
+            params.iter_mut().zip(grads).for_each(|(p, g)| *p -= lr * g);
+            return Ok(());
+        }
+        check_lengths("fast::Sgd::step (momentum buffer)", self.buffer.len(), params.len())?;
+        let mu = self.momentum as f32;
+        if self.started {
+            self.buffer.iter_mut().zip(grads).for_each(|(b, g)| *b = mu * *b + g);
+        } else {
+            self.buffer.copy_from_slice(grads);
+            self.started = true;
+        }
+        if self.nesterov {
+            params.iter_mut().zip(grads.iter().zip(&self.buffer)).for_each(|(p, (g, b))| *p -= lr * (g + mu * b));
+        } else {
+            params.iter_mut().zip(&self.buffer).for_each(|(p, b)| *p -= lr * b);
+        }
+        Ok(())
+    }
+}
+
+/// The global L2 norm of a flat gradient, accumulated in f64.
+pub fn grad_norm(grads: &[f32]) -> f64 {
+    // Eight partial sums keep the loop vectorisable without reordering a single sum.
+    let mut acc = [0.0f64; 8];
+    let chunks = grads.chunks_exact(8);
+    let tail: f64 = chunks.remainder().iter().map(|&g| f64::from(g) * f64::from(g)).sum();
+    for c in chunks {
+        for l in 0..8 {
+            acc[l] += f64::from(c[l]) * f64::from(c[l]);
+        }
+    }
+    (acc.iter().sum::<f64>() + tail).sqrt()
+}
+
+/// Scales `grads` so its global L2 norm is at most `max_norm` (exactly `max_norm` up to rounding
+/// when it was larger; torch divides by norm + 1e-6 instead) and returns the norm before clipping.
+pub fn clip_grad_norm(grads: &mut [f32], max_norm: f64) -> Result<f64> {
+    if !(max_norm.is_finite() && max_norm > 0.0) {
+        return Err(NnError::InvalidArgument(format!("fast::clip_grad_norm: max_norm {max_norm} must be finite and > 0")));
+    }
+    let norm = grad_norm(grads);
+    if norm.is_finite() && norm > max_norm {
+        let scale = (max_norm / norm) as f32;
+        grads.iter_mut().for_each(|g| *g *= scale);
+    }
+    Ok(norm)
+}
+
+/// Polyak averaging of a target network: θ_target ← (1 − τ)·θ_target + τ·θ_source, τ ∈ [0, 1].
+pub fn polyak_update(target: &mut FastMlp, source: &FastMlp, tau: f64) -> Result<()> {
+    if !(0.0..=1.0).contains(&tau) {
+        return Err(NnError::InvalidArgument(format!("fast::polyak_update: tau {tau} must lie in [0, 1]")));
+    }
+    target.check_same_layout(source)?;
+    let (keep, take) = ((1.0 - tau) as f32, tau as f32);
+    target.params_mut().iter_mut().zip(source.params()).for_each(|(t, s)| *t = keep * *t + take * s);
+    Ok(())
+}
+
+/// Copies every parameter of `source` into `target` (a hard target-network update).
+pub fn hard_update(target: &mut FastMlp, source: &FastMlp) -> Result<()> {
+    target.check_same_layout(source)?;
+    target.set_params(source.params())
+}

@@ -1,0 +1,686 @@
+//! [`FastMlp`]: an MLP over one flat f32 parameter vector, with a hand-written backward pass.
+//!
+//! Layer `l` computes `Z = H·Wᵀ + b`, `H' = act(Z)` on a row-major batch `H [B×in]`. Backward,
+//! given `dH' [B×out]`: `dZ = dH' ⊙ act'(H')` (act' is read off the output, so no `Z` is kept),
+//! `dW = dZᵀ·H`, `db = Σ_rows dZ`, `dH = dZ·W`.
+
+use std::collections::BTreeMap;
+
+use candle_core::{DType, Device, Tensor};
+use deeprl_core::seeding::DeepRng;
+
+use super::gemm::{Mat, matmul, matvec};
+use crate::error::{CandleContext, NnError, Result};
+use crate::init::{Init, weight_and_bias_f64};
+use crate::mlp::{Activation, MlpConfig, MlpInit};
+use crate::params::ParamStore;
+
+/// Where one layer lives in the flat parameter (and gradient) vector.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LayerLayout {
+    /// Input width.
+    pub in_dim: usize,
+    /// Output width.
+    pub out_dim: usize,
+    /// Offset of `W [out_dim × in_dim]` (row-major).
+    pub weight_offset: usize,
+    /// Offset of `b [out_dim]` (right after `W`).
+    pub bias_offset: usize,
+}
+
+impl LayerLayout {
+    /// One past the layer's last value.
+    pub fn end(&self) -> usize {
+        self.bias_offset + self.out_dim
+    }
+}
+
+/// A multi-layer perceptron whose parameters are one contiguous `Vec<f32>`.
+///
+/// Flat layout, layer by layer from the input: `W₀ [out₀×in₀]` row-major, `b₀ [out₀]`, `W₁`, `b₁`, …
+/// (see [`FastMlp::layers`]); gradients use the same layout. Hidden layers apply `activation`,
+/// the last layer `output_activation` (usually [`Activation::Identity`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FastMlp {
+    widths: Vec<usize>,
+    layers: Vec<LayerLayout>,
+    activation: Activation,
+    output_activation: Activation,
+    params: Vec<f32>,
+}
+
+/// Preallocated buffers for [`FastMlp::forward`] and [`FastMlp::backward`], for batches of up to
+/// `max_batch` rows. It holds the last forward pass's activations, which backward needs: one
+/// workspace per forward pass whose gradient you want (e.g. one for `Q(s, a)`, one for `Q(s', a')`).
+#[derive(Clone, Debug)]
+pub struct Workspace {
+    widths: Vec<usize>,
+    max_batch: usize,
+    batch: usize,
+    input: Vec<f32>,
+    outputs: Vec<Vec<f32>>,
+    grad: [Vec<f32>; 2],
+}
+
+impl Workspace {
+    /// The largest batch it can hold.
+    pub fn max_batch(&self) -> usize {
+        self.max_batch
+    }
+
+    /// Rows of the last forward pass (0 before the first).
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+
+    /// The last forward pass's output, `[batch × output_dim]`.
+    pub fn output(&self) -> &[f32] {
+        let out = self.widths[self.widths.len() - 1];
+        &self.outputs[self.outputs.len() - 1][..self.batch * out]
+    }
+
+    /// The output of layer `layer` (after its activation) in the last forward pass,
+    /// `[batch × width]`, or `None` past the last layer.
+    pub fn layer_output(&self, layer: usize) -> Option<&[f32]> {
+        let width = *self.widths.get(layer + 1)?;
+        Some(&self.outputs[layer][..self.batch * width])
+    }
+}
+
+fn check_widths(widths: &[usize]) -> Result<()> {
+    if widths.len() < 2 {
+        return Err(NnError::InvalidArgument(format!(
+            "FastMlp needs an input and an output width, got widths {widths:?}"
+        )));
+    }
+    if let Some(i) = widths.iter().position(|&w| w == 0) {
+        return Err(NnError::InvalidArgument(format!("FastMlp: width {i} is zero ({widths:?})")));
+    }
+    Ok(())
+}
+
+impl FastMlp {
+    /// All-zero parameters for `widths = [input, hidden…, output]`.
+    pub fn zeros(widths: &[usize], activation: Activation, output_activation: Activation) -> Result<Self> {
+        check_widths(widths)?;
+        let mut layers = Vec::with_capacity(widths.len() - 1);
+        let mut offset = 0;
+        for pair in widths.windows(2) {
+            let (in_dim, out_dim) = (pair[0], pair[1]);
+            let bias_offset = offset + in_dim * out_dim;
+            layers.push(LayerLayout { in_dim, out_dim, weight_offset: offset, bias_offset });
+            offset = bias_offset + out_dim;
+        }
+        Ok(Self { widths: widths.to_vec(), layers, activation, output_activation, params: vec![0.0; offset] })
+    }
+
+    /// The network described by `config`, initialised from `rng`. The draws are made in the
+    /// same order as [`crate::Mlp::new`], so the same config and generator state give the same
+    /// weights as the candle network.
+    pub fn new(config: &MlpConfig, rng: &mut DeepRng) -> Result<Self> {
+        let mut widths = Vec::with_capacity(config.hidden.len() + 2);
+        widths.push(config.input_dim);
+        widths.extend_from_slice(&config.hidden);
+        widths.push(config.output_dim);
+        let mut net = Self::zeros(&widths, config.activation, config.output_activation)?;
+        let n_layers = net.layers.len();
+        for i in 0..n_layers {
+            let layout = net.layers[i];
+            let init = match config.init {
+                MlpInit::Orthogonal { hidden_gain, output_gain } => {
+                    Init::Orthogonal { gain: if i + 1 == n_layers { output_gain } else { hidden_gain } }
+                }
+                MlpInit::TorchDefault => Init::TorchDefault,
+            };
+            let (weight, bias) = weight_and_bias_f64(rng, &[layout.out_dim, layout.in_dim], init)?;
+            let dst = &mut net.params[layout.weight_offset..layout.end()];
+            for (d, s) in dst.iter_mut().zip(weight.iter().chain(bias.iter())) {
+                *d = *s as f32;
+            }
+        }
+        Ok(net)
+    }
+
+    /// `[input, hidden…, output]`.
+    pub fn widths(&self) -> &[usize] {
+        &self.widths
+    }
+
+    /// Input width.
+    pub fn input_dim(&self) -> usize {
+        self.widths[0]
+    }
+
+    /// Output width.
+    pub fn output_dim(&self) -> usize {
+        self.widths[self.widths.len() - 1]
+    }
+
+    /// Where each layer lives in the flat vector, input layer first.
+    pub fn layers(&self) -> &[LayerLayout] {
+        &self.layers
+    }
+
+    /// The hidden-layer activation.
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
+    /// The output-layer activation.
+    pub fn output_activation(&self) -> Activation {
+        self.output_activation
+    }
+
+    /// Number of scalar parameters (the length of [`FastMlp::params`] and of a gradient).
+    pub fn num_params(&self) -> usize {
+        self.params.len()
+    }
+
+    /// The flat parameters.
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// The flat parameters, writable (e.g. for an optimiser step).
+    pub fn params_mut(&mut self) -> &mut [f32] {
+        &mut self.params
+    }
+
+    /// Overwrites all parameters from a flat vector of the same layout.
+    pub fn set_params(&mut self, values: &[f32]) -> Result<()> {
+        if values.len() != self.params.len() {
+            return Err(NnError::Shape(format!(
+                "FastMlp::set_params: {} values for {} parameters",
+                values.len(),
+                self.params.len()
+            )));
+        }
+        self.params.copy_from_slice(values);
+        Ok(())
+    }
+
+    /// Layer `i`'s `(W [out×in] row-major, b [out])`, or `None` past the last layer.
+    pub fn layer(&self, i: usize) -> Option<(&[f32], &[f32])> {
+        let l = self.layers.get(i)?;
+        Some(self.params[l.weight_offset..l.end()].split_at(l.out_dim * l.in_dim))
+    }
+
+    /// Layer `i`'s `(W, b)`, writable.
+    pub fn layer_mut(&mut self, i: usize) -> Option<(&mut [f32], &mut [f32])> {
+        let l = *self.layers.get(i)?;
+        Some(self.params[l.weight_offset..l.end()].split_at_mut(l.out_dim * l.in_dim))
+    }
+
+    /// A zeroed gradient vector of the flat layout (allocate once, reuse every step).
+    pub fn zero_grads(&self) -> Vec<f32> {
+        vec![0.0; self.params.len()]
+    }
+
+    /// A workspace for batches of up to `max_batch` rows (≥ 1).
+    pub fn workspace(&self, max_batch: usize) -> Result<Workspace> {
+        if max_batch == 0 {
+            return Err(NnError::InvalidArgument("FastMlp::workspace: max_batch must be at least 1".into()));
+        }
+        let hidden_max = self.widths[1..].iter().copied().max().unwrap_or(0);
+        Ok(Workspace {
+            widths: self.widths.clone(),
+            max_batch,
+            batch: 0,
+            input: vec![0.0; max_batch * self.input_dim()],
+            outputs: self.widths[1..].iter().map(|&w| vec![0.0; max_batch * w]).collect(),
+            grad: [vec![0.0; max_batch * hidden_max], vec![0.0; max_batch * hidden_max]],
+        })
+    }
+
+    fn check_workspace(&self, ws: &Workspace, who: &str) -> Result<()> {
+        if ws.widths != self.widths {
+            return Err(NnError::Shape(format!(
+                "FastMlp::{who}: workspace built for widths {:?}, network has {:?}",
+                ws.widths, self.widths
+            )));
+        }
+        Ok(())
+    }
+
+    /// Runs `x [batch × input_dim]` (row-major) through the network, keeping the activations in
+    /// `ws` for [`FastMlp::backward`], and returns the output `[batch × output_dim]` (a view into `ws`).
+    pub fn forward_ws<'w>(&self, x: &[f32], batch: usize, ws: &'w mut Workspace) -> Result<&'w [f32]> {
+        self.check_workspace(ws, "forward")?;
+        if batch == 0 || batch > ws.max_batch {
+            return Err(NnError::InvalidArgument(format!(
+                "FastMlp::forward: batch {batch} outside 1..={} (the workspace's max_batch)",
+                ws.max_batch
+            )));
+        }
+        let in_dim = self.input_dim();
+        if x.len() != batch * in_dim {
+            return Err(NnError::Shape(format!(
+                "FastMlp::forward: input has {} values, batch {batch} x input_dim {in_dim} needs {}",
+                x.len(),
+                batch * in_dim
+            )));
+        }
+        ws.batch = 0;
+        ws.input[..x.len()].copy_from_slice(x);
+        let n_layers = self.layers.len();
+        for (l, layout) in self.layers.iter().enumerate() {
+            let (weight, bias) = self.params[layout.weight_offset..layout.end()].split_at(layout.out_dim * layout.in_dim);
+            let (before, rest) = ws.outputs.split_at_mut(l);
+            let h_prev: &[f32] = if l == 0 { &ws.input[..x.len()] } else { &before[l - 1][..batch * layout.in_dim] };
+            let z = &mut rest[0][..batch * layout.out_dim];
+            let w = Mat::new(weight, layout.out_dim, layout.in_dim)?;
+            if batch == 1 {
+                matvec(1.0, w, h_prev, 0.0, z)?;
+            } else {
+                matmul(1.0, Mat::new(h_prev, batch, layout.in_dim)?, w.t(), 0.0, z)?;
+            }
+            let act = if l + 1 == n_layers { self.output_activation } else { self.activation };
+            kernels::bias_activation(z, bias, act);
+        }
+        ws.batch = batch;
+        Ok(ws.output())
+    }
+
+    /// Runs `x [batch × input_dim]` through the network into `out [batch × output_dim]`, keeping
+    /// the activations in `ws` for [`FastMlp::backward`]. Allocates nothing.
+    pub fn forward(&self, x: &[f32], batch: usize, ws: &mut Workspace, out: &mut [f32]) -> Result<()> {
+        let y = self.forward_ws(x, batch, ws)?;
+        if out.len() != y.len() {
+            return Err(NnError::Shape(format!(
+                "FastMlp::forward: output buffer has {} values, batch {batch} x output_dim {} needs {}",
+                out.len(),
+                self.output_dim(),
+                y.len()
+            )));
+        }
+        out.copy_from_slice(y);
+        Ok(())
+    }
+
+    /// Backpropagates `grad_out = ∂L/∂output [batch × output_dim]` through the last forward pass
+    /// held in `ws`, *overwriting* `grads` (flat layout, [`FastMlp::num_params`] values) with
+    /// ∂L/∂θ and, if given, `grad_input [batch × input_dim]` with ∂L/∂x (for an actor trained
+    /// through a critic). `ws` keeps the forward activations, so backward may run again.
+    pub fn backward(
+        &self,
+        ws: &mut Workspace,
+        grad_out: &[f32],
+        grads: &mut [f32],
+        grad_input: Option<&mut [f32]>,
+    ) -> Result<()> {
+        self.backward_impl(ws, grad_out, grads, grad_input, false)
+    }
+
+    /// As [`FastMlp::backward`], but *adds* to `grads` (and to `grad_input`), for a loss made of
+    /// several forward passes through the same network.
+    pub fn backward_accumulate(
+        &self,
+        ws: &mut Workspace,
+        grad_out: &[f32],
+        grads: &mut [f32],
+        grad_input: Option<&mut [f32]>,
+    ) -> Result<()> {
+        self.backward_impl(ws, grad_out, grads, grad_input, true)
+    }
+
+    fn backward_impl(
+        &self,
+        ws: &mut Workspace,
+        grad_out: &[f32],
+        grads: &mut [f32],
+        mut grad_input: Option<&mut [f32]>,
+        accumulate: bool,
+    ) -> Result<()> {
+        self.check_workspace(ws, "backward")?;
+        let batch = ws.batch;
+        if batch == 0 {
+            return Err(NnError::InvalidArgument("FastMlp::backward: no forward pass in this workspace yet".into()));
+        }
+        if grad_out.len() != batch * self.output_dim() {
+            return Err(NnError::Shape(format!(
+                "FastMlp::backward: grad_out has {} values, batch {batch} x output_dim {} needs {}",
+                grad_out.len(),
+                self.output_dim(),
+                batch * self.output_dim()
+            )));
+        }
+        if grads.len() != self.params.len() {
+            return Err(NnError::Shape(format!(
+                "FastMlp::backward: grads has {} values, the network {} parameters",
+                grads.len(),
+                self.params.len()
+            )));
+        }
+        if let Some(gi) = grad_input.as_deref()
+            && gi.len() != batch * self.input_dim()
+        {
+            return Err(NnError::Shape(format!(
+                "FastMlp::backward: grad_input has {} values, batch {batch} x input_dim {} needs {}",
+                gi.len(),
+                self.input_dim(),
+                batch * self.input_dim()
+            )));
+        }
+        let beta = if accumulate { 1.0 } else { 0.0 };
+        let Workspace { input, outputs, grad, .. } = ws;
+        let [buf_a, buf_b] = grad;
+        let (mut cur, mut next) = (buf_a, buf_b);
+        let n_layers = self.layers.len();
+        let last = self.layers[n_layers - 1];
+
+        // dZ of the output layer: grad_out itself when the output is linear.
+        let output_linear = self.output_activation == Activation::Identity;
+        {
+            let db = &mut grads[last.bias_offset..last.end()];
+            if !accumulate {
+                db.fill(0.0);
+            }
+            if output_linear {
+                kernels::add_column_sums(grad_out, db);
+            } else {
+                let dz = &mut cur[..grad_out.len()];
+                dz.copy_from_slice(grad_out);
+                kernels::activation_backward(dz, &outputs[n_layers - 1][..grad_out.len()], db, self.output_activation);
+            }
+        }
+        for l in (0..n_layers).rev() {
+            let layout = self.layers[l];
+            let n_out = batch * layout.out_dim;
+            let n_in = batch * layout.in_dim;
+            let dz: &[f32] = if l + 1 == n_layers && output_linear { grad_out } else { &cur[..n_out] };
+            let h_prev: &[f32] = if l == 0 { &input[..n_in] } else { &outputs[l - 1][..n_in] };
+            let dz_mat = Mat::new(dz, batch, layout.out_dim)?;
+            // dW = dZᵀ·H.
+            let dw = &mut grads[layout.weight_offset..layout.bias_offset];
+            matmul(1.0, dz_mat.t(), Mat::new(h_prev, batch, layout.in_dim)?, beta, dw)?;
+            let weight = Mat::new(&self.params[layout.weight_offset..layout.bias_offset], layout.out_dim, layout.in_dim)?;
+            if l > 0 {
+                // dH = dZ·W, then dZ of the layer below in place, with its bias gradient fused.
+                let dh = &mut next[..n_in];
+                matmul(1.0, dz_mat, weight, 0.0, dh)?;
+                let below = self.layers[l - 1];
+                let db = &mut grads[below.bias_offset..below.end()];
+                if !accumulate {
+                    db.fill(0.0);
+                }
+                kernels::activation_backward(dh, h_prev, db, self.activation);
+                std::mem::swap(&mut cur, &mut next);
+            } else if let Some(gi) = grad_input.as_deref_mut() {
+                matmul(1.0, dz_mat, weight, beta, gi)?;
+            }
+        }
+        Ok(())
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Conversion to and from candle.
+
+    fn tensor_names(prefix: &str, layer: usize) -> (String, String) {
+        (format!("{prefix}.{layer}.weight"), format!("{prefix}.{layer}.bias"))
+    }
+
+    /// The weights as candle tensors named like [`crate::Mlp`]'s: `{prefix}.{i}.weight [out, in]`
+    /// and `{prefix}.{i}.bias [out]`, f32 on the CPU (e.g. for `checkpoint::tensors_to_safetensors`).
+    pub fn to_tensors(&self, prefix: &str) -> Result<Vec<(String, Tensor)>> {
+        let mut out = Vec::with_capacity(2 * self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            let (w_name, b_name) = Self::tensor_names(prefix, i);
+            let weight = Tensor::from_slice(&self.params[l.weight_offset..l.bias_offset], (l.out_dim, l.in_dim), &Device::Cpu)
+                .ctx(|| format!("FastMlp: tensor {w_name}"))?;
+            let bias = Tensor::from_slice(&self.params[l.bias_offset..l.end()], l.out_dim, &Device::Cpu)
+                .ctx(|| format!("FastMlp: tensor {b_name}"))?;
+            out.push((w_name, weight));
+            out.push((b_name, bias));
+        }
+        Ok(out)
+    }
+
+    /// A new [`ParamStore`] holding the weights under [`FastMlp::to_tensors`]'s names, so
+    /// `save_checkpoint` can write them and a candle [`crate::Mlp`] can be checked against them.
+    pub fn to_param_store(&self, prefix: &str) -> Result<ParamStore> {
+        let mut store = ParamStore::new(DType::F32, Device::Cpu);
+        for (name, tensor) in self.to_tensors(prefix)? {
+            store.insert(&name, &tensor)?;
+        }
+        Ok(store)
+    }
+
+    fn load_with(&mut self, prefix: &str, mut lookup: impl FnMut(&str) -> Option<Tensor>) -> Result<()> {
+        let mut values = self.params.clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            let (w_name, b_name) = Self::tensor_names(prefix, i);
+            for (name, dims, range) in [
+                (&w_name, vec![l.out_dim, l.in_dim], l.weight_offset..l.bias_offset),
+                (&b_name, vec![l.out_dim], l.bias_offset..l.end()),
+            ] {
+                let tensor = lookup(name).ok_or_else(|| NnError::ParamMismatch(format!("FastMlp: no tensor {name:?}")))?;
+                if tensor.dims() != dims.as_slice() {
+                    return Err(NnError::ParamMismatch(format!(
+                        "FastMlp: tensor {name:?} has shape {:?}, expected {dims:?}",
+                        tensor.dims()
+                    )));
+                }
+                let flat = tensor
+                    .to_dtype(DType::F32)
+                    .and_then(|t| t.flatten_all())
+                    .and_then(|t| t.to_vec1::<f32>())
+                    .ctx(|| format!("FastMlp: reading tensor {name:?}"))?;
+                values[range].copy_from_slice(&flat);
+            }
+        }
+        self.params = values;
+        Ok(())
+    }
+
+    /// Loads the weights from tensors named as by [`FastMlp::to_tensors`] (e.g. the map
+    /// `checkpoint::tensors_from_safetensors` returns; other names are ignored). Shapes must match;
+    /// on error nothing is changed.
+    pub fn load_tensors(&mut self, prefix: &str, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
+        self.load_with(prefix, |name| tensors.get(name).cloned())
+    }
+
+    /// Loads the weights from the parameters `{prefix}.{i}.weight`/`.bias` of `store` (e.g. those
+    /// of a candle [`crate::Mlp`] built with the same prefix). On error nothing is changed.
+    pub fn load_from_store(&mut self, store: &ParamStore, prefix: &str) -> Result<()> {
+        self.load_with(prefix, |name| store.get(name).map(|v| v.as_tensor().clone()))
+    }
+
+    /// Writes the weights into the existing parameters `{prefix}.{i}.weight`/`.bias` of `store`.
+    pub fn write_to_store(&self, store: &ParamStore, prefix: &str) -> Result<()> {
+        for (name, tensor) in self.to_tensors(prefix)? {
+            let var = store.require(&name)?;
+            if var.dims() != tensor.dims() {
+                return Err(NnError::ParamMismatch(format!(
+                    "FastMlp: parameter {name:?} has shape {:?}, the network {:?}",
+                    var.dims(),
+                    tensor.dims()
+                )));
+            }
+            let value = tensor.to_dtype(var.dtype()).ctx(|| format!("FastMlp: converting {name:?}"))?;
+            var.set(&value).ctx(|| format!("FastMlp: writing {name:?}"))?;
+        }
+        Ok(())
+    }
+
+    /// Errors unless `other` has the same widths (and so the same flat layout).
+    pub fn check_same_layout(&self, other: &FastMlp) -> Result<()> {
+        if self.widths != other.widths {
+            return Err(NnError::ParamMismatch(format!(
+                "FastMlp layouts differ: widths {:?} and {:?}",
+                self.widths, other.widths
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The element-wise passes, compiled three times (baseline, AVX2, AVX-512) and picked at run time. Only
+/// plain IEEE `+ − × ÷ √` are used, in the same order in both versions, so the results are
+/// bit-identical whichever runs.
+pub(crate) mod kernels {
+    use crate::mlp::Activation;
+
+    /// Defines `pub(crate) fn $name(args)` running `$body` compiled for AVX-512 or AVX2 where the CPU has it.
+    macro_rules! multiversion {
+        ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+            $(#[$meta])*
+            pub(crate) fn $name($($arg: $ty),*) {
+                #[inline(always)]
+                fn generic($($arg: $ty),*) $body
+                #[cfg(target_arch = "x86_64")]
+                {
+                    #[target_feature(enable = "avx512f")]
+                    fn avx512($($arg: $ty),*) {
+                        generic($($arg),*)
+                    }
+                    #[target_feature(enable = "avx2,fma")]
+                    fn avx2($($arg: $ty),*) {
+                        generic($($arg),*)
+                    }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: the CPU supports the features `avx512` is compiled for.
+                        return unsafe { avx512($($arg),*) };
+                    }
+                    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                        // SAFETY: the CPU supports the features `avx2` is compiled for.
+                        return unsafe { avx2($($arg),*) };
+                    }
+                }
+                generic($($arg),*)
+            }
+        };
+    }
+    pub(crate) use multiversion;
+
+    /// tanh as a rational function of x (odd degree-13 numerator over even degree-6 denominator,
+    /// the minimax fit Eigen uses), within about 5 ulp of the exact value on all of f32; past
+    /// ±7.905 it returns ±1. Branch-free, so loops of it vectorise.
+    #[inline(always)]
+    pub(crate) fn tanh(x: f32) -> f32 {
+        const CLAMP: f32 = 7.905_311;
+        const A1: f32 = 4.893_524_6e-3;
+        const A3: f32 = 6.372_619_3e-4;
+        const A5: f32 = 1.485_722_4e-5;
+        const A7: f32 = 5.122_297e-8;
+        const A9: f32 = -8.604_672e-11;
+        const A11: f32 = 2.000_188e-13;
+        const A13: f32 = -2.760_768_5e-16;
+        const B0: f32 = 4.893_525e-3;
+        const B2: f32 = 2.268_434_6e-3;
+        const B4: f32 = 1.185_347_1e-4;
+        const B6: f32 = 1.198_258_4e-6;
+        let x = x.clamp(-CLAMP, CLAMP);
+        let x2 = x * x;
+        let p = ((((((A13 * x2 + A11) * x2 + A9) * x2 + A7) * x2 + A5) * x2 + A3) * x2 + A1) * x;
+        let q = ((B6 * x2 + B4) * x2 + B2) * x2 + B0;
+        p / q
+    }
+
+    multiversion! {
+        /// `z[r, j] = tanh(z[r, j] + bias[j])` for each row `r` of `z`.
+        fn bias_tanh(z: &mut [f32], bias: &[f32]) {
+            for row in z.chunks_exact_mut(bias.len()) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v = tanh(*v + b);
+                }
+            }
+        }
+    }
+
+    multiversion! {
+        /// `z[r, j] = max(z[r, j] + bias[j], 0)`.
+        fn bias_relu(z: &mut [f32], bias: &[f32]) {
+            for row in z.chunks_exact_mut(bias.len()) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    let s = *v + b;
+                    *v = if s > 0.0 { s } else { 0.0 };
+                }
+            }
+        }
+    }
+
+    multiversion! {
+        /// `z[r, j] += bias[j]`.
+        fn bias_add(z: &mut [f32], bias: &[f32]) {
+            for row in z.chunks_exact_mut(bias.len()) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v += b;
+                }
+            }
+        }
+    }
+
+    /// `z = act(z + bias)` row by row: the epilogue of a layer's GEMM.
+    pub(crate) fn bias_activation(z: &mut [f32], bias: &[f32], act: Activation) {
+        match act {
+            Activation::Tanh => bias_tanh(z, bias),
+            Activation::Relu => bias_relu(z, bias),
+            Activation::Identity => bias_add(z, bias),
+            Activation::Elu => {
+                for row in z.chunks_exact_mut(bias.len()) {
+                    for (v, b) in row.iter_mut().zip(bias) {
+                        let s = *v + b;
+                        *v = if s > 0.0 { s } else { s.exp_m1() };
+                    }
+                }
+            }
+        }
+    }
+
+    multiversion! {
+        /// `dz = dh ⊙ (1 − h²)` in place (h = tanh output), and `db += Σ_rows dz`.
+        fn tanh_backward(dh: &mut [f32], h: &[f32], db: &mut [f32]) {
+            let width = db.len();
+            for (g_row, h_row) in dh.chunks_exact_mut(width).zip(h.chunks_exact(width)) {
+                for ((g, &y), acc) in g_row.iter_mut().zip(h_row).zip(db.iter_mut()) {
+                    *g *= 1.0 - y * y;
+                    *acc += *g;
+                }
+            }
+        }
+    }
+
+    multiversion! {
+        /// `dz = dh ⊙ [h > 0]` in place (h = relu or elu output, elu adding `h + 1` below 0), and
+        /// `db += Σ_rows dz`.
+        fn relu_backward(dh: &mut [f32], h: &[f32], db: &mut [f32]) {
+            let width = db.len();
+            for (g_row, h_row) in dh.chunks_exact_mut(width).zip(h.chunks_exact(width)) {
+                for ((g, &y), acc) in g_row.iter_mut().zip(h_row).zip(db.iter_mut()) {
+                    *g = if y > 0.0 { *g } else { 0.0 };
+                    *acc += *g;
+                }
+            }
+        }
+    }
+
+    multiversion! {
+        /// `db[j] += Σ_r dz[r, j]`.
+        fn add_column_sums(dz: &[f32], db: &mut [f32]) {
+            for row in dz.chunks_exact(db.len()) {
+                for (acc, g) in db.iter_mut().zip(row) {
+                    *acc += g;
+                }
+            }
+        }
+    }
+
+    /// `dh ← dh ⊙ act'` in place, act' read off the activation's output `h`, and `db += Σ_rows dh`.
+    pub(crate) fn activation_backward(dh: &mut [f32], h: &[f32], db: &mut [f32], act: Activation) {
+        match act {
+            Activation::Tanh => tanh_backward(dh, h, db),
+            Activation::Relu => relu_backward(dh, h, db),
+            Activation::Identity => add_column_sums(dh, db),
+            Activation::Elu => {
+                let width = db.len();
+                for (g_row, h_row) in dh.chunks_exact_mut(width).zip(h.chunks_exact(width)) {
+                    for ((g, &y), acc) in g_row.iter_mut().zip(h_row).zip(db.iter_mut()) {
+                        // elu'(x) = 1 above 0, eˣ = y + 1 below.
+                        *g *= if y > 0.0 { 1.0 } else { y + 1.0 };
+                        *acc += *g;
+                    }
+                }
+            }
+        }
+    }
+}

@@ -147,8 +147,11 @@ fn bench_update(
     anchor: Option<(f64, f64)>,
     ppo_steps: Option<f64>,
 ) -> Result<()> {
-    let mut learners =
-        configs.iter().enumerate().map(|(k, c)| FastLearner::new(c, batch, 10 * k as u64)).collect::<Result<Vec<_>>>()?;
+    let mut learners = configs
+        .iter()
+        .enumerate()
+        .map(|(k, c)| FastLearner::new(c, batch, 10 * k as u64))
+        .collect::<Result<Vec<_>>>()?;
     let mut candle = CandleLearner::new(&learners.iter().collect::<Vec<_>>())?;
     let rate = median_rate(|| learners.iter_mut().try_for_each(FastLearner::update))?;
     let baseline = median_rate(|| candle.update())?;
@@ -232,16 +235,41 @@ fn bench_gemm(m: usize, n: usize, k: usize) -> Result<()> {
 fn main() -> Result<()> {
     // SAFETY: first statement of main, before any other thread exists.
     unsafe { deeprl_nn::set_num_threads(1)? };
+    // `cargo bench -p deeprl-nn --bench fast_mlp -- WORD` runs only the cases whose label contains WORD.
+    let filter: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with("--"));
+    let wanted = |label: &str| filter.as_deref().is_none_or(|f| label.contains(f));
     println!("fast::gemm threads: {}, candle threads: {}", fast::gemm::threads(), deeprl_nn::num_threads());
     for (m, n, k) in [(256, 64, 64), (64, 256, 256), (256, 256, 256), (256, 400, 300)] {
-        bench_gemm(m, n, k)?;
+        if wanted("gemm") {
+            bench_gemm(m, n, k)?;
+        }
     }
-    bench_update("8-64-64-4 tanh, batch 64", &[MlpConfig::new(8, &[64, 64], 4)], 64, Some((4871.0, 2687.0)), None)?;
-    let relu = MlpConfig::new(17, &[256, 256], 6).activation(Activation::Relu);
-    bench_update("17-256-256-6 relu, batch 256", &[relu], 256, Some((440.0, 203.0)), None)?;
     let ppo = [MlpConfig::new(4, &[64, 64], 2), MlpConfig::new(4, &[64, 64], 1)];
-    bench_update("PPO-like 4-64-64-{2,1} tanh x2, batch 256", &ppo, 256, None, Some(7800.0))?;
-    let td3 = MlpConfig::new(4, &[400, 300], 1).activation(Activation::Relu);
-    bench_update("4-400-300-1 relu, batch 256", &[td3], 256, None, None)?;
-    bench_forward_batch1()
+    let cases: [(&str, Vec<MlpConfig>, usize, Option<(f64, f64)>, Option<f64>); 4] = [
+        ("8-64-64-4 tanh, batch 64", vec![MlpConfig::new(8, &[64, 64], 4)], 64, Some((4871.0, 2687.0)), None),
+        (
+            "17-256-256-6 relu, batch 256",
+            vec![MlpConfig::new(17, &[256, 256], 6).activation(Activation::Relu)],
+            256,
+            Some((440.0, 203.0)),
+            None,
+        ),
+        ("PPO-like 4-64-64-{2,1} tanh x2, batch 256", ppo.to_vec(), 256, None, Some(7800.0)),
+        (
+            "4-400-300-1 relu, batch 256",
+            vec![MlpConfig::new(4, &[400, 300], 1).activation(Activation::Relu)],
+            256,
+            None,
+            None,
+        ),
+    ];
+    for (label, configs, batch, anchor, ppo_steps) in &cases {
+        if wanted(label) {
+            bench_update(label, configs, *batch, *anchor, *ppo_steps)?;
+        }
+    }
+    if wanted("forward, batch 1") {
+        bench_forward_batch1()?;
+    }
+    Ok(())
 }

@@ -222,7 +222,9 @@ pub fn grad_norm(grads: &[f32]) -> f64 {
 /// when it was larger; torch divides by norm + 1e-6 instead) and returns the norm before clipping.
 pub fn clip_grad_norm(grads: &mut [f32], max_norm: f64) -> Result<f64> {
     if !(max_norm.is_finite() && max_norm > 0.0) {
-        return Err(NnError::InvalidArgument(format!("fast::clip_grad_norm: max_norm {max_norm} must be finite and > 0")));
+        return Err(NnError::InvalidArgument(format!(
+            "fast::clip_grad_norm: max_norm {max_norm} must be finite and > 0"
+        )));
     }
     let norm = grad_norm(grads);
     if norm.is_finite() && norm > max_norm {

@@ -264,7 +264,8 @@ impl FastMlp {
         ws.input[..x.len()].copy_from_slice(x);
         let n_layers = self.layers.len();
         for (l, layout) in self.layers.iter().enumerate() {
-            let (weight, bias) = self.params[layout.weight_offset..layout.end()].split_at(layout.out_dim * layout.in_dim);
+            let (weight, bias) =
+                self.params[layout.weight_offset..layout.end()].split_at(layout.out_dim * layout.in_dim);
             let (before, rest) = ws.outputs.split_at_mut(l);
             let h_prev: &[f32] = if l == 0 { &ws.input[..x.len()] } else { &before[l - 1][..batch * layout.in_dim] };
             let z = &mut rest[0][..batch * layout.out_dim];
@@ -393,7 +394,8 @@ impl FastMlp {
             // dW = dZᵀ·H.
             let dw = &mut grads[layout.weight_offset..layout.bias_offset];
             matmul(1.0, dz_mat.t(), Mat::new(h_prev, batch, layout.in_dim)?, beta, dw)?;
-            let weight = Mat::new(&self.params[layout.weight_offset..layout.bias_offset], layout.out_dim, layout.in_dim)?;
+            let weight =
+                Mat::new(&self.params[layout.weight_offset..layout.bias_offset], layout.out_dim, layout.in_dim)?;
             if l > 0 {
                 // dH = dZ·W, then dZ of the layer below in place, with its bias gradient fused.
                 let dh = &mut next[..n_in];
@@ -425,8 +427,9 @@ impl FastMlp {
         let mut out = Vec::with_capacity(2 * self.layers.len());
         for (i, l) in self.layers.iter().enumerate() {
             let (w_name, b_name) = Self::tensor_names(prefix, i);
-            let weight = Tensor::from_slice(&self.params[l.weight_offset..l.bias_offset], (l.out_dim, l.in_dim), &Device::Cpu)
-                .ctx(|| format!("FastMlp: tensor {w_name}"))?;
+            let weight =
+                Tensor::from_slice(&self.params[l.weight_offset..l.bias_offset], (l.out_dim, l.in_dim), &Device::Cpu)
+                    .ctx(|| format!("FastMlp: tensor {w_name}"))?;
             let bias = Tensor::from_slice(&self.params[l.bias_offset..l.end()], l.out_dim, &Device::Cpu)
                 .ctx(|| format!("FastMlp: tensor {b_name}"))?;
             out.push((w_name, weight));
@@ -453,7 +456,8 @@ impl FastMlp {
                 (&w_name, vec![l.out_dim, l.in_dim], l.weight_offset..l.bias_offset),
                 (&b_name, vec![l.out_dim], l.bias_offset..l.end()),
             ] {
-                let tensor = lookup(name).ok_or_else(|| NnError::ParamMismatch(format!("FastMlp: no tensor {name:?}")))?;
+                let tensor =
+                    lookup(name).ok_or_else(|| NnError::ParamMismatch(format!("FastMlp: no tensor {name:?}")))?;
                 if tensor.dims() != dims.as_slice() {
                     return Err(NnError::ParamMismatch(format!(
                         "FastMlp: tensor {name:?} has shape {:?}, expected {dims:?}",

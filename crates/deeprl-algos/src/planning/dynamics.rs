@@ -61,7 +61,11 @@ pub trait DynamicsModel {
             )));
         }
         for (i, t) in transitions.iter_mut().enumerate() {
-            *t = self.step(&states[i * sd..(i + 1) * sd], &actions[i * ad..(i + 1) * ad], &mut next_states[i * sd..(i + 1) * sd])?;
+            *t = self.step(
+                &states[i * sd..(i + 1) * sd],
+                &actions[i * ad..(i + 1) * ad],
+                &mut next_states[i * sd..(i + 1) * sd],
+            )?;
         }
         Ok(())
     }
@@ -98,13 +102,7 @@ pub struct CostDerivatives {
 impl CostDerivatives {
     /// All-zero derivatives for `n` states and `m` controls.
     pub fn zeros(n: usize, m: usize) -> Self {
-        Self {
-            lx: vec![0.0; n],
-            lu: vec![0.0; m],
-            lxx: Mat::zeros(n, n),
-            luu: Mat::zeros(m, m),
-            lux: Mat::zeros(m, n),
-        }
+        Self { lx: vec![0.0; n], lu: vec![0.0; m], lxx: Mat::zeros(n, n), luu: Mat::zeros(m, m), lux: Mat::zeros(m, n) }
     }
 }
 
@@ -260,7 +258,8 @@ impl<M: DynamicsModel> DifferentiableDynamics for FiniteDifference<M> {
                     (self.shifted_cost(x, u, i, h, i, 0.0)? - 2.0 * c0 + self.shifted_cost(x, u, i, -h, i, 0.0)?)
                         / (h * h)
                 } else {
-                    (self.shifted_cost(x, u, i, h, j, h)? - self.shifted_cost(x, u, i, h, j, -h)?
+                    (self.shifted_cost(x, u, i, h, j, h)?
+                        - self.shifted_cost(x, u, i, h, j, -h)?
                         - self.shifted_cost(x, u, i, -h, j, h)?
                         + self.shifted_cost(x, u, i, -h, j, -h)?)
                         / (4.0 * h * h)
@@ -326,10 +325,7 @@ impl SimulatorModel {
             Space::Discrete(_) => Action::Discrete(0),
             Space::Box(b) => Action::Continuous(vec![0.0; b.dim()]),
             other => {
-                return Err(CoreError::Unsupported {
-                    env: id,
-                    what: format!("planning with a {other} action space"),
-                });
+                return Err(CoreError::Unsupported { env: id, what: format!("planning with a {other} action space") });
             }
         };
         // Probe set_state so an unsupported simulator fails here, not mid-plan.

@@ -4,14 +4,18 @@
 //! Levenberg-style regularisation `Q_uu + μI`, and roll the new policy out with a
 //! backtracking line search on the feed-forward step `α`.
 //!
-//! Box-bounded controls are handled by optimising unconstrained `w` with
-//! `u = c + h·tanh(w)` (chain rule through the squashing), so every control the
-//! dynamics see is feasible.
+//! Box-bounded controls (Tassa, Mansard & Todorov 2014, "control-limited DDP") are
+//! handled in the backward pass by an active-set solve of the box-constrained quadratic
+//! in `δu`: coordinates the step would push past a bound are clamped to it and get no
+//! feedback; the forward pass clamps too, so every control the dynamics see is feasible.
 
+use deeprl_core::seeding::DeepRng;
 use deeprl_core::{CoreError, Result};
+use rand::{RngExt, SeedableRng};
 
 use super::dynamics::{CostDerivatives, DifferentiableDynamics};
 use super::linalg::{Mat, cholesky_in_place, cholesky_solve_in_place, dot, matmul_into, t_matmul_into, t_mul_vec_into};
+use super::shooting::standard_normal;
 
 /// Settings of [`Ilqr`].
 #[derive(Clone, Debug, PartialEq)]
@@ -32,8 +36,16 @@ pub struct IlqrOptions {
     pub mu_factor: f64,
     /// Number of line-search steps `α = 1, ½, ¼, …`.
     pub line_search_steps: usize,
-    /// Per-coordinate control bounds `(low, high)`, enforced by tanh squashing.
+    /// Per-coordinate control bounds `(low, high)`, enforced by the box-constrained
+    /// backward pass and clamping in the forward pass.
     pub control_bounds: Option<(Vec<f64>, Vec<f64>)>,
+    /// Random restarts of [`Ilqr::solve_multistart`] (iLQR finds local optima; e.g. a
+    /// torque-limited pendulum from rest needs a pumping start to find the swing-up).
+    pub restarts: usize,
+    /// Steps each random control of a restart is held (piecewise-constant plans).
+    pub restart_hold: usize,
+    /// Seed of the restarts.
+    pub seed: u64,
 }
 
 impl Default for IlqrOptions {
@@ -48,6 +60,9 @@ impl Default for IlqrOptions {
             mu_factor: 10.0,
             line_search_steps: 10,
             control_bounds: None,
+            restarts: 0,
+            restart_hold: 10,
+            seed: 0,
         }
     }
 }
@@ -74,15 +89,13 @@ pub struct Ilqr {
     options: IlqrOptions,
     n: usize,
     m: usize,
-    center: Vec<f64>,
-    half_range: Vec<f64>,
-    // Nominal trajectory: unconstrained controls w, controls u = squash(w), states x.
-    w: Vec<f64>,
+    low: Vec<f64>,
+    high: Vec<f64>,
+    // Nominal trajectory: controls u, states x.
     u: Vec<f64>,
     x: Vec<f64>,
     cost: f64,
     // Candidate trajectory of the line search.
-    w_new: Vec<f64>,
     u_new: Vec<f64>,
     x_new: Vec<f64>,
     // Local model and policy per step.
@@ -94,6 +107,9 @@ pub struct Ilqr {
     gains: Vec<Mat>,
     offsets: Vec<Vec<f64>>,
     mu: f64,
+    best_u: Vec<f64>,
+    best_x: Vec<f64>,
+    rng: DeepRng,
     ws: Workspace,
 }
 
@@ -114,13 +130,12 @@ struct Workspace {
     tmp_n: Vec<f64>,
     col: Vec<f64>,
     dx: Vec<f64>,
-    ds: Vec<f64>,
-    dds: Vec<f64>,
+    clamped: Vec<bool>,
 }
 
 impl Ilqr {
-    /// A solver for `n` states and `m` controls; the initial plan is all-zero `w`
-    /// (the centre of the bounds, or `u = 0` without bounds).
+    /// A solver for `n` states and `m` controls; the initial plan is `u = 0` (moved into
+    /// the bounds, if any).
     pub fn new(n: usize, m: usize, options: IlqrOptions) -> Result<Self> {
         let o = &options;
         if n == 0 || m == 0 || o.horizon == 0 {
@@ -130,17 +145,22 @@ impl Ilqr {
             )));
         }
         let finite_pos = |v: f64| v.is_finite() && v > 0.0;
-        if !(finite_pos(o.mu_init) && finite_pos(o.mu_max) && o.mu_min >= 0.0 && o.mu_factor > 1.0 && o.tolerance >= 0.0)
+        if !(finite_pos(o.mu_init)
+            && finite_pos(o.mu_max)
+            && o.mu_min >= 0.0
+            && o.mu_factor > 1.0
+            && o.tolerance >= 0.0)
             || o.line_search_steps == 0
             || o.max_iterations == 0
+            || o.restart_hold == 0
         {
             return Err(CoreError::InvalidArgument(format!(
                 "iLQR options: need mu_init, mu_max > 0, mu_min ≥ 0, mu_factor > 1, tolerance ≥ 0, \
-                 line_search_steps ≥ 1 and max_iterations ≥ 1, got {o:?}"
+                 line_search_steps, max_iterations, restart_hold ≥ 1, got {o:?}"
             )));
         }
-        let (center, half_range) = match &o.control_bounds {
-            None => (vec![0.0; m], Vec::new()),
+        let (low, high) = match &o.control_bounds {
+            None => (vec![f64::NEG_INFINITY; m], vec![f64::INFINITY; m]),
             Some((lo, hi)) => {
                 if lo.len() != m || hi.len() != m {
                     return Err(CoreError::Shape(format!(
@@ -155,7 +175,7 @@ impl Ilqr {
                         lo[i], hi[i]
                     )));
                 }
-                (lo.iter().zip(hi).map(|(a, b)| 0.5 * (a + b)).collect(), lo.iter().zip(hi).map(|(a, b)| 0.5 * (b - a)).collect())
+                (lo.clone(), hi.clone())
             }
         };
         let t = o.horizon;
@@ -163,13 +183,11 @@ impl Ilqr {
         Ok(Self {
             n,
             m,
-            u: center.repeat(t),
-            center,
-            half_range,
-            w: vec![0.0; t * m],
+            u: (0..t * m).map(|i| 0.0f64.clamp(low[i % m], high[i % m])).collect(),
+            low,
+            high,
             x: vec![0.0; (t + 1) * n],
             cost: f64::INFINITY,
-            w_new: vec![0.0; t * m],
             u_new: vec![0.0; t * m],
             x_new: vec![0.0; (t + 1) * n],
             fx: vec![Mat::zeros(n, n); t],
@@ -180,6 +198,9 @@ impl Ilqr {
             gains: vec![Mat::zeros(m, n); t],
             offsets: vec![vec![0.0; m]; t],
             mu,
+            best_u: vec![0.0; t * m],
+            best_x: vec![0.0; (t + 1) * n],
+            rng: DeepRng::seed_from_u64(o.seed),
             ws: Workspace {
                 vx: vec![0.0; n],
                 vxx: Mat::zeros(n, n),
@@ -196,8 +217,7 @@ impl Ilqr {
                 tmp_n: vec![0.0; n],
                 col: vec![0.0; m],
                 dx: vec![0.0; n],
-                ds: vec![0.0; m],
-                dds: vec![0.0; m],
+                clamped: vec![false; m],
             },
             options,
         })
@@ -228,13 +248,12 @@ impl Ilqr {
         self.cost
     }
 
-    /// Replaces the plan by `controls` (`T × m`); with bounds, values are moved strictly
-    /// inside them first.
+    /// Replaces the plan by `controls` (`T × m`), clamped into the bounds.
     pub fn set_controls(&mut self, controls: &[f64]) -> Result<()> {
-        if controls.len() != self.w.len() {
+        if controls.len() != self.u.len() {
             return Err(CoreError::Shape(format!(
                 "iLQR plan needs {} control values (horizon {} × {}), got {}",
-                self.w.len(),
+                self.u.len(),
                 self.options.horizon,
                 self.m,
                 controls.len()
@@ -243,15 +262,9 @@ impl Ilqr {
         if let Some(i) = controls.iter().position(|v| !v.is_finite()) {
             return Err(CoreError::InvalidArgument(format!("iLQR plan value {i} is not finite")));
         }
-        for (i, &u) in controls.iter().enumerate() {
-            let j = i % self.m;
-            self.w[i] = if self.half_range.is_empty() {
-                u
-            } else {
-                ((u - self.center[j]) / self.half_range[j]).clamp(-0.999_999, 0.999_999).atanh()
-            };
+        for (i, (dst, &u)) in self.u.iter_mut().zip(controls).enumerate() {
+            *dst = u.clamp(self.low[i % self.m], self.high[i % self.m]);
         }
-        self.refresh_controls();
         Ok(())
     }
 
@@ -259,25 +272,59 @@ impl Ilqr {
     /// the last control.
     pub fn shift(&mut self) {
         let m = self.m;
-        self.w.copy_within(m.., 0);
-        let len = self.w.len();
-        self.w.copy_within(len - 2 * m.min(len / 2)..len - m, len - m);
-        self.refresh_controls();
+        let len = self.u.len();
+        self.u.copy_within(m.., 0);
+        if len >= 2 * m {
+            self.u.copy_within(len - 2 * m..len - m, len - m);
+        }
         self.mu = self.mu.max(self.options.mu_init);
     }
 
-    /// Resets the plan to all-zero `w` (the centre of the bounds, or `u = 0`).
+    /// Resets the plan to `u = 0` (moved into the bounds).
     pub fn reset_plan(&mut self) {
-        self.w.iter_mut().for_each(|v| *v = 0.0);
-        self.refresh_controls();
+        for (i, u) in self.u.iter_mut().enumerate() {
+            *u = 0.0f64.clamp(self.low[i % self.m], self.high[i % self.m]);
+        }
         self.cost = f64::INFINITY;
         self.mu = self.options.mu_init;
     }
 
-    fn refresh_controls(&mut self) {
-        for (i, (u, w)) in self.u.iter_mut().zip(&self.w).enumerate() {
-            *u = squash(&self.center, &self.half_range, i % self.m, *w);
+    /// Solves from the current plan and from `options.restarts` random piecewise-constant
+    /// plans (uniform within the bounds, standard normal without), keeping the cheapest
+    /// local optimum; each start runs up to `options.max_iterations` iterations.
+    pub fn solve_multistart<D: DifferentiableDynamics>(&mut self, model: &mut D, x0: &[f64]) -> Result<IlqrSummary> {
+        let mut best = self.solve(model, x0)?;
+        self.best_u.copy_from_slice(&self.u);
+        self.best_x.copy_from_slice(&self.x);
+        let (m, hold) = (self.m, self.options.restart_hold);
+        for _ in 0..self.options.restarts {
+            for t in 0..self.options.horizon {
+                for j in 0..m {
+                    self.u[t * m + j] = if t % hold == 0 {
+                        if self.low[j].is_finite() && self.high[j].is_finite() {
+                            self.rng.random_range(self.low[j]..=self.high[j])
+                        } else {
+                            standard_normal(&mut self.rng).clamp(self.low[j], self.high[j])
+                        }
+                    } else {
+                        self.u[(t - 1) * m + j]
+                    };
+                }
+            }
+            self.mu = self.options.mu_init;
+            let summary = self.solve(model, x0)?;
+            if summary.cost < best.cost {
+                best = IlqrSummary { iterations: best.iterations + summary.iterations, ..summary };
+                self.best_u.copy_from_slice(&self.u);
+                self.best_x.copy_from_slice(&self.x);
+            } else {
+                best.iterations += summary.iterations;
+            }
         }
+        self.u.copy_from_slice(&self.best_u);
+        self.x.copy_from_slice(&self.best_x);
+        self.cost = best.cost;
+        Ok(best)
     }
 
     /// Runs up to `options.max_iterations` iterations from `x0`, starting at the current plan.
@@ -331,7 +378,6 @@ impl Ilqr {
             match accepted {
                 Some(new_cost) => {
                     let improvement = self.cost - new_cost;
-                    std::mem::swap(&mut self.w, &mut self.w_new);
                     std::mem::swap(&mut self.u, &mut self.u_new);
                     std::mem::swap(&mut self.x, &mut self.x_new);
                     self.cost = new_cost;
@@ -366,8 +412,7 @@ impl Ilqr {
         true
     }
 
-    /// Derivatives along the nominal trajectory, in `w` coordinates (chain rule through
-    /// the squashing when there are bounds).
+    /// Derivatives of dynamics and cost along the nominal trajectory.
     fn linearize<D: DifferentiableDynamics>(&mut self, model: &mut D) -> Result<()> {
         let (n, m) = (self.n, self.m);
         let horizon = self.options.horizon;
@@ -376,33 +421,7 @@ impl Ilqr {
             let x = &self.x[t * n..(t + 1) * n];
             let u = &self.u[t * m..(t + 1) * m];
             model.dynamics_jacobians(x, u, &mut self.fx[t], &mut self.fu[t])?;
-            let d = &mut self.derivs[t];
-            model.cost_derivatives(x, u, d)?;
-            if self.half_range.is_empty() {
-                continue;
-            }
-            for j in 0..m {
-                let th = self.w[t * m + j].tanh();
-                let sech2 = 1.0 - th * th;
-                self.ws.ds[j] = self.half_range[j] * sech2;
-                self.ws.dds[j] = -2.0 * self.half_range[j] * th * sech2;
-            }
-            let (ds, dds) = (&self.ws.ds, &self.ws.dds);
-            for r in 0..n {
-                for j in 0..m {
-                    self.fu[t][(r, j)] *= ds[j];
-                }
-            }
-            for j in 0..m {
-                for k in 0..m {
-                    d.luu[(j, k)] *= ds[j] * ds[k];
-                }
-                d.luu[(j, j)] += d.lu[j] * dds[j];
-                for c in 0..n {
-                    d.lux[(j, c)] *= ds[j];
-                }
-                d.lu[j] *= ds[j];
-            }
+            model.cost_derivatives(x, u, &mut self.derivs[t])?;
         }
         Ok(())
     }
@@ -435,20 +454,16 @@ impl Ilqr {
             ws.quu.symmetrize();
             t_matmul_into(fu, &ws.vxx_fx, &mut ws.qux);
             add_assign(&mut ws.qux, &d.lux);
-            // Levenberg regularisation: K, k from (Q_uu + μI)⁻¹.
-            ws.quu_reg.copy_from(&ws.quu);
-            for i in 0..m {
-                ws.quu_reg[(i, i)] += self.mu;
-            }
-            if !cholesky_in_place(&mut ws.quu_reg) {
+            // Levenberg regularisation: K, k from (Q_uu + μI)⁻¹, with the box active set.
+            let u_nom = &self.u[t * m..(t + 1) * m];
+            let k = &mut self.offsets[t];
+            if !box_qp_step(&ws.quu, &ws.qu, self.mu, u_nom, &self.low, &self.high, &mut ws.quu_reg, &mut ws.clamped, k)
+            {
                 return None;
             }
-            let k = &mut self.offsets[t];
-            k.iter_mut().zip(&ws.qu).for_each(|(a, b)| *a = -b);
-            cholesky_solve_in_place(&ws.quu_reg, k);
             let gain = &mut self.gains[t];
             for j in 0..n {
-                (0..m).for_each(|i| ws.col[i] = -ws.qux[(i, j)]);
+                (0..m).for_each(|i| ws.col[i] = if ws.clamped[i] { 0.0 } else { -ws.qux[(i, j)] });
                 cholesky_solve_in_place(&ws.quu_reg, &mut ws.col);
                 (0..m).for_each(|i| gain[(i, j)] = ws.col[i]);
             }
@@ -488,7 +503,7 @@ impl Ilqr {
         Some((dv1, dv2))
     }
 
-    /// Rolls out `w_t + α k_t + K_t (x_t − x̂_t)` into the candidate buffers; returns its cost.
+    /// Rolls out `clamp(û_t + α k_t + K_t (x_t − x̂_t))` into the candidate buffers; returns its cost.
     fn forward_pass<D: DifferentiableDynamics>(&mut self, model: &mut D, alpha: f64) -> Result<f64> {
         let (n, m) = (self.n, self.m);
         self.x_new[..n].copy_from_slice(&self.x[..n]);
@@ -500,8 +515,7 @@ impl Ilqr {
             for j in 0..m {
                 let idx = t * m + j;
                 let fb = dot(self.gains[t].row(j), &self.ws.dx);
-                self.w_new[idx] = self.w[idx] + alpha * self.offsets[t][j] + fb;
-                self.u_new[idx] = squash(&self.center, &self.half_range, j, self.w_new[idx]);
+                self.u_new[idx] = (self.u[idx] + alpha * self.offsets[t][j] + fb).clamp(self.low[j], self.high[j]);
             }
             let (cur, next) = self.x_new.split_at_mut((t + 1) * n);
             let tr = model.step(&cur[t * n..], &self.u_new[t * m..(t + 1) * m], &mut next[..n])?;
@@ -514,8 +528,8 @@ impl Ilqr {
     }
 }
 
-/// iLQR as model-predictive control: the first call solves with `options.max_iterations`,
-/// later calls shift the previous plan and run `iterations_per_step` more iterations from
+/// iLQR as model-predictive control: the first call solves with `options.max_iterations`
+/// (with `options.restarts` random restarts), later calls shift the previous plan and run `iterations_per_step` more iterations from
 /// the current state, then execute the first control.
 #[derive(Clone, Debug)]
 pub struct IlqrMpc {
@@ -532,18 +546,23 @@ impl IlqrMpc {
         if iterations_per_step == 0 {
             return Err(CoreError::InvalidArgument("iLQR-MPC needs iterations_per_step ≥ 1".into()));
         }
-        Ok(Self { solver: Ilqr::new(n, m, options)?, iterations_per_step, started: false, action: vec![0.0; m], last: None })
+        Ok(Self {
+            solver: Ilqr::new(n, m, options)?,
+            iterations_per_step,
+            started: false,
+            action: vec![0.0; m],
+            last: None,
+        })
     }
 
     /// The control to apply in state `x`.
     pub fn act<D: DifferentiableDynamics>(&mut self, model: &mut D, x: &[f64]) -> Result<&[f64]> {
-        let iterations = if self.started {
+        self.last = Some(if self.started {
             self.solver.shift();
-            self.iterations_per_step
+            self.solver.solve_iterations(model, x, self.iterations_per_step)?
         } else {
-            self.solver.options.max_iterations
-        };
-        self.last = Some(self.solver.solve_iterations(model, x, iterations)?);
+            self.solver.solve_multistart(model, x)?
+        });
         self.started = true;
         let m = self.action.len();
         self.action.copy_from_slice(&self.solver.controls()[..m]);
@@ -567,8 +586,73 @@ impl IlqrMpc {
     }
 }
 
-fn squash(center: &[f64], half_range: &[f64], j: usize, w: f64) -> f64 {
-    if half_range.is_empty() { w } else { center[j] + half_range[j] * w.tanh() }
+/// Solves `min_k ½ kᵀ(Q_uu + μI)k + kᵀQ_u` subject to `low ≤ û + k ≤ high` by an active
+/// set: clamp the coordinates the free solution pushes past a bound, re-solve the rest
+/// with them fixed, repeat until no new bound is hit. Leaves in `factor` the Cholesky
+/// factor of the free block (identity on clamped coordinates) and in `clamped` the
+/// active set; returns `false` if the free block is not positive definite.
+#[allow(clippy::too_many_arguments)]
+fn box_qp_step(
+    quu: &Mat,
+    qu: &[f64],
+    mu: f64,
+    u_nom: &[f64],
+    low: &[f64],
+    high: &[f64],
+    factor: &mut Mat,
+    clamped: &mut [bool],
+    k: &mut [f64],
+) -> bool {
+    let m = qu.len();
+    clamped.iter_mut().for_each(|c| *c = false);
+    for _ in 0..=m {
+        for i in 0..m {
+            for j in 0..m {
+                factor[(i, j)] = if clamped[i] || clamped[j] {
+                    if i == j { 1.0 } else { 0.0 }
+                } else {
+                    quu[(i, j)] + if i == j { mu } else { 0.0 }
+                };
+            }
+        }
+        if !cholesky_in_place(factor) {
+            return false;
+        }
+        // Clamped coordinates keep their step (to the bound); the free right-hand side
+        // moves their coupling over: −(Q_u,F + Q_uu,FC k_C).
+        for i in 0..m {
+            if !clamped[i] {
+                let mut s = -qu[i];
+                for j in 0..m {
+                    if clamped[j] {
+                        s -= quu[(i, j)] * k[j];
+                    }
+                }
+                k[i] = s;
+            }
+        }
+        cholesky_solve_in_place(factor, k);
+        let mut changed = false;
+        for i in 0..m {
+            if clamped[i] {
+                continue;
+            }
+            let target = u_nom[i] + k[i];
+            if target < low[i] {
+                k[i] = low[i] - u_nom[i];
+                clamped[i] = true;
+                changed = true;
+            } else if target > high[i] {
+                k[i] = high[i] - u_nom[i];
+                clamped[i] = true;
+                changed = true;
+            }
+        }
+        if !changed {
+            return true;
+        }
+    }
+    true
 }
 
 fn add_assign(a: &mut Mat, b: &Mat) {
@@ -576,7 +660,13 @@ fn add_assign(a: &mut Mat, b: &Mat) {
 }
 
 /// Rolls `u` out from `x[..n]`, filling `x`; returns the total cost.
-fn rollout_nominal<D: DifferentiableDynamics>(model: &mut D, x: &mut [f64], u: &[f64], n: usize, m: usize) -> Result<f64> {
+fn rollout_nominal<D: DifferentiableDynamics>(
+    model: &mut D,
+    x: &mut [f64],
+    u: &[f64],
+    n: usize,
+    m: usize,
+) -> Result<f64> {
     let horizon = u.len() / m;
     let mut cost = 0.0;
     for t in 0..horizon {

@@ -219,9 +219,7 @@ impl Mat {
         let mut x = b.clone();
         let scale = a.data.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(f64::MIN_POSITIVE);
         for col in 0..n {
-            let pivot = (col..n)
-                .max_by(|&i, &j| a[(i, col)].abs().total_cmp(&a[(j, col)].abs()))
-                .unwrap_or(col);
+            let pivot = (col..n).max_by(|&i, &j| a[(i, col)].abs().total_cmp(&a[(j, col)].abs())).unwrap_or(col);
             if a[(pivot, col)].abs() <= 1e-14 * scale {
                 return Err(CoreError::InvalidArgument(format!("matrix is singular (pivot {col} vanishes)")));
             }

@@ -62,7 +62,9 @@ impl LqrProblem {
             {
                 return bad("Σ_t", format!("{}x{}", cov.rows(), cov.cols()), format!("{n}x{n}"));
             }
-            if s.c_mat.max_abs_diff(&s.c_mat.transpose()) > 1e-12 * (1.0 + s.c_mat.data().iter().map(|v| v.abs()).sum::<f64>()) {
+            if s.c_mat.max_abs_diff(&s.c_mat.transpose())
+                > 1e-12 * (1.0 + s.c_mat.data().iter().map(|v| v.abs()).sum::<f64>())
+            {
                 return Err(CoreError::InvalidArgument(format!("LQR stage {t}: C_t is not symmetric")));
             }
         }
@@ -169,7 +171,13 @@ struct BackwardStep {
     constant: f64,
 }
 
-fn backward_step(n: usize, m: usize, stage: &LqrStage, v_next: &Mat, v_vec_next: &[f64]) -> Result<BackwardStep, String> {
+fn backward_step(
+    n: usize,
+    m: usize,
+    stage: &LqrStage,
+    v_next: &Mat,
+    v_vec_next: &[f64],
+) -> Result<BackwardStep, String> {
     let f = &stage.f_mat;
     // §9.4: Q_t = C_t + F_tᵀ V_{t+1} F_t,  q_t = c_t + F_tᵀ V_{t+1} f_t + F_tᵀ v_{t+1}
     // (the notes print the last term as `F_tᵀ V_{t+1}`; the vector `v_{t+1}` is meant).
@@ -264,7 +272,13 @@ pub fn solve_infinite_horizon(
             break;
         }
         if dv < tol && dvv < tol {
-            return Ok(InfiniteHorizonLqr { gain: step.gain, offset: step.offset, value_mat, value_vec, iterations: iteration });
+            return Ok(InfiniteHorizonLqr {
+                gain: step.gain,
+                offset: step.offset,
+                value_mat,
+                value_vec,
+                iterations: iteration,
+            });
         }
     }
     Err(CoreError::InvalidArgument(format!(

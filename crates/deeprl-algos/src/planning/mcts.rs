@@ -101,7 +101,11 @@ impl<P: RolloutPolicy> Mcts<P> {
     /// A search with a custom default policy.
     pub fn with_policy(n_actions: usize, options: MctsOptions, policy: P) -> Result<Self> {
         let o = &options;
-        if n_actions == 0 || o.simulations == 0 || !(o.exploration >= 0.0 && o.exploration.is_finite()) || !(0.0..=1.0).contains(&o.discount) {
+        if n_actions == 0
+            || o.simulations == 0
+            || !(o.exploration >= 0.0 && o.exploration.is_finite())
+            || !(0.0..=1.0).contains(&o.discount)
+        {
             return Err(CoreError::InvalidArgument(format!(
                 "MCTS needs n_actions ≥ 1, simulations ≥ 1, finite exploration ≥ 0 and discount in [0, 1] \
                  (got n_actions={n_actions}, {o:?})"
@@ -158,7 +162,9 @@ impl<P: RolloutPolicy> Mcts<P> {
         let mut best = 0;
         for a in 1..root.tried {
             let (va, vb) = (self.root_visits[a], self.root_visits[best]);
-            if va > vb || (va == vb && self.action_value(root.first_child + a) > self.action_value(root.first_child + best)) {
+            if va > vb
+                || (va == vb && self.action_value(root.first_child + a) > self.action_value(root.first_child + best))
+            {
                 best = a;
             }
         }

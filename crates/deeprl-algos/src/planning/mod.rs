@@ -2,18 +2,259 @@
 //!
 //! - [`dynamics`]: the [`DynamicsModel`] trait planners take, [`SimulatorModel`] over a
 //!   clonable environment, [`DifferentiableDynamics`] and the [`FiniteDifference`] adapter;
-//! - [`models`]: analytic Pendulum-v1 and a cart-pole swing-up model;
+//! - [`models`]: analytic Pendulum-v1 (exact Jacobians) and a cart-pole swing-up model;
+//! - [`shooting`]: random shooting, the cross-entropy method and the [`Mpc`] wrapper (§9.3);
+//! - [`mppi`]: model-predictive path integral control;
+//! - [`mcts`]: Monte Carlo tree search with UCT (§9.3);
 //! - [`lqr`]: finite- and infinite-horizon LQR with linear terms and Gaussian noise (§9.4);
+//! - [`ilqr`]: iterative LQR with regularisation, line search, box limits, and as MPC (§9.4);
 //! - [`linalg`]: the small dense matrix helper they share.
+//!
+//! [`run_planner`] runs a planner by name on a registered environment (the `deeprl plan`
+//! command).
 
 pub mod dynamics;
 pub mod ilqr;
 pub mod linalg;
-pub mod mcts;
-pub mod mppi;
 pub mod lqr;
+pub mod mcts;
 pub mod models;
+pub mod mppi;
 pub mod shooting;
 
-pub use dynamics::{CostDerivatives, DifferentiableDynamics, DynamicsModel, FiniteDifference, SimulatorModel, Transition};
+use std::time::Instant;
+
+use deeprl_core::seeding::SeedSequence;
+use deeprl_core::{Action, CoreError, Env, Result, Space};
+
+pub use dynamics::{
+    CostDerivatives, DifferentiableDynamics, DynamicsModel, FiniteDifference, SimulatorModel, Transition,
+};
+pub use ilqr::{Ilqr, IlqrMpc, IlqrOptions, IlqrSummary};
 pub use linalg::Mat;
+pub use lqr::{LqrProblem, LqrSolution, LqrStage};
+pub use mcts::{Mcts, MctsOptions, RolloutPolicy, UniformRollout};
+pub use mppi::{Mppi, MppiOptions};
+pub use shooting::{Cem, CemOptions, Mpc, RandomShooting, RandomShootingOptions, SequenceOptimizer};
+
+/// Names [`run_planner`] accepts.
+pub const PLANNERS: &[&str] = &["random-shooting", "cem", "mppi", "mcts", "ilqr"];
+
+/// Settings of [`run_planner`], shared by all planners.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannerOptions {
+    /// Planning horizon (shooting, CEM, MPPI, iLQR) or rollout depth (MCTS).
+    pub horizon: usize,
+    /// Population (random shooting, CEM), samples (MPPI) or simulations (MCTS) per step.
+    pub budget: usize,
+    /// Optimisation rounds per step (CEM, MPPI, iLQR); MCTS ignores it.
+    pub iterations: usize,
+    /// The UCT constant `C` of MCTS (scale it with the returns of a rollout).
+    pub exploration: f64,
+    /// Episodes to run.
+    pub episodes: usize,
+    /// Cap on steps per episode (the environment's own time limit applies as well).
+    pub max_steps: Option<usize>,
+    /// Seed of the planner and the episodes' resets.
+    pub seed: u64,
+}
+
+impl Default for PlannerOptions {
+    fn default() -> Self {
+        Self { horizon: 30, budget: 200, iterations: 5, exploration: 10.0, episodes: 1, max_steps: None, seed: 0 }
+    }
+}
+
+impl PlannerOptions {
+    /// Checks that every count is at least 1 and `exploration` is finite and ≥ 0.
+    pub fn validate(&self) -> Result<()> {
+        for (name, v) in [
+            ("horizon", self.horizon),
+            ("budget", self.budget),
+            ("iterations", self.iterations),
+            ("episodes", self.episodes),
+        ] {
+            if v == 0 {
+                return Err(CoreError::InvalidArgument(format!("planner option {name} must be at least 1")));
+            }
+        }
+        if self.max_steps == Some(0) {
+            return Err(CoreError::InvalidArgument("planner option max_steps must be at least 1".into()));
+        }
+        if !(self.exploration.is_finite() && self.exploration >= 0.0) {
+            return Err(CoreError::InvalidArgument(format!(
+                "planner option exploration must be finite and ≥ 0, got {}",
+                self.exploration
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// What [`run_planner`] measured.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlanReport {
+    /// The planner's name.
+    pub planner: String,
+    /// The environment id.
+    pub env_id: String,
+    /// Undiscounted return of each episode.
+    pub episode_returns: Vec<f64>,
+    /// Length of each episode.
+    pub episode_lengths: Vec<usize>,
+    /// Mean of `episode_returns`.
+    pub mean_return: f64,
+    /// Mean wall-clock seconds the planner took per control step.
+    pub seconds_per_step: f64,
+}
+
+enum Planner {
+    Shooting(Mpc<RandomShooting>),
+    Cem(Mpc<Cem>),
+    Mppi(Mpc<Mppi>),
+    Mcts(Mcts),
+    Ilqr(Box<IlqrMpc>),
+}
+
+impl Planner {
+    fn build(name: &str, space: &Space, model: &SimulatorModel, o: &PlannerOptions) -> Result<Self> {
+        Ok(match name {
+            "random-shooting" => Planner::Shooting(Mpc::new(RandomShooting::new(
+                space,
+                RandomShootingOptions { horizon: o.horizon, population: o.budget, seed: o.seed },
+            )?)),
+            "cem" => Planner::Cem(Mpc::new(Cem::new(
+                space,
+                CemOptions {
+                    horizon: o.horizon,
+                    population: o.budget,
+                    iterations: o.iterations,
+                    seed: o.seed,
+                    ..Default::default()
+                },
+            )?)),
+            "mppi" => Planner::Mppi(Mpc::new(Mppi::new(
+                space,
+                MppiOptions {
+                    horizon: o.horizon,
+                    samples: o.budget,
+                    iterations: o.iterations,
+                    seed: o.seed,
+                    ..Default::default()
+                },
+            )?)),
+            "mcts" => {
+                let n = space.n().ok_or_else(|| {
+                    CoreError::InvalidArgument(format!("mcts plans over Discrete action spaces, not {space}"))
+                })?;
+                let options = MctsOptions {
+                    simulations: o.budget,
+                    rollout_depth: o.horizon,
+                    exploration: o.exploration,
+                    discount: 1.0,
+                    seed: o.seed,
+                };
+                Planner::Mcts(Mcts::new(n, options)?)
+            }
+            "ilqr" => {
+                let b = space.as_box().filter(|b| b.is_bounded()).ok_or_else(|| {
+                    CoreError::InvalidArgument(format!("ilqr plans over bounded Box action spaces, not {space}"))
+                })?;
+                let bounds =
+                    (b.low.iter().map(|v| f64::from(*v)).collect(), b.high.iter().map(|v| f64::from(*v)).collect());
+                let options = IlqrOptions {
+                    horizon: o.horizon,
+                    max_iterations: 20 * o.iterations,
+                    control_bounds: Some(bounds),
+                    restarts: 4,
+                    seed: o.seed,
+                    ..Default::default()
+                };
+                Planner::Ilqr(Box::new(IlqrMpc::new(model.state_dim(), b.dim(), options, o.iterations)?))
+            }
+            other => {
+                return Err(CoreError::InvalidArgument(format!(
+                    "unknown planner '{other}'; expected one of {}",
+                    PLANNERS.join(", ")
+                )));
+            }
+        })
+    }
+
+    fn reset(&mut self) {
+        match self {
+            Planner::Shooting(p) => p.reset(),
+            Planner::Cem(p) => p.reset(),
+            Planner::Mppi(p) => p.reset(),
+            Planner::Mcts(_) => {}
+            Planner::Ilqr(p) => p.reset(),
+        }
+    }
+
+    fn act(&mut self, model: &mut SimulatorModel, space: &Space, x: &[f64]) -> Result<Action> {
+        let flat: Vec<f64> = match self {
+            Planner::Shooting(p) => p.act(model, x)?.to_vec(),
+            Planner::Cem(p) => p.act(model, x)?.to_vec(),
+            Planner::Mppi(p) => p.act(model, x)?.to_vec(),
+            Planner::Mcts(p) => return Ok(Action::Discrete(p.plan(model, x)?)),
+            Planner::Ilqr(p) => p.act(&mut FiniteDifference::new(&mut *model), x)?.to_vec(),
+        };
+        match space {
+            Space::Discrete(_) => Ok(Action::Discrete(flat[0].round().max(0.0) as usize)),
+            _ => Ok(Action::Continuous(flat.iter().map(|v| *v as f32).collect())),
+        }
+    }
+}
+
+/// Runs planner `name` (one of [`PLANNERS`]) as MPC on the registered environment
+/// `env_id`, planning with a [`SimulatorModel`] of the same environment; returns the
+/// episode returns and the planner's time per step.
+pub fn run_planner(name: &str, env_id: &str, options: &PlannerOptions) -> Result<PlanReport> {
+    options.validate()?;
+    if !PLANNERS.contains(&name) {
+        return Err(CoreError::InvalidArgument(format!(
+            "unknown planner '{name}'; expected one of {}",
+            PLANNERS.join(", ")
+        )));
+    }
+    let mut env = deeprl_envs::make(env_id)?;
+    let mut model = SimulatorModel::new(deeprl_envs::registry::make_unwrapped(env_id)?)?;
+    let space = env.action_space().clone();
+    let mut planner = Planner::build(name, &space, &model, options)?;
+    let seeds = SeedSequence::new(options.seed);
+    let mut obs = vec![0.0; env.observation_space().flat_dim()];
+    let (mut returns, mut lengths) = (Vec::new(), Vec::new());
+    let (mut planning_seconds, mut steps) = (0.0, 0usize);
+    for episode in 0..options.episodes {
+        env.reset_into(Some(seeds.env_seed(episode)), &mut obs)?;
+        planner.reset();
+        let (mut total, mut length) = (0.0, 0);
+        loop {
+            let x = env.state().ok_or_else(|| CoreError::Unsupported {
+                env: env_id.to_string(),
+                what: "reading the physical state, needed for planning".into(),
+            })?;
+            let start = Instant::now();
+            let action = planner.act(&mut model, &space, &x)?;
+            planning_seconds += start.elapsed().as_secs_f64();
+            let outcome = env.step_into(&action, &mut obs)?;
+            total += outcome.reward;
+            length += 1;
+            steps += 1;
+            if outcome.done() || options.max_steps.is_some_and(|m| length >= m) {
+                break;
+            }
+        }
+        returns.push(total);
+        lengths.push(length);
+    }
+    let mean_return = returns.iter().sum::<f64>() / returns.len() as f64;
+    Ok(PlanReport {
+        planner: name.to_string(),
+        env_id: env_id.to_string(),
+        episode_returns: returns,
+        episode_lengths: lengths,
+        mean_return,
+        seconds_per_step: planning_seconds / steps.max(1) as f64,
+    })
+}

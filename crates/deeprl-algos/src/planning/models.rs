@@ -96,7 +96,7 @@ impl DifferentiableDynamics for PendulumModel {
         check_lengths("PendulumModel", x, 2, u, 1)?;
         let (raw, _) = self.raw_speed(x, u[0]);
         let speed_free = raw.abs() < self.max_speed;
-        let torque_free = u[0].abs() < self.max_torque;
+        let torque_free = u[0].abs() <= self.max_torque;
         // Rows: ∂θ̇'/∂(θ, θ̇, u), zero where a clip is active.
         let (ds_dth, ds_dthd, ds_du) = if speed_free {
             let du = if torque_free { 3.0 / (self.m * self.l * self.l) * self.dt } else { 0.0 };
@@ -115,7 +115,7 @@ impl DifferentiableDynamics for PendulumModel {
 
     fn cost_derivatives(&mut self, x: &[f64], u: &[f64], d: &mut CostDerivatives) -> Result<()> {
         check_lengths("PendulumModel", x, 2, u, 1)?;
-        let torque_free = u[0].abs() < self.max_torque;
+        let torque_free = u[0].abs() <= self.max_torque;
         d.lx[0] = 2.0 * angle_normalize(x[0]);
         d.lx[1] = 0.2 * x[1];
         d.lxx.fill_zero();

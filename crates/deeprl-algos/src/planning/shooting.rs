@@ -191,10 +191,10 @@ impl PopulationEvaluator {
                 self.actions[i * m..(i + 1) * m].copy_from_slice(&sequences[src..src + m]);
             }
             model.step_batch(&self.states, &self.actions, &mut self.next_states, &mut self.transitions)?;
-            for i in 0..pop {
-                if self.alive[i] {
-                    returns[i] += self.transitions[i].reward;
-                    self.alive[i] = !self.transitions[i].done;
+            for ((ret, alive), tr) in returns.iter_mut().zip(self.alive.iter_mut()).zip(&self.transitions) {
+                if *alive {
+                    *ret += tr.reward;
+                    *alive = !tr.done;
                 }
             }
             if !self.alive.iter().any(|a| *a) {
@@ -388,12 +388,15 @@ impl Cem {
     pub fn new(action_space: &Space, options: CemOptions) -> Result<Self> {
         check_common("CEM", options.horizon, options.population)?;
         let o = &options;
-        if !(o.elite_fraction > 0.0 && o.elite_fraction <= 1.0)
-            || !(o.smoothing > 0.0 && o.smoothing <= 1.0)
-            || !(o.initial_std > 0.0 && o.initial_std.is_finite())
-            || !(o.min_std >= 0.0 && o.min_std <= o.initial_std)
-            || o.iterations == 0
-        {
+        let in_unit = |v: f64| v > 0.0 && v <= 1.0;
+        let valid = in_unit(o.elite_fraction)
+            && in_unit(o.smoothing)
+            && o.initial_std > 0.0
+            && o.initial_std.is_finite()
+            && o.min_std >= 0.0
+            && o.min_std <= o.initial_std
+            && o.iterations > 0;
+        if !valid {
             return Err(CoreError::InvalidArgument(format!(
                 "CEM options: need 0 < elite_fraction ≤ 1, 0 < smoothing ≤ 1, initial_std > 0, \
                  0 ≤ min_std ≤ initial_std and iterations ≥ 1, got {o:?}"
@@ -418,7 +421,8 @@ impl Cem {
 
     /// Number of elites `M`.
     pub fn elites(&self) -> usize {
-        ((self.options.elite_fraction * self.options.population as f64).ceil() as usize).clamp(1, self.options.population)
+        ((self.options.elite_fraction * self.options.population as f64).ceil() as usize)
+            .clamp(1, self.options.population)
     }
 
     fn initial_std(&self, j: usize) -> f64 {

@@ -210,6 +210,17 @@ impl Planner {
 /// `env_id`, planning with a [`SimulatorModel`] of the same environment; returns the
 /// episode returns and the planner's time per step.
 pub fn run_planner(name: &str, env_id: &str, options: &PlannerOptions) -> Result<PlanReport> {
+    run_planner_with(name, env_id, options, &mut |_, _| {})
+}
+
+/// [`run_planner`] that calls `observe(episode, env)` after every reset and every step, so a
+/// caller can draw frames (`env.render()`) or show progress without the planner knowing.
+pub fn run_planner_with(
+    name: &str,
+    env_id: &str,
+    options: &PlannerOptions,
+    observe: &mut dyn FnMut(usize, &dyn Env),
+) -> Result<PlanReport> {
     options.validate()?;
     if !PLANNERS.contains(&name) {
         return Err(CoreError::InvalidArgument(format!(
@@ -227,6 +238,7 @@ pub fn run_planner(name: &str, env_id: &str, options: &PlannerOptions) -> Result
     let (mut planning_seconds, mut steps) = (0.0, 0usize);
     for episode in 0..options.episodes {
         env.reset_into(Some(seeds.env_seed(episode)), &mut obs)?;
+        observe(episode, env.as_ref());
         planner.reset();
         let (mut total, mut length) = (0.0, 0);
         loop {
@@ -238,6 +250,7 @@ pub fn run_planner(name: &str, env_id: &str, options: &PlannerOptions) -> Result
             let action = planner.act(&mut model, &space, &x)?;
             planning_seconds += start.elapsed().as_secs_f64();
             let outcome = env.step_into(&action, &mut obs)?;
+            observe(episode, env.as_ref());
             total += outcome.reward;
             length += 1;
             steps += 1;

@@ -1,0 +1,112 @@
+//! `deeprl plan`: a planner with a known model (a copy of the simulator) as the controller.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Result, bail};
+use clap::Args;
+use deeprl_algos::planning::{PLANNERS, PlannerOptions, run_planner_with};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::gif_writer::write_gif;
+
+/// Arguments of `deeprl plan`.
+#[derive(Args)]
+pub struct PlanArgs {
+    /// Planner: random-shooting, cem, mppi, mcts or ilqr.
+    planner: String,
+    /// Registered environment id (the planner plans on a copy of it).
+    #[arg(long)]
+    env: String,
+    /// Planning horizon (rollout depth for MCTS).
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Candidate sequences (random shooting, CEM), samples (MPPI) or simulations (MCTS) per step.
+    #[arg(long)]
+    budget: Option<usize>,
+    /// Optimisation rounds per control step (CEM, MPPI, iLQR).
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// UCT exploration constant (MCTS).
+    #[arg(long)]
+    exploration: Option<f64>,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// Cap on steps per episode (the env's own time limit applies too).
+    #[arg(long)]
+    max_steps: Option<usize>,
+    /// Seed of the planner and of the episodes' start states.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write the first episode as an animated GIF.
+    #[arg(long, value_name = "FILE")]
+    gif: Option<PathBuf>,
+    /// Print only a JSON summary.
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
+    if !PLANNERS.contains(&args.planner.as_str()) {
+        bail!("unknown planner `{}`; choose one of {}", args.planner, PLANNERS.join(", "));
+    }
+    let defaults = PlannerOptions::default();
+    let options = PlannerOptions {
+        horizon: args.horizon.unwrap_or(defaults.horizon),
+        budget: args.budget.unwrap_or(defaults.budget),
+        iterations: args.iterations.unwrap_or(defaults.iterations),
+        exploration: args.exploration.unwrap_or(defaults.exploration),
+        episodes: args.episodes,
+        max_steps: args.max_steps,
+        seed: args.seed,
+    };
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        let bar = ProgressBar::new_spinner();
+        bar.set_style(ProgressStyle::with_template("{spinner} episode {msg}  {pos} steps  {per_sec}")?);
+        bar
+    };
+    let mut frames = Vec::new();
+    let want_gif = args.gif.is_some();
+    let report = run_planner_with(&args.planner, &args.env, &options, &mut |episode, env| {
+        bar.set_message(format!("{}/{}", episode + 1, args.episodes));
+        bar.inc(1);
+        if want_gif && episode == 0 {
+            frames.extend(env.render());
+        }
+    })?;
+    bar.finish_and_clear();
+    if args.quiet {
+        println!("{}", serde_json::to_string(&report_json(&report))?);
+    } else {
+        println!("{} on {} ({} episodes, seed {}):", report.planner, report.env_id, args.episodes, args.seed);
+        for (i, (r, l)) in report.episode_returns.iter().zip(&report.episode_lengths).enumerate() {
+            println!("  episode {i}: return {r:.2}, {l} steps");
+        }
+        println!(
+            "  mean return {:.2}; {:.3} ms planning per control step",
+            report.mean_return,
+            report.seconds_per_step * 1e3
+        );
+    }
+    if let Some(path) = &args.gif {
+        if frames.is_empty() {
+            bail!("{} cannot render itself, so --gif is not available for it", args.env);
+        }
+        write_gif(path, &frames, 30)?;
+        if !args.quiet {
+            println!("  wrote {} ({} frames)", path.display(), frames.len());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn report_json(r: &deeprl_algos::planning::PlanReport) -> serde_json::Value {
+    serde_json::json!({
+        "planner": r.planner, "env": r.env_id, "episode_returns": r.episode_returns,
+        "episode_lengths": r.episode_lengths, "mean_return": r.mean_return,
+        "seconds_per_step": r.seconds_per_step,
+    })
+}

@@ -16,6 +16,8 @@ pub mod classic;
 pub mod golden;
 pub mod gridworld;
 pub mod linear_gaussian;
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
 pub mod registry;
 pub mod toy_text;
 

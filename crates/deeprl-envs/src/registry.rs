@@ -409,6 +409,24 @@ static REGISTRY: &[EnvEntry] = &[
         options: crate::linear_gaussian::LINEAR_GAUSSIAN_OPTIONS,
         build: crate::linear_gaussian::build_linear_gaussian,
     },
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::INVERTED_PENDULUM_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::INVERTED_DOUBLE_PENDULUM_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::REACHER_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::SWIMMER_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::HALF_CHEETAH_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::HOPPER_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::WALKER2D_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::ANT_ENTRY,
+    #[cfg(feature = "mujoco")]
+    crate::mujoco::HUMANOID_ENTRY,
 ];
 
 #[cfg(test)]

@@ -1,0 +1,13 @@
+//! Embeds the folder of libmujoco (`MUJOCO_DYNAMIC_LINK_DIR`, set in .cargo/config.toml) as an
+//! rpath, so binaries built with the `mujoco` feature start without `LD_LIBRARY_PATH`.
+//! (Link arguments of deeprl-envs' own build script do not reach dependent crates.)
+
+fn main() {
+    println!("cargo::rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
+    let target_os = std::env::var("CARGO_CFG_TARGET_OS").unwrap_or_default();
+    if let Ok(dir) = std::env::var("MUJOCO_DYNAMIC_LINK_DIR")
+        && (target_os == "linux" || target_os == "macos")
+    {
+        println!("cargo::rustc-link-arg=-Wl,-rpath,{dir}");
+    }
+}

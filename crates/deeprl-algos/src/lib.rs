@@ -6,8 +6,18 @@
 //! - [`planning`]: planning and optimal control with known dynamics (shooting, CEM,
 //!   MPPI, MCTS, LQR, iLQR, collocation);
 //! - [`tabular`]: dynamic programming, tabular Q-learning and SARSA, soft value iteration;
+//! - [`imitation`]: demonstration datasets, behaviour cloning, DAgger, the imitation reward;
+//! - [`common`]: the shared policy and value networks;
+//! - [`continuous`]: continuous-action Q-learning and maximum entropy: DDPG, TD3, SAC;
+//! - [`value`]: DQN and its family, fitted Q-iteration and fitted value iteration;
 //! - [`harness`]: configs, run directories, metrics, TensorBoard events, plots, callbacks.
 
+pub mod common;
+pub mod continuous;
 pub mod harness;
+pub mod imitation;
+pub mod pg;
 pub mod planning;
+pub mod registry;
 pub mod tabular;
+pub mod value;

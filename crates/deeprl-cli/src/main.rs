@@ -1,6 +1,9 @@
 //! `deeprl`: the command-line tool of the deeprl toolkit.
 
 mod cmd_env;
+mod cmd_plan;
+mod cmd_record;
+mod cmd_train;
 mod gif_writer;
 
 use std::process::ExitCode;
@@ -21,6 +24,20 @@ enum Command {
     Envs(cmd_env::EnvsArgs),
     /// Run an environment with a random policy, or replay a recording against it.
     Env(cmd_env::EnvArgs),
+    /// Control an environment with a planner that uses a copy of the simulator as its model.
+    Plan(cmd_plan::PlanArgs),
+    /// Train an agent (`deeprl train reinforce --env CartPole-v1`), or resume a run.
+    Train(cmd_train::TrainArgs),
+    /// Evaluate a trained run's deterministic policy.
+    Eval(cmd_train::EvalArgs),
+    /// Record a trained run's episodes as an animated GIF.
+    Render(cmd_train::RenderArgs),
+    /// Plot the learning curves of runs into one PNG.
+    Plot(cmd_train::PlotArgs),
+    /// List the algorithms and their tuned presets.
+    Zoo(cmd_train::ZooArgs),
+    /// Record a trained run's episodes as a demonstrations file for imitation learning.
+    Record(cmd_record::RecordArgs),
 }
 
 fn main() -> ExitCode {
@@ -28,6 +45,13 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Envs(args) => cmd_env::envs(&args),
         Command::Env(args) => cmd_env::env(&args),
+        Command::Plan(args) => cmd_plan::plan(&args),
+        Command::Train(args) => cmd_train::train(&args),
+        Command::Eval(args) => cmd_train::eval(&args),
+        Command::Render(args) => cmd_train::render(&args),
+        Command::Plot(args) => cmd_train::plot(&args),
+        Command::Zoo(args) => cmd_train::zoo(&args),
+        Command::Record(args) => cmd_record::record(&args),
     };
     match result {
         Ok(code) => code,

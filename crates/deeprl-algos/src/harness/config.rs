@@ -346,7 +346,16 @@ pub fn closest_key(key: &str, valid: &[String]) -> Option<String> {
 /// An algorithm author adds a line here, e.g.
 /// `("reinforce", include_str!("../../../../zoo/reinforce.toml"))`; the file has one table per
 /// environment id (`["CartPole-v1"]`) holding that environment's tuned config keys.
-pub const ZOO_FILES: &[(&str, &str)] = &[];
+pub const ZOO_FILES: &[(&str, &str)] = &[
+    ("reinforce", include_str!("../../../../zoo/reinforce.toml")),
+    ("dqn", include_str!("../../../../zoo/dqn.toml")),
+    ("ddpg", include_str!("../../../../zoo/ddpg.toml")),
+    ("td3", include_str!("../../../../zoo/td3.toml")),
+    ("sac", include_str!("../../../../zoo/sac.toml")),
+    ("ppo", include_str!("../../../../zoo/ppo.toml")),
+    ("a2c", include_str!("../../../../zoo/a2c.toml")),
+    ("bc", include_str!("../../../../zoo/bc.toml")),
+];
 
 /// Parses a zoo file: one table per environment id. `source` names the file in errors.
 pub fn parse_zoo(text: &str, source: &str) -> Result<BTreeMap<String, Table>> {

@@ -1,0 +1,18 @@
+//! Continuous-action Q-learning and maximum-entropy RL (notes §7.5, §13): DDPG, TD3 and SAC.
+//!
+//! - [`ddpg`]: a deterministic actor trained through a learned Q (notes §7.5);
+//! - [`td3`]: DDPG with clipped double Q, target policy smoothing and delayed actor updates;
+//! - [`sac`]: soft actor-critic, a tanh-squashed Gaussian policy maximising Q − α log π with
+//!   automatic temperature tuning (notes §13.7–13.8);
+//! - [`critic`]: the pieces they share (action scaling, targets, losses, the interaction loop).
+//!
+//! The networks are [`deeprl_nn::fast::FastMlp`]s with hand-written backward passes.
+
+pub mod critic;
+pub mod ddpg;
+pub mod sac;
+pub mod td3;
+
+pub use ddpg::{Ddpg, DdpgConfig};
+pub use sac::{Sac, SacConfig};
+pub use td3::{Td3, Td3Config};

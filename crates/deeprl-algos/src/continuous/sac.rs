@@ -1,0 +1,680 @@
+//! Soft actor-critic (Haarnoja et al., 2018): maximum-entropy RL (notes §13.7) with a
+//! tanh-squashed Gaussian policy, twin critics and automatic temperature tuning.
+//!
+//! - Soft Bellman backup (notes §13.7, V(s) = E_a[Q(s, a) − α log π(a|s)]):
+//!   `y = r + γ (1 − terminated) (min_i Q_i'(s', a') − α log π(a'|s'))`, a' ~ π(·|s');
+//!   each critic minimises ½ mean (Q_i(s, a) − y)².
+//! - Policy improvement towards π ∝ exp(Q/α) (notes §13.8) with the reparameterised
+//!   `a = tanh(μ(s) + σ(s) ε)`: minimise mean(α log π(a|s) − min_i Q_i(s, a)).
+//! - Temperature: minimise −log α · mean(log π + H̄) with target entropy H̄ = −|A| by default,
+//!   so α grows when the policy's entropy falls below H̄ and shrinks above it.
+//!
+//! log π of the squashed sample uses the change of variables
+//! log π(a) = log N(u; μ, σ²) − Σ log(1 − tanh² u), with the stable form
+//! log(1 − tanh² u) = 2 (log 2 − u − softplus(−2u)) (as [`deeprl_nn::TanhGaussian`]).
+//! The loop follows SB3's `SAC` (uniform warm-up, train every step, log σ clamped to [−20, 2]).
+
+use std::path::Path;
+
+use deeprl_core::buffers::{Batch, ReplayBuffer};
+use deeprl_core::seeding::{DeepRng, SeedSequence};
+use deeprl_core::{Action, Env};
+use deeprl_nn::fast::{self, FastMlp, Workspace};
+use deeprl_nn::{Activation, AdamConfig};
+use serde::{Deserialize, Serialize};
+
+use super::critic::{
+    self, Collector, InputGradScratch, LossMeans, RngState, ScheduleState, TrainFreqUnit, TrainSchedule, WeightSet,
+};
+use crate::harness::Agent;
+use crate::harness::callbacks::TrainContext;
+use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::error::{HarnessError, Result};
+
+/// Lower clamp of the policy's log σ (SB3's `LOG_STD_MIN`).
+pub const LOG_STD_MIN: f32 = -20.0;
+/// Upper clamp of the policy's log σ (SB3's `LOG_STD_MAX`).
+pub const LOG_STD_MAX: f32 = 2.0;
+const HALF_LN_2PI: f32 = 0.918_938_5;
+
+/// SAC's hyperparameters (SB3's names and defaults where SB3 has them).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Step budget when the command line gives none (RL-Zoo's `n_timesteps`).
+    pub total_steps: u64,
+    /// Adam learning rate of the actor, the critics and the temperature.
+    pub learning_rate: f64,
+    /// Replay buffer capacity (transitions).
+    pub buffer_size: usize,
+    /// Steps of uniform random actions before training starts.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Polyak coefficient of the target critics: θ' ← (1 − τ) θ' + τ θ.
+    pub tau: f64,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Train every this many steps (or episodes, see `train_freq_unit`).
+    pub train_freq: u64,
+    /// What `train_freq` counts: `"step"` or `"episode"`.
+    pub train_freq_unit: TrainFreqUnit,
+    /// Gradient steps per training round; −1: as many as environment steps since the last one.
+    pub gradient_steps: i64,
+    /// Gradient steps between target-critic updates.
+    pub target_update_interval: u64,
+    /// Initial temperature α (the fixed α when `auto_ent_coef` is false).
+    pub ent_coef_init: f64,
+    /// Tune α towards the target entropy.
+    pub auto_ent_coef: bool,
+    /// Target entropy per action dimension: H̄ = this × |A| (−1: SB3's `"auto"`, −|A|).
+    pub target_entropy_per_dim: f64,
+    /// Hidden widths of the actor (the mean and log σ heads share them).
+    pub actor_hidden: Vec<usize>,
+    /// Hidden widths of each critic.
+    pub critic_hidden: Vec<usize>,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 100_000,
+            learning_rate: 3e-4,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 256,
+            tau: 0.005,
+            gamma: 0.99,
+            train_freq: 1,
+            train_freq_unit: TrainFreqUnit::Step,
+            gradient_steps: 1,
+            target_update_interval: 1,
+            ent_coef_init: 1.0,
+            auto_ent_coef: true,
+            target_entropy_per_dim: -1.0,
+            actor_hidden: vec![256, 256],
+            critic_hidden: vec![256, 256],
+        }
+    }
+}
+
+impl SacConfig {
+    fn schedule(&self) -> TrainSchedule {
+        TrainSchedule { every: self.train_freq, unit: self.train_freq_unit, gradient_steps: self.gradient_steps }
+    }
+}
+
+impl AlgoConfig for SacConfig {
+    fn validate(&self) -> std::result::Result<(), String> {
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!("learning_rate must be positive, got {}", self.learning_rate));
+        }
+        if self.buffer_size == 0 || self.batch_size == 0 {
+            return Err("buffer_size and batch_size must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.tau) {
+            return Err(format!("tau must be in [0, 1], got {}", self.tau));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(format!("gamma must be in [0, 1], got {}", self.gamma));
+        }
+        if self.target_update_interval == 0 {
+            return Err("target_update_interval must be at least 1".into());
+        }
+        if !(self.ent_coef_init.is_finite() && self.ent_coef_init > 0.0) {
+            return Err(format!("ent_coef_init must be positive, got {}", self.ent_coef_init));
+        }
+        if !self.target_entropy_per_dim.is_finite() {
+            return Err(format!("target_entropy_per_dim must be finite, got {}", self.target_entropy_per_dim));
+        }
+        if self.actor_hidden.contains(&0) || self.critic_hidden.contains(&0) {
+            return Err("hidden layer widths must be at least 1".into());
+        }
+        self.schedule().validate()
+    }
+}
+
+/// Samples the squashed Gaussian from the actor's output rows `[mean (A) | log σ (A)]`:
+/// u = μ + σ ε, a = tanh u, and log π(a) per row with the tanh correction; also writes σ (of
+/// the clamped log σ) for the backward pass. `eps` holds the N(0, 1) draws, `[B × A]`.
+pub fn squashed_gaussian_sample(
+    actor_out: &[f32],
+    eps: &[f32],
+    act_dim: usize,
+    actions: &mut [f32],
+    stds: &mut [f32],
+    log_probs: &mut [f32],
+) {
+    let rows = actor_out.chunks_exact(2 * act_dim).zip(eps.chunks_exact(act_dim));
+    let outs = actions.chunks_exact_mut(act_dim).zip(stds.chunks_exact_mut(act_dim)).zip(log_probs.iter_mut());
+    for ((row, e), ((a, s), lp)) in rows.zip(outs) {
+        let mut sum = 0.0f32;
+        for j in 0..act_dim {
+            let log_std = row[act_dim + j].clamp(LOG_STD_MIN, LOG_STD_MAX);
+            let std = log_std.exp();
+            let u = row[j] + std * e[j];
+            a[j] = u.tanh();
+            s[j] = std;
+            // log N(u; μ, σ²) = −ε²/2 − log σ − ½ log 2π; minus log(1 − tanh² u).
+            let log_one_minus_tanh2 = 2.0 * (std::f32::consts::LN_2 - u - softplus(-2.0 * u));
+            sum += -0.5 * e[j] * e[j] - log_std - HALF_LN_2PI - log_one_minus_tanh2;
+        }
+        *lp = sum;
+    }
+}
+
+/// log(1 + eˣ), without overflow.
+fn softplus(x: f32) -> f32 {
+    if x > 20.0 {
+        x
+    } else if x < -20.0 {
+        x.exp()
+    } else {
+        x.exp().ln_1p()
+    }
+}
+
+/// The gradient of the actor loss `mean_b(α log π(a_b|s_b) − Q(s_b, a_b))` with respect to the
+/// actor's output rows `[mean | raw log σ]`, given `dq_da = ∂Q/∂a` (of the minimum critic,
+/// per row): with a = tanh(μ + σε), ∂log π/∂μ = 2a, ∂log π/∂log σ = 2aσε − 1 and
+/// ∂a/∂u = 1 − a², so ∂L/∂μ = (2αa − g(1 − a²))/B and ∂L/∂log σ = (σε · B·∂L/∂μ − α)/B, zero
+/// where log σ was clamped.
+pub fn actor_output_grad(
+    actor_out: &[f32],
+    eps: &[f32],
+    actions: &[f32],
+    stds: &[f32],
+    dq_da: &[f32],
+    alpha: f32,
+    act_dim: usize,
+    grad: &mut [f32],
+) {
+    let rows = actor_out.len() / (2 * act_dim).max(1);
+    let inv_b = 1.0 / rows.max(1) as f32;
+    for r in 0..rows {
+        for j in 0..act_dim {
+            let k = r * act_dim + j;
+            let a = actions[k];
+            let d_mean = 2.0 * alpha * a - dq_da[k] * (1.0 - a * a);
+            let raw = actor_out[r * 2 * act_dim + act_dim + j];
+            let d_log_std =
+                if (LOG_STD_MIN..=LOG_STD_MAX).contains(&raw) { stds[k] * eps[k] * d_mean - alpha } else { 0.0 };
+            grad[r * 2 * act_dim + j] = d_mean * inv_b;
+            grad[r * 2 * act_dim + act_dim + j] = d_log_std * inv_b;
+        }
+    }
+}
+
+/// The temperature loss −log α · mean(log π + H̄) and its gradient with respect to log α,
+/// −mean(log π + H̄): negative (α grows) when the policy's entropy −mean log π is below H̄.
+pub fn temperature_loss_and_grad(log_alpha: f32, log_probs: &[f32], target_entropy: f32) -> (f64, f32) {
+    let n = log_probs.len().max(1) as f64;
+    let mean = log_probs.iter().map(|&lp| f64::from(lp + target_entropy)).sum::<f64>() / n;
+    (-f64::from(log_alpha) * mean, -mean as f32)
+}
+
+/// Preallocated minibatch buffers of one gradient step.
+struct Scratch {
+    batch: Batch,
+    eps: Vec<f32>,
+    eps_next: Vec<f32>,
+    actions_pi: Vec<f32>,
+    stds_pi: Vec<f32>,
+    log_probs_pi: Vec<f32>,
+    actions_next: Vec<f32>,
+    stds_next: Vec<f32>,
+    log_probs_next: Vec<f32>,
+    critic_in: Vec<f32>,
+    q: [Vec<f32>; 2],
+    v_next: Vec<f32>,
+    target: Vec<f32>,
+    grad_q: [Vec<f32>; 2],
+    critic_in_grad: Vec<f32>,
+    dq_da: Vec<f32>,
+    actor_grad_out: Vec<f32>,
+    critic_grads: Vec<f32>,
+    actor_grads: Vec<f32>,
+    input_grad: InputGradScratch,
+    unit_action: Vec<f32>,
+    act_out: Vec<f32>,
+    act_eps: Vec<f32>,
+    act_std: Vec<f32>,
+}
+
+/// Losses of one gradient step.
+struct StepLosses {
+    critic: f64,
+    actor: f64,
+    ent_coef: f64,
+    alpha: f64,
+    entropy: f64,
+}
+
+/// A SAC agent.
+pub struct Sac {
+    config: SacConfig,
+    config_toml: String,
+    seed: u64,
+    step: u64,
+    n_updates: u64,
+    schedule: ScheduleState,
+    collector: Collector,
+    buffer: ReplayBuffer,
+    obs_dim: usize,
+    act_dim: usize,
+    target_entropy: f32,
+    actor: FastMlp,
+    actor_adam: fast::Adam,
+    critics: [FastMlp; 2],
+    critic_targets: [FastMlp; 2],
+    critic_adams: [fast::Adam; 2],
+    /// log α, one parameter of its own Adam.
+    log_alpha: [f32; 1],
+    alpha_adam: fast::Adam,
+    actor_ws: Workspace,
+    actor_next_ws: Workspace,
+    act_ws: Workspace,
+    critic_ws: [Workspace; 2],
+    critic_target_ws: [Workspace; 2],
+    scratch: Scratch,
+    explore_rng: DeepRng,
+    update_rng: DeepRng,
+    /// Seconds spent in gradient steps (for benchmarks: where the time goes).
+    update_seconds: f64,
+}
+
+impl Sac {
+    /// A SAC agent for `env` (a bounded `Box` action space), seeded by `seed`.
+    pub fn new(config: SacConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let config_toml = config_to_toml(&config)?;
+        let seeds = SeedSequence::new(seed);
+        let collector = Collector::new(env, "sac", seeds.env_seed(0))?;
+        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        let mut init_rng = seeds.rng("actor-critic-init");
+        let actor_cfg = critic::relu_mlp(obs_dim, &config.actor_hidden, 2 * act_dim, Activation::Identity);
+        let actor = critic::build_net(&actor_cfg, "actor", &mut init_rng)?;
+        let critic_cfg = critic::relu_mlp(obs_dim + act_dim, &config.critic_hidden, 1, Activation::Identity);
+        let critics = [
+            critic::build_net(&critic_cfg, "critic", &mut init_rng)?,
+            critic::build_net(&critic_cfg, "critic", &mut init_rng)?,
+        ];
+        let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
+        let nn = |e| HarnessError::algorithm("creating the optimisers", e);
+        let critic_adams = [
+            fast::Adam::new(critics[0].num_params(), adam).map_err(nn)?,
+            fast::Adam::new(critics[1].num_params(), adam).map_err(nn)?,
+        ];
+        let b = config.batch_size;
+        let critic_ws = [critic::workspace(&critics[0], b, "critic")?, critic::workspace(&critics[1], b, "critic")?];
+        let scratch = Scratch {
+            batch: Batch::new(),
+            eps: vec![0.0; b * act_dim],
+            eps_next: vec![0.0; b * act_dim],
+            actions_pi: vec![0.0; b * act_dim],
+            stds_pi: vec![0.0; b * act_dim],
+            log_probs_pi: vec![0.0; b],
+            actions_next: vec![0.0; b * act_dim],
+            stds_next: vec![0.0; b * act_dim],
+            log_probs_next: vec![0.0; b],
+            critic_in: vec![0.0; b * (obs_dim + act_dim)],
+            q: [vec![0.0; b], vec![0.0; b]],
+            v_next: vec![0.0; b],
+            target: vec![0.0; b],
+            grad_q: [vec![0.0; b], vec![0.0; b]],
+            critic_in_grad: vec![0.0; b * (obs_dim + act_dim)],
+            dq_da: vec![0.0; b * act_dim],
+            actor_grad_out: vec![0.0; b * 2 * act_dim],
+            critic_grads: critics[0].zero_grads(),
+            actor_grads: actor.zero_grads(),
+            input_grad: InputGradScratch::default(),
+            unit_action: vec![0.0; act_dim],
+            act_out: vec![0.0; 2 * act_dim],
+            act_eps: vec![0.0; act_dim],
+            act_std: vec![0.0; act_dim],
+        };
+        Ok(Self {
+            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
+            target_entropy: (config.target_entropy_per_dim * act_dim as f64) as f32,
+            actor_adam: fast::Adam::new(actor.num_params(), adam).map_err(nn)?,
+            actor_ws: critic::workspace(&actor, b, "actor")?,
+            actor_next_ws: critic::workspace(&actor, b, "actor")?,
+            act_ws: critic::workspace(&actor, 1, "actor")?,
+            actor,
+            critic_target_ws: critic_ws.clone(),
+            critic_ws,
+            critic_targets: critics.clone(),
+            critics,
+            critic_adams,
+            log_alpha: [config.ent_coef_init.ln() as f32],
+            alpha_adam: fast::Adam::new(1, adam).map_err(nn)?,
+            scratch,
+            explore_rng: seeds.rng("exploration"),
+            update_rng: seeds.rng("replay"),
+            collector,
+            obs_dim,
+            act_dim,
+            config,
+            config_toml,
+            seed,
+            step: 0,
+            update_seconds: 0.0,
+            n_updates: 0,
+            schedule: ScheduleState::default(),
+        })
+    }
+
+    /// [`Sac::new`] with the env from a factory (the registry's signature).
+    pub fn from_factory(config: SacConfig, env_fn: &crate::common::EnvFn, seed: u64) -> Result<Self> {
+        Self::new(config, env_fn()?, seed)
+    }
+
+    /// [`Sac::load`] with the env from a factory (the registry's signature).
+    pub fn load_from_factory(dir: &Path, env_fn: &crate::common::EnvFn) -> Result<Self> {
+        Self::load(dir, env_fn()?)
+    }
+
+    /// The config.
+    pub fn config(&self) -> &SacConfig {
+        &self.config
+    }
+
+    /// Seconds spent in gradient steps so far in this process (not saved).
+    pub fn update_seconds(&self) -> f64 {
+        self.update_seconds
+    }
+
+    /// Environment steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// Gradient steps so far.
+    pub fn updates(&self) -> u64 {
+        self.n_updates
+    }
+
+    /// The current temperature α.
+    pub fn alpha(&self) -> f64 {
+        f64::from(self.log_alpha[0]).exp()
+    }
+
+    /// The target entropy H̄.
+    pub fn target_entropy(&self) -> f64 {
+        f64::from(self.target_entropy)
+    }
+
+    /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
+    pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
+        let meta = critic::read_meta(dir, "sac")?;
+        let config: SacConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let mut agent = Self::new(config, env, seed)?;
+        let weights = agent.weight_set()?;
+        let meta = critic::load_weights(dir, &weights, "sac")?;
+        let extra = &meta.extra;
+        weights.load_net("actor", &mut agent.actor)?;
+        let steps: Vec<u64> = critic::extra_field(extra, "adam_steps")?;
+        let step_of = |i: usize| steps.get(i).copied().unwrap_or(0);
+        weights.load_adam("actor", &mut agent.actor_adam, step_of(0))?;
+        for i in 0..2 {
+            weights.load_net(&format!("critic{i}"), &mut agent.critics[i])?;
+            weights.load_net(&format!("critic{i}_target"), &mut agent.critic_targets[i])?;
+            weights.load_adam(&format!("critic{i}"), &mut agent.critic_adams[i], step_of(1 + i))?;
+        }
+        let log_alpha = weights.load_vector("log_alpha")?;
+        agent.log_alpha = [log_alpha.first().copied().unwrap_or(0.0)];
+        weights.load_adam("log_alpha", &mut agent.alpha_adam, step_of(3))?;
+        agent.step = meta.step;
+        agent.n_updates = critic::extra_field(extra, "n_updates")?;
+        agent.schedule = critic::extra_field(extra, "schedule")?;
+        agent.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
+        agent.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
+        agent.collector.reset_with(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
+        Ok(agent)
+    }
+
+    fn weight_set(&self) -> Result<WeightSet> {
+        let mut w = WeightSet::new().net("actor", &self.actor)?.adam("actor", &self.actor_adam)?;
+        for i in 0..2 {
+            w = w
+                .net(&format!("critic{i}"), &self.critics[i])?
+                .net(&format!("critic{i}_target"), &self.critic_targets[i])?
+                .adam(&format!("critic{i}"), &self.critic_adams[i])?;
+        }
+        w.vector("log_alpha", &self.log_alpha)?.adam("log_alpha", &self.alpha_adam)
+    }
+
+    /// The unit-box action for `obs` into `scratch.unit_action`: tanh(μ) if `deterministic`,
+    /// else a sample.
+    fn policy_action(&mut self, obs: &[f32], deterministic: bool) -> Result<()> {
+        let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
+        let s = &mut self.scratch;
+        s.act_out.copy_from_slice(out);
+        if deterministic {
+            for (a, &m) in s.unit_action.iter_mut().zip(&s.act_out[..self.act_dim]) {
+                *a = m.tanh();
+            }
+        } else {
+            critic::fill_standard_normal(&mut self.explore_rng, &mut s.act_eps);
+            let mut log_prob = [0.0f32];
+            squashed_gaussian_sample(
+                &s.act_out,
+                &s.act_eps,
+                self.act_dim,
+                &mut s.unit_action,
+                &mut s.act_std,
+                &mut log_prob,
+            );
+        }
+        Ok(())
+    }
+
+    /// One SAC gradient step: temperature, critics, actor, then (every
+    /// `target_update_interval`) the target critics.
+    fn gradient_step(&mut self) -> Result<StepLosses> {
+        let Self {
+            config,
+            buffer,
+            scratch: s,
+            actor,
+            actor_adam,
+            critics,
+            critic_targets,
+            critic_adams,
+            log_alpha,
+            alpha_adam,
+            actor_ws,
+            actor_next_ws,
+            critic_ws,
+            critic_target_ws,
+            update_rng,
+            obs_dim,
+            act_dim,
+            target_entropy,
+            step,
+            n_updates,
+            ..
+        } = self;
+        let (b, od, ad) = (config.batch_size, *obs_dim, *act_dim);
+        buffer.sample_into(b, update_rng, &mut s.batch)?;
+
+        // a ~ π(·|s), reparameterised, with log π(a|s).
+        critic::forward(actor, &s.batch.obs, b, actor_ws, "actor")?;
+        critic::fill_standard_normal(update_rng, &mut s.eps);
+        let out = actor_ws.output();
+        squashed_gaussian_sample(out, &s.eps, ad, &mut s.actions_pi, &mut s.stds_pi, &mut s.log_probs_pi);
+
+        // Temperature: α is read before its update, as in SB3.
+        let alpha = log_alpha[0].exp();
+        let (ent_coef_loss, grad) = temperature_loss_and_grad(log_alpha[0], &s.log_probs_pi, *target_entropy);
+        if config.auto_ent_coef {
+            alpha_adam.step(log_alpha, &[grad]).map_err(|e| HarnessError::algorithm("temperature Adam step", e))?;
+        }
+
+        // Soft target: y = r + γ (1 − terminated) (min_i Q_i'(s', a') − α log π(a'|s')), a' ~ π(·|s').
+        let out_next = critic::forward(actor, &s.batch.next_obs, b, actor_next_ws, "actor")?;
+        critic::fill_standard_normal(update_rng, &mut s.eps_next);
+        squashed_gaussian_sample(
+            out_next,
+            &s.eps_next,
+            ad,
+            &mut s.actions_next,
+            &mut s.stds_next,
+            &mut s.log_probs_next,
+        );
+        critic::write_critic_input(&s.batch.next_obs, &s.actions_next, od, ad, &mut s.critic_in);
+        for i in 0..2 {
+            let q = critic::forward(&critic_targets[i], &s.critic_in, b, &mut critic_target_ws[i], "target critic")?;
+            s.q[i].copy_from_slice(q);
+        }
+        critic::clipped_double_q(&s.q[0], &s.q[1], alpha, &s.log_probs_next, &mut s.v_next);
+        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.v_next, config.gamma, &mut s.target);
+
+        // Critics: ½ Σ_i mean (Q_i(s, a) − y)².
+        critic::write_critic_input(&s.batch.obs, &s.batch.actions, od, ad, &mut s.critic_in);
+        let mut critic_loss = 0.0;
+        for i in 0..2 {
+            let q = critic::forward(&critics[i], &s.critic_in, b, &mut critic_ws[i], "critic")?;
+            s.q[i].copy_from_slice(q);
+            critic_loss += 0.5 * critic::mse_and_grad(&s.q[i], &s.target, 0.5, &mut s.grad_q[i]);
+            critic::backward(&critics[i], &mut critic_ws[i], &s.grad_q[i], &mut s.critic_grads, "critic")?;
+            critic::adam_step(&mut critic_adams[i], &mut critics[i], &s.critic_grads, "critic")?;
+        }
+        critic::check_finite("critic loss", critic_loss, *step)?;
+
+        // Actor: mean(α log π(a|s) − min_i Q_i(s, a)) through the updated critics.
+        critic::write_critic_input(&s.batch.obs, &s.actions_pi, od, ad, &mut s.critic_in);
+        for i in 0..2 {
+            let q = critic::forward(&critics[i], &s.critic_in, b, &mut critic_ws[i], "critic")?;
+            s.q[i].copy_from_slice(q);
+        }
+        let mut actor_loss = 0.0f64;
+        for r in 0..b {
+            let (q0, q1) = (s.q[0][r], s.q[1][r]);
+            let first = q0 <= q1;
+            actor_loss += f64::from(alpha * s.log_probs_pi[r] - q0.min(q1));
+            // Only the smaller critic receives the gradient of the minimum.
+            s.grad_q[0][r] = if first { 1.0 } else { 0.0 };
+            s.grad_q[1][r] = if first { 0.0 } else { 1.0 };
+        }
+        actor_loss /= b as f64;
+        critic::check_finite("actor loss", actor_loss, *step)?;
+        s.dq_da.fill(0.0);
+        for i in 0..2 {
+            critic::input_gradient(&critics[i], &critic_ws[i], &s.grad_q[i], &mut s.critic_in_grad, &mut s.input_grad)?;
+            for (g, row) in s.dq_da.chunks_exact_mut(ad).zip(s.critic_in_grad.chunks_exact(od + ad)) {
+                for (gj, &rj) in g.iter_mut().zip(&row[od..]) {
+                    *gj += rj;
+                }
+            }
+        }
+        actor_output_grad(
+            actor_ws.output(),
+            &s.eps,
+            &s.actions_pi,
+            &s.stds_pi,
+            &s.dq_da,
+            alpha,
+            ad,
+            &mut s.actor_grad_out,
+        );
+        critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
+        critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
+
+        *n_updates += 1;
+        if n_updates.is_multiple_of(config.target_update_interval) {
+            for (t, c) in critic_targets.iter_mut().zip(critics.iter()) {
+                critic::polyak(t, c, config.tau)?;
+            }
+        }
+        let entropy = -s.log_probs_pi.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+        Ok(StepLosses {
+            critic: critic_loss,
+            actor: actor_loss,
+            ent_coef: ent_coef_loss,
+            alpha: f64::from(alpha),
+            entropy,
+        })
+    }
+}
+
+impl Agent for Sac {
+    fn algo_name(&self) -> &'static str {
+        "sac"
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
+        if obs.len() != self.obs_dim {
+            return Err(HarnessError::InvalidArgument(format!(
+                "sac: observation of {} values, the agent expects {}",
+                obs.len(),
+                self.obs_dim
+            )));
+        }
+        self.policy_action(obs, deterministic)?;
+        let mut env_action = vec![0.0; self.act_dim];
+        self.collector.scaler().to_env(&self.scratch.unit_action, &mut env_action);
+        Ok(Action::Continuous(env_action))
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        let schedule = self.config.schedule();
+        let mut losses = LossMeans::default();
+        let mut obs = vec![0.0f32; self.obs_dim];
+        while self.step < total_steps && !ctx.should_stop() {
+            if self.step < self.config.learning_starts {
+                critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
+            } else {
+                obs.copy_from_slice(self.collector.observation()?);
+                self.policy_action(&obs, false)?;
+            }
+            self.step += 1;
+            let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
+            let n = schedule.on_env_step(&mut self.schedule, ended);
+            if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
+                let started = std::time::Instant::now();
+                for _ in 0..n {
+                    let l = self.gradient_step()?;
+                    losses.add("train/critic_loss", l.critic);
+                    losses.add("train/actor_loss", l.actor);
+                    losses.add("train/ent_coef_loss", l.ent_coef);
+                    losses.add("train/ent_coef", l.alpha);
+                    losses.add("train/entropy", l.entropy);
+                    if ctx.should_stop() {
+                        break;
+                    }
+                }
+                self.update_seconds += started.elapsed().as_secs_f64();
+                if self.step.is_multiple_of(1000) || ended {
+                    losses.flush(ctx, self.step)?;
+                }
+            }
+            let step = self.step;
+            if ctx.on_step(self, step)?.is_break() {
+                break;
+            }
+        }
+        losses.flush(ctx, self.step)?;
+        Ok(())
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let adam_steps = [
+            self.actor_adam.steps(),
+            self.critic_adams[0].steps(),
+            self.critic_adams[1].steps(),
+            self.alpha_adam.steps(),
+        ];
+        let extra = serde_json::json!({
+            "seed": self.seed,
+            "n_updates": self.n_updates,
+            "schedule": self.schedule,
+            "explore_rng": RngState::capture(&self.explore_rng),
+            "update_rng": RngState::capture(&self.update_rng),
+            "adam_steps": adam_steps,
+        });
+        let env_id = self.collector.env().spec().id.clone();
+        critic::save_weights(dir, &self.weight_set()?, "sac", &env_id, self.step, &self.config_toml, extra)
+    }
+}

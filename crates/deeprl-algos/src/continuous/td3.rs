@@ -1,0 +1,560 @@
+//! TD3 (Fujimoto et al., 2018): DDPG (notes §7.5, a deterministic actor μ_θ(s) ≈ argmax_a Q(s, a)
+//! trained through the critic) with three fixes against over-estimation:
+//!
+//! 1. clipped double Q: two critics, each regressed on `r + γ min(Q₁', Q₂')(s', a')`;
+//! 2. target policy smoothing: `a' = clip(μ'(s') + clip(ε, −c, c), −1, 1)`, ε ~ N(0, σ²);
+//! 3. delayed actor and target updates: once every `policy_delay` critic updates.
+//!
+//! With one critic, no smoothing and no delay this is DDPG; [`super::ddpg`] builds exactly that.
+//! The loop follows SB3's `TD3`: uniform random actions before `learning_starts`, then
+//! μ(s) + N(0, σ²) exploration; training every `train_freq` steps or episodes with
+//! `gradient_steps` updates (−1: one per step collected); Polyak-averaged targets.
+//!
+//! Actions live in the unit box (−1, 1)^A inside the agent (the actor ends in tanh) and are
+//! scaled to the env's bounds when stepping.
+
+use std::path::Path;
+
+use deeprl_core::buffers::{Batch, ReplayBuffer};
+use deeprl_core::seeding::{DeepRng, SeedSequence};
+use deeprl_core::{Action, Env};
+use deeprl_nn::fast::{self, FastMlp, Workspace};
+use deeprl_nn::{Activation, AdamConfig};
+use serde::{Deserialize, Serialize};
+
+use super::critic::{
+    self, Collector, InputGradScratch, LossMeans, RngState, ScheduleState, TrainFreqUnit, TrainSchedule, WeightSet,
+};
+use crate::harness::Agent;
+use crate::harness::callbacks::TrainContext;
+use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::error::{HarnessError, Result};
+
+/// TD3's hyperparameters (SB3's names and defaults where SB3 has them).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Td3Config {
+    /// Step budget when the command line gives none (RL-Zoo's `n_timesteps`).
+    pub total_steps: u64,
+    /// Adam learning rate of the actor and the critics.
+    pub learning_rate: f64,
+    /// Replay buffer capacity (transitions).
+    pub buffer_size: usize,
+    /// Steps of uniform random actions before training starts.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Polyak coefficient of the target networks: θ' ← (1 − τ) θ' + τ θ.
+    pub tau: f64,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Train every this many steps (or episodes, see `train_freq_unit`).
+    pub train_freq: u64,
+    /// What `train_freq` counts: `"step"` or `"episode"`.
+    pub train_freq_unit: TrainFreqUnit,
+    /// Gradient steps per training round; −1: as many as environment steps since the last one.
+    pub gradient_steps: i64,
+    /// Critic updates per actor (and target) update.
+    pub policy_delay: u64,
+    /// Standard deviation of the target policy smoothing noise (unit-box actions).
+    pub target_policy_noise: f64,
+    /// The smoothing noise is clipped to ±this.
+    pub target_noise_clip: f64,
+    /// Standard deviation of the Gaussian exploration noise added to μ(s) (unit-box actions).
+    pub exploration_noise: f64,
+    /// Number of critics: 2 (clipped double Q) or 1 (DDPG's single critic).
+    pub n_critics: usize,
+    /// Hidden widths of the actor.
+    pub actor_hidden: Vec<usize>,
+    /// Hidden widths of each critic.
+    pub critic_hidden: Vec<usize>,
+}
+
+impl Default for Td3Config {
+    fn default() -> Self {
+        Self {
+            total_steps: 100_000,
+            learning_rate: 1e-3,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 256,
+            tau: 0.005,
+            gamma: 0.99,
+            train_freq: 1,
+            train_freq_unit: TrainFreqUnit::Step,
+            gradient_steps: 1,
+            policy_delay: 2,
+            target_policy_noise: 0.2,
+            target_noise_clip: 0.5,
+            exploration_noise: 0.1,
+            n_critics: 2,
+            actor_hidden: vec![400, 300],
+            critic_hidden: vec![400, 300],
+        }
+    }
+}
+
+impl Td3Config {
+    fn schedule(&self) -> TrainSchedule {
+        TrainSchedule { every: self.train_freq, unit: self.train_freq_unit, gradient_steps: self.gradient_steps }
+    }
+}
+
+impl AlgoConfig for Td3Config {
+    fn validate(&self) -> std::result::Result<(), String> {
+        validate_common(self)?;
+        if !(1..=2).contains(&self.n_critics) {
+            return Err(format!("n_critics must be 1 or 2, got {}", self.n_critics));
+        }
+        if self.policy_delay == 0 {
+            return Err("policy_delay must be at least 1".into());
+        }
+        for (key, v) in
+            [("target_policy_noise", self.target_policy_noise), ("target_noise_clip", self.target_noise_clip)]
+        {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{key} must be finite and >= 0, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The checks TD3 and DDPG share.
+pub(crate) fn validate_common(c: &Td3Config) -> std::result::Result<(), String> {
+    if !(c.learning_rate.is_finite() && c.learning_rate > 0.0) {
+        return Err(format!("learning_rate must be positive, got {}", c.learning_rate));
+    }
+    if c.buffer_size == 0 || c.batch_size == 0 {
+        return Err("buffer_size and batch_size must be at least 1".into());
+    }
+    if !(0.0..=1.0).contains(&c.tau) {
+        return Err(format!("tau must be in [0, 1], got {}", c.tau));
+    }
+    if !(0.0..=1.0).contains(&c.gamma) {
+        return Err(format!("gamma must be in [0, 1], got {}", c.gamma));
+    }
+    if !(c.exploration_noise.is_finite() && c.exploration_noise >= 0.0) {
+        return Err(format!("exploration_noise must be finite and >= 0, got {}", c.exploration_noise));
+    }
+    if c.actor_hidden.contains(&0) || c.critic_hidden.contains(&0) {
+        return Err("hidden layer widths must be at least 1".into());
+    }
+    c.schedule().validate()
+}
+
+/// Preallocated minibatch buffers of one gradient step.
+struct Scratch {
+    batch: Batch,
+    critic_in: Vec<f32>,
+    next_actions: Vec<f32>,
+    noise: Vec<f32>,
+    q: Vec<f32>,
+    q_next: Vec<Vec<f32>>,
+    q_min: Vec<f32>,
+    target: Vec<f32>,
+    grad_q: Vec<f32>,
+    critic_in_grad: Vec<f32>,
+    actor_grad_out: Vec<f32>,
+    critic_grads: Vec<f32>,
+    actor_grads: Vec<f32>,
+    input_grad: InputGradScratch,
+    /// The acting action in the unit box.
+    unit_action: Vec<f32>,
+}
+
+/// A TD3 (or, with [`super::ddpg`]'s settings, DDPG) agent.
+pub struct Td3 {
+    config: Td3Config,
+    /// `"td3"` or `"ddpg"`.
+    algo: &'static str,
+    /// The resolved config of the outer algorithm, as TOML (what checkpoints record).
+    config_toml: String,
+    seed: u64,
+    step: u64,
+    n_updates: u64,
+    schedule: ScheduleState,
+    collector: Collector,
+    buffer: ReplayBuffer,
+    obs_dim: usize,
+    act_dim: usize,
+    actor: FastMlp,
+    actor_target: FastMlp,
+    actor_adam: fast::Adam,
+    critics: Vec<FastMlp>,
+    critic_targets: Vec<FastMlp>,
+    critic_adams: Vec<fast::Adam>,
+    actor_ws: Workspace,
+    actor_target_ws: Workspace,
+    act_ws: Workspace,
+    critic_ws: Vec<Workspace>,
+    critic_target_ws: Vec<Workspace>,
+    scratch: Scratch,
+    /// Warm-up actions and exploration noise.
+    explore_rng: DeepRng,
+    /// Seconds spent in gradient steps (for benchmarks: where the time goes).
+    update_seconds: f64,
+    /// Minibatch indices and target smoothing noise.
+    update_rng: DeepRng,
+}
+
+impl Td3 {
+    /// A TD3 agent for `env` (a bounded `Box` action space), seeded by `seed`.
+    pub fn new(config: Td3Config, env: Box<dyn Env>, seed: u64) -> Result<Self> {
+        let toml = config_to_toml(&config)?;
+        Self::build(config, env, seed, "td3", toml)
+    }
+
+    /// [`Td3::new`] with the env from a factory (the registry's signature).
+    pub fn from_factory(config: Td3Config, env_fn: &crate::common::EnvFn, seed: u64) -> Result<Self> {
+        Self::new(config, env_fn()?, seed)
+    }
+
+    /// [`Td3::load`] with the env from a factory (the registry's signature).
+    pub fn load_from_factory(dir: &Path, env_fn: &crate::common::EnvFn) -> Result<Self> {
+        Self::load(dir, env_fn()?)
+    }
+
+    /// Builds the agent under the name `algo`, recording `config_toml` in checkpoints (DDPG
+    /// passes its own config).
+    pub(crate) fn build(
+        config: Td3Config,
+        env: Box<dyn Env>,
+        seed: u64,
+        algo: &'static str,
+        config_toml: String,
+    ) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let seeds = SeedSequence::new(seed);
+        let collector = Collector::new(env, algo, seeds.env_seed(0))?;
+        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        let mut init_rng = seeds.rng("actor-critic-init");
+        let actor_cfg = critic::relu_mlp(obs_dim, &config.actor_hidden, act_dim, Activation::Tanh);
+        let actor = critic::build_net(&actor_cfg, "actor", &mut init_rng)?;
+        let critic_cfg = critic::relu_mlp(obs_dim + act_dim, &config.critic_hidden, 1, Activation::Identity);
+        let critics = (0..config.n_critics)
+            .map(|_| critic::build_net(&critic_cfg, "critic", &mut init_rng))
+            .collect::<Result<Vec<_>>>()?;
+        let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
+        let nn = |e| HarnessError::algorithm("creating the optimisers", e);
+        let actor_adam = fast::Adam::new(actor.num_params(), adam).map_err(nn)?;
+        let critic_adams =
+            critics.iter().map(|c| fast::Adam::new(c.num_params(), adam).map_err(nn)).collect::<Result<_>>()?;
+        let b = config.batch_size;
+        let critic_ws = critics.iter().map(|c| critic::workspace(c, b, "critic")).collect::<Result<Vec<_>>>()?;
+        let scratch = Scratch {
+            batch: Batch::new(),
+            critic_in: vec![0.0; b * (obs_dim + act_dim)],
+            next_actions: vec![0.0; b * act_dim],
+            noise: vec![0.0; b * act_dim],
+            q: vec![0.0; b],
+            q_next: vec![vec![0.0; b]; config.n_critics],
+            q_min: vec![0.0; b],
+            target: vec![0.0; b],
+            grad_q: vec![0.0; b],
+            critic_in_grad: vec![0.0; b * (obs_dim + act_dim)],
+            actor_grad_out: vec![0.0; b * act_dim],
+            critic_grads: critics[0].zero_grads(),
+            actor_grads: actor.zero_grads(),
+            input_grad: InputGradScratch::default(),
+            unit_action: vec![0.0; act_dim],
+        };
+        Ok(Self {
+            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
+            actor_ws: critic::workspace(&actor, b, "actor")?,
+            actor_target_ws: critic::workspace(&actor, b, "target actor")?,
+            act_ws: critic::workspace(&actor, 1, "actor")?,
+            critic_target_ws: critic_ws.clone(),
+            critic_ws,
+            actor_target: actor.clone(),
+            critic_targets: critics.clone(),
+            actor,
+            actor_adam,
+            critics,
+            critic_adams,
+            scratch,
+            explore_rng: seeds.rng("exploration"),
+            update_rng: seeds.rng("replay"),
+            collector,
+            obs_dim,
+            act_dim,
+            config,
+            algo,
+            config_toml,
+            seed,
+            step: 0,
+            update_seconds: 0.0,
+            n_updates: 0,
+            schedule: ScheduleState::default(),
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &Td3Config {
+        &self.config
+    }
+
+    /// Seconds spent in gradient steps so far in this process (not saved).
+    pub fn update_seconds(&self) -> f64 {
+        self.update_seconds
+    }
+
+    /// Environment steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// Gradient (critic) updates so far.
+    pub fn updates(&self) -> u64 {
+        self.n_updates
+    }
+
+    /// The actor μ(s) (unit-box output).
+    pub fn actor(&self) -> &FastMlp {
+        &self.actor
+    }
+
+    /// The critics.
+    pub fn critics(&self) -> &[FastMlp] {
+        &self.critics
+    }
+
+    /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
+    pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
+        let meta = critic::read_meta(dir, "td3")?;
+        let config: Td3Config = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let mut agent = Self::new(config, env, seed)?;
+        agent.restore(dir)?;
+        Ok(agent)
+    }
+
+    fn weight_set(&self) -> Result<WeightSet> {
+        let mut w = WeightSet::new().net("actor", &self.actor)?.net("actor_target", &self.actor_target)?;
+        w = w.adam("actor", &self.actor_adam)?;
+        for (i, ((c, t), a)) in self.critics.iter().zip(&self.critic_targets).zip(&self.critic_adams).enumerate() {
+            w = w
+                .net(&format!("critic{i}"), c)?
+                .net(&format!("critic{i}_target"), t)?
+                .adam(&format!("critic{i}"), a)?;
+        }
+        Ok(w)
+    }
+
+    /// Restores weights, optimiser state, counters and generators from checkpoint `dir`
+    /// (written by an agent with the same config). The replay buffer is not saved: a resumed
+    /// run refills it and trains once it holds a minibatch.
+    pub(crate) fn restore(&mut self, dir: &Path) -> Result<()> {
+        let weights = self.weight_set()?;
+        let meta = critic::load_weights(dir, &weights, self.algo)?;
+        let extra = &meta.extra;
+        weights.load_net("actor", &mut self.actor)?;
+        weights.load_net("actor_target", &mut self.actor_target)?;
+        weights.load_adam("actor", &mut self.actor_adam, critic::extra_field(extra, "actor_adam_steps")?)?;
+        let critic_steps: Vec<u64> = critic::extra_field(extra, "critic_adam_steps")?;
+        for i in 0..self.critics.len() {
+            weights.load_net(&format!("critic{i}"), &mut self.critics[i])?;
+            weights.load_net(&format!("critic{i}_target"), &mut self.critic_targets[i])?;
+            let steps = critic_steps.get(i).copied().unwrap_or(0);
+            weights.load_adam(&format!("critic{i}"), &mut self.critic_adams[i], steps)?;
+        }
+        self.step = meta.step;
+        self.n_updates = critic::extra_field(extra, "n_updates")?;
+        self.schedule = critic::extra_field(extra, "schedule")?;
+        self.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
+        self.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
+        self.collector.reset_with(deeprl_core::seeding::mix64(self.seed ^ self.step));
+        Ok(())
+    }
+
+    /// The deterministic action μ(s) in the unit box, into `scratch.unit_action`.
+    fn policy_action(&mut self, obs: &[f32]) -> Result<()> {
+        let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
+        self.scratch.unit_action.copy_from_slice(out);
+        Ok(())
+    }
+
+    /// Adds N(0, σ²) exploration noise to `scratch.unit_action` and clips it to the unit box.
+    fn add_exploration_noise(&mut self) {
+        let sigma = self.config.exploration_noise as f32;
+        if sigma > 0.0 {
+            let mut noise = [0.0f32; 1];
+            for a in &mut self.scratch.unit_action {
+                critic::fill_standard_normal(&mut self.explore_rng, &mut noise);
+                *a = (*a + sigma * noise[0]).clamp(-1.0, 1.0);
+            }
+        }
+    }
+
+    /// One TD3 gradient step on a minibatch: both critics, then (every `policy_delay`) the
+    /// actor and the target networks. Returns (critic loss, actor loss if updated).
+    fn gradient_step(&mut self) -> Result<(f64, Option<f64>)> {
+        let Self {
+            config,
+            buffer,
+            scratch: s,
+            actor,
+            actor_target,
+            actor_adam,
+            critics,
+            critic_targets,
+            critic_adams,
+            actor_ws,
+            actor_target_ws,
+            critic_ws,
+            critic_target_ws,
+            update_rng,
+            obs_dim,
+            act_dim,
+            step,
+            n_updates,
+            ..
+        } = self;
+        let (b, od, ad) = (config.batch_size, *obs_dim, *act_dim);
+        buffer.sample_into(b, update_rng, &mut s.batch)?;
+
+        // Target action with smoothing: a' = clip(μ'(s') + clip(ε, −c, c), −1, 1).
+        let mu_next = critic::forward(actor_target, &s.batch.next_obs, b, actor_target_ws, "target actor")?;
+        s.next_actions.copy_from_slice(mu_next);
+        let sigma = config.target_policy_noise as f32;
+        if sigma > 0.0 {
+            critic::fill_standard_normal(update_rng, &mut s.noise);
+            let clip = config.target_noise_clip as f32;
+            for (a, &e) in s.next_actions.iter_mut().zip(&s.noise) {
+                *a = (*a + (sigma * e).clamp(-clip, clip)).clamp(-1.0, 1.0);
+            }
+        }
+
+        // y = r + γ (1 − terminated) min_i Q_i'(s', a')  (clipped double Q; one critic: DDPG's target).
+        critic::write_critic_input(&s.batch.next_obs, &s.next_actions, od, ad, &mut s.critic_in);
+        for (i, (net, ws)) in critic_targets.iter().zip(critic_target_ws.iter_mut()).enumerate() {
+            let q = critic::forward(net, &s.critic_in, b, ws, "target critic")?;
+            s.q_next[i].copy_from_slice(q);
+        }
+        if s.q_next.len() == 2 {
+            critic::clipped_double_q(&s.q_next[0], &s.q_next[1], 0.0, &[], &mut s.q_min);
+        } else {
+            s.q_min.copy_from_slice(&s.q_next[0]);
+        }
+        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.q_min, config.gamma, &mut s.target);
+
+        // Critic regression: L = Σ_i mean (Q_i(s, a) − y)² (notes §7.1, with the target fixed).
+        critic::write_critic_input(&s.batch.obs, &s.batch.actions, od, ad, &mut s.critic_in);
+        let mut critic_loss = 0.0;
+        for ((net, ws), adam) in critics.iter_mut().zip(critic_ws.iter_mut()).zip(critic_adams.iter_mut()) {
+            let q = critic::forward(net, &s.critic_in, b, ws, "critic")?;
+            s.q.copy_from_slice(q);
+            critic_loss += critic::mse_and_grad(&s.q, &s.target, 1.0, &mut s.grad_q);
+            critic::backward(net, ws, &s.grad_q, &mut s.critic_grads, "critic")?;
+            critic::adam_step(adam, net, &s.critic_grads, "critic")?;
+        }
+        critic::check_finite("critic loss", critic_loss, *step)?;
+        *n_updates += 1;
+        if !n_updates.is_multiple_of(config.policy_delay) {
+            return Ok((critic_loss, None));
+        }
+
+        // Actor: maximise Q₁(s, μ(s)); ∂L/∂θ = −∂μ/∂θ · ∂Q₁/∂a (notes §7.5, DDPG).
+        let mu = critic::forward(actor, &s.batch.obs, b, actor_ws, "actor")?;
+        s.next_actions.copy_from_slice(mu);
+        critic::write_critic_input(&s.batch.obs, &s.next_actions, od, ad, &mut s.critic_in);
+        let q = critic::forward(&critics[0], &s.critic_in, b, &mut critic_ws[0], "critic")?;
+        let actor_loss = -q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+        critic::check_finite("actor loss", actor_loss, *step)?;
+        s.grad_q.fill(-1.0 / b as f32);
+        critic::input_gradient(&critics[0], &critic_ws[0], &s.grad_q, &mut s.critic_in_grad, &mut s.input_grad)?;
+        for (g, row) in s.actor_grad_out.chunks_exact_mut(ad).zip(s.critic_in_grad.chunks_exact(od + ad)) {
+            g.copy_from_slice(&row[od..]);
+        }
+        critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
+        critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
+
+        // Delayed Polyak updates of all targets.
+        for (t, c) in critic_targets.iter_mut().zip(critics.iter()) {
+            critic::polyak(t, c, config.tau)?;
+        }
+        critic::polyak(actor_target, actor, config.tau)?;
+        Ok((critic_loss, Some(actor_loss)))
+    }
+}
+
+impl Agent for Td3 {
+    fn algo_name(&self) -> &'static str {
+        self.algo
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
+        if obs.len() != self.obs_dim {
+            return Err(HarnessError::InvalidArgument(format!(
+                "{}: observation of {} values, the agent expects {}",
+                self.algo,
+                obs.len(),
+                self.obs_dim
+            )));
+        }
+        self.policy_action(obs)?;
+        if !deterministic {
+            self.add_exploration_noise();
+        }
+        let mut env_action = vec![0.0; self.act_dim];
+        self.collector.scaler().to_env(&self.scratch.unit_action, &mut env_action);
+        Ok(Action::Continuous(env_action))
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        let schedule = self.config.schedule();
+        let mut losses = LossMeans::default();
+        while self.step < total_steps && !ctx.should_stop() {
+            // Uniform warm-up, then μ(s) + N(0, σ²).
+            if self.step < self.config.learning_starts {
+                critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
+            } else {
+                let obs = self.collector.observation()?;
+                let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
+                self.scratch.unit_action.copy_from_slice(out);
+                self.add_exploration_noise();
+            }
+            self.step += 1;
+            let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
+            let n = schedule.on_env_step(&mut self.schedule, ended);
+            if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
+                let started = std::time::Instant::now();
+                for _ in 0..n {
+                    let (critic_loss, actor_loss) = self.gradient_step()?;
+                    losses.add("train/critic_loss", critic_loss);
+                    if let Some(a) = actor_loss {
+                        losses.add("train/actor_loss", a);
+                    }
+                    if ctx.should_stop() {
+                        break;
+                    }
+                }
+                self.update_seconds += started.elapsed().as_secs_f64();
+                if self.step.is_multiple_of(1000) || ended {
+                    losses.flush(ctx, self.step)?;
+                    ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
+                }
+            }
+            let step = self.step;
+            if ctx.on_step(self, step)?.is_break() {
+                break;
+            }
+        }
+        losses.flush(ctx, self.step)?;
+        Ok(())
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let extra = serde_json::json!({
+            "seed": self.seed,
+            "n_updates": self.n_updates,
+            "schedule": self.schedule,
+            "explore_rng": RngState::capture(&self.explore_rng),
+            "update_rng": RngState::capture(&self.update_rng),
+            "actor_adam_steps": self.actor_adam.steps(),
+            "critic_adam_steps": self.critic_adams.iter().map(|a| a.steps()).collect::<Vec<_>>(),
+        });
+        let env_id = self.collector.env().spec().id.clone();
+        critic::save_weights(dir, &self.weight_set()?, self.algo, &env_id, self.step, &self.config_toml, extra)
+    }
+}

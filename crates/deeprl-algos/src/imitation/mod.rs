@@ -1,0 +1,43 @@
+//! Imitation learning (notes §2): demonstration datasets, behaviour cloning, DAgger and the
+//! imitation reward.
+//!
+//! - [`expert`]: the [`ExpertPolicy`] oracle that labels observations (a trained agent or a
+//!   scripted controller such as [`CartPoleExpert`]) and [`ExpertLogProb`] for experts with
+//!   log-probabilities;
+//! - [`dataset`]: [`Demonstrations`], the safetensors demonstration format, recording from an
+//!   expert or an agent;
+//! - [`bc`]: behaviour cloning [`Bc`] (Categorical, Gaussian, MSE or mixture-of-Gaussians policies);
+//! - [`dagger`]: DAgger with a budget of expert labels ([`run_dagger`]);
+//! - [`imitation_reward`]: the reward r = log π*(a|s) as an env wrapper ([`ImitationReward`]);
+//! - [`tightrope`]: an unstable task with a scripted expert, built to show compounding error.
+//!
+//! A typical session:
+//!
+//! ```no_run
+//! use deeprl_algos::imitation::{Bc, BcConfig, CartPoleExpert, record_from_expert};
+//! use deeprl_algos::harness::{Agent, evaluate_agent};
+//!
+//! let mut env = deeprl_envs::make("CartPole-v1")?;
+//! let mut expert = CartPoleExpert::new();
+//! let demos = record_from_expert(&mut expert, "CartPoleExpert", env.as_mut(), 10, 0)?;
+//! demos.save("cartpole_expert.safetensors".as_ref())?;
+//! let mut bc = Bc::for_env(BcConfig::default(), env.as_ref(), 0)?;
+//! bc.fit_config(&demos)?;
+//! let report = evaluate_agent(env.as_mut(), &mut bc, 10, 1000)?;
+//! println!("BC return {}", report.mean);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+pub mod bc;
+pub mod dagger;
+pub mod dataset;
+pub mod expert;
+pub mod imitation_reward;
+pub mod tightrope;
+
+pub use bc::{Bc, BcConfig, BcLoss};
+pub use dagger::{DaggerConfig, DaggerIteration, DaggerReport, record_expert_labels, run_dagger};
+pub use dataset::{DemoStep, Demonstrations, record_episodes, record_from_agent, record_from_expert};
+pub use expert::{AgentExpert, CartPoleExpert, CountingExpert, ExpertLogProb, ExpertPolicy, FnExpert};
+pub use imitation_reward::ImitationReward;
+pub use tightrope::{Tightrope, TightropeExpert};

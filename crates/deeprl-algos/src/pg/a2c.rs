@@ -1,0 +1,493 @@
+//! Synchronous advantage actor-critic (A2C), the batch actor-critic of notes §5.2.
+//!
+//! Each iteration steps `n_envs` environments for `n_steps` ([`RolloutCollector`]), bootstraps
+//! the critic's targets from V(s_{t+n}) (n-step advantages, eq. 50, or GAE, eq. 51–52), and takes
+//! one gradient step on −mean(log π(a|s)·Â) (eq. 48) + c₁·mean((V − y)²) − c₂·mean(H) with
+//! RMSprop (SB3's default: α 0.99, ε 1e-5, lr 7e-4) or Adam. Actor and critic are separate
+//! networks or share a trunk (notes §5.4). The networks and loss gradients are PPO's
+//! [`ActorCritic`] with the plain policy-gradient objective.
+
+use std::path::Path;
+
+use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
+use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
+use deeprl_core::{Action, Env};
+use deeprl_nn::fast::Adam as FastAdam;
+use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, Schedule};
+use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
+use serde::{Deserialize, Serialize};
+
+use super::ppo::{
+    ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, RngState, check_finite,
+    check_schedule, explained_variance, flat_to_action, replicate_env, schedule_of,
+};
+use crate::common::EnvFn;
+use crate::common::rollout::{
+    EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
+};
+use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+
+/// A2C's hyperparameters (defaults: SB3's A2C).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct A2cConfig {
+    /// Number of synchronous environments.
+    pub n_envs: usize,
+    /// Steps per environment per update.
+    pub n_steps: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// `"gae"` (eq. 51–52, with `gae_lambda`) or `"n_step"` (eq. 50, with `n_step_horizon`).
+    pub advantage: String,
+    /// GAE λ (1.0: bootstrapped returns to the end of the rollout).
+    pub gae_lambda: f64,
+    /// Horizon n of the n-step advantages (at most `n_steps`).
+    pub n_step_horizon: usize,
+    /// Learning rate at the start of training.
+    pub learning_rate: f64,
+    /// `"constant"`, `"linear"` or `"cosine"` from `learning_rate` to `learning_rate_end`.
+    pub learning_rate_schedule: String,
+    /// Learning rate at the end of training (for a varying schedule).
+    pub learning_rate_end: f64,
+    /// `"rmsprop"` or `"adam"`.
+    pub optimizer: String,
+    /// RMSprop smoothing α.
+    pub rms_prop_alpha: f64,
+    /// RMSprop (or Adam) ε.
+    pub optimizer_eps: f64,
+    /// Entropy coefficient c₂.
+    pub ent_coef: f64,
+    /// Value-loss coefficient c₁.
+    pub vf_coef: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f64,
+    /// Normalise the advantages of each batch.
+    pub normalize_advantage: bool,
+    /// Hidden widths.
+    pub hidden_sizes: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// Orthogonal initialisation.
+    pub ortho_init: bool,
+    /// Initial log-std of a Gaussian policy.
+    pub log_std_init: f64,
+    /// Share one trunk between actor and critic (notes §5.4).
+    pub shared_trunk: bool,
+    /// Normalise observations with running statistics (saved in checkpoints).
+    pub normalize_obs: bool,
+    /// Scale rewards by the running std of the discounted return.
+    pub normalize_reward: bool,
+    /// Bound of normalised observations.
+    pub clip_obs: f64,
+    /// Bound of normalised rewards.
+    pub clip_reward: f64,
+}
+
+impl Default for A2cConfig {
+    fn default() -> Self {
+        Self {
+            n_envs: 8,
+            n_steps: 5,
+            gamma: 0.99,
+            advantage: "gae".into(),
+            gae_lambda: 1.0,
+            n_step_horizon: 5,
+            learning_rate: 7e-4,
+            learning_rate_schedule: "constant".into(),
+            learning_rate_end: 0.0,
+            optimizer: "rmsprop".into(),
+            rms_prop_alpha: 0.99,
+            optimizer_eps: 1e-5,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            normalize_advantage: false,
+            hidden_sizes: vec![64, 64],
+            activation: Activation::Tanh,
+            ortho_init: true,
+            log_std_init: 0.0,
+            shared_trunk: false,
+            normalize_obs: false,
+            normalize_reward: false,
+            clip_obs: 10.0,
+            clip_reward: 10.0,
+        }
+    }
+}
+
+impl A2cConfig {
+    /// The learning-rate schedule.
+    pub fn lr_schedule(&self) -> Schedule {
+        schedule_of(&self.learning_rate_schedule, self.learning_rate, self.learning_rate_end)
+            .unwrap_or(Schedule::constant(self.learning_rate))
+    }
+}
+
+impl AlgoConfig for A2cConfig {
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.n_envs == 0 || self.n_steps == 0 {
+            return Err("n_envs and n_steps must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
+            return Err(format!("gamma {} and gae_lambda {} must lie in [0, 1]", self.gamma, self.gae_lambda));
+        }
+        if !matches!(self.advantage.as_str(), "gae" | "n_step") {
+            return Err(format!("advantage must be \"gae\" or \"n_step\", got {:?}", self.advantage));
+        }
+        if self.n_step_horizon == 0 || self.n_step_horizon > self.n_steps {
+            return Err(format!("n_step_horizon {} must be in 1..={} (n_steps)", self.n_step_horizon, self.n_steps));
+        }
+        if !matches!(self.optimizer.as_str(), "rmsprop" | "adam") {
+            return Err(format!("optimizer must be \"rmsprop\" or \"adam\", got {:?}", self.optimizer));
+        }
+        check_schedule("learning_rate", &self.learning_rate_schedule, self.learning_rate, self.learning_rate_end)?;
+        if !(0.0..1.0).contains(&self.rms_prop_alpha) {
+            return Err(format!("rms_prop_alpha {} must lie in [0, 1)", self.rms_prop_alpha));
+        }
+        for (name, v) in [("optimizer_eps", self.optimizer_eps), ("ent_coef", self.ent_coef), ("vf_coef", self.vf_coef)]
+        {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be finite and >= 0, got {v}"));
+            }
+        }
+        if !(self.max_grad_norm.is_finite() && self.max_grad_norm > 0.0) {
+            return Err(format!("max_grad_norm must be positive, got {}", self.max_grad_norm));
+        }
+        if self.hidden_sizes.contains(&0) || (self.shared_trunk && self.hidden_sizes.is_empty()) {
+            return Err(format!(
+                "hidden_sizes {:?} must be positive (and non-empty with shared_trunk)",
+                self.hidden_sizes
+            ));
+        }
+        if !(self.clip_obs > 0.0 && self.clip_reward > 0.0) {
+            return Err("clip_obs and clip_reward must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// RMSprop over a flat buffer, as torch defines it: v ← αv + (1−α)g², θ ← θ − lr·g/(√v + ε).
+#[derive(Clone, Debug)]
+struct FlatRmsProp {
+    square_avg: Vec<f32>,
+}
+
+impl FlatRmsProp {
+    fn step(&mut self, params: &mut [f32], grads: &[f32], lr: f32, alpha: f32, eps: f32) {
+        for ((p, &g), v) in params.iter_mut().zip(grads).zip(self.square_avg.iter_mut()) {
+            *v = alpha * *v + (1.0 - alpha) * g * g;
+            *p -= lr * g / (v.sqrt() + eps);
+        }
+    }
+}
+
+enum Optim {
+    RmsProp(Vec<FlatRmsProp>),
+    Adam(Vec<FastAdam>),
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct A2cExtra {
+    seed: u64,
+    adam_steps: u64,
+    action_rng: RngState,
+}
+
+/// An A2C agent.
+pub struct A2c {
+    config: A2cConfig,
+    seed: u64,
+    env_id: String,
+    net: ActorCritic,
+    optim: Optim,
+    collector: RolloutCollector,
+    collector_started: bool,
+    buffer: RolloutBuffer,
+    episodes: Vec<EpisodeEnd>,
+    action_rng: DeepRng,
+    eval_rng: DeepRng,
+    step: u64,
+    obs_scratch: Vec<f32>,
+    action_scratch: Vec<f32>,
+}
+
+impl A2c {
+    /// An A2C agent on `config.n_envs` copies of `env` (made with [`Env::boxed_clone`]).
+    pub fn new(config: A2cConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let venv = replicate_env(env, config.n_envs)?;
+        Self::with_vec_env(config, venv, seed)
+    }
+
+    /// An agent on `config.n_envs` environments made by `env_fn` (what the registry uses).
+    pub fn from_factory(config: A2cConfig, env_fn: &EnvFn, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let venv = SyncVecEnv::from_fn(config.n_envs, |_| env_fn())?;
+        Self::with_vec_env(config, Box::new(venv), seed)
+    }
+
+    /// An A2C agent on a vector env (its size overrides `config.n_envs`).
+    pub fn with_vec_env(mut config: A2cConfig, venv: Box<dyn VecEnv>, seed: u64) -> Result<Self> {
+        config.n_envs = venv.num_envs();
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let seeds = SeedSequence::new(seed);
+        let head = PolicyHead::for_space(venv.action_space())?;
+        let (n, d) = (venv.num_envs(), venv.obs_dim());
+        let spec = NetSpec {
+            hidden: config.hidden_sizes.clone(),
+            activation: config.activation,
+            ortho_init: config.ortho_init,
+            log_std_init: config.log_std_init,
+            shared: config.shared_trunk,
+        };
+        let rollout = n * config.n_steps;
+        let net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, rollout)?;
+        let sizes = net.param_sizes();
+        let optim = if config.optimizer == "adam" {
+            let adam = AdamConfig { lr: config.learning_rate, eps: config.optimizer_eps, ..AdamConfig::default() };
+            Optim::Adam(
+                sizes
+                    .into_iter()
+                    .map(|s| FastAdam::new(s, adam).map_err(|e| HarnessError::algorithm("building Adam", e)))
+                    .collect::<Result<_>>()?,
+            )
+        } else {
+            Optim::RmsProp(sizes.into_iter().map(|s| FlatRmsProp { square_avg: vec![0.0; s] }).collect())
+        };
+        let obs_norm = config.normalize_obs.then(|| ObsNormalizer::new(d, config.clip_obs as f32));
+        let reward_norm =
+            config.normalize_reward.then(|| RewardNormalizer::new(n, config.gamma, config.clip_reward as f32));
+        let env_id = venv.spec().id.clone();
+        let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
+        Ok(Self {
+            seed,
+            env_id,
+            net,
+            optim,
+            collector,
+            collector_started: false,
+            buffer: RolloutBuffer::new(config.n_steps, n, d, head.act_dim()),
+            episodes: Vec::new(),
+            action_rng: seeds.rng("action"),
+            eval_rng: seeds.rng("eval-action"),
+            step: 0,
+            obs_scratch: vec![0.0; d],
+            action_scratch: vec![0.0; head.act_dim()],
+            config,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &A2cConfig {
+        &self.config
+    }
+
+    /// Environment steps trained.
+    pub fn step(&self) -> u64 {
+        self.step
+    }
+
+    /// The networks.
+    pub fn actor_critic(&self) -> &ActorCritic {
+        &self.net
+    }
+
+    /// One gradient step on the whole rollout; returns (policy loss, value loss, entropy, grad norm).
+    fn update(&mut self, fraction_done: f64) -> Result<(f64, f64, f64, f64)> {
+        let c = &self.config;
+        let gamma = c.gamma as f32;
+        if c.advantage == "n_step" {
+            // Notes eq. 50: Â = Σ_{k<n} γ^k r_{t+k} + γ^n V(s_{t+n}) − V(s_t).
+            self.buffer.compute_n_step(gamma, c.n_step_horizon)?;
+        } else {
+            self.buffer.compute_gae(gamma, c.gae_lambda as f32)?;
+        }
+        if c.normalize_advantage && self.buffer.len() > 1 {
+            deeprl_core::returns::normalize_advantages(&mut self.buffer.advantages, 1e-8)?;
+        }
+        let coefs = LossCoefs { vf_coef: c.vf_coef as f32, ent_coef: c.ent_coef as f32, clip_range_vf: None };
+        let view = MinibatchView {
+            actions: &self.buffer.actions,
+            old_log_probs: &self.buffer.log_probs,
+            advantages: &self.buffer.advantages,
+            old_values: &self.buffer.values,
+            returns: &self.buffer.returns,
+        };
+        let stats = self.net.loss_and_grads(&self.buffer.obs, &view, PolicyObjective::Vanilla, &coefs)?;
+        check_finite("the policy loss", stats.policy_loss, self.step)?;
+        check_finite("the value loss", stats.value_loss, self.step)?;
+        let norm = self.net.clip_grad_norm(c.max_grad_norm);
+        check_finite("the gradient norm", norm, self.step)?;
+        let lr = c.lr_schedule().value(fraction_done);
+        let (alpha, eps) = (c.rms_prop_alpha as f32, c.optimizer_eps as f32);
+        match &mut self.optim {
+            Optim::RmsProp(slots) => self.net.for_each_param(|k, params, grads| {
+                slots[k].step(params, grads, lr as f32, alpha, eps);
+                Ok(())
+            })?,
+            Optim::Adam(slots) => self.net.for_each_param(|k, params, grads| {
+                slots[k].set_learning_rate(lr);
+                slots[k].step(params, grads).map_err(|e| HarnessError::algorithm("Adam step", e))
+            })?,
+        }
+        Ok((stats.policy_loss, stats.value_loss, stats.entropy, norm))
+    }
+
+    /// Weights and optimiser state in one store.
+    fn checkpoint_store(&self) -> Result<ParamStore> {
+        let nn = |e| HarnessError::algorithm("building the A2C checkpoint", e);
+        let mut store = self.net.to_param_store()?;
+        let mut put = |name: String, values: &[f32]| {
+            store.insert_f64(&name, &[values.len()], values.iter().map(|&x| f64::from(x)).collect()).map(|_| ())
+        };
+        match &self.optim {
+            Optim::RmsProp(slots) => {
+                for (k, s) in slots.iter().enumerate() {
+                    put(format!("rmsprop.{k}.square_avg"), &s.square_avg).map_err(nn)?;
+                }
+            }
+            Optim::Adam(slots) => {
+                for (k, s) in slots.iter().enumerate() {
+                    let (m, v) = s.moments();
+                    put(format!("adam.{k}.m"), m).map_err(nn)?;
+                    put(format!("adam.{k}.v"), v).map_err(nn)?;
+                }
+            }
+        }
+        Ok(store)
+    }
+
+    /// Loads an agent saved by [`Agent::save`] from `dir`, on copies of `env`.
+    pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
+        Self::load_with(dir, |config, seed| Self::new(config, env, seed))
+    }
+
+    /// Loads an agent saved by [`Agent::save`] from `dir`, on environments made by `env_fn`.
+    pub fn load_from_factory(dir: &Path, env_fn: &EnvFn) -> Result<Self> {
+        Self::load_with(dir, |config, seed| Self::from_factory(config, env_fn, seed))
+    }
+
+    fn load_with(dir: &Path, build: impl FnOnce(A2cConfig, u64) -> Result<Self>) -> Result<Self> {
+        let meta_path = dir.join("meta.json");
+        let meta = read_checkpoint_meta(dir).map_err(|e| HarnessError::algorithm("reading the A2C checkpoint", e))?;
+        if meta.algorithm != "a2c" {
+            return Err(HarnessError::InvalidArgument(format!(
+                "{} holds a {} checkpoint, not an A2C one",
+                dir.display(),
+                meta.algorithm
+            )));
+        }
+        let config: A2cConfig =
+            ConfigBuilder::new()?.toml_str(&meta.config, &meta_path.display().to_string())?.build()?;
+        let extra: A2cExtra = serde_json::from_value(meta.extra.clone())
+            .map_err(|e| HarnessError::parse(&meta_path, format!("A2C state: {e}")))?;
+        let norm: NormalizationState = serde_json::from_value(meta.normalization.clone())
+            .map_err(|e| HarnessError::parse(&meta_path, format!("normalisation statistics: {e}")))?;
+        let mut agent = build(config, extra.seed)?;
+        let store = agent.checkpoint_store()?;
+        load_checkpoint(dir, &store).map_err(|e| HarnessError::algorithm("loading the A2C weights", e))?;
+        agent.net.load_param_store(&store)?;
+        let nn = |e| HarnessError::algorithm("restoring the A2C optimiser", e);
+        let read = |name: String| -> Result<Vec<f32>> {
+            store.require(&name).and_then(|v| Ok(v.as_tensor().to_vec1::<f32>()?)).map_err(nn)
+        };
+        match &mut agent.optim {
+            Optim::RmsProp(slots) => {
+                for (k, s) in slots.iter_mut().enumerate() {
+                    s.square_avg = read(format!("rmsprop.{k}.square_avg"))?;
+                }
+            }
+            Optim::Adam(slots) => {
+                for (k, s) in slots.iter_mut().enumerate() {
+                    let (m, v) = (read(format!("adam.{k}.m"))?, read(format!("adam.{k}.v"))?);
+                    s.restore(&m, &v, extra.adam_steps).map_err(nn)?;
+                }
+            }
+        }
+        norm.restore(&mut agent.collector)?;
+        agent.step = meta.step;
+        agent.action_rng = extra.action_rng.restore()?;
+        Ok(agent)
+    }
+}
+
+impl Agent for A2c {
+    fn algo_name(&self) -> &'static str {
+        "a2c"
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
+        if obs.len() != self.obs_scratch.len() {
+            return Err(HarnessError::InvalidArgument(format!(
+                "A2C act: observation of {} values, the policy takes {}",
+                obs.len(),
+                self.obs_scratch.len()
+            )));
+        }
+        self.obs_scratch.copy_from_slice(obs);
+        self.collector.normalize_obs(&mut self.obs_scratch);
+        self.net.act_one(&self.obs_scratch, deterministic, &mut self.eval_rng, &mut self.action_scratch)?;
+        flat_to_action(self.collector.action_space(), &mut self.action_scratch)
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        let per_rollout = self.buffer.len() as u64;
+        let n_envs = self.buffer.num_envs as u64;
+        // Log every ~1000 steps rather than every 40-step update.
+        let log_every = (1000 / per_rollout).max(1);
+        let mut updates = 0u64;
+        while self.step < total_steps && !ctx.should_stop() {
+            if !self.collector_started {
+                let seed = if self.step == 0 { self.seed } else { mix64(self.seed ^ mix64(self.step)) };
+                self.collector.reset(seed)?;
+                self.collector_started = true;
+            }
+            self.episodes.clear();
+            self.collector.collect(&mut self.net, &mut self.action_rng, &mut self.buffer, &mut self.episodes)?;
+            let start = self.step;
+            self.step += per_rollout;
+            for e in &self.episodes {
+                ctx.record_episode(start + (e.row as u64 + 1) * n_envs, e.episode_return, e.length)?;
+            }
+            let fraction_done = self.step as f64 / total_steps.max(1) as f64;
+            let (policy_loss, value_loss, entropy, grad_norm) = self.update(fraction_done)?;
+            updates += 1;
+            let step = self.step;
+            if updates.is_multiple_of(log_every) {
+                let ev = explained_variance(&self.buffer.values, &self.buffer.returns);
+                for (key, value) in [
+                    ("train/policy_loss", policy_loss),
+                    ("train/value_loss", value_loss),
+                    ("train/entropy", entropy),
+                    ("train/grad_norm", grad_norm),
+                    ("train/learning_rate", self.config.lr_schedule().value(fraction_done)),
+                    ("train/explained_variance", ev),
+                ] {
+                    if value.is_finite() {
+                        ctx.log(step, key, value)?;
+                    }
+                }
+            }
+            if ctx.on_step(self, step)?.is_break() {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let store = self.checkpoint_store()?;
+        let mut meta = CheckpointMeta::new("a2c", &self.env_id, self.step, &config_to_toml(&self.config)?);
+        let json = |e: serde_json::Error| HarnessError::InvalidArgument(format!("serialising A2C state: {e}"));
+        let norm = NormalizationState::capture(&self.collector);
+        meta.normalization = serde_json::to_value(&norm).map_err(json)?;
+        let adam_steps = match &self.optim {
+            Optim::Adam(slots) => slots.first().map(FastAdam::steps).unwrap_or(0),
+            Optim::RmsProp(_) => 0,
+        };
+        let extra = A2cExtra { seed: self.seed, adam_steps, action_rng: RngState::capture(&self.action_rng) };
+        meta.extra = serde_json::to_value(&extra).map_err(json)?;
+        save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the A2C checkpoint", e))
+    }
+}

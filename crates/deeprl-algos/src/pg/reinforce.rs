@@ -1,0 +1,850 @@
+//! REINFORCE: the Monte-Carlo policy gradient (notes §4), with the variance reductions of §4.3.1.
+//!
+//! Each update:
+//!
+//! 1. resets the vector env (seeded from the run seed and the update index, so a resumed run
+//!    sees the same episodes as an uninterrupted one) and samples a batch with the current
+//!    policy: `steps_per_batch` steps, or `episodes_per_batch` whole episodes;
+//! 2. computes the weight of each step's log-likelihood: the whole discounted episode return
+//!    (eq. 16) or the discounted reward-to-go (causality, eq. 19, discounted as eq. 46); an
+//!    episode cut by a time limit or by the batch end is bootstrapped from the learned value
+//!    V(s) when there is one;
+//! 3. subtracts a baseline: none, the batch mean (eq. 21), or a learned V(s) fitted by
+//!    regression on the rewards-to-go; optionally normalises the advantages;
+//! 4. takes a gradient step on the weighted-likelihood pseudo-loss (eq. 27) with Adam, gradient
+//!    clipping and an optional entropy bonus. With `policy_epochs > 1`, later epochs reuse the
+//!    batch off-policy, each step weighted by its per-decision importance ratio
+//!    Π_{t'≤t} π_θ(a_t'|s_t') / π_old(a_t'|s_t') (eq. 26, §4.4), truncated at
+//!    `importance_weight_clip`.
+//!
+//! Discrete actions use a Categorical policy, continuous ones a diagonal Gaussian
+//! ([`PolicyNet`]).
+
+use std::path::Path;
+
+use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
+use deeprl_core::vec_env::{SyncVecEnv, VecEnv, actions_from_flat};
+use deeprl_core::{Action, Env};
+use deeprl_nn::candle_core::{Tensor, backprop::GradStore};
+use deeprl_nn::checkpoint::{CheckpointMeta, load_checkpoint, read_checkpoint_meta, save_checkpoint};
+use deeprl_nn::fast::{self, Adam};
+use deeprl_nn::{Activation, MlpInit, ParamStore, flatten_grads, flatten_params, unflatten_into};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::common::{EnvFn, PolicyNet, PolicySnapshot, ValueNet};
+use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::{Agent, HarnessError, Result, TrainContext};
+
+/// Algorithm name (command line, run folders, checkpoints).
+pub const NAME: &str = "reinforce";
+
+/// What is subtracted from the step weights (§4.3.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Baseline {
+    /// No baseline.
+    None,
+    /// The mean weight of the batch (eq. 21).
+    Mean,
+    /// A learned state value V(s), fitted by regression on the rewards-to-go.
+    Value,
+}
+
+/// REINFORCE hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReinforceConfig {
+    /// Training budget in environment steps when the command line gives none.
+    pub total_steps: u64,
+    /// Environments stepped together.
+    pub num_envs: usize,
+    /// Steps per update (all environments together), when `episodes_per_batch` is 0.
+    pub steps_per_batch: usize,
+    /// Whole episodes per update (0: batches of `steps_per_batch` steps).
+    pub episodes_per_batch: usize,
+    /// Discount factor γ (eq. 46).
+    pub gamma: f64,
+    /// Weight each step by its reward-to-go (eq. 19) rather than the whole episode return (eq. 16).
+    pub reward_to_go: bool,
+    /// Baseline: `none`, `mean` or `value`.
+    pub baseline: Baseline,
+    /// Normalise the advantages of each batch to mean 0, std 1.
+    pub normalize_advantages: bool,
+    /// Adam learning rate of the policy.
+    pub learning_rate: f64,
+    /// Adam learning rate of the value baseline.
+    pub value_learning_rate: f64,
+    /// Full-batch gradient steps of the value regression per update.
+    pub value_steps: usize,
+    /// Hidden layer widths of the policy and value networks.
+    pub hidden_sizes: Vec<usize>,
+    /// Hidden activation (`tanh`, `relu`, `elu`).
+    pub activation: Activation,
+    /// Global gradient-norm clip (0 disables).
+    pub max_grad_norm: f64,
+    /// Weight of the entropy bonus.
+    pub entropy_coef: f64,
+    /// Gradient steps per batch; beyond the first they are importance-sampled (eq. 26).
+    pub policy_epochs: usize,
+    /// Upper bound of the per-decision importance weights of off-policy epochs.
+    pub importance_weight_clip: f64,
+    /// Safety cap on the steps of one environment within a batch of whole episodes.
+    pub max_batch_steps_per_env: usize,
+}
+
+impl Default for ReinforceConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 200_000,
+            num_envs: 8,
+            steps_per_batch: 4000,
+            episodes_per_batch: 0,
+            gamma: 0.99,
+            reward_to_go: true,
+            baseline: Baseline::Value,
+            normalize_advantages: true,
+            learning_rate: 0.005,
+            value_learning_rate: 0.005,
+            value_steps: 10,
+            hidden_sizes: vec![64, 64],
+            activation: Activation::Tanh,
+            max_grad_norm: 0.0,
+            entropy_coef: 0.0,
+            policy_epochs: 1,
+            importance_weight_clip: 10.0,
+            max_batch_steps_per_env: 100_000,
+        }
+    }
+}
+
+impl AlgoConfig for ReinforceConfig {
+    fn validate(&self) -> std::result::Result<(), String> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if self.num_envs == 0 {
+            return Err("num_envs must be at least 1".into());
+        }
+        if self.episodes_per_batch == 0 && self.steps_per_batch < self.num_envs {
+            return Err(format!(
+                "steps_per_batch ({}) must be at least num_envs ({}) (or set episodes_per_batch)",
+                self.steps_per_batch, self.num_envs
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(format!("gamma must be in [0, 1], got {}", self.gamma));
+        }
+        if !positive(self.learning_rate) || !positive(self.value_learning_rate) {
+            return Err("learning_rate and value_learning_rate must be positive".into());
+        }
+        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
+            return Err(format!("max_grad_norm must be >= 0 (0 disables clipping), got {}", self.max_grad_norm));
+        }
+        if !self.entropy_coef.is_finite() {
+            return Err("entropy_coef must be finite".into());
+        }
+        if self.policy_epochs == 0 {
+            return Err("policy_epochs must be at least 1".into());
+        }
+        if !(self.importance_weight_clip.is_finite() && self.importance_weight_clip >= 1.0) {
+            return Err(format!("importance_weight_clip must be >= 1, got {}", self.importance_weight_clip));
+        }
+        if self.baseline == Baseline::Value && self.value_steps == 0 {
+            return Err("baseline = \"value\" needs value_steps >= 1".into());
+        }
+        if self.hidden_sizes.contains(&0) {
+            return Err(format!("hidden_sizes must be positive, got {:?}", self.hidden_sizes));
+        }
+        if self.max_batch_steps_per_env == 0 {
+            return Err("max_batch_steps_per_env must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// One sampled batch, flattened over environments (each environment's steps in order).
+#[derive(Clone, Debug, Default)]
+pub struct Batch {
+    /// Observations `[B × obs_dim]`.
+    pub obs: Vec<f32>,
+    /// Flat actions `[B × action_dim]`.
+    pub actions: Vec<f32>,
+    /// log π_old(a|s) of the behaviour policy `[B]`.
+    pub log_probs: Vec<f32>,
+    /// Rewards `[B]`.
+    pub rewards: Vec<f32>,
+    /// Whether the episode ends after the step (terminated, truncated or cut by the batch end).
+    pub ends: Vec<bool>,
+    /// The value added after an end: 0 at a terminal state, V(s') after a cut when bootstrapping.
+    pub bootstrap: Vec<f32>,
+    /// Discounted rewards-to-go `[B]` (the value targets).
+    pub returns: Vec<f32>,
+    /// Weights of the log-likelihoods before the baseline: rewards-to-go or episode returns.
+    pub weights: Vec<f32>,
+    /// Advantages after baseline and normalisation `[B]`.
+    pub advantages: Vec<f32>,
+}
+
+impl Batch {
+    /// Number of steps.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// Whether the batch is empty.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    fn clear(&mut self) {
+        self.obs.clear();
+        self.actions.clear();
+        self.log_probs.clear();
+        self.rewards.clear();
+        self.ends.clear();
+        self.bootstrap.clear();
+        self.returns.clear();
+        self.weights.clear();
+        self.advantages.clear();
+    }
+}
+
+/// Per-environment storage while sampling, so each environment's steps stay contiguous.
+#[derive(Default)]
+struct EnvTrace {
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    log_probs: Vec<f32>,
+    rewards: Vec<f32>,
+    ends: Vec<bool>,
+    /// (position, observation to bootstrap from) for truncated or cut episodes.
+    bootstrap_at: Vec<(usize, Vec<f32>)>,
+}
+
+/// Discounted rewards-to-go over steps split into episodes by `ends`: G_t = r_t + γ·G_{t+1}
+/// inside an episode and G_t = r_t + γ·bootstrap_t at its last step (eq. 19 with eq. 46).
+pub fn rewards_to_go(rewards: &[f32], ends: &[bool], bootstrap: &[f32], gamma: f32, out: &mut [f32]) {
+    let mut next = 0.0f32;
+    for t in (0..rewards.len()).rev() {
+        let tail = if ends[t] { bootstrap[t] } else { next };
+        next = rewards[t] + gamma * tail;
+        out[t] = next;
+    }
+}
+
+/// Sets every step's weight to the return of its whole episode, i.e. the reward-to-go of the
+/// episode's first step (the plain estimator, eq. 16).
+pub fn episode_returns(returns_to_go: &[f32], ends: &[bool], out: &mut [f32]) {
+    let mut start = 0;
+    for t in 0..returns_to_go.len() {
+        if ends[t] || t + 1 == returns_to_go.len() {
+            let total = returns_to_go[start];
+            out[start..=t].fill(total);
+            start = t + 1;
+        }
+    }
+}
+
+/// The weighted-likelihood pseudo-loss (eq. 27, negated for descent):
+/// L = −(1/B) Σ_t c_t log π(a_t|s_t), whose gradient is −(1/B) Σ_t c_t ∇ log π(a_t|s_t).
+/// `coefficients` are the advantages (times importance weights in off-policy epochs).
+pub fn pseudo_loss(log_probs: &Tensor, coefficients: &[f32]) -> Result<Tensor> {
+    let b = coefficients.len();
+    if log_probs.dims() != [b] {
+        return Err(HarnessError::InvalidArgument(format!(
+            "pseudo_loss: log-probabilities of shape {:?} for {b} coefficients",
+            log_probs.dims()
+        )));
+    }
+    let c = nn("pseudo-loss", Tensor::from_slice(coefficients, b, log_probs.device()))?;
+    let weighted = nn("pseudo-loss", log_probs * &c)?;
+    nn("pseudo-loss", weighted.mean_all().and_then(|m| m.neg()))
+}
+
+/// A 1-D tensor from the network layer, copied to the host.
+fn to_host(what: &str, t: deeprl_nn::Result<Tensor>) -> Result<Vec<f32>> {
+    nn(what, nn(what, t)?.to_vec1())
+}
+
+fn nn<T>(what: &str, r: std::result::Result<T, impl std::error::Error + Send + Sync + 'static>) -> Result<T> {
+    r.map_err(|e| HarnessError::algorithm(what, e))
+}
+
+/// Mirrors the parameters of `store` in a flat vector updated by a flat Adam (whose moments a
+/// checkpoint can save and restore exactly).
+struct FlatOptimizer {
+    params: ParamStore,
+    adam: Adam,
+    flat: Vec<f32>,
+}
+
+impl FlatOptimizer {
+    fn new(params: ParamStore, lr: f64) -> Result<Self> {
+        let n = params.num_scalars();
+        let adam = nn("building Adam", Adam::with_lr(n, lr))?;
+        Ok(Self { params, adam, flat: vec![0.0; n] })
+    }
+
+    /// Clips (if `max_norm > 0`) and applies the gradients in `grads`; returns the norm before clipping.
+    fn step(&mut self, grads: &GradStore, max_norm: f64) -> Result<f64> {
+        let mut g: Vec<f32> = to_host("flattening gradients", flatten_grads(grads, &self.params))?;
+        let norm = if max_norm > 0.0 {
+            nn("clipping gradients", fast::clip_grad_norm(&mut g, max_norm))?
+        } else {
+            fast::grad_norm(&g)
+        };
+        let current: Vec<f32> = to_host("flattening parameters", flatten_params(&self.params))?;
+        self.flat.copy_from_slice(&current);
+        nn("Adam step", self.adam.step(&mut self.flat, &g))?;
+        let t = nn("writing parameters", Tensor::from_slice(&self.flat, self.flat.len(), self.params.device()))?;
+        nn("writing parameters", unflatten_into(&self.params, &t))?;
+        Ok(norm)
+    }
+}
+
+/// The value regression on the host: a [`fast::FastMlp`] copy of V(s) trained with a flat Adam
+/// (no autograd graph; the full-batch steps dominate REINFORCE's time otherwise), written back
+/// into the parameter store after each fit.
+struct ValueFit {
+    net: fast::FastMlp,
+    adam: Adam,
+    grads: Vec<f32>,
+    grad_out: Vec<f32>,
+    workspace: Option<fast::Workspace>,
+}
+
+impl ValueFit {
+    fn new(value: &ValueNet, lr: f64) -> Result<Self> {
+        let net = value.to_fast()?;
+        let n = net.num_params();
+        let adam = nn("building Adam", Adam::with_lr(n, lr))?;
+        Ok(Self { net, adam, grads: vec![0.0; n], grad_out: Vec::new(), workspace: None })
+    }
+
+    /// `steps` full-batch Adam steps on mean((V(s) − target)²); returns the loss before the last step.
+    fn fit(&mut self, obs: &[f32], targets: &[f32], steps: usize, max_norm: f64, at_step: u64) -> Result<f64> {
+        let b = targets.len();
+        if self.workspace.as_ref().is_none_or(|w| w.max_batch() < b) {
+            self.workspace = Some(nn("value workspace", self.net.workspace(b))?);
+        }
+        let Some(ws) = self.workspace.as_mut() else { return Ok(0.0) };
+        self.grad_out.resize(b, 0.0);
+        let mut loss = 0.0f64;
+        for _ in 0..steps {
+            let pred = nn("value forward pass", self.net.forward_ws(obs, b, ws))?;
+            loss = 0.0;
+            for t in 0..b {
+                let d = pred[t] - targets[t];
+                loss += f64::from(d) * f64::from(d);
+                self.grad_out[t] = 2.0 * d / b as f32;
+            }
+            loss /= b as f64;
+            if !loss.is_finite() {
+                return Err(HarnessError::InvalidArgument(format!(
+                    "value loss is {loss} at step {at_step} (diverged)"
+                )));
+            }
+            nn("value backward pass", self.net.backward(ws, &self.grad_out, &mut self.grads, None))?;
+            if max_norm > 0.0 {
+                nn("clipping gradients", fast::clip_grad_norm(&mut self.grads, max_norm))?;
+            }
+            nn("Adam step", self.adam.step(self.net.params_mut(), &self.grads))?;
+        }
+        Ok(loss)
+    }
+}
+
+/// What a checkpoint's `meta.json` keeps besides weights and config.
+#[derive(Serialize, Deserialize)]
+struct TrainingState {
+    seed: u64,
+    step: u64,
+    updates: u64,
+    /// Position of the `act` generator (u128 as text: JSON numbers cannot hold it).
+    act_rng_word_pos: String,
+    policy_adam_steps: u64,
+    value_adam_steps: Option<u64>,
+}
+
+/// A REINFORCE agent: policy, optional value baseline, optimisers, environments, counters.
+pub struct Reinforce {
+    config: ReinforceConfig,
+    seed: u64,
+    seeds: SeedSequence,
+    env_id: String,
+    envs: SyncVecEnv<Box<dyn Env>>,
+    store: ParamStore,
+    policy: PolicyNet,
+    value: Option<ValueNet>,
+    policy_opt: FlatOptimizer,
+    value_opt: Option<ValueFit>,
+    act_rng: DeepRng,
+    act_snapshot: Option<PolicySnapshot>,
+    step: u64,
+    updates: u64,
+    traces: Vec<EnvTrace>,
+    batch: Batch,
+}
+
+impl Reinforce {
+    /// A fresh agent: `config.num_envs` environments from `make_env`, networks initialised from
+    /// `seed`.
+    pub fn new(config: ReinforceConfig, make_env: &EnvFn, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let envs = SyncVecEnv::from_fn(config.num_envs, |_| make_env())?;
+        let env_id = envs.spec().id.clone();
+        let obs_space = envs.observation_space().clone();
+        let action_space = envs.action_space().clone();
+        let obs_dim = obs_space.flat_dim();
+        let seeds = SeedSequence::new(seed);
+        let mut init_rng = seeds.rng("reinforce-init");
+        let mut store = ParamStore::cpu();
+        let sqrt2 = std::f64::consts::SQRT_2;
+        let policy = PolicyNet::new(
+            &mut store,
+            "pi",
+            obs_dim,
+            &action_space,
+            &config.hidden_sizes,
+            config.activation,
+            MlpInit::Orthogonal { hidden_gain: sqrt2, output_gain: 0.01 },
+            &mut init_rng,
+        )?;
+        let value = match config.baseline {
+            Baseline::Value => Some(ValueNet::new(
+                &mut store,
+                "vf",
+                obs_dim,
+                &config.hidden_sizes,
+                config.activation,
+                MlpInit::Orthogonal { hidden_gain: sqrt2, output_gain: 1.0 },
+                &mut init_rng,
+            )?),
+            _ => None,
+        };
+        let policy_opt = FlatOptimizer::new(store.subset("pi."), config.learning_rate)?;
+        let value_opt = match &value {
+            Some(v) => Some(ValueFit::new(v, config.value_learning_rate)?),
+            None => None,
+        };
+        Ok(Self {
+            traces: (0..config.num_envs).map(|_| EnvTrace::default()).collect(),
+            config,
+            seed,
+            seeds,
+            env_id,
+            envs,
+            store,
+            policy,
+            value,
+            policy_opt,
+            value_opt,
+            act_rng: seeds.rng("reinforce-act"),
+            act_snapshot: None,
+            step: 0,
+            updates: 0,
+            batch: Batch::default(),
+        })
+    }
+
+    /// Loads an agent saved by [`Agent::save`] from `dir`, with environments from `make_env`.
+    pub fn load(dir: &Path, make_env: &EnvFn) -> Result<Self> {
+        let meta = nn("reading the checkpoint", read_checkpoint_meta(dir))?;
+        if meta.algorithm != NAME {
+            return Err(HarnessError::parse(
+                dir.join(deeprl_nn::checkpoint::META_FILE),
+                format!("checkpoint of `{}`, not {NAME}", meta.algorithm),
+            ));
+        }
+        let config: ReinforceConfig = ConfigBuilder::new()?
+            .toml_str(&meta.config, &format!("{} (config)", dir.join(deeprl_nn::checkpoint::META_FILE).display()))?
+            .build()?;
+        let state: TrainingState = serde_json::from_value(meta.extra.clone()).map_err(|e| {
+            HarnessError::parse(dir.join(deeprl_nn::checkpoint::META_FILE), format!("training state: {e}"))
+        })?;
+        let mut agent = Self::new(config, make_env, state.seed)?;
+        nn("loading the weights", load_checkpoint(dir, &agent.store))?;
+        if let Some(opt) = &mut agent.value_opt {
+            nn("loading the value weights", opt.net.load_from_store(&agent.store, "vf"))?;
+        }
+        agent.load_optimizers(dir, &state)?;
+        agent.step = state.step;
+        agent.updates = state.updates;
+        let pos: u128 = state.act_rng_word_pos.parse().map_err(|_| {
+            HarnessError::parse(dir.join(deeprl_nn::checkpoint::META_FILE), "act_rng_word_pos is not an integer")
+        })?;
+        agent.act_rng.set_word_pos(pos);
+        Ok(agent)
+    }
+
+    /// The config.
+    pub fn config(&self) -> &ReinforceConfig {
+        &self.config
+    }
+
+    /// Environment steps trained so far.
+    pub fn num_steps(&self) -> u64 {
+        self.step
+    }
+
+    /// Updates done so far.
+    pub fn num_updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The policy network.
+    pub fn policy(&self) -> &PolicyNet {
+        &self.policy
+    }
+
+    /// All parameters (policy `pi.*`, value `vf.*`).
+    pub fn params(&self) -> &ParamStore {
+        &self.store
+    }
+
+    /// The policy parameters concatenated in name order (to compare two agents bit for bit).
+    pub fn flat_policy_params(&self) -> Result<Vec<f32>> {
+        to_host("flattening parameters", flatten_params(&self.store.subset("pi.")))
+    }
+
+    /// The last sampled batch.
+    pub fn last_batch(&self) -> &Batch {
+        &self.batch
+    }
+
+    /// Samples a batch with the current policy (as an update does, advancing the batch counter
+    /// that seeds the environments) and returns the flattened policy gradient of the pseudo-loss
+    /// of the first epoch, without changing any parameter. For measuring estimator variance.
+    pub fn sample_gradient(&mut self) -> Result<Vec<f32>> {
+        self.collect(None)?;
+        self.updates += 1;
+        self.compute_advantages()?;
+        let obs = self.policy.obs_tensor(&self.batch.obs, self.batch.len())?;
+        let actions = self.policy.actions_tensor(&self.batch.actions, self.batch.len())?;
+        let log_probs = self.policy.log_prob(&obs, &actions)?;
+        let loss = pseudo_loss(&log_probs, &self.batch.advantages)?;
+        let grads = nn("policy backward pass", loss.backward())?;
+        // The gradient of the objective (eq. 27) is minus that of the loss.
+        let g: Vec<f32> = to_host("flattening gradients", flatten_grads(&grads, &self.store.subset("pi.")))?;
+        Ok(g.into_iter().map(|x| -x).collect())
+    }
+
+    /// Fits the value baseline on the last batch (as an update does), leaving the policy alone.
+    pub fn fit_value(&mut self) -> Result<Option<f64>> {
+        self.update_value()
+    }
+
+    /// Samples one batch into `self.batch` (step 1 of the module docs), recording finished
+    /// episodes in `ctx` if given.
+    fn collect(&mut self, mut ctx: Option<&mut TrainContext>) -> Result<()> {
+        let n = self.config.num_envs;
+        let obs_dim = self.policy.obs_dim();
+        let act_dim = self.policy.action_dim();
+        let action_space = self.envs.action_space().clone();
+        let batch_key = mix64(self.updates);
+        let reset_seed = mix64(self.seeds.component_seed("reinforce-env-reset") ^ batch_key);
+        let mut rng = DeepRng::seed_from_u64(mix64(self.seeds.component_seed("reinforce-rollout") ^ batch_key));
+        let mut snapshot = self.policy.snapshot(n)?;
+        for trace in &mut self.traces {
+            trace.obs.clear();
+            trace.actions.clear();
+            trace.log_probs.clear();
+            trace.rewards.clear();
+            trace.ends.clear();
+            trace.bootstrap_at.clear();
+        }
+        let by_episodes = self.config.episodes_per_batch > 0;
+        let steps_per_env = self.config.steps_per_batch.div_ceil(n);
+        // Episodes mode: environment i runs `quota[i]` whole episodes.
+        let quota: Vec<usize> = (0..n)
+            .map(|i| self.config.episodes_per_batch / n + usize::from(i < self.config.episodes_per_batch % n))
+            .collect();
+        let mut finished = vec![0usize; n];
+        let mut active: Vec<bool> = (0..n).map(|i| !by_episodes || quota[i] > 0).collect();
+        let mut obs = self.envs.reset(Some(reset_seed))?.obs().to_vec();
+        let mut flat_actions = vec![0.0f32; n * act_dim];
+        let mut log_probs = vec![0.0f32; n];
+        let mut actions: Vec<Action> = Vec::with_capacity(n);
+        let bootstrap = self.value.is_some();
+        let mut t = 0;
+        while active.iter().any(|&a| a) {
+            snapshot.act_batch(&obs, n, false, &mut rng, &mut flat_actions, Some(&mut log_probs))?;
+            actions_from_flat(&action_space, &flat_actions, &mut actions)?;
+            let out = self.envs.step(&actions)?;
+            t += 1;
+            let last_step = if by_episodes { t >= self.config.max_batch_steps_per_env } else { t >= steps_per_env };
+            for i in 0..n {
+                if !active[i] {
+                    continue;
+                }
+                let trace = &mut self.traces[i];
+                trace.obs.extend_from_slice(&obs[i * obs_dim..(i + 1) * obs_dim]);
+                trace.actions.extend_from_slice(&flat_actions[i * act_dim..(i + 1) * act_dim]);
+                trace.log_probs.push(log_probs[i]);
+                trace.rewards.push(out.rewards()[i] as f32);
+                let pos = trace.rewards.len() - 1;
+                self.step += 1;
+                if out.done(i) {
+                    trace.ends.push(true);
+                    // A time-limit cut still has a future: bootstrap from the state it reached.
+                    if out.truncated()[i]
+                        && !out.terminated()[i]
+                        && bootstrap
+                        && let Some(final_obs) = out.final_obs(i)
+                    {
+                        trace.bootstrap_at.push((pos, final_obs.to_vec()));
+                    }
+                    finished[i] += 1;
+                    if by_episodes && finished[i] >= quota[i] {
+                        active[i] = false;
+                    }
+                } else if last_step {
+                    // The batch ends mid-episode: bootstrap from the next state.
+                    trace.ends.push(true);
+                    if bootstrap {
+                        let next = out.obs_row(i).unwrap_or(&[]).to_vec();
+                        trace.bootstrap_at.push((pos, next));
+                    }
+                } else {
+                    trace.ends.push(false);
+                }
+            }
+            if let Some(ctx) = ctx.as_deref_mut() {
+                for ep in out.episodes() {
+                    ctx.record_episode(self.step, ep.episode_return, ep.length)?;
+                }
+            }
+            obs.copy_from_slice(out.obs());
+            if last_step {
+                break;
+            }
+        }
+        // Flatten the traces environment by environment.
+        self.batch.clear();
+        let mut value_snapshot = match &self.value {
+            Some(v) => Some(v.snapshot(1)?),
+            None => None,
+        };
+        for trace in &self.traces {
+            let offset = self.batch.rewards.len();
+            self.batch.obs.extend_from_slice(&trace.obs);
+            self.batch.actions.extend_from_slice(&trace.actions);
+            self.batch.log_probs.extend_from_slice(&trace.log_probs);
+            self.batch.rewards.extend_from_slice(&trace.rewards);
+            self.batch.ends.extend_from_slice(&trace.ends);
+            self.batch.bootstrap.resize(offset + trace.rewards.len(), 0.0);
+            if let Some(vs) = value_snapshot.as_mut() {
+                let mut v = [0.0f32];
+                for (pos, next_obs) in &trace.bootstrap_at {
+                    vs.predict(next_obs, 1, &mut v)?;
+                    self.batch.bootstrap[offset + pos] = v[0];
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Step 2–3: rewards-to-go, weights, baseline, normalisation.
+    fn compute_advantages(&mut self) -> Result<()> {
+        let b = self.batch.len();
+        if b == 0 {
+            return Err(HarnessError::InvalidArgument("REINFORCE sampled an empty batch".into()));
+        }
+        let batch = &mut self.batch;
+        batch.returns.resize(b, 0.0);
+        rewards_to_go(&batch.rewards, &batch.ends, &batch.bootstrap, self.config.gamma as f32, &mut batch.returns);
+        batch.weights.resize(b, 0.0);
+        if self.config.reward_to_go {
+            batch.weights.copy_from_slice(&batch.returns);
+        } else {
+            episode_returns(&batch.returns, &batch.ends, &mut batch.weights);
+        }
+        batch.advantages.clear();
+        batch.advantages.extend_from_slice(&batch.weights);
+        match self.config.baseline {
+            Baseline::None => {}
+            Baseline::Mean => {
+                // eq. 21
+                let mean = batch.weights.iter().map(|&w| f64::from(w)).sum::<f64>() / b as f64;
+                batch.advantages.iter_mut().for_each(|a| *a -= mean as f32);
+            }
+            Baseline::Value => {
+                if let Some(value) = &self.value {
+                    let v = value.predict(&batch.obs, b)?;
+                    batch.advantages.iter_mut().zip(&v).for_each(|(a, v)| *a -= v);
+                }
+            }
+        }
+        if self.config.normalize_advantages && b > 1 {
+            deeprl_core::returns::normalize_advantages(&mut batch.advantages, 1e-8)?;
+        }
+        Ok(())
+    }
+
+    /// Step 4: policy gradient steps on the pseudo-loss; returns (loss, entropy, grad norm) of the last.
+    fn update_policy(&mut self) -> Result<(f64, f64, f64)> {
+        let b = self.batch.len();
+        let obs = self.policy.obs_tensor(&self.batch.obs, b)?;
+        let actions = self.policy.actions_tensor(&self.batch.actions, b)?;
+        let mut coefficients = self.batch.advantages.clone();
+        let mut last = (0.0, 0.0, 0.0);
+        for epoch in 0..self.config.policy_epochs {
+            let dist = self.policy.distribution(&obs)?;
+            let log_probs = nn("policy log-probability", deeprl_nn::Distribution::log_prob(&dist, &actions))?;
+            if epoch > 0 {
+                // Per-decision importance weights Π_{t'≤t} π_θ/π_old within each episode (eq. 26).
+                let new: Vec<f32> = nn("reading log-probabilities", log_probs.to_vec1())?;
+                let clip = self.config.importance_weight_clip.ln();
+                let mut log_w = 0.0f64;
+                for t in 0..b {
+                    log_w += f64::from(new[t]) - f64::from(self.batch.log_probs[t]);
+                    coefficients[t] = self.batch.advantages[t] * log_w.min(clip).exp() as f32;
+                    if self.batch.ends[t] {
+                        log_w = 0.0;
+                    }
+                }
+            }
+            let mut loss = pseudo_loss(&log_probs, &coefficients)?;
+            let entropy =
+                nn("policy entropy", nn("policy entropy", deeprl_nn::Distribution::entropy(&dist))?.mean_all())?;
+            if self.config.entropy_coef != 0.0 {
+                loss = nn("entropy bonus", (&entropy * self.config.entropy_coef).and_then(|bonus| &loss - bonus))?;
+            }
+            let loss_value = scalar(&loss, "policy loss", self.step)?;
+            let entropy_value = scalar(&entropy, "policy entropy", self.step)?;
+            let grads = nn("policy backward pass", loss.backward())?;
+            let norm = self.policy_opt.step(&grads, self.config.max_grad_norm)?;
+            last = (loss_value, entropy_value, norm);
+        }
+        self.act_snapshot = None;
+        Ok(last)
+    }
+
+    /// Regression of V(s) on the rewards-to-go; returns the last loss.
+    fn update_value(&mut self) -> Result<Option<f64>> {
+        let Some(opt) = &mut self.value_opt else { return Ok(None) };
+        let loss = opt.fit(
+            &self.batch.obs,
+            &self.batch.returns,
+            self.config.value_steps,
+            self.config.max_grad_norm,
+            self.step,
+        )?;
+        nn("writing the value weights", opt.net.write_to_store(&self.store, "vf"))?;
+        Ok(Some(loss))
+    }
+
+    fn save_optimizers(&self, dir: &Path) -> Result<()> {
+        let mut store = ParamStore::cpu();
+        let mut put = |name: &str, values: &[f32]| -> Result<()> {
+            let t =
+                nn("optimiser state", Tensor::from_slice(values, values.len(), &deeprl_nn::candle_core::Device::Cpu))?;
+            nn("optimiser state", store.insert(name, &t)).map(|_| ())
+        };
+        let (m, v) = self.policy_opt.adam.moments();
+        put("pi.m", m)?;
+        put("pi.v", v)?;
+        if let Some(opt) = &self.value_opt {
+            let (m, v) = opt.adam.moments();
+            put("vf.m", m)?;
+            put("vf.v", v)?;
+        }
+        let meta = CheckpointMeta::new(NAME, &self.env_id, self.step, "");
+        nn("saving the optimiser state", save_checkpoint(&dir.join(OPTIMIZER_DIR), &store, &meta))
+    }
+
+    fn load_optimizers(&mut self, dir: &Path, state: &TrainingState) -> Result<()> {
+        let mut store = ParamStore::cpu();
+        let zeros =
+            |n: usize| Tensor::zeros(n, deeprl_nn::candle_core::DType::F32, &deeprl_nn::candle_core::Device::Cpu);
+        let np = self.policy_opt.params.num_scalars();
+        for name in ["pi.m", "pi.v"] {
+            nn("optimiser state", store.insert(name, &nn("optimiser state", zeros(np))?))?;
+        }
+        if let Some(opt) = &self.value_opt {
+            let nv = opt.net.num_params();
+            for name in ["vf.m", "vf.v"] {
+                nn("optimiser state", store.insert(name, &nn("optimiser state", zeros(nv))?))?;
+            }
+        }
+        nn("loading the optimiser state", load_checkpoint(&dir.join(OPTIMIZER_DIR), &store))?;
+        let read = |name: &str| -> Result<Vec<f32>> {
+            nn("optimiser state", store.require(name))?
+                .as_tensor()
+                .to_vec1()
+                .map_err(|e| HarnessError::algorithm("optimiser state", e))
+        };
+        let (m, v) = (read("pi.m")?, read("pi.v")?);
+        nn("restoring Adam", self.policy_opt.adam.restore(&m, &v, state.policy_adam_steps))?;
+        if let Some(opt) = &mut self.value_opt {
+            let (m, v) = (read("vf.m")?, read("vf.v")?);
+            nn("restoring Adam", opt.adam.restore(&m, &v, state.value_adam_steps.unwrap_or(0)))?;
+        }
+        Ok(())
+    }
+}
+
+/// Sub-folder of a checkpoint holding the Adam moments.
+pub const OPTIMIZER_DIR: &str = "optimizer";
+
+/// The value of a scalar tensor, or an error naming the quantity and step if it is not finite.
+fn scalar(t: &Tensor, what: &str, step: u64) -> Result<f64> {
+    let v: f32 = nn(what, t.to_dtype(deeprl_nn::candle_core::DType::F32).and_then(|t| t.to_scalar()))?;
+    if !v.is_finite() {
+        return Err(HarnessError::InvalidArgument(format!("{what} is {v} at step {step} (diverged)")));
+    }
+    Ok(f64::from(v))
+}
+
+impl Agent for Reinforce {
+    fn algo_name(&self) -> &'static str {
+        NAME
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
+        if self.act_snapshot.is_none() {
+            self.act_snapshot = Some(self.policy.snapshot(1)?);
+        }
+        match self.act_snapshot.as_mut() {
+            Some(s) => s.act(obs, deterministic, &mut self.act_rng),
+            None => self.policy.act(obs, deterministic, &mut self.act_rng),
+        }
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        while self.step < total_steps && !ctx.should_stop() {
+            self.collect(Some(ctx))?;
+            self.updates += 1;
+            self.compute_advantages()?;
+            let (policy_loss, entropy, grad_norm) = self.update_policy()?;
+            let value_loss = self.update_value()?;
+            let step = self.step;
+            ctx.log(step, "train/policy_loss", policy_loss)?;
+            ctx.log(step, "train/entropy", entropy)?;
+            ctx.log(step, "train/grad_norm", grad_norm)?;
+            if let Some(v) = value_loss {
+                ctx.log(step, "train/value_loss", v)?;
+            }
+            ctx.log(step, "train/batch_steps", self.batch.len() as f64)?;
+            if ctx.on_step(self, step)?.is_break() {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let state = TrainingState {
+            seed: self.seed,
+            step: self.step,
+            updates: self.updates,
+            act_rng_word_pos: self.act_rng.get_word_pos().to_string(),
+            policy_adam_steps: self.policy_opt.adam.steps(),
+            value_adam_steps: self.value_opt.as_ref().map(|o| o.adam.steps()),
+        };
+        let mut meta = CheckpointMeta::new(NAME, &self.env_id, self.step, &config_to_toml(&self.config)?);
+        meta.extra = serde_json::to_value(&state)
+            .map_err(|e| HarnessError::InvalidArgument(format!("serialising the training state: {e}")))?;
+        nn("saving the weights", save_checkpoint(dir, &self.store, &meta))?;
+        self.save_optimizers(dir)
+    }
+}

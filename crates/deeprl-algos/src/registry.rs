@@ -1,0 +1,445 @@
+//! The table of trainable algorithms: name → "train from a request" and "load from a run".
+//!
+//! Each algorithm adds one row to [`algorithms`], usually through the generic helpers:
+//!
+//! ```text
+//! AlgoEntry {
+//!     name: "reinforce",
+//!     description: "Monte-Carlo policy gradient with reward-to-go and baselines (notes §4)",
+//!     train: |req| train_with::<ReinforceConfig, Reinforce>(req, "reinforce", Reinforce::new, Reinforce::load),
+//!     load: |dir, env| Ok(Box::new(Reinforce::load(dir, env)?)),
+//! },
+//! ```
+//!
+//! [`train_with`] does the common work: resolve the config (defaults, zoo preset, `--config`
+//! file, `--set` overrides), create the run directory and write `config.toml` and
+//! `train.json`, build the [`TrainContext`] with evaluation and checkpoint callbacks, call
+//! [`train`], run the final evaluation and write `eval.json`. With
+//! [`TrainRequest::resume`] it instead reopens the run, loads its latest checkpoint and
+//! continues to the new step budget.
+//!
+//! A config whose serialised form has an integer `total_steps` key supplies the step budget
+//! when the request gives none; otherwise it is [`DEFAULT_TOTAL_STEPS`].
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use deeprl_core::Env;
+use deeprl_envs::registry::{EnvOptions, make_with_options};
+use serde::{Deserialize, Serialize};
+
+use crate::common::EnvFn;
+use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
+use crate::imitation::{Bc, BcConfig};
+use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
+use crate::harness::evaluate::{EvalReport, evaluate_agent};
+use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
+use crate::harness::{
+    Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, TrainContext,
+    TrainOptions, TrainSummary, load_config, train,
+};
+use crate::pg::a2c::{A2c, A2cConfig};
+use crate::pg::ppo::{Ppo, PpoConfig};
+use crate::pg::reinforce::{Reinforce, ReinforceConfig};
+use crate::value::dqn::{Dqn, DqnConfig};
+
+/// Step budget when neither the request nor the config gives one.
+pub const DEFAULT_TOTAL_STEPS: u64 = 100_000;
+/// Offset added to the run seed for evaluation episodes (so they differ from training resets).
+pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
+/// File in a run directory recording how it was trained (env options, budget, evaluation).
+pub const TRAIN_INFO_FILE: &str = "train.json";
+
+/// One trainable algorithm.
+pub struct AlgoEntry {
+    /// Name on the command line (`reinforce`, `ppo`, ...).
+    pub name: &'static str,
+    /// One-line description.
+    pub description: &'static str,
+    /// Trains (or resumes) a run from a request.
+    pub train: fn(&TrainRequest) -> Result<TrainOutcome>,
+    /// Loads an agent from a checkpoint folder, with environments from the given factory.
+    pub load: fn(&Path, &EnvFn) -> Result<Box<dyn Agent>>,
+}
+
+/// Every algorithm `deeprl train` knows.
+pub fn algorithms() -> &'static [AlgoEntry] {
+    ALGORITHMS
+}
+
+static ALGORITHMS: &[AlgoEntry] = &[
+    AlgoEntry {
+        name: "reinforce",
+        description: "Monte-Carlo policy gradient with reward-to-go, baselines and importance sampling (notes §4)",
+        train: |req| train_with::<ReinforceConfig, Reinforce>(req, "reinforce", Reinforce::new, Reinforce::load),
+        load: |dir, env| Ok(Box::new(Reinforce::load(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "dqn",
+        description: "DQN: replay, target network, double Q, n-step, prioritized replay, dueling (notes §7)",
+        train: |req| train_with::<DqnConfig, Dqn>(req, "dqn", Dqn::from_factory, Dqn::load_from_factory),
+        load: |dir, env| Ok(Box::new(Dqn::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "ddpg",
+        description: "DDPG: a deterministic actor trained through a learned Q, Polyak targets (notes §7.5)",
+        train: |req| train_with::<DdpgConfig, Ddpg>(req, "ddpg", Ddpg::from_factory, Ddpg::load_from_factory),
+        load: |dir, env| Ok(Box::new(Ddpg::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "td3",
+        description: "TD3: DDPG with clipped double Q, target policy smoothing, delayed actor updates (notes §7.5)",
+        train: |req| train_with::<Td3Config, Td3>(req, "td3", Td3::from_factory, Td3::load_from_factory),
+        load: |dir, env| Ok(Box::new(Td3::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "sac",
+        description: "SAC: max-entropy actor-critic, tanh-Gaussian policy, twin critics, auto temperature (notes §13)",
+        train: |req| train_with::<SacConfig, Sac>(req, "sac", Sac::from_factory, Sac::load_from_factory),
+        load: |dir, env| Ok(Box::new(Sac::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "ppo",
+        description: "PPO: clipped surrogate, GAE, minibatch epochs, optional KL penalty with dual descent (notes §8.6)",
+        train: |req| train_with::<PpoConfig, Ppo>(req, "ppo", Ppo::from_factory, Ppo::load_from_factory),
+        load: |dir, env| Ok(Box::new(Ppo::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "a2c",
+        description: "A2C: synchronous batch actor-critic with n-step or GAE advantages, RMSprop (notes §5)",
+        train: |req| train_with::<A2cConfig, A2c>(req, "a2c", A2c::from_factory, A2c::load_from_factory),
+        load: |dir, env| Ok(Box::new(A2c::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "bc",
+        description: "Behaviour cloning on a demonstrations file (`--set dataset=FILE`); steps are gradient updates (notes §2)",
+        train: |req| train_with::<BcConfig, Bc>(req, "bc", Bc::from_factory, Bc::load_from_factory),
+        load: |dir, env| Ok(Box::new(Bc::load_from_factory(dir, env)?)),
+    },
+];
+
+/// The entry called `name`; an unknown name is an error listing the closest known names.
+pub fn find(name: &str) -> Result<&'static AlgoEntry> {
+    if let Some(entry) = ALGORITHMS.iter().find(|e| e.name == name) {
+        return Ok(entry);
+    }
+    let names: Vec<String> = ALGORITHMS.iter().map(|e| e.name.to_string()).collect();
+    let mut ranked: Vec<(usize, &String)> = names.iter().map(|n| (levenshtein(&name.to_lowercase(), n), n)).collect();
+    ranked.sort();
+    let closest: Vec<&str> = ranked.iter().take(3).map(|(_, n)| n.as_str()).collect();
+    let hint = match closest_key(&name.to_lowercase(), &names) {
+        Some(best) => format!("did you mean `{best}`? "),
+        None => String::new(),
+    };
+    Err(HarnessError::InvalidArgument(format!(
+        "unknown algorithm `{name}`; {hint}closest: {}; known: {}",
+        closest.join(", "),
+        names.join(", ")
+    )))
+}
+
+/// Everything `deeprl train` passes to an algorithm.
+#[derive(Clone)]
+pub struct TrainRequest {
+    /// Algorithm name.
+    pub algo: String,
+    /// Environment id (a registered id, or the name of [`env_fn`](Self::env_fn)'s environment).
+    pub env_id: String,
+    /// Options of the registered environment (Gymnasium keyword arguments).
+    pub env_options: EnvOptions,
+    /// A custom environment factory used instead of the registry (for user-defined envs).
+    pub env_fn: Option<EnvFn>,
+    /// A TOML config file layered over the zoo preset.
+    pub config_file: Option<PathBuf>,
+    /// `key=value` overrides layered over the file.
+    pub overrides: Vec<String>,
+    /// Step budget (absolute; on resume, the new total).
+    pub steps: Option<u64>,
+    /// Run seed.
+    pub seed: u64,
+    /// Folder under which the run directory is created.
+    pub runs_dir: PathBuf,
+    /// Continue this run directory from its latest checkpoint instead of starting a new run.
+    pub resume: Option<PathBuf>,
+    /// How progress is shown.
+    pub progress: ProgressMode,
+    /// Steps between evaluations during training (0: none).
+    pub eval_every: u64,
+    /// Episodes per evaluation (during training and at the end).
+    pub eval_episodes: usize,
+    /// Steps between periodic checkpoints (0: only `best` and `final`).
+    pub checkpoint_every: u64,
+    /// Periodic checkpoints kept (0 keeps all).
+    pub keep_checkpoints: usize,
+    /// Whether to use the zoo preset for the environment, if there is one.
+    pub use_zoo: bool,
+}
+
+impl TrainRequest {
+    /// A request for `algo` on `env_id` with defaults: seed 0, `runs/`, progress bar, an
+    /// evaluation of 10 episodes every 10 000 steps, checkpoints every 50 000 steps (keeping 3).
+    pub fn new(algo: &str, env_id: &str) -> Self {
+        Self {
+            algo: algo.to_string(),
+            env_id: env_id.to_string(),
+            env_options: EnvOptions::new(),
+            env_fn: None,
+            config_file: None,
+            overrides: Vec::new(),
+            steps: None,
+            seed: 0,
+            runs_dir: PathBuf::from("runs"),
+            resume: None,
+            progress: ProgressMode::Bar,
+            eval_every: 10_000,
+            eval_episodes: 10,
+            checkpoint_every: 50_000,
+            keep_checkpoints: 3,
+            use_zoo: true,
+        }
+    }
+
+    /// The environment factory: [`env_fn`](Self::env_fn) or the registry with the options.
+    pub fn env_factory(&self) -> EnvFn {
+        match &self.env_fn {
+            Some(f) => f.clone(),
+            None => registry_env_fn(&self.env_id, &self.env_options),
+        }
+    }
+}
+
+/// A factory making the registered environment `id` with `options`.
+pub fn registry_env_fn(id: &str, options: &EnvOptions) -> EnvFn {
+    let id = id.to_string();
+    let options = options.clone();
+    Arc::new(move || make_with_options(&id, &options))
+}
+
+/// What a training run produced.
+#[derive(Clone, Debug)]
+pub struct TrainOutcome {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// The training summary.
+    pub summary: TrainSummary,
+    /// The final evaluation (also in `eval.json`).
+    pub eval: EvalReport,
+}
+
+/// What `train.json` records: enough to resume, evaluate or render the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainInfo {
+    /// Algorithm name.
+    pub algo: String,
+    /// Environment id.
+    pub env_id: String,
+    /// Environment options as `(key, value)` pairs.
+    pub env_options: Vec<(String, String)>,
+    /// Run seed.
+    pub seed: u64,
+    /// Step budget.
+    pub total_steps: u64,
+    /// Steps between evaluations.
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Steps between periodic checkpoints.
+    pub checkpoint_every: u64,
+    /// Periodic checkpoints kept.
+    pub keep_checkpoints: usize,
+    /// Whether the environment was user-supplied (not in the registry).
+    pub custom_env: bool,
+}
+
+impl TrainInfo {
+    /// Reads `train.json` of the run directory `run`.
+    pub fn read(run: &Path) -> Result<Self> {
+        let path = run.join(TRAIN_INFO_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|e| HarnessError::io(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| HarnessError::parse(&path, e.to_string()))
+    }
+
+    /// The environment options.
+    pub fn options(&self) -> Result<EnvOptions> {
+        Ok(EnvOptions::from_pairs(&self.env_options)?)
+    }
+}
+
+/// Trains with the entry of `request.algo` (or, on resume, of the run's algorithm).
+pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
+    let name = match &request.resume {
+        Some(dir) => TrainInfo::read(dir)?.algo,
+        None => request.algo.clone(),
+    };
+    (find(&name)?.train)(request)
+}
+
+/// The generic training driver each registry row calls (see the module docs): `new` builds a
+/// fresh agent from a resolved config, `load` restores one from a checkpoint folder.
+pub fn train_with<C, A>(
+    request: &TrainRequest,
+    algo: &str,
+    new: fn(C, &EnvFn, u64) -> Result<A>,
+    load: fn(&Path, &EnvFn) -> Result<A>,
+) -> Result<TrainOutcome>
+where
+    C: AlgoConfig,
+    A: Agent + 'static,
+{
+    let (run, info, mut agent, start_step, env_fn) = match &request.resume {
+        Some(dir) => {
+            let run = RunDir::open(dir)?;
+            let mut info = TrainInfo::read(dir)?;
+            let env_fn = match (&request.env_fn, info.custom_env) {
+                (Some(f), _) => f.clone(),
+                (None, false) => registry_env_fn(&info.env_id, &info.options()?),
+                (None, true) => {
+                    return Err(HarnessError::InvalidArgument(format!(
+                        "{}: the run used a custom environment `{}`; resume it from code with TrainRequest::env_fn",
+                        dir.display(),
+                        info.env_id
+                    )));
+                }
+            };
+            // Validates config.toml as it stands (the agent itself restores from its checkpoint).
+            let _: C = read_config(&run.config_path())?;
+            let latest = run
+                .latest_checkpoint()?
+                .ok_or_else(|| HarnessError::parse(run.checkpoints_dir(), "no complete checkpoint to resume from"))?;
+            let agent = load(&latest.path, &env_fn)?;
+            if let Some(steps) = request.steps {
+                info.total_steps = steps;
+            }
+            write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
+            (run, info, agent, latest.meta.step, env_fn)
+        }
+        None => {
+            let preset = if request.use_zoo { zoo_preset(algo, &request.env_id)? } else { None };
+            if preset.is_some() && request.progress != ProgressMode::Silent {
+                eprintln!("using zoo preset for {}", request.env_id);
+            }
+            let config: C = load_config(preset.as_ref(), request.config_file.as_deref(), &request.overrides)?;
+            let total_steps = request.steps.or_else(|| config_total_steps(&config)).unwrap_or(DEFAULT_TOTAL_STEPS);
+            let env_fn = request.env_factory();
+            let agent = new(config_clone(&config)?, &env_fn, request.seed)?;
+            let run = RunDir::create(&request.runs_dir, algo, &request.env_id, request.seed)?;
+            run.write_config(&config)?;
+            let info = TrainInfo {
+                algo: algo.to_string(),
+                env_id: request.env_id.clone(),
+                env_options: request
+                    .env_options
+                    .keys()
+                    .map(|k| (k.to_string(), request.env_options.get(k).unwrap_or_default().to_string()))
+                    .collect(),
+                seed: request.seed,
+                total_steps,
+                eval_every: request.eval_every,
+                eval_episodes: request.eval_episodes.max(1),
+                checkpoint_every: request.checkpoint_every,
+                keep_checkpoints: request.keep_checkpoints,
+                custom_env: request.env_fn.is_some(),
+            };
+            write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
+            (run, info, agent, 0, env_fn)
+        }
+    };
+    let run_path = run.path().to_path_buf();
+    let mut options = TrainOptions::new(info.total_steps);
+    options.start_step = start_step;
+    options.progress = request.progress;
+    let mut ctx = TrainContext::for_run(run, options)?;
+    let eval_seed = info.seed.wrapping_add(EVAL_SEED_OFFSET);
+    if info.eval_every > 0 {
+        ctx.add_callback(EvalCallback::new(env_fn()?, info.eval_every, info.eval_episodes, eval_seed));
+    }
+    if info.checkpoint_every > 0 {
+        ctx.add_callback(CheckpointCallback::new(info.checkpoint_every, info.keep_checkpoints));
+    }
+    let summary = train(&mut agent, &mut ctx)?;
+    if let Some(reason) = &summary.stop_reason {
+        ctx.println(&format!("stopped early: {reason}"));
+    }
+    let mut eval_env = env_fn()?;
+    let eval = evaluate_agent(eval_env.as_mut(), &mut agent, info.eval_episodes, eval_seed)?;
+    eval.write_json(&run_path.join(crate::harness::run_dir::EVAL_FILE))?;
+    Ok(TrainOutcome { run_dir: run_path, summary, eval })
+}
+
+/// A copy of a config through its TOML form (configs need not be `Clone`).
+fn config_clone<C: AlgoConfig>(config: &C) -> Result<C> {
+    let table = toml::Table::try_from(config)
+        .map_err(|e| HarnessError::Config(format!("the config does not serialise to TOML: {e}")))?;
+    table.try_into().map_err(|e| HarnessError::Config(format!("the config does not round-trip through TOML: {e}")))
+}
+
+/// The `total_steps` key of a config, if it has one.
+fn config_total_steps<C: AlgoConfig>(config: &C) -> Option<u64> {
+    let table = toml::Table::try_from(config).ok()?;
+    table.get("total_steps")?.as_integer().and_then(|v| u64::try_from(v).ok())
+}
+
+/// An agent loaded for evaluation or rendering, with the environment it was trained on.
+pub struct LoadedAgent {
+    /// The agent.
+    pub agent: Box<dyn Agent>,
+    /// Makes the run's environment.
+    pub env_fn: EnvFn,
+    /// The checkpoint folder it came from.
+    pub checkpoint: PathBuf,
+    /// The run directory, when the checkpoint sits in one.
+    pub run_dir: Option<PathBuf>,
+    /// The run's `train.json`, when there is one.
+    pub info: Option<TrainInfo>,
+}
+
+/// Loads an agent from a run directory (its `kind` checkpoint; `best` falls back to `final`)
+/// or from a checkpoint folder. The environment comes from the run's `train.json` (or, for
+/// a bare checkpoint, the env id its metadata records) unless `env_fn` is given.
+pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> Result<LoadedAgent> {
+    let (checkpoint, run_dir) = if path.join(CHECKPOINT_META_FILE).is_file() {
+        let run = path.parent().and_then(Path::parent).filter(|r| r.join(TRAIN_INFO_FILE).is_file());
+        (path.to_path_buf(), run.map(Path::to_path_buf))
+    } else {
+        let run = RunDir::open(path)?;
+        let mut ckpt = run.checkpoint_path(kind);
+        if !ckpt.join(CHECKPOINT_META_FILE).is_file() && kind == CheckpointKind::Best {
+            ckpt = run.checkpoint_path(CheckpointKind::Final);
+        }
+        if !ckpt.join(CHECKPOINT_META_FILE).is_file() {
+            return Err(HarnessError::parse(&ckpt, "no complete checkpoint here (missing checkpoint.json)"));
+        }
+        (ckpt, Some(path.to_path_buf()))
+    };
+    let meta_path = checkpoint.join(CHECKPOINT_META_FILE);
+    let text = std::fs::read_to_string(&meta_path).map_err(|e| HarnessError::io(&meta_path, e))?;
+    let meta: CheckpointMeta =
+        serde_json::from_str(&text).map_err(|e| HarnessError::parse(&meta_path, e.to_string()))?;
+    let info = match &run_dir {
+        Some(r) => Some(TrainInfo::read(r)?),
+        None => None,
+    };
+    let env_fn = match (env_fn, &info) {
+        (Some(f), _) => f,
+        (None, Some(info)) if !info.custom_env => registry_env_fn(&info.env_id, &info.options()?),
+        (None, Some(info)) => {
+            return Err(HarnessError::InvalidArgument(format!(
+                "the run used a custom environment `{}`; load it from code with an environment factory",
+                info.env_id
+            )));
+        }
+        (None, None) => {
+            let nn_meta = deeprl_nn::read_checkpoint_meta(&checkpoint)
+                .map_err(|e| HarnessError::algorithm("reading the checkpoint", e))?;
+            registry_env_fn(&nn_meta.env_id, &EnvOptions::new())
+        }
+    };
+    let entry = find(&meta.algo)?;
+    let agent = (entry.load)(&checkpoint, &env_fn)?;
+    Ok(LoadedAgent { agent, env_fn, checkpoint, run_dir, info })
+}
+
+/// Makes one environment with `env_fn` (for evaluation and rendering).
+pub fn make_env(env_fn: &EnvFn) -> Result<Box<dyn Env>> {
+    Ok(env_fn()?)
+}

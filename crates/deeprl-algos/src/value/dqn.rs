@@ -1,0 +1,1084 @@
+//! Deep Q-learning (notes §7): a replay buffer (§7.1), a target network (§7.2), double
+//! Q-learning in both forms of §7.3, n-step returns (§7.4), the Huber loss and gradient
+//! clipping (§7.6), ε-greedy or Boltzmann exploration (§6.4), prioritized replay (Schaul et al.,
+//! 2016) and the dueling head (Wang et al., 2016).
+//!
+//! The loop follows Stable-Baselines3's DQN, so RL-Zoo hyperparameters carry over:
+//! - until `learning_starts` environment steps, actions are uniform; afterwards ε-greedy with
+//!   ε falling linearly from `exploration_initial_eps` to `exploration_final_eps` over the first
+//!   `exploration_fraction` of the budget;
+//! - every `train_freq` environment steps, `gradient_steps` gradient steps on mini-batches of
+//!   `batch_size` (once more than `learning_starts` steps were collected);
+//! - every `target_update_interval` *environment* steps, `θ' ← (1 − τ)θ' + τθ` (τ = 1: a copy);
+//! - a truncated episode (time limit) still bootstraps from its real final observation; only
+//!   termination stops the bootstrap.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use deeprl_core::buffers::{
+    Batch, NStepConfig, NStepReplayBuffer, PrioritizedConfig, PrioritizedReplayBuffer, ReplayBuffer, Transition,
+};
+use deeprl_core::seeding::{DeepRng, SeedSequence};
+use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
+use deeprl_core::{Action, Env, Space};
+use deeprl_nn::candle_core::{Device, Tensor};
+use deeprl_nn::checkpoint::tensors_from_safetensors;
+use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::qnet::{EncoderKind, FlushSubnormals, QNetSpec, QNetwork, argmax};
+use crate::common::EnvFn;
+use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::{Agent, HarnessError, Result, TrainContext};
+
+/// How the bootstrap action of the target is chosen and evaluated (notes §7.3).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DoubleQ {
+    /// `y = r + γ max_a' Q_φ'(s', a')`: the target network selects and evaluates.
+    #[default]
+    None,
+    /// `y = r + γ Q_φ'(s', argmax_a' Q_φ(s', a'))`: the online network selects, the target
+    /// network evaluates (double DQN).
+    Target,
+    /// Two networks A and B trained in turn, `Q_A ← r + γ Q_B'(s', argmax Q_A(s', ·))` and the
+    /// mirror update for B; actions are greedy in `Q_A + Q_B`. `Q_B'` is B's target copy,
+    /// updated like DQN's target: evaluating with the live B, as the notes write it, diverged
+    /// (Q-values growing without bound) at RL-Zoo step sizes on CartPole.
+    TwoNetwork,
+}
+
+/// How exploratory actions are drawn (notes §6.4).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Exploration {
+    /// Uniform with probability ε, else greedy.
+    #[default]
+    EpsilonGreedy,
+    /// `π(a|s) ∝ exp(Q(s, a) / T)`, the temperature T annealed like ε.
+    Boltzmann,
+}
+
+/// The regression loss on the TD error `δ = Q(s, a) − y`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum QLoss {
+    /// Huber with threshold `huber_delta` (notes §7.6; torch's `smooth_l1_loss` at δ = 1).
+    #[default]
+    Huber,
+    /// `δ² / 2`.
+    Mse,
+}
+
+/// DQN hyperparameters; defaults are Stable-Baselines3's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DqnConfig {
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Replay buffer capacity (transitions).
+    pub buffer_size: usize,
+    /// Environment steps of uniform random actions before learning starts.
+    pub learning_starts: u64,
+    /// Mini-batch size.
+    pub batch_size: usize,
+    /// Target update coefficient: `θ' ← (1 − τ)θ' + τθ` (1: hard copy).
+    pub tau: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Environment steps between training phases.
+    pub train_freq: u64,
+    /// Gradient steps per training phase (−1: as many as environment steps collected).
+    pub gradient_steps: i64,
+    /// Environment steps between target-network updates.
+    pub target_update_interval: u64,
+    /// Fraction of the budget over which ε (or the temperature) falls to its final value.
+    pub exploration_fraction: f64,
+    /// Initial ε.
+    pub exploration_initial_eps: f64,
+    /// Final ε.
+    pub exploration_final_eps: f64,
+    /// Exploration rule.
+    pub exploration: Exploration,
+    /// Initial Boltzmann temperature.
+    pub boltzmann_initial_temperature: f64,
+    /// Final Boltzmann temperature.
+    pub boltzmann_final_temperature: f64,
+    /// Clip the global gradient norm to this (0 disables).
+    pub max_grad_norm: f64,
+    /// Regression loss.
+    pub loss: QLoss,
+    /// Huber threshold.
+    pub huber_delta: f64,
+    /// Double Q-learning variant.
+    pub double_q: DoubleQ,
+    /// Steps summed in the return before bootstrapping (1: one-step Q-learning).
+    pub n_steps: usize,
+    /// Prioritized experience replay.
+    pub prioritized_replay: bool,
+    /// Priority exponent α.
+    pub prioritized_alpha: f64,
+    /// Initial importance-sampling exponent β, annealed linearly to 1 over the budget.
+    pub prioritized_beta0: f64,
+    /// ε added to |δ| in priorities.
+    pub prioritized_eps: f64,
+    /// Dueling head `Q = V + A − mean A`.
+    pub dueling: bool,
+    /// Hidden widths of the MLP.
+    pub hidden_sizes: Vec<usize>,
+    /// Hidden activation of the MLP.
+    pub activation: Activation,
+    /// Observation encoder (`auto`: MLP for vectors, CNN for `[C, H, W]` images).
+    pub encoder: EncoderKind,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 1e-4,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 32,
+            tau: 1.0,
+            gamma: 0.99,
+            train_freq: 4,
+            gradient_steps: 1,
+            target_update_interval: 10_000,
+            exploration_fraction: 0.1,
+            exploration_initial_eps: 1.0,
+            exploration_final_eps: 0.05,
+            exploration: Exploration::EpsilonGreedy,
+            boltzmann_initial_temperature: 1.0,
+            boltzmann_final_temperature: 0.01,
+            max_grad_norm: 10.0,
+            loss: QLoss::Huber,
+            huber_delta: 1.0,
+            double_q: DoubleQ::None,
+            n_steps: 1,
+            prioritized_replay: false,
+            prioritized_alpha: 0.6,
+            prioritized_beta0: 0.4,
+            prioritized_eps: 1e-6,
+            dueling: false,
+            hidden_sizes: vec![64, 64],
+            activation: Activation::Relu,
+            encoder: EncoderKind::Auto,
+        }
+    }
+}
+
+impl AlgoConfig for DqnConfig {
+    fn validate(&self) -> std::result::Result<(), String> {
+        let unit = |name: &str, v: f64| {
+            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("{name} must lie in [0, 1], got {v}")) }
+        };
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
+        }
+        for (name, v) in [("buffer_size", self.buffer_size), ("batch_size", self.batch_size), ("n_steps", self.n_steps)]
+        {
+            if v == 0 {
+                return Err(format!("{name} must be at least 1"));
+            }
+        }
+        if self.train_freq == 0 || self.target_update_interval == 0 {
+            return Err("train_freq and target_update_interval must be at least 1".into());
+        }
+        if self.gradient_steps == 0 || self.gradient_steps < -1 {
+            return Err(format!("gradient_steps must be >= 1 or -1, got {}", self.gradient_steps));
+        }
+        unit("gamma", self.gamma)?;
+        unit("exploration_fraction", self.exploration_fraction)?;
+        unit("exploration_initial_eps", self.exploration_initial_eps)?;
+        unit("exploration_final_eps", self.exploration_final_eps)?;
+        unit("prioritized_alpha", self.prioritized_alpha)?;
+        unit("prioritized_beta0", self.prioritized_beta0)?;
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return Err(format!("tau must lie in (0, 1], got {}", self.tau));
+        }
+        for (name, v) in [
+            ("boltzmann_initial_temperature", self.boltzmann_initial_temperature),
+            ("boltzmann_final_temperature", self.boltzmann_final_temperature),
+            ("huber_delta", self.huber_delta),
+            ("prioritized_eps", self.prioritized_eps),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be finite and > 0, got {v}"));
+            }
+        }
+        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
+            return Err(format!("max_grad_norm must be finite and >= 0 (0 disables), got {}", self.max_grad_norm));
+        }
+        if self.hidden_sizes.contains(&0) {
+            return Err(format!("hidden_sizes must be positive, got {:?}", self.hidden_sizes));
+        }
+        if self.dueling && self.hidden_sizes.is_empty() && self.encoder == EncoderKind::Mlp {
+            return Err("dueling needs at least one hidden layer (hidden_sizes) to share".into());
+        }
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The update rule, as plain functions over contiguous arrays (unit-tested by hand).
+
+/// Huber loss `L(x) = x²/2` for `|x| ≤ δ`, `δ|x| − δ²/2` beyond (notes §7.6).
+pub fn huber(x: f32, delta: f32) -> f32 {
+    if x.abs() <= delta { 0.5 * x * x } else { delta * (x.abs() - 0.5 * delta) }
+}
+
+/// `dL/dx` of [`huber`]: `x` inside, `±δ` outside.
+pub fn huber_grad(x: f32, delta: f32) -> f32 {
+    x.clamp(-delta, delta)
+}
+
+/// SB3's linear schedule: `initial` at `progress = 0`, falling linearly to `final_value` at
+/// `progress = fraction`, then constant (`fraction = 0` jumps straight to `final_value`).
+pub fn linear_schedule(initial: f64, final_value: f64, fraction: f64, progress: f64) -> f64 {
+    if progress >= fraction { final_value } else { initial + progress * (final_value - initial) / fraction }
+}
+
+/// The bootstrap values `Q_eval(s'_i, argmax_a Q_select(s'_i, a))` for rows of `n_actions`
+/// Q-values (notes §7.3). With `q_select = q_eval` this is `max_a Q(s'_i, a)` (§7.2).
+pub fn greedy_next_values(q_select: &[f32], q_eval: &[f32], n_actions: usize, out: &mut [f32]) {
+    for ((sel, eval), o) in q_select.chunks_exact(n_actions).zip(q_eval.chunks_exact(n_actions)).zip(out.iter_mut()) {
+        *o = eval[argmax(sel)];
+    }
+}
+
+/// TD targets `y_i = r_i + γ_i (1 − terminated_i) · next_values_i` for a sampled `batch`, where
+/// `γ_i` is the n-step discount `γ^m` stored with the transition (§7.4) when the buffer keeps
+/// one, else `gamma`. Truncated transitions bootstrap; terminated ones do not.
+pub fn td_targets(batch: &Batch, gamma: f32, next_values: &[f32], out: &mut [f32]) {
+    let n_step = batch.discounts.len() == batch.len();
+    for i in 0..batch.len().min(out.len()) {
+        let discount = if n_step { batch.discounts[i] } else { gamma };
+        out[i] = batch.rewards[i] + discount * (1.0 - batch.terminated[i]) * next_values[i];
+    }
+}
+
+/// The weighted loss `Σ_i w_i ℓ(Q(s_i, a_i) − y_i) / B` and its gradient with respect to every
+/// Q-value (`grad_q [B × n_actions]`, non-zero only at the taken actions); `td_errors` receives
+/// `δ_i = Q(s_i, a_i) − y_i`. Returns the loss.
+#[allow(clippy::too_many_arguments)]
+pub fn q_loss_and_gradient(
+    q: &[f32],
+    actions: &[usize],
+    targets: &[f32],
+    weights: &[f32],
+    loss: QLoss,
+    huber_delta: f32,
+    grad_q: &mut [f32],
+    td_errors: &mut [f32],
+) -> f64 {
+    let batch = actions.len();
+    let n_actions = q.len() / batch.max(1);
+    let scale = 1.0 / batch.max(1) as f32;
+    grad_q.fill(0.0);
+    let mut total = 0.0f64;
+    for i in 0..batch {
+        let a = actions[i];
+        let delta = q[i * n_actions + a] - targets[i];
+        td_errors[i] = delta;
+        let w = weights.get(i).copied().unwrap_or(1.0);
+        let (value, slope) = match loss {
+            QLoss::Huber => (huber(delta, huber_delta), huber_grad(delta, huber_delta)),
+            QLoss::Mse => (0.5 * delta * delta, delta),
+        };
+        total += f64::from(w * value);
+        grad_q[i * n_actions + a] = w * slope * scale;
+    }
+    total / batch.max(1) as f64
+}
+
+// ---------------------------------------------------------------------------------------------
+
+/// The three replay buffers behind one interface.
+#[derive(Debug)]
+enum Replay {
+    Uniform(ReplayBuffer),
+    NStep(NStepReplayBuffer),
+    Prioritized(PrioritizedReplayBuffer),
+}
+
+impl Replay {
+    fn new(config: &DqnConfig, obs_dim: usize) -> Result<Self> {
+        let capacity = config.buffer_size;
+        let n_step = NStepConfig { n: config.n_steps, gamma: config.gamma as f32, num_envs: 1 };
+        Ok(if config.prioritized_replay {
+            let per = PrioritizedConfig {
+                alpha: config.prioritized_alpha,
+                beta: config.prioritized_beta0,
+                epsilon: config.prioritized_eps,
+            };
+            if config.n_steps > 1 {
+                Replay::Prioritized(PrioritizedReplayBuffer::with_n_step(capacity, obs_dim, 1, per, n_step)?)
+            } else {
+                Replay::Prioritized(PrioritizedReplayBuffer::new(capacity, obs_dim, 1, per)?)
+            }
+        } else if config.n_steps > 1 {
+            Replay::NStep(NStepReplayBuffer::new(capacity, obs_dim, 1, n_step)?)
+        } else {
+            Replay::Uniform(ReplayBuffer::new(capacity, obs_dim, 1)?)
+        })
+    }
+
+    fn add(&mut self, t: &Transition<'_>) -> Result<()> {
+        match self {
+            Replay::Uniform(b) => b.add(t).map(|_| ()),
+            Replay::NStep(b) => b.add(0, t),
+            Replay::Prioritized(b) => b.add(0, t),
+        }
+        .map_err(HarnessError::from)
+    }
+
+    fn storage(&self) -> &ReplayBuffer {
+        match self {
+            Replay::Uniform(b) => b,
+            Replay::NStep(b) => b.storage(),
+            Replay::Prioritized(b) => b.storage(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Replay::Uniform(b) => b.len(),
+            Replay::NStep(b) => b.len(),
+            Replay::Prioritized(b) => b.len(),
+        }
+    }
+
+    fn sample_into(&self, batch_size: usize, rng: &mut DeepRng, batch: &mut Batch) -> Result<()> {
+        match self {
+            Replay::Uniform(b) => b.sample_into(batch_size, rng, batch),
+            Replay::NStep(b) => b.sample_into(batch_size, rng, batch),
+            Replay::Prioritized(b) => b.sample_into(batch_size, rng, batch),
+        }
+        .map_err(HarnessError::from)
+    }
+}
+
+/// How environment observations become network inputs: a copy for boxes, one-hot for
+/// discrete observations (tabular environments).
+#[derive(Clone, Debug, PartialEq)]
+enum ObsEncoding {
+    Flat { shape: Vec<usize> },
+    OneHot { n: usize },
+}
+
+impl ObsEncoding {
+    fn for_space(space: &Space, env_id: &str) -> Result<Self> {
+        match space {
+            Space::Box(b) => Ok(ObsEncoding::Flat { shape: b.shape.clone() }),
+            Space::Discrete(n) => Ok(ObsEncoding::OneHot { n: *n }),
+            other => Err(HarnessError::InvalidArgument(format!(
+                "DQN on {env_id}: observation space {other} is not supported (a Box or Discrete space is)"
+            ))),
+        }
+    }
+
+    fn shape(&self) -> Vec<usize> {
+        match self {
+            ObsEncoding::Flat { shape } => shape.clone(),
+            ObsEncoding::OneHot { n } => vec![*n],
+        }
+    }
+
+    fn dim(&self) -> usize {
+        self.shape().iter().product()
+    }
+
+    fn raw_dim(&self) -> usize {
+        match self {
+            ObsEncoding::Flat { shape } => shape.iter().product(),
+            ObsEncoding::OneHot { .. } => 1,
+        }
+    }
+
+    fn encode(&self, raw: &[f32], out: &mut [f32]) -> Result<()> {
+        match self {
+            ObsEncoding::Flat { .. } => {
+                if raw.len() != out.len() {
+                    return Err(HarnessError::InvalidArgument(format!(
+                        "DQN: observation of {} values, the network takes {}",
+                        raw.len(),
+                        out.len()
+                    )));
+                }
+                out.copy_from_slice(raw);
+            }
+            ObsEncoding::OneHot { n } => {
+                let index = raw.first().copied().unwrap_or(-1.0);
+                if raw.len() != 1 || !(index >= 0.0 && (index as usize) < *n && index.fract() == 0.0) {
+                    return Err(HarnessError::InvalidArgument(format!(
+                        "DQN: discrete observation {raw:?} is not an index in 0..{n}"
+                    )));
+                }
+                out.fill(0.0);
+                out[index as usize] = 1.0;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Buffers of one gradient step, allocated once.
+#[derive(Debug, Default)]
+struct Scratch {
+    batch: Batch,
+    actions: Vec<usize>,
+    q_select: Vec<f32>,
+    next_values: Vec<f32>,
+    targets: Vec<f32>,
+    grad_q: Vec<f32>,
+    td_errors: Vec<f32>,
+    abs_td: Vec<f32>,
+}
+
+/// What a checkpoint keeps besides the weights.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct DqnState {
+    env_id: String,
+    seed: u64,
+    step: u64,
+    n_updates: u64,
+    schedule_total: u64,
+    rng: RngState,
+}
+
+/// A ChaCha8 generator's position, so a resumed run continues the same stream.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct RngState {
+    seed: [u8; 32],
+    stream: u64,
+    word_pos: String,
+}
+
+impl RngState {
+    fn of(rng: &DeepRng) -> Self {
+        Self { seed: rng.get_seed(), stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
+    }
+
+    fn restore(&self) -> Result<DeepRng> {
+        let pos: u128 = self
+            .word_pos
+            .parse()
+            .map_err(|_| HarnessError::Config(format!("DQN checkpoint: bad RNG position {:?}", self.word_pos)))?;
+        let mut rng = DeepRng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(pos);
+        Ok(rng)
+    }
+}
+
+/// A DQN agent on one environment (auto-reset through a one-env [`SyncVecEnv`]).
+pub struct Dqn {
+    config: DqnConfig,
+    env: SyncVecEnv,
+    env_id: String,
+    encoding: ObsEncoding,
+    n_actions: usize,
+    /// The online network (network A in the two-network form).
+    q: QNetwork,
+    /// The target network (of network A in the two-network form).
+    q_target: Option<QNetwork>,
+    /// Network B of the two-network form.
+    q_b: Option<QNetwork>,
+    /// The target copy of network B.
+    q_b_target: Option<QNetwork>,
+    replay: Replay,
+    rng: DeepRng,
+    seed: u64,
+    step: u64,
+    n_updates: u64,
+    /// The budget the exploration and β schedules are laid over.
+    schedule_total: u64,
+    needs_reset: bool,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    act_obs: Vec<f32>,
+    q_sum: Vec<f32>,
+    probs: Vec<f64>,
+    scratch: Scratch,
+}
+
+impl std::fmt::Debug for Dqn {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Dqn").field("env_id", &self.env_id).field("step", &self.step).finish_non_exhaustive()
+    }
+}
+
+fn nn_err(context: &str) -> impl FnOnce(deeprl_nn::NnError) -> HarnessError + '_ {
+    move |e| HarnessError::algorithm(context, e)
+}
+
+impl Dqn {
+    /// A fresh agent on `env` (discrete actions; Box or Discrete observations), all randomness
+    /// derived from `seed`.
+    pub fn new(config: DqnConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let env_id = env.spec().id.clone();
+        let n_actions = env.action_space().n().ok_or_else(|| {
+            HarnessError::InvalidArgument(format!(
+                "DQN needs a discrete action space; {env_id} has {}",
+                env.action_space()
+            ))
+        })?;
+        let encoding = ObsEncoding::for_space(env.observation_space(), &env_id)?;
+        let spec = QNetSpec {
+            obs_shape: encoding.shape(),
+            n_actions,
+            hidden: config.hidden_sizes.clone(),
+            activation: config.activation,
+            dueling: config.dueling,
+            encoder: config.encoder,
+        };
+        let seeds = SeedSequence::new(seed);
+        let mut init_rng = seeds.rng("q-init");
+        let max_batch = config.batch_size;
+        let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
+        let mut q = QNetwork::new(&spec, max_batch, &mut init_rng).map_err(nn_err("building the Q-network"))?;
+        q.enable_training(adam).map_err(nn_err("building the Q-network optimiser"))?;
+        let target_of = |net: &QNetwork, rng: &mut DeepRng| -> Result<QNetwork> {
+            let mut t = QNetwork::new(&spec, max_batch, rng).map_err(nn_err("building a target network"))?;
+            t.copy_from(net).map_err(nn_err("initialising a target network"))?;
+            Ok(t)
+        };
+        let q_target = Some(target_of(&q, &mut init_rng)?);
+        let (q_b, q_b_target) = if config.double_q == DoubleQ::TwoNetwork {
+            let mut b = QNetwork::new(&spec, max_batch, &mut init_rng).map_err(nn_err("building Q-network B"))?;
+            b.enable_training(adam).map_err(nn_err("building the optimiser of Q-network B"))?;
+            let b_target = target_of(&b, &mut init_rng)?;
+            (Some(b), Some(b_target))
+        } else {
+            (None, None)
+        };
+        let obs_dim = encoding.dim();
+        let replay = Replay::new(&config, obs_dim)?;
+        let env = SyncVecEnv::new(vec![env])?;
+        Ok(Self {
+            replay,
+            env,
+            env_id,
+            n_actions,
+            q,
+            q_target,
+            q_b,
+            q_b_target,
+            rng: seeds.rng("dqn"),
+            seed,
+            step: 0,
+            n_updates: 0,
+            schedule_total: 0,
+            needs_reset: true,
+            obs: vec![0.0; obs_dim],
+            next_obs: vec![0.0; obs_dim],
+            act_obs: vec![0.0; obs_dim],
+            q_sum: vec![0.0; n_actions],
+            probs: vec![0.0; n_actions],
+            scratch: Scratch::default(),
+            encoding,
+            config,
+        })
+    }
+
+    /// [`Dqn::new`] on an environment made by `env_fn` (the registry's form).
+    pub fn from_factory(config: DqnConfig, env_fn: &EnvFn, seed: u64) -> Result<Self> {
+        Self::new(config, env_fn()?, seed)
+    }
+
+    /// [`Dqn::load`] on an environment made by `env_fn` (the registry's form).
+    pub fn load_from_factory(dir: &Path, env_fn: &EnvFn) -> Result<Self> {
+        Self::load(dir, env_fn()?)
+    }
+
+    /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
+    pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
+        let meta = deeprl_nn::read_checkpoint_meta(dir).map_err(nn_err("reading the DQN checkpoint"))?;
+        if meta.algorithm != "dqn" {
+            return Err(HarnessError::InvalidArgument(format!(
+                "{} holds a {} checkpoint, not a DQN one",
+                dir.display(),
+                meta.algorithm
+            )));
+        }
+        let config: DqnConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let state: DqnState = serde_json::from_value(meta.extra.clone())
+            .map_err(|e| HarnessError::parse(dir, format!("DQN checkpoint state: {e}")))?;
+        if env.spec().id != state.env_id {
+            return Err(HarnessError::InvalidArgument(format!(
+                "the checkpoint was trained on {}, not {}",
+                state.env_id,
+                env.spec().id
+            )));
+        }
+        let mut agent = Self::new(config, env, state.seed)?;
+        let template = ParamStore::cpu();
+        let mut template = template;
+        for (name, t) in agent.named_tensors()? {
+            template.insert(&name, &t).map_err(nn_err("preparing the checkpoint template"))?;
+        }
+        load_checkpoint(dir, &template).map_err(nn_err("loading the DQN weights"))?;
+        let map: BTreeMap<String, Tensor> = template.tensors().into_iter().collect();
+        agent.q.load_tensors("q", &map).map_err(nn_err("loading the Q-network"))?;
+        if let Some(t) = &mut agent.q_target {
+            t.load_tensors("q_target", &map).map_err(nn_err("loading the target network"))?;
+        }
+        if let Some(b) = &mut agent.q_b {
+            b.load_tensors("q_b", &map).map_err(nn_err("loading Q-network B"))?;
+        }
+        if let Some(b) = &mut agent.q_b_target {
+            b.load_tensors("q_b_target", &map).map_err(nn_err("loading the target of Q-network B"))?;
+        }
+        agent.step = state.step;
+        agent.n_updates = state.n_updates;
+        agent.schedule_total = state.schedule_total;
+        agent.rng = state.rng.restore()?;
+        Ok(agent)
+    }
+
+    fn named_tensors(&self) -> Result<Vec<(String, Tensor)>> {
+        let mut out = self.q.tensors("q", true).map_err(nn_err("collecting the Q-network weights"))?;
+        if let Some(t) = &self.q_target {
+            out.extend(t.tensors("q_target", false).map_err(nn_err("collecting the target weights"))?);
+        }
+        if let Some(b) = &self.q_b {
+            out.extend(b.tensors("q_b", true).map_err(nn_err("collecting the weights of Q-network B"))?);
+        }
+        if let Some(b) = &self.q_b_target {
+            out.extend(b.tensors("q_b_target", false).map_err(nn_err("collecting the target of Q-network B"))?);
+        }
+        Ok(out)
+    }
+
+    /// The config.
+    pub fn config(&self) -> &DqnConfig {
+        &self.config
+    }
+
+    /// Environment steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// Gradient steps taken so far.
+    pub fn updates(&self) -> u64 {
+        self.n_updates
+    }
+
+    /// The online Q-network (network A in the two-network form).
+    pub fn q_network(&mut self) -> &mut QNetwork {
+        &mut self.q
+    }
+
+    /// The target network, if the variant keeps one.
+    pub fn target_network(&mut self) -> Option<&mut QNetwork> {
+        self.q_target.as_mut()
+    }
+
+    /// Transitions in the replay buffer.
+    pub fn replay_len(&self) -> usize {
+        self.replay.len()
+    }
+
+    /// The stored transition in replay slot `index` (encoded observations; n-step sums for
+    /// n-step buffers), if that slot is filled.
+    pub fn replay_transition(&self, index: usize) -> Option<Transition<'_>> {
+        self.replay.storage().get(index)
+    }
+
+    fn progress(&self) -> f64 {
+        if self.schedule_total == 0 { 1.0 } else { (self.step as f64 / self.schedule_total as f64).min(1.0) }
+    }
+
+    /// The current ε (SB3's linear schedule over `exploration_fraction` of the budget).
+    pub fn exploration_rate(&self) -> f64 {
+        let c = &self.config;
+        linear_schedule(c.exploration_initial_eps, c.exploration_final_eps, c.exploration_fraction, self.progress())
+    }
+
+    /// The current Boltzmann temperature.
+    pub fn temperature(&self) -> f64 {
+        let c = &self.config;
+        linear_schedule(
+            c.boltzmann_initial_temperature,
+            c.boltzmann_final_temperature,
+            c.exploration_fraction,
+            self.progress(),
+        )
+    }
+
+    /// Greedy Q-values of the encoded observation in `self.act_obs` into `self.q_sum`
+    /// (`Q_A + Q_B` in the two-network form).
+    fn act_q_values(&mut self) -> Result<()> {
+        let q = self.q.q_values(&self.act_obs, 1).map_err(nn_err("Q-network forward pass"))?;
+        self.q_sum.copy_from_slice(q);
+        if let Some(b) = &mut self.q_b {
+            let qb = b.q_values(&self.act_obs, 1).map_err(nn_err("Q-network B forward pass"))?;
+            self.q_sum.iter_mut().zip(qb).for_each(|(s, v)| *s += v);
+        }
+        Ok(())
+    }
+
+    /// The behaviour policy's action for the encoded observation in `self.act_obs`.
+    fn behaviour_action(&mut self, explore: bool) -> Result<usize> {
+        if !explore {
+            self.act_q_values()?;
+            return Ok(argmax(&self.q_sum));
+        }
+        match self.config.exploration {
+            Exploration::EpsilonGreedy => {
+                // §6.4: uniform with probability ε (drawn first, so the network runs only when needed).
+                if self.rng.random::<f64>() < self.exploration_rate() {
+                    Ok(self.rng.random_range(0..self.n_actions))
+                } else {
+                    self.act_q_values()?;
+                    Ok(argmax(&self.q_sum))
+                }
+            }
+            Exploration::Boltzmann => {
+                // §6.4: π(a|s) ∝ exp(Q(s, a)/T), max-shifted for stability.
+                self.act_q_values()?;
+                let t = self.temperature();
+                let max = self.q_sum.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let mut total = 0.0;
+                for (p, &q) in self.probs.iter_mut().zip(&self.q_sum) {
+                    *p = ((f64::from(q) - f64::from(max)) / t).exp();
+                    total += *p;
+                }
+                let mut u = self.rng.random::<f64>() * total;
+                for (a, p) in self.probs.iter().enumerate() {
+                    if u < *p {
+                        return Ok(a);
+                    }
+                    u -= p;
+                }
+                Ok(self.n_actions - 1)
+            }
+        }
+    }
+
+    /// One gradient step (notes §7.1–7.4, 7.6); returns (loss, grad norm, mean Q(s, a)).
+    fn gradient_step(&mut self) -> Result<(f64, f64, f64)> {
+        let progress = self.progress();
+        let c = &self.config;
+        let b = c.batch_size;
+        let n = self.n_actions;
+        let s = &mut self.scratch;
+        if let Replay::Prioritized(per) = &mut self.replay {
+            // β annealed linearly from β₀ to 1 over the budget.
+            let beta = c.prioritized_beta0 + (1.0 - c.prioritized_beta0) * progress;
+            per.set_beta(beta.clamp(0.0, 1.0))?;
+        }
+        self.replay.sample_into(b, &mut self.rng, &mut s.batch)?;
+        s.actions.clear();
+        s.actions.extend(s.batch.actions.iter().map(|&a| a as usize));
+        s.next_values.resize(b, 0.0);
+        s.targets.resize(b, 0.0);
+        s.grad_q.resize(b * n, 0.0);
+        s.td_errors.resize(b, 0.0);
+        // Which network learns this step, and which selects / evaluates the bootstrap action.
+        let update_b = c.double_q == DoubleQ::TwoNetwork && self.n_updates % 2 == 1;
+        match (c.double_q, &mut self.q_target, &mut self.q_b, &mut self.q_b_target) {
+            (DoubleQ::TwoNetwork, Some(a_target), Some(q_b), Some(b_target)) => {
+                // §7.3, second form: the learner selects, the other network (its target copy) evaluates.
+                let (learner, other) = if update_b { (q_b, a_target) } else { (&mut self.q, b_target) };
+                let sel = learner.q_values(&s.batch.next_obs, b).map_err(nn_err("double-Q selection"))?;
+                s.q_select.clear();
+                s.q_select.extend_from_slice(sel);
+                let eval = other.q_values(&s.batch.next_obs, b).map_err(nn_err("double-Q evaluation"))?;
+                greedy_next_values(&s.q_select, eval, n, &mut s.next_values);
+            }
+            (DoubleQ::Target, Some(target), _, _) => {
+                // §7.3, first form: online argmax, target evaluates.
+                let sel = self.q.q_values(&s.batch.next_obs, b).map_err(nn_err("double-Q selection"))?;
+                s.q_select.clear();
+                s.q_select.extend_from_slice(sel);
+                let eval = target.q_values(&s.batch.next_obs, b).map_err(nn_err("target network forward pass"))?;
+                greedy_next_values(&s.q_select, eval, n, &mut s.next_values);
+            }
+            (DoubleQ::None, Some(target), _, _) => {
+                // §7.2: y = r + γ max_a' Q_φ'(s', a').
+                let eval = target.q_values(&s.batch.next_obs, b).map_err(nn_err("target network forward pass"))?;
+                greedy_next_values(eval, eval, n, &mut s.next_values);
+            }
+            _ => return Err(HarnessError::InvalidArgument("DQN: the networks do not match the variant".into())),
+        }
+        td_targets(&s.batch, c.gamma as f32, &s.next_values, &mut s.targets);
+        let learner = match &mut self.q_b {
+            Some(q_b) if update_b => q_b,
+            _ => &mut self.q,
+        };
+        let q = learner.forward_train(&s.batch.obs, b).map_err(nn_err("Q-network forward pass"))?;
+        let q_taken_mean = s.actions.iter().enumerate().map(|(i, &a)| f64::from(q[i * n + a])).sum::<f64>() / b as f64;
+        let weights: &[f32] = if matches!(self.replay, Replay::Prioritized(_)) { &s.batch.weights } else { &[] };
+        let loss = q_loss_and_gradient(
+            q,
+            &s.actions,
+            &s.targets,
+            weights,
+            c.loss,
+            c.huber_delta as f32,
+            &mut s.grad_q,
+            &mut s.td_errors,
+        );
+        if !loss.is_finite() {
+            return Err(HarnessError::InvalidArgument(format!(
+                "DQN: the TD loss is {loss} at step {} (update {}); lower learning_rate or check rewards",
+                self.step, self.n_updates
+            )));
+        }
+        let clip = (c.max_grad_norm > 0.0).then_some(c.max_grad_norm);
+        let norm = learner.train_step(&s.grad_q, clip).map_err(nn_err("Q-network update"))?;
+        if let Replay::Prioritized(per) = &mut self.replay {
+            s.abs_td.clear();
+            s.abs_td.extend(s.td_errors.iter().map(|d| d.abs()));
+            per.update_priorities(&s.batch.indices, &s.abs_td)?;
+        }
+        self.n_updates += 1;
+        Ok((loss, norm, q_taken_mean))
+    }
+
+    fn reset_env(&mut self) -> Result<()> {
+        // A resumed run starts a fresh episode from a seed that depends on where it resumes.
+        let seed = SeedSequence::new(self.seed).component_seed("env").wrapping_add(self.step);
+        let batch = self.env.reset(Some(seed))?;
+        self.encoding.encode(batch.obs(), &mut self.obs)?;
+        self.needs_reset = false;
+        Ok(())
+    }
+
+    /// Steps the environment once with the behaviour policy and stores the transition.
+    fn env_step(&mut self, ctx: &mut TrainContext) -> Result<()> {
+        let random = self.step < self.config.learning_starts;
+        let action = if random {
+            self.rng.random_range(0..self.n_actions)
+        } else {
+            self.act_obs.copy_from_slice(&self.obs);
+            self.behaviour_action(true)?
+        };
+        let batch = self.env.step(&[Action::Discrete(action)])?;
+        self.step += 1;
+        let raw_dim = self.encoding.raw_dim();
+        let terminated = batch.terminated()[0];
+        let truncated = batch.truncated()[0];
+        // The real successor: the final observation when the episode ended (auto-reset).
+        let successor = batch.final_obs(0).unwrap_or(&batch.obs()[..raw_dim]);
+        self.encoding.encode(successor, &mut self.next_obs)?;
+        let reward = batch.rewards()[0] as f32;
+        let episodes: Vec<(f64, usize)> =
+            batch.episodes().iter().map(|e| e.recorded.unwrap_or((e.episode_return, e.length))).collect();
+        self.encoding.encode(&batch.obs()[..raw_dim], &mut self.act_obs)?;
+        let action_flat = [action as f32];
+        self.replay.add(&Transition {
+            obs: &self.obs,
+            action: &action_flat,
+            reward,
+            next_obs: &self.next_obs,
+            terminated,
+            truncated,
+        })?;
+        std::mem::swap(&mut self.obs, &mut self.act_obs);
+        for (ret, len) in episodes {
+            ctx.record_episode(self.step, ret, len)?;
+        }
+        if self.step.is_multiple_of(self.config.target_update_interval) {
+            // §7.2: θ' ← (1 − τ)θ' + τθ every target_update_interval environment steps (as SB3).
+            let tau = self.config.tau;
+            if let Some(target) = &mut self.q_target {
+                target.polyak_from(&self.q, tau).map_err(nn_err("target network update"))?;
+            }
+            if let (Some(target), Some(b)) = (&mut self.q_b_target, &self.q_b) {
+                target.polyak_from(b, tau).map_err(nn_err("target update of network B"))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Agent for Dqn {
+    fn algo_name(&self) -> &'static str {
+        "dqn"
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
+        self.encoding.encode(obs, &mut self.act_obs)?;
+        Ok(Action::Discrete(self.behaviour_action(!deterministic)?))
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        let _flush = FlushSubnormals::new();
+        if self.needs_reset {
+            self.reset_env()?;
+        }
+        self.schedule_total = total_steps;
+        let log_every = ctx.options().log_every.max(1);
+        let mut next_log = (self.step / log_every + 1) * log_every;
+        let (mut loss_sum, mut norm_sum, mut q_sum, mut count) = (0.0, 0.0, 0.0, 0u64);
+        while self.step < total_steps {
+            let start = self.step;
+            while self.step < total_steps && self.step - start < self.config.train_freq {
+                self.env_step(ctx)?;
+            }
+            if self.step > self.config.learning_starts && self.replay.len() > 0 {
+                let steps =
+                    if self.config.gradient_steps < 0 { self.step - start } else { self.config.gradient_steps as u64 };
+                for _ in 0..steps {
+                    let (loss, norm, q) = self.gradient_step()?;
+                    loss_sum += loss;
+                    norm_sum += norm;
+                    q_sum += q;
+                    count += 1;
+                }
+            }
+            if self.step >= next_log || self.step >= total_steps {
+                next_log = (self.step / log_every + 1) * log_every;
+                ctx.log(self.step, "rollout/exploration_rate", self.exploration_rate())?;
+                if count > 0 {
+                    let k = count as f64;
+                    ctx.log(self.step, "train/loss", loss_sum / k)?;
+                    ctx.log(self.step, "train/grad_norm", norm_sum / k)?;
+                    ctx.log(self.step, "train/q_taken_mean", q_sum / k)?;
+                    ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
+                    (loss_sum, norm_sum, q_sum, count) = (0.0, 0.0, 0.0, 0);
+                }
+            }
+            let step = self.step;
+            if ctx.on_step(self, step)?.is_break() || ctx.should_stop() {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let state = DqnState {
+            env_id: self.env_id.clone(),
+            seed: self.seed,
+            step: self.step,
+            n_updates: self.n_updates,
+            schedule_total: self.schedule_total,
+            rng: RngState::of(&self.rng),
+        };
+        let mut meta = CheckpointMeta::new("dqn", &self.env_id, self.step, &config_to_toml(&self.config)?);
+        meta.extra = serde_json::to_value(&state)
+            .map_err(|e| HarnessError::Config(format!("DQN state does not serialise: {e}")))?;
+        let mut store = ParamStore::cpu();
+        for (name, t) in self.named_tensors()? {
+            store.insert(&name, &t).map_err(nn_err("collecting the DQN weights"))?;
+        }
+        save_checkpoint(dir, &store, &meta).map_err(nn_err("saving the DQN checkpoint"))
+    }
+}
+
+/// The safetensors tensors of a DQN checkpoint in `dir` (for inspection and tests).
+pub fn checkpoint_tensors(dir: &Path) -> Result<BTreeMap<String, Tensor>> {
+    let path = dir.join(deeprl_nn::checkpoint::WEIGHTS_FILE);
+    let bytes = std::fs::read(&path).map_err(|e| HarnessError::io(&path, e))?;
+    tensors_from_safetensors(&bytes, &path, &Device::Cpu).map_err(nn_err("reading the DQN weights"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use deeprl_core::buffers::NStepReplayBuffer;
+
+    #[test]
+    fn huber_matches_hand_values_and_its_gradient_matches_finite_differences() {
+        assert_eq!(huber(0.5, 1.0), 0.125);
+        assert_eq!(huber(-3.0, 1.0), 2.5);
+        assert_eq!(huber(3.0, 2.0), 4.0);
+        assert_eq!(huber_grad(0.5, 1.0), 0.5);
+        assert_eq!(huber_grad(-3.0, 1.0), -1.0);
+        for x in [-4.0f32, -1.5, -0.3, 0.2, 0.9, 2.5] {
+            let h = 1e-3;
+            let numeric = (huber(x + h, 1.0) - huber(x - h, 1.0)) / (2.0 * h);
+            assert!((numeric - huber_grad(x, 1.0)).abs() < 1e-3, "x = {x}: {numeric} vs {}", huber_grad(x, 1.0));
+        }
+    }
+
+    #[test]
+    fn double_q_selects_with_one_network_and_evaluates_with_the_other() {
+        // Two next states, three actions.
+        let online = [1.0, 5.0, 2.0, /* */ 0.0, -1.0, 3.0];
+        let target = [4.0, 0.5, 9.0, /* */ 7.0, 2.0, 1.0];
+        let mut v = [0.0; 2];
+        greedy_next_values(&online, &target, 3, &mut v);
+        // argmax online = (1, 2) → target values (0.5, 1.0).
+        assert_eq!(v, [0.5, 1.0]);
+        greedy_next_values(&target, &target, 3, &mut v);
+        assert_eq!(v, [9.0, 7.0]);
+        // y = r + γ (1 − d) v with rewards (1, 2), second transition terminal.
+        let batch = Batch {
+            rewards: vec![1.0, 2.0],
+            terminated: vec![0.0, 1.0],
+            truncated: vec![0.0, 0.0],
+            ..Batch::default()
+        };
+        let mut y = [0.0; 2];
+        greedy_next_values(&online, &target, 3, &mut v);
+        td_targets(&batch, 0.9, &v, &mut y);
+        assert_eq!(y, [1.0 + 0.9 * 0.5, 2.0]);
+    }
+
+    #[test]
+    fn n_step_targets_use_the_stored_discount_and_truncation_bootstraps() {
+        let gamma = 0.5f32;
+        let mut buffer =
+            NStepReplayBuffer::new(8, 1, 1, NStepConfig { n: 3, gamma, num_envs: 1 }).expect("n-step buffer");
+        // Rewards 1, 2, 4, 8 then truncation: the first stored transition sums 1 + 0.5·2 + 0.25·4.
+        for (t, r) in [1.0f32, 2.0, 4.0, 8.0].into_iter().enumerate() {
+            let obs = [t as f32];
+            let next = [t as f32 + 1.0];
+            let tr = Transition {
+                obs: &obs,
+                action: &[0.0],
+                reward: r,
+                next_obs: &next,
+                terminated: false,
+                truncated: t == 3,
+            };
+            buffer.add(0, &tr).expect("add");
+        }
+        let first = buffer.storage().get(0).expect("slot 0");
+        assert_eq!(first.obs, &[0.0]);
+        assert_eq!(first.reward, 1.0 + 0.5 * 2.0 + 0.25 * 4.0);
+        assert_eq!(first.next_obs, &[3.0]);
+        let mut rng = deeprl_core::seeding::rng_from_seed(0);
+        let mut batch = Batch::new();
+        buffer.sample_into(16, &mut rng, &mut batch).expect("sample");
+        let next_values = vec![10.0f32; 16];
+        let mut y = vec![0.0f32; 16];
+        td_targets(&batch, gamma, &next_values, &mut y);
+        for i in 0..16 {
+            // Every stored window is cut by the truncation at the fourth step or has length 3;
+            // either way the target bootstraps with γ^m · 10, m the window length.
+            let m = (batch.discounts[i].ln() / gamma.ln()).round();
+            assert!((1.0..=3.0).contains(&m), "window length {m}");
+            assert_eq!(batch.terminated[i], 0.0);
+            assert!((y[i] - (batch.rewards[i] + gamma.powf(m) * 10.0)).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn loss_gradient_is_nonzero_only_at_taken_actions_and_weighted() {
+        let q = [1.0, 2.0, /* */ 0.0, 5.0];
+        let mut grad = [9.0; 4];
+        let mut td = [0.0; 2];
+        let loss = q_loss_and_gradient(&q, &[1, 0], &[1.5, 3.0], &[1.0, 0.5], QLoss::Huber, 1.0, &mut grad, &mut td);
+        // δ = (0.5, −3): huber = (0.125, 2.5), weighted mean = (0.125 + 1.25) / 2.
+        assert_eq!(td, [0.5, -3.0]);
+        assert!((loss - 0.6875).abs() < 1e-9);
+        assert_eq!(grad, [0.0, 0.25, -0.25, 0.0]);
+    }
+
+    #[test]
+    fn linear_schedule_matches_sb3() {
+        assert_eq!(linear_schedule(1.0, 0.04, 0.16, 0.0), 1.0);
+        assert!((linear_schedule(1.0, 0.04, 0.16, 0.08) - 0.52).abs() < 1e-12);
+        assert_eq!(linear_schedule(1.0, 0.04, 0.16, 0.5), 0.04);
+        assert_eq!(linear_schedule(1.0, 0.04, 0.0, 0.0), 0.04);
+    }
+}

@@ -1,0 +1,321 @@
+//! PPO: the clipped objective's gradients against hand-computed values and candle autograd,
+//! checkpoints, and learning CartPole-v1 with RL-Zoo's preset.
+
+use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
+use deeprl_algos::harness::evaluate::evaluate_agent;
+use deeprl_algos::harness::{Agent, ProgressMode, Result};
+use deeprl_algos::pg::ppo::{
+    LossCoefs, LossGrads, MinibatchView, NetOutputs, PolicyHead, PolicyObjective, Ppo, PpoConfig,
+    actor_critic_gradients,
+};
+use deeprl_nn::candle_core::{Device, Tensor, Var};
+use deeprl_nn::{Categorical, DiagGaussian, Distribution};
+
+fn quiet(total: u64) -> TrainOptions {
+    let mut options = TrainOptions::new(total);
+    options.progress = ProgressMode::Silent;
+    options.stop_on_ctrl_c = false;
+    options.save_final = false;
+    options
+}
+
+fn one_thread() {
+    // SAFETY: called at the start of each test, before any candle operation of this test; the
+    // variables it sets are only read by candle.
+    let _ = unsafe { deeprl_nn::set_num_threads(1) };
+}
+
+const NO_VALUE: LossCoefs = LossCoefs { vf_coef: 0.0, ent_coef: 0.0, clip_range_vf: None };
+
+#[test]
+fn clipped_objective_has_zero_gradient_where_the_ratio_is_clipped_in_the_advantage_direction() -> Result<()> {
+    // Two actions, logits 0 (p = ½ each). old log-probs chosen so that the ratios are
+    // r = ½ / p_old: 1.5 (A > 0, clipped), 1.5 (A < 0, not clipped), 0.5 (A < 0, clipped),
+    // 0.5 (A > 0, not clipped), 1.1 (inside the range).
+    let ratios = [1.5f32, 1.5, 0.5, 0.5, 1.1];
+    let advantages = [2.0f32, -2.0, -1.0, 1.0, 3.0];
+    let logits = vec![0.0f32; 10];
+    let actions = [0.0f32, 1.0, 0.0, 1.0, 0.0];
+    let old: Vec<f32> = ratios.iter().map(|r| 0.5f32.ln() - r.ln()).collect();
+    let zeros = [0.0f32; 5];
+    let batch = MinibatchView {
+        actions: &actions,
+        old_log_probs: &old,
+        advantages: &advantages,
+        old_values: &zeros,
+        returns: &zeros,
+    };
+    let (mut d_head, mut d_values) = (vec![0.0f32; 10], vec![0.0f32; 5]);
+    let stats = actor_critic_gradients(
+        PolicyHead::Categorical { n: 2 },
+        NetOutputs { head: &logits, log_std: &[], values: &zeros },
+        &batch,
+        PolicyObjective::Clipped { clip: 0.2 },
+        &NO_VALUE,
+        LossGrads { head: &mut d_head, log_std: &mut [], values: &mut d_values },
+    )?;
+    // Frozen samples: exactly zero gradient.
+    assert_eq!(&d_head[0..2], &[0.0, 0.0]);
+    assert_eq!(&d_head[4..6], &[0.0, 0.0]);
+    // Others: ∂L/∂z_j = −(r A / B)(1[j = a] − ½).
+    for (i, a) in [(1usize, 1usize), (3, 1), (4, 0)] {
+        let g = -ratios[i] * advantages[i] / 5.0;
+        for j in 0..2 {
+            let expected = g * (if j == a { 1.0 } else { 0.0 } - 0.5);
+            assert!(
+                (d_head[i * 2 + j] - expected).abs() < 1e-6,
+                "sample {i} logit {j}: {} vs {expected}",
+                d_head[i * 2 + j]
+            );
+        }
+    }
+    // Loss: −mean(min(rA, clip(r)A)) = −(1.2·2 − 1.5·2 − 0.8·1 + 0.5·1 + 1.1·3)/5.
+    let expected_loss = -(2.4 - 3.0 - 0.8 + 0.5 + 3.3) / 5.0;
+    assert!((stats.policy_loss - expected_loss).abs() < 1e-6, "{} vs {expected_loss}", stats.policy_loss);
+    assert!((stats.clip_fraction - 0.8).abs() < 1e-12, "4 of 5 ratios are outside 1 ± 0.2");
+    Ok(())
+}
+
+/// The same loss built from candle ops, differentiated by autograd.
+fn candle_reference(
+    head: PolicyHead,
+    head_out: &[f32],
+    log_std: &[f32],
+    values: &[f32],
+    batch: &MinibatchView<'_>,
+    clip: f32,
+    coefs: &LossCoefs,
+) -> candle_core_result::R<(Vec<f32>, Vec<f32>, Vec<f32>, f32)> {
+    let dev = Device::Cpu;
+    let b = batch.old_log_probs.len();
+    let k = head.out_dim();
+    let out = Var::from_tensor(&Tensor::from_slice(head_out, (b, k), &dev)?)?;
+    let v = Var::from_tensor(&Tensor::from_slice(values, b, &dev)?)?;
+    let ls = Var::from_tensor(&Tensor::from_slice(
+        if log_std.is_empty() { &[0.0f32] } else { log_std },
+        log_std.len().max(1),
+        &dev,
+    )?)?;
+    let (log_prob, entropy) = match head {
+        PolicyHead::Categorical { .. } => {
+            let dist = Categorical::from_logits(out.as_tensor()).map_err(candle_core_result::nn)?;
+            let acts = Tensor::from_slice(batch.actions, b, &dev)?;
+            (dist.log_prob(&acts).map_err(candle_core_result::nn)?, dist.entropy().map_err(candle_core_result::nn)?)
+        }
+        PolicyHead::Gaussian { dim } => {
+            let dist = DiagGaussian::new(out.as_tensor(), ls.as_tensor()).map_err(candle_core_result::nn)?;
+            let acts = Tensor::from_slice(batch.actions, (b, dim), &dev)?;
+            (dist.log_prob(&acts).map_err(candle_core_result::nn)?, dist.entropy().map_err(candle_core_result::nn)?)
+        }
+    };
+    let old = Tensor::from_slice(batch.old_log_probs, b, &dev)?;
+    let adv = Tensor::from_slice(batch.advantages, b, &dev)?;
+    let ratio = (log_prob - old)?.exp()?;
+    let surr1 = (&ratio * &adv)?;
+    let surr2 = (ratio.clamp(1.0 - clip, 1.0 + clip)? * &adv)?;
+    let policy_loss = surr1.minimum(&surr2)?.mean_all()?.neg()?;
+    let ret = Tensor::from_slice(batch.returns, b, &dev)?;
+    let old_v = Tensor::from_slice(batch.old_values, b, &dev)?;
+    let err = (v.as_tensor() - &ret)?.sqr()?;
+    let value_loss = match coefs.clip_range_vf {
+        Some(c) => {
+            let clipped = (&old_v + (v.as_tensor() - &old_v)?.clamp(-c, c)?)?;
+            err.maximum(&(clipped - &ret)?.sqr()?)?.mean_all()?
+        }
+        None => err.mean_all()?,
+    };
+    let loss = ((policy_loss + (value_loss * f64::from(coefs.vf_coef))?)?
+        - (entropy.mean_all()? * f64::from(coefs.ent_coef))?)?;
+    let grads = loss.backward()?;
+    let read = |var: &Var| -> candle_core_result::R<Vec<f32>> {
+        Ok(grads
+            .get(var.as_tensor())
+            .map(|g| g.flatten_all().and_then(|g| g.to_vec1()))
+            .transpose()?
+            .unwrap_or_default())
+    };
+    Ok((read(&out)?, read(&ls)?, read(&v)?, loss.to_scalar::<f32>()?))
+}
+
+mod candle_core_result {
+    pub type R<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+    pub fn nn(e: deeprl_nn::NnError) -> Box<dyn std::error::Error> {
+        Box::new(e)
+    }
+}
+
+fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!((g - w).abs() <= tol * (1.0 + w.abs()), "{what}[{i}]: hand-derived {g}, autograd {w}");
+    }
+}
+
+#[test]
+fn hand_derived_gradients_match_candle_autograd() -> candle_core_result::R<()> {
+    // A batch whose ratios fall on both sides of the clip range, with entropy and value clipping.
+    let b = 6;
+    let advantages = [1.5f32, -0.7, 0.3, -2.0, 0.9, -0.1];
+    let old_values = [0.2f32, -0.4, 1.0, 0.0, 0.5, -1.0];
+    let values = [0.5f32, -0.3, 0.2, 0.9, 0.45, -1.6];
+    let returns = [1.0f32, 0.0, 0.1, -0.5, 0.4, -0.2];
+    let old_log_probs = [-0.9f32, -0.2, -1.6, -0.7, -1.2, -0.4];
+    let coefs = LossCoefs { vf_coef: 0.5, ent_coef: 0.03, clip_range_vf: Some(0.2) };
+    // Categorical with 3 actions.
+    let logits: Vec<f32> = (0..b * 3).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.3).collect();
+    let actions = [0.0f32, 2.0, 1.0, 1.0, 0.0, 2.0];
+    let batch = MinibatchView {
+        actions: &actions,
+        old_log_probs: &old_log_probs,
+        advantages: &advantages,
+        old_values: &old_values,
+        returns: &returns,
+    };
+    let head = PolicyHead::Categorical { n: 3 };
+    let (mut dh, mut dv) = (vec![0.0f32; b * 3], vec![0.0f32; b]);
+    let stats = actor_critic_gradients(
+        head,
+        NetOutputs { head: &logits, log_std: &[], values: &values },
+        &batch,
+        PolicyObjective::Clipped { clip: 0.2 },
+        &coefs,
+        LossGrads { head: &mut dh, log_std: &mut [], values: &mut dv },
+    )?;
+    let (rh, _, rv, loss) = candle_reference(head, &logits, &[], &values, &batch, 0.2, &coefs)?;
+    assert_close("categorical logits", &dh, &rh, 1e-5);
+    assert_close("values", &dv, &rv, 1e-5);
+    assert!((stats.total as f32 - loss).abs() < 1e-5, "loss {} vs {loss}", stats.total);
+    assert!(stats.clip_fraction > 0.0 && stats.clip_fraction < 1.0, "the batch must exercise both branches");
+
+    // Diagonal Gaussian with 2 action dims and a state-independent log-std.
+    let means: Vec<f32> = (0..b * 2).map(|i| ((i * 5 % 7) as f32 - 3.0) * 0.4).collect();
+    let log_std = [-0.3f32, 0.2];
+    let actions: Vec<f32> = (0..b * 2).map(|i| ((i * 3 % 5) as f32 - 2.0) * 0.5).collect();
+    let batch = MinibatchView { actions: &actions, ..batch };
+    let head = PolicyHead::Gaussian { dim: 2 };
+    let (mut dh, mut dl, mut dv) = (vec![0.0f32; b * 2], vec![0.0f32; 2], vec![0.0f32; b]);
+    let stats = actor_critic_gradients(
+        head,
+        NetOutputs { head: &means, log_std: &log_std, values: &values },
+        &batch,
+        PolicyObjective::Clipped { clip: 0.2 },
+        &coefs,
+        LossGrads { head: &mut dh, log_std: &mut dl, values: &mut dv },
+    )?;
+    let (rh, rl, rv, loss) = candle_reference(head, &means, &log_std, &values, &batch, 0.2, &coefs)?;
+    assert_close("gaussian means", &dh, &rh, 1e-4);
+    assert_close("gaussian log_std", &dl, &rl, 1e-4);
+    assert_close("values", &dv, &rv, 1e-5);
+    assert!((stats.total as f32 - loss).abs() < 1e-4, "loss {} vs {loss}", stats.total);
+    Ok(())
+}
+
+/// RL-Zoo's PPO preset for CartPole-v1.
+fn zoo_cartpole() -> PpoConfig {
+    PpoConfig {
+        n_envs: 8,
+        n_steps: 32,
+        batch_size: 256,
+        n_epochs: 20,
+        gamma: 0.98,
+        gae_lambda: 0.8,
+        learning_rate: 1e-3,
+        learning_rate_schedule: "linear".into(),
+        clip_range: 0.2,
+        clip_range_schedule: "linear".into(),
+        ent_coef: 0.0,
+        ..PpoConfig::default()
+    }
+}
+
+#[test]
+fn ppo_solves_cartpole_with_the_zoo_preset() -> Result<()> {
+    one_thread();
+    let env = deeprl_envs::make("CartPole-v1")?;
+    let mut agent = Ppo::new(zoo_cartpole(), env, 1)?;
+    let mut ctx = TrainContext::in_memory(quiet(100_000));
+    let start = std::time::Instant::now();
+    let summary = train(&mut agent, &mut ctx)?;
+    eprintln!("PPO CartPole 100k: {:.2} s, {} episodes", start.elapsed().as_secs_f64(), summary.episodes);
+    let mut eval_env = deeprl_envs::make("CartPole-v1")?;
+    let report = evaluate_agent(eval_env.as_mut(), &mut agent, 20, 10_000)?;
+    eprintln!("eval mean return {}", report.mean);
+    assert!(report.mean >= 475.0, "PPO CartPole eval return {} < 475", report.mean);
+    Ok(())
+}
+
+#[test]
+fn checkpoint_restores_weights_normalisation_and_step() -> Result<()> {
+    one_thread();
+    let config =
+        PpoConfig { n_envs: 2, n_steps: 64, batch_size: 64, n_epochs: 2, normalize_obs: true, ..zoo_cartpole() };
+    let mut agent = Ppo::new(config, deeprl_envs::make("CartPole-v1")?, 5)?;
+    let mut ctx = TrainContext::in_memory(quiet(1024));
+    train(&mut agent, &mut ctx)?;
+    let dir = std::env::temp_dir().join(format!("deeprl-ppo-ckpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    agent.save(&dir)?;
+    let mut loaded = Ppo::load(&dir, deeprl_envs::make("CartPole-v1")?)?;
+    assert_eq!(loaded.step(), agent.step());
+    let (a, b) = (agent.obs_normalizer(), loaded.obs_normalizer());
+    assert!(a.is_some() && a == b, "observation statistics restored: {a:?} vs {b:?}");
+    // The normalisation is far from the identity after 1024 steps, so acting through the same
+    // weights without it would differ on some of these observations.
+    for k in 0..50 {
+        let x = k as f32 * 0.01;
+        let obs = [x - 0.2, 0.5 - x, 0.1 * x, x - 0.25];
+        let (p, q) = (agent.act(&obs, true)?, loaded.act(&obs, true)?);
+        assert_eq!(p, q, "observation {obs:?}");
+    }
+    assert_eq!(loaded.actor_critic().nets()[0].params(), agent.actor_critic().nets()[0].params());
+    std::fs::remove_dir_all(&dir).ok();
+    Ok(())
+}
+
+#[test]
+fn kl_penalty_dual_update_raises_the_weight_when_the_kl_exceeds_its_target() -> Result<()> {
+    one_thread();
+    // A tiny KL target and a large learning rate: every update overshoots it, so λ grows.
+    let config = PpoConfig {
+        objective: "kl_penalty".into(),
+        kl_target: 1e-6,
+        kl_coef_init: 0.0,
+        kl_coef_lr: 10.0,
+        learning_rate: 3e-3,
+        n_envs: 2,
+        n_steps: 64,
+        batch_size: 64,
+        n_epochs: 4,
+        ..PpoConfig::default()
+    };
+    let mut agent = Ppo::new(config, deeprl_envs::make("CartPole-v1")?, 2)?;
+    let mut ctx = TrainContext::in_memory(quiet(512));
+    train(&mut agent, &mut ctx)?;
+    assert!(agent.kl_coef() > 0.0, "λ = {}", agent.kl_coef());
+    Ok(())
+}
+
+#[test]
+fn ppo_learns_pendulum_quickly() -> Result<()> {
+    one_thread();
+    let config = PpoConfig {
+        n_envs: 4,
+        n_steps: 1024,
+        batch_size: 64,
+        n_epochs: 10,
+        gamma: 0.9,
+        gae_lambda: 0.95,
+        learning_rate: 1e-3,
+        normalize_obs: false,
+        ..PpoConfig::default()
+    };
+    let mut agent = Ppo::new(config, deeprl_envs::make("Pendulum-v1")?, 0)?;
+    let mut ctx = TrainContext::in_memory(quiet(100_000));
+    let start = std::time::Instant::now();
+    train(&mut agent, &mut ctx)?;
+    let mut eval_env = deeprl_envs::make("Pendulum-v1")?;
+    let report = evaluate_agent(eval_env.as_mut(), &mut agent, 10, 10_000)?;
+    eprintln!("PPO Pendulum 100k: {:.2} s, eval {}", start.elapsed().as_secs_f64(), report.mean);
+    assert!(report.mean >= -600.0, "PPO Pendulum eval return {} < -600", report.mean);
+    Ok(())
+}

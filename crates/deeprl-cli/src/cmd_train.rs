@@ -1,0 +1,325 @@
+//! `deeprl train`, `eval`, `render`, `plot` and `zoo`: training runs and what is done with them.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use deeprl_algos::harness::config::zoo_envs;
+use deeprl_algos::harness::evaluate::{EvalReport, evaluate_agent};
+use deeprl_algos::harness::plot::plot_runs;
+use deeprl_algos::harness::run_dir::{CheckpointKind, EVAL_FILE};
+use deeprl_algos::harness::{ProgressMode, interrupt};
+use deeprl_algos::registry::{EVAL_SEED_OFFSET, TrainRequest, algorithms, load_agent, train_request};
+use deeprl_envs::registry::EnvOptions;
+
+use crate::gif_writer::write_gif;
+
+/// Sets the number of threads candle uses (`--threads`, default 1) before any tensor work.
+fn set_threads(n: usize) -> Result<()> {
+    // SAFETY: called at the start of the command, before this process starts any thread.
+    unsafe { deeprl_nn::set_num_threads(n) }.context("--threads")
+}
+
+/// Arguments of `deeprl train`.
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Algorithm (see `deeprl zoo`), e.g. reinforce. Not needed with --resume.
+    #[arg(required_unless_present = "resume")]
+    algo: Option<String>,
+    /// Environment id, e.g. CartPole-v1 (see `deeprl envs`).
+    #[arg(long, required_unless_present = "resume")]
+    env: Option<String>,
+    /// Environment option (Gymnasium keyword argument), e.g. --option map_name=8x8. Repeatable.
+    #[arg(long = "option", short = 'o', value_name = "KEY=VALUE")]
+    options: Vec<String>,
+    /// TOML file of config keys, layered over the zoo preset.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Config override, layered last, e.g. --set learning_rate=3e-4. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Step budget (absolute: with --resume, the new total). Default: the config's total_steps.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Run seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print JSON lines (progress and a final summary) instead of a progress bar.
+    #[arg(long)]
+    quiet: bool,
+    /// Folder in which the run directory is created.
+    #[arg(long, default_value = "runs", value_name = "DIR")]
+    runs_dir: PathBuf,
+    /// Steps between evaluations during training (0: none).
+    #[arg(long, default_value_t = 10_000)]
+    eval_every: u64,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: usize,
+    /// Steps between periodic checkpoints (0: only best and final).
+    #[arg(long, default_value_t = 50_000)]
+    checkpoint_every: u64,
+    /// Ignore the zoo preset for this environment.
+    #[arg(long)]
+    no_zoo: bool,
+    /// Continue this run directory from its latest checkpoint.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["algo", "env", "config", "sets", "seed", "options"])]
+    resume: Option<PathBuf>,
+    /// Threads for the neural-network layer.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+}
+
+/// `deeprl train`.
+pub fn train(args: &TrainArgs) -> Result<ExitCode> {
+    set_threads(args.threads)?;
+    if args.eval_episodes == 0 {
+        bail!("--eval-episodes must be at least 1");
+    }
+    let mut request = TrainRequest::new(args.algo.as_deref().unwrap_or(""), args.env.as_deref().unwrap_or(""));
+    request.env_options = parse_options(&args.options)?;
+    request.config_file = args.config.clone();
+    request.overrides = args.sets.clone();
+    request.steps = args.steps;
+    request.seed = args.seed;
+    request.runs_dir = args.runs_dir.clone();
+    request.resume = args.resume.clone();
+    request.progress =
+        if args.quiet { ProgressMode::JsonLines { min_interval: Duration::from_secs(1) } } else { ProgressMode::Bar };
+    request.eval_every = args.eval_every;
+    request.eval_episodes = args.eval_episodes;
+    request.checkpoint_every = args.checkpoint_every;
+    request.use_zoo = !args.no_zoo;
+    let outcome = train_request(&request)?;
+    let s = &outcome.summary;
+    let interrupted = interrupt::interrupted();
+    if args.quiet {
+        let line = serde_json::json!({
+            "event": "done",
+            "run_dir": outcome.run_dir.display().to_string(),
+            "steps": s.steps,
+            "episodes": s.episodes,
+            "train_mean_return": s.mean_return,
+            "eval_mean_return": outcome.eval.mean,
+            "eval_std_return": outcome.eval.std,
+            "stopped": s.stop_reason.as_ref().map(ToString::to_string),
+            "wall_time_s": s.wall_time_s,
+        });
+        println!("{line}");
+    } else {
+        println!("run: {}", outcome.run_dir.display());
+        println!("steps: {}  episodes: {}  time: {:.1} s", s.steps, s.episodes, s.wall_time_s);
+        if let Some(reason) = &s.stop_reason {
+            println!("stopped early: {reason}");
+        }
+        println!(
+            "eval: {:.2} ± {:.2} over {} episodes",
+            outcome.eval.mean,
+            outcome.eval.std,
+            outcome.eval.returns.len()
+        );
+        if interrupted {
+            println!("resume with: deeprl train --resume {}", outcome.run_dir.display());
+        }
+    }
+    Ok(if interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+fn parse_options(pairs: &[String]) -> Result<EnvOptions> {
+    let mut options = EnvOptions::new();
+    for pair in pairs {
+        let (key, value) = pair.split_once('=').with_context(|| format!("--option {pair}: expected KEY=VALUE"))?;
+        options.insert(key.trim(), value.trim())?;
+    }
+    Ok(options)
+}
+
+/// Which checkpoint of a run to load.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum WhichCheckpoint {
+    /// The end of training (or where it was interrupted).
+    Final,
+    /// The best evaluation during training (falls back to final).
+    Best,
+}
+
+impl WhichCheckpoint {
+    fn kind(self) -> CheckpointKind {
+        match self {
+            WhichCheckpoint::Final => CheckpointKind::Final,
+            WhichCheckpoint::Best => CheckpointKind::Best,
+        }
+    }
+}
+
+/// Arguments of `deeprl eval`.
+#[derive(Args)]
+pub struct EvalArgs {
+    /// A run directory (or a checkpoint folder inside one).
+    run: PathBuf,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of the first episode (episode i is reset with seed + i). Default: the run's
+    /// evaluation seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Which checkpoint of the run.
+    #[arg(long, value_enum, default_value_t = WhichCheckpoint::Final)]
+    checkpoint: WhichCheckpoint,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Threads for the neural-network layer.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+}
+
+/// `deeprl eval`.
+pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
+    set_threads(args.threads)?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut loaded = load_agent(&args.run, args.checkpoint.kind(), None)?;
+    let seed = args.seed.unwrap_or_else(|| loaded.info.as_ref().map_or(0, |i| i.seed) + EVAL_SEED_OFFSET);
+    let mut env = (loaded.env_fn)()?;
+    let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), args.episodes, seed)?;
+    if let Some(run) = &loaded.run_dir {
+        report.write_json(&run.join(EVAL_FILE))?;
+    }
+    print_report(&report, &loaded.checkpoint, args.json)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_report(report: &EvalReport, checkpoint: &std::path::Path, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+    } else {
+        println!("checkpoint: {}", checkpoint.display());
+        println!(
+            "{}: {:.2} ± {:.2} over {} episodes (mean length {:.1})",
+            report.env_id,
+            report.mean,
+            report.std,
+            report.returns.len(),
+            report.mean_length()
+        );
+    }
+    Ok(())
+}
+
+/// Arguments of `deeprl render`.
+#[derive(Args)]
+pub struct RenderArgs {
+    /// A run directory (or a checkpoint folder inside one).
+    run: PathBuf,
+    /// The GIF to write.
+    #[arg(long, value_name = "FILE")]
+    gif: PathBuf,
+    /// Episodes to record, one after another.
+    #[arg(long, default_value_t = 1)]
+    episodes: usize,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Which checkpoint of the run.
+    #[arg(long, value_enum, default_value_t = WhichCheckpoint::Final)]
+    checkpoint: WhichCheckpoint,
+    /// Frames per second of the GIF (default: 4 for grid worlds, 30 otherwise).
+    #[arg(long)]
+    fps: Option<u32>,
+    /// Threads for the neural-network layer.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+}
+
+/// `deeprl render`: the deterministic policy's episodes as an animated GIF.
+pub fn render(args: &RenderArgs) -> Result<ExitCode> {
+    set_threads(args.threads)?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut loaded = load_agent(&args.run, args.checkpoint.kind(), None)?;
+    let mut env = (loaded.env_fn)()?;
+    let id = env.spec().id.clone();
+    let limit = env.spec().max_episode_steps.unwrap_or(deeprl_algos::harness::evaluate::DEFAULT_MAX_EPISODE_STEPS);
+    let mut obs = vec![0.0f32; env.observation_space().flat_dim()];
+    let mut frames = Vec::new();
+    let mut returns = Vec::new();
+    for episode in 0..args.episodes {
+        env.reset_into(Some(args.seed + episode as u64), &mut obs)?;
+        let Some(first) = env.render() else { bail!("{id} cannot render itself, so it cannot be recorded") };
+        frames.push(first);
+        let mut total = 0.0;
+        for _ in 0..limit {
+            let action = loaded.agent.act(&obs, true)?;
+            let outcome = env.step_into(&action, &mut obs)?;
+            total += outcome.reward;
+            frames.extend(env.render());
+            if outcome.done() {
+                break;
+            }
+        }
+        returns.push(total);
+    }
+    let fps = args.fps.unwrap_or(if ["FrozenLake", "CliffWalking", "Taxi"].iter().any(|p| id.starts_with(p)) {
+        4
+    } else {
+        30
+    });
+    write_gif(&args.gif, &frames, fps)?;
+    let shown: Vec<String> = returns.iter().map(|r| format!("{r:.2}")).collect();
+    println!("wrote {} ({} frames), returns: {}", args.gif.display(), frames.len(), shown.join(", "));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Arguments of `deeprl plot`.
+#[derive(Args)]
+pub struct PlotArgs {
+    /// Run directories; runs of the same algorithm and env are averaged over seeds.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// The PNG to write.
+    #[arg(long, default_value = "curves.png", value_name = "FILE")]
+    out: PathBuf,
+}
+
+/// `deeprl plot`.
+pub fn plot(args: &PlotArgs) -> Result<ExitCode> {
+    plot_runs(&args.runs, &args.out)?;
+    println!("wrote {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Arguments of `deeprl zoo`.
+#[derive(Args)]
+pub struct ZooArgs {
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `deeprl zoo`: the algorithms and the environments each has a tuned preset for.
+pub fn zoo(args: &ZooArgs) -> Result<ExitCode> {
+    let mut rows = Vec::new();
+    for entry in algorithms() {
+        rows.push((entry.name, entry.description, zoo_envs(entry.name)?));
+    }
+    if args.json {
+        let value: Vec<_> = rows
+            .iter()
+            .map(|(name, description, envs)| serde_json::json!({"algo": name, "description": description, "presets": envs}))
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    for (name, description, envs) in rows {
+        println!("{name:<12} {description}");
+        let presets = if envs.is_empty() { "(none)".to_string() } else { envs.join(", ") };
+        println!("{:<12} presets: {presets}", "");
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,171 @@
+//! `deeprl train / eval / render / plot / zoo` end to end on tiny runs.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn deeprl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// A fresh temporary folder for one test.
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("deeprl-cli-train-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// The only run directory under `runs`.
+fn only_run(runs: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(runs).expect("runs dir").map(|e| e.expect("entry").path()).collect();
+    assert_eq!(dirs.len(), 1, "expected one run in {}: {dirs:?}", runs.display());
+    dirs[0].clone()
+}
+
+const TINY: &[&str] = &["--set", "num_envs=2", "--set", "steps_per_batch=500", "--set", "hidden_sizes=[16]"];
+
+fn train_tiny(runs: &Path, steps: &str) -> Output {
+    let mut args = vec!["train", "reinforce", "--env", "CartPole-v1", "--steps", steps, "--seed", "3", "--quiet"];
+    args.extend_from_slice(TINY);
+    args.extend_from_slice(&[
+        "--eval-every",
+        "1000",
+        "--eval-episodes",
+        "2",
+        "--runs-dir",
+        runs.to_str().expect("utf-8"),
+    ]);
+    deeprl(&args)
+}
+
+#[test]
+fn train_writes_a_complete_run_that_eval_and_render_use() {
+    let runs = temp("complete");
+    let out = train_tiny(&runs, "2000");
+    assert!(out.status.success(), "train failed: {}", stderr(&out));
+    assert!(stderr(&out).contains("using zoo preset for CartPole-v1"), "stderr: {}", stderr(&out));
+    let last = stdout(&out).lines().last().unwrap_or_default().to_string();
+    let summary: serde_json::Value = serde_json::from_str(&last).expect("the last line is JSON");
+    assert_eq!(summary["event"], "done");
+    assert_eq!(summary["steps"], 2000);
+    let run = only_run(&runs);
+    for file in ["config.toml", "metrics.csv", "learning_curve.png", "eval.json", "train.json", "run.json"] {
+        assert!(run.join(file).is_file(), "{file} missing from {}", run.display());
+    }
+    assert!(run.join("checkpoints/final/checkpoint.json").is_file());
+    assert!(run.join("checkpoints/best/checkpoint.json").is_file());
+    let events = std::fs::read_dir(&run)
+        .expect("run dir")
+        .filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().starts_with("events.out.tfevents")))
+        .count();
+    assert_eq!(events, 1, "one TensorBoard event file");
+    let config = std::fs::read_to_string(run.join("config.toml")).expect("config");
+    assert!(config.contains("steps_per_batch = 500"), "the override is in config.toml: {config}");
+
+    let run_s = run.to_str().expect("utf-8");
+    let eval = deeprl(&["eval", run_s, "--episodes", "3", "--json"]);
+    assert!(eval.status.success(), "eval failed: {}", stderr(&eval));
+    let report: serde_json::Value = serde_json::from_str(stdout(&eval).trim()).expect("eval JSON");
+    assert_eq!(report["returns"].as_array().map(Vec::len), Some(3));
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).expect("eval.json")).expect("JSON");
+    assert_eq!(written["returns"], report["returns"], "eval updates eval.json");
+
+    let gif = runs.join("episode.gif");
+    let render = deeprl(&["render", run_s, "--gif", gif.to_str().expect("utf-8"), "--checkpoint", "best"]);
+    assert!(render.status.success(), "render failed: {}", stderr(&render));
+    let bytes = std::fs::read(&gif).expect("gif written");
+    assert!(bytes.starts_with(b"GIF89a"), "a GIF file");
+
+    let png = runs.join("curves.png");
+    let plot = deeprl(&["plot", run_s, "--out", png.to_str().expect("utf-8")]);
+    assert!(plot.status.success(), "plot failed: {}", stderr(&plot));
+    assert!(std::fs::read(&png).expect("png").starts_with(b"\x89PNG"));
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn resumed_run_ends_with_the_same_weights_as_an_uninterrupted_one() {
+    let (a, b) = (temp("resume-a"), temp("resume-b"));
+    assert!(train_tiny(&a, "4000").status.success());
+    assert!(train_tiny(&b, "2000").status.success());
+    let run_b = only_run(&b);
+    let resumed = deeprl(&["train", "--resume", run_b.to_str().expect("utf-8"), "--steps", "4000", "--quiet"]);
+    assert!(resumed.status.success(), "resume failed: {}", stderr(&resumed));
+    let weights = |run: &Path| std::fs::read(run.join("checkpoints/final/weights.safetensors")).expect("weights");
+    let run_a = only_run(&a);
+    assert!(weights(&run_a) == weights(&run_b), "final weights differ between resumed and straight runs");
+    let returns = |run: &Path| {
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).expect("eval.json")).expect("JSON");
+        v["returns"].clone()
+    };
+    assert_eq!(returns(&run_a), returns(&run_b));
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn an_unknown_config_key_lists_the_valid_keys() {
+    let runs = temp("bad-key");
+    let out = deeprl(&[
+        "train",
+        "reinforce",
+        "--env",
+        "CartPole-v1",
+        "--set",
+        "learning_rat=0.1",
+        "--runs-dir",
+        runs.to_str().expect("utf-8"),
+    ]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("unknown config key `learning_rat`"), "{err}");
+    assert!(err.contains("did you mean `learning_rate`"), "{err}");
+    assert!(err.contains("valid keys:") && err.contains("steps_per_batch") && err.contains("baseline"), "{err}");
+    assert_eq!(std::fs::read_dir(&runs).expect("runs").count(), 0, "no run directory for a bad config");
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn an_unknown_algorithm_suggests_the_closest_name() {
+    let out = deeprl(&["train", "reinforc", "--env", "CartPole-v1"]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("unknown algorithm `reinforc`") && err.contains("did you mean `reinforce`"), "{err}");
+}
+
+#[test]
+fn a_corrupt_checkpoint_is_an_error_naming_the_file() {
+    let runs = temp("corrupt");
+    assert!(train_tiny(&runs, "1000").status.success());
+    let run = only_run(&runs);
+    let weights = run.join("checkpoints/final/weights.safetensors");
+    let mut bytes = std::fs::read(&weights).expect("weights");
+    let n = bytes.len();
+    bytes[n - 3] ^= 0xff;
+    std::fs::write(&weights, &bytes).expect("corrupt the weights");
+    let out = deeprl(&["eval", run.to_str().expect("utf-8"), "--episodes", "1"]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("weights.safetensors") && err.contains("corrupt"), "{err}");
+    let _ = std::fs::remove_dir_all(&runs);
+}
+
+#[test]
+fn zoo_lists_reinforce_with_its_cartpole_preset() {
+    let out = deeprl(&["zoo", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let list: serde_json::Value = serde_json::from_str(&stdout(&out)).expect("JSON");
+    let reinforce =
+        list.as_array().and_then(|a| a.iter().find(|e| e["algo"] == "reinforce")).expect("reinforce listed");
+    assert!(reinforce["presets"].as_array().is_some_and(|p| p.iter().any(|e| e == "CartPole-v1")));
+}

@@ -48,17 +48,17 @@ fn sac_step_flops(c: &SacConfig, obs: usize, act: usize) -> f64 {
 
 /// A trained-agent job of one of the three algorithms.
 enum Agents {
-    Td3(Td3),
-    Ddpg(Ddpg),
-    Sac(Sac),
+    Td3(Box<Td3>),
+    Ddpg(Box<Ddpg>),
+    Sac(Box<Sac>),
 }
 
 impl Agents {
     fn agent(&mut self) -> &mut dyn Agent {
         match self {
-            Agents::Td3(a) => a,
-            Agents::Ddpg(a) => a,
-            Agents::Sac(a) => a,
+            Agents::Td3(a) => a.as_mut(),
+            Agents::Ddpg(a) => a.as_mut(),
+            Agents::Sac(a) => a.as_mut(),
         }
     }
 
@@ -86,17 +86,29 @@ fn build(algo: &str, seed: u64) -> Result<Job> {
         "td3" => {
             let c: Td3Config = load_config(preset.as_ref(), None, &[])?;
             let flops = td3_step_flops(&c, obs, act);
-            Job { total_steps: c.total_steps, agents: Agents::Td3(Td3::new(c, env, seed)?), flops_per_update: flops }
+            Job {
+                total_steps: c.total_steps,
+                agents: Agents::Td3(Box::new(Td3::new(c, env, seed)?)),
+                flops_per_update: flops,
+            }
         }
         "ddpg" => {
             let c: DdpgConfig = load_config(preset.as_ref(), None, &[])?;
             let flops = td3_step_flops(&c.to_td3(), obs, act);
-            Job { total_steps: c.total_steps, agents: Agents::Ddpg(Ddpg::new(c, env, seed)?), flops_per_update: flops }
+            Job {
+                total_steps: c.total_steps,
+                agents: Agents::Ddpg(Box::new(Ddpg::new(c, env, seed)?)),
+                flops_per_update: flops,
+            }
         }
         "sac" => {
             let c: SacConfig = load_config(preset.as_ref(), None, &[])?;
             let flops = sac_step_flops(&c, obs, act);
-            Job { total_steps: c.total_steps, agents: Agents::Sac(Sac::new(c, env, seed)?), flops_per_update: flops }
+            Job {
+                total_steps: c.total_steps,
+                agents: Agents::Sac(Box::new(Sac::new(c, env, seed)?)),
+                flops_per_update: flops,
+            }
         }
         other => {
             return Err(deeprl_algos::harness::HarnessError::InvalidArgument(format!(
@@ -119,7 +131,7 @@ fn gemm_probe() -> Result<()> {
     let (mut y, mut dw, mut dx) = (vec![0.0f32; b * o], vec![0.0f32; o * i], vec![0.0f32; b * i]);
     let flops = 2.0 * (b * i * o) as f64;
     let reps = 300;
-    let mut time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+    let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
         f()?;
         let start = Instant::now();
         for _ in 0..reps {

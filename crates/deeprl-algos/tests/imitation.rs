@@ -9,7 +9,7 @@ use deeprl_algos::imitation::dagger::{DaggerConfig, record_expert_labels, run_da
 use deeprl_algos::imitation::expert::log_sigmoid;
 use deeprl_algos::imitation::{
     Bc, BcConfig, BcLoss, CartPoleExpert, CountingExpert, DemoStep, Demonstrations, ExpertLogProb, ExpertPolicy,
-    FnExpert, ImitationReward, Tightrope, TightropeExpert, record_from_expert,
+    FnExpert, ImitationReward, Tightrope, TightropeExpert, record_from_agent, record_from_expert,
 };
 use deeprl_core::wrappers::FrameStack;
 use deeprl_core::{Action, BoxSpace, Env, Space};
@@ -72,6 +72,12 @@ fn bc_from_ten_expert_episodes_reaches_475_on_cartpole() -> Result<()> {
     for row in rows.chunks_exact(4) {
         assert_eq!(restored.act(row, true)?, bc.act(row, true)?);
     }
+    // A trained agent records its own demonstrations (`deeprl record`).
+    let own = dir.join("bc.safetensors");
+    let recorded = record_from_agent(&mut restored, env.as_mut(), 2, 9, &own)?;
+    let reread = Demonstrations::load_for_env(&own, env.as_ref())?;
+    assert_eq!((reread.source(), reread.num_episodes()), ("agent:bc", 2));
+    assert_eq!(reread, recorded);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
 }

@@ -7,7 +7,9 @@ use deeprl_algos::common::{EnvFn, PolicyNet};
 use deeprl_algos::harness::config::zoo_preset;
 use deeprl_algos::harness::{Agent, TrainContext, TrainOptions, evaluate_agent, load_config, train};
 use deeprl_algos::harness::{ProgressMode, Result};
-use deeprl_algos::pg::reinforce::{Baseline, Reinforce, ReinforceConfig, episode_returns, pseudo_loss, rewards_to_go};
+use deeprl_algos::pg::reinforce::{
+    Baseline, Reinforce, ReinforceConfig, episode_returns, per_decision_weights, pseudo_loss, rewards_to_go,
+};
 use deeprl_core::Space;
 use deeprl_core::seeding::SeedSequence;
 use deeprl_nn::{Activation, MlpInit, ParamStore};
@@ -59,6 +61,21 @@ fn rewards_to_go_discount_within_episodes_and_bootstrap_cuts() {
     let mut whole = [0.0; 5];
     episode_returns(&rtg, &ends, &mut whole);
     assert_eq!(whole, [1.75, 1.75, 1.75, 2.0, 2.0]);
+}
+
+#[test]
+fn per_decision_importance_weights_multiply_ratios_within_an_episode() {
+    let ln = |x: f32| x.ln();
+    // Ratios 2, 2, 1 in the first episode, 3 in the second; clipped at 3.5.
+    let log_new = [ln(2.0), ln(2.0), 0.0, ln(3.0)];
+    let log_old = [0.0; 4];
+    let ends = [false, false, true, true];
+    let mut w = [0.0; 4];
+    per_decision_weights(&log_new, &log_old, &ends, 3.5, &mut w);
+    let expected = [2.0, 3.5, 3.5, 3.0];
+    for (a, b) in w.iter().zip(expected) {
+        assert!((a - b).abs() < 1e-5, "{w:?} vs {expected:?}");
+    }
 }
 
 /// softmax of a row.

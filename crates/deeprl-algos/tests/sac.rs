@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use deeprl_algos::continuous::sac::{
-    LOG_STD_MAX, Sac, SacConfig, actor_output_grad, squashed_gaussian_sample, temperature_loss_and_grad,
+    LOG_STD_MAX, Sac, SacConfig, SquashedSample, actor_output_grad, squashed_gaussian_sample, temperature_loss_and_grad,
 };
 use deeprl_algos::harness::Agent;
 use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
@@ -81,7 +81,7 @@ fn actor_gradient_matches_finite_differences() {
     let (mut a, mut s, mut lp) = ([0.0f32; 3], [0.0f32; 3], [0.0f32; 3]);
     squashed_gaussian_sample(&out, &eps, 1, &mut a, &mut s, &mut lp);
     let mut grad = [0.0f32; 6];
-    actor_output_grad(&out, &eps, &a, &s, &c, alpha, 1, &mut grad);
+    actor_output_grad(&SquashedSample { actor_out: &out, eps: &eps, actions: &a, stds: &s }, &c, alpha, 1, &mut grad);
     let h = 1e-3f32;
     for k in 0..6 {
         let (mut plus, mut minus) = (out, out);

@@ -174,21 +174,26 @@ fn softplus(x: f32) -> f32 {
     }
 }
 
+/// A squashed-Gaussian sample of a minibatch, as [`squashed_gaussian_sample`] produced it.
+#[derive(Clone, Copy, Debug)]
+pub struct SquashedSample<'a> {
+    /// The actor's output rows `[mean (A) | raw log σ (A)]`, `[B × 2A]`.
+    pub actor_out: &'a [f32],
+    /// The N(0, 1) draws, `[B × A]`.
+    pub eps: &'a [f32],
+    /// The actions tanh(μ + σε), `[B × A]`.
+    pub actions: &'a [f32],
+    /// σ of the clamped log σ, `[B × A]`.
+    pub stds: &'a [f32],
+}
+
 /// The gradient of the actor loss `mean_b(α log π(a_b|s_b) − Q(s_b, a_b))` with respect to the
 /// actor's output rows `[mean | raw log σ]`, given `dq_da = ∂Q/∂a` (of the minimum critic,
 /// per row): with a = tanh(μ + σε), ∂log π/∂μ = 2a, ∂log π/∂log σ = 2aσε − 1 and
 /// ∂a/∂u = 1 − a², so ∂L/∂μ = (2αa − g(1 − a²))/B and ∂L/∂log σ = (σε · B·∂L/∂μ − α)/B, zero
 /// where log σ was clamped.
-pub fn actor_output_grad(
-    actor_out: &[f32],
-    eps: &[f32],
-    actions: &[f32],
-    stds: &[f32],
-    dq_da: &[f32],
-    alpha: f32,
-    act_dim: usize,
-    grad: &mut [f32],
-) {
+pub fn actor_output_grad(sample: &SquashedSample<'_>, dq_da: &[f32], alpha: f32, act_dim: usize, grad: &mut [f32]) {
+    let SquashedSample { actor_out, eps, actions, stds } = *sample;
     let rows = actor_out.len() / (2 * act_dim).max(1);
     let inv_b = 1.0 / rows.max(1) as f32;
     for r in 0..rows {
@@ -569,16 +574,9 @@ impl Sac {
                 }
             }
         }
-        actor_output_grad(
-            actor_ws.output(),
-            &s.eps,
-            &s.actions_pi,
-            &s.stds_pi,
-            &s.dq_da,
-            alpha,
-            ad,
-            &mut s.actor_grad_out,
-        );
+        let sample =
+            SquashedSample { actor_out: actor_ws.output(), eps: &s.eps, actions: &s.actions_pi, stds: &s.stds_pi };
+        actor_output_grad(&sample, &s.dq_da, alpha, ad, &mut s.actor_grad_out);
         critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
         critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
 

@@ -244,6 +244,21 @@ pub fn episode_returns(returns_to_go: &[f32], ends: &[bool], out: &mut [f32]) {
     }
 }
 
+/// Per-decision importance weights for off-policy epochs (§4.4, eq. 26): within each episode,
+/// w_t = min(Π_{t'≤t} π_θ(a_t'|s_t') / π_old(a_t'|s_t'), `clip`), from the log-probabilities of
+/// the current and the behaviour policy; the product restarts after every episode end.
+pub fn per_decision_weights(log_new: &[f32], log_old: &[f32], ends: &[bool], clip: f64, out: &mut [f32]) {
+    let log_clip = clip.ln();
+    let mut log_w = 0.0f64;
+    for t in 0..out.len() {
+        log_w += f64::from(log_new[t]) - f64::from(log_old[t]);
+        out[t] = log_w.min(log_clip).exp() as f32;
+        if ends[t] {
+            log_w = 0.0;
+        }
+    }
+}
+
 /// The weighted-likelihood pseudo-loss (eq. 27, negated for descent):
 /// L = −(1/B) Σ_t c_t log π(a_t|s_t), whose gradient is −(1/B) Σ_t c_t ∇ log π(a_t|s_t).
 /// `coefficients` are the advantages (times importance weights in off-policy epochs).
@@ -693,15 +708,14 @@ impl Reinforce {
             if epoch > 0 {
                 // Per-decision importance weights Π_{t'≤t} π_θ/π_old within each episode (eq. 26).
                 let new: Vec<f32> = nn("reading log-probabilities", log_probs.to_vec1())?;
-                let clip = self.config.importance_weight_clip.ln();
-                let mut log_w = 0.0f64;
-                for t in 0..b {
-                    log_w += f64::from(new[t]) - f64::from(self.batch.log_probs[t]);
-                    coefficients[t] = self.batch.advantages[t] * log_w.min(clip).exp() as f32;
-                    if self.batch.ends[t] {
-                        log_w = 0.0;
-                    }
-                }
+                per_decision_weights(
+                    &new,
+                    &self.batch.log_probs,
+                    &self.batch.ends,
+                    self.config.importance_weight_clip,
+                    &mut coefficients,
+                );
+                coefficients.iter_mut().zip(&self.batch.advantages).for_each(|(c, a)| *c *= a);
             }
             let mut loss = pseudo_loss(&log_probs, &coefficients)?;
             let entropy =

@@ -1052,13 +1052,13 @@ mod tests {
         let next_values = vec![10.0f32; 16];
         let mut y = vec![0.0f32; 16];
         td_targets(&batch, gamma, &next_values, &mut y);
-        for i in 0..16 {
+        for (i, &yi) in y.iter().enumerate() {
             // Every stored window is cut by the truncation at the fourth step or has length 3;
             // either way the target bootstraps with γ^m · 10, m the window length.
             let m = (batch.discounts[i].ln() / gamma.ln()).round();
             assert!((1.0..=3.0).contains(&m), "window length {m}");
             assert_eq!(batch.terminated[i], 0.0);
-            assert!((y[i] - (batch.rewards[i] + gamma.powf(m) * 10.0)).abs() < 1e-5);
+            assert!((yi - (batch.rewards[i] + gamma.powf(m) * 10.0)).abs() < 1e-5);
         }
     }
 

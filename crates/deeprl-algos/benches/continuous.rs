@@ -199,6 +199,8 @@ fn main() -> Result<()> {
                 report.mean,
                 report.std
             );
+            let first: Vec<String> = report.returns.iter().take(5).map(|r| format!("{r:.3}")).collect();
+            println!("  first returns: {}", first.join(", "));
         }
     }
     Ok(())

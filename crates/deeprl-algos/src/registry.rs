@@ -30,7 +30,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
-use crate::imitation::{Bc, BcConfig};
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
@@ -38,6 +37,7 @@ use crate::harness::{
     Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, TrainContext,
     TrainOptions, TrainSummary, load_config, train,
 };
+use crate::imitation::{Bc, BcConfig};
 use crate::pg::a2c::{A2c, A2cConfig};
 use crate::pg::ppo::{Ppo, PpoConfig};
 use crate::pg::reinforce::{Reinforce, ReinforceConfig};

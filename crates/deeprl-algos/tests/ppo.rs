@@ -76,6 +76,9 @@ fn clipped_objective_has_zero_gradient_where_the_ratio_is_clipped_in_the_advanta
     Ok(())
 }
 
+/// Autograd's gradients w.r.t. the head outputs, the log-std and the values, and the loss.
+type ReferenceGrads = (Vec<f32>, Vec<f32>, Vec<f32>, f32);
+
 /// The same loss built from candle ops, differentiated by autograd.
 fn candle_reference(
     head: PolicyHead,
@@ -85,7 +88,7 @@ fn candle_reference(
     batch: &MinibatchView<'_>,
     clip: f32,
     coefs: &LossCoefs,
-) -> candle_core_result::R<(Vec<f32>, Vec<f32>, Vec<f32>, f32)> {
+) -> candle_core_result::R<ReferenceGrads> {
     let dev = Device::Cpu;
     let b = batch.old_log_probs.len();
     let k = head.out_dim();

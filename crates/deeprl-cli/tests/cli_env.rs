@@ -36,7 +36,8 @@ fn random_policy_statistics_and_gif() {
     let dir = std::env::temp_dir().join(format!("deeprl-cli-env-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let gif = dir.join("cartpole.gif");
-    let out = deeprl(&["env", "CartPole-v1", "--episodes", "5", "--seed", "3", "--quiet", "--gif", gif.to_str().unwrap()]);
+    let out =
+        deeprl(&["env", "CartPole-v1", "--episodes", "5", "--seed", "3", "--quiet", "--gif", gif.to_str().unwrap()]);
     assert!(out.status.success(), "{}", text(&out));
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
     assert_eq!(summary["episodes"], 5);

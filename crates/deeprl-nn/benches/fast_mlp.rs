@@ -232,6 +232,10 @@ fn bench_gemm(m: usize, n: usize, k: usize) -> Result<()> {
     Ok(())
 }
 
+/// One benchmark row: label, the networks updated together, batch size, the anchors'
+/// (hand-written, candle) updates/s where ANCHORS.md has them, and an optional note figure.
+type BenchCase = (&'static str, Vec<MlpConfig>, usize, Option<(f64, f64)>, Option<f64>);
+
 fn main() -> Result<()> {
     // SAFETY: first statement of main, before any other thread exists.
     unsafe { deeprl_nn::set_num_threads(1)? };
@@ -245,7 +249,7 @@ fn main() -> Result<()> {
         }
     }
     let ppo = [MlpConfig::new(4, &[64, 64], 2), MlpConfig::new(4, &[64, 64], 1)];
-    let cases: [(&str, Vec<MlpConfig>, usize, Option<(f64, f64)>, Option<f64>); 4] = [
+    let cases: [BenchCase; 4] = [
         ("8-64-64-4 tanh, batch 64", vec![MlpConfig::new(8, &[64, 64], 4)], 64, Some((4871.0, 2687.0)), None),
         (
             "17-256-256-6 relu, batch 256",

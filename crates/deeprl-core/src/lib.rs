@@ -3,7 +3,7 @@
 //! The foundation of deeprl, with no neural-network dependency:
 //!
 //! - [`space`]: action and observation spaces (`Discrete`, `Box`, `MultiDiscrete`, `MultiBinary`);
-//! - [`env`](crate::env): the [`Env`] trait with Gymnasium semantics, [`Action`], [`Step`], [`EnvSpec`];
+//! - [`env`](mod@env): the [`Env`] trait with Gymnasium semantics, [`Action`], [`Step`], [`EnvSpec`];
 //! - [`wrappers`]: time limits, episode statistics, action clipping/rescaling, normalisation, ...;
 //! - [`vec_env`]: synchronous and threaded vectorized environments with auto-reset;
 //! - [`seeding`]: deriving independent ChaCha streams from one run seed;

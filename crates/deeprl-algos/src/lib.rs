@@ -12,6 +12,7 @@
 //! - [`value`]: DQN and its family, fitted Q-iteration and fitted value iteration;
 //! - [`harness`]: configs, run directories, metrics, TensorBoard events, plots, callbacks.
 
+pub mod bench;
 pub mod common;
 pub mod continuous;
 pub mod harness;

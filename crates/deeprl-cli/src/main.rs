@@ -1,5 +1,6 @@
 //! `deeprl`: the command-line tool of the deeprl toolkit.
 
+mod cmd_bench;
 mod cmd_env;
 mod cmd_plan;
 mod cmd_record;
@@ -38,6 +39,8 @@ enum Command {
     Zoo(cmd_train::ZooArgs),
     /// Record a trained run's episodes as a demonstrations file for imitation learning.
     Record(cmd_record::RecordArgs),
+    /// Run a benchmark suite (envs, pg, value, mujoco, all) against the Python references.
+    Bench(cmd_bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
         Command::Plot(args) => cmd_train::plot(&args),
         Command::Zoo(args) => cmd_train::zoo(&args),
         Command::Record(args) => cmd_record::record(&args),
+        Command::Bench(args) => cmd_bench::bench(&args),
     };
     match result {
         Ok(code) => code,

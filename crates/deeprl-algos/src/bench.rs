@@ -1,0 +1,531 @@
+//! Benchmark suites: the jobs behind `deeprl bench` and BENCHMARKS.md.
+//!
+//! Two kinds of row:
+//! - **training jobs** train a registered algorithm with its zoo preset (exactly what
+//!   `deeprl train ALGO --env ID` does) over several seeds and report the training wall-clock
+//!   and the final deterministic evaluation, next to the Python reference measured on this
+//!   machine (`shared/reference/ANCHORS.md`) and the target the issue tracker set;
+//! - **throughput jobs** step a registered environment with uniformly random actions and report
+//!   steps per second against Gymnasium's figure.
+//!
+//! Suites: `envs` (classic-control throughput), `pg` (policy gradients), `value` (Q-learning,
+//! DDPG/TD3/SAC), `mujoco` (MuJoCo throughput; its learning rows take hours and are marked
+//! `long`), `all`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use deeprl_core::Action;
+use deeprl_core::seeding::rng_from_seed;
+use serde::Serialize;
+
+use crate::harness::config::closest_key;
+use crate::harness::{HarnessError, ProgressMode, Result};
+use crate::registry::{TrainRequest, train_request};
+
+/// The benchmark suites, in the order `all` runs them.
+pub const SUITES: &[&str] = &["envs", "pg", "value", "mujoco"];
+
+/// A reference figure a row is compared against.
+#[derive(Clone, Debug, Serialize)]
+pub struct Anchor {
+    /// Where the figure comes from, e.g. `SB3 2.9.2 (this machine)`.
+    pub source: &'static str,
+    /// Training wall-clock in seconds, for training jobs.
+    pub seconds: Option<f64>,
+    /// Final evaluation return, for training jobs.
+    pub eval_return: Option<f64>,
+    /// Environment steps per second, for throughput jobs.
+    pub steps_per_s: Option<f64>,
+}
+
+/// What a row must reach to pass.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Target {
+    /// Least median evaluation return.
+    pub min_return: Option<f64>,
+    /// Most median training seconds.
+    pub max_seconds: Option<f64>,
+    /// Least steps per second (throughput jobs).
+    pub min_steps_per_s: Option<f64>,
+}
+
+/// What a row runs.
+#[derive(Clone, Debug, Serialize)]
+pub enum JobKind {
+    /// Train `algo` with its zoo preset for `steps` environment steps.
+    Train {
+        /// Registered algorithm name.
+        algo: &'static str,
+        /// Step budget (`None`: the preset's `total_steps`).
+        steps: Option<u64>,
+        /// Extra `key=value` config overrides.
+        overrides: Vec<&'static str>,
+    },
+    /// Step the environment with random actions for `steps` steps.
+    Throughput {
+        /// Steps to run (after a short warm-up).
+        steps: u64,
+    },
+}
+
+/// One benchmark row.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchJob {
+    /// Environment id.
+    pub env_id: &'static str,
+    /// What to run.
+    pub kind: JobKind,
+    /// The reference figure, if there is one.
+    pub anchor: Option<Anchor>,
+    /// The target set by the issue tracker.
+    pub target: Target,
+    /// Whether the row takes long enough (tens of minutes or more) to be skipped unless asked.
+    pub long: bool,
+}
+
+impl BenchJob {
+    /// A short name: `ppo/CartPole-v1` or `steps/CartPole-v1`.
+    pub fn name(&self) -> String {
+        match &self.kind {
+            JobKind::Train { algo, .. } => format!("{algo}/{}", self.env_id),
+            JobKind::Throughput { .. } => format!("steps/{}", self.env_id),
+        }
+    }
+}
+
+const SB3: &str = "SB3 2.9.2, this machine";
+const GYM: &str = "Gymnasium 1.4.0, this machine";
+const ZOO: &str = "rl-zoo published";
+
+fn sb3(seconds: f64, eval_return: f64) -> Option<Anchor> {
+    Some(Anchor { source: SB3, seconds: Some(seconds), eval_return: Some(eval_return), steps_per_s: None })
+}
+
+fn zoo(eval_return: f64) -> Option<Anchor> {
+    Some(Anchor { source: ZOO, seconds: None, eval_return: Some(eval_return), steps_per_s: None })
+}
+
+fn gym(steps_per_s: f64) -> Option<Anchor> {
+    Some(Anchor { source: GYM, seconds: None, eval_return: None, steps_per_s: Some(steps_per_s) })
+}
+
+fn train(
+    algo: &'static str,
+    env_id: &'static str,
+    steps: Option<u64>,
+    anchor: Option<Anchor>,
+    target: Target,
+) -> BenchJob {
+    BenchJob { env_id, kind: JobKind::Train { algo, steps, overrides: Vec::new() }, anchor, target, long: false }
+}
+
+fn returns(min_return: f64) -> Target {
+    Target { min_return: Some(min_return), ..Target::default() }
+}
+
+fn throughput(env_id: &'static str, anchor: Option<Anchor>, min_steps_per_s: Option<f64>) -> BenchJob {
+    BenchJob {
+        env_id,
+        kind: JobKind::Throughput { steps: 200_000 },
+        anchor,
+        target: Target { min_steps_per_s, ..Target::default() },
+        long: false,
+    }
+}
+
+/// The rows of `suite` (`envs`, `pg`, `value`, `mujoco` or `all`); an unknown name is an
+/// error that suggests the closest.
+pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
+    let jobs = match name {
+        "envs" => vec![
+            throughput("CartPole-v1", gym(107_816.0), None),
+            throughput("Acrobot-v1", gym(23_138.0), None),
+            throughput("MountainCar-v0", gym(73_541.0), None),
+            throughput("MountainCarContinuous-v0", None, None),
+            throughput("Pendulum-v1", gym(22_315.0), None),
+        ],
+        "pg" => vec![
+            train(
+                "ppo",
+                "CartPole-v1",
+                Some(100_000),
+                sb3(26.6, 500.0),
+                Target { min_return: Some(500.0), max_seconds: Some(2.7), ..Target::default() },
+            ),
+            train(
+                "a2c",
+                "CartPole-v1",
+                Some(100_000),
+                sb3(12.5, 500.0),
+                Target { min_return: Some(500.0), max_seconds: Some(1.25), ..Target::default() },
+            ),
+            train("reinforce", "CartPole-v1", Some(200_000), None, returns(475.0)),
+            train("ppo", "Pendulum-v1", Some(200_000), zoo(-172.2), returns(-250.0)),
+            train("ppo", "Acrobot-v1", None, zoo(-73.5), returns(-100.0)),
+        ],
+        "value" => vec![
+            train(
+                "dqn",
+                "CartPole-v1",
+                Some(50_000),
+                sb3(55.2, 500.0),
+                Target { min_return: Some(500.0), max_seconds: Some(11.0), ..Target::default() },
+            ),
+            train(
+                "td3",
+                "Pendulum-v1",
+                Some(20_000),
+                sb3(94.8, -120.5),
+                Target { min_return: Some(-160.0), max_seconds: Some(63.0), ..Target::default() },
+            ),
+            train(
+                "sac",
+                "Pendulum-v1",
+                Some(20_000),
+                sb3(194.1, -122.2),
+                Target { min_return: Some(-160.0), max_seconds: Some(129.0), ..Target::default() },
+            ),
+            train("ddpg", "Pendulum-v1", Some(20_000), zoo(-152.1), returns(-300.0)),
+            train("sac", "MountainCarContinuous-v0", None, zoo(94.7), returns(90.0)),
+        ],
+        "mujoco" => {
+            let mut jobs = vec![
+                throughput("InvertedPendulum-v5", None, None),
+                throughput("InvertedDoublePendulum-v5", None, None),
+                throughput("Reacher-v5", None, None),
+                throughput("Swimmer-v5", None, None),
+                throughput("HalfCheetah-v5", gym(12_899.0), Some(40_000.0)),
+                throughput("Hopper-v5", None, None),
+                throughput("Walker2d-v5", None, None),
+                throughput("Ant-v5", None, None),
+                throughput("Humanoid-v5", None, None),
+            ];
+            let mut long = vec![
+                train("sac", "HalfCheetah-v5", Some(300_000), zoo(9535.0), returns(5000.0)),
+                train("td3", "Hopper-v5", Some(300_000), zoo(3606.0), returns(2500.0)),
+                train("ppo", "Hopper-v5", Some(1_000_000), zoo(2410.0), returns(2000.0)),
+            ];
+            for job in &mut long {
+                job.long = true;
+            }
+            jobs.extend(long);
+            jobs
+        }
+        "all" => {
+            let mut jobs = Vec::new();
+            for name in SUITES {
+                jobs.extend(suite(name)?);
+            }
+            jobs
+        }
+        other => {
+            let mut names: Vec<String> = SUITES.iter().map(|s| s.to_string()).collect();
+            names.push("all".to_string());
+            let hint = closest_key(other, &names).map(|s| format!(" (did you mean `{s}`?)")).unwrap_or_default();
+            return Err(HarnessError::InvalidArgument(format!(
+                "unknown benchmark suite `{other}`{hint}; known: {}",
+                names.join(", ")
+            )));
+        }
+    };
+    Ok(jobs)
+}
+
+/// How a suite is run.
+#[derive(Clone, Debug)]
+pub struct BenchOptions {
+    /// Seeds `0..seeds` for training jobs.
+    pub seeds: u64,
+    /// Overrides every training job's step budget (for quick checks; the anchors then do not
+    /// compare).
+    pub steps: Option<u64>,
+    /// Overrides every throughput job's step count.
+    pub throughput_steps: Option<u64>,
+    /// Episodes of the final deterministic evaluation (ANCHORS.md used 20).
+    pub eval_episodes: usize,
+    /// Folder receiving the run directories.
+    pub runs_dir: PathBuf,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        Self { seeds: 5, steps: None, throughput_steps: None, eval_episodes: 20, runs_dir: PathBuf::from("runs/bench") }
+    }
+}
+
+/// One seed of a training job.
+#[derive(Clone, Debug, Serialize)]
+pub struct SeedResult {
+    /// Run seed.
+    pub seed: u64,
+    /// Seconds of training (no evaluation inside; the final evaluation is not counted).
+    pub train_seconds: f64,
+    /// Steps trained.
+    pub steps: u64,
+    /// Mean return of the final deterministic evaluation.
+    pub eval_return: f64,
+    /// The run directory.
+    pub run_dir: PathBuf,
+}
+
+/// A finished row.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    /// The row.
+    pub job: BenchJob,
+    /// Per-seed results of a training job (empty for throughput jobs).
+    pub seeds: Vec<SeedResult>,
+    /// Median training seconds over seeds.
+    pub median_seconds: Option<f64>,
+    /// Median evaluation return over seeds.
+    pub median_return: Option<f64>,
+    /// Steps per second of a throughput job.
+    pub steps_per_s: Option<f64>,
+    /// Whether every target of the row was met.
+    pub passed: bool,
+}
+
+impl BenchResult {
+    /// The speed-up over the anchor (its seconds over ours, or our steps/s over its).
+    pub fn speedup(&self) -> Option<f64> {
+        let anchor = self.job.anchor.as_ref()?;
+        match (anchor.seconds, self.median_seconds, anchor.steps_per_s, self.steps_per_s) {
+            (Some(theirs), Some(ours), _, _) if ours > 0.0 => Some(theirs / ours),
+            (_, _, Some(theirs), Some(ours)) if theirs > 0.0 => Some(ours / theirs),
+            _ => None,
+        }
+    }
+}
+
+/// The median of `values` (the mean of the middle two for an even count); `None` if empty.
+pub fn median(values: &[f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let mid = sorted.len() / 2;
+    Some(if sorted.len() % 2 == 1 { sorted[mid] } else { 0.5 * (sorted[mid - 1] + sorted[mid]) })
+}
+
+/// Runs one row; `on_seed` hears about each finished seed (for progress output).
+pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&SeedResult)) -> Result<BenchResult> {
+    match &job.kind {
+        JobKind::Train { algo, steps, overrides } => {
+            let mut seeds = Vec::new();
+            for seed in 0..options.seeds.max(1) {
+                let mut request = TrainRequest::new(algo, job.env_id);
+                request.steps = options.steps.or(*steps);
+                request.overrides = overrides.iter().map(|s| s.to_string()).collect();
+                request.seed = seed;
+                request.runs_dir = options.runs_dir.clone();
+                request.progress = ProgressMode::Silent;
+                request.eval_every = 0;
+                request.eval_episodes = options.eval_episodes.max(1);
+                request.checkpoint_every = 0;
+                let outcome = train_request(&request)?;
+                let result = SeedResult {
+                    seed,
+                    train_seconds: outcome.summary.wall_time_s,
+                    steps: outcome.summary.steps,
+                    eval_return: outcome.eval.mean,
+                    run_dir: outcome.run_dir,
+                };
+                on_seed(&result);
+                seeds.push(result);
+            }
+            let secs: Vec<f64> = seeds.iter().map(|s| s.train_seconds).collect();
+            let rets: Vec<f64> = seeds.iter().map(|s| s.eval_return).collect();
+            let median_seconds = median(&secs);
+            let median_return = median(&rets);
+            let passed = job.target.min_return.is_none_or(|t| median_return.is_some_and(|r| r >= t))
+                && job.target.max_seconds.is_none_or(|t| median_seconds.is_some_and(|s| s <= t));
+            let mut job = job.clone();
+            if options.steps.is_some_and(|s| Some(s) != *steps) {
+                // Another budget than the reference's: its figures no longer compare.
+                job.anchor = None;
+            }
+            Ok(BenchResult { job, seeds, median_seconds, median_return, steps_per_s: None, passed })
+        }
+        JobKind::Throughput { steps } => {
+            let steps = options.throughput_steps.unwrap_or(*steps).max(1);
+            let steps_per_s = env_throughput(job.env_id, steps)?;
+            let passed = job.target.min_steps_per_s.is_none_or(|t| steps_per_s >= t);
+            Ok(BenchResult {
+                job: job.clone(),
+                seeds: Vec::new(),
+                median_seconds: None,
+                median_return: None,
+                steps_per_s: Some(steps_per_s),
+                passed,
+            })
+        }
+    }
+}
+
+/// Steps per second of `env_id` (made through the registry, time limit included) under
+/// uniformly random actions drawn each step, resetting at episode ends — the loop
+/// `env.step(env.action_space.sample())` that Gymnasium's figure measures.
+pub fn env_throughput(env_id: &str, steps: u64) -> Result<f64> {
+    let mut env = deeprl_envs::make(env_id)?;
+    let mut obs = vec![0.0f32; env.observation_space().flat_dim()];
+    let space = env.action_space().clone();
+    let mut rng = rng_from_seed(0);
+    let mut action: Action = space.sample(&mut rng);
+    env.reset_into(Some(0), &mut obs)?;
+    // Warm-up: page in the model and settle the clock.
+    let warmup = (steps / 20).clamp(1, 10_000);
+    let mut run = |n: u64, env: &mut Box<dyn deeprl_core::Env>, action: &mut Action| -> Result<()> {
+        for _ in 0..n {
+            resample(&space, &mut rng, action);
+            let out = env.step_into(action, &mut obs)?;
+            if out.terminated || out.truncated {
+                env.reset_into(None, &mut obs)?;
+            }
+        }
+        Ok(())
+    };
+    run(warmup, &mut env, &mut action)?;
+    let start = Instant::now();
+    run(steps, &mut env, &mut action)?;
+    let secs = start.elapsed().as_secs_f64().max(1e-9);
+    Ok(steps as f64 / secs)
+}
+
+/// Draws a new uniformly random action into `action`, reusing its storage.
+fn resample(space: &deeprl_core::Space, rng: &mut deeprl_core::seeding::DeepRng, action: &mut Action) {
+    use rand::RngExt;
+    match (space, action) {
+        (deeprl_core::Space::Discrete(n), Action::Discrete(a)) => *a = rng.random_range(0..*n),
+        (deeprl_core::Space::Box(b), Action::Continuous(v)) => {
+            for (x, (lo, hi)) in v.iter_mut().zip(b.low.iter().zip(&b.high)) {
+                *x = lo + (hi - lo) * rng.random::<f32>();
+            }
+        }
+        (space, action) => *action = space.sample(rng),
+    }
+}
+
+/// The results as a Markdown table (the format of BENCHMARKS.md).
+pub fn markdown_table(results: &[BenchResult]) -> String {
+    let mut out = String::new();
+    let train: Vec<&BenchResult> = results.iter().filter(|r| !r.seeds.is_empty()).collect();
+    let thr: Vec<&BenchResult> = results.iter().filter(|r| r.steps_per_s.is_some()).collect();
+    if !thr.is_empty() {
+        out.push_str("| env | steps/s | reference | speed-up | target | met |\n|---|---|---|---|---|---|\n");
+        for r in thr {
+            let anchor = r.job.anchor.as_ref().and_then(|a| a.steps_per_s).map(|s| format!("{s:.0}"));
+            out.push_str(&format!(
+                "| {} | {:.0} | {} | {} | {} | {} |\n",
+                r.job.env_id,
+                r.steps_per_s.unwrap_or(0.0),
+                anchor.unwrap_or_else(|| "—".into()),
+                r.speedup().map(|s| format!("{s:.1}x")).unwrap_or_else(|| "—".into()),
+                r.job.target.min_steps_per_s.map(|t| format!("≥ {t:.0}")).unwrap_or_else(|| "—".into()),
+                if r.passed { "yes" } else { "no" },
+            ));
+        }
+    }
+    if !train.is_empty() {
+        if !out.is_empty() {
+            out.push('\n');
+        }
+        out.push_str(
+            "| job | steps | seeds | train s (median) | eval (median) | eval per seed | reference | speed-up | target | met |\n\
+             |---|---|---|---|---|---|---|---|---|---|\n",
+        );
+        for r in train {
+            let per_seed: Vec<String> = r.seeds.iter().map(|s| format!("{:.1}", s.eval_return)).collect();
+            let anchor = r.job.anchor.as_ref().map(|a| {
+                let mut parts = Vec::new();
+                if let Some(s) = a.seconds {
+                    parts.push(format!("{s:.1} s"));
+                }
+                if let Some(e) = a.eval_return {
+                    parts.push(format!("{e:.1}"));
+                }
+                format!("{} ({})", parts.join(", "), a.source)
+            });
+            let mut target = Vec::new();
+            if let Some(t) = r.job.target.min_return {
+                target.push(format!("≥ {t:.0}"));
+            }
+            if let Some(t) = r.job.target.max_seconds {
+                target.push(format!("≤ {t} s"));
+            }
+            out.push_str(&format!(
+                "| {} | {} | {} | {:.2} | {:.1} | {} | {} | {} | {} | {} |\n",
+                r.job.name(),
+                r.seeds.first().map(|s| s.steps).unwrap_or(0),
+                r.seeds.len(),
+                r.median_seconds.unwrap_or(0.0),
+                r.median_return.unwrap_or(f64::NAN),
+                per_seed.join(" / "),
+                anchor.unwrap_or_else(|| "—".into()),
+                r.speedup().map(|s| format!("{s:.1}x")).unwrap_or_else(|| "—".into()),
+                if target.is_empty() { "—".into() } else { target.join(", ") },
+                if r.passed { "yes" } else { "no" },
+            ));
+        }
+    }
+    out
+}
+
+/// Writes the results as JSON to `path` (through a temporary file and a rename).
+pub fn write_json(results: &[BenchResult], path: &Path) -> Result<()> {
+    let text = serde_json::to_string_pretty(results)
+        .map_err(|e| HarnessError::InvalidArgument(format!("benchmark results do not serialise: {e}")))?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(|e| HarnessError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| HarnessError::io(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even_counts() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), Some(2.5));
+        assert_eq!(median(&[]), None);
+    }
+
+    #[test]
+    fn unknown_suite_suggests_the_closest() {
+        let err = suite("vlaue").map(|_| ()).unwrap_err().to_string();
+        assert!(err.contains("`value`"), "{err}");
+    }
+
+    #[test]
+    fn every_training_row_names_a_registered_algorithm() {
+        let names: Vec<&str> = crate::registry::algorithms().iter().map(|a| a.name).collect();
+        for job in suite("all").unwrap_or_default() {
+            if let JobKind::Train { algo, .. } = job.kind {
+                assert!(names.contains(&algo), "bench row {} names an unregistered algorithm", job.name());
+            }
+        }
+    }
+
+    #[test]
+    fn speedup_divides_the_reference_time_by_ours() {
+        let job = train("ppo", "CartPole-v1", Some(1), sb3(26.6, 500.0), Target::default());
+        let result = BenchResult {
+            job,
+            seeds: Vec::new(),
+            median_seconds: Some(2.66),
+            median_return: Some(500.0),
+            steps_per_s: None,
+            passed: true,
+        };
+        let s = result.speedup().unwrap_or(0.0);
+        assert!((s - 10.0).abs() < 1e-9, "{s}");
+    }
+
+    #[test]
+    fn throughput_counts_steps_over_episode_ends() {
+        let rate = env_throughput("CartPole-v1", 2_000).unwrap_or(0.0);
+        assert!(rate > 0.0 && rate.is_finite(), "{rate}");
+    }
+}

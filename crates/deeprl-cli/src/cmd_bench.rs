@@ -1,0 +1,102 @@
+//! `deeprl bench`: the benchmark suites of BENCHMARKS.md (see `deeprl_algos::bench`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use deeprl_algos::bench::{BenchOptions, BenchResult, markdown_table, run_job, suite, write_json};
+
+/// Arguments of `deeprl bench`.
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Suite: envs, pg, value, mujoco or all.
+    suite: String,
+    /// Run only the rows whose name (`algo/Env-v0` or `steps/Env-v0`) contains this text.
+    #[arg(long, value_name = "TEXT")]
+    only: Option<String>,
+    /// Seeds per training row (0, 1, ...).
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// Override every training row's step budget (a quick check; the reference figures then
+    /// do not compare).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Override every throughput row's step count.
+    #[arg(long)]
+    throughput_steps: Option<u64>,
+    /// Episodes of each final deterministic evaluation.
+    #[arg(long, default_value_t = 20)]
+    eval_episodes: usize,
+    /// Also run the rows marked long (MuJoCo training: hours on two cores).
+    #[arg(long)]
+    long: bool,
+    /// Folder receiving the training runs.
+    #[arg(long, default_value = "runs/bench", value_name = "DIR")]
+    runs_dir: PathBuf,
+    /// Write the results as JSON to this file.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Threads for the neural-network layer.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Exit non-zero when a row misses its target.
+    #[arg(long)]
+    strict: bool,
+}
+
+/// `deeprl bench`.
+pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
+    // SAFETY: called at the start of the command, before this process starts any thread.
+    unsafe { deeprl_nn::set_num_threads(args.threads) }.context("--threads")?;
+    if args.eval_episodes == 0 {
+        bail!("--eval-episodes must be at least 1");
+    }
+    let mut jobs = suite(&args.suite)?;
+    let skipped_long = jobs.iter().filter(|j| j.long && !args.long).count();
+    jobs.retain(|j| args.long || !j.long);
+    if let Some(only) = &args.only {
+        jobs.retain(|j| j.name().contains(only.as_str()));
+        if jobs.is_empty() {
+            bail!("no row of suite `{}` matches --only {only}", args.suite);
+        }
+    }
+    if skipped_long > 0 {
+        eprintln!("skipping {skipped_long} long row(s); add --long to run them");
+    }
+    let options = BenchOptions {
+        seeds: args.seeds.max(1),
+        steps: args.steps,
+        throughput_steps: args.throughput_steps,
+        eval_episodes: args.eval_episodes,
+        runs_dir: args.runs_dir.clone(),
+    };
+    let mut results: Vec<BenchResult> = Vec::new();
+    for (i, job) in jobs.iter().enumerate() {
+        eprintln!("[{}/{}] {}", i + 1, jobs.len(), job.name());
+        let result = run_job(job, &options, &mut |seed| {
+            eprintln!(
+                "    seed {}: {:.2} s, eval {:.1} ({} steps)",
+                seed.seed, seed.train_seconds, seed.eval_return, seed.steps
+            )
+        })
+        .with_context(|| format!("benchmark row {}", job.name()))?;
+        if let Some(rate) = result.steps_per_s {
+            eprintln!("    {rate:.0} steps/s");
+        }
+        results.push(result);
+        // Keep what finished even if a later row fails or the run is interrupted.
+        if let Some(path) = &args.json {
+            write_json(&results, path)?;
+        }
+    }
+    println!("{}", markdown_table(&results));
+    let missed: Vec<String> = results.iter().filter(|r| !r.passed).map(|r| r.job.name()).collect();
+    if !missed.is_empty() {
+        eprintln!("missed target: {}", missed.join(", "));
+        if args.strict {
+            return Ok(ExitCode::FAILURE);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

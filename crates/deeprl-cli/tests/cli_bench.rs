@@ -1,0 +1,77 @@
+//! `deeprl bench` end to end on tiny budgets (speed itself is never asserted in tests).
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn deeprl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("deeprl-cli-bench-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+#[test]
+fn throughput_rows_print_a_table_against_gymnasium() {
+    let out = deeprl(&["bench", "envs", "--only", "CartPole", "--throughput-steps", "2000"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let table = text(&out.stdout);
+    assert!(table.contains("| CartPole-v1 |"), "{table}");
+    assert!(table.contains("107816"), "the Gymnasium reference is shown: {table}");
+    assert!(!table.contains("Acrobot"), "--only filters rows: {table}");
+}
+
+#[test]
+fn a_training_row_trains_each_seed_and_writes_json() {
+    let dir = temp("train");
+    let json = dir.join("bench.json");
+    let runs = dir.join("runs");
+    let out = deeprl(&[
+        "bench",
+        "pg",
+        "--only",
+        "a2c/CartPole",
+        "--steps",
+        "2000",
+        "--seeds",
+        "2",
+        "--eval-episodes",
+        "2",
+        "--runs-dir",
+        runs.to_str().expect("utf-8 path"),
+        "--json",
+        json.to_str().expect("utf-8 path"),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).expect("valid json");
+    let seeds = results[0]["seeds"].as_array().expect("seeds array");
+    assert_eq!(seeds.len(), 2);
+    assert_eq!(seeds[1]["seed"], 1);
+    assert_eq!(seeds[0]["steps"], 2000);
+    // The budget differs from the reference job's, so no speed-up is claimed.
+    assert!(results[0]["job"]["anchor"].is_null(), "{results}");
+    assert_eq!(std::fs::read_dir(&runs).expect("runs").count(), 2, "one run directory per seed");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_unknown_suite_is_an_error_with_a_suggestion() {
+    let out = deeprl(&["bench", "vlaue"]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("did you mean `value`"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn a_filter_matching_nothing_is_an_error() {
+    let out = deeprl(&["bench", "pg", "--only", "no-such-row"]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("no row of suite `pg` matches"), "{}", text(&out.stderr));
+}

@@ -1006,3 +1006,24 @@ fn on_step_fires_callbacks_when_a_period_is_crossed() {
     assert_eq!(eval_steps, vec![14, 21, 35]);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_resumed_evaluation_keeps_a_better_earlier_best() {
+    let base = scratch("resume-best");
+    let run = RunDir::create_at(&base, "scripted", "Countdown-v0", 0, at_unix(0)).unwrap();
+    let run_path = run.path().to_path_buf();
+    // An earlier best nothing can beat: the evaluations at 10 and 20 save no `best`.
+    let mut ctx = TrainContext::for_run(run, quiet_options(20)).unwrap();
+    ctx.add_callback(EvalCallback::new(Box::new(Countdown::new()), 10, 1, 0).with_best(Some(1e9)));
+    train(&mut ScriptedAgent::new(), &mut ctx).unwrap();
+    let run = RunDir::open(&run_path).unwrap();
+    assert_eq!(run.best_eval_return().unwrap(), None);
+    assert!(!run.checkpoint_path(CheckpointKind::Best).exists());
+    // A beatable one: the first evaluation replaces it, and the run dir reports its return.
+    let mut ctx = TrainContext::for_run(run, TrainOptions { start_step: 20, ..quiet_options(30) }).unwrap();
+    ctx.add_callback(EvalCallback::new(Box::new(Countdown::new()), 10, 1, 0).with_best(Some(-1e9)));
+    train(&mut ScriptedAgent { steps: 20, ..ScriptedAgent::new() }, &mut ctx).unwrap();
+    let best = RunDir::open(&run_path).unwrap().best_eval_return().unwrap();
+    assert!(best.is_some_and(|b| b > -1e9), "{best:?}");
+    std::fs::remove_dir_all(&base).unwrap();
+}

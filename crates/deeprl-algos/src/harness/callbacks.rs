@@ -209,6 +209,13 @@ impl EvalCallback {
         self
     }
 
+    /// Starts from an earlier best mean return (a resumed run keeps its `best` checkpoint until
+    /// an evaluation beats it).
+    pub fn with_best(mut self, best: Option<f64>) -> Self {
+        self.best = best;
+        self
+    }
+
     /// The best mean return so far.
     pub fn best(&self) -> Option<f64> {
         self.best

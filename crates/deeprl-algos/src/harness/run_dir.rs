@@ -255,6 +255,16 @@ impl RunDir {
         Ok(found)
     }
 
+    /// The evaluation mean return recorded by the `best` checkpoint, if there is one: a resumed
+    /// run only replaces `best` with a better evaluation.
+    pub fn best_eval_return(&self) -> Result<Option<f64>> {
+        Ok(self
+            .checkpoints()?
+            .into_iter()
+            .find(|c| matches!(c.meta.kind, CheckpointKind::Best))
+            .and_then(|c| c.meta.eval_mean_return))
+    }
+
     /// The checkpoint to resume from: the complete periodic or final checkpoint with the most
     /// steps (`best` is never a resume point: it may be older than the latest state).
     pub fn latest_checkpoint(&self) -> Result<Option<CheckpointInfo>> {

@@ -17,8 +17,9 @@ const REPEATS: usize = 7;
 const REPEAT_TIME: Duration = Duration::from_millis(300);
 const CEILING_GFLOPS: f64 = 207.0;
 
-/// Median rate (calls per second) of `f` over `REPEATS` windows of about `REPEAT_TIME`.
-fn median_rate(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+/// Best rate (calls per second) of `f` over `REPEATS` windows of about `REPEAT_TIME`: on a
+/// shared machine the fastest window is the one least disturbed by other work.
+fn best_rate(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     for _ in 0..20 {
         f()?;
     }
@@ -33,7 +34,7 @@ fn median_rate(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
         rates.push(n as f64 / start.elapsed().as_secs_f64());
     }
     rates.sort_by(f64::total_cmp);
-    Ok(rates[REPEATS / 2])
+    Ok(rates[REPEATS - 1])
 }
 
 fn normal_f32(seed: u64, n: usize) -> Vec<f32> {
@@ -153,8 +154,8 @@ fn bench_update(
         .map(|(k, c)| FastLearner::new(c, batch, 10 * k as u64))
         .collect::<Result<Vec<_>>>()?;
     let mut candle = CandleLearner::new(&learners.iter().collect::<Vec<_>>())?;
-    let rate = median_rate(|| learners.iter_mut().try_for_each(FastLearner::update))?;
-    let baseline = median_rate(|| candle.update())?;
+    let rate = best_rate(|| learners.iter_mut().try_for_each(FastLearner::update))?;
+    let baseline = best_rate(|| candle.update())?;
     // Forward 2·B·Σ in·out, backward twice that (input and weight gradients).
     let flops_per_update: f64 = learners.iter().map(|l| 6.0 * (batch * macs(l.net.widths())) as f64).sum();
     let gflops = flops_per_update * rate / 1e9;
@@ -184,13 +185,46 @@ fn bench_update(
     Ok(())
 }
 
+/// Forward, backward and Adam of one network timed apart (updates/s of each phase and the
+/// GFLOP/s of the two GEMM phases: forward 2·B·Σ in·out, backward twice that).
+fn bench_phases(label: &str, config: &MlpConfig, batch: usize) -> Result<()> {
+    for kernel in [fast::gemm::Kernel::GemmCrate, fast::gemm::Kernel::Blocked] {
+        fast::gemm::set_kernel(kernel);
+        bench_phases_with(&format!("{label} [{kernel:?}]"), config, batch)?;
+    }
+    fast::gemm::set_kernel(fast::gemm::Kernel::default());
+    Ok(())
+}
+
+fn bench_phases_with(label: &str, config: &MlpConfig, batch: usize) -> Result<()> {
+    let mut l = FastLearner::new(config, batch, 3)?;
+    let flops_fwd = 2.0 * (batch * macs(l.net.widths())) as f64;
+    let fwd = best_rate(|| l.net.forward_ws(&l.x, l.batch, &mut l.ws).map(|_| ()))?;
+    l.update()?;
+    let bwd = best_rate(|| l.net.backward(&mut l.ws, &l.grad_out, &mut l.grads, None))?;
+    let adam = best_rate(|| l.adam.step(l.net.params_mut(), &l.grads))?;
+    let total = 1.0 / (1.0 / fwd + 1.0 / bwd + 1.0 / adam);
+    println!(
+        "{label}: forward {:>7.1} us ({:>5.1} GFLOP/s), backward {:>7.1} us ({:>5.1} GFLOP/s), Adam {:>6.1} us; update {:>6.0}/s = {:>5.1} GFLOP/s ({:>4.1}% of {CEILING_GFLOPS:.0})",
+        1e6 / fwd,
+        flops_fwd * fwd / 1e9,
+        1e6 / bwd,
+        2.0 * flops_fwd * bwd / 1e9,
+        1e6 / adam,
+        total,
+        3.0 * flops_fwd * total / 1e9,
+        100.0 * 3.0 * flops_fwd * total / 1e9 / CEILING_GFLOPS,
+    );
+    Ok(())
+}
+
 fn bench_forward_batch1() -> Result<()> {
     let config = MlpConfig::new(8, &[64, 64], 4);
     let net = FastMlp::new(&config, &mut rng_from_seed(0))?;
     let mut ws = net.workspace(1)?;
     let x = normal_f32(1, 8);
     let mut out = [0.0f32; 4];
-    let rate = median_rate(|| net.forward(&x, 1, &mut ws, &mut out))?;
+    let rate = best_rate(|| net.forward(&x, 1, &mut ws, &mut out))?;
     let store = net.to_param_store("net")?;
     let layers = (0..3)
         .map(|i| -> Result<candle_nn::Linear> {
@@ -200,7 +234,7 @@ fn bench_forward_batch1() -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     let xt = Tensor::from_slice(&x, (1, 8), &Device::Cpu)?;
-    let baseline = median_rate(|| {
+    let baseline = best_rate(|| {
         let mut h = xt.clone();
         for (i, layer) in layers.iter().enumerate() {
             h = candle_core::Module::forward(layer, &h)?;
@@ -219,14 +253,31 @@ fn bench_forward_batch1() -> Result<()> {
     Ok(())
 }
 
-fn bench_gemm(m: usize, n: usize, k: usize) -> Result<()> {
+/// `C [m×n] = op(A)·op(B)` with op(A) `m×k`, op(B) `k×n`, stored transposed where asked (the
+/// three patterns of an MLP step: forward `H·Wᵀ` is (false, true), `dW = dZᵀ·H` is (true, false),
+/// `dH = dZ·W` is (false, false)).
+fn bench_gemm(m: usize, n: usize, k: usize, a_t: bool, b_t: bool) -> Result<()> {
+    for kernel in [fast::gemm::Kernel::GemmCrate, fast::gemm::Kernel::Blocked] {
+        fast::gemm::set_kernel(kernel);
+        bench_gemm_with(m, n, k, a_t, b_t, &format!(" [{kernel:?}]"))?;
+    }
+    fast::gemm::set_kernel(fast::gemm::Kernel::default());
+    Ok(())
+}
+
+fn bench_gemm_with(m: usize, n: usize, k: usize, a_t: bool, b_t: bool, tag_kernel: &str) -> Result<()> {
     let a = normal_f32(1, m * k);
     let b = normal_f32(2, k * n);
     let mut c = vec![0.0f32; m * n];
-    let rate = median_rate(|| matmul(1.0, Mat::new(&a, m, k)?, Mat::new(&b, k, n)?, 0.0, &mut c))?;
+    let a_mat = if a_t { Mat::new(&a, k, m)?.t() } else { Mat::new(&a, m, k)? };
+    let b_mat = if b_t { Mat::new(&b, n, k)?.t() } else { Mat::new(&b, k, n)? };
+    let rate = best_rate(|| matmul(1.0, a_mat, b_mat, 0.0, &mut c))?;
     let gflops = 2.0 * (m * n * k) as f64 * rate / 1e9;
+    let tag = |t: bool| if t { "T" } else { "N" };
     println!(
-        "gemm {m}x{n}x{k}: {gflops:>6.1} GFLOP/s ({:>4.1}% of {CEILING_GFLOPS:.0})",
+        "gemm {m}x{n}x{k} {}{}{tag_kernel}: {gflops:>6.1} GFLOP/s ({:>4.1}% of {CEILING_GFLOPS:.0})",
+        tag(a_t),
+        tag(b_t),
         100.0 * gflops / CEILING_GFLOPS
     );
     Ok(())
@@ -245,7 +296,16 @@ fn main() -> Result<()> {
     println!("fast::gemm threads: {}, candle threads: {}", fast::gemm::threads(), deeprl_nn::num_threads());
     for (m, n, k) in [(256, 64, 64), (64, 256, 256), (256, 256, 256), (256, 400, 300)] {
         if wanted("gemm") {
-            bench_gemm(m, n, k)?;
+            bench_gemm(m, n, k, false, false)?;
+        }
+    }
+    // The products of a 256-wide layer at batch 256 and of TD3's 400→300 layer at batch 100, in
+    // the three transpose patterns an MLP step uses.
+    for (m, n, k) in [(256, 256, 256), (100, 300, 400), (300, 400, 100), (100, 400, 300)] {
+        if wanted("gemm-patterns") {
+            for (a_t, b_t) in [(false, true), (true, false), (false, false)] {
+                bench_gemm(m, n, k, a_t, b_t)?;
+            }
         }
     }
     let ppo = [MlpConfig::new(4, &[64, 64], 2), MlpConfig::new(4, &[64, 64], 1)];
@@ -270,6 +330,36 @@ fn main() -> Result<()> {
     for (label, configs, batch, anchor, ppo_steps) in &cases {
         if wanted(label) {
             bench_update(label, configs, *batch, *anchor, *ppo_steps)?;
+        }
+    }
+    let phases: [(&str, MlpConfig, usize); 7] = [
+        ("phases 8-64-64-4 tanh, batch 64", MlpConfig::new(8, &[64, 64], 4), 64),
+        ("phases 4-64-64-2 tanh, batch 256 (PPO)", MlpConfig::new(4, &[64, 64], 2), 256),
+        ("phases 4-256-256-2 relu, batch 64 (DQN)", MlpConfig::new(4, &[256, 256], 2).activation(Activation::Relu), 64),
+        (
+            "phases 17-256-256-1 relu, batch 256 (SAC)",
+            MlpConfig::new(17, &[256, 256], 1).activation(Activation::Relu),
+            256,
+        ),
+        (
+            "phases 4-256-256-1 relu, batch 256 (SAC Pendulum critic)",
+            MlpConfig::new(4, &[256, 256], 1).activation(Activation::Relu),
+            256,
+        ),
+        (
+            "phases 3-400-300-1 relu, batch 100 (TD3 Pendulum)",
+            MlpConfig::new(3, &[400, 300], 1).activation(Activation::Relu),
+            100,
+        ),
+        (
+            "phases 4-400-300-1 relu, batch 256 (TD3 critic)",
+            MlpConfig::new(4, &[400, 300], 1).activation(Activation::Relu),
+            256,
+        ),
+    ];
+    for (label, config, batch) in &phases {
+        if wanted(label) {
+            bench_phases(label, config, *batch)?;
         }
     }
     if wanted("forward, batch 1") {

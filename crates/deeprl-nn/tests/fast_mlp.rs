@@ -280,7 +280,10 @@ fn bad_shapes_are_errors_not_panics() {
 
 #[test]
 fn gemm_matches_the_reference_for_every_transpose() {
-    for &(m, n, k) in &[(1usize, 1usize, 1usize), (7, 5, 3), (1, 33, 17), (33, 1, 9), (40, 65, 70)] {
+    // Shapes around the kernel's 12-row and 16/32-column tiles, and a k past a few hundred.
+    let shapes =
+        [(1usize, 1usize, 1usize), (7, 5, 3), (1, 33, 17), (33, 1, 9), (40, 65, 70), (13, 16, 5), (25, 47, 300)];
+    for &(m, n, k) in &shapes {
         for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
             let a = normal_f32(51, m * k);
             let b = normal_f32(52, k * n);
@@ -313,6 +316,60 @@ fn gemm_matches_the_reference_for_every_transpose() {
     assert!(matmul(1.0, a, a, 0.0, &mut [0.0; 4]).is_err(), "inner dimensions 3 and 2");
     assert!(matmul(1.0, a, a.t(), 0.0, &mut [0.0; 3]).is_err(), "C too small");
     assert!(fast::gemm::set_threads(0).is_err());
+}
+
+#[test]
+fn blocked_kernel_matches_the_reference_and_is_bit_identical_on_one_and_two_threads() {
+    // Tile edges (12 rows, 16/32 columns), every transpose, accumulation; then a product large
+    // enough to be split between threads, over column panels of C and never over k.
+    for &(m, n, k) in &[(7usize, 5usize, 3usize), (13, 16, 5), (25, 47, 300), (12, 33, 1)] {
+        for (ta, tb) in [(false, false), (true, false), (false, true), (true, true)] {
+            let a = normal_f32(71, m * k);
+            let b = normal_f32(72, k * n);
+            let c0 = normal_f32(73, m * n);
+            let a_mat = if ta { Mat::new(&a, k, m).unwrap().t() } else { Mat::new(&a, m, k).unwrap() };
+            let b_mat = if tb { Mat::new(&b, n, k).unwrap().t() } else { Mat::new(&b, k, n).unwrap() };
+            for (alpha, beta) in [(1.0, 0.0), (-2.0, 0.25)] {
+                let (mut got, mut want) = (c0.clone(), c0.clone());
+                fast::gemm::matmul_blocked(alpha, a_mat, b_mat, beta, &mut got, 1).unwrap();
+                matmul_reference(alpha, a_mat, b_mat, beta, &mut want).unwrap();
+                assert_close(&format!("blocked {m}x{n}x{k} ta {ta} tb {tb} beta {beta}"), &got, &want, 1e-5);
+            }
+        }
+    }
+    let (m, n, k) = (100, 300, 400);
+    let a = normal_f32(61, m * k);
+    let b = normal_f32(62, n * k);
+    let c0 = normal_f32(63, m * n);
+    let (a_mat, b_mat) = (Mat::new(&a, m, k).unwrap(), Mat::new(&b, n, k).unwrap().t());
+    let (mut one, mut two) = (c0.clone(), c0.clone());
+    fast::gemm::matmul_blocked(1.0, a_mat, b_mat, 0.5, &mut one, 1).unwrap();
+    fast::gemm::matmul_blocked(1.0, a_mat, b_mat, 0.5, &mut two, 2).unwrap();
+    let mut want = c0.clone();
+    matmul_reference(1.0, a_mat, b_mat, 0.5, &mut want).unwrap();
+    assert_close("two threads", &two, &want, 1e-5);
+    assert_eq!(one, two, "one and two threads differ");
+    assert!(fast::gemm::matmul_blocked(1.0, a_mat, b_mat, 0.5, &mut two, 0).is_err());
+}
+
+#[test]
+fn flush_subnormals_guard_sets_and_restores_the_mode() {
+    // The guard nests: an inner guard leaves flushing on for the outer one.
+    let before = fast::FlushSubnormals::active();
+    {
+        let _outer = fast::FlushSubnormals::new();
+        {
+            let _inner = fast::FlushSubnormals::new();
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            assert!(fast::FlushSubnormals::active());
+            // A subnormal product is flushed to zero while the guard lives.
+            let tiny = std::hint::black_box(1e-30f32);
+            assert_eq!(std::hint::black_box(tiny * 1e-10), 0.0);
+        }
+    }
+    assert_eq!(fast::FlushSubnormals::active(), before);
 }
 
 #[test]

@@ -136,6 +136,7 @@ impl Adam {
             eps: c.eps as f32,
             weight_decay: c.weight_decay as f32,
         };
+        let _flush = super::FlushSubnormals::new();
         adam_kernel(params, grads, &mut self.m, &mut self.v, scalars);
         Ok(())
     }

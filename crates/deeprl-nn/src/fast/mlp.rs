@@ -260,6 +260,7 @@ impl FastMlp {
                 batch * in_dim
             )));
         }
+        let _flush = super::FlushSubnormals::new();
         ws.batch = 0;
         ws.input[..x.len()].copy_from_slice(x);
         let n_layers = self.layers.len();
@@ -362,6 +363,7 @@ impl FastMlp {
                 batch * self.input_dim()
             )));
         }
+        let _flush = super::FlushSubnormals::new();
         let beta = if accumulate { 1.0 } else { 0.0 };
         let Workspace { input, outputs, grad, .. } = ws;
         let [buf_a, buf_b] = grad;

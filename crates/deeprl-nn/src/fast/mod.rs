@@ -11,14 +11,18 @@
 //!   flat gradient of the same layout (and optionally the input gradient), conversion to and from
 //!   candle tensors named `{prefix}.{i}.weight` / `{prefix}.{i}.bias` like [`crate::Mlp`]'s;
 //! - [`Adam`], [`Sgd`], [`clip_grad_norm`], [`grad_norm`], [`polyak_update`], [`hard_update`]:
-//!   in-place updates of flat buffers.
+//!   in-place updates of flat buffers;
+//! - [`FlushSubnormals`]: flush-to-zero / denormals-are-zero, held by the forward, backward and
+//!   Adam steps so dead units' decaying Adam moments never hit the slow subnormal path.
 //!
 //! Everything runs on the calling thread unless [`gemm::set_threads`] says otherwise, and is
 //! deterministic: same weights and inputs give bit-identical results.
 
 pub mod adam;
+pub mod flush;
 pub mod gemm;
 pub mod mlp;
 
 pub use adam::{Adam, Sgd, clip_grad_norm, grad_norm, hard_update, polyak_update};
+pub use flush::FlushSubnormals;
 pub use mlp::{FastMlp, LayerLayout, Workspace};

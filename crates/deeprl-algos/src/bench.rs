@@ -160,9 +160,16 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 sb3(12.5, 500.0),
                 Target { min_return: Some(500.0), max_seconds: Some(1.25), ..Target::default() },
             ),
+            train("trpo", "CartPole-v1", Some(100_000), None, returns(475.0)),
             train("reinforce", "CartPole-v1", Some(200_000), None, returns(475.0)),
+            train("online_ac", "CartPole-v1", Some(100_000), None, returns(475.0)),
             train("ppo", "Pendulum-v1", Some(200_000), zoo(-172.2), returns(-250.0)),
-            train("ppo", "Acrobot-v1", None, zoo(-73.5), returns(-100.0)),
+            train("ppo", "Acrobot-v1", Some(200_000), zoo(-73.5), returns(-100.0)),
+            train("a2c", "Acrobot-v1", Some(100_000), zoo(-83.4), returns(-100.0)),
+            train("trpo", "Acrobot-v1", Some(100_000), None, returns(-100.0)),
+            train("trpo", "Pendulum-v1", Some(100_000), None, returns(-250.0)),
+            train("ppo", "MountainCarContinuous-v0", Some(100_000), zoo(88.3), returns(90.0)),
+            train("a2c", "MountainCarContinuous-v0", Some(100_000), None, returns(90.0)),
         ],
         "value" => vec![
             train(
@@ -187,7 +194,10 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 Target { min_return: Some(-160.0), max_seconds: Some(129.0), ..Target::default() },
             ),
             train("ddpg", "Pendulum-v1", Some(20_000), zoo(-152.1), returns(-300.0)),
-            train("sac", "MountainCarContinuous-v0", None, zoo(94.7), returns(90.0)),
+            train("sac", "MountainCarContinuous-v0", Some(50_000), zoo(94.7), returns(90.0)),
+            train("soft_q", "CartPole-v1", Some(30_000), None, returns(475.0)),
+            train("naf", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
+            train("cem_q", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
         ],
         "mujoco" => {
             let mut jobs = vec![
@@ -200,6 +210,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 throughput("Walker2d-v5", None, None),
                 throughput("Ant-v5", None, None),
                 throughput("Humanoid-v5", None, None),
+                train("ppo", "InvertedPendulum-v5", Some(60_000), None, returns(950.0)),
             ];
             let mut long = vec![
                 train("sac", "HalfCheetah-v5", Some(300_000), zoo(9535.0), returns(5000.0)),

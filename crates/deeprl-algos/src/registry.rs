@@ -37,11 +37,17 @@ use crate::harness::{
     Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, TrainContext,
     TrainOptions, TrainSummary, load_config, train,
 };
+use crate::imitation::gail::{Gail, GailConfig};
+use crate::imitation::gcl::{Gcl, GclConfig};
 use crate::imitation::{Bc, BcConfig};
 use crate::pg::a2c::{A2c, A2cConfig};
+use crate::pg::online_ac::{OnlineAc, OnlineAcConfig};
 use crate::pg::ppo::{Ppo, PpoConfig};
 use crate::pg::reinforce::{Reinforce, ReinforceConfig};
+use crate::pg::trpo::{Trpo, TrpoConfig};
+use crate::value::cem_q::{CemQ, CemQConfig};
 use crate::value::dqn::{Dqn, DqnConfig};
+use crate::value::naf::{Naf, NafConfig};
 
 /// Step budget when neither the request nor the config gives one.
 pub const DEFAULT_TOTAL_STEPS: u64 = 100_000;
@@ -81,6 +87,31 @@ static ALGORITHMS: &[AlgoEntry] = &[
         load: |dir, env| Ok(Box::new(Dqn::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
+        name: "soft_q",
+        description: "Soft Q-learning: soft (log-sum-exp) Bellman backup, Boltzmann policy, replay, target net (notes §13)",
+        train: |req| {
+            train_with::<crate::value::soft_q::SoftQConfig, crate::value::soft_q::SoftQ>(
+                req,
+                "soft_q",
+                crate::value::soft_q::SoftQ::from_factory,
+                crate::value::soft_q::SoftQ::load_from_factory,
+            )
+        },
+        load: |dir, env| Ok(Box::new(crate::value::soft_q::SoftQ::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "naf",
+        description: "NAF: Q = V + quadratic advantage, closed-form argmax over continuous actions (notes §7.5)",
+        train: |req| train_with::<NafConfig, Naf>(req, "naf", Naf::from_factory, Naf::load_from_factory),
+        load: |dir, env| Ok(Box::new(Naf::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "cem_q",
+        description: "Continuous-action Q-learning, max over actions by CEM or sampling (QT-Opt style, notes §7.5)",
+        train: |req| train_with::<CemQConfig, CemQ>(req, "cem_q", CemQ::from_factory, CemQ::load_from_factory),
+        load: |dir, env| Ok(Box::new(CemQ::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
         name: "ddpg",
         description: "DDPG: a deterministic actor trained through a learned Q, Polyak targets (notes §7.5)",
         train: |req| train_with::<DdpgConfig, Ddpg>(req, "ddpg", Ddpg::from_factory, Ddpg::load_from_factory),
@@ -111,10 +142,41 @@ static ALGORITHMS: &[AlgoEntry] = &[
         load: |dir, env| Ok(Box::new(A2c::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
+        name: "trpo",
+        description: "TRPO / NPG: conjugate gradient on the analytic Fisher, KL line search (notes §8.4.2, §8.5)",
+        train: |req| train_with::<TrpoConfig, Trpo>(req, "trpo", Trpo::from_factory, Trpo::load_from_factory),
+        load: |dir, env| Ok(Box::new(Trpo::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "online_ac",
+        description: "Online one-step actor-critic: a TD(0) critic and an actor step after every transition (notes §5.2)",
+        train: |req| {
+            train_with::<OnlineAcConfig, OnlineAc>(
+                req,
+                "online_ac",
+                OnlineAc::from_factory,
+                OnlineAc::load_from_factory,
+            )
+        },
+        load: |dir, env| Ok(Box::new(OnlineAc::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
         name: "bc",
         description: "Behaviour cloning on a demonstrations file (`--set dataset=FILE`); steps are gradient updates (notes §2)",
         train: |req| train_with::<BcConfig, Bc>(req, "bc", Bc::from_factory, Bc::load_from_factory),
         load: |dir, env| Ok(Box::new(Bc::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "gail",
+        description: "GAIL: a discriminator's reward −log(1 − D(s, a)) trained by PPO (`--set demo_path=FILE`, notes §14.7)",
+        train: |req| train_with::<GailConfig, Gail>(req, "gail", Gail::from_factory, Gail::load_from_factory),
+        load: |dir, env| Ok(Box::new(Gail::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "gcl",
+        description: "Guided cost learning: importance-sampled MaxEnt IRL with a PPO policy (`--set demo_path=FILE`, notes §14.7)",
+        train: |req| train_with::<GclConfig, Gcl>(req, "gcl", Gcl::from_factory, Gcl::load_from_factory),
+        load: |dir, env| Ok(Box::new(Gcl::load_from_factory(dir, env)?)),
     },
 ];
 
@@ -345,13 +407,16 @@ where
         }
     };
     let run_path = run.path().to_path_buf();
+    let previous_best = if request.resume.is_some() { run.best_eval_return()? } else { None };
     let mut options = TrainOptions::new(info.total_steps);
     options.start_step = start_step;
     options.progress = request.progress;
     let mut ctx = TrainContext::for_run(run, options)?;
     let eval_seed = info.seed.wrapping_add(EVAL_SEED_OFFSET);
     if info.eval_every > 0 {
-        ctx.add_callback(EvalCallback::new(env_fn()?, info.eval_every, info.eval_episodes, eval_seed));
+        ctx.add_callback(
+            EvalCallback::new(env_fn()?, info.eval_every, info.eval_episodes, eval_seed).with_best(previous_best),
+        );
     }
     if info.checkpoint_every > 0 {
         ctx.add_callback(CheckpointCallback::new(info.checkpoint_every, info.keep_checkpoints));

@@ -1,6 +1,7 @@
 //! A2C: learning CartPole-v1, n-step and GAE advantages, shared trunk, checkpoints.
 
-use deeprl_algos::harness::callbacks::{EvalCallback, TrainContext, TrainOptions, train};
+use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
+use deeprl_algos::harness::config::{load_config, zoo_preset};
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::harness::{ProgressMode, Result};
 use deeprl_algos::pg::a2c::{A2c, A2cConfig};
@@ -19,13 +20,16 @@ fn one_thread() {
 }
 
 #[test]
-fn a2c_solves_cartpole() -> Result<()> {
+fn a2c_solves_cartpole_in_100k_steps_with_the_zoo_preset() -> Result<()> {
     one_thread();
+    // zoo/a2c.toml: SB3's A2C with gamma 0.98 and GAE λ 0.95 (with RL-Zoo's 0.99 / 1.0 the
+    // policy reaches 500 early, then oscillates: seed 0 ended at 218 after 100k steps).
+    let preset = zoo_preset("a2c", "CartPole-v1")?;
+    let config: A2cConfig = load_config(preset.as_ref(), None, &[])?;
+    assert_eq!((config.gamma, config.gae_lambda, config.n_envs), (0.98, 0.95, 8));
     let env = deeprl_envs::make("CartPole-v1")?;
-    let mut agent = A2c::new(A2cConfig::default(), env, 3)?;
-    // RL-Zoo trains A2C on CartPole for 500k steps; stop once a 10-episode evaluation is perfect.
-    let mut ctx = TrainContext::in_memory(quiet(500_000));
-    ctx.add_callback(EvalCallback::new(deeprl_envs::make("CartPole-v1")?, 5_000, 10, 777).stop_at(500.0));
+    let mut agent = A2c::new(config, env, 0)?;
+    let mut ctx = TrainContext::in_memory(quiet(100_000));
     let start = std::time::Instant::now();
     let summary = train(&mut agent, &mut ctx)?;
     eprintln!(

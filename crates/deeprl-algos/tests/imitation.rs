@@ -8,8 +8,9 @@ use deeprl_algos::harness::{Agent, HarnessError, Result};
 use deeprl_algos::imitation::dagger::{DaggerConfig, record_expert_labels, run_dagger};
 use deeprl_algos::imitation::expert::log_sigmoid;
 use deeprl_algos::imitation::{
-    Bc, BcConfig, BcLoss, CartPoleExpert, CountingExpert, DemoStep, Demonstrations, ExpertLogProb, ExpertPolicy,
-    FnExpert, ImitationReward, Tightrope, TightropeExpert, record_from_agent, record_from_expert,
+    Bc, BcConfig, BcLoss, BcPolicy, CartPoleExpert, CountingExpert, CueMemory, CueMemoryExpert, DemoStep,
+    Demonstrations, ExpertLogProb, ExpertPolicy, FnExpert, ImitationReward, Tightrope, TightropeExpert,
+    record_from_agent, record_from_expert,
 };
 use deeprl_core::wrappers::FrameStack;
 use deeprl_core::{Action, BoxSpace, Env, Space};
@@ -355,5 +356,67 @@ fn imitation_reward_is_the_expert_log_probability() -> Result<()> {
     assert!((log_sigmoid(0.0) + std::f64::consts::LN_2).abs() < 1e-15);
     assert!((log_sigmoid(-800.0) + 800.0).abs() < 1e-9, "no overflow");
     assert!(e.log_prob(&s, &Action::Discrete(2)).is_err());
+    Ok(())
+}
+
+/// Success rate of `bc` over `episodes` CueMemory episodes (seeds 10_000 + i), forgetting its
+/// memory at every episode start.
+fn cue_success(bc: &mut Bc, env: &mut CueMemory, episodes: usize) -> Result<f64> {
+    let mut obs = vec![0.0f32; 3];
+    let mut successes = 0.0;
+    for i in 0..episodes {
+        env.reset_into(Some(10_000 + i as u64), &mut obs)?;
+        bc.reset_memory();
+        loop {
+            let action = bc.act(&obs, true)?;
+            let outcome = env.step_into(&action, &mut obs)?;
+            successes += outcome.reward;
+            if outcome.done() {
+                break;
+            }
+        }
+    }
+    Ok(successes / episodes as f64)
+}
+
+#[test]
+fn gru_bc_remembers_the_cue_that_mlp_bc_cannot_see() -> Result<()> {
+    one_thread();
+    let mut env = CueMemory::new();
+    let mut expert = CueMemoryExpert::default();
+    let demos = record_from_expert(&mut expert, "CueMemoryExpert", &mut env, 200, 0)?;
+    assert_eq!((demos.len(), demos.episode_returns().iter().sum::<f64>()), (1600, 200.0), "the expert always wins");
+
+    let gru_config = BcConfig {
+        policy: BcPolicy::Gru,
+        hidden_sizes: vec![32],
+        gru_hidden_size: 32,
+        sequence_length: 16,
+        sequences_per_batch: 16,
+        learning_rate: 3e-3,
+        gradient_steps: 300,
+        ..BcConfig::default()
+    };
+    let mut gru = Bc::for_env(gru_config, &env, 0)?;
+    let loss = gru.fit_config(&demos)?;
+    let gru_success = cue_success(&mut gru, &mut env, 200)?;
+    // The harness's evaluation resets the memory at each episode start (Agent::start_episode).
+    let harness_eval = deeprl_algos::harness::evaluate_agent(&mut env, &mut gru, 200, 10_000)?;
+    assert_eq!(harness_eval.mean, gru_success, "evaluate_agent starts every episode with a fresh memory");
+
+    let mut mlp = Bc::for_env(BcConfig { gradient_steps: 500, ..BcConfig::default() }, &env, 0)?;
+    mlp.fit_config(&demos)?;
+    let mlp_success = cue_success(&mut mlp, &mut env, 200)?;
+    eprintln!("cue memory: GRU BC {gru_success} (loss {loss}), MLP BC {mlp_success}");
+    assert!(gru_success >= 0.9, "GRU BC success {gru_success} (final loss {loss})");
+    assert!((0.35..=0.65).contains(&mlp_success), "MLP BC success {mlp_success}: it cannot see the cue");
+
+    // The recurrent policy survives save/load: same log-probabilities of an episode.
+    let dir = scratch("gru-bc");
+    gru.save(&dir)?;
+    let restored = Bc::load(&dir)?;
+    let (rows, actions) = (&demos.obs()[..24], &demos.actions()[..8]);
+    assert_eq!(restored.log_prob(rows, actions, 8)?, gru.log_prob(rows, actions, 8)?);
+    std::fs::remove_dir_all(&dir).ok();
     Ok(())
 }

@@ -1,11 +1,14 @@
 //! Acceptance tests of the planners (notes §9): LQR against an independent Riccati
-//! solver and brute force, iLQR swing-ups, CEM-MPC on Pendulum-v1, MCTS on CartPole-v1.
+//! solver and brute force, iLQR swing-ups, collocation against LQR, CEM-MPC on Pendulum-v1,
+//! MCTS on CartPole-v1.
 
 use std::f64::consts::PI;
 
+use deeprl_algos::planning::collocation::{Collocation, CollocationOptions};
 use deeprl_algos::planning::ilqr::{IlqrMpc, IlqrOptions};
 use deeprl_algos::planning::lqr::{LqrProblem, LqrStage, solve_infinite_horizon};
 use deeprl_algos::planning::mcts::{Mcts, MctsOptions};
+use deeprl_algos::planning::models::LinearQuadraticModel;
 use deeprl_algos::planning::models::{CartPoleSwingUp, PendulumModel, angle_normalize};
 use deeprl_algos::planning::shooting::{Cem, CemOptions, Mpc, SequenceOptimizer};
 use deeprl_algos::planning::{
@@ -421,4 +424,214 @@ fn run_planner_validates_names_options_and_spaces() {
     let report = run_planner("mcts", "CartPole-v1", &PlannerOptions { episodes: 2, ..opts }).unwrap();
     assert_eq!(report.episode_returns.len(), 2);
     assert_eq!(report.episode_lengths, vec![15, 15]);
+}
+
+/// The open-loop unstable 3-state, 2-control system of the DARE test as a model.
+fn coupled_linear_model() -> LinearQuadraticModel {
+    let a = Mat::from_rows(&[&[1.02, 0.1, 0.0], &[0.0, 0.99, 0.1], &[0.05, 0.0, 1.01]]).unwrap();
+    let b = Mat::from_rows(&[&[0.0, 0.05], &[0.1, 0.0], &[0.02, 0.1]]).unwrap();
+    let q = Mat::from_rows(&[&[1.0, 0.1, 0.0], &[0.1, 0.5, 0.05], &[0.0, 0.05, 0.2]]).unwrap();
+    let r = Mat::from_rows(&[&[0.3, 0.05], &[0.05, 0.2]]).unwrap();
+    LinearQuadraticModel::new(a, b, q, r).unwrap()
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn collocation_on_a_linear_quadratic_system_equals_lqr() {
+    let horizon = 40;
+    let mut model = coupled_linear_model();
+    let x0 = [1.0, -0.5, 0.3];
+    let (xs, us, lqr_cost) = {
+        let problem = model.lqr_problem(horizon, None).unwrap();
+        let sol = problem.solve().unwrap();
+        assert!((sol.cost_to_go(0, &x0) - sol.rollout(&problem, &x0).2).abs() < 1e-10);
+        sol.rollout(&problem, &x0)
+    };
+    let lqr_states: Vec<f64> = xs.concat();
+    let lqr_controls: Vec<f64> = us.concat();
+    let options = CollocationOptions { horizon, ..Default::default() };
+    // From a shooting rollout of zero controls, and from an infeasible random guess.
+    let mut rng = DeepRng::seed_from_u64(3);
+    let guess_states: Vec<f64> = (0..(horizon + 1) * 3).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let guess_controls: Vec<f64> = (0..horizon * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+    for from_rollout in [true, false] {
+        let mut solver = Collocation::new(3, 2, options.clone()).unwrap();
+        if from_rollout {
+            let start = solver.initialize_with_rollout(&mut model, &x0, &vec![0.0; horizon * 2]).unwrap();
+            assert!(start > lqr_cost + 1.0 && solver.max_defect() == 0.0);
+        } else {
+            solver.set_trajectory(&guess_states, &guess_controls).unwrap();
+        }
+        let summary = solver.solve(&mut model, &x0).unwrap();
+        assert!(summary.converged && summary.iterations <= 5, "from_rollout {from_rollout}: {summary:?}");
+        assert!(summary.max_defect < 1e-12, "{summary:?}");
+        assert!((summary.cost - lqr_cost).abs() < 1e-10 * lqr_cost, "{} vs LQR {lqr_cost}", summary.cost);
+        assert!(max_abs_diff(solver.controls(), &lqr_controls) < 1e-8, "from_rollout {from_rollout}");
+        assert!(max_abs_diff(solver.states(), &lqr_states) < 1e-8, "from_rollout {from_rollout}");
+    }
+}
+
+/// `LinearGaussian-v0` without process noise, as the registry builds it.
+fn noiseless_linear_gaussian() -> Box<dyn Env> {
+    deeprl_envs::registry::make_with("LinearGaussian-v0", &[("noise_std", "0")]).unwrap()
+}
+
+#[test]
+fn linear_gaussian_model_predicts_the_registered_env_step_for_step() {
+    use deeprl_algos::planning::linear_gaussian_model;
+    let mut model = linear_gaussian_model().unwrap();
+    let mut env = noiseless_linear_gaussian();
+    assert_eq!((model.state_dim(), model.b().cols()), (2, 1));
+    // Q and R symmetric and positive: the LQR below needs them so.
+    assert_eq!(model.q().max_abs_diff(&model.q().transpose()), 0.0);
+    assert!(model.q()[(0, 0)] > 0.0 && model.q()[(1, 1)] > 0.0 && model.r()[(0, 0)] > 0.0);
+    let mut rng = DeepRng::seed_from_u64(11);
+    let mut obs = env.reset(Some(5)).unwrap();
+    let mut next = [0.0; 2];
+    for t in 0..60 {
+        let x = env.state().unwrap();
+        let u: f32 = rng.random_range(-3.0..3.0);
+        let reward = model.step(&x, &[f64::from(u)], &mut next).unwrap().reward;
+        let outcome = env.step_into(&Action::Continuous(vec![u]), &mut obs).unwrap();
+        let env_next = env.state().unwrap();
+        assert!(max_abs_diff(&env_next, &next) < 1e-12, "step {t}: env {env_next:?}, model {next:?}");
+        assert!((outcome.reward - reward).abs() < 1e-12 * (1.0 + reward.abs()), "step {t}");
+    }
+    // With the registry's noise the residual x' − (A x + B u) is that noise: zero mean,
+    // covariance noise_std² I (the Σ_w of the closed forms below).
+    let mut noisy = deeprl_envs::make("LinearGaussian-v0").unwrap();
+    noisy.reset(Some(6)).unwrap();
+    let (mut sum, mut sum_sq, mut cross, mut count) = ([0.0f64; 2], [0.0f64; 2], 0.0, 0.0);
+    for _ in 0..40 {
+        noisy.reset(None).unwrap();
+        for _ in 0..100 {
+            let x = noisy.state().unwrap();
+            model.step(&x, &[0.0], &mut next).unwrap();
+            noisy.step_into(&Action::Continuous(vec![0.0]), &mut obs).unwrap();
+            let w: Vec<f64> = noisy.state().unwrap().iter().zip(&next).map(|(a, b)| a - b).collect();
+            (0..2).for_each(|i| (sum[i], sum_sq[i]) = (sum[i] + w[i], sum_sq[i] + w[i] * w[i]));
+            cross += w[0] * w[1];
+            count += 1.0;
+        }
+    }
+    for i in 0..2 {
+        // 4000 draws: the mean's standard error is 1.6e-4, the variance's about 2.2 %.
+        assert!((sum[i] / count).abs() < 8e-4, "noise mean {i}: {}", sum[i] / count);
+        let var = sum_sq[i] / count;
+        assert!((var / 1e-4 - 1.0).abs() < 0.1, "noise variance {i}: {var}");
+    }
+    assert!((cross / count).abs() < 1e-5, "noise covariance {}", cross / count);
+}
+
+#[test]
+fn identify_rejects_noisy_and_nonlinear_envs() {
+    let mut noisy = deeprl_envs::make("LinearGaussian-v0").unwrap();
+    let err = LinearQuadraticModel::identify(noisy.as_mut()).unwrap_err().to_string();
+    assert!(err.contains("LinearGaussian-v0 is not x' = A x + B u"), "{err}");
+    let mut pendulum = deeprl_envs::make("Pendulum-v1").unwrap();
+    let err = LinearQuadraticModel::identify(pendulum.as_mut()).unwrap_err().to_string();
+    assert!(err.contains("Pendulum-v1 is not"), "{err}");
+    let mut cartpole = deeprl_envs::make("CartPole-v1").unwrap();
+    let err = LinearQuadraticModel::identify(cartpole.as_mut()).unwrap_err().to_string();
+    assert!(err.contains("Discrete"), "{err}");
+    // The noiseless env is identified exactly: A x + B u at a point off the probes.
+    let mut env = noiseless_linear_gaussian();
+    let model = LinearQuadraticModel::identify(env.as_mut()).unwrap();
+    let mut obs = [0.0f32; 2];
+    env.set_state(&[0.3, -1.7], &mut obs).unwrap();
+    env.step_into(&Action::Continuous(vec![0.9]), &mut obs).unwrap();
+    let predicted: Vec<f64> = model
+        .a()
+        .mul_vec(&[0.3, -1.7])
+        .iter()
+        .zip(model.b().mul_vec(&[f64::from(0.9f32)]))
+        .map(|(a, b)| a + b)
+        .collect();
+    assert!(max_abs_diff(&env.state().unwrap(), &predicted) < 1e-12);
+}
+
+/// Mean and standard error of `values`.
+fn mean_and_standard_error(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+#[test]
+fn lqr_planner_on_linear_gaussian_matches_the_closed_form_and_beats_zero_control() {
+    use deeprl_algos::planning::{PlannerOptions, linear_gaussian_model, run_planner};
+    use deeprl_core::seeding::SeedSequence;
+    let env = deeprl_envs::make("LinearGaussian-v0").unwrap();
+    let horizon = env.spec().max_episode_steps.unwrap();
+    assert_eq!(horizon, 100);
+    let model = linear_gaussian_model().unwrap();
+    let noise_cov = Mat::diag(&[1e-4, 1e-4]);
+    let sol = model.lqr_problem(horizon, Some(noise_cov.clone())).unwrap().solve().unwrap();
+    // §9.4, linear-Gaussian case: E[cost | x₀] = ½ x₀ᵀ V₀ x₀ + Σ_t ½ tr(V_{t+1} Σ_w); over
+    // x₀ ~ N(0, I) the first term averages ½ tr(V₀).
+    let noise_cost: f64 = (0..horizon).map(|t| 0.5 * sol.value_mats[t + 1].matmul(&noise_cov).trace()).sum();
+    assert!((sol.value_consts[0] - noise_cost).abs() < 1e-12, "{} vs {noise_cost}", sol.value_consts[0]);
+    assert!(noise_cost > 0.0);
+    let expected_return = -(0.5 * sol.value_mats[0].trace() + noise_cost);
+    // Zero control: E[cost] = Σ_t ½ tr(Q P_t), P₀ = I, P_{t+1} = A P_t Aᵀ + Σ_w.
+    let (mut p, mut zero_expected_return) = (Mat::identity(2), 0.0);
+    for _ in 0..horizon {
+        zero_expected_return -= 0.5 * model.q().matmul(&p).trace();
+        p = model.a().matmul(&p).matmul(&model.a().transpose()).add(&noise_cov);
+    }
+
+    let episodes = 800;
+    let options = PlannerOptions { episodes, seed: 4, ..Default::default() };
+    let report = run_planner("lqr", "LinearGaussian-v0", &options).unwrap();
+    assert_eq!(report.episode_lengths, vec![horizon; episodes]);
+    let (mean, se) = mean_and_standard_error(&report.episode_returns);
+    assert!((mean - expected_return).abs() < 4.0 * se, "LQR: mean {mean} ± {se}, closed form {expected_return}");
+    // Given each episode's start state (run_planner resets episode i with env_seed(i)) the
+    // spread left is the process noise's, so this pins the policy's cost much tighter.
+    let seeds = SeedSequence::new(options.seed);
+    let mut probe = deeprl_envs::make("LinearGaussian-v0").unwrap();
+    let residuals: Vec<f64> = (0..episodes)
+        .map(|i| {
+            probe.reset(Some(seeds.env_seed(i))).unwrap();
+            report.episode_returns[i] + sol.cost_to_go(0, &probe.state().unwrap())
+        })
+        .collect();
+    let (residual_mean, residual_se) = mean_and_standard_error(&residuals);
+    assert!(residual_mean.abs() < 4.0 * residual_se && residual_se < 0.05 * se, "{residual_mean} ± {residual_se}");
+
+    // The zero-control policy from the same start states, against its own closed form.
+    let mut zero_env = deeprl_envs::make("LinearGaussian-v0").unwrap();
+    let mut obs = [0.0f32; 2];
+    let zero_returns: Vec<f64> = (0..episodes)
+        .map(|i| {
+            zero_env.reset_into(Some(seeds.env_seed(i)), &mut obs).unwrap();
+            let mut total = 0.0;
+            loop {
+                let outcome = zero_env.step_into(&Action::Continuous(vec![0.0]), &mut obs).unwrap();
+                total += outcome.reward;
+                if outcome.done() {
+                    return total;
+                }
+            }
+        })
+        .collect();
+    let (zero_mean, zero_se) = mean_and_standard_error(&zero_returns);
+    assert!(
+        (zero_mean - zero_expected_return).abs() < 4.0 * zero_se,
+        "{zero_mean} ± {zero_se} vs {zero_expected_return}"
+    );
+    assert!(expected_return > 0.1 * zero_expected_return, "LQR {expected_return}, zero control {zero_expected_return}");
+    assert!(mean > 0.1 * zero_mean, "LQR {mean}, zero control {zero_mean}");
+    for (i, (lqr, zero)) in report.episode_returns.iter().zip(&zero_returns).enumerate() {
+        assert!(lqr >= zero, "episode {i}: LQR {lqr} < zero control {zero}");
+    }
+    // Same seed, same returns; planning on another env is refused by name.
+    assert_eq!(run_planner("lqr", "LinearGaussian-v0", &options).unwrap().episode_returns, report.episode_returns);
+    let err = run_planner("lqr", "Pendulum-v1", &options).unwrap_err().to_string();
+    assert!(err.contains("LinearGaussian-v0") && err.contains("Pendulum-v1"), "{err}");
 }

@@ -5,8 +5,8 @@ use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::harness::{Agent, ProgressMode, Result};
 use deeprl_algos::pg::ppo::{
-    LossCoefs, LossGrads, MinibatchView, NetOutputs, PolicyHead, PolicyObjective, Ppo, PpoConfig,
-    actor_critic_gradients,
+    ActorCritic, LossCoefs, LossGrads, MinibatchView, NetOutputs, NetSpec, PolicyHead, PolicyObjective, Ppo, PpoConfig,
+    actor_critic_gradients, bc_gradients,
 };
 use deeprl_nn::candle_core::{Device, Tensor, Var};
 use deeprl_nn::{Categorical, DiagGaussian, Distribution};
@@ -320,5 +320,131 @@ fn ppo_learns_pendulum_quickly() -> Result<()> {
     let report = evaluate_agent(eval_env.as_mut(), &mut agent, 10, 10_000)?;
     eprintln!("PPO Pendulum 100k: {:.2} s, eval {}", start.elapsed().as_secs_f64(), report.mean);
     assert!(report.mean >= -600.0, "PPO Pendulum eval return {} < -600", report.mean);
+    Ok(())
+}
+
+#[test]
+fn imitation_loss_gradients_match_candle_autograd() -> candle_core_result::R<()> {
+    let dev = Device::Cpu;
+    let b = 5;
+    let coef = 0.7f32;
+    // Categorical, 3 actions.
+    let logits: Vec<f32> = (0..b * 3).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.3).collect();
+    let actions = [2.0f32, 0.0, 1.0, 1.0, 2.0];
+    let (mut dh, mut dl) = (vec![0.0f32; b * 3], Vec::<f32>::new());
+    let nll = bc_gradients(PolicyHead::Categorical { n: 3 }, &logits, &[], &actions, coef, &mut dh, &mut dl)?;
+    let z = Var::from_tensor(&Tensor::from_slice(&logits, (b, 3), &dev)?)?;
+    let lp = Categorical::from_logits(z.as_tensor())
+        .map_err(candle_core_result::nn)?
+        .log_prob(&Tensor::from_slice(&actions, b, &dev)?)
+        .map_err(candle_core_result::nn)?;
+    let loss = (lp.mean_all()?.neg()? * f64::from(coef))?;
+    let grads = loss.backward()?;
+    let want: Vec<f32> = grads.get(z.as_tensor()).ok_or("no logits gradient")?.flatten_all()?.to_vec1()?;
+    assert_close("categorical imitation logits", &dh, &want, 1e-5);
+    assert!((nll as f32 * coef - loss.to_scalar::<f32>()?).abs() < 1e-5, "loss {nll} vs {loss}");
+
+    // Diagonal Gaussian, 2 dims.
+    let means: Vec<f32> = (0..b * 2).map(|i| ((i * 5 % 7) as f32 - 3.0) * 0.4).collect();
+    let log_std = [-0.3f32, 0.2];
+    let actions: Vec<f32> = (0..b * 2).map(|i| ((i * 3 % 5) as f32 - 2.0) * 0.5).collect();
+    let (mut dh, mut dl) = (vec![0.0f32; b * 2], vec![0.0f32; 2]);
+    let nll = bc_gradients(PolicyHead::Gaussian { dim: 2 }, &means, &log_std, &actions, coef, &mut dh, &mut dl)?;
+    let mu = Var::from_tensor(&Tensor::from_slice(&means, (b, 2), &dev)?)?;
+    let ls = Var::from_tensor(&Tensor::from_slice(&log_std, 2, &dev)?)?;
+    let lp = DiagGaussian::new(mu.as_tensor(), ls.as_tensor())
+        .map_err(candle_core_result::nn)?
+        .log_prob(&Tensor::from_slice(&actions, (b, 2), &dev)?)
+        .map_err(candle_core_result::nn)?;
+    let loss = (lp.mean_all()?.neg()? * f64::from(coef))?;
+    let grads = loss.backward()?;
+    let read = |v: &Var| -> candle_core_result::R<Vec<f32>> {
+        Ok(grads.get(v.as_tensor()).ok_or("missing gradient")?.flatten_all()?.to_vec1()?)
+    };
+    assert_close("gaussian imitation means", &dh, &read(&mu)?, 1e-5);
+    assert_close("gaussian imitation log_std", &dl, &read(&ls)?, 1e-5);
+    assert!((nll as f32 * coef - loss.to_scalar::<f32>()?).abs() < 1e-4, "loss {nll} vs {loss}");
+    Ok(())
+}
+
+/// The gradient buffers of `net`, copied.
+fn grads_of(net: &mut ActorCritic) -> Vec<Vec<f32>> {
+    let mut out = Vec::new();
+    let _ = net.for_each_param(|_, _, g| {
+        out.push(g.to_vec());
+        Ok(())
+    });
+    out
+}
+
+#[test]
+fn imitation_loss_backpropagates_like_finite_differences_and_adds_to_the_rl_gradient() -> Result<()> {
+    let (obs_dim, b) = (3, 6);
+    let obs: Vec<f32> = (0..b * obs_dim).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.2).collect();
+    let coef = 0.7f32;
+    for (head, actions, shared) in [
+        (PolicyHead::Categorical { n: 3 }, vec![2.0f32, 0.0, 1.0, 1.0, 2.0, 0.0], false),
+        (PolicyHead::Categorical { n: 3 }, vec![2.0f32, 0.0, 1.0, 1.0, 2.0, 0.0], true),
+        (PolicyHead::Gaussian { dim: 2 }, (0..b * 2).map(|i| ((i * 3 % 5) as f32 - 2.0) * 0.5).collect(), false),
+        (PolicyHead::Gaussian { dim: 2 }, (0..b * 2).map(|i| ((i * 3 % 5) as f32 - 2.0) * 0.5).collect(), true),
+    ] {
+        let spec = NetSpec {
+            hidden: vec![8, 5],
+            activation: deeprl_nn::Activation::Tanh,
+            // torch's init: the 0.01 output gain of the orthogonal one would make the gradients tiny.
+            ortho_init: false,
+            log_std_init: -0.2,
+            shared,
+        };
+        let mut net = ActorCritic::new(obs_dim, head, &spec, &mut deeprl_core::seeding::rng_from_seed(3), 1, b)?;
+        net.enable_bc(b)?;
+        net.zero_grads();
+        let nll = net.accumulate_bc_grads(&obs, &actions, coef)?;
+        let analytic = grads_of(&mut net);
+        // The loss from the public log-probabilities, as a function of the parameters.
+        let loss = |net: &mut ActorCritic| -> Result<f64> {
+            let mut lp = vec![0.0f32; b];
+            net.log_probs(&obs, &actions, &mut lp)?;
+            Ok(-f64::from(coef) * lp.iter().map(|&x| f64::from(x)).sum::<f64>() / b as f64)
+        };
+        assert!((loss(&mut net)? - f64::from(coef) * nll).abs() < 1e-5, "{head:?}: loss and reported NLL");
+        let eps = 1e-2f32;
+        let mut checked = 0;
+        for (k, buffer) in analytic.iter().enumerate() {
+            for i in (0..buffer.len()).step_by(3) {
+                let shift = |net: &mut ActorCritic, delta: f32| {
+                    net.for_each_param(|kk, params, _| {
+                        if kk == k {
+                            params[i] += delta;
+                        }
+                        Ok(())
+                    })
+                };
+                shift(&mut net, eps)?;
+                let up = loss(&mut net)?;
+                shift(&mut net, -2.0 * eps)?;
+                let down = loss(&mut net)?;
+                shift(&mut net, eps)?;
+                let numeric = (up - down) / (2.0 * f64::from(eps));
+                let got = f64::from(buffer[i]);
+                assert!(
+                    (got - numeric).abs() <= 2e-3 + 2e-2 * numeric.abs(),
+                    "{head:?} shared={shared} buffer {k}[{i}]: hand {got}, finite differences {numeric}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 30, "checked {checked} coordinates");
+        // The value network takes no gradient from the imitation term.
+        let value_buffer = if shared { 2 } else { 1 };
+        assert!(analytic[value_buffer].iter().all(|&g| g == 0.0), "{head:?}: value gradient");
+        // A second call adds to the buffers instead of overwriting them.
+        net.accumulate_bc_grads(&obs, &actions, coef)?;
+        for (twice, once) in grads_of(&mut net).iter().zip(&analytic) {
+            for (t, o) in twice.iter().zip(once) {
+                assert!((t - 2.0 * o).abs() <= 1e-6 * (1.0 + o.abs()), "{head:?}: accumulation {t} vs 2 × {o}");
+            }
+        }
+    }
     Ok(())
 }

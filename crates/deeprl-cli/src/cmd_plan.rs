@@ -13,18 +13,19 @@ use crate::gif_writer::write_gif;
 /// Arguments of `deeprl plan`.
 #[derive(Args)]
 pub struct PlanArgs {
-    /// Planner: random-shooting, cem, mppi, mcts or ilqr.
+    /// Planner: random-shooting, cem, mppi, mcts, ilqr, collocation or lqr (LinearGaussian-v0).
     planner: String,
     /// Registered environment id (the planner plans on a copy of it).
     #[arg(long)]
     env: String,
-    /// Planning horizon (rollout depth for MCTS).
+    /// Planning horizon (rollout depth for MCTS); lqr plans over the whole episode.
     #[arg(long)]
     horizon: Option<usize>,
-    /// Candidate sequences (random shooting, CEM), samples (MPPI) or simulations (MCTS) per step.
+    /// Candidate sequences (random shooting, CEM), samples (MPPI), simulations (MCTS) per step,
+    /// or the random-shooting rollouts that initialise collocation.
     #[arg(long)]
     budget: Option<usize>,
-    /// Optimisation rounds per control step (CEM, MPPI, iLQR).
+    /// Optimisation rounds per control step (CEM, MPPI, iLQR, collocation).
     #[arg(long)]
     iterations: Option<usize>,
     /// UCT exploration constant (MCTS).
@@ -85,11 +86,10 @@ pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
         for (i, (r, l)) in report.episode_returns.iter().zip(&report.episode_lengths).enumerate() {
             println!("  episode {i}: return {r:.2}, {l} steps");
         }
-        println!(
-            "  mean return {:.2}; {:.3} ms planning per control step",
-            report.mean_return,
-            report.seconds_per_step * 1e3
-        );
+        // LQR's table look-up takes well under a microsecond: show it in µs, not as 0.000 ms.
+        let ms = report.seconds_per_step * 1e3;
+        let timing = if ms >= 0.01 { format!("{ms:.3} ms") } else { format!("{:.2} µs", ms * 1e3) };
+        println!("  mean return {:.2}; {timing} planning per control step", report.mean_return);
     }
     if let Some(path) = &args.gif {
         if frames.is_empty() {

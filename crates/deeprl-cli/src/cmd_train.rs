@@ -251,6 +251,7 @@ pub fn render(args: &RenderArgs) -> Result<ExitCode> {
     let mut returns = Vec::new();
     for episode in 0..args.episodes {
         env.reset_into(Some(args.seed + episode as u64), &mut obs)?;
+        loaded.agent.start_episode();
         let Some(first) = env.render() else { bail!("{id} cannot render itself, so it cannot be recorded") };
         frames.push(first);
         let mut total = 0.0;

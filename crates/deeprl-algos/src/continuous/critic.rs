@@ -10,7 +10,9 @@
 
 use std::collections::BTreeMap;
 
-use deeprl_core::buffers::{ReplayBuffer, Transition};
+use std::path::Path;
+
+use deeprl_core::buffers::{Batch, ReplayBuffer, Transition};
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::{Action, Env, Space};
 use deeprl_nn::fast::gemm::{Mat, matmul};
@@ -422,6 +424,119 @@ pub fn uniform_unit_action(rng: &mut DeepRng, out: &mut [f32]) {
     for v in out {
         *v = rng.random_range(-1.0f32..1.0);
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Demonstrations in the replay buffer (notes §17.4)
+
+/// A demonstration file's transitions, kept permanently apart from the agent's replay buffer
+/// and mixed into every minibatch.
+pub struct DemoBuffer {
+    buffer: ReplayBuffer,
+    batch: Batch,
+}
+
+impl DemoBuffer {
+    /// Reads the demonstrations at `path` (the format of [`crate::imitation::dataset`]),
+    /// checks them against `env` (id, observation and action spaces) and stores each step as
+    /// a transition with its action in `scaler`'s unit box. The successor of a step is the
+    /// next step's observation; a terminated step needs none (it does not bootstrap), and a
+    /// truncated step, whose final observation the file does not keep, is left out.
+    pub fn load(path: &Path, env: &dyn Env, scaler: &ActionScaler) -> Result<Self> {
+        let demos = crate::imitation::dataset::Demonstrations::load_for_env(path, env)?;
+        Self::from_demonstrations(&demos, scaler)
+            .map_err(|e| HarnessError::InvalidArgument(format!("demonstrations {}: {e}", path.display())))
+    }
+
+    /// The transitions of `demos` (see [`load`](Self::load)), not checked against an env.
+    pub fn from_demonstrations(
+        demos: &crate::imitation::dataset::Demonstrations,
+        scaler: &ActionScaler,
+    ) -> Result<Self> {
+        Ok(Self { buffer: Self::transitions(demos, scaler)?, batch: Batch::new() })
+    }
+
+    /// The transitions of `demos` (see [`load`](Self::load)) in a buffer of their own.
+    pub fn transitions(
+        demos: &crate::imitation::dataset::Demonstrations,
+        scaler: &ActionScaler,
+    ) -> Result<ReplayBuffer> {
+        let (n, od, ad) = (demos.len(), demos.obs_dim(), demos.act_dim());
+        if ad != scaler.dim() {
+            return Err(HarnessError::InvalidArgument(format!(
+                "demonstrations have {ad} action values per step, the environment {}",
+                scaler.dim()
+            )));
+        }
+        let usable = |i: usize| demos.terminated()[i] == 1 || (demos.truncated()[i] == 0 && i + 1 < n);
+        let count = (0..n).filter(|&i| usable(i)).count();
+        if count == 0 {
+            return Err(HarnessError::InvalidArgument(
+                "demonstrations hold no usable transition (every step is the truncated end of an episode)".into(),
+            ));
+        }
+        let mut buffer = ReplayBuffer::new(count, od, ad)?;
+        let mut unit = vec![0.0f32; ad];
+        for i in (0..n).filter(|&i| usable(i)) {
+            let obs = &demos.obs()[i * od..(i + 1) * od];
+            let terminated = demos.terminated()[i] == 1;
+            // A terminated step's successor is never read (no bootstrap): its own row stands in.
+            let next = if terminated { obs } else { &demos.obs()[(i + 1) * od..(i + 2) * od] };
+            scaler.to_unit(&demos.actions()[i * ad..(i + 1) * ad], &mut unit);
+            for u in &mut unit {
+                *u = u.clamp(-1.0, 1.0);
+            }
+            buffer.add(&Transition {
+                obs,
+                action: &unit,
+                reward: demos.rewards()[i],
+                next_obs: next,
+                terminated,
+                truncated: false,
+            })?;
+        }
+        Ok(buffer)
+    }
+
+    /// The stored transitions.
+    pub fn buffer(&self) -> &ReplayBuffer {
+        &self.buffer
+    }
+
+    /// Number of stored transitions.
+    pub fn len(&self) -> usize {
+        self.buffer.len()
+    }
+
+    /// Whether no transition is stored (never true for a loaded buffer).
+    pub fn is_empty(&self) -> bool {
+        self.buffer.is_empty()
+    }
+
+    /// Samples `rows` demonstration transitions uniformly and appends them to `batch` (which
+    /// must have the same widths), so the last `rows` rows of `batch` are demonstrations.
+    pub fn append_sample(&mut self, rows: usize, rng: &mut DeepRng, batch: &mut Batch) -> Result<()> {
+        if rows == 0 {
+            return Ok(());
+        }
+        self.buffer.sample_into(rows, rng, &mut self.batch)?;
+        let d = &self.batch;
+        batch.obs.extend_from_slice(&d.obs);
+        batch.actions.extend_from_slice(&d.actions);
+        batch.rewards.extend_from_slice(&d.rewards);
+        batch.next_obs.extend_from_slice(&d.next_obs);
+        batch.terminated.extend_from_slice(&d.terminated);
+        batch.truncated.extend_from_slice(&d.truncated);
+        batch.weights.extend_from_slice(&d.weights);
+        batch.indices.extend_from_slice(&d.indices);
+        Ok(())
+    }
+}
+
+/// Rows of a minibatch of `batch_size` drawn from the demonstrations: round(ratio · B),
+/// at most B − 1 so the agent's own data always takes part.
+pub fn demo_rows(batch_size: usize, ratio: f64) -> usize {
+    ((batch_size as f64 * ratio).round() as usize).min(batch_size.saturating_sub(1))
 }
 
 // ---------------------------------------------------------------------------------------------

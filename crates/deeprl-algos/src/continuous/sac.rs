@@ -73,6 +73,24 @@ pub struct SacConfig {
     pub actor_hidden: Vec<usize>,
     /// Hidden widths of each critic.
     pub critic_hidden: Vec<usize>,
+    /// Explore with gSDE (generalized state-dependent exploration, SB3's `use_sde`): noise
+    /// h(s) W from the actor's last hidden features h and a matrix W ~ N(0, exp(L)²) resampled
+    /// every `sde_sample_freq` steps, instead of the state-dependent Gaussian head.
+    pub use_sde: bool,
+    /// Initial value of every entry of gSDE's log-std matrix L (SB3's `log_std_init`).
+    pub log_std_init: f64,
+    /// Steps between resamplings of gSDE's exploration matrix; −1: once per training round
+    /// (SB3 resamples at the start of each rollout).
+    pub sde_sample_freq: i64,
+    /// A demonstration file (the format of [`crate::imitation::dataset`]) whose transitions
+    /// are kept permanently in a buffer of their own and mixed into every minibatch (notes
+    /// §17.4); none by default.
+    pub demo_path: Option<String>,
+    /// Share of each minibatch drawn from the demonstrations (with `demo_path`).
+    pub demo_ratio: f64,
+    /// Weight of the auxiliary behaviour-cloning loss −log π(a_demo | s_demo) on the
+    /// demonstration rows, added to the actor loss (0: none).
+    pub bc_coef: f64,
 }
 
 impl Default for SacConfig {
@@ -94,6 +112,12 @@ impl Default for SacConfig {
             target_entropy_per_dim: -1.0,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
+            use_sde: false,
+            log_std_init: -3.0,
+            sde_sample_freq: -1,
+            demo_path: None,
+            demo_ratio: 0.25,
+            bc_coef: 0.0,
         }
     }
 }
@@ -129,6 +153,24 @@ impl AlgoConfig for SacConfig {
         }
         if self.actor_hidden.contains(&0) || self.critic_hidden.contains(&0) {
             return Err("hidden layer widths must be at least 1".into());
+        }
+        if self.use_sde && self.actor_hidden.is_empty() {
+            return Err("use_sde needs at least one actor hidden layer (its features drive the noise)".into());
+        }
+        if !self.log_std_init.is_finite() {
+            return Err(format!("log_std_init must be finite, got {}", self.log_std_init));
+        }
+        if self.sde_sample_freq == 0 || self.sde_sample_freq < -1 {
+            return Err(format!("sde_sample_freq must be -1 or at least 1, got {}", self.sde_sample_freq));
+        }
+        if !(0.0..1.0).contains(&self.demo_ratio) {
+            return Err(format!("demo_ratio must lie in [0, 1), got {}", self.demo_ratio));
+        }
+        if !(self.bc_coef.is_finite() && self.bc_coef >= 0.0) {
+            return Err(format!("bc_coef must be finite and >= 0, got {}", self.bc_coef));
+        }
+        if self.bc_coef > 0.0 && self.use_sde {
+            return Err("bc_coef with use_sde is not supported (the BC loss uses the Gaussian head)".into());
         }
         self.schedule().validate()
     }
@@ -210,12 +252,172 @@ pub fn actor_output_grad(sample: &SquashedSample<'_>, dq_da: &[f32], alpha: f32,
     }
 }
 
+/// SB3's `clip_mean` of the gSDE actor: the mean is clamped to ±this before the squash.
+pub const SDE_CLIP_MEAN: f32 = 2.0;
+/// Added to the gSDE variance (SB3's `epsilon`), so a zero feature row still has a density.
+pub const SDE_VARIANCE_EPS: f32 = 1e-6;
+
+/// Buffers of a gSDE sample of a minibatch, `[B × A]` each.
+#[derive(Clone, Debug, Default)]
+pub struct SdeSample {
+    /// The squashed actions tanh(clip(μ) + h W).
+    pub actions: Vec<f32>,
+    /// The noise h W of each row.
+    pub noise: Vec<f32>,
+    /// The per-row variances σ² = Σ_i h_i² exp(2 L_ij) + ε.
+    pub variances: Vec<f32>,
+    /// log π of each row, `[B]`.
+    pub log_probs: Vec<f32>,
+}
+
+impl SdeSample {
+    /// Buffers for `batch` rows of `act_dim` actions.
+    pub fn new(batch: usize, act_dim: usize) -> Self {
+        let n = batch * act_dim;
+        Self { actions: vec![0.0; n], noise: vec![0.0; n], variances: vec![0.0; n], log_probs: vec![0.0; batch] }
+    }
+}
+
+/// Generalized state-dependent exploration (gSDE, Raffin et al., 2022), as SB3's SAC uses it:
+/// with the actor's last hidden features h (`latent`, `[B × F]`, treated as constants), an
+/// exploration matrix W (`[F × A]`, W = exp(L) ⊙ ε) shared by the rows, the raw mean μ
+/// (`[B × A]`) and `std_sq` = exp(2L): u = clip(μ, ±2) + h W, a = tanh u, and
+/// log π(a) = Σ_j log N(u_j; μ_j, σ_j²) − log(1 − a_j²) with σ_j² = Σ_i h_i² exp(2 L_ij) + ε.
+pub fn sde_sample(mean: &[f32], latent: &[f32], w: &[f32], std_sq: &[f32], act_dim: usize, out: &mut SdeSample) {
+    let features = w.len() / act_dim.max(1);
+    let rows = mean.chunks_exact(act_dim).zip(latent.chunks_exact(features));
+    for (r, (mu, h)) in rows.enumerate() {
+        let mut sum = 0.0f32;
+        for j in 0..act_dim {
+            let (mut noise, mut var) = (0.0f32, SDE_VARIANCE_EPS);
+            for (i, &hi) in h.iter().enumerate() {
+                noise += hi * w[i * act_dim + j];
+                var += hi * hi * std_sq[i * act_dim + j];
+            }
+            let u = mu[j].clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN) + noise;
+            let k = r * act_dim + j;
+            out.actions[k] = u.tanh();
+            out.noise[k] = noise;
+            out.variances[k] = var;
+            let log_one_minus_tanh2 = 2.0 * (std::f32::consts::LN_2 - u - softplus(-2.0 * u));
+            sum += -0.5 * noise * noise / var - 0.5 * var.ln() - HALF_LN_2PI - log_one_minus_tanh2;
+        }
+        out.log_probs[r] = sum;
+    }
+}
+
+/// The gradients of the gSDE actor loss mean_b(α log π(a_b|s_b) − Q(s_b, a_b)) (with `dq_da`
+/// = ∂Q/∂a per row) with respect to the raw mean (`grad_mean`, `[B × A]`, zero where the mean
+/// was clipped) and to the log-std matrix L (`grad_log_std`, `[F × A]`, overwritten). With
+/// d_j = 2α a_j − g_j (1 − a_j²) (the same as the plain Gaussian's ∂/∂μ) and n = h W:
+/// ∂/∂L_ij = mean_b [h_i W_ij (d_j − α n_j/σ_j²) + α h_i² exp(2 L_ij) (n_j²/σ_j² − 1)/σ_j²].
+#[allow(clippy::too_many_arguments)]
+pub fn sde_actor_grads(
+    mean: &[f32],
+    latent: &[f32],
+    w: &[f32],
+    std_sq: &[f32],
+    sample: &SdeSample,
+    dq_da: &[f32],
+    alpha: f32,
+    act_dim: usize,
+    grad_mean: &mut [f32],
+    grad_log_std: &mut [f32],
+) {
+    let features = w.len() / act_dim.max(1);
+    let rows = mean.len() / act_dim.max(1);
+    let inv_b = 1.0 / rows.max(1) as f32;
+    grad_log_std.fill(0.0);
+    for r in 0..rows {
+        let h = &latent[r * features..(r + 1) * features];
+        for j in 0..act_dim {
+            let k = r * act_dim + j;
+            let a = sample.actions[k];
+            let d = 2.0 * alpha * a - dq_da[k] * (1.0 - a * a);
+            let clipped = !(-SDE_CLIP_MEAN..=SDE_CLIP_MEAN).contains(&mean[k]);
+            grad_mean[k] = if clipped { 0.0 } else { d * inv_b };
+            let (n, var) = (sample.noise[k], sample.variances[k]);
+            let c1 = (d - alpha * n / var) * inv_b;
+            let c2 = alpha * (n * n / var - 1.0) / var * inv_b;
+            for (i, &hi) in h.iter().enumerate() {
+                let m = i * act_dim + j;
+                grad_log_std[m] += hi * w[m] * c1 + hi * hi * std_sq[m] * c2;
+            }
+        }
+    }
+}
+
+/// Demonstration actions are clipped to ±this before atanh, so a saturated (±1) action has a
+/// finite pre-squash value (atanh(0.999) ≈ 3.8).
+pub const BC_ACTION_CLIP: f32 = 0.999;
+
+/// The behaviour-cloning loss mean_r(−log π(a_r|s_r)) of the tanh-Gaussian policy over the rows
+/// of `actor_out` (`[R × 2A]`, `[mean | raw log σ]`) at the unit-box demonstration actions
+/// `actions` (`[R × A]`); adds `coef ·` its gradient to `grad` (same layout as `actor_out`) and
+/// returns the unweighted loss. With u = atanh(a), z = (u − μ)/σ:
+/// −log π = Σ_j z²/2 + log σ + ½ log 2π + log(1 − a²); ∂/∂μ = −z/σ, ∂/∂log σ = 1 − z²
+/// (zero where log σ was clamped).
+pub fn bc_loss_and_grad(actor_out: &[f32], actions: &[f32], act_dim: usize, coef: f32, grad: &mut [f32]) -> f64 {
+    let rows = actions.len() / act_dim.max(1);
+    let scale = coef / rows.max(1) as f32;
+    let mut total = 0.0f64;
+    for r in 0..rows {
+        for j in 0..act_dim {
+            let a = actions[r * act_dim + j].clamp(-BC_ACTION_CLIP, BC_ACTION_CLIP);
+            let u = a.atanh();
+            let (mean, raw) = (actor_out[r * 2 * act_dim + j], actor_out[r * 2 * act_dim + act_dim + j]);
+            let log_std = raw.clamp(LOG_STD_MIN, LOG_STD_MAX);
+            let std = log_std.exp();
+            let z = (u - mean) / std;
+            total += f64::from(0.5 * z * z + log_std + HALF_LN_2PI + (1.0 - a * a).ln());
+            grad[r * 2 * act_dim + j] += scale * (-z / std);
+            if (LOG_STD_MIN..=LOG_STD_MAX).contains(&raw) {
+                grad[r * 2 * act_dim + act_dim + j] += scale * (1.0 - z * z);
+            }
+        }
+    }
+    total / rows.max(1) as f64
+}
+
 /// The temperature loss −log α · mean(log π + H̄) and its gradient with respect to log α,
 /// −mean(log π + H̄): negative (α grows) when the policy's entropy −mean log π is below H̄.
 pub fn temperature_loss_and_grad(log_alpha: f32, log_probs: &[f32], target_entropy: f32) -> (f64, f32) {
     let n = log_probs.len().max(1) as f64;
     let mean = log_probs.iter().map(|&lp| f64::from(lp + target_entropy)).sum::<f64>() / n;
     (-f64::from(log_alpha) * mean, -mean as f32)
+}
+
+/// gSDE's parameters and buffers.
+struct SdeState {
+    /// Width F of the actor's last hidden layer (the features h).
+    features: usize,
+    /// The log-std matrix L, `[F × A]`.
+    log_std: Vec<f32>,
+    adam: fast::Adam,
+    grads: Vec<f32>,
+    /// exp(2L), for the variances.
+    std_sq: Vec<f32>,
+    /// The exploration matrix of acting, resampled every `sde_sample_freq` steps.
+    explore_w: Vec<f32>,
+    /// The matrix of the current gradient step (resampled at each, as SB3).
+    train_w: Vec<f32>,
+    eps: Vec<f32>,
+    pi: SdeSample,
+    next: SdeSample,
+    act: SdeSample,
+}
+
+impl SdeState {
+    /// Draws W = exp(L) ⊙ ε into `explore_w` or `train_w`, refreshing exp(2L).
+    fn resample(&mut self, rng: &mut DeepRng, explore: bool) {
+        critic::fill_standard_normal(rng, &mut self.eps);
+        let w = if explore { &mut self.explore_w } else { &mut self.train_w };
+        for (((w, s2), &l), &e) in w.iter_mut().zip(self.std_sq.iter_mut()).zip(&self.log_std).zip(&self.eps) {
+            let std = l.exp();
+            *s2 = std * std;
+            *w = std * e;
+        }
+    }
 }
 
 /// Preallocated minibatch buffers of one gradient step.
@@ -253,6 +455,8 @@ struct StepLosses {
     ent_coef: f64,
     alpha: f64,
     entropy: f64,
+    /// The behaviour-cloning loss on the demonstration rows, when there are any.
+    bc: Option<f64>,
 }
 
 /// A SAC agent.
@@ -282,6 +486,12 @@ pub struct Sac {
     critic_ws: [Workspace; 2],
     critic_target_ws: [Workspace; 2],
     scratch: Scratch,
+    /// gSDE's state when `use_sde`.
+    sde: Option<SdeState>,
+    /// Draw a new gSDE exploration matrix before the next step.
+    resample_explore: bool,
+    /// Demonstration transitions mixed into every minibatch (`demo_path`).
+    demos: Option<critic::DemoBuffer>,
     explore_rng: DeepRng,
     update_rng: DeepRng,
     /// Seconds spent in gradient steps (for benchmarks: where the time goes).
@@ -295,9 +505,14 @@ impl Sac {
         let config_toml = config_to_toml(&config)?;
         let seeds = SeedSequence::new(seed);
         let collector = Collector::new(env, "sac", seeds.env_seed(0))?;
+        let demos = match &config.demo_path {
+            Some(path) => Some(critic::DemoBuffer::load(Path::new(path), collector.env(), collector.scaler())?),
+            None => None,
+        };
         let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
         let mut init_rng = seeds.rng("actor-critic-init");
-        let actor_cfg = critic::relu_mlp(obs_dim, &config.actor_hidden, 2 * act_dim, Activation::Identity);
+        let head = if config.use_sde { act_dim } else { 2 * act_dim };
+        let actor_cfg = critic::relu_mlp(obs_dim, &config.actor_hidden, head, Activation::Identity);
         let actor = critic::build_net(&actor_cfg, "actor", &mut init_rng)?;
         let critic_cfg = critic::relu_mlp(obs_dim + act_dim, &config.critic_hidden, 1, Activation::Identity);
         let critics = [
@@ -334,11 +549,33 @@ impl Sac {
             actor_grads: actor.zero_grads(),
             input_grad: InputGradScratch::default(),
             unit_action: vec![0.0; act_dim],
-            act_out: vec![0.0; 2 * act_dim],
+            act_out: vec![0.0; head],
             act_eps: vec![0.0; act_dim],
             act_std: vec![0.0; act_dim],
         };
+        let sde = match config.actor_hidden.last() {
+            Some(&features) if config.use_sde => {
+                let n = features * act_dim;
+                Some(SdeState {
+                    features,
+                    log_std: vec![config.log_std_init as f32; n],
+                    adam: fast::Adam::new(n, adam).map_err(nn)?,
+                    grads: vec![0.0; n],
+                    std_sq: vec![0.0; n],
+                    explore_w: vec![0.0; n],
+                    train_w: vec![0.0; n],
+                    eps: vec![0.0; n],
+                    pi: SdeSample::new(b, act_dim),
+                    next: SdeSample::new(b, act_dim),
+                    act: SdeSample::new(1, act_dim),
+                })
+            }
+            _ => None,
+        };
         Ok(Self {
+            demos,
+            sde,
+            resample_explore: true,
             buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
             target_entropy: (config.target_entropy_per_dim * act_dim as f64) as f32,
             actor_adam: fast::Adam::new(actor.num_params(), adam).map_err(nn)?,
@@ -404,6 +641,11 @@ impl Sac {
         f64::from(self.log_alpha[0]).exp()
     }
 
+    /// Number of demonstration transitions mixed into minibatches (0 without `demo_path`).
+    pub fn demo_transitions(&self) -> usize {
+        self.demos.as_ref().map_or(0, critic::DemoBuffer::len)
+    }
+
     /// The target entropy H̄.
     pub fn target_entropy(&self) -> f64 {
         f64::from(self.target_entropy)
@@ -430,6 +672,18 @@ impl Sac {
         let log_alpha = weights.load_vector("log_alpha")?;
         agent.log_alpha = [log_alpha.first().copied().unwrap_or(0.0)];
         weights.load_adam("log_alpha", &mut agent.alpha_adam, step_of(3))?;
+        if let Some(sde) = &mut agent.sde {
+            sde.log_std = weights.load_vector("sde_log_std")?;
+            if sde.log_std.len() != sde.std_sq.len() {
+                return Err(HarnessError::InvalidArgument(format!(
+                    "{}: sde_log_std has {} values, the actor needs {}",
+                    dir.display(),
+                    sde.log_std.len(),
+                    sde.std_sq.len()
+                )));
+            }
+            weights.load_adam("sde_log_std", &mut sde.adam, step_of(4))?;
+        }
         agent.step = meta.step;
         agent.n_updates = critic::extra_field(extra, "n_updates")?;
         agent.schedule = critic::extra_field(extra, "schedule")?;
@@ -447,7 +701,11 @@ impl Sac {
                 .net(&format!("critic{i}_target"), &self.critic_targets[i])?
                 .adam(&format!("critic{i}"), &self.critic_adams[i])?;
         }
-        w.vector("log_alpha", &self.log_alpha)?.adam("log_alpha", &self.alpha_adam)
+        w = w.vector("log_alpha", &self.log_alpha)?.adam("log_alpha", &self.alpha_adam)?;
+        if let Some(sde) = &self.sde {
+            w = w.vector("sde_log_std", &sde.log_std)?.adam("sde_log_std", &sde.adam)?;
+        }
+        Ok(w)
     }
 
     /// The unit-box action for `obs` into `scratch.unit_action`: tanh(μ) if `deterministic`,
@@ -456,7 +714,20 @@ impl Sac {
         let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
         let s = &mut self.scratch;
         s.act_out.copy_from_slice(out);
-        if deterministic {
+        if let Some(sde) = &mut self.sde {
+            if deterministic {
+                for (a, &m) in s.unit_action.iter_mut().zip(&s.act_out) {
+                    *a = m.clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN).tanh();
+                }
+            } else {
+                let latent = self.act_ws.layer_output(self.config.actor_hidden.len() - 1).unwrap_or(&[]);
+                if latent.len() != sde.features {
+                    return Err(HarnessError::InvalidArgument("sac: gSDE features of the wrong width".into()));
+                }
+                sde_sample(&s.act_out, latent, &sde.explore_w, &sde.std_sq, self.act_dim, &mut sde.act);
+                s.unit_action.copy_from_slice(&sde.act.actions);
+            }
+        } else if deterministic {
             for (a, &m) in s.unit_action.iter_mut().zip(&s.act_out[..self.act_dim]) {
                 *a = m.tanh();
             }
@@ -499,16 +770,32 @@ impl Sac {
             target_entropy,
             step,
             n_updates,
+            sde,
+            demos,
             ..
         } = self;
         let (b, od, ad) = (config.batch_size, *obs_dim, *act_dim);
-        buffer.sample_into(b, update_rng, &mut s.batch)?;
+        let last_hidden = config.actor_hidden.len().saturating_sub(1);
+        // The last `n_demo` rows come from the demonstrations (notes §17.4).
+        let n_demo = if demos.is_some() { critic::demo_rows(b, config.demo_ratio) } else { 0 };
+        buffer.sample_into(b - n_demo, update_rng, &mut s.batch)?;
+        if let Some(d) = demos.as_mut() {
+            d.append_sample(n_demo, update_rng, &mut s.batch)?;
+        }
 
-        // a ~ π(·|s), reparameterised, with log π(a|s).
+        // a ~ π(·|s), reparameterised, with log π(a|s) (gSDE: one fresh W for the whole step).
         critic::forward(actor, &s.batch.obs, b, actor_ws, "actor")?;
-        critic::fill_standard_normal(update_rng, &mut s.eps);
-        let out = actor_ws.output();
-        squashed_gaussian_sample(out, &s.eps, ad, &mut s.actions_pi, &mut s.stds_pi, &mut s.log_probs_pi);
+        if let Some(sde) = sde.as_mut() {
+            sde.resample(update_rng, false);
+            let latent = actor_ws.layer_output(last_hidden).unwrap_or(&[]);
+            sde_sample(actor_ws.output(), latent, &sde.train_w, &sde.std_sq, ad, &mut sde.pi);
+            s.actions_pi.copy_from_slice(&sde.pi.actions);
+            s.log_probs_pi.copy_from_slice(&sde.pi.log_probs);
+        } else {
+            critic::fill_standard_normal(update_rng, &mut s.eps);
+            let out = actor_ws.output();
+            squashed_gaussian_sample(out, &s.eps, ad, &mut s.actions_pi, &mut s.stds_pi, &mut s.log_probs_pi);
+        }
 
         // Temperature: α is read before its update, as in SB3.
         let alpha = log_alpha[0].exp();
@@ -519,15 +806,22 @@ impl Sac {
 
         // Soft target: y = r + γ (1 − terminated) (min_i Q_i'(s', a') − α log π(a'|s')), a' ~ π(·|s').
         let out_next = critic::forward(actor, &s.batch.next_obs, b, actor_next_ws, "actor")?;
-        critic::fill_standard_normal(update_rng, &mut s.eps_next);
-        squashed_gaussian_sample(
-            out_next,
-            &s.eps_next,
-            ad,
-            &mut s.actions_next,
-            &mut s.stds_next,
-            &mut s.log_probs_next,
-        );
+        if let Some(sde) = sde.as_mut() {
+            let latent = actor_next_ws.layer_output(last_hidden).unwrap_or(&[]);
+            sde_sample(actor_next_ws.output(), latent, &sde.train_w, &sde.std_sq, ad, &mut sde.next);
+            s.actions_next.copy_from_slice(&sde.next.actions);
+            s.log_probs_next.copy_from_slice(&sde.next.log_probs);
+        } else {
+            critic::fill_standard_normal(update_rng, &mut s.eps_next);
+            squashed_gaussian_sample(
+                out_next,
+                &s.eps_next,
+                ad,
+                &mut s.actions_next,
+                &mut s.stds_next,
+                &mut s.log_probs_next,
+            );
+        }
         critic::write_critic_input(&s.batch.next_obs, &s.actions_next, od, ad, &mut s.critic_in);
         for i in 0..2 {
             let q = critic::forward(&critic_targets[i], &s.critic_in, b, &mut critic_target_ws[i], "target critic")?;
@@ -566,6 +860,7 @@ impl Sac {
         actor_loss /= b as f64;
         critic::check_finite("actor loss", actor_loss, *step)?;
         s.dq_da.fill(0.0);
+        let mut bc_loss = None;
         for i in 0..2 {
             critic::input_gradient(&critics[i], &critic_ws[i], &s.grad_q[i], &mut s.critic_in_grad, &mut s.input_grad)?;
             for (g, row) in s.dq_da.chunks_exact_mut(ad).zip(s.critic_in_grad.chunks_exact(od + ad)) {
@@ -574,10 +869,30 @@ impl Sac {
                 }
             }
         }
-        let sample =
-            SquashedSample { actor_out: actor_ws.output(), eps: &s.eps, actions: &s.actions_pi, stds: &s.stds_pi };
-        actor_output_grad(&sample, &s.dq_da, alpha, ad, &mut s.actor_grad_out);
-        critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
+        if let Some(sde) = sde.as_mut() {
+            let latent = actor_ws.layer_output(last_hidden).unwrap_or(&[]);
+            let grad_mean = &mut s.actor_grad_out[..b * ad];
+            let (mean, w, s2) = (actor_ws.output(), &sde.train_w, &sde.std_sq);
+            sde_actor_grads(mean, latent, w, s2, &sde.pi, &s.dq_da, alpha, ad, grad_mean, &mut sde.grads);
+            critic::backward(actor, actor_ws, &s.actor_grad_out[..b * ad], &mut s.actor_grads, "actor")?;
+            sde.adam
+                .step(&mut sde.log_std, &sde.grads)
+                .map_err(|e| HarnessError::algorithm("gSDE log-std Adam step", e))?;
+        } else {
+            let sample =
+                SquashedSample { actor_out: actor_ws.output(), eps: &s.eps, actions: &s.actions_pi, stds: &s.stds_pi };
+            actor_output_grad(&sample, &s.dq_da, alpha, ad, &mut s.actor_grad_out);
+            if n_demo > 0 && config.bc_coef > 0.0 {
+                // Behaviour cloning on the demonstration rows: + bc_coef · mean(−log π(a_demo|s_demo)).
+                let first = b - n_demo;
+                let out = &actor_ws.output()[first * 2 * ad..];
+                let grad = &mut s.actor_grad_out[first * 2 * ad..];
+                let loss = bc_loss_and_grad(out, &s.batch.actions[first * ad..], ad, config.bc_coef as f32, grad);
+                critic::check_finite("behaviour-cloning loss", loss, *step)?;
+                bc_loss = Some(loss);
+            }
+            critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
+        }
         critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
 
         *n_updates += 1;
@@ -593,6 +908,7 @@ impl Sac {
             ent_coef: ent_coef_loss,
             alpha: f64::from(alpha),
             entropy,
+            bc: bc_loss,
         })
     }
 }
@@ -621,6 +937,13 @@ impl Agent for Sac {
         let mut losses = LossMeans::default();
         let mut obs = vec![0.0f32; self.obs_dim];
         while self.step < total_steps && !ctx.should_stop() {
+            if let Some(sde) = &mut self.sde {
+                let freq = self.config.sde_sample_freq;
+                if self.resample_explore || (freq > 0 && self.step.is_multiple_of(freq as u64)) {
+                    sde.resample(&mut self.explore_rng, true);
+                    self.resample_explore = false;
+                }
+            }
             if self.step < self.config.learning_starts {
                 critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
             } else {
@@ -631,6 +954,8 @@ impl Agent for Sac {
             let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
             let n = schedule.on_env_step(&mut self.schedule, ended);
             if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
+                // SB3 draws a new exploration matrix at the start of each rollout.
+                self.resample_explore |= self.config.sde_sample_freq < 0;
                 let started = std::time::Instant::now();
                 for _ in 0..n {
                     let l = self.gradient_step()?;
@@ -639,6 +964,9 @@ impl Agent for Sac {
                     losses.add("train/ent_coef_loss", l.ent_coef);
                     losses.add("train/ent_coef", l.alpha);
                     losses.add("train/entropy", l.entropy);
+                    if let Some(bc) = l.bc {
+                        losses.add("train/bc_loss", bc);
+                    }
                     if ctx.should_stop() {
                         break;
                     }
@@ -663,6 +991,7 @@ impl Agent for Sac {
             self.critic_adams[0].steps(),
             self.critic_adams[1].steps(),
             self.alpha_adam.steps(),
+            self.sde.as_ref().map_or(0, |sde| sde.adam.steps()),
         ];
         let extra = serde_json::json!({
             "seed": self.seed,

@@ -49,6 +49,10 @@ pub trait Agent {
     /// sample drawn from the agent's own seeded generator.
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action>;
 
+    /// Called before the first `act` of every episode that evaluation, recording and rendering
+    /// run: a recurrent policy forgets its hidden state here. Markovian agents need nothing.
+    fn start_episode(&mut self) {}
+
     /// Trains until `total_steps` environment steps, reporting to `ctx`.
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()>;
 

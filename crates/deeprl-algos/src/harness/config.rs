@@ -349,12 +349,18 @@ pub fn closest_key(key: &str, valid: &[String]) -> Option<String> {
 pub const ZOO_FILES: &[(&str, &str)] = &[
     ("reinforce", include_str!("../../../../zoo/reinforce.toml")),
     ("dqn", include_str!("../../../../zoo/dqn.toml")),
+    ("naf", include_str!("../../../../zoo/naf.toml")),
+    ("cem_q", include_str!("../../../../zoo/cem_q.toml")),
+    ("soft_q", include_str!("../../../../zoo/soft_q.toml")),
     ("ddpg", include_str!("../../../../zoo/ddpg.toml")),
     ("td3", include_str!("../../../../zoo/td3.toml")),
     ("sac", include_str!("../../../../zoo/sac.toml")),
     ("ppo", include_str!("../../../../zoo/ppo.toml")),
     ("a2c", include_str!("../../../../zoo/a2c.toml")),
+    ("trpo", include_str!("../../../../zoo/trpo.toml")),
+    ("online_ac", include_str!("../../../../zoo/online_ac.toml")),
     ("bc", include_str!("../../../../zoo/bc.toml")),
+    ("gail", include_str!("../../../../zoo/gail.toml")),
 ];
 
 /// Parses a zoo file: one table per environment id. `source` names the file in errors.

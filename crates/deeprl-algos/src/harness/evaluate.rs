@@ -91,6 +91,19 @@ pub fn evaluate_with_limit(
     max_episode_steps: usize,
     policy: &mut dyn FnMut(&[f32]) -> Result<Action>,
 ) -> Result<EvalReport> {
+    evaluate_episodes(env, n_episodes, seed, max_episode_steps, &mut || {}, policy)
+}
+
+/// As [`evaluate_with_limit`], calling `start_episode` before each episode's first action (for
+/// policies with memory).
+pub fn evaluate_episodes(
+    env: &mut dyn Env,
+    n_episodes: usize,
+    seed: u64,
+    max_episode_steps: usize,
+    start_episode: &mut dyn FnMut(),
+    policy: &mut dyn FnMut(&[f32]) -> Result<Action>,
+) -> Result<EvalReport> {
     if n_episodes == 0 {
         return Err(HarnessError::InvalidArgument("evaluation needs at least one episode".into()));
     }
@@ -102,6 +115,7 @@ pub fn evaluate_with_limit(
     let mut lengths = Vec::with_capacity(n_episodes);
     for i in 0..n_episodes {
         env.reset_into(Some(seed.wrapping_add(i as u64)), &mut obs)?;
+        start_episode();
         let mut total = 0.0;
         let mut length = 0;
         while length < max_episode_steps {
@@ -120,6 +134,11 @@ pub fn evaluate_with_limit(
 }
 
 /// Evaluates an agent's deterministic policy (`act(obs, true)`).
+/// [`Agent::start_episode`] is called before every episode.
 pub fn evaluate_agent(env: &mut dyn Env, agent: &mut dyn Agent, n_episodes: usize, seed: u64) -> Result<EvalReport> {
-    evaluate(env, n_episodes, seed, &mut |obs| agent.act(obs, true))
+    let limit = env.spec().max_episode_steps.unwrap_or(DEFAULT_MAX_EPISODE_STEPS);
+    let agent = std::cell::RefCell::new(agent);
+    evaluate_episodes(env, n_episodes, seed, limit, &mut || agent.borrow_mut().start_episode(), &mut |obs| {
+        agent.borrow_mut().act(obs, true)
+    })
 }

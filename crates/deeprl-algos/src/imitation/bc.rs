@@ -9,9 +9,16 @@
 //!   means and log-stds all depend on the observation ([`GaussianMixture`], for multimodal
 //!   experts, §2.3.2), which a single Gaussian would average into a mode of its own.
 //!
-//! History for non-Markovian experts (§2.3.1): clone on
-//! [`Demonstrations::stack_frames`] and act on the env wrapped in
-//! [`FrameStack`](deeprl_core::wrappers::FrameStack) with the same `k`.
+//! History for non-Markovian experts (§2.3.1), two ways:
+//!
+//! - clone on [`Demonstrations::stack_frames`] and act on the env wrapped in
+//!   [`FrameStack`](deeprl_core::wrappers::FrameStack) with the same `k`;
+//! - or `policy = "gru"`: a [`GruEncoder`] reads the episode's observations and the policy head
+//!   reads its hidden state. Training is truncated backpropagation through time: the episodes
+//!   (shuffled each pass) are laid end to end into `sequences_per_batch` parallel streams, each
+//!   minibatch is the next `sequence_length` steps of every stream, the hidden state carries
+//!   from one chunk to the next without gradient and is zeroed at each episode start. Acting
+//!   carries the hidden state from call to call: call [`Bc::reset_memory`] at every episode start.
 //!
 //! [`Bc::fit`] trains on a dataset in memory; as an [`Agent`], [`Agent::learn`] trains on the
 //! dataset of [`Bc::set_dataset`] (or the file named by `dataset` in the config) and counts
@@ -24,8 +31,8 @@ use deeprl_core::{Action, Env, Space};
 use deeprl_nn::candle_core::{D, Device, Tensor};
 use deeprl_nn::distributions::Distribution;
 use deeprl_nn::{
-    Activation, Adam, AdamConfig, CheckpointMeta, GaussianMixture, Mlp, MlpConfig, MlpInit, Optimizer, ParamStore,
-    clip_grad_norm,
+    Activation, Adam, AdamConfig, CheckpointMeta, GaussianMixture, GruEncoder, Mlp, MlpConfig, MlpInit, Optimizer,
+    ParamStore, clip_grad_norm,
 };
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -71,6 +78,17 @@ pub enum BcLoss {
     Mixture,
 }
 
+/// The network that reads the observations.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BcPolicy {
+    /// An MLP on the current observation (a Markovian policy).
+    #[default]
+    Mlp,
+    /// A GRU over the episode's observations, then the MLP head on its hidden state (§2.3.1).
+    Gru,
+}
+
 /// Behaviour-cloning hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -95,6 +113,14 @@ pub struct BcConfig {
     pub weight_decay: f64,
     /// Demonstrations file that [`Agent::learn`] trains on (empty: set one with [`Bc::set_dataset`]).
     pub dataset: String,
+    /// `"mlp"` (the current observation) or `"gru"` (the episode so far; not with `mixture`).
+    pub policy: BcPolicy,
+    /// Hidden width of the GRU (`policy = "gru"`).
+    pub gru_hidden_size: usize,
+    /// Steps per truncated-BPTT chunk (`policy = "gru"`).
+    pub sequence_length: usize,
+    /// Parallel streams of episodes per GRU minibatch (`policy = "gru"`; `batch_size` is unused).
+    pub sequences_per_batch: usize,
 }
 
 impl Default for BcConfig {
@@ -110,6 +136,10 @@ impl Default for BcConfig {
             max_grad_norm: 0.0,
             weight_decay: 0.0,
             dataset: String::new(),
+            policy: BcPolicy::Mlp,
+            gru_hidden_size: 64,
+            sequence_length: 32,
+            sequences_per_batch: 16,
         }
     }
 }
@@ -134,6 +164,17 @@ impl AlgoConfig for BcConfig {
         if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
             return Err(format!("weight_decay {} must be finite and >= 0", self.weight_decay));
         }
+        if self.policy == BcPolicy::Gru {
+            if self.loss == BcLoss::Mixture {
+                return Err("policy = \"gru\" does not support loss = \"mixture\"".into());
+            }
+            if self.gru_hidden_size == 0 || self.sequence_length == 0 || self.sequences_per_batch == 0 {
+                return Err(format!(
+                    "gru_hidden_size {}, sequence_length {} and sequences_per_batch {} must be positive",
+                    self.gru_hidden_size, self.sequence_length, self.sequences_per_batch
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -147,6 +188,21 @@ enum BcNet {
     Policy { net: PolicyNet, snapshot: Option<Box<PolicySnapshot>> },
     /// An MLP emitting `[logits K | means K·A | log-stds K·A]`.
     Mixture { mlp: Mlp, k: usize, a: usize },
+    /// A GRU over the observations and a [`PolicyNet`] head on its hidden state; `hidden` is the
+    /// acting state `[1, H]` (`None`: zero, at an episode start).
+    Recurrent { gru: GruEncoder, head: PolicyNet, hidden: Option<Tensor> },
+}
+
+/// Truncated-BPTT layout of a dataset: episodes laid end to end into parallel streams.
+struct SequenceStreams {
+    /// Length of the dataset the layout was built for.
+    data_len: usize,
+    /// Dataset rows of each stream, in order.
+    rows: Vec<Vec<usize>>,
+    /// Offset of the next chunk.
+    position: usize,
+    /// Hidden state `[S, H]` carried from the last chunk (no gradient).
+    hidden: Option<Tensor>,
 }
 
 /// A behaviour-cloning agent.
@@ -170,6 +226,8 @@ pub struct Bc {
     dataset: Option<Demonstrations>,
     batch_obs: Vec<f32>,
     batch_actions: Vec<f32>,
+    /// The GRU's stream layout (built on the first update of a pass).
+    streams: Option<SequenceStreams>,
 }
 
 impl Bc {
@@ -195,6 +253,22 @@ impl Bc {
         let mut init_rng = seeds.rng("bc-init");
         let mut store = ParamStore::cpu();
         let net = match loss {
+            _ if config.policy == BcPolicy::Gru => {
+                let h = config.gru_hidden_size;
+                let gru = nn("building the GRU", GruEncoder::new(&mut store, "gru", obs_dim, h, &mut init_rng))?;
+                let init = MlpInit::Orthogonal { hidden_gain: std::f64::consts::SQRT_2, output_gain: 0.01 };
+                let head = PolicyNet::new(
+                    &mut store,
+                    "pi",
+                    h,
+                    action_space,
+                    &config.hidden_sizes,
+                    config.activation,
+                    init,
+                    &mut init_rng,
+                )?;
+                BcNet::Recurrent { gru, head, hidden: None }
+            }
             BcLoss::Mixture => {
                 let k = config.mixture_components;
                 let mlp_config = MlpConfig::new(obs_dim, &config.hidden_sizes, k + 2 * k * act_dim)
@@ -239,6 +313,7 @@ impl Bc {
             dataset: None,
             batch_obs: vec![0.0; config.batch_size * obs_dim],
             batch_actions: vec![0.0; config.batch_size * act_dim],
+            streams: None,
             config,
         })
     }
@@ -335,6 +410,10 @@ impl Bc {
 
     /// One gradient update on a minibatch of `data`; returns the loss.
     fn update(&mut self, data: &Demonstrations) -> Result<f64> {
+        if matches!(self.net, BcNet::Recurrent { .. }) {
+            let loss = self.sequence_loss(data)?;
+            return self.apply_loss(loss);
+        }
         let b = self.config.batch_size;
         let (d, a) = (self.obs_dim, self.act_dim);
         for i in 0..b {
@@ -344,6 +423,11 @@ impl Bc {
         }
         let obs = nn("observation batch", Tensor::from_slice(&self.batch_obs, (b, d), &self.device))?;
         let loss = self.loss_tensor(&obs, &self.batch_actions, b)?;
+        self.apply_loss(loss)
+    }
+
+    /// Checks the loss, backpropagates it and steps the optimiser; returns its value.
+    fn apply_loss(&mut self, loss: Tensor) -> Result<f64> {
         let value = f64::from(nn("reading the loss", loss.to_scalar::<f32>())?);
         if !value.is_finite() {
             let err = NonFiniteLoss { quantity: "bc loss".into(), value, update: self.updates };
@@ -359,6 +443,98 @@ impl Bc {
         }
         self.updates += 1;
         Ok(value)
+    }
+
+    /// Lays the episodes of `data` (shuffled) end to end into `sequences_per_batch` streams,
+    /// each episode going to the currently shortest stream.
+    fn build_streams(&mut self, data: &Demonstrations) -> SequenceStreams {
+        let starts = data.episode_starts();
+        let mut episodes: Vec<(usize, usize)> = Vec::new();
+        for (t, &s) in starts.iter().enumerate() {
+            if s == 1 || t == 0 {
+                episodes.push((t, t + 1));
+            } else if let Some(last) = episodes.last_mut() {
+                last.1 = t + 1;
+            }
+        }
+        for i in (1..episodes.len()).rev() {
+            let j = self.batch_rng.random_range(0..=i);
+            episodes.swap(i, j);
+        }
+        let mut rows: Vec<Vec<usize>> = vec![Vec::new(); self.config.sequences_per_batch];
+        for (start, end) in episodes {
+            if let Some(stream) = rows.iter_mut().min_by_key(|r| r.len()) {
+                stream.extend(start..end);
+            }
+        }
+        SequenceStreams { data_len: data.len(), rows, position: 0, hidden: None }
+    }
+
+    /// The masked negative log-likelihood (or MSE) of the next truncated-BPTT chunk of every
+    /// stream (notes §2.3.1: the policy conditions on the observation history).
+    fn sequence_loss(&mut self, data: &Demonstrations) -> Result<Tensor> {
+        let stale = self
+            .streams
+            .as_ref()
+            .is_none_or(|s| s.data_len != data.len() || s.rows.iter().all(|r| s.position >= r.len()));
+        if stale {
+            self.streams = Some(self.build_streams(data));
+        }
+        let (l, d, a) = (self.config.sequence_length, self.obs_dim, self.act_dim);
+        let BcNet::Recurrent { gru, head, .. } = &self.net else {
+            return Err(HarnessError::InvalidArgument("not a recurrent policy".into()));
+        };
+        let Some(streams) = self.streams.as_mut() else {
+            return Err(HarnessError::InvalidArgument("BC: no sequence layout".into()));
+        };
+        let s = streams.rows.len();
+        // Time-major [L, S]: row t·S + j is step t of stream j; past a stream's end, masked padding.
+        let mut obs = vec![0.0f32; l * s * d];
+        let mut actions = vec![0.0f32; l * s * a];
+        let mut episode_starts = vec![1.0f32; l * s];
+        let mut mask = vec![0.0f32; l * s];
+        for t in 0..l {
+            for (j, stream) in streams.rows.iter().enumerate() {
+                if let Some(&row) = stream.get(streams.position + t) {
+                    let k = t * s + j;
+                    obs[k * d..(k + 1) * d].copy_from_slice(&data.obs()[row * d..(row + 1) * d]);
+                    actions[k * a..(k + 1) * a].copy_from_slice(&data.actions()[row * a..(row + 1) * a]);
+                    episode_starts[k] = f32::from(data.episode_starts()[row]);
+                    mask[k] = 1.0;
+                }
+            }
+        }
+        streams.position += l;
+        let dev = &self.device;
+        let xs = nn("sequence observations", Tensor::from_vec(obs, (l, s, d), dev))?;
+        let starts = nn("sequence episode starts", Tensor::from_vec(episode_starts, (l, s), dev))?;
+        let h0 = match &streams.hidden {
+            Some(h) => h.clone(),
+            None => nn("zero hidden state", gru.zero_state(s))?,
+        };
+        let hs = nn("GRU forward pass", gru.forward(&xs, Some(&h0), Some(&starts)))?;
+        let h = gru.hidden_dim();
+        streams.hidden = Some(nn("carrying the hidden state", hs.get(l - 1).map(|x| x.detach()))?);
+        let features = nn("GRU features", hs.reshape((l * s, h)))?;
+        let per_step = if self.loss == BcLoss::Mse {
+            let target = nn("action batch", Tensor::from_slice(&actions, (l * s, a), dev))?;
+            let mean = head.forward(&features)?;
+            nn("mse per step", (mean - target).and_then(|e| e.sqr()).and_then(|e| e.mean(D::Minus1)))?
+        } else {
+            let acts = head.actions_tensor(&actions, l * s)?;
+            nn("nll per step", head.log_prob(&features, &acts)?.neg())?
+        };
+        let count = mask.iter().sum::<f32>().max(1.0);
+        let mask = nn("loss mask", Tensor::from_vec(mask, l * s, dev))?;
+        nn("masked loss", (per_step * mask).and_then(|x| x.sum_all()).and_then(|x| x / f64::from(count)))
+    }
+
+    /// Forgets the recurrent policy's hidden state: call at every episode start (a no-op for
+    /// Markovian policies).
+    pub fn reset_memory(&mut self) {
+        if let BcNet::Recurrent { hidden, .. } = &mut self.net {
+            *hidden = None;
+        }
     }
 
     /// The scalar loss of a batch (notes §2: maximum likelihood on expert pairs).
@@ -379,6 +555,9 @@ impl Bc {
                 let log_prob = nn("mixture log-probability", self.mixture(obs)?.log_prob(&target))?;
                 nn("mixture nll loss", log_prob.mean_all().and_then(|m| m.neg()))
             }
+            BcNet::Recurrent { .. } => Err(HarnessError::InvalidArgument(
+                "a recurrent BC policy trains on sequences, not on single rows".into(),
+            )),
         }
     }
 
@@ -402,7 +581,8 @@ impl Bc {
     }
 
     /// log π_θ(a|s) for `n` observations `obs [n × D]` and flat actions `actions [n × A]`.
-    /// (An `mse` policy reports the Gaussian with its untrained unit σ around the mean.)
+    /// (An `mse` policy reports the Gaussian with its untrained unit σ around the mean.) A
+    /// recurrent policy reads the rows as one episode, in order, from a zero hidden state.
     pub fn log_prob(&self, obs: &[f32], actions: &[f32], n: usize) -> Result<Vec<f32>> {
         if obs.len() != n * self.obs_dim || actions.len() != n * self.act_dim {
             return Err(HarnessError::InvalidArgument(format!(
@@ -419,6 +599,12 @@ impl Bc {
             BcNet::Mixture { .. } => {
                 let target = nn("action tensor", Tensor::from_slice(actions, (n, self.act_dim), &self.device))?;
                 nn("mixture log-probability", self.mixture(&obs_t)?.log_prob(&target))?
+            }
+            BcNet::Recurrent { gru, head, .. } => {
+                let xs = nn("sequence observations", obs_t.reshape((n, 1, self.obs_dim)))?;
+                let hs = nn("GRU forward pass", gru.forward(&xs, None, None))?;
+                let features = nn("GRU features", hs.reshape((n, gru.hidden_dim())))?;
+                head.log_prob(&features, &head.actions_tensor(actions, n)?)?
             }
         };
         nn("reading log-probabilities", lp.to_vec1::<f32>())
@@ -455,6 +641,17 @@ impl Bc {
                 };
                 let values = nn("reading the action", action.flatten_all().and_then(|t| t.to_vec1::<f32>()))?;
                 Ok(Action::Continuous(values))
+            }
+            BcNet::Recurrent { gru, head, hidden } => {
+                let x = nn("observation tensor", Tensor::from_slice(obs, (1, self.obs_dim), &self.device))?;
+                let h = match hidden.take() {
+                    Some(h) => h,
+                    None => nn("zero hidden state", gru.zero_state(1))?,
+                };
+                let h = nn("GRU step", gru.step(&x, &h))?;
+                let features = nn("reading the GRU state", h.flatten_all().and_then(|t| t.to_vec1::<f32>()))?;
+                *hidden = Some(h);
+                head.act(&features, deterministic, &mut self.act_rng)
             }
         }
     }
@@ -530,6 +727,10 @@ impl Agent for Bc {
 
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
         self.predict(obs, deterministic)
+    }
+
+    fn start_episode(&mut self) {
+        self.reset_memory();
     }
 
     /// Trains on the dataset until `total_steps` gradient updates, logging `train/loss` and

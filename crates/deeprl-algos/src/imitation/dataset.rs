@@ -276,23 +276,30 @@ impl Demonstrations {
 
     /// Checks that the dataset fits `env`: same id, observation space and action space.
     pub fn check_env(&self, env: &dyn Env) -> std::result::Result<(), String> {
+        self.check_spaces(&env.spec().id, env.observation_space(), env.action_space())
+    }
+
+    /// Checks that the dataset fits an environment `env_id` with these spaces (for callers that
+    /// hold a vector env rather than an [`Env`]); the error lists every mismatch.
+    pub fn check_spaces(
+        &self,
+        env_id: &str,
+        observation_space: &Space,
+        action_space: &Space,
+    ) -> std::result::Result<(), String> {
         let mut problems = Vec::new();
-        if env.spec().id != self.env_id {
-            problems.push(format!("env_id: expected {:?} (the environment), found {:?}", env.spec().id, self.env_id));
+        if env_id != self.env_id {
+            problems.push(format!("env_id: expected {env_id:?} (the environment), found {:?}", self.env_id));
         }
-        if env.observation_space() != &self.observation_space {
+        if observation_space != &self.observation_space {
             problems.push(format!(
-                "observation_space: expected {} (the environment), found {}",
-                env.observation_space(),
+                "observation_space: expected {observation_space} (the environment), found {}",
                 self.observation_space
             ));
         }
-        if env.action_space() != &self.action_space {
-            problems.push(format!(
-                "action_space: expected {} (the environment), found {}",
-                env.action_space(),
-                self.action_space
-            ));
+        if action_space != &self.action_space {
+            problems
+                .push(format!("action_space: expected {action_space} (the environment), found {}", self.action_space));
         }
         if problems.is_empty() { Ok(()) } else { Err(problems.join("; ")) }
     }
@@ -344,6 +351,18 @@ impl Demonstrations {
         let data = Self::load(path)?;
         data.check_env(env)
             .map_err(|reason| HarnessError::parse(path, format!("does not fit the environment: {reason}")))?;
+        Ok(data)
+    }
+
+    /// [`load`](Self::load), then [`check_spaces`](Self::check_spaces); also rejects an empty
+    /// dataset. The error names the file and each mismatch.
+    pub fn load_for_spaces(path: &Path, env_id: &str, observation_space: &Space, action_space: &Space) -> Result<Self> {
+        let data = Self::load(path)?;
+        data.check_spaces(env_id, observation_space, action_space)
+            .map_err(|reason| HarnessError::parse(path, format!("does not fit the environment: {reason}")))?;
+        if data.is_empty() {
+            return Err(HarnessError::parse(path, "the demonstrations hold no steps"));
+        }
         Ok(data)
     }
 
@@ -439,6 +458,19 @@ pub fn record_episodes(
     source: &str,
     policy: &mut dyn FnMut(&[f32]) -> Result<Action>,
 ) -> Result<Demonstrations> {
+    record_episodes_with_start(env, episodes, seed, source, &mut || {}, policy)
+}
+
+/// As [`record_episodes`], calling `start_episode` before each episode's first action (for
+/// policies with memory).
+pub fn record_episodes_with_start(
+    env: &mut dyn Env,
+    episodes: usize,
+    seed: u64,
+    source: &str,
+    start_episode: &mut dyn FnMut(),
+    policy: &mut dyn FnMut(&[f32]) -> Result<Action>,
+) -> Result<Demonstrations> {
     if episodes == 0 {
         return Err(HarnessError::InvalidArgument("recording needs at least one episode".into()));
     }
@@ -448,6 +480,7 @@ pub fn record_episodes(
     let mut next = vec![0.0f32; data.obs_dim];
     for i in 0..episodes {
         env.reset_into(Some(seed.wrapping_add(i as u64)), &mut obs)?;
+        start_episode();
         for t in 0..limit {
             let action = policy(&obs)?;
             let outcome = env.step_into(&action, &mut next)?;
@@ -490,7 +523,15 @@ pub fn record_from_agent(
     out: &Path,
 ) -> Result<Demonstrations> {
     let source = format!("agent:{}", agent.algo_name());
-    let data = record_episodes(env, episodes, seed, &source, &mut |obs| agent.act(obs, true))?;
+    let agent = std::cell::RefCell::new(agent);
+    let data = record_episodes_with_start(
+        env,
+        episodes,
+        seed,
+        &source,
+        &mut || agent.borrow_mut().start_episode(),
+        &mut |obs| agent.borrow_mut().act(obs, true),
+    )?;
     data.save(out)?;
     Ok(data)
 }

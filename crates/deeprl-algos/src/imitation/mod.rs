@@ -6,10 +6,12 @@
 //!   log-probabilities;
 //! - [`dataset`]: [`Demonstrations`], the safetensors demonstration format, recording from an
 //!   expert or an agent;
-//! - [`bc`]: behaviour cloning [`Bc`] (Categorical, Gaussian, MSE or mixture-of-Gaussians policies);
+//! - [`bc`]: behaviour cloning [`Bc`] (Categorical, Gaussian, MSE or mixture-of-Gaussians policies, on
+//!   an MLP or a GRU over the episode for non-Markovian experts);
 //! - [`dagger`]: DAgger with a budget of expert labels ([`run_dagger`]);
 //! - [`imitation_reward`]: the reward r = log π*(a|s) as an env wrapper ([`ImitationReward`]);
-//! - [`tightrope`]: an unstable task with a scripted expert, built to show compounding error.
+//! - [`tightrope`]: an unstable task with a scripted expert, built to show compounding error;
+//! - [`cue_memory`]: a memory task whose expert is non-Markovian, built to show recurrent BC.
 //!
 //! A typical session:
 //!
@@ -29,15 +31,21 @@
 //! ```
 
 pub mod bc;
+pub mod cue_memory;
 pub mod dagger;
 pub mod dataset;
 pub mod expert;
+pub mod gail;
+pub mod gcl;
 pub mod imitation_reward;
 pub mod tightrope;
 
-pub use bc::{Bc, BcConfig, BcLoss};
+pub use bc::{Bc, BcConfig, BcLoss, BcPolicy};
+pub use cue_memory::{CueMemory, CueMemoryExpert};
 pub use dagger::{DaggerConfig, DaggerIteration, DaggerReport, record_expert_labels, run_dagger};
-pub use dataset::{DemoStep, Demonstrations, record_episodes, record_from_agent, record_from_expert};
+pub use dataset::{
+    DemoStep, Demonstrations, record_episodes, record_episodes_with_start, record_from_agent, record_from_expert,
+};
 pub use expert::{AgentExpert, CartPoleExpert, CountingExpert, ExpertLogProb, ExpertPolicy, FnExpert};
 pub use imitation_reward::ImitationReward;
 pub use tightrope::{Tightrope, TightropeExpert};

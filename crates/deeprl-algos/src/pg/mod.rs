@@ -1,5 +1,7 @@
 //! Policy-gradient algorithms, one file each.
 
 pub mod a2c;
+pub mod online_ac;
 pub mod ppo;
 pub mod reinforce;
+pub mod trpo;

@@ -31,6 +31,7 @@ use crate::common::rollout::{
 };
 use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::imitation::dataset::Demonstrations;
 
 const LN_2PI: f32 = 1.837_877_1;
 
@@ -354,6 +355,69 @@ fn log_prob_of(head: PolicyHead, log_std: &[f32], row: &[f32], act: &[f32]) -> f
     }
 }
 
+/// The imitation term `L_bc = coef · (−mean_j log π(a_j|s_j))` on a minibatch of demonstration
+/// pairs (notes §17.4: an auxiliary behaviour-cloning loss on demonstrations) and its gradients
+/// with respect to the policy head's outputs and the log-std; returns mean_j −log π(a_j|s_j)
+/// (before `coef`).
+///
+/// A categorical head gets ∂L/∂z_j = (coef/B)(p_j − 1[j = a]); a Gaussian head ∂L/∂μ =
+/// −(coef/B)(a − μ)/σ² and ∂L/∂log σ = (coef/B) Σ_b (1 − (a − μ)²/σ²). `d_head` and `d_log_std`
+/// are overwritten.
+pub fn bc_gradients(
+    head: PolicyHead,
+    head_out: &[f32],
+    log_std: &[f32],
+    actions: &[f32],
+    coef: f32,
+    d_head: &mut [f32],
+    d_log_std: &mut [f32],
+) -> Result<f64> {
+    let (k, a) = (head.out_dim(), head.act_dim());
+    let b = actions.len() / a;
+    let shapes_ok = b > 0
+        && actions.len() == b * a
+        && head_out.len() == b * k
+        && d_head.len() == b * k
+        && d_log_std.len() == log_std.len()
+        && (matches!(head, PolicyHead::Categorical { .. }) || log_std.len() == k);
+    if !shapes_ok {
+        return Err(HarnessError::InvalidArgument(format!(
+            "imitation loss: {} action values, {} head outputs ({k} wide) and {} log-stds do not form a batch",
+            actions.len(),
+            head_out.len(),
+            log_std.len()
+        )));
+    }
+    let scale = coef / b as f32;
+    let mut nll = 0.0f64;
+    d_log_std.fill(0.0);
+    for i in 0..b {
+        let out = &head_out[i * k..(i + 1) * k];
+        let act = &actions[i * a..(i + 1) * a];
+        nll -= f64::from(log_prob_of(head, log_std, out, act));
+        let d_out = &mut d_head[i * k..(i + 1) * k];
+        match head {
+            PolicyHead::Categorical { .. } => {
+                let max = out.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let sum: f32 = out.iter().map(|z| (z - max).exp()).sum();
+                let chosen = (act[0] as usize).min(k - 1);
+                for (j, (d, z)) in d_out.iter_mut().zip(out).enumerate() {
+                    let p = (z - max).exp() / sum;
+                    *d = scale * (p - if j == chosen { 1.0 } else { 0.0 });
+                }
+            }
+            PolicyHead::Gaussian { .. } => {
+                for d in 0..k {
+                    let (err, inv_var) = (act[d] - out[d], (-2.0 * log_std[d]).exp());
+                    d_out[d] = -scale * err * inv_var;
+                    d_log_std[d] += scale * (1.0 - err * err * inv_var);
+                }
+            }
+        }
+    }
+    Ok(nll / b as f64)
+}
+
 /// A standard normal draw (Box–Muller) from our generator.
 fn standard_normal(rng: &mut DeepRng) -> f32 {
     let u1: f64 = 1.0 - rng.random::<f64>();
@@ -382,6 +446,20 @@ pub struct ActorCritic {
     d_value: Vec<f32>,
     d_trunk: [Vec<f32>; 2],
     probs: Vec<f32>,
+    /// Workspaces and buffers of the imitation term (empty until [`ActorCritic::enable_bc`]).
+    bc: BcScratch,
+}
+
+/// Scratch of the imitation term's forward and backward passes through the policy, separate
+/// from the training workspaces so it can run after the RL minibatch's backward pass.
+#[derive(Default)]
+struct BcScratch {
+    ws: Vec<Workspace>,
+    batch: usize,
+    head_out: Vec<f32>,
+    d_head: Vec<f32>,
+    d_trunk: Vec<f32>,
+    d_log_std: Vec<f32>,
 }
 
 impl ActorCritic {
@@ -450,7 +528,80 @@ impl ActorCritic {
             d_value: vec![0.0; rows],
             d_trunk: [vec![0.0; rows * trunk_width], vec![0.0; rows * trunk_width]],
             probs: vec![0.0; head.out_dim()],
+            bc: BcScratch::default(),
         })
+    }
+
+    /// Allocates the workspaces of [`accumulate_bc_grads`](Self::accumulate_bc_grads) for
+    /// demonstration minibatches of up to `batch` rows.
+    pub fn enable_bc(&mut self, batch: usize) -> Result<()> {
+        let nn = |e| HarnessError::algorithm("building the imitation-loss workspaces", e);
+        let batch = batch.max(1);
+        let policy_nets = if self.shared { &self.nets[..2] } else { &self.nets[..1] };
+        let ws = policy_nets.iter().map(|n| n.workspace(batch).map_err(nn)).collect::<Result<Vec<_>>>()?;
+        let trunk_width = if self.shared { self.nets[0].output_dim() } else { 0 };
+        let k = self.head.out_dim();
+        self.bc = BcScratch {
+            ws,
+            batch,
+            head_out: vec![0.0; batch * k],
+            d_head: vec![0.0; batch * k],
+            d_trunk: vec![0.0; batch * trunk_width],
+            d_log_std: vec![0.0; self.log_std.len()],
+        };
+        Ok(())
+    }
+
+    /// Sets every gradient buffer (networks and log-std) to zero.
+    pub fn zero_grads(&mut self) {
+        for g in self.grads.iter_mut().chain(std::iter::once(&mut self.log_std_grad)) {
+            g.fill(0.0);
+        }
+    }
+
+    /// Adds the gradient of the imitation term `coef · (−mean log π(a|s))` on the demonstration
+    /// pairs `obs [B × obs_dim]`, `actions [B × act_dim]` to the gradient buffers (on top of
+    /// whatever [`loss_and_grads`](Self::loss_and_grads) left there); returns the mean negative
+    /// log-likelihood. Needs [`enable_bc`](Self::enable_bc) with a capacity of at least B.
+    pub fn accumulate_bc_grads(&mut self, obs: &[f32], actions: &[f32], coef: f32) -> Result<f64> {
+        let nn = |e| HarnessError::algorithm("imitation-loss pass through the policy", e);
+        let (d, a, k) = (self.obs_dim, self.head.act_dim(), self.head.out_dim());
+        let n = actions.len() / a;
+        if n == 0 || n > self.bc.batch || actions.len() != n * a || obs.len() != n * d {
+            return Err(HarnessError::InvalidArgument(format!(
+                "imitation minibatch of {} observation and {} action values for capacity {} (obs_dim {d}, act_dim {a}); \
+                 call enable_bc first",
+                obs.len(),
+                actions.len(),
+                self.bc.batch
+            )));
+        }
+        let bc = &mut self.bc;
+        let (head_out, d_head) = (&mut bc.head_out[..n * k], &mut bc.d_head[..n * k]);
+        if self.shared {
+            let (trunk_ws, pi_ws) = bc.ws.split_at_mut(1);
+            let h = self.nets[0].forward_ws(obs, n, &mut trunk_ws[0]).map_err(nn)?;
+            self.nets[1].forward(h, n, &mut pi_ws[0], head_out).map_err(nn)?;
+        } else {
+            self.nets[0].forward(obs, n, &mut bc.ws[0], head_out).map_err(nn)?;
+        }
+        let nll = bc_gradients(self.head, head_out, &self.log_std, actions, coef, d_head, &mut bc.d_log_std)?;
+        if self.shared {
+            let w = self.nets[0].output_dim();
+            let d_trunk = &mut bc.d_trunk[..n * w];
+            // backward_accumulate adds into the input gradient too: start it from zero.
+            d_trunk.fill(0.0);
+            let (trunk_ws, pi_ws) = bc.ws.split_at_mut(1);
+            let (trunk_g, rest) = self.grads.split_at_mut(1);
+            self.nets[1].backward_accumulate(&mut pi_ws[0], d_head, &mut rest[0], Some(d_trunk)).map_err(nn)?;
+            self.nets[0].backward_accumulate(&mut trunk_ws[0], d_trunk, &mut trunk_g[0], None).map_err(nn)?;
+        } else {
+            self.nets[0].backward_accumulate(&mut bc.ws[0], d_head, &mut self.grads[0], None).map_err(nn)?;
+        }
+        for (g, extra) in self.log_std_grad.iter_mut().zip(&bc.d_log_std) {
+            *g += extra;
+        }
+        Ok(nll)
     }
 
     /// The policy head.
@@ -921,6 +1072,20 @@ pub struct PpoConfig {
     pub clip_obs: f64,
     /// Bound of normalised rewards.
     pub clip_reward: f64,
+    /// Demonstrations file (the `deeprl record` format) for behaviour-cloning pre-training and
+    /// the imitation loss (notes §17.4); empty: none. Its spaces must match the environment.
+    /// Demonstration observations go through the same observation normalisation as the policy's.
+    pub demo_path: String,
+    /// Passes of behaviour cloning over the demonstrations, on the actor only, before the first
+    /// rollout (0: none).
+    pub bc_pretrain_epochs: usize,
+    /// Weight λ₀ of the imitation loss λ · (−mean log π(a_demo|s_demo)) added to every PPO
+    /// minibatch step on a demonstration minibatch (0: none).
+    pub bc_coef: f64,
+    /// Decay of the imitation weight per PPO update: λ_k = λ₀ · bc_coef_decay^k (1: constant).
+    pub bc_coef_decay: f64,
+    /// Demonstration minibatch size for pre-training and the imitation loss (0: `batch_size`).
+    pub bc_batch_size: usize,
 }
 
 impl Default for PpoConfig {
@@ -958,6 +1123,11 @@ impl Default for PpoConfig {
             normalize_reward: false,
             clip_obs: 10.0,
             clip_reward: 10.0,
+            demo_path: String::new(),
+            bc_pretrain_epochs: 0,
+            bc_coef: 0.0,
+            bc_coef_decay: 1.0,
+            bc_batch_size: 0,
         }
     }
 }
@@ -994,6 +1164,21 @@ impl PpoConfig {
     pub fn clip_schedule(&self) -> Schedule {
         schedule_of(&self.clip_range_schedule, self.clip_range, self.clip_range_end)
             .unwrap_or(Schedule::constant(self.clip_range))
+    }
+
+    /// Whether demonstrations are used (pre-training or the imitation loss).
+    pub fn uses_demos(&self) -> bool {
+        self.bc_pretrain_epochs > 0 || self.bc_coef > 0.0
+    }
+
+    /// The demonstration minibatch size.
+    pub fn demo_batch_size(&self) -> usize {
+        if self.bc_batch_size == 0 { self.batch_size } else { self.bc_batch_size }
+    }
+
+    /// The imitation weight λ_k = λ₀ · decay^k after `updates` PPO updates.
+    pub fn bc_coef_at(&self, updates: u64) -> f64 {
+        self.bc_coef * self.bc_coef_decay.powf(updates as f64)
     }
 }
 
@@ -1043,6 +1228,15 @@ impl AlgoConfig for PpoConfig {
         if !(self.clip_obs > 0.0 && self.clip_reward > 0.0) {
             return Err("clip_obs and clip_reward must be positive".into());
         }
+        if !(self.bc_coef.is_finite() && self.bc_coef >= 0.0) {
+            return Err(format!("bc_coef must be finite and >= 0, got {}", self.bc_coef));
+        }
+        if !(0.0..=1.0).contains(&self.bc_coef_decay) {
+            return Err(format!("bc_coef_decay must lie in [0, 1], got {}", self.bc_coef_decay));
+        }
+        if self.uses_demos() && self.demo_path.is_empty() {
+            return Err("bc_pretrain_epochs > 0 or bc_coef > 0 needs demo_path (a demonstrations file)".into());
+        }
         Ok(())
     }
 }
@@ -1055,6 +1249,15 @@ struct PpoExtra {
     kl_coef: f64,
     action_rng: RngState,
     minibatch_rng: RngState,
+    /// Whether behaviour-cloning pre-training has run (absent in older checkpoints).
+    #[serde(default)]
+    bc_pretrained: bool,
+    /// PPO updates done, for the imitation weight's decay.
+    #[serde(default)]
+    updates: u64,
+    /// The demonstration minibatch generator.
+    #[serde(default)]
+    demo_rng: Option<RngState>,
 }
 
 /// A PPO agent.
@@ -1083,6 +1286,14 @@ pub struct Ppo {
     obs_scratch: Vec<f32>,
     action_scratch: Vec<f32>,
     log_prob_scratch: Vec<f32>,
+    /// Demonstrations (with `demo_path`), loaded when the agent is built or, for a loaded
+    /// checkpoint, when training resumes.
+    demos: Option<Demonstrations>,
+    demo_rng: DeepRng,
+    bc_pretrained: bool,
+    updates: u64,
+    demo_obs: Vec<f32>,
+    demo_actions: Vec<f32>,
 }
 
 /// Scalars of one PPO update, averaged over its minibatches.
@@ -1100,6 +1311,10 @@ pub struct PpoUpdateStats {
     pub gradient_steps: usize,
     /// Whether the target KL stopped the epochs early.
     pub early_stopped: bool,
+    /// Mean −log π(a_demo|s_demo) on the demonstration minibatches (NaN without the imitation loss).
+    pub bc_loss: f64,
+    /// Imitation weight λ_k used.
+    pub bc_coef: f64,
 }
 
 impl Ppo {
@@ -1145,7 +1360,7 @@ impl Ppo {
         let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
         let buffer = RolloutBuffer::new(config.n_steps, n, d, head.act_dim());
         let b = config.batch_size;
-        Ok(Self {
+        let mut agent = Self {
             seed,
             env_id,
             net,
@@ -1169,8 +1384,98 @@ impl Ppo {
             mb_returns: vec![0.0; b],
             obs_scratch: vec![0.0; d],
             action_scratch: vec![0.0; head.act_dim()],
+            demos: None,
+            demo_rng: seeds.rng("demo-minibatch"),
+            bc_pretrained: false,
+            updates: 0,
+            demo_obs: Vec::new(),
+            demo_actions: Vec::new(),
             config,
-        })
+        };
+        if agent.config.uses_demos() {
+            agent.load_demos()?;
+        }
+        Ok(agent)
+    }
+
+    /// Loads and checks `config.demo_path` against the environment (shapes, spaces, id) and
+    /// prepares the imitation-loss buffers.
+    fn load_demos(&mut self) -> Result<()> {
+        let venv = self.collector.vec_env();
+        let path = Path::new(&self.config.demo_path);
+        let data =
+            Demonstrations::load_for_spaces(path, &venv.spec().id, venv.observation_space(), venv.action_space())?;
+        let b = self.config.demo_batch_size();
+        self.net.enable_bc(b)?;
+        self.demo_obs = vec![0.0; b * self.buffer.obs_dim];
+        self.demo_actions = vec![0.0; b * self.buffer.act_dim];
+        self.demos = Some(data);
+        Ok(())
+    }
+
+    /// The demonstrations in use, if any.
+    pub fn demos(&self) -> Option<&Demonstrations> {
+        self.demos.as_ref()
+    }
+
+    /// Copies demonstration rows `rows` into the demonstration minibatch (observations
+    /// normalised like the policy's) and returns its size.
+    fn fill_demo_batch(&mut self, rows: &[usize]) -> Result<usize> {
+        let Some(data) = &self.demos else {
+            return Err(HarnessError::InvalidArgument("PPO: no demonstrations loaded (set demo_path)".into()));
+        };
+        let m = copy_demo_rows(data, rows.iter().copied(), &mut self.demo_obs, &mut self.demo_actions);
+        self.collector.normalize_obs(&mut self.demo_obs[..m * self.buffer.obs_dim]);
+        Ok(m)
+    }
+
+    /// Behaviour-cloning pre-training of the actor (notes §17.4): `bc_pretrain_epochs` shuffled
+    /// passes of minibatch maximum likelihood over the demonstrations, with a fresh Adam at
+    /// `learning_rate` and the same gradient-norm clip; the value network is untouched. Runs
+    /// once (the first [`Agent::learn`] calls it); returns the mean loss of the last pass, or
+    /// `None` if there is nothing to do.
+    pub fn pretrain_bc(&mut self) -> Result<Option<f64>> {
+        if self.bc_pretrained || self.config.bc_pretrain_epochs == 0 {
+            self.bc_pretrained = true;
+            return Ok(None);
+        }
+        let n = match &self.demos {
+            Some(d) => d.len(),
+            None => {
+                self.load_demos()?;
+                self.demos.as_ref().map_or(0, Demonstrations::len)
+            }
+        };
+        let adam = AdamConfig { lr: self.config.learning_rate, eps: self.config.adam_eps, ..AdamConfig::default() };
+        let mut optimizers = self
+            .net
+            .param_sizes()
+            .into_iter()
+            .map(|s| FastAdam::new(s, adam).map_err(|e| HarnessError::algorithm("building the pre-training Adam", e)))
+            .collect::<Result<Vec<_>>>()?;
+        let b = self.config.demo_batch_size();
+        let mut order: Vec<usize> = (0..n).collect();
+        let mut last_epoch = 0.0;
+        for epoch in 0..self.config.bc_pretrain_epochs {
+            shuffle(&mut order, &mut self.demo_rng);
+            let (mut total, mut batches) = (0.0, 0usize);
+            for rows in order.chunks(b) {
+                let m = self.fill_demo_batch(rows)?;
+                let (d, a) = (self.buffer.obs_dim, self.buffer.act_dim);
+                self.net.zero_grads();
+                let nll = self.net.accumulate_bc_grads(&self.demo_obs[..m * d], &self.demo_actions[..m * a], 1.0)?;
+                check_finite(&format!("the pre-training BC loss (epoch {epoch})"), nll, 0)?;
+                self.net.clip_grad_norm(self.config.max_grad_norm);
+                self.net.for_each_param(|k, params, grads| {
+                    optimizers[k].step(params, grads).map_err(|e| HarnessError::algorithm("pre-training Adam step", e))
+                })?;
+                total += nll;
+                batches += 1;
+            }
+            last_epoch = total / batches.max(1) as f64;
+        }
+        self.bc_pretrained = true;
+        Ok(Some(last_epoch))
     }
 
     /// The config.
@@ -1219,6 +1524,9 @@ impl Ppo {
         let (d, a) = (self.buffer.obs_dim, self.buffer.act_dim);
         let total = self.buffer.len();
         let mut out = PpoUpdateStats { learning_rate: lr, clip_range: f64::from(clip), ..Default::default() };
+        let bc_coef = c.bc_coef_at(self.updates);
+        let demo_batch = c.demo_batch_size();
+        let (mut bc_total, mut bc_batches) = (0.0, 0usize);
         'epochs: for _ in 0..c.n_epochs {
             shuffle(&mut self.indices, &mut self.minibatch_rng);
             for start in (0..total).step_by(c.batch_size) {
@@ -1250,6 +1558,17 @@ impl Ppo {
                     out.early_stopped = true;
                     break 'epochs;
                 }
+                if let Some(data) = self.demos.as_ref().filter(|_| bc_coef > 0.0) {
+                    // Notes §17.4: the imitation term λ_k · (−mean log π(a_demo|s_demo)) on a
+                    // uniform demonstration minibatch, added to this step's gradient.
+                    let rows = (0..demo_batch).map(|_| self.demo_rng.random_range(0..data.len()));
+                    copy_demo_rows(data, rows, &mut self.demo_obs, &mut self.demo_actions);
+                    self.collector.normalize_obs(&mut self.demo_obs);
+                    let nll = self.net.accumulate_bc_grads(&self.demo_obs, &self.demo_actions, bc_coef as f32)?;
+                    check_finite("the imitation loss", nll, self.step)?;
+                    bc_total += nll;
+                    bc_batches += 1;
+                }
                 let norm = self.net.clip_grad_norm(c.max_grad_norm);
                 check_finite("the gradient norm", norm, self.step)?;
                 let optimizers = &mut self.optimizers;
@@ -1276,6 +1595,9 @@ impl Ppo {
             s.total /= n;
             out.grad_norm /= n;
         }
+        out.bc_coef = bc_coef;
+        out.bc_loss = if bc_batches > 0 { bc_total / bc_batches as f64 } else { f64::NAN };
+        self.updates += 1;
         if self.config.objective == "kl_penalty" {
             // Notes §8.4.1, dual step: λ ← max(0, λ + α (KL(π_old ‖ π) − ε)), with the KL
             // measured on the whole rollout after the update.
@@ -1325,7 +1647,10 @@ impl Ppo {
             .map_err(|e| HarnessError::parse(dir.join("meta.json"), format!("PPO state: {e}")))?;
         let norm: NormalizationState = serde_json::from_value(meta.normalization.clone())
             .map_err(|e| HarnessError::parse(dir.join("meta.json"), format!("normalisation statistics: {e}")))?;
-        let mut agent = build(config, extra.seed)?;
+        // Demonstrations are reloaded when training resumes, not to act: the file may be gone.
+        let build_config = PpoConfig { bc_pretrain_epochs: 0, bc_coef: 0.0, ..config.clone() };
+        let mut agent = build(build_config, extra.seed)?;
+        agent.config = PpoConfig { n_envs: agent.config.n_envs, ..config };
         let store = agent.checkpoint_store()?;
         load_checkpoint(dir, &store).map_err(|e| HarnessError::algorithm("loading the PPO weights", e))?;
         agent.restore_from_store(&store, extra.adam_steps)?;
@@ -1335,6 +1660,12 @@ impl Ppo {
         agent.kl_coef = extra.kl_coef;
         agent.action_rng = extra.action_rng.restore()?;
         agent.minibatch_rng = extra.minibatch_rng.restore()?;
+        // Checkpoints from before demonstrations existed had no pre-training to do.
+        agent.bc_pretrained = extra.bc_pretrained || agent.step > 0;
+        agent.updates = extra.updates;
+        if let Some(rng) = &extra.demo_rng {
+            agent.demo_rng = rng.restore()?;
+        }
         Ok(agent)
     }
 
@@ -1366,6 +1697,24 @@ impl Ppo {
         }
         Ok(())
     }
+}
+
+/// Copies the demonstration rows `rows` into the leading rows of `obs` and `actions` (as many
+/// as fit); returns how many were copied.
+fn copy_demo_rows(
+    data: &Demonstrations,
+    rows: impl Iterator<Item = usize>,
+    obs: &mut [f32],
+    actions: &mut [f32],
+) -> usize {
+    let (d, a) = (data.obs_dim(), data.act_dim());
+    let mut copied = 0;
+    for ((row, o), act) in rows.zip(obs.chunks_exact_mut(d)).zip(actions.chunks_exact_mut(a)) {
+        o.copy_from_slice(&data.obs()[row * d..(row + 1) * d]);
+        act.copy_from_slice(&data.actions()[row * a..(row + 1) * a]);
+        copied += 1;
+    }
+    copied
 }
 
 /// Converts a flat action of `space` (clipping continuous ones to the bounds).
@@ -1402,6 +1751,15 @@ impl Agent for Ppo {
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
         let per_rollout = self.buffer.len() as u64;
         let n_envs = self.buffer.num_envs as u64;
+        if self.step == 0
+            && !self.bc_pretrained
+            && let Some(loss) = self.pretrain_bc()?
+        {
+            ctx.log(0, "train/bc_pretrain_loss", loss)?;
+        }
+        if self.config.bc_coef > 0.0 && self.demos.is_none() {
+            self.load_demos()?;
+        }
         while self.step < total_steps && !ctx.should_stop() {
             if !self.collector_started {
                 self.collector.reset(self.reset_seed())?;
@@ -1431,6 +1789,8 @@ impl Agent for Ppo {
                 ("train/clip_range", stats.clip_range),
                 ("train/kl_coef", self.kl_coef),
                 ("train/explained_variance", ev),
+                ("train/bc_loss", stats.bc_loss),
+                ("train/bc_coef", if self.demos.is_some() { stats.bc_coef } else { f64::NAN }),
             ] {
                 if value.is_finite() {
                     ctx.log(step, key, value)?;
@@ -1455,6 +1815,9 @@ impl Agent for Ppo {
             kl_coef: self.kl_coef,
             action_rng: RngState::capture(&self.action_rng),
             minibatch_rng: RngState::capture(&self.minibatch_rng),
+            bc_pretrained: self.bc_pretrained,
+            updates: self.updates,
+            demo_rng: Some(RngState::capture(&self.demo_rng)),
         };
         meta.extra = serde_json::to_value(&extra).map_err(json)?;
         save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the PPO checkpoint", e))

@@ -8,11 +8,14 @@
 //! - [`mcts`]: Monte Carlo tree search with UCT (§9.3);
 //! - [`lqr`]: finite- and infinite-horizon LQR with linear terms and Gaussian noise (§9.4);
 //! - [`ilqr`]: iterative LQR with regularisation, line search, box limits, and as MPC (§9.4);
+//! - [`collocation`]: optimisation over states and controls with the dynamics as constraints
+//!   (SQP on the linearised KKT system, box limits, ℓ1-merit line search), and as MPC (§9.4);
 //! - [`linalg`]: the small dense matrix helper they share.
 //!
 //! [`run_planner`] runs a planner by name on a registered environment (the `deeprl plan`
 //! command).
 
+pub mod collocation;
 pub mod dynamics;
 pub mod ilqr;
 pub mod linalg;
@@ -27,6 +30,7 @@ use std::time::Instant;
 use deeprl_core::seeding::SeedSequence;
 use deeprl_core::{Action, CoreError, Env, Result, Space};
 
+pub use collocation::{Collocation, CollocationMpc, CollocationOptions, CollocationSummary};
 pub use dynamics::{
     CostDerivatives, DifferentiableDynamics, DynamicsModel, FiniteDifference, SimulatorModel, Transition,
 };
@@ -34,20 +38,23 @@ pub use ilqr::{Ilqr, IlqrMpc, IlqrOptions, IlqrSummary};
 pub use linalg::Mat;
 pub use lqr::{LqrProblem, LqrSolution, LqrStage};
 pub use mcts::{Mcts, MctsOptions, RolloutPolicy, UniformRollout};
+pub use models::LinearQuadraticModel;
 pub use mppi::{Mppi, MppiOptions};
 pub use shooting::{Cem, CemOptions, Mpc, RandomShooting, RandomShootingOptions, SequenceOptimizer};
 
 /// Names [`run_planner`] accepts.
-pub const PLANNERS: &[&str] = &["random-shooting", "cem", "mppi", "mcts", "ilqr"];
+pub const PLANNERS: &[&str] = &["random-shooting", "cem", "mppi", "mcts", "ilqr", "collocation", "lqr"];
 
 /// Settings of [`run_planner`], shared by all planners.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlannerOptions {
-    /// Planning horizon (shooting, CEM, MPPI, iLQR) or rollout depth (MCTS).
+    /// Planning horizon (shooting, CEM, MPPI, iLQR, collocation) or rollout depth (MCTS); LQR
+    /// plans over the environment's whole episode.
     pub horizon: usize,
-    /// Population (random shooting, CEM), samples (MPPI) or simulations (MCTS) per step.
+    /// Population (random shooting, CEM), samples (MPPI), simulations (MCTS) per step, or the
+    /// random-shooting rollouts that initialise collocation.
     pub budget: usize,
-    /// Optimisation rounds per step (CEM, MPPI, iLQR); MCTS ignores it.
+    /// Optimisation rounds per step (CEM, MPPI, iLQR, collocation); MCTS and LQR ignore it.
     pub iterations: usize,
     /// The UCT constant `C` of MCTS (scale it with the returns of a rollout).
     pub exploration: f64,
@@ -114,6 +121,9 @@ enum Planner {
     Mppi(Mpc<Mppi>),
     Mcts(Mcts),
     Ilqr(Box<IlqrMpc>),
+    Collocation(Box<CollocationMpc>),
+    /// The time-varying LQR policy of the whole episode and the step index within it.
+    Lqr(Box<LqrSolution>, usize),
 }
 
 impl Planner {
@@ -172,6 +182,34 @@ impl Planner {
                 };
                 Planner::Ilqr(Box::new(IlqrMpc::new(model.state_dim(), b.dim(), options, o.iterations)?))
             }
+            "collocation" => {
+                let b = space.as_box().filter(|b| b.is_bounded()).ok_or_else(|| {
+                    CoreError::InvalidArgument(format!("collocation plans over bounded Box action spaces, not {space}"))
+                })?;
+                let bounds =
+                    (b.low.iter().map(|v| f64::from(*v)).collect(), b.high.iter().map(|v| f64::from(*v)).collect());
+                let options = CollocationOptions {
+                    horizon: o.horizon,
+                    max_iterations: 20 * o.iterations,
+                    defect_tolerance: 1e-6,
+                    control_bounds: Some(bounds),
+                    shooting_samples: o.budget,
+                    seed: o.seed,
+                    ..Default::default()
+                };
+                Planner::Collocation(Box::new(CollocationMpc::new(model.state_dim(), b.dim(), options, o.iterations)?))
+            }
+            "lqr" => {
+                let id = model.env().spec().id.clone();
+                if id != "LinearGaussian-v0" {
+                    return Err(CoreError::InvalidArgument(format!(
+                        "lqr plans on LinearGaussian-v0 (linear dynamics, quadratic cost), not {id}"
+                    )));
+                }
+                let horizon = model.env().spec().max_episode_steps.unwrap_or(o.horizon);
+                let solution = linear_gaussian_model()?.lqr_problem(horizon, None)?.solve()?;
+                Planner::Lqr(Box::new(solution), 0)
+            }
             other => {
                 return Err(CoreError::InvalidArgument(format!(
                     "unknown planner '{other}'; expected one of {}",
@@ -188,6 +226,8 @@ impl Planner {
             Planner::Mppi(p) => p.reset(),
             Planner::Mcts(_) => {}
             Planner::Ilqr(p) => p.reset(),
+            Planner::Collocation(p) => p.reset(),
+            Planner::Lqr(_, step) => *step = 0,
         }
     }
 
@@ -198,6 +238,13 @@ impl Planner {
             Planner::Mppi(p) => p.act(model, x)?.to_vec(),
             Planner::Mcts(p) => return Ok(Action::Discrete(p.plan(model, x)?)),
             Planner::Ilqr(p) => p.act(&mut FiniteDifference::new(&mut *model), x)?.to_vec(),
+            Planner::Collocation(p) => p.act(&mut FiniteDifference::new(&mut *model), x)?.to_vec(),
+            Planner::Lqr(solution, step) => {
+                // Past the planned horizon (a longer `max_steps`) the last gain is kept.
+                let t = (*step).min(solution.gains.len() - 1);
+                *step += 1;
+                solution.control(t, x).iter().map(|u| 0.8 * u).collect()
+            }
         };
         match space {
             Space::Discrete(_) => Ok(Action::Discrete(flat[0].round().max(0.0) as usize)),
@@ -206,9 +253,23 @@ impl Planner {
     }
 }
 
+/// The deterministic part of the registered `LinearGaussian-v0`: its `A`, `B`, `Q` and `R`
+/// as a [`LinearQuadraticModel`], read off the registry's environment with its process noise
+/// switched off (`noise_std = 0`) by [`LinearQuadraticModel::identify`], so the model follows
+/// whatever the registry builds.
+pub fn linear_gaussian_model() -> Result<LinearQuadraticModel> {
+    let mut env = deeprl_envs::registry::make_unwrapped_with_options(
+        "LinearGaussian-v0",
+        &deeprl_envs::registry::EnvOptions::from_pairs(&[("noise_std", "0")])?,
+    )?;
+    LinearQuadraticModel::identify(env.as_mut())
+}
+
 /// Runs planner `name` (one of [`PLANNERS`]) as MPC on the registered environment
-/// `env_id`, planning with a [`SimulatorModel`] of the same environment; returns the
-/// episode returns and the planner's time per step.
+/// `env_id`, planning with a [`SimulatorModel`] of the same environment (iLQR and
+/// collocation take its derivatives by finite differences; `lqr` solves the exact linear model
+/// of `LinearGaussian-v0` once per run and applies its time-varying gains in closed loop);
+/// returns the episode returns and the planner's time per step.
 pub fn run_planner(name: &str, env_id: &str, options: &PlannerOptions) -> Result<PlanReport> {
     run_planner_with(name, env_id, options, &mut |_, _| {})
 }

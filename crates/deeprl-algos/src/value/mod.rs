@@ -3,11 +3,17 @@
 //!
 //! - [`qnet`]: the Q-network shared by both (MLP or CNN encoder, optional dueling head);
 //! - [`dqn`]: DQN with target network, double Q-learning, n-step returns, prioritized replay;
+//! - [`soft_q`]: soft Q-learning, the maximum-entropy backup with a Boltzmann policy (notes §13);
+//! - [`naf`]: normalized advantage functions, Q with a closed-form argmax over continuous actions (§7.5);
+//! - [`cem_q`]: continuous-action Q-learning with the max over actions by sampling or CEM (§7.5);
 //! - [`fqi`]: fitted Q-iteration and fitted value iteration with a neural function.
 
+pub mod cem_q;
 pub mod dqn;
 pub mod fqi;
+pub mod naf;
 pub mod qnet;
+pub mod soft_q;
 
 pub use dqn::{Dqn, DqnConfig};
 pub use qnet::{QNetSpec, QNetwork};

@@ -1,0 +1,779 @@
+//! Q-learning for continuous actions with the max over actions found by search (notes §7.5,
+//! "optimization methods"; QT-Opt, Kalashnikov et al. 2018): one network Q(s, a) and
+//!
+//! ```text
+//! y = r + γ (1 − terminated) max_a' Q'(s', a'),
+//! ```
+//!
+//! the max estimated by `argmax = "sampling"` (the best of N uniform actions in the box,
+//! `max{Q(s, a₁), …, Q(s, a_N)}`) or `argmax = "cem"` (the cross-entropy method: sample a
+//! population from a diagonal Gaussian that starts centred on the box, keep the best `elites`,
+//! refit the Gaussian to them, repeat; the best action evaluated is the answer). The behaviour
+//! policy is the same search on the online network plus Gaussian or Ornstein–Uhlenbeck noise,
+//! after uniform warm-up actions.
+//!
+//! Everything else is DQN (notes §7.2–7.3): a replay buffer, a Polyak-averaged target network
+//! and a Huber or squared loss. Actions live in the unit box (−1, 1)^A inside the agent and are
+//! scaled to the env's bounds when stepping. The searches evaluate all candidates of all rows of
+//! a minibatch in one forward pass of a [`FastMlp`].
+//!
+//! A deterministic action (`act(obs, true)`, used by evaluation) runs the search with a generator
+//! re-seeded from the run seed at every call, so it is a function of the weights and the
+//! observation, and evaluating does not shift the training streams.
+
+use std::path::Path;
+
+use deeprl_core::buffers::{Batch, ReplayBuffer};
+use deeprl_core::seeding::{DeepRng, SeedSequence};
+use deeprl_core::{Action, Env};
+use deeprl_nn::fast::{self, FastMlp, Workspace};
+use deeprl_nn::{Activation, AdamConfig};
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::naf::{ExplorationNoise, NoiseKind};
+use crate::continuous::critic::{self, Collector, LossMeans, RngState, ScheduleState, TrainFreqUnit, TrainSchedule};
+use crate::harness::Agent;
+use crate::harness::callbacks::TrainContext;
+use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::error::{HarnessError, Result};
+use crate::value::dqn::{QLoss, huber, huber_grad};
+
+// ---------------------------------------------------------------------------------------------
+// Config
+
+/// How `max_a Q(s, a)` is searched for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ArgmaxMethod {
+    /// The best of `n_samples` uniform actions in the box.
+    Sampling,
+    /// The cross-entropy method (`cem_iterations` rounds of `cem_population` Gaussian samples,
+    /// refitting to the best `cem_elites`).
+    #[default]
+    Cem,
+}
+
+/// Hyperparameters of Q-learning with a sampled or CEM argmax.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CemQConfig {
+    /// Step budget when the command line gives none.
+    pub total_steps: u64,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Replay buffer capacity (transitions).
+    pub buffer_size: usize,
+    /// Steps of uniform random actions before training starts.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Polyak coefficient of the target network: θ' ← (1 − τ) θ' + τ θ.
+    pub tau: f64,
+    /// Discount factor.
+    pub gamma: f64,
+    /// Train every this many steps (or episodes, see `train_freq_unit`).
+    pub train_freq: u64,
+    /// What `train_freq` counts: `"step"` or `"episode"`.
+    pub train_freq_unit: TrainFreqUnit,
+    /// Gradient steps per training round; −1: as many as environment steps since the last one.
+    pub gradient_steps: i64,
+    /// Regression loss on the TD error: `"huber"` or `"mse"` (δ²/2).
+    pub loss: QLoss,
+    /// Huber threshold.
+    pub huber_delta: f64,
+    /// Gradient-norm clip (0: no clipping).
+    pub max_grad_norm: f64,
+    /// Hidden widths of the Q-network (ReLU).
+    pub hidden: Vec<usize>,
+    /// The argmax search: `"sampling"` or `"cem"`.
+    pub argmax: ArgmaxMethod,
+    /// Uniform samples per state with `argmax = "sampling"`.
+    pub n_samples: usize,
+    /// CEM rounds.
+    pub cem_iterations: usize,
+    /// CEM samples per state and round.
+    pub cem_population: usize,
+    /// CEM samples kept to refit the Gaussian.
+    pub cem_elites: usize,
+    /// Standard deviation of CEM's first Gaussian (unit-box actions; its mean is the centre).
+    pub cem_init_std: f64,
+    /// Lower bound on CEM's refitted standard deviations.
+    pub cem_min_std: f64,
+    /// Exploration noise process: `"gaussian"` or `"ornstein_uhlenbeck"`.
+    pub noise: NoiseKind,
+    /// Standard deviation σ of the exploration noise (unit-box actions).
+    pub exploration_noise: f64,
+    /// Mean reversion θ of the Ornstein–Uhlenbeck noise (per step, in (0, 1]).
+    pub ou_theta: f64,
+}
+
+impl Default for CemQConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 20_000,
+            learning_rate: 1e-3,
+            buffer_size: 1_000_000,
+            learning_starts: 1000,
+            batch_size: 128,
+            tau: 0.005,
+            gamma: 0.99,
+            train_freq: 1,
+            train_freq_unit: TrainFreqUnit::Step,
+            gradient_steps: 1,
+            loss: QLoss::Mse,
+            huber_delta: 1.0,
+            max_grad_norm: 0.0,
+            hidden: vec![64, 64],
+            argmax: ArgmaxMethod::Cem,
+            n_samples: 64,
+            cem_iterations: 2,
+            cem_population: 32,
+            cem_elites: 4,
+            cem_init_std: 1.0,
+            cem_min_std: 0.05,
+            noise: NoiseKind::Gaussian,
+            exploration_noise: 0.2,
+            ou_theta: 0.15,
+        }
+    }
+}
+
+impl CemQConfig {
+    fn schedule(&self) -> TrainSchedule {
+        TrainSchedule { every: self.train_freq, unit: self.train_freq_unit, gradient_steps: self.gradient_steps }
+    }
+
+    /// The search settings of this config.
+    pub fn argmax_settings(&self) -> ArgmaxSettings {
+        ArgmaxSettings {
+            method: self.argmax,
+            n_samples: self.n_samples,
+            cem_iterations: self.cem_iterations,
+            cem_population: self.cem_population,
+            cem_elites: self.cem_elites,
+            cem_init_std: self.cem_init_std,
+            cem_min_std: self.cem_min_std,
+        }
+    }
+}
+
+impl AlgoConfig for CemQConfig {
+    fn validate(&self) -> std::result::Result<(), String> {
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!("learning_rate must be positive, got {}", self.learning_rate));
+        }
+        if self.buffer_size == 0 || self.batch_size == 0 {
+            return Err("buffer_size and batch_size must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.tau) {
+            return Err(format!("tau must be in [0, 1], got {}", self.tau));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(format!("gamma must be in [0, 1], got {}", self.gamma));
+        }
+        for (key, v) in [
+            ("huber_delta", self.huber_delta),
+            ("max_grad_norm", self.max_grad_norm),
+            ("exploration_noise", self.exploration_noise),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{key} must be finite and >= 0, got {v}"));
+            }
+        }
+        if self.loss == QLoss::Huber && self.huber_delta <= 0.0 {
+            return Err("huber_delta must be positive with loss = \"huber\"".into());
+        }
+        if !(self.ou_theta > 0.0 && self.ou_theta <= 1.0) {
+            return Err(format!("ou_theta must be in (0, 1], got {}", self.ou_theta));
+        }
+        if self.hidden.contains(&0) {
+            return Err("hidden layer widths must be at least 1".into());
+        }
+        self.argmax_settings().validate()?;
+        self.schedule().validate()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The argmax search
+
+/// The settings of an [`ActionMaximizer`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArgmaxSettings {
+    /// Sampling or CEM.
+    pub method: ArgmaxMethod,
+    /// Uniform samples per row (sampling).
+    pub n_samples: usize,
+    /// CEM rounds.
+    pub cem_iterations: usize,
+    /// CEM samples per row and round.
+    pub cem_population: usize,
+    /// CEM elites.
+    pub cem_elites: usize,
+    /// CEM's initial standard deviation (the initial mean is the box centre, 0).
+    pub cem_init_std: f64,
+    /// CEM's standard-deviation floor.
+    pub cem_min_std: f64,
+}
+
+impl ArgmaxSettings {
+    /// Checks the fields, naming the config keys.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        match self.method {
+            ArgmaxMethod::Sampling if self.n_samples == 0 => Err("n_samples must be at least 1".into()),
+            ArgmaxMethod::Cem if self.cem_iterations == 0 || self.cem_population == 0 => {
+                Err("cem_iterations and cem_population must be at least 1".into())
+            }
+            ArgmaxMethod::Cem if self.cem_elites == 0 || self.cem_elites > self.cem_population => Err(format!(
+                "cem_elites must be in 1..=cem_population ({}), got {}",
+                self.cem_population, self.cem_elites
+            )),
+            ArgmaxMethod::Cem
+                if !(self.cem_init_std.is_finite()
+                    && self.cem_init_std > 0.0
+                    && self.cem_min_std.is_finite()
+                    && self.cem_min_std >= 0.0) =>
+            {
+                Err(format!(
+                    "cem_init_std must be positive and cem_min_std >= 0, got {} and {}",
+                    self.cem_init_std, self.cem_min_std
+                ))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Candidates evaluated per row and round.
+    pub fn population(&self) -> usize {
+        match self.method {
+            ArgmaxMethod::Sampling => self.n_samples,
+            ArgmaxMethod::Cem => self.cem_population,
+        }
+    }
+
+    /// Rounds.
+    pub fn iterations(&self) -> usize {
+        match self.method {
+            ArgmaxMethod::Sampling => 1,
+            ArgmaxMethod::Cem => self.cem_iterations,
+        }
+    }
+}
+
+/// Maximises a batch of objectives `f_r(a)` over the unit box (−1, 1)^A by uniform sampling or
+/// CEM, with preallocated buffers for up to `max_rows` rows.
+#[derive(Clone, Debug)]
+pub struct ActionMaximizer {
+    settings: ArgmaxSettings,
+    act_dim: usize,
+    max_rows: usize,
+    /// `[rows × population × A]`, row r's candidate k at `(r · population + k) · A`.
+    candidates: Vec<f32>,
+    values: Vec<f32>,
+    noise: Vec<f32>,
+    mean: Vec<f32>,
+    std: Vec<f32>,
+    order: Vec<usize>,
+}
+
+impl ActionMaximizer {
+    /// A maximizer for `act_dim`-dimensional actions and batches of up to `max_rows` rows.
+    pub fn new(settings: ArgmaxSettings, act_dim: usize, max_rows: usize) -> Result<Self> {
+        settings.validate().map_err(HarnessError::InvalidConfig)?;
+        let pop = settings.population();
+        let n = max_rows * pop;
+        Ok(Self {
+            settings,
+            act_dim,
+            max_rows,
+            candidates: vec![0.0; n * act_dim],
+            values: vec![0.0; n],
+            noise: vec![0.0; n * act_dim],
+            mean: vec![0.0; max_rows * act_dim],
+            std: vec![0.0; max_rows * act_dim],
+            order: (0..pop).collect(),
+        })
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &ArgmaxSettings {
+        &self.settings
+    }
+
+    /// Candidates per row and round (the batch `evaluate` sees is `rows ×` this).
+    pub fn population(&self) -> usize {
+        self.settings.population()
+    }
+
+    /// For each of `rows` rows, the best action found (`best_actions [rows × A]`) and its value
+    /// (`best_values [rows]`). `evaluate(candidates, values)` fills `values [rows × population]`
+    /// with `f_r` of the candidate rows `[rows × population × A]` (row r's candidates are
+    /// contiguous). Errors if a row's best value is NaN.
+    pub fn maximize<F>(
+        &mut self,
+        rows: usize,
+        rng: &mut DeepRng,
+        mut evaluate: F,
+        best_actions: &mut [f32],
+        best_values: &mut [f32],
+    ) -> Result<()>
+    where
+        F: FnMut(&[f32], &mut [f32]) -> Result<()>,
+    {
+        let (ad, pop) = (self.act_dim, self.population());
+        if rows == 0 || rows > self.max_rows || best_actions.len() != rows * ad || best_values.len() != rows {
+            return Err(HarnessError::InvalidArgument(format!(
+                "argmax search: {rows} rows (at most {}) with {} action and {} value slots (needs {} and {rows})",
+                self.max_rows,
+                best_actions.len(),
+                best_values.len(),
+                rows * ad
+            )));
+        }
+        let n = rows * pop;
+        self.mean[..rows * ad].fill(0.0);
+        self.std[..rows * ad].fill(self.settings.cem_init_std as f32);
+        let iterations = self.settings.iterations();
+        for it in 0..iterations {
+            let candidates = &mut self.candidates[..n * ad];
+            match self.settings.method {
+                ArgmaxMethod::Sampling => {
+                    for c in candidates.iter_mut() {
+                        *c = rng.random_range(-1.0f32..1.0);
+                    }
+                }
+                ArgmaxMethod::Cem => {
+                    // Samples of N(mean, diag(std²)) clipped to the box (notes §9.3's CEM, over actions).
+                    let noise = &mut self.noise[..n * ad];
+                    critic::fill_standard_normal(rng, noise);
+                    for (r, (row, eps)) in
+                        candidates.chunks_exact_mut(pop * ad).zip(noise.chunks_exact(pop * ad)).enumerate()
+                    {
+                        let (mean, std) = (&self.mean[r * ad..(r + 1) * ad], &self.std[r * ad..(r + 1) * ad]);
+                        for (c, e) in row.chunks_exact_mut(ad).zip(eps.chunks_exact(ad)) {
+                            for (((cj, &m), &sd), &ej) in c.iter_mut().zip(mean).zip(std).zip(e) {
+                                *cj = (m + sd * ej).clamp(-1.0, 1.0);
+                            }
+                        }
+                    }
+                }
+            }
+            evaluate(&self.candidates[..n * ad], &mut self.values[..n])?;
+            for r in 0..rows {
+                let values = &self.values[r * pop..(r + 1) * pop];
+                let cands = &self.candidates[r * pop * ad..(r + 1) * pop * ad];
+                for (k, &v) in values.iter().enumerate() {
+                    if (it == 0 && k == 0) || v > best_values[r] || best_values[r].is_nan() {
+                        best_values[r] = v;
+                        best_actions[r * ad..(r + 1) * ad].copy_from_slice(&cands[k * ad..(k + 1) * ad]);
+                    }
+                }
+                if self.settings.method == ArgmaxMethod::Cem && it + 1 < iterations {
+                    // Refit the Gaussian to the elites (the highest values; NaN sorts last).
+                    let elites = self.settings.cem_elites;
+                    let order = &mut self.order;
+                    for (i, o) in order.iter_mut().enumerate() {
+                        *o = i;
+                    }
+                    let key = |v: f32| if v.is_nan() { f32::NEG_INFINITY } else { v };
+                    order.select_nth_unstable_by(elites - 1, |&a, &b| key(values[b]).total_cmp(&key(values[a])));
+                    let floor = self.settings.cem_min_std as f32;
+                    for j in 0..ad {
+                        let mean = order[..elites].iter().map(|&k| cands[k * ad + j]).sum::<f32>() / elites as f32;
+                        let var = order[..elites].iter().map(|&k| (cands[k * ad + j] - mean).powi(2)).sum::<f32>()
+                            / elites as f32;
+                        self.mean[r * ad + j] = mean;
+                        self.std[r * ad + j] = var.sqrt().max(floor);
+                    }
+                }
+            }
+        }
+        if let Some(r) = best_values[..rows].iter().position(|v| v.is_nan()) {
+            return Err(HarnessError::InvalidArgument(format!("argmax search: every value of row {r} is NaN")));
+        }
+        Ok(())
+    }
+}
+
+/// `max_a Q(s, a)` and its argmax for a batch of observations: an [`ActionMaximizer`] whose
+/// objective is one forward pass of a Q-network over all `[obs | candidate]` rows.
+#[derive(Clone, Debug)]
+pub struct QArgmax {
+    maximizer: ActionMaximizer,
+    obs_dim: usize,
+    act_dim: usize,
+    input: Vec<f32>,
+    ws: Workspace,
+}
+
+impl QArgmax {
+    /// A search over `net` (input `obs_dim + act_dim`, one output) for up to `max_rows` states.
+    pub fn new(
+        settings: ArgmaxSettings,
+        net: &FastMlp,
+        obs_dim: usize,
+        act_dim: usize,
+        max_rows: usize,
+    ) -> Result<Self> {
+        if net.input_dim() != obs_dim + act_dim || net.output_dim() != 1 {
+            return Err(HarnessError::InvalidArgument(format!(
+                "argmax search: the Q-network maps {} inputs to {}, expected {} (obs {obs_dim} + action {act_dim}) to 1",
+                net.input_dim(),
+                net.output_dim(),
+                obs_dim + act_dim
+            )));
+        }
+        let maximizer = ActionMaximizer::new(settings, act_dim, max_rows)?;
+        let n = max_rows * maximizer.population();
+        Ok(Self {
+            ws: critic::workspace(net, n, "Q argmax")?,
+            input: vec![0.0; n * (obs_dim + act_dim)],
+            maximizer,
+            obs_dim,
+            act_dim,
+        })
+    }
+
+    /// For `rows` observations `obs [rows × obs_dim]`, the best action found (`best_actions
+    /// [rows × A]`, unit box) and `Q(s, best action)` (`best_values [rows]`) under `net`.
+    pub fn run(
+        &mut self,
+        net: &FastMlp,
+        obs: &[f32],
+        rows: usize,
+        rng: &mut DeepRng,
+        best_actions: &mut [f32],
+        best_values: &mut [f32],
+    ) -> Result<()> {
+        let (od, ad, pop) = (self.obs_dim, self.act_dim, self.maximizer.population());
+        if obs.len() != rows * od {
+            return Err(HarnessError::InvalidArgument(format!(
+                "argmax search: {} observation values for {rows} rows of {od}",
+                obs.len()
+            )));
+        }
+        let width = od + ad;
+        let n = rows * pop;
+        // The observation part of each candidate row is fixed across rounds: write it once.
+        for (r, o) in obs.chunks_exact(od).enumerate() {
+            for k in 0..pop {
+                let start = (r * pop + k) * width;
+                self.input[start..start + od].copy_from_slice(o);
+            }
+        }
+        let Self { maximizer, input, ws, .. } = self;
+        let evaluate = |cands: &[f32], values: &mut [f32]| -> Result<()> {
+            for (row, c) in input[..n * width].chunks_exact_mut(width).zip(cands.chunks_exact(ad)) {
+                row[od..].copy_from_slice(c);
+            }
+            let q = critic::forward(net, &input[..n * width], n, ws, "Q-network")?;
+            values.copy_from_slice(q);
+            Ok(())
+        };
+        maximizer.maximize(rows, rng, evaluate, best_actions, best_values)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The agent
+
+/// Preallocated minibatch buffers of one gradient step.
+struct Scratch {
+    batch: Batch,
+    critic_in: Vec<f32>,
+    next_actions: Vec<f32>,
+    next_values: Vec<f32>,
+    target: Vec<f32>,
+    q: Vec<f32>,
+    grad_q: Vec<f32>,
+    grads: Vec<f32>,
+    /// The acting action in the unit box, and its value.
+    unit_action: Vec<f32>,
+    act_value: Vec<f32>,
+}
+
+/// A Q-learning agent with a sampled or CEM argmax (registered as `cem_q`).
+pub struct CemQ {
+    config: CemQConfig,
+    seed: u64,
+    step: u64,
+    n_updates: u64,
+    schedule: ScheduleState,
+    collector: Collector,
+    buffer: ReplayBuffer,
+    obs_dim: usize,
+    act_dim: usize,
+    q_net: FastMlp,
+    target_net: FastMlp,
+    adam: fast::Adam,
+    ws: Workspace,
+    target_search: QArgmax,
+    act_search: QArgmax,
+    noise: ExplorationNoise,
+    scratch: Scratch,
+    /// Warm-up actions, the behaviour policy's search and its exploration noise.
+    explore_rng: DeepRng,
+    /// Minibatch indices and the target's search.
+    update_rng: DeepRng,
+    /// Seed of the generator of deterministic actions (re-created at each call).
+    greedy_seed: u64,
+}
+
+impl CemQ {
+    /// An agent for `env` (a bounded `Box` action space), seeded by `seed`.
+    pub fn new(config: CemQConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let seeds = SeedSequence::new(seed);
+        let collector = Collector::new(env, "cem_q", seeds.env_seed(0))?;
+        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        let net_cfg = critic::relu_mlp(obs_dim + act_dim, &config.hidden, 1, Activation::Identity);
+        let q_net = critic::build_net(&net_cfg, "Q", &mut seeds.rng("q-init"))?;
+        let adam =
+            fast::Adam::new(q_net.num_params(), AdamConfig { lr: config.learning_rate, ..AdamConfig::default() })
+                .map_err(|e| HarnessError::algorithm("creating the optimiser", e))?;
+        let b = config.batch_size;
+        let settings = config.argmax_settings();
+        let scratch = Scratch {
+            batch: Batch::new(),
+            critic_in: vec![0.0; b * (obs_dim + act_dim)],
+            next_actions: vec![0.0; b * act_dim],
+            next_values: vec![0.0; b],
+            target: vec![0.0; b],
+            q: vec![0.0; b],
+            grad_q: vec![0.0; b],
+            grads: q_net.zero_grads(),
+            unit_action: vec![0.0; act_dim],
+            act_value: vec![0.0; 1],
+        };
+        Ok(Self {
+            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
+            ws: critic::workspace(&q_net, b, "Q")?,
+            target_search: QArgmax::new(settings, &q_net, obs_dim, act_dim, b)?,
+            act_search: QArgmax::new(settings, &q_net, obs_dim, act_dim, 1)?,
+            noise: ExplorationNoise::new(config.noise, config.exploration_noise, config.ou_theta, act_dim),
+            target_net: q_net.clone(),
+            q_net,
+            adam,
+            scratch,
+            explore_rng: seeds.rng("exploration"),
+            update_rng: seeds.rng("replay"),
+            greedy_seed: seeds.component_seed("greedy-search"),
+            collector,
+            obs_dim,
+            act_dim,
+            config,
+            seed,
+            step: 0,
+            n_updates: 0,
+            schedule: ScheduleState::default(),
+        })
+    }
+
+    /// [`CemQ::new`] with the env from a factory (the registry's signature).
+    pub fn from_factory(config: CemQConfig, env_fn: &crate::common::EnvFn, seed: u64) -> Result<Self> {
+        Self::new(config, env_fn()?, seed)
+    }
+
+    /// [`CemQ::load`] with the env from a factory (the registry's signature).
+    pub fn load_from_factory(dir: &Path, env_fn: &crate::common::EnvFn) -> Result<Self> {
+        Self::load(dir, env_fn()?)
+    }
+
+    /// The config.
+    pub fn config(&self) -> &CemQConfig {
+        &self.config
+    }
+
+    /// Environment steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.step
+    }
+
+    /// Gradient updates so far.
+    pub fn updates(&self) -> u64 {
+        self.n_updates
+    }
+
+    /// The Q-network (input `[obs | unit-box action]`, one output).
+    pub fn q_network(&self) -> &FastMlp {
+        &self.q_net
+    }
+
+    /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
+    pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
+        let meta = critic::read_meta(dir, "cem_q")?;
+        let config: CemQConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let mut agent = Self::new(config, env, seed)?;
+        let weights = agent.weight_set()?;
+        let meta = critic::load_weights(dir, &weights, "cem_q")?;
+        let extra = &meta.extra;
+        weights.load_net("q", &mut agent.q_net)?;
+        weights.load_net("q_target", &mut agent.target_net)?;
+        weights.load_adam("q", &mut agent.adam, critic::extra_field(extra, "adam_steps")?)?;
+        agent.step = meta.step;
+        agent.n_updates = critic::extra_field(extra, "n_updates")?;
+        agent.schedule = critic::extra_field(extra, "schedule")?;
+        agent.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
+        agent.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
+        // The replay buffer is not saved: a resumed run starts a fresh episode and refills it.
+        agent.collector.reset_with(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
+        Ok(agent)
+    }
+
+    fn weight_set(&self) -> Result<critic::WeightSet> {
+        critic::WeightSet::new().net("q", &self.q_net)?.net("q_target", &self.target_net)?.adam("q", &self.adam)
+    }
+
+    /// One gradient step on a minibatch; returns (loss, mean Q(s, a) of the batch).
+    fn gradient_step(&mut self) -> Result<(f64, f64)> {
+        let Self {
+            config,
+            buffer,
+            scratch: s,
+            q_net,
+            target_net,
+            adam,
+            ws,
+            target_search,
+            update_rng,
+            obs_dim,
+            act_dim,
+            step,
+            n_updates,
+            ..
+        } = self;
+        let (b, od, ad) = (config.batch_size, *obs_dim, *act_dim);
+        buffer.sample_into(b, update_rng, &mut s.batch)?;
+
+        // y = r + γ (1 − terminated) max_a' Q'(s', a'), the max by sampling or CEM (notes §7.5).
+        target_search.run(target_net, &s.batch.next_obs, b, update_rng, &mut s.next_actions, &mut s.next_values)?;
+        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.next_values, config.gamma, &mut s.target);
+
+        // Regression of Q(s, a) on y with y fixed (notes §7.2).
+        critic::write_critic_input(&s.batch.obs, &s.batch.actions, od, ad, &mut s.critic_in);
+        let q = critic::forward(q_net, &s.critic_in, b, ws, "Q")?;
+        s.q.copy_from_slice(q);
+        let delta_h = config.huber_delta as f32;
+        let mut loss = 0.0f64;
+        for ((g, &qv), &y) in s.grad_q.iter_mut().zip(&s.q).zip(&s.target) {
+            let delta = qv - y;
+            let (l, dl) = match config.loss {
+                QLoss::Huber => (huber(delta, delta_h), huber_grad(delta, delta_h)),
+                QLoss::Mse => (0.5 * delta * delta, delta),
+            };
+            loss += f64::from(l);
+            *g = dl / b as f32;
+        }
+        let loss = loss / b as f64;
+        critic::check_finite("Q loss", loss, *step)?;
+        critic::backward(q_net, ws, &s.grad_q, &mut s.grads, "Q")?;
+        if config.max_grad_norm > 0.0 {
+            fast::clip_grad_norm(&mut s.grads, config.max_grad_norm)
+                .map_err(|e| HarnessError::algorithm("clipping the Q gradient", e))?;
+        }
+        critic::adam_step(adam, q_net, &s.grads, "Q")?;
+        critic::polyak(target_net, q_net, config.tau)?;
+        *n_updates += 1;
+        let q_mean = s.q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+        Ok((loss, q_mean))
+    }
+}
+
+impl Agent for CemQ {
+    fn algo_name(&self) -> &'static str {
+        "cem_q"
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
+        if obs.len() != self.obs_dim {
+            return Err(HarnessError::InvalidArgument(format!(
+                "cem_q: observation of {} values, the agent expects {}",
+                obs.len(),
+                self.obs_dim
+            )));
+        }
+        let s = &mut self.scratch;
+        if deterministic {
+            let mut rng = DeepRng::seed_from_u64(self.greedy_seed);
+            self.act_search.run(&self.q_net, obs, 1, &mut rng, &mut s.unit_action, &mut s.act_value)?;
+        } else {
+            self.act_search.run(&self.q_net, obs, 1, &mut self.explore_rng, &mut s.unit_action, &mut s.act_value)?;
+            // Independent Gaussian draws here: the OU state belongs to the training episode.
+            let sigma = self.config.exploration_noise as f32;
+            let mut draw = [0.0f32; 1];
+            for a in &mut s.unit_action {
+                critic::fill_standard_normal(&mut self.explore_rng, &mut draw);
+                *a = (*a + sigma * draw[0]).clamp(-1.0, 1.0);
+            }
+        }
+        let mut env_action = vec![0.0; self.act_dim];
+        self.collector.scaler().to_env(&s.unit_action, &mut env_action);
+        Ok(Action::Continuous(env_action))
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        let schedule = self.config.schedule();
+        let mut losses = LossMeans::default();
+        while self.step < total_steps && !ctx.should_stop() {
+            // Uniform warm-up, then the searched argmax of the online Q plus noise.
+            if self.step < self.config.learning_starts {
+                critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
+            } else {
+                let obs = self.collector.observation()?;
+                let s = &mut self.scratch;
+                self.act_search.run(
+                    &self.q_net,
+                    obs,
+                    1,
+                    &mut self.explore_rng,
+                    &mut s.unit_action,
+                    &mut s.act_value,
+                )?;
+                critic::check_finite("Q of the behaviour action", f64::from(s.act_value[0]), self.step)?;
+                self.noise.perturb(&mut self.explore_rng, &mut s.unit_action);
+            }
+            self.step += 1;
+            let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
+            if ended {
+                self.noise.reset();
+            }
+            let n = schedule.on_env_step(&mut self.schedule, ended);
+            if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
+                for _ in 0..n {
+                    let (loss, q_mean) = self.gradient_step()?;
+                    losses.add("train/loss", loss);
+                    losses.add("train/q_mean", q_mean);
+                    if ctx.should_stop() {
+                        break;
+                    }
+                }
+                if self.step.is_multiple_of(1000) || ended {
+                    losses.flush(ctx, self.step)?;
+                    ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
+                }
+            }
+            let step = self.step;
+            if ctx.on_step(self, step)?.is_break() {
+                break;
+            }
+        }
+        losses.flush(ctx, self.step)?;
+        Ok(())
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let extra = serde_json::json!({
+            "seed": self.seed,
+            "n_updates": self.n_updates,
+            "schedule": self.schedule,
+            "explore_rng": RngState::capture(&self.explore_rng),
+            "update_rng": RngState::capture(&self.update_rng),
+            "adam_steps": self.adam.steps(),
+        });
+        let env_id = self.collector.env().spec().id.clone();
+        let toml = config_to_toml(&self.config)?;
+        critic::save_weights(dir, &self.weight_set()?, "cem_q", &env_id, self.step, &toml, extra)
+    }
+}

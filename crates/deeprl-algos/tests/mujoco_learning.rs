@@ -1,0 +1,56 @@
+//! Learning on MuJoCo (issue #8): PPO balances InvertedPendulum-v5 with a fixed seed.
+#![cfg(feature = "mujoco")]
+
+use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
+use deeprl_algos::harness::evaluate::evaluate_agent;
+use deeprl_algos::harness::{ProgressMode, Result};
+use deeprl_algos::pg::ppo::{Ppo, PpoConfig};
+
+fn quiet(total: u64) -> TrainOptions {
+    let mut options = TrainOptions::new(total);
+    options.progress = ProgressMode::Silent;
+    options.stop_on_ctrl_c = false;
+    options.save_final = false;
+    options
+}
+
+fn one_thread() {
+    // SAFETY: called at the start of the test, before any candle operation; the variables it
+    // sets are only read by candle.
+    let _ = unsafe { deeprl_nn::set_num_threads(1) };
+}
+
+/// Environment steps of the run (≈3 s of training measured on the loaded 2-core machine).
+const ENV_STEPS: u64 = 60_000;
+
+#[test]
+fn ppo_balances_inverted_pendulum() -> Result<()> {
+    one_thread();
+    let config = PpoConfig {
+        n_envs: 4,
+        n_steps: 256,
+        batch_size: 128,
+        n_epochs: 10,
+        gamma: 0.99,
+        gae_lambda: 0.95,
+        learning_rate: 1e-3,
+        normalize_obs: true,
+        ..PpoConfig::default()
+    };
+    let mut agent = Ppo::new(config, deeprl_envs::make("InvertedPendulum-v5")?, 0)?;
+    let mut ctx = TrainContext::in_memory(quiet(ENV_STEPS));
+    let start = std::time::Instant::now();
+    let summary = train(&mut agent, &mut ctx)?;
+    let train_s = start.elapsed().as_secs_f64();
+    let mut eval_env = deeprl_envs::make("InvertedPendulum-v5")?;
+    let report = evaluate_agent(eval_env.as_mut(), &mut agent, 10, 10_000)?;
+    eprintln!(
+        "PPO InvertedPendulum-v5 {} steps: train {train_s:.2} s, total {:.2} s, {} episodes, eval {}",
+        ENV_STEPS,
+        start.elapsed().as_secs_f64(),
+        summary.episodes,
+        report.mean
+    );
+    assert!(report.mean >= 950.0, "PPO InvertedPendulum-v5 eval return {} < 950", report.mean);
+    Ok(())
+}

@@ -243,7 +243,7 @@ impl Planner {
                 // Past the planned horizon (a longer `max_steps`) the last gain is kept.
                 let t = (*step).min(solution.gains.len() - 1);
                 *step += 1;
-                solution.control(t, x).iter().map(|u| 0.8 * u).collect()
+                solution.control(t, x)
             }
         };
         match space {

@@ -3,6 +3,12 @@
 //! actions drawn in advance. Gymnasium's HalfCheetah-v5 runs about 12.9k steps/s on the
 //! development machine.
 //!
+//! Two ceilings follow the table, both on HalfCheetah's model: bare `mj_step` calls with
+//! zero controls (the cheetah soon lies still, so the solver has little to do), and the
+//! same loop as the environment without it — the same random controls, `frame_skip`
+//! `mj_step` calls per step, `mj_resetData` every 1000 steps — which is the physics an
+//! env step cannot avoid; the environment's rate over that one is its overhead.
+//!
 //! Run with `cargo bench -p deeprl-envs --features mujoco --bench mujoco`.
 
 use std::hint::black_box;
@@ -61,6 +67,38 @@ fn raw_mj_steps_per_second(steps: usize) -> f64 {
     steps as f64 / start.elapsed().as_secs_f64()
 }
 
+/// Env steps per second of the physics alone under HalfCheetah's environment loop: the
+/// controls of `actions` in turn, `frame_skip` bare `mj_step` calls, a fresh
+/// `mj_resetData` + `mj_forward` every `MAX_EPISODE_STEPS` steps; best of three runs.
+fn raw_cheetah_env_loop_per_second(actions: &[Action], steps: usize) -> f64 {
+    let task = HalfCheetahTask::default();
+    let model = MjModel::from_xml_string(HalfCheetahTask::XML).unwrap_or_else(|e| panic!("{e}"));
+    let mut data = MjData::new(&model);
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        data.reset();
+        data.forward();
+        let start = Instant::now();
+        for t in 0..steps {
+            if let Action::Continuous(a) = &actions[t % ACTION_POOL] {
+                for (c, v) in data.ctrl_mut().iter_mut().zip(a) {
+                    *c = f64::from(*v);
+                }
+            }
+            for _ in 0..task.frame_skip {
+                data.step();
+            }
+            if (t + 1) % HalfCheetahTask::MAX_EPISODE_STEPS == 0 {
+                data.reset();
+                data.forward();
+            }
+        }
+        black_box(data.qpos());
+        best = best.max(steps as f64 / start.elapsed().as_secs_f64());
+    }
+    best
+}
+
 fn main() {
     let steps: usize = std::env::var("MUJOCO_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(50_000);
     println!("| task                       | env steps/s |");
@@ -72,5 +110,12 @@ fn main() {
         let rate = steps_per_second(env.as_mut(), &actions, steps);
         println!("| {id:<26} | {rate:>11.0} |");
     }
-    println!("HalfCheetah bare mj_step calls/s: {:.0}", raw_mj_steps_per_second(5 * steps));
+    println!("HalfCheetah bare mj_step calls/s (zero controls): {:.0}", raw_mj_steps_per_second(5 * steps));
+    let mut rng = rng_from_seed(7);
+    let space = make("HalfCheetah-v5").unwrap_or_else(|e| panic!("{e}")).action_space().clone();
+    let actions: Vec<Action> = (0..ACTION_POOL).map(|_| space.sample(&mut rng)).collect();
+    println!(
+        "HalfCheetah physics-only env loop (random controls, 5 mj_step per step), steps/s: {:.0}",
+        raw_cheetah_env_loop_per_second(&actions, steps)
+    );
 }

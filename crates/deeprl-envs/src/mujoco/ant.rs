@@ -108,6 +108,7 @@ impl MujocoTask for AntTask {
     const MAX_EPISODE_STEPS: usize = 1000;
     const REWARD_THRESHOLD: Option<f64> = Some(6000.0);
     const VIEW: View = View::side(5.0, 0.5);
+    const READS_CONTACT_FORCES: bool = true;
 
     fn frame_skip(&self) -> usize {
         self.frame_skip

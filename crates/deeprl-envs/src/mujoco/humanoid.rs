@@ -108,6 +108,7 @@ impl MujocoTask for HumanoidTask {
     const MAX_EPISODE_STEPS: usize = 1000;
     const REWARD_THRESHOLD: Option<f64> = None;
     const VIEW: View = View::side(4.0, 1.0);
+    const READS_CONTACT_FORCES: bool = true;
 
     fn frame_skip(&self) -> usize {
         self.frame_skip

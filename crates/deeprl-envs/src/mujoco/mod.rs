@@ -92,6 +92,11 @@ pub trait MujocoTask: Clone + Send + 'static {
     const REWARD_THRESHOLD: Option<f64>;
     /// How [`Env::render`] looks at the model.
     const VIEW: View;
+    /// Whether the task reads the contact forces `cfrc_ext`, which only
+    /// `mj_rnePostConstraint` computes. Gymnasium calls it after every step; it writes
+    /// nothing but `cacc`, `cfrc_int` and `cfrc_ext`, which no later step reads, so the
+    /// tasks that do not read them skip it (same observations and rewards, less work).
+    const READS_CONTACT_FORCES: bool = false;
 
     /// Simulator steps per environment step.
     fn frame_skip(&self) -> usize;
@@ -234,7 +239,9 @@ impl<T: MujocoTask> MujocoEnv<T> {
         self.data.model()
     }
 
-    /// The simulator data (positions, velocities, contact forces, ...).
+    /// The simulator data (positions, velocities, ...). `cacc`, `cfrc_int` and
+    /// `cfrc_ext` are those of the last step only for tasks that read them
+    /// ([`MujocoTask::READS_CONTACT_FORCES`]).
     pub fn data(&self) -> &SimData {
         &self.data
     }
@@ -273,7 +280,7 @@ impl<T: MujocoTask> MujocoEnv<T> {
     }
 
     /// The step of `do_simulation`: controls, `frame_skip` calls of `mj_step`, then
-    /// `mj_rnePostConstraint` (for the contact forces `cfrc_ext`).
+    /// `mj_rnePostConstraint` where the task reads the contact forces `cfrc_ext`.
     fn simulate(&mut self, action: &[f32]) -> StepOutcome {
         let before = self.task.tracked_position(&self.data);
         for (c, a) in self.data.ctrl_mut().iter_mut().zip(action) {
@@ -282,7 +289,9 @@ impl<T: MujocoTask> MujocoEnv<T> {
         for _ in 0..self.task.frame_skip() {
             self.data.step();
         }
-        self.data.rne_post_constraint();
+        if T::READS_CONTACT_FORCES {
+            self.data.rne_post_constraint();
+        }
         let after = self.task.tracked_position(&self.data);
         self.task.write_observation(&self.data, &mut self.obs);
         let (reward, terminated) = self.task.reward(&self.data, before, after, self.dt, action);

@@ -1633,20 +1633,8 @@ impl Ppo {
     }
 
     fn load_with(dir: &Path, build: impl FnOnce(PpoConfig, u64) -> Result<Self>) -> Result<Self> {
-        let meta = read_checkpoint_meta(dir).map_err(|e| HarnessError::algorithm("reading the PPO checkpoint", e))?;
-        if meta.algorithm != "ppo" {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a {} checkpoint, not a PPO one",
-                dir.display(),
-                meta.algorithm
-            )));
-        }
-        let config: PpoConfig =
-            ConfigBuilder::new()?.toml_str(&meta.config, &dir.join("meta.json").display().to_string())?.build()?;
-        let extra: PpoExtra = serde_json::from_value(meta.extra.clone())
-            .map_err(|e| HarnessError::parse(dir.join("meta.json"), format!("PPO state: {e}")))?;
-        let norm: NormalizationState = serde_json::from_value(meta.normalization.clone())
-            .map_err(|e| HarnessError::parse(dir.join("meta.json"), format!("normalisation statistics: {e}")))?;
+        let (config, extra, norm, step): (PpoConfig, PpoExtra, NormalizationState, u64) =
+            read_actor_critic_checkpoint(dir, "ppo", "PPO")?;
         // Demonstrations are reloaded when training resumes, not to act: the file may be gone.
         let build_config = PpoConfig { bc_pretrain_epochs: 0, bc_coef: 0.0, ..config.clone() };
         let mut agent = build(build_config, extra.seed)?;
@@ -1656,7 +1644,7 @@ impl Ppo {
         agent.restore_from_store(&store, extra.adam_steps)?;
         norm.restore(&mut agent.collector)?;
         agent.collector_started = false;
-        agent.step = meta.step;
+        agent.step = step;
         agent.kl_coef = extra.kl_coef;
         agent.action_rng = extra.action_rng.restore()?;
         agent.minibatch_rng = extra.minibatch_rng.restore()?;
@@ -1727,6 +1715,36 @@ pub(crate) fn flat_to_action(space: &Space, flat: &mut [f32]) -> Result<Action> 
         }
         other => Err(HarnessError::InvalidArgument(format!("unsupported action space {other}"))),
     }
+}
+
+/// Reads the metadata of an actor-critic checkpoint in `dir` saved by algorithm `algo`
+/// (`label` names it in errors): its config, its algorithm state, its normalisation
+/// statistics and its step. Shared by PPO and TRPO, whose checkpoints have the same layout.
+pub(crate) fn read_actor_critic_checkpoint<C, E>(
+    dir: &Path,
+    algo: &str,
+    label: &str,
+) -> Result<(C, E, NormalizationState, u64)>
+where
+    C: AlgoConfig,
+    E: serde::de::DeserializeOwned,
+{
+    let meta =
+        read_checkpoint_meta(dir).map_err(|e| HarnessError::algorithm(format!("reading the {label} checkpoint"), e))?;
+    if meta.algorithm != algo {
+        return Err(HarnessError::InvalidArgument(format!(
+            "{} holds a {} checkpoint, not a {label} one",
+            dir.display(),
+            meta.algorithm
+        )));
+    }
+    let meta_path = dir.join("meta.json");
+    let config: C = ConfigBuilder::new()?.toml_str(&meta.config, &meta_path.display().to_string())?.build()?;
+    let extra: E = serde_json::from_value(meta.extra.clone())
+        .map_err(|e| HarnessError::parse(&meta_path, format!("{label} state: {e}")))?;
+    let norm: NormalizationState = serde_json::from_value(meta.normalization.clone())
+        .map_err(|e| HarnessError::parse(&meta_path, format!("normalisation statistics: {e}")))?;
+    Ok((config, extra, norm, meta.step))
 }
 
 impl Agent for Ppo {

@@ -29,18 +29,18 @@ use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_nn::fast::gemm::{Mat, matmul};
 use deeprl_nn::fast::{Adam as FastAdam, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore};
-use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
+use deeprl_nn::{load_checkpoint, save_checkpoint};
 use serde::{Deserialize, Serialize};
 
 use super::ppo::{
-    ActorCritic, NetSpec, PolicyHead, RngState, check_finite, explained_variance, flat_to_action, replicate_env,
-    shuffle,
+    ActorCritic, NetSpec, PolicyHead, RngState, check_finite, explained_variance, flat_to_action,
+    read_actor_critic_checkpoint, replicate_env, shuffle,
 };
 use crate::common::EnvFn;
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
 };
-use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::config::config_to_toml;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 
 /// Conjugate gradient stops once the squared residual norm falls below this.
@@ -1061,27 +1061,15 @@ impl Trpo {
     }
 
     fn load_with(dir: &Path, build: impl FnOnce(TrpoConfig, u64) -> Result<Self>) -> Result<Self> {
-        let meta = read_checkpoint_meta(dir).map_err(|e| HarnessError::algorithm("reading the TRPO checkpoint", e))?;
-        if meta.algorithm != "trpo" {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a {} checkpoint, not a TRPO one",
-                dir.display(),
-                meta.algorithm
-            )));
-        }
-        let config: TrpoConfig =
-            ConfigBuilder::new()?.toml_str(&meta.config, &dir.join("meta.json").display().to_string())?.build()?;
-        let extra: TrpoExtra = serde_json::from_value(meta.extra.clone())
-            .map_err(|e| HarnessError::parse(dir.join("meta.json"), format!("TRPO state: {e}")))?;
-        let norm: NormalizationState = serde_json::from_value(meta.normalization.clone())
-            .map_err(|e| HarnessError::parse(dir.join("meta.json"), format!("normalisation statistics: {e}")))?;
+        let (config, extra, norm, step): (TrpoConfig, TrpoExtra, NormalizationState, u64) =
+            read_actor_critic_checkpoint(dir, "trpo", "TRPO")?;
         let mut agent = build(config, extra.seed)?;
         let store = agent.checkpoint_store()?;
         load_checkpoint(dir, &store).map_err(|e| HarnessError::algorithm("loading the TRPO weights", e))?;
         agent.restore_from_store(&store, extra.adam_steps)?;
         norm.restore(&mut agent.collector)?;
         agent.collector_started = false;
-        agent.step = meta.step;
+        agent.step = step;
         agent.action_rng = extra.action_rng.restore()?;
         agent.minibatch_rng = extra.minibatch_rng.restore()?;
         Ok(agent)

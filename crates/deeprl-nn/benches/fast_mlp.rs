@@ -3,6 +3,8 @@
 //! (hand-written GEMM 4,871 updates/s at 8-64-64-4 tanh batch 64, 440/s at 17-256-256-6 relu
 //! batch 256; one-thread fp32 GEMM ceiling ≈ 207 GFLOP/s). An update is forward + backward +
 //! Adam on a mean-squared-error loss. Run with `cargo bench -p deeprl-nn --bench fast_mlp`.
+//! The `phases` rows time forward, backward and Adam on the `gemm` crate alone and on the
+//! default kernels at 1 and 2 threads; `-- products` times every product of a step per kernel.
 
 use std::time::{Duration, Instant};
 
@@ -187,12 +189,17 @@ fn bench_update(
 
 /// Forward, backward and Adam of one network timed apart (updates/s of each phase and the
 /// GFLOP/s of the two GEMM phases: forward 2·B·Σ in·out, backward twice that).
+/// Run on the `gemm` crate alone, then on the default kernels (bit-identical results) at 1 and
+/// 2 threads (`fast::gemm::set_threads`).
 fn bench_phases(label: &str, config: &MlpConfig, batch: usize) -> Result<()> {
-    for kernel in [fast::gemm::Kernel::GemmCrate, fast::gemm::Kernel::Blocked] {
+    use fast::gemm::Kernel;
+    for (kernel, threads) in [(Kernel::GemmCrateOnly, 1), (Kernel::GemmCrate, 1), (Kernel::GemmCrate, 2)] {
         fast::gemm::set_kernel(kernel);
-        bench_phases_with(&format!("{label} [{kernel:?}]"), config, batch)?;
+        fast::gemm::set_threads(threads)?;
+        bench_phases_with(&format!("{label} [{kernel:?}, {threads} thread(s)]"), config, batch)?;
     }
-    fast::gemm::set_kernel(fast::gemm::Kernel::default());
+    fast::gemm::set_kernel(Kernel::default());
+    fast::gemm::set_threads(1)?;
     Ok(())
 }
 
@@ -257,7 +264,8 @@ fn bench_forward_batch1() -> Result<()> {
 /// three patterns of an MLP step: forward `H·Wᵀ` is (false, true), `dW = dZᵀ·H` is (true, false),
 /// `dH = dZ·W` is (false, false)).
 fn bench_gemm(m: usize, n: usize, k: usize, a_t: bool, b_t: bool) -> Result<()> {
-    for kernel in [fast::gemm::Kernel::GemmCrate, fast::gemm::Kernel::Blocked] {
+    use fast::gemm::Kernel;
+    for kernel in [Kernel::GemmCrateOnly, Kernel::GemmCrate, Kernel::Blocked] {
         fast::gemm::set_kernel(kernel);
         bench_gemm_with(m, n, k, a_t, b_t, &format!(" [{kernel:?}]"))?;
     }
@@ -280,6 +288,69 @@ fn bench_gemm_with(m: usize, n: usize, k: usize, a_t: bool, b_t: bool, tag_kerne
         tag(b_t),
         100.0 * gflops / CEILING_GFLOPS
     );
+    Ok(())
+}
+
+/// Rate of `f` in its fastest batch of calls (batches of about 200 µs, for about 100 ms): on a
+/// machine shared with other work, the least disturbed batch (for the many per-product figures).
+fn quick_rate(mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    let start = Instant::now();
+    let mut calls = 0u32;
+    while start.elapsed() < Duration::from_millis(5) || calls < 3 {
+        f()?;
+        calls += 1;
+    }
+    let per_batch = ((200e-6 / (start.elapsed().as_secs_f64() / f64::from(calls))) as u32).max(1);
+    let mut best = f64::INFINITY;
+    let window = Instant::now();
+    while window.elapsed() < Duration::from_millis(100) {
+        let t = Instant::now();
+        for _ in 0..per_batch {
+            f()?;
+        }
+        best = best.min(t.elapsed().as_secs_f64() / f64::from(per_batch));
+    }
+    Ok(1.0 / best)
+}
+
+/// Every product of one training step of an MLP of these widths at this batch (forward `H·Wᵀ`,
+/// weight gradient `dZᵀ·H`, input gradient `dZ·W` below the first layer), timed on the `gemm`
+/// crate alone, on the default kernels (bit-identical to it) and on `Kernel::Blocked`, at 1 and
+/// 2 threads: µs per product.
+fn bench_products(label: &str, widths: &[usize], batch: usize) -> Result<()> {
+    println!("products of {label} (us; gemm crate | default | blocked; threads 1 / 2):");
+    for (l, w) in widths.windows(2).enumerate() {
+        let (fan_in, fan_out) = (w[0], w[1]);
+        let mut products =
+            vec![("fwd", batch, fan_out, fan_in, false, true), ("dW", fan_out, fan_in, batch, true, false)];
+        if l > 0 {
+            products.push(("dH", batch, fan_in, fan_out, false, false));
+        }
+        for (name, m, n, k, a_t, b_t) in products {
+            let a = normal_f32(1, m * k);
+            let b = normal_f32(2, k * n);
+            let mut c = vec![0.0f32; m * n];
+            let a_mat = if a_t { Mat::new(&a, k, m)?.t() } else { Mat::new(&a, m, k)? };
+            let b_mat = if b_t { Mat::new(&b, n, k)?.t() } else { Mat::new(&b, k, n)? };
+            let mut line = format!("  layer {l} {name:>3} {m:>4}x{n:>3}x{k:>3}:");
+            for threads in [1, 2] {
+                fast::gemm::set_threads(threads)?;
+                for kernel in
+                    [fast::gemm::Kernel::GemmCrateOnly, fast::gemm::Kernel::GemmCrate, fast::gemm::Kernel::Blocked]
+                {
+                    fast::gemm::set_kernel(kernel);
+                    let rate = quick_rate(|| matmul(1.0, a_mat, b_mat, 0.0, &mut c))?;
+                    line.push_str(&format!(" {:>7.2}", 1e6 / rate));
+                }
+                if threads == 1 {
+                    line.push_str(" /");
+                }
+            }
+            println!("{line}");
+        }
+    }
+    fast::gemm::set_threads(1)?;
+    fast::gemm::set_kernel(fast::gemm::Kernel::default());
     Ok(())
 }
 
@@ -360,6 +431,18 @@ fn main() -> Result<()> {
     for (label, config, batch) in &phases {
         if wanted(label) {
             bench_phases(label, config, *batch)?;
+        }
+    }
+    let product_cases: [(&str, &[usize], usize); 5] = [
+        ("4-64-64-2 batch 256 (PPO)", &[4, 64, 64, 2], 256),
+        ("4-256-256-2 batch 64 (DQN)", &[4, 256, 256, 2], 64),
+        ("17-256-256-1 batch 256 (SAC)", &[17, 256, 256, 1], 256),
+        ("3-400-300-1 batch 100 (TD3 Pendulum)", &[3, 400, 300, 1], 100),
+        ("4-400-300-1 batch 256 (TD3 critic)", &[4, 400, 300, 1], 256),
+    ];
+    for (label, widths, batch) in product_cases {
+        if wanted(&format!("products {label}")) {
+            bench_products(label, widths, batch)?;
         }
     }
     if wanted("forward, batch 1") {

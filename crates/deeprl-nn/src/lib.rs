@@ -57,7 +57,10 @@ pub use params::ParamStore;
 pub use candle_core;
 
 /// Fixes the number of threads candle uses on the CPU to `n` (≥ 1): sets `RAYON_NUM_THREADS`
-/// and `CANDLE_NUM_THREADS` and builds the rayon global pool with `n` threads.
+/// and `CANDLE_NUM_THREADS` and builds the rayon global pool with `n` threads. Also sets the
+/// thread count of the hand-written path's matrix products ([`fast::gemm::set_threads`]): with
+/// `n > 1` big products are split between the caller and persistent helper threads, with
+/// results bit-identical to one thread.
 ///
 /// Errors if `n` is 0. If the rayon global pool was already built (by an earlier call or another
 /// library) its size stays as it was; only convolutions use that pool.
@@ -80,7 +83,7 @@ pub unsafe fn set_num_threads(n: usize) -> Result<()> {
     }
     // Builds the rayon global pool from RAYON_NUM_THREADS; a no-op if it already exists.
     candle_core::utils::init_global_threadpool();
-    Ok(())
+    fast::gemm::set_threads(n)
 }
 
 /// The number of threads candle's matrix products use now (reads `RAYON_NUM_THREADS`).

@@ -7,12 +7,18 @@
 //! - a matrix–vector product ([`matvec`], vectorised for AVX-512/AVX2 with a fixed summation
 //!   order) when op(A) has one row or op(B) one column (batch-1 inference, a critic's one-unit
 //!   output layer and its weight gradient), where a tiled GEMM wastes most of its arithmetic;
-//! - otherwise the `gemm` crate's kernels (the ones candle 0.11 uses, dispatched at run time to
-//!   AVX-512/AVX2/…), or, after [`set_kernel`]`(`[`Kernel::Blocked`]`)`, our own AVX-512 kernel
-//!   ([`matmul_blocked`]), whose multi-threaded products are bit-identical to one-thread ones.
+//! - otherwise, by default ([`Kernel::GemmCrate`]), the `gemm` crate's results (the kernels
+//!   candle 0.11 uses): on CPUs with AVX-512F our own kernels compute the shapes of RL networks
+//!   the crate is slow at (k ≤ 512: few columns or rows, k ≤ 2; middle layers too when
+//!   splitting over threads) with exactly the crate's arithmetic per element, so the results are
+//!   bit-identical to the crate's; the rest goes to the crate itself. [`Kernel::GemmCrateOnly`] sends everything to the crate, and
+//!   [`Kernel::Blocked`] everything to our register-blocked kernel ([`matmul_blocked`]).
 //!
-//! Products run on the calling thread unless [`set_threads`] says otherwise. Swapping in another
-//! kernel (bf16/AMX) is a change to this file only: add a [`Kernel`] variant and its branch.
+//! Products run on the calling thread unless [`set_threads`] says otherwise; then big products
+//! are split over column panels or row blocks of C (never over k) between the caller and
+//! persistent helper threads, so results do not depend on the thread count.
+//! Swapping in another kernel (bf16/AMX) is a change to this file only: add a [`Kernel`] variant
+//! and its branch.
 
 use std::cell::RefCell;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -20,13 +26,21 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use super::mlp::kernels::multiversion;
 use crate::error::{NnError, Result};
 
-/// Threads the `gemm` crate may use per product (1: on the calling thread only).
+#[path = "gemm_pool.rs"]
+#[cfg(target_arch = "x86_64")]
+mod pool;
+#[path = "gemm_skinny.rs"]
+#[cfg(target_arch = "x86_64")]
+mod skinny;
+
+/// Threads each product may use (1: on the calling thread only).
 static THREADS: AtomicUsize = AtomicUsize::new(1);
 
-/// Sets how many threads each matrix product may use (≥ 1; default 1). With more than one, the
-/// `gemm` crate runs on the rayon global pool, and [`Kernel::Blocked`] splits products of at
-/// least [`PARALLEL_MIN_FLOPS`] over column panels of C between scoped threads; the hand-off
-/// costs tens of microseconds, so on small RL networks one thread is faster.
+/// Sets how many threads each matrix product may use (≥ 1; default 1). With more than one, our
+/// kernels split products of at least [`PARALLEL_MIN_FLOPS`] over column panels or row blocks of
+/// C between the calling thread and persistent helper threads (which spin for about 50 µs after
+/// a product, then park), bit-identical to one thread; products left to the `gemm` crate run on
+/// the rayon global pool.
 pub fn set_threads(n: usize) -> Result<()> {
     if n == 0 {
         return Err(NnError::InvalidArgument("fast::gemm::set_threads: thread count must be at least 1".into()));
@@ -43,35 +57,48 @@ pub fn threads() -> usize {
 /// Which kernel family [`matmul`] uses.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Kernel {
-    /// The `gemm` crate's (the default: on this project's loaded 2-core machine it measured as
-    /// fast as [`Kernel::Blocked`] or faster).
+    /// The `gemm` crate's results (the default): with AVX-512F, the shapes it is slow at run on
+    /// our kernels with its arithmetic (bit-identical results), the rest on the crate.
     #[default]
     GemmCrate,
     /// Ours ([`matmul_blocked`]) on CPUs with AVX-512F, the `gemm` crate's elsewhere. Its
     /// multi-threaded products are bit-identical to its one-thread ones.
     Blocked,
+    /// Every product on the `gemm` crate itself (the same results as [`Kernel::GemmCrate`],
+    /// slower; for comparisons).
+    GemmCrateOnly,
 }
 
-/// 0: [`Kernel::GemmCrate`], 1: [`Kernel::Blocked`].
+/// 0: [`Kernel::GemmCrate`], 1: [`Kernel::Blocked`], 2: [`Kernel::GemmCrateOnly`].
 static KERNEL: AtomicUsize = AtomicUsize::new(0);
 
-/// Chooses the kernel family for all later products, on every thread. Results differ between
-/// kernels in the last bits (another summation order), so a run is reproducible only with the
-/// same choice.
+/// Chooses the kernel family for all later products, on every thread. [`Kernel::Blocked`]
+/// differs from the others in the last bits on some shapes (k ≤ 2, k > 512, small forward
+/// products), so a run is reproducible only with the same choice.
 pub fn set_kernel(kernel: Kernel) {
-    KERNEL.store(usize::from(kernel == Kernel::Blocked), Ordering::Relaxed);
+    let code = match kernel {
+        Kernel::GemmCrate => 0,
+        Kernel::Blocked => 1,
+        Kernel::GemmCrateOnly => 2,
+    };
+    KERNEL.store(code, Ordering::Relaxed);
 }
 
 /// The kernel family [`matmul`] uses now.
 pub fn kernel() -> Kernel {
-    if KERNEL.load(Ordering::Relaxed) == 1 { Kernel::Blocked } else { Kernel::GemmCrate }
+    match KERNEL.load(Ordering::Relaxed) {
+        1 => Kernel::Blocked,
+        2 => Kernel::GemmCrateOnly,
+        _ => Kernel::GemmCrate,
+    }
 }
 
-/// Products smaller than this many floating-point operations (2·m·n·k) stay on one thread.
-pub const PARALLEL_MIN_FLOPS: usize = 8 << 20;
+/// Products smaller than this many floating-point operations (2·m·n·k) stay on one thread
+/// (below it the hand-off to a helper costs more than it saves).
+pub const PARALLEL_MIN_FLOPS: usize = 1 << 20;
 
-fn parallelism() -> gemm::Parallelism {
-    match threads() {
+fn parallelism(threads: usize) -> gemm::Parallelism {
+    match threads {
         0 | 1 => gemm::Parallelism::None,
         n => gemm::Parallelism::Rayon(n),
     }
@@ -144,6 +171,20 @@ fn product_shape(a: &Mat<'_>, b: &Mat<'_>, c_len: usize) -> Result<(usize, usize
 /// `c = alpha·op(a)·op(b) + beta·c`, with `c` a row-major `m × n` slice. With `beta == 0` the old
 /// contents of `c` are ignored (NaN included), as in BLAS.
 pub fn matmul(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) -> Result<()> {
+    matmul_on(kernel(), threads(), alpha, a, b, beta, c)
+}
+
+/// [`matmul`] with the kernel family and thread count given rather than read from the globals.
+#[allow(clippy::too_many_arguments)]
+fn matmul_on(
+    kernel: Kernel,
+    threads: usize,
+    alpha: f32,
+    a: Mat<'_>,
+    b: Mat<'_>,
+    beta: f32,
+    c: &mut [f32],
+) -> Result<()> {
     let (m, n, k) = product_shape(&a, &b, c.len())?;
     if m == 0 || n == 0 {
         return Ok(());
@@ -161,19 +202,217 @@ pub fn matmul(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) -> R
         return matvec(alpha, b.t(), a.data, beta, c);
     }
     #[cfg(target_arch = "x86_64")]
-    if kernel() == Kernel::Blocked && std::arch::is_x86_feature_detected!("avx512f") {
-        matmul_avx512(m, n, k, alpha, a, b, beta, c, threads());
-        return Ok(());
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        match kernel {
+            Kernel::Blocked => {
+                matmul_avx512(m, n, k, alpha, a, b, beta, c, threads);
+                return Ok(());
+            }
+            Kernel::GemmCrate => {
+                if let Some(path) = crate_identical_path(m, n, k, &a, &b, threads) {
+                    // SAFETY: AVX-512F was detected; the shapes were checked above.
+                    unsafe { run_path(path, m, n, k, alpha, a, b, beta, c, threads) };
+                    return Ok(());
+                }
+            }
+            Kernel::GemmCrateOnly => {}
+        }
     }
-    matmul_gemm_crate(m, n, k, alpha, a, b, beta, c);
+    matmul_gemm_crate(m, n, k, alpha, a, b, beta, c, threads);
     Ok(())
+}
+
+/// Our kernels that reproduce the `gemm` crate's arithmetic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Path {
+    /// k ≤ 2: the crate's `gevv` (separately rounded terms), [`skinny::depth2_rows`].
+    Depth2,
+    /// 2 ≤ n ≤ 8: one FMA chain per element, vectors along the rows of C.
+    FewColumns,
+    /// One FMA chain per element in 12 × 32 register tiles ([`avx512::panels`]).
+    Tiles,
+}
+
+/// Deepest k for which the `gemm` crate sums every element in one FMA chain (its depth blocks
+/// are at least 512 deep, `k.min(512)` for small products); deeper products go to the crate.
+const MAX_SEQUENTIAL_DEPTH: usize = 512;
+
+/// Widest C for [`Path::FewColumns`].
+const FEW_COLUMNS_MAX: usize = 24;
+
+/// Which of our kernels computes `op(A)·op(B)` (m, n ≥ 2, k ≥ 1) exactly as the `gemm` crate
+/// 0.19 would on an AVX-512 CPU and is the fastest for the shape on `threads` threads, or None
+/// to leave the product to the crate.
+///
+/// The crate works on Cᵀ (our C is row-major); with both operands contiguous along k
+/// (op(A) = A, op(B) = Bᵀ) and m·n ≤ 256 it uses horizontal dot-product kernels (lane-wise
+/// partial sums), which stay with the crate; otherwise k ≤ 2 goes to its `gevv` and everything
+/// else to its micro-kernel: per element one FMA chain over k from 0 for k ≤ 512, then
+/// `α·acc` (β = 0), `fma(α, acc, C)` (β = 1) or `β·C + α·acc`.
+fn crate_identical_path(m: usize, n: usize, k: usize, a: &Mat<'_>, b: &Mat<'_>, threads: usize) -> Option<Path> {
+    let horizontal = !a.transposed && b.transposed && m * n <= 256;
+    if horizontal || k > MAX_SEQUENTIAL_DEPTH {
+        return None;
+    }
+    if k <= 2 {
+        return Some(Path::Depth2);
+    }
+    // Few columns: vectors along the rows of C, unless op(A) would need a transposed copy that
+    // costs more than the lanes the tiles waste (forward products with n ≤ 8).
+    if n <= FEW_COLUMNS_MAX && (a.transposed || n > 8) {
+        return Some(Path::FewColumns);
+    }
+    // On one thread the crate's packed operands stream better through the caches than our
+    // in-place reads on most middle layers (measured 3–15% faster at 256×64×64, 256×256×256,
+    // 100×300×400 in all three patterns); ours win on few rows, on forward products with few
+    // columns (no lane wasted on packing edges) and on forward products of at most 64 rows
+    // (64×256×256: 15–20% faster). With more threads ours run them all, split over the helpers.
+    let ours_faster = m <= 16 || n <= 8 || (!a.transposed && b.transposed && m <= 64);
+    if threads <= 1 && !ours_faster {
+        return None;
+    }
+    Some(Path::Tiles)
+}
+
+/// Runs `f(first, last)` over units `0 .. units` of a product of `flops` operations, split
+/// between `threads` threads when it is at least [`PARALLEL_MIN_FLOPS`].
+#[cfg(target_arch = "x86_64")]
+fn split_units<F: Fn(usize, usize) + Sync>(units: usize, flops: usize, threads: usize, f: &F) {
+    if threads <= 1 || units < 2 || flops < PARALLEL_MIN_FLOPS {
+        f(0, units);
+        return;
+    }
+    /// # Safety
+    /// `ctx` points at a live `F`.
+    unsafe fn trampoline<F: Fn(usize, usize) + Sync>(ctx: *const (), first: usize, last: usize) {
+        // SAFETY: `split_units` passes `f`, borrowed for the whole `run_split` call.
+        unsafe { (*(ctx as *const F))(first, last) }
+    }
+    // SAFETY: `f` outlives the call (run_split returns only when every share is done) and is
+    // Sync; the kernels' unit ranges write disjoint parts of C.
+    unsafe { pool::run_split(trampoline::<F>, f as *const F as *const (), units, threads) };
+}
+
+/// Read-only operands and C's base pointer, shared between the threads of one product.
+#[cfg(target_arch = "x86_64")]
+struct Shared<T>(T);
+// SAFETY: used only for kernel operands (read-only pointers into slices the caller keeps
+// borrowed until every share has finished) and C's base pointer (shares write disjoint parts).
+#[cfg(target_arch = "x86_64")]
+unsafe impl<T> Sync for Shared<T> {}
+
+#[cfg(target_arch = "x86_64")]
+impl<T> Shared<T> {
+    /// The wrapped value (a method, so closures capture the whole Sync wrapper).
+    fn get(&self) -> &T {
+        &self.0
+    }
+}
+
+thread_local! {
+    /// The transposed copy of A, reused between products on this thread.
+    static TRANSPOSED_A: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Runs `path` (from [`crate_identical_path`]) on the checked shapes.
+///
+/// # Safety
+/// AVX-512F must be available; m, n, k ≥ 1 and the operands must match them.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn run_path(
+    path: Path,
+    m: usize,
+    n: usize,
+    k: usize,
+    alpha: f32,
+    a: Mat<'_>,
+    b: Mat<'_>,
+    beta: f32,
+    c: &mut [f32],
+    threads: usize,
+) {
+    let flops = 2 * m * n * k;
+    match path {
+        Path::Tiles => matmul_avx512(m, n, k, alpha, a, b, beta, c, threads),
+        Path::Depth2 => {
+            let (a_rs, a_cs) = if a.transposed { (1, a.cols) } else { (a.cols, 1) };
+            let run = |b_data: &[f32], c: &mut [f32]| {
+                let ops = skinny::Depth2Operands {
+                    n,
+                    k,
+                    a: a.data.as_ptr(),
+                    a_rs,
+                    a_cs,
+                    b: b_data.as_ptr(),
+                    ldb: n,
+                    alpha,
+                    beta,
+                };
+                let shared = Shared((ops, c.as_mut_ptr()));
+                // SAFETY: rows first .. last of C are written by one share only; AVX-512F was
+                // detected and the operands hold the checked shapes.
+                split_units(m, flops, threads, &|first, last| unsafe {
+                    skinny::depth2_rows(&shared.get().0, shared.get().1, first, last)
+                });
+            };
+            if b.transposed {
+                TRANSPOSED_B.with_borrow_mut(|buf| {
+                    buf.resize(k * n, 0.0);
+                    // SAFETY: AVX-512F was detected; `b` holds n·k values and `buf` k·n.
+                    unsafe { avx512::transpose(b.data, n, k, buf) };
+                    run(buf, c);
+                });
+            } else {
+                run(b.data, c);
+            }
+        }
+        Path::FewColumns => {
+            let Some((kernel, rows_per_block)) = skinny::col_kernel(n) else {
+                matmul_avx512(m, n, k, alpha, a, b, beta, c, threads);
+                return;
+            };
+            let (b_rs, b_cs) = b.op_strides();
+            let run = |a_cols: &[f32], c: &mut [f32]| {
+                let ops = skinny::ColOperands {
+                    m,
+                    k,
+                    a: a_cols.as_ptr(),
+                    lda: m,
+                    b: b.data.as_ptr(),
+                    b_rs: b_rs as usize,
+                    b_cs: b_cs as usize,
+                    alpha,
+                    beta,
+                };
+                let shared = Shared((ops, c.as_mut_ptr()));
+                // SAFETY: row blocks first .. last of C are written by one share only; AVX-512F
+                // (and with it FMA) was detected and the operands hold the checked shapes.
+                split_units(m.div_ceil(rows_per_block), flops, threads, &|first, last| unsafe {
+                    kernel(&shared.get().0, shared.get().1, first, last)
+                });
+            };
+            if a.transposed {
+                // op(A) = Aᵀ with A stored k × m: its columns are A's rows, contiguous already.
+                run(a.data, c);
+            } else {
+                TRANSPOSED_A.with_borrow_mut(|buf| {
+                    buf.resize(k * m, 0.0);
+                    // SAFETY: AVX-512F was detected; `a` holds m·k values and `buf` k·m.
+                    unsafe { avx512::transpose(a.data, m, k, buf) };
+                    run(buf, c);
+                });
+            }
+        }
+    }
 }
 
 /// [`matmul`] on our AVX-512 kernel with an explicit thread count (≥ 1), whatever
 /// [`set_kernel`] and [`set_threads`] say: 12 × 32 register tiles, op(A) read through broadcasts
 /// at any stride, B read in place (copied once, transposed, when op(B) = Bᵀ). Products of at
-/// least [`PARALLEL_MIN_FLOPS`] are split over column panels of C between scoped threads, never
-/// over k, so the result is bit-identical for every thread count. On CPUs without AVX-512F it is
+/// least [`PARALLEL_MIN_FLOPS`] are split over column panels of C between the caller and helper
+/// threads, never over k, so the result is bit-identical for every thread count (and, for
+/// 3 ≤ k ≤ 512 outside the `gemm` crate's horizontal kernels, to [`Kernel::GemmCrate`]). On CPUs without AVX-512F it is
 /// the `gemm` crate's one-thread product.
 pub fn matmul_blocked(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32], threads: usize) -> Result<()> {
     let (m, n, k) = product_shape(&a, &b, c.len())?;
@@ -192,8 +431,7 @@ pub fn matmul_blocked(alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f3
         matmul_avx512(m, n, k, alpha, a, b, beta, c, threads);
         return Ok(());
     }
-    let _ = threads;
-    matmul_gemm_crate(m, n, k, alpha, a, b, beta, c);
+    matmul_gemm_crate(m, n, k, alpha, a, b, beta, c, threads);
     Ok(())
 }
 
@@ -238,49 +476,28 @@ fn matmul_avx512(
 /// small) and runs them.
 #[cfg(target_arch = "x86_64")]
 fn run_panels(ops: &avx512::Operands, c: &mut [f32], threads: usize) {
-    let n_panels = ops.n.div_ceil(avx512::NR);
+    let shared = Shared((*ops, c.as_mut_ptr()));
     let flops = 2 * ops.m * ops.n * ops.k;
-    let workers = if flops >= PARALLEL_MIN_FLOPS { threads.min(n_panels).max(1) } else { 1 };
-    let c_ptr = SharedMut(c.as_mut_ptr());
-    if workers == 1 {
-        // SAFETY: `matmul` checked that `ops` describes op(A) m×k, B k×n (row stride n) and
-        // `c` m×n; AVX-512F was detected.
-        unsafe { avx512::panels(ops, c_ptr.0, 0, n_panels) };
-        return;
-    }
-    let shared = SharedOps(*ops);
-    let per = n_panels.div_ceil(workers);
-    std::thread::scope(|scope| {
-        for w in 1..workers {
-            let (first, last) = (w * per, ((w + 1) * per).min(n_panels));
-            if first >= last {
-                continue;
-            }
-            let (shared, c_ptr) = (&shared, &c_ptr);
-            // SAFETY: as above; the workers' panel ranges are disjoint column ranges of C, and
-            // `c` stays borrowed until the scope has joined every worker.
-            scope.spawn(move || unsafe { avx512::panels(&shared.0, c_ptr.0, first, last) });
-        }
-        // SAFETY: as above, panels 0..per are this thread's alone.
-        unsafe { avx512::panels(&shared.0, c_ptr.0, 0, per.min(n_panels)) };
+    // SAFETY: `matmul` checked that `ops` describes op(A) m×k, B k×n (row stride n) and `c`
+    // m×n; AVX-512F was detected; each share writes its own column panels.
+    split_units(ops.n.div_ceil(avx512::NR), flops, threads, &|first, last| unsafe {
+        avx512::panels(&shared.get().0, shared.get().1, first, last)
     });
 }
 
-/// Operands shared read-only between the threads of one product.
-#[cfg(target_arch = "x86_64")]
-struct SharedOps(avx512::Operands);
-// SAFETY: the pointers are only read, while the borrowed slices outlive the scoped threads.
-#[cfg(target_arch = "x86_64")]
-unsafe impl Sync for SharedOps {}
-
-/// C's base pointer, written by several threads at disjoint column panels.
-struct SharedMut(*mut f32);
-// SAFETY: each thread writes only its own panels; the scope joins them before `c` is released.
-unsafe impl Sync for SharedMut {}
-
-/// [`matmul`] on the `gemm` crate (shapes already checked).
+/// [`matmul`] on the `gemm` crate (shapes already checked), on the rayon pool when `threads > 1`.
 #[allow(clippy::too_many_arguments)]
-fn matmul_gemm_crate(m: usize, n: usize, k: usize, alpha: f32, a: Mat<'_>, b: Mat<'_>, beta: f32, c: &mut [f32]) {
+fn matmul_gemm_crate(
+    m: usize,
+    n: usize,
+    k: usize,
+    alpha: f32,
+    a: Mat<'_>,
+    b: Mat<'_>,
+    beta: f32,
+    c: &mut [f32],
+    threads: usize,
+) {
     let (a_rs, a_cs) = a.op_strides();
     let (b_rs, b_cs) = b.op_strides();
     // SAFETY: `product_shape` checked that `a` holds op(A) (m×k), `b` holds op(B) (k×n) and `c`
@@ -306,7 +523,7 @@ fn matmul_gemm_crate(m: usize, n: usize, k: usize, alpha: f32, a: Mat<'_>, b: Ma
             false,
             false,
             false,
-            parallelism(),
+            parallelism(threads),
         );
     }
 }
@@ -330,6 +547,26 @@ pub fn matvec(alpha: f32, a: Mat<'_>, x: &[f32], beta: f32, y: &mut [f32]) -> Re
             y.len()
         )));
     }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: AVX-512F was detected; `a` holds m·k values, `x` k and `y` m (checked above).
+        unsafe {
+            if a.transposed {
+                skinny::axpy_rows(a.data.as_ptr(), m, k, x.as_ptr(), alpha, beta, y.as_mut_ptr());
+            } else {
+                skinny::dot_rows(a.data.as_ptr(), k, x.as_ptr(), alpha, beta, y.as_mut_ptr(), 0, m);
+            }
+        }
+        return Ok(());
+    }
+    matvec_portable(alpha, a, x, beta, y);
+    Ok(())
+}
+
+/// [`matvec`] without intrinsics (shapes already checked): the arithmetic every version of it
+/// reproduces.
+fn matvec_portable(alpha: f32, a: Mat<'_>, x: &[f32], beta: f32, y: &mut [f32]) {
+    let (m, k) = (a.op_rows(), a.op_cols());
     if a.transposed {
         // op(A) = Aᵀ with A stored k×m: y = Σ_p x[p]·A[p, :], row by row (contiguous axpys).
         scale(y, beta);
@@ -337,7 +574,6 @@ pub fn matvec(alpha: f32, a: Mat<'_>, x: &[f32], beta: f32, y: &mut [f32]) -> Re
     } else {
         dot_rows(a.data, k, x, alpha, beta, y);
     }
-    Ok(())
 }
 
 multiversion! {
@@ -443,7 +679,7 @@ mod avx512 {
     /// # Safety
     /// AVX-512F must be available; `a` must be readable at `r·a_rs + p·a_cs` for r < R, p < k;
     /// `b` at `p·ldb + j` for j < cols; `c` writable (and readable when β ≠ 0) at `r·ldc + j`.
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     #[allow(clippy::needless_range_loop)] // index loops over the register tile read clearest
     unsafe fn tile<const R: usize, const NV: usize>(
         ops: &Operands,
@@ -482,31 +718,38 @@ mod avx512 {
             for (r, row) in acc.iter().enumerate() {
                 let c_row = c.add(r * ldc);
                 for v in 0..NV {
-                    let mut out = if ops.alpha == 1.0 { row[v] } else { _mm512_mul_ps(alpha, row[v]) };
-                    if ops.beta != 0.0 {
+                    // As the `gemm` crate finishes an element (see `skinny::combine`).
+                    let out = if ops.beta == 0.0 {
+                        if ops.alpha == 1.0 { row[v] } else { _mm512_mul_ps(alpha, row[v]) }
+                    } else {
                         let old = _mm512_maskz_loadu_ps(masks[v], c_row.add(16 * v));
-                        out = _mm512_add_ps(out, _mm512_mul_ps(beta, old));
-                    }
+                        if ops.beta == 1.0 {
+                            _mm512_fmadd_ps(alpha, row[v], old)
+                        } else {
+                            _mm512_add_ps(_mm512_mul_ps(beta, old), _mm512_mul_ps(alpha, row[v]))
+                        }
+                    };
                     _mm512_mask_storeu_ps(c_row.add(16 * v), masks[v], out);
                 }
             }
         }
     }
 
-    /// All row tiles of the column panel `j0 .. j0 + cols` (cols ≤ 16·NV).
+    /// All row tiles (`TM` rows each, the last possibly fewer) of the column panel
+    /// `j0 .. j0 + cols` (cols ≤ 16·NV).
     ///
     /// # Safety
-    /// As [`tile`], for the whole m × n product with C row-major of row stride `n`.
+    /// As [`tile`], for the whole m × n product with C row-major of row stride `n`; TM ≤ 12.
     #[target_feature(enable = "avx512f")]
-    unsafe fn panel<const NV: usize>(ops: &Operands, c: *mut f32, j0: usize, cols: usize) {
+    unsafe fn panel<const TM: usize, const NV: usize>(ops: &Operands, c: *mut f32, j0: usize, cols: usize) {
         let n = ops.n;
         let mut i0 = 0;
         // SAFETY: row tiles stay inside 0..m and the panel inside 0..n, as `tile` requires.
         unsafe {
             let b = ops.b.add(j0);
-            while i0 + MR <= ops.m {
-                tile::<MR, NV>(ops, ops.a.add(i0 * ops.a_rs), b, c.add(i0 * n + j0), n, cols);
-                i0 += MR;
+            while i0 + TM <= ops.m {
+                tile::<TM, NV>(ops, ops.a.add(i0 * ops.a_rs), b, c.add(i0 * n + j0), n, cols);
+                i0 += TM;
             }
             let a = ops.a.add(i0 * ops.a_rs);
             let c = c.add(i0 * n + j0);
@@ -531,7 +774,7 @@ mod avx512 {
     pub(super) const NR: usize = 32;
 
     /// The column panels `first .. last` (each [`NR`] wide, the last one possibly narrower) of
-    /// `C = α·op(A)·B + β·C`.
+    /// `C = α·op(A)·B + β·C`, in 12 × 32 register tiles.
     ///
     /// # Safety
     /// AVX-512F must be available and `ops` must describe valid operands for a row-major m × n
@@ -544,9 +787,9 @@ mod avx512 {
             // SAFETY: forwarded; j0 + cols ≤ n.
             unsafe {
                 if cols > 16 {
-                    panel::<2>(ops, c, j0, cols);
+                    panel::<MR, 2>(ops, c, j0, cols);
                 } else {
-                    panel::<1>(ops, c, j0, cols);
+                    panel::<MR, 1>(ops, c, j0, cols);
                 }
             }
         }
@@ -643,5 +886,278 @@ mod avx512 {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic values in about [-2, 2) with varied low bits (a small LCG).
+    fn values(seed: u64, n: usize) -> Vec<f32> {
+        let mut state = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0
+            })
+            .collect()
+    }
+
+    /// op(A) `m × k` and op(B) `k × n`, stored transposed where asked.
+    struct Case {
+        a: Vec<f32>,
+        b: Vec<f32>,
+        m: usize,
+        n: usize,
+        k: usize,
+        a_t: bool,
+        b_t: bool,
+    }
+
+    impl Case {
+        fn new(m: usize, n: usize, k: usize, a_t: bool, b_t: bool, seed: u64) -> Self {
+            Self { a: values(seed, m * k), b: values(seed + 1, k * n), m, n, k, a_t, b_t }
+        }
+
+        fn mats(&self) -> (Mat<'_>, Mat<'_>) {
+            let (m, n, k) = (self.m, self.n, self.k);
+            let a = if self.a_t { Mat::new(&self.a, k, m).unwrap().t() } else { Mat::new(&self.a, m, k).unwrap() };
+            let b = if self.b_t { Mat::new(&self.b, n, k).unwrap().t() } else { Mat::new(&self.b, k, n).unwrap() };
+            (a, b)
+        }
+
+        /// C after `kernel` on `threads` threads, starting from `c0` (NaN when β = 0).
+        fn run(&self, kernel: Kernel, threads: usize, alpha: f32, beta: f32, c0: &[f32]) -> Vec<f32> {
+            let (a, b) = self.mats();
+            let mut c = if beta == 0.0 { vec![f32::NAN; c0.len()] } else { c0.to_vec() };
+            matmul_on(kernel, threads, alpha, a, b, beta, &mut c).unwrap();
+            c
+        }
+
+        fn gemm_crate(&self, alpha: f32, beta: f32, c0: &[f32]) -> Vec<f32> {
+            let (a, b) = self.mats();
+            let mut c = if beta == 0.0 { vec![f32::NAN; c0.len()] } else { c0.to_vec() };
+            if self.m == 1 || self.n == 1 {
+                // matvec's own order, as in `matmul`.
+                matmul_on(Kernel::GemmCrateOnly, 1, alpha, a, b, beta, &mut c).unwrap();
+            } else {
+                matmul_gemm_crate(self.m, self.n, self.k, alpha, a, b, beta, &mut c, 1);
+            }
+            c
+        }
+
+        fn label(&self, alpha: f32, beta: f32) -> String {
+            format!("{}x{}x{} a_t={} b_t={} alpha={alpha} beta={beta}", self.m, self.n, self.k, self.a_t, self.b_t)
+        }
+    }
+
+    const SCALARS: [(f32, f32); 4] = [(1.0, 0.0), (1.0, 1.0), (0.5, -1.5), (1.25, 1.0)];
+
+    fn assert_bits_equal(got: &[f32], want: &[f32], label: &str) {
+        assert_eq!(got.len(), want.len());
+        for (idx, (g, w)) in got.iter().zip(want).enumerate() {
+            assert_eq!(g.to_bits(), w.to_bits(), "{label}: element {idx}: {g} vs the gemm crate's {w}");
+        }
+    }
+
+    fn check_identical(case: &Case) {
+        for (alpha, beta) in SCALARS {
+            let c0 = values(99, case.m * case.n);
+            let want = case.gemm_crate(alpha, beta, &c0);
+            for threads in [1, 2] {
+                let got = case.run(Kernel::GemmCrate, threads, alpha, beta, &c0);
+                assert_bits_equal(&got, &want, &format!("{} threads={threads}", case.label(alpha, beta)));
+            }
+        }
+    }
+
+    const SMALL: [usize; 12] = [1, 2, 3, 4, 5, 8, 9, 15, 16, 17, 24, 33];
+
+    #[test]
+    fn default_kernels_match_the_gemm_crate_bit_for_bit_on_small_shapes() {
+        for &m in &SMALL {
+            for &n in &SMALL {
+                for k in [1, 2, 3, 4, 7, 17, 33] {
+                    for (a_t, b_t) in [(false, false), (false, true), (true, false), (true, true)] {
+                        check_identical(&Case::new(m, n, k, a_t, b_t, (m * 1000 + n * 10 + k) as u64));
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn default_kernels_match_the_gemm_crate_bit_for_bit_on_network_shapes() {
+        // (m, n, k) of forward X·Wᵀ, dW = dZᵀ·H and dH = dZ·W in 4-64-64-2, 4-256-256-2,
+        // 17-256-256-6, 3-400-300-1 networks at batch 64..256, and the depth-block edge.
+        let shapes = [
+            (256, 64, 4),
+            (256, 64, 64),
+            (256, 2, 64),
+            (2, 64, 256),
+            (256, 64, 2),
+            (64, 64, 256),
+            (64, 4, 256),
+            (64, 256, 256),
+            (256, 256, 17),
+            (256, 6, 256),
+            (256, 17, 256),
+            (64, 24, 100),
+            (6, 256, 256),
+            (100, 400, 300),
+            (100, 300, 400),
+            (300, 400, 100),
+            (400, 3, 100),
+            (64, 2, 256),
+            (48, 7, 512),
+            (50, 5, 513),
+        ];
+        for (s, &(m, n, k)) in shapes.iter().enumerate() {
+            for (a_t, b_t) in [(false, false), (false, true), (true, false), (true, true)] {
+                check_identical(&Case::new(m, n, k, a_t, b_t, 7 + s as u64));
+            }
+        }
+    }
+
+    #[test]
+    fn every_kernel_matches_the_f64_reference() {
+        for &m in &SMALL {
+            for &n in &SMALL {
+                for k in [1, 2, 3, 5, 16, 33, 70] {
+                    for (a_t, b_t) in [(false, false), (false, true), (true, false), (true, true)] {
+                        let case = Case::new(m, n, k, a_t, b_t, (m * 7 + n * 3 + k) as u64);
+                        for (alpha, beta) in SCALARS {
+                            let c0 = values(5, m * n);
+                            let (a, b) = case.mats();
+                            let mut want = c0.clone();
+                            matmul_reference(alpha, a, b, beta, &mut want).unwrap();
+                            for kernel in [Kernel::GemmCrate, Kernel::Blocked, Kernel::GemmCrateOnly] {
+                                for threads in [1, 2] {
+                                    let got = case.run(kernel, threads, alpha, beta, &c0);
+                                    for (g, w) in got.iter().zip(&want) {
+                                        // Terms are below 4 in size: k·4·|α| bounds each sum.
+                                        let tol = 1e-5 * (k as f32 * 4.0 + 2.0) * 2.0;
+                                        assert!(
+                                            (g - w).abs() <= tol,
+                                            "{kernel:?} threads={threads} {}: {g} vs {w}",
+                                            case.label(alpha, beta)
+                                        );
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn vectorised_matvec_matches_the_portable_one_bit_for_bit() {
+        for m in [1, 2, 3, 4, 5, 7, 16, 33, 129, 256] {
+            for k in [1, 3, 31, 32, 33, 64, 100, 257] {
+                for transposed in [false, true] {
+                    let a = values((m * 31 + k) as u64, m * k);
+                    let x = values(3, k);
+                    let mat = if transposed { Mat::new(&a, k, m).unwrap().t() } else { Mat::new(&a, m, k).unwrap() };
+                    for (alpha, beta) in SCALARS {
+                        let y0 = values(8, m);
+                        let mut want = if beta == 0.0 { vec![f32::NAN; m] } else { y0.clone() };
+                        let mut got = want.clone();
+                        matvec_portable(alpha, mat, &x, beta, &mut want);
+                        matvec(alpha, mat, &x, beta, &mut got).unwrap();
+                        let label = format!("matvec {m}x{k} transposed={transposed} alpha={alpha} beta={beta}");
+                        assert_bits_equal(&got, &want, &label);
+                        let mut reference = y0.clone();
+                        let xm = Mat::new(&x, k, 1).unwrap();
+                        matmul_reference(alpha, mat, xm, beta, &mut reference).unwrap();
+                        for (g, r) in got.iter().zip(&reference) {
+                            assert!((g - r).abs() <= 1e-5 * (4.0 * k as f32 + 2.0) * 2.0, "{label}: {g} vs {r}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn big_products_split_over_two_threads_are_bit_identical_to_one() {
+        for (m, n, k) in [(256, 256, 256), (256, 6, 512), (1024, 2, 300), (300, 400, 100), (2048, 128, 2)] {
+            for (a_t, b_t) in [(false, true), (true, false), (false, false)] {
+                assert!(2 * m * n * k >= PARALLEL_MIN_FLOPS);
+                let case = Case::new(m, n, k, a_t, b_t, 3);
+                let c0 = values(4, m * n);
+                for kernel in [Kernel::GemmCrate, Kernel::Blocked] {
+                    let one = case.run(kernel, 1, 1.0, 0.5, &c0);
+                    let two = case.run(kernel, 2, 1.0, 0.5, &c0);
+                    assert_bits_equal(&two, &one, &format!("{kernel:?} {}", case.label(1.0, 0.5)));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn network_training_steps_match_the_gemm_crate_bit_for_bit() {
+        use crate::{Activation, MlpConfig};
+        // Other tests of this binary only ever see bit-identical results while the global kernel
+        // switches between these two.
+        let nets = [
+            (MlpConfig::new(4, &[64, 64], 2), 256),
+            (MlpConfig::new(4, &[256, 256], 2).activation(Activation::Relu), 64),
+            (MlpConfig::new(17, &[256, 256], 6).activation(Activation::Relu), 256),
+            (MlpConfig::new(3, &[400, 300], 1).activation(Activation::Relu), 100),
+        ];
+        for (config, batch) in nets {
+            let net = crate::fast::FastMlp::new(&config, &mut deeprl_core::seeding::rng_from_seed(5)).unwrap();
+            let x = values(11, batch * config.input_dim);
+            let grad_out = values(12, batch * config.output_dim);
+            let run = |kernel: Kernel, threads: usize| {
+                set_kernel(kernel);
+                set_threads(threads).unwrap();
+                let mut ws = net.workspace(batch).unwrap();
+                let out = net.forward_ws(&x, batch, &mut ws).unwrap().to_vec();
+                let mut grads = net.zero_grads();
+                let mut grad_in = vec![0.0; x.len()];
+                net.backward(&mut ws, &grad_out, &mut grads, Some(&mut grad_in)).unwrap();
+                net.backward_accumulate(&mut ws, &grad_out, &mut grads, Some(&mut grad_in)).unwrap();
+                set_kernel(Kernel::default());
+                set_threads(1).unwrap();
+                (out, grads, grad_in)
+            };
+            let want = run(Kernel::GemmCrateOnly, 1);
+            for threads in [1, 2] {
+                let got = run(Kernel::GemmCrate, threads);
+                let label = format!("{config:?} batch {batch} threads {threads}");
+                assert_bits_equal(&got.0, &want.0, &format!("{label} output"));
+                assert_bits_equal(&got.1, &want.1, &format!("{label} parameter gradient"));
+                assert_bits_equal(&got.2, &want.2, &format!("{label} input gradient"));
+            }
+        }
+    }
+
+    #[test]
+    fn skinny_kernels_cover_the_shapes_they_are_meant_for() {
+        let case = |m, n, k, a_t, b_t| {
+            let c = Case::new(m, n, k, a_t, b_t, 1);
+            let (a, b) = c.mats();
+            crate_identical_path(m, n, k, &a, &b, 1)
+        };
+        assert_eq!(case(256, 2, 64, false, true), Some(Path::Tiles));
+        assert_eq!(case(256, 17, 64, false, true), Some(Path::FewColumns));
+        assert_eq!(case(256, 17, 256, true, false), Some(Path::FewColumns));
+        assert_eq!(case(64, 4, 256, true, false), Some(Path::FewColumns));
+        assert_eq!(case(256, 64, 2, false, false), Some(Path::Depth2));
+        assert_eq!(case(64, 256, 256, false, true), Some(Path::Tiles));
+        assert_eq!(case(2, 64, 256, true, false), Some(Path::Tiles));
+        // Middle layers: the crate on one thread, ours (split over the helpers) on two.
+        assert_eq!(case(256, 64, 64, false, true), None);
+        assert_eq!(case(256, 64, 64, false, false), None);
+        let c = Case::new(256, 64, 64, true, false, 1);
+        let (a, b) = c.mats();
+        assert_eq!(crate_identical_path(256, 64, 64, &a, &b, 2), Some(Path::Tiles));
+        // The crate's horizontal kernels and split depth blocks stay with the crate.
+        assert_eq!(case(64, 2, 64, false, true), None);
+        assert_eq!(case(64, 64, 600, true, false), None);
     }
 }

@@ -2,8 +2,10 @@
 //! 20 epochs, 100k steps: 391 rollouts of 256 transitions, 7,820 minibatch steps of two
 //! 4-64-64-{2,1} tanh MLPs), each part measured alone on one thread through public APIs:
 //! environment stepping, batch-8 policy inference, batch-256 gradient computation, optimiser
-//! steps (global-norm clipping at 0.5 + Adam). Prints each part's time and the GFLOP/s of the
-//! gradient computation, for BENCHMARKS.md.
+//! steps (global-norm clipping at 0.5 applied inside Adam, as PPO does), and the per-minibatch
+//! loss glue (advantage normalisation plus [`actor_critic_gradients`]: log-probabilities,
+//! entropy, ratios, clipped surrogate and value loss). Prints each part's time and the GFLOP/s
+//! of the gradient computation, for BENCHMARKS.md.
 //!
 //! `cargo bench -p deeprl-algos --bench pg_breakdown`. `PG_STEPS=100000` changes the budget;
 //! `PG_KERNEL=blocked` runs the products on `fast::gemm::Kernel::Blocked`.
@@ -11,6 +13,10 @@
 use std::time::Instant;
 
 use deeprl_algos::harness::{HarnessError, Result};
+use deeprl_algos::pg::ppo::{
+    LossCoefs, LossGrads, MinibatchView, NetOutputs, PolicyHead, PolicyObjective, actor_critic_gradients,
+};
+use deeprl_core::returns::normalize_advantages;
 use deeprl_core::seeding::rng_from_seed;
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_core::{Action, Env};
@@ -102,25 +108,56 @@ fn main() -> Result<()> {
     let grad_s = start.elapsed().as_secs_f64();
     let update_flops = 6.0 * (BATCH * (macs(&nets[0]) + macs(&nets[1]))) as f64 * minibatch_steps as f64;
 
-    // 4. Optimiser steps: global-norm clipping over both networks, then Adam on each.
+    // 4. Optimiser steps: the global norm over both networks, then Adam on each, scaling the
+    //    gradient by the clipping factor as it reads it.
     let mut adams = [
         fast::Adam::with_lr(nets[0].num_params(), 1e-3).map_err(nn("adam"))?,
         fast::Adam::with_lr(nets[1].num_params(), 1e-3).map_err(nn("adam"))?,
     ];
     let start = Instant::now();
     for _ in 0..minibatch_steps {
-        let norm = fast::grad_norm(&grads[0]).hypot(fast::grad_norm(&grads[1]));
-        if norm > 0.5 {
-            let scale = (0.5 / norm) as f32;
-            grads.iter_mut().flatten().for_each(|g| *g *= scale);
-        }
+        let norm = (fast::adam::sum_of_squares(&grads[0]) + fast::adam::sum_of_squares(&grads[1])).sqrt();
+        let scale = if norm > 0.5 { (0.5 / norm) as f32 } else { 1.0 };
         for k in 0..2 {
-            adams[k].step(nets[k].params_mut(), &grads[k]).map_err(nn("adam step"))?;
+            adams[k].step_scaled(nets[k].params_mut(), &grads[k], scale).map_err(nn("adam step"))?;
         }
     }
     let opt_s = start.elapsed().as_secs_f64();
 
-    let sum = env_s + infer_s + grad_s + opt_s;
+    // 5. Loss glue: advantage normalisation and the hand-derived loss gradients of a categorical
+    //    head on a batch-256 minibatch (the outputs of one forward pass, re-used).
+    let logits: Vec<f32> = (0..BATCH * 2).map(|i| ((i * 13 % 29) as f32 - 14.0) * 0.02).collect();
+    let values: Vec<f32> = (0..BATCH).map(|i| ((i * 7 % 31) as f32 - 15.0) * 0.1).collect();
+    let actions: Vec<f32> = (0..BATCH).map(|i| (i % 2) as f32).collect();
+    let old_log_probs: Vec<f32> = (0..BATCH).map(|i| -0.69 + ((i % 11) as f32 - 5.0) * 0.01).collect();
+    let raw_advantages: Vec<f32> = (0..BATCH).map(|i| ((i * 17 % 37) as f32 - 18.0) * 0.1).collect();
+    let returns: Vec<f32> = values.iter().map(|v| v + 0.3).collect();
+    let (mut advantages, mut d_head, mut d_value) = (vec![0.0f32; BATCH], vec![0.0f32; BATCH * 2], vec![0.0f32; BATCH]);
+    let coefs = LossCoefs { vf_coef: 0.5, ent_coef: 0.0, clip_range_vf: None };
+    let start = Instant::now();
+    for _ in 0..minibatch_steps {
+        advantages.copy_from_slice(&raw_advantages);
+        normalize_advantages(&mut advantages, 1e-8)?;
+        let view = MinibatchView {
+            actions: &actions,
+            old_log_probs: &old_log_probs,
+            advantages: &advantages,
+            old_values: &values,
+            returns: &returns,
+        };
+        let stats = actor_critic_gradients(
+            PolicyHead::Categorical { n: 2 },
+            NetOutputs { head: &logits, log_std: &[], values: &values },
+            &view,
+            PolicyObjective::Clipped { clip: 0.2 },
+            &coefs,
+            LossGrads { head: &mut d_head, log_std: &mut [], values: &mut d_value },
+        )?;
+        obs_sink += stats.total as f32 * 1e-6;
+    }
+    let glue_s = start.elapsed().as_secs_f64();
+
+    let sum = env_s + infer_s + grad_s + opt_s + glue_s;
     println!(
         "  env stepping (8 CartPoles)     {env_s:>7.3} s  ({:.0} env steps/s)",
         (vec_steps * N_ENVS) as f64 / env_s
@@ -137,6 +174,10 @@ fn main() -> Result<()> {
     println!(
         "  optimiser (clip + Adam)        {opt_s:>7.3} s  ({:.1} us per minibatch)",
         opt_s / minibatch_steps as f64 * 1e6
+    );
+    println!(
+        "  loss glue (adv norm + loss)    {glue_s:>7.3} s  ({:.1} us per minibatch)",
+        glue_s / minibatch_steps as f64 * 1e6
     );
     println!(
         "  sum {sum:.3} s; updates (gradients + optimiser) {:.1} GFLOP/s [{obs_sink:.1}]",

@@ -448,3 +448,40 @@ fn imitation_loss_backpropagates_like_finite_differences_and_adds_to_the_rl_grad
     }
     Ok(())
 }
+
+#[test]
+fn clip_scale_measures_the_global_norm_and_clip_grad_norm_applies_it() -> Result<()> {
+    let (obs_dim, b) = (3, 6);
+    let obs: Vec<f32> = (0..b * obs_dim).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.2).collect();
+    let actions: Vec<f32> = (0..b * 2).map(|i| ((i * 3 % 5) as f32 - 2.0) * 0.5).collect();
+    let spec = NetSpec {
+        hidden: vec![8, 5],
+        activation: deeprl_nn::Activation::Tanh,
+        ortho_init: false,
+        log_std_init: -0.2,
+        shared: false,
+    };
+    let head = PolicyHead::Gaussian { dim: 2 };
+    let mut net = ActorCritic::new(obs_dim, head, &spec, &mut deeprl_core::seeding::rng_from_seed(5), 1, b)?;
+    net.enable_bc(b)?;
+    net.zero_grads();
+    net.accumulate_bc_grads(&obs, &actions, 1.0)?;
+    let before = grads_of(&mut net);
+    let naive = before.iter().flatten().map(|&g| f64::from(g) * f64::from(g)).sum::<f64>().sqrt();
+    assert!(naive > 0.0 && before.len() == 3, "policy, value and log-std buffers with a non-zero gradient");
+    let (norm, scale) = net.clip_scale(naive * 2.0);
+    assert!((norm - naive).abs() <= 1e-9 * naive, "norm {norm} vs {naive}");
+    assert_eq!(scale, 1.0, "within the bound: no scaling");
+    let max_norm = naive / 4.0;
+    let (_, scale) = net.clip_scale(max_norm);
+    assert!((f64::from(scale) - 0.25).abs() < 1e-6, "scale {scale}");
+    assert_eq!(grads_of(&mut net), before, "clip_scale leaves the gradients alone");
+    let reported = net.clip_grad_norm(max_norm);
+    assert_eq!(reported, norm, "clip_grad_norm returns the norm before clipping");
+    for (after, was) in grads_of(&mut net).iter().flatten().zip(before.iter().flatten()) {
+        assert_eq!(after.to_bits(), (was * scale).to_bits(), "each value scaled by the factor");
+    }
+    let clipped = grads_of(&mut net).iter().flatten().map(|&g| f64::from(g) * f64::from(g)).sum::<f64>().sqrt();
+    assert!((clipped - max_norm).abs() <= 1e-5 * max_norm, "clipped norm {clipped} vs {max_norm}");
+    Ok(())
+}

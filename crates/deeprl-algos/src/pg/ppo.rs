@@ -184,12 +184,17 @@ pub struct LossStats {
 /// Log-probability and entropy of one sample, and what the chain rule needs.
 fn categorical_row(logits: &[f32], action: f32, probs: &mut [f32], log_probs: &mut [f32]) -> (f32, f32) {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let sum: f32 = logits.iter().map(|z| (z - max).exp()).sum();
-    let lse = max + sum.ln();
+    // One exp per logit: p_j = e^{z_j − max} / Σ, log p_j = (z_j − max) − log Σ.
+    let mut sum = 0.0f32;
+    for (p, z) in probs.iter_mut().zip(logits) {
+        *p = (z - max).exp();
+        sum += *p;
+    }
+    let (log_sum, inv_sum) = (sum.ln(), 1.0 / sum);
     let mut entropy = 0.0;
     for ((p, lp), z) in probs.iter_mut().zip(log_probs.iter_mut()).zip(logits) {
-        *lp = z - lse;
-        *p = lp.exp();
+        *lp = (z - max) - log_sum;
+        *p *= inv_sum;
         entropy -= *p * *lp;
     }
     let a = (action as usize).min(logits.len() - 1);
@@ -718,21 +723,28 @@ impl ActorCritic {
     /// Scales all gradients (networks and log-std together) to a global L2 norm of at most
     /// `max_norm`; returns the norm before clipping.
     pub fn clip_grad_norm(&mut self, max_norm: f64) -> f64 {
-        let sq: f64 = self
-            .grads
-            .iter()
-            .chain(std::iter::once(&self.log_std_grad))
-            .flat_map(|g| g.iter())
-            .map(|&x| f64::from(x) * f64::from(x))
-            .sum();
-        let norm = sq.sqrt();
-        if norm.is_finite() && norm > max_norm {
-            let scale = (max_norm / norm) as f32;
+        let (norm, scale) = self.clip_scale(max_norm);
+        if scale != 1.0 {
             for g in self.grads.iter_mut().chain(std::iter::once(&mut self.log_std_grad)) {
                 g.iter_mut().for_each(|x| *x *= scale);
             }
         }
         norm
+    }
+
+    /// The global L2 norm of all gradients (networks and log-std) and the factor that clips it
+    /// to at most `max_norm` (1 when it is already within, or not finite), without applying it:
+    /// for an optimiser that scales as it reads ([`FastAdam::step_scaled`]).
+    pub fn clip_scale(&self, max_norm: f64) -> (f64, f32) {
+        let sq: f64 = self
+            .grads
+            .iter()
+            .chain(std::iter::once(&self.log_std_grad))
+            .map(|g| deeprl_nn::fast::adam::sum_of_squares(g))
+            .sum();
+        let norm = sq.sqrt();
+        let scale = if norm.is_finite() && norm > max_norm { (max_norm / norm) as f32 } else { 1.0 };
+        (norm, scale)
     }
 
     /// Calls `f(k, params, grads)` for each parameter buffer `k` (networks in order, then the
@@ -1569,11 +1581,12 @@ impl Ppo {
                     bc_total += nll;
                     bc_batches += 1;
                 }
-                let norm = self.net.clip_grad_norm(c.max_grad_norm);
+                // Global-norm clipping, applied by Adam as it reads each gradient.
+                let (norm, scale) = self.net.clip_scale(c.max_grad_norm);
                 check_finite("the gradient norm", norm, self.step)?;
                 let optimizers = &mut self.optimizers;
                 self.net.for_each_param(|k, params, grads| {
-                    optimizers[k].step(params, grads).map_err(|e| HarnessError::algorithm("Adam step", e))
+                    optimizers[k].step_scaled(params, grads, scale).map_err(|e| HarnessError::algorithm("Adam step", e))
                 })?;
                 let s = &mut out.loss;
                 s.policy_loss += stats.policy_loss;

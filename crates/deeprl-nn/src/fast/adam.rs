@@ -35,11 +35,14 @@ pub(crate) struct AdamScalars {
     inv_sqrt_bias2: f32,
     eps: f32,
     weight_decay: f32,
+    grad_scale: f32,
 }
 
 multiversion! {
     fn adam_kernel(params: &mut [f32], grads: &[f32], m: &mut [f32], v: &mut [f32], s: AdamScalars) {
         for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
+            // g × 1 is g exactly, so an unscaled step is bit-identical to one without the product.
+            let g = g * s.grad_scale;
             let g = if s.weight_decay != 0.0 { g + s.weight_decay * *p } else { g };
             *m = s.beta1 * *m + s.one_minus_beta1 * g;
             *v = s.beta2 * *v + s.one_minus_beta2 * (g * g);
@@ -119,7 +122,19 @@ impl Adam {
 
     /// One step: updates `params` in place from `grads` (same length as at construction).
     pub fn step(&mut self, params: &mut [f32], grads: &[f32]) -> Result<()> {
+        self.step_scaled(params, grads, 1.0)
+    }
+
+    /// One step on the gradient `grad_scale · grads`, the product taken in f32 element by element
+    /// as the step reads it: bit-identical to scaling `grads` in place (e.g. global-norm clipping)
+    /// and then calling [`Adam::step`], without the extra pass over the gradient.
+    pub fn step_scaled(&mut self, params: &mut [f32], grads: &[f32], grad_scale: f32) -> Result<()> {
         check_lengths("fast::Adam::step", params.len(), grads.len())?;
+        if !grad_scale.is_finite() {
+            return Err(NnError::InvalidArgument(format!(
+                "fast::Adam::step: gradient scale {grad_scale} is not finite"
+            )));
+        }
         check_lengths("fast::Adam::step (optimiser state)", self.m.len(), params.len())?;
         self.steps += 1;
         let c = self.config;
@@ -135,6 +150,7 @@ impl Adam {
             inv_sqrt_bias2: (1.0 / bias2.sqrt()) as f32,
             eps: c.eps as f32,
             weight_decay: c.weight_decay as f32,
+            grad_scale,
         };
         let _flush = super::FlushSubnormals::new();
         adam_kernel(params, grads, &mut self.m, &mut self.v, scalars);
@@ -205,18 +221,32 @@ impl Sgd {
     }
 }
 
+multiversion! {
+    fn sum_of_squares_kernel(grads: &[f32], out: &mut f64) {
+        // Eight partial sums keep the loop vectorisable in a fixed order (the same in every build).
+        let mut acc = [0.0f64; 8];
+        let chunks = grads.chunks_exact(8);
+        let tail: f64 = chunks.remainder().iter().map(|&g| f64::from(g) * f64::from(g)).sum();
+        for c in chunks {
+            for l in 0..8 {
+                acc[l] += f64::from(c[l]) * f64::from(c[l]);
+            }
+        }
+        *out = acc.iter().sum::<f64>() + tail;
+    }
+}
+
+/// Σ g² over a flat gradient, accumulated in f64 (the square of [`grad_norm`], for a global norm
+/// over several buffers).
+pub fn sum_of_squares(grads: &[f32]) -> f64 {
+    let mut out = 0.0;
+    sum_of_squares_kernel(grads, &mut out);
+    out
+}
+
 /// The global L2 norm of a flat gradient, accumulated in f64.
 pub fn grad_norm(grads: &[f32]) -> f64 {
-    // Eight partial sums keep the loop vectorisable without reordering a single sum.
-    let mut acc = [0.0f64; 8];
-    let chunks = grads.chunks_exact(8);
-    let tail: f64 = chunks.remainder().iter().map(|&g| f64::from(g) * f64::from(g)).sum();
-    for c in chunks {
-        for l in 0..8 {
-            acc[l] += f64::from(c[l]) * f64::from(c[l]);
-        }
-    }
-    (acc.iter().sum::<f64>() + tail).sqrt()
+    sum_of_squares(grads).sqrt()
 }
 
 /// Scales `grads` so its global L2 norm is at most `max_norm` (exactly `max_norm` up to rounding
@@ -250,4 +280,42 @@ pub fn polyak_update(target: &mut FastMlp, source: &FastMlp, tau: f64) -> Result
 pub fn hard_update(target: &mut FastMlp, source: &FastMlp) -> Result<()> {
     target.check_same_layout(source)?;
     target.set_params(source.params())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(n: usize, scale: f32) -> Vec<f32> {
+        (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) * scale).collect()
+    }
+
+    #[test]
+    fn scaled_step_equals_scaling_then_stepping_bit_for_bit() -> Result<()> {
+        let (n, scale) = (1003, 0.37f32);
+        let grads = ramp(n, 1e-2);
+        let config = AdamConfig { lr: 3e-3, weight_decay: 1e-2, ..AdamConfig::default() };
+        let (mut fused, mut plain) = (Adam::new(n, config)?, Adam::new(n, config)?);
+        let (mut p_fused, mut p_plain) = (ramp(n, 1e-3), ramp(n, 1e-3));
+        let scaled: Vec<f32> = grads.iter().map(|g| g * scale).collect();
+        for _ in 0..3 {
+            fused.step_scaled(&mut p_fused, &grads, scale)?;
+            plain.step(&mut p_plain, &scaled)?;
+        }
+        assert!(p_fused.iter().zip(&p_plain).all(|(a, b)| a.to_bits() == b.to_bits()));
+        assert_ne!(p_fused, ramp(n, 1e-3), "the steps moved the parameters");
+        assert!(fused.step_scaled(&mut p_fused, &grads, f32::NAN).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn sum_of_squares_matches_the_naive_sum() {
+        for n in [0, 1, 7, 8, 9, 1003] {
+            let g = ramp(n, 0.1);
+            let naive: f64 = g.iter().map(|&x| f64::from(x) * f64::from(x)).sum();
+            let fast = sum_of_squares(&g);
+            assert!((fast - naive).abs() <= 1e-12 * naive.max(1.0), "n {n}: {fast} vs {naive}");
+            assert!((grad_norm(&g) - naive.sqrt()).abs() <= 1e-12 * naive.sqrt().max(1.0));
+        }
+    }
 }

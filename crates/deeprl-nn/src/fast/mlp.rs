@@ -521,8 +521,9 @@ impl FastMlp {
 }
 
 /// The element-wise passes, compiled three times (baseline, AVX2, AVX-512) and picked at run time. Only
-/// plain IEEE `+ − × ÷ √` are used, in the same order in both versions, so the results are
-/// bit-identical whichever runs.
+/// correctly rounded IEEE operations are used (`+ − × ÷ √` and fused multiply-add, which the baseline
+/// build computes in software), in the same order in every version, so the results are bit-identical
+/// whichever runs.
 pub(crate) mod kernels {
     use crate::mlp::Activation;
 
@@ -558,27 +559,27 @@ pub(crate) mod kernels {
     }
     pub(crate) use multiversion;
 
-    /// tanh as a rational function of x (odd degree-13 numerator over even degree-6 denominator,
-    /// the minimax fit Eigen uses), within about 5 ulp of the exact value on all of f32; past
-    /// ±7.905 it returns ±1. Branch-free, so loops of it vectorise.
+    /// tanh as a rational function of x: x·P(x²)/Q(x²) with P of degree 4 and Q of degree 3 in x²
+    /// (odd degree 9 over even degree 6), a relative-error minimax fit on [0, 7.9] made for this
+    /// crate; past ±7.9, where 1 − tanh is 2.7e-7, it is frozen at its value there. Within 4.5e-7
+    /// (absolute and relative) of the exact value, measured on a 2⁻¹² grid of [−12, 12] and on
+    /// magnitudes down to 1e-30 (`tests::tanh_is_accurate`). Seven fused multiply-adds, two
+    /// products and one division, branch-free, so loops of it vectorise.
     #[inline(always)]
     pub(crate) fn tanh(x: f32) -> f32 {
-        const CLAMP: f32 = 7.905_311;
-        const A1: f32 = 4.893_524_6e-3;
-        const A3: f32 = 6.372_619_3e-4;
-        const A5: f32 = 1.485_722_4e-5;
-        const A7: f32 = 5.122_297e-8;
-        const A9: f32 = -8.604_672e-11;
-        const A11: f32 = 2.000_188e-13;
-        const A13: f32 = -2.760_768_5e-16;
-        const B0: f32 = 4.893_525e-3;
-        const B2: f32 = 2.268_434_6e-3;
-        const B4: f32 = 1.185_347_1e-4;
-        const B6: f32 = 1.198_258_4e-6;
+        const CLAMP: f32 = 7.9;
+        const P0: f32 = 0.999_999_8;
+        const P1: f32 = 0.127_209_68;
+        const P2: f32 = 2.705_247_8e-3;
+        const P3: f32 = 7.229_355_6e-6;
+        const P4: f32 = -6.263_64e-9;
+        const Q1: f32 = 0.460_541_46;
+        const Q2: f32 = 2.288_784_5e-2;
+        const Q3: f32 = 1.978_841_5e-4;
         let x = x.clamp(-CLAMP, CLAMP);
-        let x2 = x * x;
-        let p = ((((((A13 * x2 + A11) * x2 + A9) * x2 + A7) * x2 + A5) * x2 + A3) * x2 + A1) * x;
-        let q = ((B6 * x2 + B4) * x2 + B2) * x2 + B0;
+        let t = x * x;
+        let p = P4.mul_add(t, P3).mul_add(t, P2).mul_add(t, P1).mul_add(t, P0) * x;
+        let q = Q3.mul_add(t, Q2).mul_add(t, Q1).mul_add(t, 1.0);
         p / q
     }
 
@@ -687,6 +688,52 @@ pub(crate) mod kernels {
                     }
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::kernels;
+
+    /// The largest absolute and relative errors of `kernels::tanh` against f64 tanh on every
+    /// 2⁻¹²-th point of [−12, 12], on small magnitudes down to 1e-30, and at the clamp boundary.
+    fn tanh_errors() -> (f64, f64) {
+        let grid = (-12 * 4096..=12 * 4096).map(|i| i as f32 / 4096.0);
+        let tiny = (0..=60).flat_map(|e| [10f32.powi(-e / 2) * 1.37, -(10f32.powi(-e / 2) * 0.73)]);
+        let edge = (-64..=64).map(|i| 7.9f32 + i as f32 * 1e-4);
+        let (mut abs, mut rel) = (0.0f64, 0.0f64);
+        for x in grid.chain(tiny).chain(edge) {
+            let exact = f64::from(x).tanh();
+            let err = (f64::from(kernels::tanh(x)) - exact).abs();
+            abs = abs.max(err);
+            if exact != 0.0 {
+                rel = rel.max(err / exact.abs());
+            }
+        }
+        (abs, rel)
+    }
+
+    #[test]
+    fn tanh_is_accurate() {
+        let (abs, rel) = tanh_errors();
+        eprintln!("kernels::tanh: max absolute error {abs:e}, max relative error {rel:e}");
+        // Measured 4.47e-7 for both; 8 ulp of an f32 near 1 is 4.8e-7.
+        assert!(abs <= 5.0e-7, "max absolute error {abs:e}");
+        assert!(rel <= 5.0e-7, "max relative error {rel:e}");
+    }
+
+    #[test]
+    fn tanh_saturates_and_keeps_sign_and_zero() {
+        assert_eq!(kernels::tanh(0.0), 0.0);
+        // Past the clamp the value is frozen at the clamp's, within 3e-7 of ±1 and never beyond.
+        for x in [8.0f32, 50.0, 1e30, f32::INFINITY] {
+            let (up, down) = (kernels::tanh(x), kernels::tanh(-x));
+            assert!(up <= 1.0 && 1.0 - up <= 5.0e-7, "tanh({x}) = {up}");
+            assert_eq!(down, -up, "tanh(-{x})");
+        }
+        for x in [1e-3f32, 0.3, 1.0, 2.5, 6.0] {
+            assert_eq!(kernels::tanh(-x), -kernels::tanh(x), "odd symmetry at {x}");
         }
     }
 }

@@ -48,9 +48,13 @@ fn train_and_eval(config: DqnConfig, steps: u64, seed: u64) -> (Dqn, f64) {
 }
 
 #[test]
-fn dqn_solves_cartpole_with_a_fixed_seed() {
-    // 30k steps with seed 1: the final 20-episode evaluation is 500.
-    let (agent, mean) = train_and_eval(cheap_cartpole_config(&[]), 30_000, 1);
+fn dqn_solves_cartpole_with_the_zoo_preset() {
+    // What `deeprl bench value --only dqn` runs: the zoo preset ([256, 256], 3-step returns, the
+    // learning rate falling to 0), 50k steps, seed 0. The final 20-episode evaluation is 500
+    // (the preset ends at 500 on 4 of seeds 0-4, the fifth at about 160).
+    let preset = zoo_preset("dqn", "CartPole-v1").expect("zoo").expect("CartPole preset");
+    let config: DqnConfig = load_config(Some(&preset), None, &[]).expect("config");
+    let (agent, mean) = train_and_eval(config, 50_000, 0);
     assert!(mean >= 475.0, "evaluation return {mean} after {} steps", agent.steps());
 }
 
@@ -185,9 +189,11 @@ fn target_network_changes_only_at_its_interval() {
         "learning_starts=500",
         "gradient_steps=8",
     ];
-    let mut long = Dqn::new(cheap_cartpole_config(&overrides), cartpole(), 3).expect("agent");
+    // A constant learning rate too (the preset's falls with progress, which depends on the budget).
+    let constant_lr = || DqnConfig { learning_rate_end: None, ..cheap_cartpole_config(&overrides) };
+    let mut long = Dqn::new(constant_lr(), cartpole(), 3).expect("agent");
     train(&mut long, &mut quiet(1_500)).expect("training");
-    let mut short = Dqn::new(cheap_cartpole_config(&overrides), cartpole(), 3).expect("agent");
+    let mut short = Dqn::new(constant_lr(), cartpole(), 3).expect("agent");
     train(&mut short, &mut quiet(1_000)).expect("training");
     let target = long.target_network().expect("target").q_values(&obs, 1).expect("q").to_vec();
     assert_eq!(short.q_network().q_values(&obs, 1).expect("q"), target.as_slice());

@@ -11,7 +11,12 @@
 //!   `batch_size` (once more than `learning_starts` steps were collected);
 //! - every `target_update_interval` *environment* steps, `θ' ← (1 − τ)θ' + τθ` (τ = 1: a copy);
 //! - a truncated episode (time limit) still bootstraps from its real final observation; only
-//!   termination stops the bootstrap.
+//!   termination stops the bootstrap;
+//! - optionally the learning rate falls linearly over the budget (`learning_rate_end`).
+//!
+//! The target network is fixed within a training phase, so (uniform or n-step replay) the
+//! phase's mini-batches are drawn ahead in groups and the target evaluates their successors in
+//! a few large forward passes: the same draws and targets, at a lower cost per row.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -76,8 +81,11 @@ pub enum QLoss {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DqnConfig {
-    /// Adam learning rate.
+    /// Adam learning rate (at the start of training).
     pub learning_rate: f64,
+    /// If set, the learning rate falls linearly from `learning_rate` to this value over the
+    /// budget, set once per training phase (RL-Zoo's `lin_` schedules); unset: constant.
+    pub learning_rate_end: Option<f64>,
     /// Replay buffer capacity (transitions).
     pub buffer_size: usize,
     /// Environment steps of uniform random actions before learning starts.
@@ -138,6 +146,7 @@ impl Default for DqnConfig {
     fn default() -> Self {
         Self {
             learning_rate: 1e-4,
+            learning_rate_end: None,
             buffer_size: 1_000_000,
             learning_starts: 100,
             batch_size: 32,
@@ -176,6 +185,11 @@ impl AlgoConfig for DqnConfig {
         };
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
+        }
+        if let Some(end) = self.learning_rate_end
+            && !(end.is_finite() && end >= 0.0)
+        {
+            return Err(format!("learning_rate_end must be finite and >= 0, got {end}"));
         }
         for (name, v) in [("buffer_size", self.buffer_size), ("batch_size", self.batch_size), ("n_steps", self.n_steps)]
         {
@@ -252,10 +266,23 @@ pub fn greedy_next_values(q_select: &[f32], q_eval: &[f32], n_actions: usize, ou
 /// `γ_i` is the n-step discount `γ^m` stored with the transition (§7.4) when the buffer keeps
 /// one, else `gamma`. Truncated transitions bootstrap; terminated ones do not.
 pub fn td_targets(batch: &Batch, gamma: f32, next_values: &[f32], out: &mut [f32]) {
-    let n_step = batch.discounts.len() == batch.len();
-    for i in 0..batch.len().min(out.len()) {
-        let discount = if n_step { batch.discounts[i] } else { gamma };
-        out[i] = batch.rewards[i] + discount * (1.0 - batch.terminated[i]) * next_values[i];
+    let discounts = if batch.discounts.len() == batch.len() { &batch.discounts[..] } else { &[] };
+    td_target_rows(&batch.rewards, &batch.terminated, discounts, gamma, next_values, out);
+}
+
+/// [`td_targets`] over the rows' columns: `discounts` empty means `gamma` for every row.
+fn td_target_rows(
+    rewards: &[f32],
+    terminated: &[f32],
+    discounts: &[f32],
+    gamma: f32,
+    next_values: &[f32],
+    out: &mut [f32],
+) {
+    let rows = rewards.len().min(out.len()).min(terminated.len()).min(next_values.len());
+    for i in 0..rows {
+        let discount = discounts.get(i).copied().unwrap_or(gamma);
+        out[i] = rewards[i] + discount * (1.0 - terminated[i]) * next_values[i];
     }
 }
 
@@ -294,6 +321,79 @@ pub fn q_loss_and_gradient(
 }
 
 // ---------------------------------------------------------------------------------------------
+
+/// The regression step on one mini-batch: `Q(s_i, a_i)` fitted to `y_i` (notes §7.1, 7.6).
+struct FitRows<'a> {
+    obs: &'a [f32],
+    actions: &'a [usize],
+    targets: &'a [f32],
+    /// Importance weights (empty: all 1).
+    weights: &'a [f32],
+}
+
+impl FitRows<'_> {
+    /// Forward pass, loss and its gradient, backward pass, clipping and one Adam step on
+    /// `learner`; `at` = (environment step, update) names the step in a NaN error. Returns
+    /// (loss, grad norm, mean Q(s, a)); `td_errors` keeps the TD errors.
+    fn step(
+        &self,
+        learner: &mut QNetwork,
+        c: &DqnConfig,
+        grad_q: &mut Vec<f32>,
+        td_errors: &mut Vec<f32>,
+        at: (u64, u64),
+    ) -> Result<(f64, f64, f64)> {
+        let b = self.actions.len();
+        let n = learner.n_actions();
+        grad_q.resize(b * n, 0.0);
+        td_errors.resize(b, 0.0);
+        let q = learner.forward_train(self.obs, b).map_err(nn_err("Q-network forward pass"))?;
+        let q_taken_mean =
+            self.actions.iter().enumerate().map(|(i, &a)| f64::from(q[i * n + a])).sum::<f64>() / b as f64;
+        let loss = q_loss_and_gradient(
+            q,
+            self.actions,
+            self.targets,
+            self.weights,
+            c.loss,
+            c.huber_delta as f32,
+            grad_q,
+            td_errors,
+        );
+        if !loss.is_finite() {
+            return Err(HarnessError::InvalidArgument(format!(
+                "DQN: the TD loss is {loss} at step {} (update {}); lower learning_rate or check rewards",
+                at.0, at.1
+            )));
+        }
+        let clip = (c.max_grad_norm > 0.0).then_some(c.max_grad_norm);
+        let norm = learner.train_step(grad_q, clip).map_err(nn_err("Q-network update"))?;
+        Ok((loss, norm, q_taken_mean))
+    }
+}
+
+/// Sums of the per-step training figures between two log points.
+#[derive(Debug, Default)]
+struct TrainStats {
+    loss: f64,
+    grad_norm: f64,
+    q_taken: f64,
+    count: u64,
+}
+
+impl TrainStats {
+    fn add(&mut self, (loss, norm, q): (f64, f64, f64)) {
+        self.loss += loss;
+        self.grad_norm += norm;
+        self.q_taken += q;
+        self.count += 1;
+    }
+}
+
+/// Most rows drawn at once for a group of gradient steps ([`Dqn::train_phase`]).
+const GROUP_ROWS: usize = 4096;
+/// Rows per target-network forward pass over a group (rounded down to whole mini-batches).
+const TARGET_CHUNK_ROWS: usize = 512;
 
 /// The three replay buffers behind one interface.
 #[derive(Debug)]
@@ -430,6 +530,8 @@ struct Scratch {
     batch: Batch,
     actions: Vec<usize>,
     q_select: Vec<f32>,
+    /// Target-network Q-values of a group's successors, `[rows × actions]`.
+    q_next: Vec<f32>,
     next_values: Vec<f32>,
     targets: Vec<f32>,
     grad_q: Vec<f32>,
@@ -493,6 +595,8 @@ pub struct Dqn {
     seed: u64,
     step: u64,
     n_updates: u64,
+    /// `n_updates` at the last target update (`None`: none since this agent was built).
+    target_synced_at: Option<u64>,
     /// The budget the exploration and β schedules are laid over.
     schedule_total: u64,
     needs_reset: bool,
@@ -541,8 +645,10 @@ impl Dqn {
         let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
         let mut q = QNetwork::new(&spec, max_batch, &mut init_rng).map_err(nn_err("building the Q-network"))?;
         q.enable_training(adam).map_err(nn_err("building the Q-network optimiser"))?;
+        // Target networks evaluate groups of mini-batches in chunks of about TARGET_CHUNK_ROWS rows.
+        let target_batch = (TARGET_CHUNK_ROWS / max_batch).max(1) * max_batch;
         let target_of = |net: &QNetwork, rng: &mut DeepRng| -> Result<QNetwork> {
-            let mut t = QNetwork::new(&spec, max_batch, rng).map_err(nn_err("building a target network"))?;
+            let mut t = QNetwork::new(&spec, target_batch, rng).map_err(nn_err("building a target network"))?;
             t.copy_from(net).map_err(nn_err("initialising a target network"))?;
             Ok(t)
         };
@@ -571,6 +677,7 @@ impl Dqn {
             seed,
             step: 0,
             n_updates: 0,
+            target_synced_at: None,
             schedule_total: 0,
             needs_reset: true,
             obs: vec![0.0; obs_dim],
@@ -699,6 +806,26 @@ impl Dqn {
         linear_schedule(c.exploration_initial_eps, c.exploration_final_eps, c.exploration_fraction, self.progress())
     }
 
+    /// The learning rate of the next training phase (linear in progress when
+    /// `learning_rate_end` is set).
+    pub fn learning_rate(&self) -> f64 {
+        let c = &self.config;
+        match c.learning_rate_end {
+            Some(end) => c.learning_rate + (end - c.learning_rate) * self.progress(),
+            None => c.learning_rate,
+        }
+    }
+
+    fn update_learning_rate(&mut self) {
+        if self.config.learning_rate_end.is_some() {
+            let lr = self.learning_rate();
+            self.q.set_learning_rate(lr);
+            if let Some(b) = &mut self.q_b {
+                b.set_learning_rate(lr);
+            }
+        }
+    }
+
     /// The current Boltzmann temperature.
     pub fn temperature(&self) -> f64 {
         let c = &self.config;
@@ -760,7 +887,110 @@ impl Dqn {
         }
     }
 
-    /// One gradient step (notes §7.1–7.4, 7.6); returns (loss, grad norm, mean Q(s, a)).
+    /// Whether a training phase may draw its mini-batches ahead and evaluate the target network
+    /// on all their successors at once: uniform or n-step replay (sampling then draws nothing
+    /// but the indices, and priorities do not change within the phase), a one-network target
+    /// (§7.2, or §7.3's first form) and the MLP back end.
+    fn batched_targets(&self) -> bool {
+        matches!(self.replay, Replay::Uniform(_) | Replay::NStep(_))
+            && matches!(self.config.double_q, DoubleQ::None | DoubleQ::Target)
+            && self.q.spec().resolved_encoder() == EncoderKind::Mlp
+    }
+
+    /// One training phase of `steps` gradient steps, adding each step's figures to `stats`.
+    ///
+    /// The target network is fixed during a phase (it changes only between environment steps),
+    /// so where [`Self::batched_targets`] allows, the mini-batches of up to
+    /// `GROUP_ROWS / batch_size` steps are drawn in one go (the same draws in the same order as
+    /// one batch at a time) and the target network evaluates all their successors in forward
+    /// passes of `target_chunk` rows, which run faster per row than batch-sized ones.
+    fn train_phase(&mut self, steps: u64, stats: &mut TrainStats) -> Result<()> {
+        if !self.batched_targets() {
+            for _ in 0..steps {
+                stats.add(self.gradient_step()?);
+            }
+            return Ok(());
+        }
+        let group_max = (GROUP_ROWS / self.config.batch_size).max(1) as u64;
+        let mut left = steps;
+        while left > 0 {
+            let group = left.min(group_max) as usize;
+            self.sample_group(group)?;
+            for k in 0..group {
+                stats.add(self.grouped_step(k)?);
+            }
+            left -= group as u64;
+        }
+        Ok(())
+    }
+
+    /// Draws the mini-batches of `group` gradient steps into the scratch batch and evaluates
+    /// the target network on every successor (plus, without double Q, the TD targets).
+    fn sample_group(&mut self, group: usize) -> Result<()> {
+        let c = &self.config;
+        let (b, n, d) = (c.batch_size, self.n_actions, self.encoding.dim());
+        let rows = group * b;
+        let s = &mut self.scratch;
+        self.replay.sample_into(rows, &mut self.rng, &mut s.batch)?;
+        let target =
+            self.q_target.as_mut().ok_or_else(|| HarnessError::InvalidArgument("DQN: no target network".into()))?;
+        let chunk = target.max_batch();
+        s.q_next.resize(rows * n, 0.0);
+        for first in (0..rows).step_by(chunk) {
+            let len = chunk.min(rows - first);
+            let q = target
+                .q_values(&s.batch.next_obs[first * d..(first + len) * d], len)
+                .map_err(nn_err("target network forward pass"))?;
+            s.q_next[first * n..(first + len) * n].copy_from_slice(q);
+        }
+        s.actions.clear();
+        s.actions.extend(s.batch.actions.iter().map(|&a| a as usize));
+        s.next_values.resize(rows, 0.0);
+        s.targets.resize(rows, 0.0);
+        if c.double_q == DoubleQ::None {
+            // §7.2: y = r + γ max_a' Q_φ'(s', a'), for the whole group at once.
+            greedy_next_values(&s.q_next, &s.q_next, n, &mut s.next_values);
+            td_targets(&s.batch, c.gamma as f32, &s.next_values, &mut s.targets);
+        }
+        Ok(())
+    }
+
+    /// Gradient step `k` of the group drawn by [`Self::sample_group`].
+    fn grouped_step(&mut self, k: usize) -> Result<(f64, f64, f64)> {
+        let c = &self.config;
+        let (b, n, d) = (c.batch_size, self.n_actions, self.encoding.dim());
+        let rows = k * b..(k + 1) * b;
+        let s = &mut self.scratch;
+        if c.double_q == DoubleQ::Target {
+            // §7.3, first form: the online network (as it is now) selects, the target evaluates.
+            let sel = self
+                .q
+                .q_values(&s.batch.next_obs[rows.start * d..rows.end * d], b)
+                .map_err(nn_err("double-Q selection"))?;
+            greedy_next_values(sel, &s.q_next[rows.start * n..rows.end * n], n, &mut s.next_values[rows.clone()]);
+            let discounts = s.batch.discounts.get(rows.clone()).unwrap_or(&[]);
+            td_target_rows(
+                &s.batch.rewards[rows.clone()],
+                &s.batch.terminated[rows.clone()],
+                discounts,
+                c.gamma as f32,
+                &s.next_values[rows.clone()],
+                &mut s.targets[rows.clone()],
+            );
+        }
+        let fit = FitRows {
+            obs: &s.batch.obs[rows.start * d..rows.end * d],
+            actions: &s.actions[rows.clone()],
+            targets: &s.targets[rows.clone()],
+            weights: &[],
+        };
+        let out = fit.step(&mut self.q, c, &mut s.grad_q, &mut s.td_errors, (self.step, self.n_updates))?;
+        self.n_updates += 1;
+        Ok(out)
+    }
+
+    /// One gradient step on a freshly sampled mini-batch (notes §7.1–7.4, 7.6); returns (loss,
+    /// grad norm, mean Q(s, a)).
     fn gradient_step(&mut self) -> Result<(f64, f64, f64)> {
         let progress = self.progress();
         let c = &self.config;
@@ -777,8 +1007,6 @@ impl Dqn {
         s.actions.extend(s.batch.actions.iter().map(|&a| a as usize));
         s.next_values.resize(b, 0.0);
         s.targets.resize(b, 0.0);
-        s.grad_q.resize(b * n, 0.0);
-        s.td_errors.resize(b, 0.0);
         // Which network learns this step, and which selects / evaluates the bootstrap action.
         let update_b = c.double_q == DoubleQ::TwoNetwork && self.n_updates % 2 == 1;
         match (c.double_q, &mut self.q_target, &mut self.q_b, &mut self.q_b_target) {
@@ -811,34 +1039,21 @@ impl Dqn {
             Some(q_b) if update_b => q_b,
             _ => &mut self.q,
         };
-        let q = learner.forward_train(&s.batch.obs, b).map_err(nn_err("Q-network forward pass"))?;
-        let q_taken_mean = s.actions.iter().enumerate().map(|(i, &a)| f64::from(q[i * n + a])).sum::<f64>() / b as f64;
-        let weights: &[f32] = if matches!(self.replay, Replay::Prioritized(_)) { &s.batch.weights } else { &[] };
-        let loss = q_loss_and_gradient(
-            q,
-            &s.actions,
-            &s.targets,
-            weights,
-            c.loss,
-            c.huber_delta as f32,
-            &mut s.grad_q,
-            &mut s.td_errors,
-        );
-        if !loss.is_finite() {
-            return Err(HarnessError::InvalidArgument(format!(
-                "DQN: the TD loss is {loss} at step {} (update {}); lower learning_rate or check rewards",
-                self.step, self.n_updates
-            )));
-        }
-        let clip = (c.max_grad_norm > 0.0).then_some(c.max_grad_norm);
-        let norm = learner.train_step(&s.grad_q, clip).map_err(nn_err("Q-network update"))?;
+        let prioritized = matches!(self.replay, Replay::Prioritized(_));
+        let fit = FitRows {
+            obs: &s.batch.obs,
+            actions: &s.actions,
+            targets: &s.targets,
+            weights: if prioritized { &s.batch.weights } else { &[] },
+        };
+        let out = fit.step(learner, c, &mut s.grad_q, &mut s.td_errors, (self.step, self.n_updates))?;
         if let Replay::Prioritized(per) = &mut self.replay {
             s.abs_td.clear();
             s.abs_td.extend(s.td_errors.iter().map(|d| d.abs()));
             per.update_priorities(&s.batch.indices, &s.abs_td)?;
         }
         self.n_updates += 1;
-        Ok((loss, norm, q_taken_mean))
+        Ok(out)
     }
 
     fn reset_env(&mut self) -> Result<()> {
@@ -884,9 +1099,12 @@ impl Dqn {
         for (ret, len) in episodes {
             ctx.record_episode(self.step, ret, len)?;
         }
-        if self.step.is_multiple_of(self.config.target_update_interval) {
+        let tau = self.config.tau;
+        // A hard copy of networks that took no gradient step since the last copy changes nothing.
+        let unchanged = tau == 1.0 && self.target_synced_at == Some(self.n_updates);
+        if self.step.is_multiple_of(self.config.target_update_interval) && !unchanged {
             // §7.2: θ' ← (1 − τ)θ' + τθ every target_update_interval environment steps (as SB3).
-            let tau = self.config.tau;
+            self.target_synced_at = Some(self.n_updates);
             if let Some(target) = &mut self.q_target {
                 target.polyak_from(&self.q, tau).map_err(nn_err("target network update"))?;
             }
@@ -916,7 +1134,7 @@ impl Agent for Dqn {
         self.schedule_total = total_steps;
         let log_every = ctx.options().log_every.max(1);
         let mut next_log = (self.step / log_every + 1) * log_every;
-        let (mut loss_sum, mut norm_sum, mut q_sum, mut count) = (0.0, 0.0, 0.0, 0u64);
+        let mut stats = TrainStats::default();
         while self.step < total_steps {
             let start = self.step;
             while self.step < total_steps && self.step - start < self.config.train_freq {
@@ -925,24 +1143,19 @@ impl Agent for Dqn {
             if self.step > self.config.learning_starts && self.replay.len() > 0 {
                 let steps =
                     if self.config.gradient_steps < 0 { self.step - start } else { self.config.gradient_steps as u64 };
-                for _ in 0..steps {
-                    let (loss, norm, q) = self.gradient_step()?;
-                    loss_sum += loss;
-                    norm_sum += norm;
-                    q_sum += q;
-                    count += 1;
-                }
+                self.update_learning_rate();
+                self.train_phase(steps, &mut stats)?;
             }
             if self.step >= next_log || self.step >= total_steps {
                 next_log = (self.step / log_every + 1) * log_every;
                 ctx.log(self.step, "rollout/exploration_rate", self.exploration_rate())?;
-                if count > 0 {
-                    let k = count as f64;
-                    ctx.log(self.step, "train/loss", loss_sum / k)?;
-                    ctx.log(self.step, "train/grad_norm", norm_sum / k)?;
-                    ctx.log(self.step, "train/q_taken_mean", q_sum / k)?;
+                if stats.count > 0 {
+                    let k = stats.count as f64;
+                    ctx.log(self.step, "train/loss", stats.loss / k)?;
+                    ctx.log(self.step, "train/grad_norm", stats.grad_norm / k)?;
+                    ctx.log(self.step, "train/q_taken_mean", stats.q_taken / k)?;
                     ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
-                    (loss_sum, norm_sum, q_sum, count) = (0.0, 0.0, 0.0, 0);
+                    stats = TrainStats::default();
                 }
             }
             let step = self.step;
@@ -1072,6 +1285,49 @@ mod tests {
         assert_eq!(td, [0.5, -3.0]);
         assert!((loss - 0.6875).abs() < 1e-9);
         assert_eq!(grad, [0.0, 0.25, -0.25, 0.0]);
+    }
+
+    /// A group of mini-batches drawn at once holds the same transitions, in the same order, as
+    /// one batch at a time from the same generator, and its TD targets (target network run in
+    /// chunks, n-step discounts) match the per-batch ones.
+    #[test]
+    fn grouped_sampling_matches_one_batch_at_a_time() {
+        use crate::harness::ProgressMode;
+        use crate::harness::callbacks::{TrainOptions, train};
+        let sets = ["learning_starts=100000", "batch_size=8", "hidden_sizes=[16]", "n_steps=3"];
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let config: DqnConfig = crate::harness::config::load_config(None, None, &sets).expect("config");
+        let collect = || {
+            let env = deeprl_envs::make("CartPole-v1").expect("CartPole");
+            let mut agent = Dqn::new(config.clone(), env, 11).expect("agent");
+            let mut options = TrainOptions::new(300);
+            options.progress = ProgressMode::Silent;
+            options.stop_on_ctrl_c = false;
+            options.save_final = false;
+            train(&mut agent, &mut TrainContext::in_memory(options)).expect("collection");
+            agent
+        };
+        let (mut grouped, mut single) = (collect(), collect());
+        assert!(grouped.batched_targets());
+        // 70 batches of 8 rows: two target chunks (512 and 48 rows).
+        assert_eq!(grouped.q_target.as_ref().map(QNetwork::max_batch), Some(512));
+        grouped.sample_group(70).expect("group");
+        let g = &grouped.scratch;
+        let mut batch = Batch::new();
+        let mut next_values = vec![0.0f32; 8];
+        let mut targets = vec![0.0f32; 8];
+        for k in 0..70 {
+            single.replay.sample_into(8, &mut single.rng, &mut batch).expect("sample");
+            assert_eq!(&g.batch.obs[k * 32..(k + 1) * 32], &batch.obs[..], "batch {k}");
+            assert_eq!(&g.batch.discounts[k * 8..(k + 1) * 8], &batch.discounts[..], "batch {k}");
+            let target = single.q_target.as_mut().expect("target");
+            let q = target.q_values(&batch.next_obs, 8).expect("target forward");
+            greedy_next_values(q, q, 2, &mut next_values);
+            td_targets(&batch, 0.99, &next_values, &mut targets);
+            for (a, b) in g.targets[k * 8..(k + 1) * 8].iter().zip(&targets) {
+                assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "batch {k}: {a} vs {b}");
+            }
+        }
     }
 
     #[test]

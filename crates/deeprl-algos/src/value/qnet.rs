@@ -117,6 +117,22 @@ fn dueling_backward(grad_q: &[f32], n_actions: usize, grad_va: &mut [f32]) {
     }
 }
 
+/// `Σ g²` over 64 f32 partial sums (which vectorise on any x86-64), combined in f64: several
+/// times faster than accumulating 10⁵ gradient values in f64, and relatively accurate to about
+/// 1e-6, plenty for gradient clipping.
+fn sum_of_squares(values: &[f32]) -> f64 {
+    const LANES: usize = 64;
+    let mut acc = [0.0f32; LANES];
+    let chunks = values.chunks_exact(LANES);
+    let tail: f64 = chunks.remainder().iter().map(|&g| f64::from(g * g)).sum();
+    for chunk in chunks {
+        for (a, &g) in acc.iter_mut().zip(chunk) {
+            *a += g * g;
+        }
+    }
+    acc.iter().map(|&a| f64::from(a)).sum::<f64>() + tail
+}
+
 /// The MLP back end: `body` is the whole network (plain) or the shared trunk (dueling, then
 /// `head` maps its features to `[V, A…]`).
 #[derive(Debug)]
@@ -200,7 +216,7 @@ impl FastQ {
     }
 
     fn clip_and_step(&mut self, max_grad_norm: Option<f64>) -> Result<f64> {
-        let norm = fast::grad_norm(&self.grads_body).hypot(fast::grad_norm(&self.grads_head));
+        let norm = (sum_of_squares(&self.grads_body) + sum_of_squares(&self.grads_head)).sqrt();
         if let Some(max) = max_grad_norm
             && norm.is_finite()
             && norm > max
@@ -373,6 +389,11 @@ impl QNetwork {
     /// The shape.
     pub fn spec(&self) -> &QNetSpec {
         &self.spec
+    }
+
+    /// The largest batch a forward pass takes.
+    pub fn max_batch(&self) -> usize {
+        self.max_batch
     }
 
     /// Number of actions (columns of the output).

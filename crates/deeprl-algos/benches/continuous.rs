@@ -5,10 +5,14 @@
 //!
 //! `cargo bench -p deeprl-algos --bench continuous`; `BENCH_ALGOS=td3,sac` and
 //! `BENCH_SEEDS=0,1,2` choose the jobs (default: td3, sac, ddpg with seed 0); `BENCH_STEPS`
-//! overrides the zoo's step budget (for profiling).
+//! overrides the zoo's step budget (for profiling); `BENCH_THREADS=2` sets the matrix products'
+//! thread count and `BENCH_KERNEL=blocked` picks our AVX-512 kernel over the `gemm` crate's.
+//! Each job also prints µs per gradient step in each phase (sample, target, critic forward and
+//! backward, critic Adam, actor, actor Adam, Polyak).
 
 use std::time::Instant;
 
+use deeprl_algos::continuous::off_policy::{Phase, PhaseTimes};
 use deeprl_algos::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
 use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
 use deeprl_algos::harness::config::{load_config, zoo_preset};
@@ -62,12 +66,12 @@ impl Agents {
         }
     }
 
-    /// (gradient steps, seconds spent in them).
-    fn update_stats(&self) -> (u64, f64) {
+    /// (gradient steps, seconds spent in them, seconds by phase).
+    fn update_stats(&self) -> (u64, f64, PhaseTimes) {
         match self {
-            Agents::Td3(a) => (a.updates(), a.update_seconds()),
-            Agents::Ddpg(a) => (a.inner().updates(), a.inner().update_seconds()),
-            Agents::Sac(a) => (a.updates(), a.update_seconds()),
+            Agents::Td3(a) => (a.updates(), a.update_seconds(), a.phase_seconds().clone()),
+            Agents::Ddpg(a) => (a.inner().updates(), a.inner().update_seconds(), a.inner().phase_seconds().clone()),
+            Agents::Sac(a) => (a.updates(), a.update_seconds(), a.phase_seconds().clone()),
         }
     }
 }
@@ -167,6 +171,14 @@ fn main() -> Result<()> {
             _mm_setcsr(_mm_getcsr() | 0x8040);
         }
     }
+    if let Some(n) = std::env::var("BENCH_THREADS").ok().and_then(|s| s.parse().ok()) {
+        deeprl_nn::fast::gemm::set_threads(n)
+            .map_err(|e| deeprl_algos::harness::HarnessError::algorithm("threads", e))?;
+    }
+    if std::env::var("BENCH_KERNEL").is_ok_and(|k| k == "blocked") {
+        deeprl_nn::fast::gemm::set_kernel(deeprl_nn::fast::gemm::Kernel::Blocked);
+    }
+    println!("gemm threads {}, kernel {:?}", deeprl_nn::fast::gemm::threads(), deeprl_nn::fast::gemm::kernel());
     gemm_probe()?;
     let algos = std::env::var("BENCH_ALGOS").unwrap_or_else(|_| "td3,sac,ddpg".into());
     let seeds = std::env::var("BENCH_SEEDS").unwrap_or_else(|_| "0".into());
@@ -187,7 +199,7 @@ fn main() -> Result<()> {
             let start = Instant::now();
             job.agents.agent().learn(job.total_steps, &mut ctx)?;
             let wall = start.elapsed().as_secs_f64();
-            let (updates, update_s) = job.agents.update_stats();
+            let (updates, update_s, phases) = job.agents.update_stats();
             let gflop = job.flops_per_update * updates as f64 / 1e9;
             let mut eval_env = deeprl_envs::make(ENV)?;
             let report = evaluate_agent(eval_env.as_mut(), job.agents.agent(), 20, 0)?;
@@ -201,6 +213,15 @@ fn main() -> Result<()> {
             );
             let first: Vec<String> = report.returns.iter().take(5).map(|r| format!("{r:.3}")).collect();
             println!("  first returns: {}", first.join(", "));
+            let per_step = |secs: f64| secs * 1e6 / updates.max(1) as f64;
+            let table: Vec<String> =
+                Phase::ALL.iter().map(|&p| format!("{} {:.0}", p.name(), per_step(phases.seconds(p)))).collect();
+            println!(
+                "  µs per gradient step: {} | total {:.0}; env+act per env step {:.1} µs",
+                table.join(", "),
+                per_step(update_s),
+                (wall - update_s) * 1e6 / job.total_steps.max(1) as f64
+            );
         }
     }
     Ok(())

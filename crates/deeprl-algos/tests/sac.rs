@@ -11,6 +11,7 @@ use deeprl_algos::harness::Agent;
 use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::harness::progress::ProgressMode;
+use deeprl_core::Action;
 use deeprl_nn::candle_core::{Device, Tensor};
 use deeprl_nn::{Distribution, TanhGaussian};
 
@@ -218,26 +219,32 @@ fn sde_gradients_match_finite_differences() {
     }
 }
 
-/// RL-Zoo's gSDE preset on MountainCarContinuous-v0 (zoo/sac.toml): a benchmark row, too slow
-/// for CI; run with `cargo test --release -p deeprl-algos --test sac -- --ignored`.
+/// RL-Zoo's gSDE preset on MountainCarContinuous-v0 (zoo/sac.toml; its full run is a
+/// `deeprl bench` row) with a CI-sized minibatch: the `train_freq = gradient_steps = 32` rounds
+/// start once the buffer holds a minibatch, the fixed temperature stays fixed, and the
+/// exploration noise h(s) W is a deterministic function of the state between resamplings.
 #[test]
-#[ignore = "benchmark: about a minute"]
-fn sac_gsde_solves_mountain_car_continuous() {
+fn sac_gsde_preset_trains_in_rounds_with_state_dependent_noise() {
     one_thread();
-    let seed: u64 = std::env::var("SAC_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
     let preset = deeprl_algos::harness::config::zoo_preset("sac", "MountainCarContinuous-v0").unwrap().unwrap();
-    let config: SacConfig = deeprl_algos::harness::config::load_config(Some(&preset), None, &[]).unwrap();
-    let steps = config.total_steps;
+    let mut config: SacConfig = deeprl_algos::harness::config::load_config(Some(&preset), None, &[]).unwrap();
+    assert!(config.use_sde && !config.auto_ent_coef && config.train_freq == 32 && config.gradient_steps == 32);
+    config.batch_size = 64;
     let env = deeprl_envs::make("MountainCarContinuous-v0").unwrap();
-    let mut agent = Sac::new(config, env, seed).unwrap();
-    let mut ctx = quiet(steps);
-    let start = Instant::now();
-    agent.learn(steps, &mut ctx).unwrap();
-    let secs = start.elapsed().as_secs_f64();
-    let mut eval_env = deeprl_envs::make("MountainCarContinuous-v0").unwrap();
-    let report = evaluate_agent(eval_env.as_mut(), &mut agent, 10, 1000 + seed).unwrap();
-    eprintln!("sac gSDE MountainCarContinuous seed {seed}: {secs:.1} s, eval {:.1} ± {:.1}", report.mean, report.std);
-    assert!(report.mean >= 90.0, "eval mean {}", report.mean);
+    let mut agent = Sac::new(config, env, 3).unwrap();
+    agent.learn(640, &mut quiet(640)).unwrap();
+    // Rounds at steps 64, 96, …, 640 (the one at 32 finds 32 < 64 transitions): 19 × 32.
+    assert_eq!(agent.steps(), 640);
+    assert_eq!(agent.updates(), 19 * 32);
+    assert!((agent.alpha() - 0.1).abs() < 1e-6, "alpha {}", agent.alpha());
+    let (obs, other) = ([-0.5f32, 0.01], [0.3f32, -0.04]);
+    let noisy = agent.act(&obs, false).unwrap();
+    assert_eq!(agent.act(&obs, false).unwrap(), noisy, "same state, same matrix W: same action");
+    let mode = agent.act(&obs, true).unwrap();
+    assert_ne!(noisy, mode, "the exploration noise is not zero");
+    assert_ne!(agent.act(&other, false).unwrap(), noisy);
+    let (Action::Continuous(a), Action::Continuous(m)) = (&noisy, &mode) else { panic!("continuous actions") };
+    assert!(a[0].abs() <= 1.0 && m[0].abs() <= 1.0, "{a:?} {m:?} outside the bounds");
 }
 
 #[test]

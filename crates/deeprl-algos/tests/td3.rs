@@ -205,3 +205,61 @@ fn save_and_load_round_trip() {
     assert!(err.to_string().contains("td3"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn ou_noise_reverts_to_zero_with_the_closed_form_moments() {
+    use deeprl_algos::continuous::noise::{OU_DT, OU_THETA, OrnsteinUhlenbeck};
+    // 4000 independent coordinates are 4000 chains: x ← a x + σ √dt ε with a = 1 − θ dt, from 0.
+    let (n, sigma) = (4000, 0.5);
+    let mut ou = OrnsteinUhlenbeck::new(n, sigma, OU_THETA, OU_DT).unwrap();
+    let mut rng = rng_from_seed(11);
+    let a = 1.0 - OU_THETA * OU_DT;
+    let step_var = sigma * sigma * OU_DT;
+    let var_after = |t: i32| step_var * (1.0 - a.powi(2 * t)) / (1.0 - a * a);
+    for _ in 0..300 {
+        ou.sample(&mut rng);
+    }
+    let x0: Vec<f64> = ou.state().iter().map(|&v| f64::from(v)).collect();
+    let mean = x0.iter().sum::<f64>() / n as f64;
+    let var = x0.iter().map(|v| v * v).sum::<f64>() / n as f64;
+    assert!(mean.abs() < 0.05, "mean {mean}");
+    assert!((var / var_after(300) - 1.0).abs() < 0.1, "variance {var} vs {}", var_after(300));
+    // Mean reversion: E[x_{t+k} | x_t] = a^k x_t, the slope of x_{t+k} on x_t across chains.
+    for _ in 0..200 {
+        ou.sample(&mut rng);
+    }
+    let x1 = ou.state();
+    let slope = x0.iter().zip(x1).map(|(p, &q)| p * f64::from(q)).sum::<f64>() / (var * n as f64);
+    assert!((slope - a.powi(200)).abs() < 0.05, "slope {slope} vs {}", a.powi(200));
+    ou.reset();
+    assert!(ou.state().iter().all(|&v| v == 0.0));
+    assert!(OrnsteinUhlenbeck::new(1, -1.0, OU_THETA, OU_DT).is_err());
+    assert!(OrnsteinUhlenbeck::new(1, 0.5, 200.0, 0.01).is_err());
+}
+
+#[test]
+fn mountain_car_preset_explores_with_ou_noise() {
+    use deeprl_algos::continuous::noise::NoiseType;
+    one_thread();
+    let preset = deeprl_algos::harness::config::zoo_preset("td3", "MountainCarContinuous-v0").unwrap().unwrap();
+    let mut config: Td3Config = deeprl_algos::harness::config::load_config(Some(&preset), None, &[]).unwrap();
+    assert_eq!(config.noise_type, NoiseType::OrnsteinUhlenbeck);
+    assert_eq!(config.exploration_noise, 0.5);
+    config.actor_hidden = vec![16];
+    config.critic_hidden = vec![16];
+    config.learning_starts = 50;
+    config.batch_size = 32;
+    let mut agent = Td3::new(config, deeprl_envs::make("MountainCarContinuous-v0").unwrap(), 2).unwrap();
+    agent.learn(120, &mut quiet(120)).unwrap();
+    assert_eq!(agent.updates(), 120 - 50);
+    // Consecutive noisy actions at one state share most of their noise (a = 0.9985 per step).
+    let obs = [-0.5f32, 0.0];
+    let Action::Continuous(mode) = agent.act(&obs, true).unwrap() else { panic!("continuous") };
+    let noise: Vec<f32> = (0..2)
+        .map(|_| match agent.act(&obs, false).unwrap() {
+            Action::Continuous(v) => v[0] - mode[0],
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert!(noise[0] != noise[1] && (noise[1] - noise[0]).abs() < 0.2, "{noise:?}");
+}

@@ -12,11 +12,13 @@ use std::path::Path;
 use deeprl_core::{Action, Env};
 use serde::{Deserialize, Serialize};
 
-use super::critic::{self, TrainFreqUnit};
+use super::critic::TrainFreqUnit;
+use super::noise::NoiseType;
+use super::off_policy;
 use super::td3::{Td3, Td3Config, validate_common};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::Result;
 
 /// DDPG's hyperparameters (SB3's names and defaults).
@@ -43,8 +45,12 @@ pub struct DdpgConfig {
     pub train_freq_unit: TrainFreqUnit,
     /// Gradient steps per training round; −1: as many as environment steps since the last one.
     pub gradient_steps: i64,
-    /// Standard deviation of the Gaussian exploration noise added to μ(s) (unit-box actions).
+    /// Scale σ of the exploration noise added to μ(s) (unit-box actions): the standard
+    /// deviation of the Gaussian, or the Ornstein–Uhlenbeck process's σ.
     pub exploration_noise: f64,
+    /// `"normal"` (independent Gaussian draws) or `"ornstein_uhlenbeck"` (temporally
+    /// correlated, θ = 0.15, dt = 0.01, reset at each episode's start; RL-Zoo's `noise_type`).
+    pub noise_type: NoiseType,
     /// Hidden widths of the actor.
     pub actor_hidden: Vec<usize>,
     /// Hidden widths of the critic.
@@ -66,6 +72,7 @@ impl Default for DdpgConfig {
             train_freq_unit: t.train_freq_unit,
             gradient_steps: t.gradient_steps,
             exploration_noise: t.exploration_noise,
+            noise_type: t.noise_type,
             actor_hidden: t.actor_hidden,
             critic_hidden: t.critic_hidden,
         }
@@ -90,6 +97,7 @@ impl DdpgConfig {
             target_policy_noise: 0.0,
             target_noise_clip: 0.0,
             exploration_noise: self.exploration_noise,
+            noise_type: self.noise_type,
             n_critics: 1,
             actor_hidden: self.actor_hidden.clone(),
             critic_hidden: self.critic_hidden.clone(),
@@ -119,9 +127,7 @@ impl Ddpg {
 
     /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = critic::read_meta(dir, "ddpg")?;
-        let config: DdpgConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let (config, seed) = off_policy::checkpoint_config::<DdpgConfig>(dir, "ddpg")?;
         let mut agent = Self::new(config, env, seed)?;
         agent.inner.restore(dir)?;
         Ok(agent)

@@ -4,12 +4,16 @@
 //! - [`td3`]: DDPG with clipped double Q, target policy smoothing and delayed actor updates;
 //! - [`sac`]: soft actor-critic, a tanh-squashed Gaussian policy maximising Q − α log π with
 //!   automatic temperature tuning (notes §13.7–13.8);
-//! - [`critic`]: the pieces they share (action scaling, targets, losses, the interaction loop).
+//! - [`critic`]: the pieces they share (action scaling, targets, losses, the interaction loop);
+//! - [`noise`]: Gaussian and Ornstein–Uhlenbeck exploration noise for DDPG and TD3;
+//! - [`off_policy`]: the replay-buffer loop, counters, generators and checkpoint state they share.
 //!
 //! The networks are [`deeprl_nn::fast::FastMlp`]s with hand-written backward passes.
 
 pub mod critic;
 pub mod ddpg;
+pub mod noise;
+pub mod off_policy;
 pub mod sac;
 pub mod td3;
 

@@ -16,19 +16,17 @@
 
 use std::path::Path;
 
-use deeprl_core::buffers::{Batch, ReplayBuffer};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
 use serde::{Deserialize, Serialize};
 
-use super::critic::{
-    self, Collector, InputGradScratch, LossMeans, RngState, ScheduleState, TrainFreqUnit, TrainSchedule, WeightSet,
-};
+use super::critic::{self, InputGradScratch, LossMeans, TrainFreqUnit, TrainSchedule, WeightSet};
+use super::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
 
 /// Lower clamp of the policy's log σ (SB3's `LOG_STD_MIN`).
@@ -123,25 +121,29 @@ impl Default for SacConfig {
 }
 
 impl SacConfig {
-    fn schedule(&self) -> TrainSchedule {
-        TrainSchedule { every: self.train_freq, unit: self.train_freq_unit, gradient_steps: self.gradient_steps }
+    /// The keys every off-policy agent shares.
+    fn settings(&self) -> OffPolicySettings<'_> {
+        OffPolicySettings {
+            learning_rate: self.learning_rate,
+            buffer_size: self.buffer_size,
+            batch_size: self.batch_size,
+            learning_starts: self.learning_starts,
+            tau: self.tau,
+            gamma: self.gamma,
+            schedule: TrainSchedule {
+                every: self.train_freq,
+                unit: self.train_freq_unit,
+                gradient_steps: self.gradient_steps,
+            },
+            actor_hidden: &self.actor_hidden,
+            critic_hidden: &self.critic_hidden,
+        }
     }
 }
 
 impl AlgoConfig for SacConfig {
     fn validate(&self) -> std::result::Result<(), String> {
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(format!("learning_rate must be positive, got {}", self.learning_rate));
-        }
-        if self.buffer_size == 0 || self.batch_size == 0 {
-            return Err("buffer_size and batch_size must be at least 1".into());
-        }
-        if !(0.0..=1.0).contains(&self.tau) {
-            return Err(format!("tau must be in [0, 1], got {}", self.tau));
-        }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return Err(format!("gamma must be in [0, 1], got {}", self.gamma));
-        }
+        self.settings().validate()?;
         if self.target_update_interval == 0 {
             return Err("target_update_interval must be at least 1".into());
         }
@@ -150,9 +152,6 @@ impl AlgoConfig for SacConfig {
         }
         if !self.target_entropy_per_dim.is_finite() {
             return Err(format!("target_entropy_per_dim must be finite, got {}", self.target_entropy_per_dim));
-        }
-        if self.actor_hidden.contains(&0) || self.critic_hidden.contains(&0) {
-            return Err("hidden layer widths must be at least 1".into());
         }
         if self.use_sde && self.actor_hidden.is_empty() {
             return Err("use_sde needs at least one actor hidden layer (its features drive the noise)".into());
@@ -172,7 +171,7 @@ impl AlgoConfig for SacConfig {
         if self.bc_coef > 0.0 && self.use_sde {
             return Err("bc_coef with use_sde is not supported (the BC loss uses the Gaussian head)".into());
         }
-        self.schedule().validate()
+        Ok(())
     }
 }
 
@@ -422,7 +421,6 @@ impl SdeState {
 
 /// Preallocated minibatch buffers of one gradient step.
 struct Scratch {
-    batch: Batch,
     eps: Vec<f32>,
     eps_next: Vec<f32>,
     actions_pi: Vec<f32>,
@@ -442,35 +440,18 @@ struct Scratch {
     critic_grads: Vec<f32>,
     actor_grads: Vec<f32>,
     input_grad: InputGradScratch,
-    unit_action: Vec<f32>,
+    /// The acting observation (a copy, so the policy can borrow the agent).
+    obs: Vec<f32>,
     act_out: Vec<f32>,
     act_eps: Vec<f32>,
     act_std: Vec<f32>,
-}
-
-/// Losses of one gradient step.
-struct StepLosses {
-    critic: f64,
-    actor: f64,
-    ent_coef: f64,
-    alpha: f64,
-    entropy: f64,
-    /// The behaviour-cloning loss on the demonstration rows, when there are any.
-    bc: Option<f64>,
 }
 
 /// A SAC agent.
 pub struct Sac {
     config: SacConfig,
     config_toml: String,
-    seed: u64,
-    step: u64,
-    n_updates: u64,
-    schedule: ScheduleState,
-    collector: Collector,
-    buffer: ReplayBuffer,
-    obs_dim: usize,
-    act_dim: usize,
+    core: OffPolicyCore,
     target_entropy: f32,
     actor: FastMlp,
     actor_adam: fast::Adam,
@@ -492,10 +473,6 @@ pub struct Sac {
     resample_explore: bool,
     /// Demonstration transitions mixed into every minibatch (`demo_path`).
     demos: Option<critic::DemoBuffer>,
-    explore_rng: DeepRng,
-    update_rng: DeepRng,
-    /// Seconds spent in gradient steps (for benchmarks: where the time goes).
-    update_seconds: f64,
 }
 
 impl Sac {
@@ -504,12 +481,13 @@ impl Sac {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let config_toml = config_to_toml(&config)?;
         let seeds = SeedSequence::new(seed);
-        let collector = Collector::new(env, "sac", seeds.env_seed(0))?;
+        let core = OffPolicyCore::new("sac", env, &seeds, &config.settings())?;
+        let collector = &core.collector;
         let demos = match &config.demo_path {
             Some(path) => Some(critic::DemoBuffer::load(Path::new(path), collector.env(), collector.scaler())?),
             None => None,
         };
-        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
         let mut init_rng = seeds.rng("actor-critic-init");
         let head = if config.use_sde { act_dim } else { 2 * act_dim };
         let actor_cfg = critic::relu_mlp(obs_dim, &config.actor_hidden, head, Activation::Identity);
@@ -528,7 +506,6 @@ impl Sac {
         let b = config.batch_size;
         let critic_ws = [critic::workspace(&critics[0], b, "critic")?, critic::workspace(&critics[1], b, "critic")?];
         let scratch = Scratch {
-            batch: Batch::new(),
             eps: vec![0.0; b * act_dim],
             eps_next: vec![0.0; b * act_dim],
             actions_pi: vec![0.0; b * act_dim],
@@ -548,7 +525,7 @@ impl Sac {
             critic_grads: critics[0].zero_grads(),
             actor_grads: actor.zero_grads(),
             input_grad: InputGradScratch::default(),
-            unit_action: vec![0.0; act_dim],
+            obs: vec![0.0; obs_dim],
             act_out: vec![0.0; head],
             act_eps: vec![0.0; act_dim],
             act_std: vec![0.0; act_dim],
@@ -576,7 +553,6 @@ impl Sac {
             demos,
             sde,
             resample_explore: true,
-            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
             target_entropy: (config.target_entropy_per_dim * act_dim as f64) as f32,
             actor_adam: fast::Adam::new(actor.num_params(), adam).map_err(nn)?,
             actor_ws: critic::workspace(&actor, b, "actor")?,
@@ -591,18 +567,9 @@ impl Sac {
             log_alpha: [config.ent_coef_init.ln() as f32],
             alpha_adam: fast::Adam::new(1, adam).map_err(nn)?,
             scratch,
-            explore_rng: seeds.rng("exploration"),
-            update_rng: seeds.rng("replay"),
-            collector,
-            obs_dim,
-            act_dim,
+            core,
             config,
             config_toml,
-            seed,
-            step: 0,
-            update_seconds: 0.0,
-            n_updates: 0,
-            schedule: ScheduleState::default(),
         })
     }
 
@@ -623,17 +590,22 @@ impl Sac {
 
     /// Seconds spent in gradient steps so far in this process (not saved).
     pub fn update_seconds(&self) -> f64 {
-        self.update_seconds
+        self.core.update_seconds
+    }
+
+    /// Seconds spent in each phase of the gradient steps so far in this process (not saved).
+    pub fn phase_seconds(&self) -> &PhaseTimes {
+        &self.core.phases
     }
 
     /// Environment steps taken so far.
     pub fn steps(&self) -> u64 {
-        self.step
+        self.core.step
     }
 
     /// Gradient steps so far.
     pub fn updates(&self) -> u64 {
-        self.n_updates
+        self.core.n_updates
     }
 
     /// The current temperature α.
@@ -653,9 +625,7 @@ impl Sac {
 
     /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = critic::read_meta(dir, "sac")?;
-        let config: SacConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let (config, seed) = off_policy::checkpoint_config::<SacConfig>(dir, "sac")?;
         let mut agent = Self::new(config, env, seed)?;
         let weights = agent.weight_set()?;
         let meta = critic::load_weights(dir, &weights, "sac")?;
@@ -684,12 +654,7 @@ impl Sac {
             }
             weights.load_adam("sde_log_std", &mut sde.adam, step_of(4))?;
         }
-        agent.step = meta.step;
-        agent.n_updates = critic::extra_field(extra, "n_updates")?;
-        agent.schedule = critic::extra_field(extra, "schedule")?;
-        agent.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
-        agent.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
-        agent.collector.reset_with(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
+        agent.core.restore(&meta)?;
         Ok(agent)
     }
 
@@ -712,11 +677,11 @@ impl Sac {
     /// else a sample.
     fn policy_action(&mut self, obs: &[f32], deterministic: bool) -> Result<()> {
         let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
-        let s = &mut self.scratch;
+        let (s, core) = (&mut self.scratch, &mut self.core);
         s.act_out.copy_from_slice(out);
         if let Some(sde) = &mut self.sde {
             if deterministic {
-                for (a, &m) in s.unit_action.iter_mut().zip(&s.act_out) {
+                for (a, &m) in core.unit_action.iter_mut().zip(&s.act_out) {
                     *a = m.clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN).tanh();
                 }
             } else {
@@ -724,34 +689,67 @@ impl Sac {
                 if latent.len() != sde.features {
                     return Err(HarnessError::InvalidArgument("sac: gSDE features of the wrong width".into()));
                 }
-                sde_sample(&s.act_out, latent, &sde.explore_w, &sde.std_sq, self.act_dim, &mut sde.act);
-                s.unit_action.copy_from_slice(&sde.act.actions);
+                sde_sample(&s.act_out, latent, &sde.explore_w, &sde.std_sq, core.act_dim, &mut sde.act);
+                core.unit_action.copy_from_slice(&sde.act.actions);
             }
         } else if deterministic {
-            for (a, &m) in s.unit_action.iter_mut().zip(&s.act_out[..self.act_dim]) {
+            for (a, &m) in core.unit_action.iter_mut().zip(&s.act_out[..core.act_dim]) {
                 *a = m.tanh();
             }
         } else {
-            critic::fill_standard_normal(&mut self.explore_rng, &mut s.act_eps);
+            critic::fill_standard_normal(&mut core.explore_rng, &mut s.act_eps);
             let mut log_prob = [0.0f32];
             squashed_gaussian_sample(
                 &s.act_out,
                 &s.act_eps,
-                self.act_dim,
-                &mut s.unit_action,
+                core.act_dim,
+                &mut core.unit_action,
                 &mut s.act_std,
                 &mut log_prob,
             );
         }
         Ok(())
     }
+}
+
+impl OffPolicyAgent for Sac {
+    fn core(&mut self) -> &mut OffPolicyCore {
+        &mut self.core
+    }
+
+    /// A sample of the policy at the current observation.
+    fn explore(&mut self) -> Result<()> {
+        let obs = self.core.collector.observation()?;
+        self.scratch.obs.copy_from_slice(obs);
+        let obs = std::mem::take(&mut self.scratch.obs);
+        let sampled = self.policy_action(&obs, false);
+        self.scratch.obs = obs;
+        sampled
+    }
+
+    /// gSDE: a new exploration matrix every `sde_sample_freq` steps, or after each training
+    /// round when it is −1.
+    fn before_env_step(&mut self) {
+        if let Some(sde) = &mut self.sde {
+            let freq = self.config.sde_sample_freq;
+            if self.resample_explore || (freq > 0 && self.core.step.is_multiple_of(freq as u64)) {
+                sde.resample(&mut self.core.explore_rng, true);
+                self.resample_explore = false;
+            }
+        }
+    }
+
+    fn on_training_round(&mut self) {
+        // SB3 draws a new exploration matrix at the start of each rollout.
+        self.resample_explore |= self.config.sde_sample_freq < 0;
+    }
 
     /// One SAC gradient step: temperature, critics, actor, then (every
     /// `target_update_interval`) the target critics.
-    fn gradient_step(&mut self) -> Result<StepLosses> {
+    fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()> {
         let Self {
             config,
-            buffer,
+            core,
             scratch: s,
             actor,
             actor_adam,
@@ -764,27 +762,25 @@ impl Sac {
             actor_next_ws,
             critic_ws,
             critic_target_ws,
-            update_rng,
-            obs_dim,
-            act_dim,
             target_entropy,
-            step,
-            n_updates,
             sde,
             demos,
             ..
         } = self;
-        let (b, od, ad) = (config.batch_size, *obs_dim, *act_dim);
+        let (b, od, ad) = (config.batch_size, core.obs_dim, core.act_dim);
         let last_hidden = config.actor_hidden.len().saturating_sub(1);
+        let mut clock = Stopwatch::start();
         // The last `n_demo` rows come from the demonstrations (notes §17.4).
         let n_demo = if demos.is_some() { critic::demo_rows(b, config.demo_ratio) } else { 0 };
-        buffer.sample_into(b - n_demo, update_rng, &mut s.batch)?;
+        core.sample(b - n_demo)?;
+        let OffPolicyCore { batch, update_rng, phases, step, n_updates, .. } = core;
         if let Some(d) = demos.as_mut() {
-            d.append_sample(n_demo, update_rng, &mut s.batch)?;
+            d.append_sample(n_demo, update_rng, batch)?;
         }
+        clock.lap(phases, Phase::Sample);
 
         // a ~ π(·|s), reparameterised, with log π(a|s) (gSDE: one fresh W for the whole step).
-        critic::forward(actor, &s.batch.obs, b, actor_ws, "actor")?;
+        critic::forward(actor, &batch.obs, b, actor_ws, "actor")?;
         if let Some(sde) = sde.as_mut() {
             sde.resample(update_rng, false);
             let latent = actor_ws.layer_output(last_hidden).unwrap_or(&[]);
@@ -805,7 +801,7 @@ impl Sac {
         }
 
         // Soft target: y = r + γ (1 − terminated) (min_i Q_i'(s', a') − α log π(a'|s')), a' ~ π(·|s').
-        let out_next = critic::forward(actor, &s.batch.next_obs, b, actor_next_ws, "actor")?;
+        let out_next = critic::forward(actor, &batch.next_obs, b, actor_next_ws, "actor")?;
         if let Some(sde) = sde.as_mut() {
             let latent = actor_next_ws.layer_output(last_hidden).unwrap_or(&[]);
             sde_sample(actor_next_ws.output(), latent, &sde.train_w, &sde.std_sq, ad, &mut sde.next);
@@ -822,28 +818,31 @@ impl Sac {
                 &mut s.log_probs_next,
             );
         }
-        critic::write_critic_input(&s.batch.next_obs, &s.actions_next, od, ad, &mut s.critic_in);
+        critic::write_critic_input(&batch.next_obs, &s.actions_next, od, ad, &mut s.critic_in);
         for i in 0..2 {
             let q = critic::forward(&critic_targets[i], &s.critic_in, b, &mut critic_target_ws[i], "target critic")?;
             s.q[i].copy_from_slice(q);
         }
         critic::clipped_double_q(&s.q[0], &s.q[1], alpha, &s.log_probs_next, &mut s.v_next);
-        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.v_next, config.gamma, &mut s.target);
+        critic::bellman_target(&batch.rewards, &batch.terminated, &s.v_next, config.gamma, &mut s.target);
+        clock.lap(phases, Phase::Target);
 
         // Critics: ½ Σ_i mean (Q_i(s, a) − y)².
-        critic::write_critic_input(&s.batch.obs, &s.batch.actions, od, ad, &mut s.critic_in);
+        critic::write_critic_input(&batch.obs, &batch.actions, od, ad, &mut s.critic_in);
         let mut critic_loss = 0.0;
         for i in 0..2 {
             let q = critic::forward(&critics[i], &s.critic_in, b, &mut critic_ws[i], "critic")?;
             s.q[i].copy_from_slice(q);
             critic_loss += 0.5 * critic::mse_and_grad(&s.q[i], &s.target, 0.5, &mut s.grad_q[i]);
             critic::backward(&critics[i], &mut critic_ws[i], &s.grad_q[i], &mut s.critic_grads, "critic")?;
+            clock.lap(phases, Phase::Critic);
             critic::adam_step(&mut critic_adams[i], &mut critics[i], &s.critic_grads, "critic")?;
+            clock.lap(phases, Phase::CriticAdam);
         }
         critic::check_finite("critic loss", critic_loss, *step)?;
 
         // Actor: mean(α log π(a|s) − min_i Q_i(s, a)) through the updated critics.
-        critic::write_critic_input(&s.batch.obs, &s.actions_pi, od, ad, &mut s.critic_in);
+        critic::write_critic_input(&batch.obs, &s.actions_pi, od, ad, &mut s.critic_in);
         for i in 0..2 {
             let q = critic::forward(&critics[i], &s.critic_in, b, &mut critic_ws[i], "critic")?;
             s.q[i].copy_from_slice(q);
@@ -875,6 +874,7 @@ impl Sac {
             let (mean, w, s2) = (actor_ws.output(), &sde.train_w, &sde.std_sq);
             sde_actor_grads(mean, latent, w, s2, &sde.pi, &s.dq_da, alpha, ad, grad_mean, &mut sde.grads);
             critic::backward(actor, actor_ws, &s.actor_grad_out[..b * ad], &mut s.actor_grads, "actor")?;
+            clock.lap(phases, Phase::Actor);
             sde.adam
                 .step(&mut sde.log_std, &sde.grads)
                 .map_err(|e| HarnessError::algorithm("gSDE log-std Adam step", e))?;
@@ -887,29 +887,33 @@ impl Sac {
                 let first = b - n_demo;
                 let out = &actor_ws.output()[first * 2 * ad..];
                 let grad = &mut s.actor_grad_out[first * 2 * ad..];
-                let loss = bc_loss_and_grad(out, &s.batch.actions[first * ad..], ad, config.bc_coef as f32, grad);
+                let loss = bc_loss_and_grad(out, &batch.actions[first * ad..], ad, config.bc_coef as f32, grad);
                 critic::check_finite("behaviour-cloning loss", loss, *step)?;
                 bc_loss = Some(loss);
             }
             critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
+            clock.lap(phases, Phase::Actor);
         }
         critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
+        clock.lap(phases, Phase::ActorAdam);
 
         *n_updates += 1;
         if n_updates.is_multiple_of(config.target_update_interval) {
             for (t, c) in critic_targets.iter_mut().zip(critics.iter()) {
                 critic::polyak(t, c, config.tau)?;
             }
+            clock.lap(phases, Phase::Polyak);
         }
         let entropy = -s.log_probs_pi.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
-        Ok(StepLosses {
-            critic: critic_loss,
-            actor: actor_loss,
-            ent_coef: ent_coef_loss,
-            alpha: f64::from(alpha),
-            entropy,
-            bc: bc_loss,
-        })
+        losses.add("train/critic_loss", critic_loss);
+        losses.add("train/actor_loss", actor_loss);
+        losses.add("train/ent_coef_loss", ent_coef_loss);
+        losses.add("train/ent_coef", f64::from(alpha));
+        losses.add("train/entropy", entropy);
+        if let Some(bc) = bc_loss {
+            losses.add("train/bc_loss", bc);
+        }
+        Ok(())
     }
 }
 
@@ -919,89 +923,25 @@ impl Agent for Sac {
     }
 
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
-        if obs.len() != self.obs_dim {
-            return Err(HarnessError::InvalidArgument(format!(
-                "sac: observation of {} values, the agent expects {}",
-                obs.len(),
-                self.obs_dim
-            )));
-        }
+        self.core.check_obs(obs)?;
         self.policy_action(obs, deterministic)?;
-        let mut env_action = vec![0.0; self.act_dim];
-        self.collector.scaler().to_env(&self.scratch.unit_action, &mut env_action);
-        Ok(Action::Continuous(env_action))
+        Ok(self.core.env_action())
     }
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
-        let schedule = self.config.schedule();
-        let mut losses = LossMeans::default();
-        let mut obs = vec![0.0f32; self.obs_dim];
-        while self.step < total_steps && !ctx.should_stop() {
-            if let Some(sde) = &mut self.sde {
-                let freq = self.config.sde_sample_freq;
-                if self.resample_explore || (freq > 0 && self.step.is_multiple_of(freq as u64)) {
-                    sde.resample(&mut self.explore_rng, true);
-                    self.resample_explore = false;
-                }
-            }
-            if self.step < self.config.learning_starts {
-                critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
-            } else {
-                obs.copy_from_slice(self.collector.observation()?);
-                self.policy_action(&obs, false)?;
-            }
-            self.step += 1;
-            let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
-            let n = schedule.on_env_step(&mut self.schedule, ended);
-            if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
-                // SB3 draws a new exploration matrix at the start of each rollout.
-                self.resample_explore |= self.config.sde_sample_freq < 0;
-                let started = std::time::Instant::now();
-                for _ in 0..n {
-                    let l = self.gradient_step()?;
-                    losses.add("train/critic_loss", l.critic);
-                    losses.add("train/actor_loss", l.actor);
-                    losses.add("train/ent_coef_loss", l.ent_coef);
-                    losses.add("train/ent_coef", l.alpha);
-                    losses.add("train/entropy", l.entropy);
-                    if let Some(bc) = l.bc {
-                        losses.add("train/bc_loss", bc);
-                    }
-                    if ctx.should_stop() {
-                        break;
-                    }
-                }
-                self.update_seconds += started.elapsed().as_secs_f64();
-                if self.step.is_multiple_of(1000) || ended {
-                    losses.flush(ctx, self.step)?;
-                }
-            }
-            let step = self.step;
-            if ctx.on_step(self, step)?.is_break() {
-                break;
-            }
-        }
-        losses.flush(ctx, self.step)?;
-        Ok(())
+        off_policy::learn(self, total_steps, ctx)
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        let adam_steps = [
+        let adam_steps = vec![
             self.actor_adam.steps(),
             self.critic_adams[0].steps(),
             self.critic_adams[1].steps(),
             self.alpha_adam.steps(),
             self.sde.as_ref().map_or(0, |sde| sde.adam.steps()),
         ];
-        let extra = serde_json::json!({
-            "seed": self.seed,
-            "n_updates": self.n_updates,
-            "schedule": self.schedule,
-            "explore_rng": RngState::capture(&self.explore_rng),
-            "update_rng": RngState::capture(&self.update_rng),
-            "adam_steps": adam_steps,
-        });
-        let env_id = self.collector.env().spec().id.clone();
-        critic::save_weights(dir, &self.weight_set()?, "sac", &env_id, self.step, &self.config_toml, extra)
+        let mut own = serde_json::Map::new();
+        own.insert("adam_steps".into(), adam_steps.into());
+        self.core.save(dir, &self.weight_set()?, &self.config_toml, own)
     }
 }

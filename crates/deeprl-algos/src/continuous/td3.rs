@@ -15,19 +15,18 @@
 
 use std::path::Path;
 
-use deeprl_core::buffers::{Batch, ReplayBuffer};
-use deeprl_core::seeding::{DeepRng, SeedSequence};
+use deeprl_core::seeding::SeedSequence;
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
 use serde::{Deserialize, Serialize};
 
-use super::critic::{
-    self, Collector, InputGradScratch, LossMeans, RngState, ScheduleState, TrainFreqUnit, TrainSchedule, WeightSet,
-};
+use super::critic::{self, InputGradScratch, LossMeans, TrainFreqUnit, TrainSchedule, WeightSet};
+use super::noise::{NoiseType, OU_DT, OU_THETA, OrnsteinUhlenbeck};
+use super::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
 
 /// TD3's hyperparameters (SB3's names and defaults where SB3 has them).
@@ -60,8 +59,12 @@ pub struct Td3Config {
     pub target_policy_noise: f64,
     /// The smoothing noise is clipped to ±this.
     pub target_noise_clip: f64,
-    /// Standard deviation of the Gaussian exploration noise added to μ(s) (unit-box actions).
+    /// Scale σ of the exploration noise added to μ(s) (unit-box actions): the standard
+    /// deviation of the Gaussian, or the Ornstein–Uhlenbeck process's σ.
     pub exploration_noise: f64,
+    /// `"normal"` (independent Gaussian draws) or `"ornstein_uhlenbeck"` (temporally
+    /// correlated, θ = 0.15, dt = 0.01, reset at each episode's start; RL-Zoo's `noise_type`).
+    pub noise_type: NoiseType,
     /// Number of critics: 2 (clipped double Q) or 1 (DDPG's single critic).
     pub n_critics: usize,
     /// Hidden widths of the actor.
@@ -87,6 +90,7 @@ impl Default for Td3Config {
             target_policy_noise: 0.2,
             target_noise_clip: 0.5,
             exploration_noise: 0.1,
+            noise_type: NoiseType::Normal,
             n_critics: 2,
             actor_hidden: vec![400, 300],
             critic_hidden: vec![400, 300],
@@ -95,8 +99,23 @@ impl Default for Td3Config {
 }
 
 impl Td3Config {
-    fn schedule(&self) -> TrainSchedule {
-        TrainSchedule { every: self.train_freq, unit: self.train_freq_unit, gradient_steps: self.gradient_steps }
+    /// The keys every off-policy agent shares.
+    fn settings(&self) -> OffPolicySettings<'_> {
+        OffPolicySettings {
+            learning_rate: self.learning_rate,
+            buffer_size: self.buffer_size,
+            batch_size: self.batch_size,
+            learning_starts: self.learning_starts,
+            tau: self.tau,
+            gamma: self.gamma,
+            schedule: TrainSchedule {
+                every: self.train_freq,
+                unit: self.train_freq_unit,
+                gradient_steps: self.gradient_steps,
+            },
+            actor_hidden: &self.actor_hidden,
+            critic_hidden: &self.critic_hidden,
+        }
     }
 }
 
@@ -122,30 +141,14 @@ impl AlgoConfig for Td3Config {
 
 /// The checks TD3 and DDPG share.
 pub(crate) fn validate_common(c: &Td3Config) -> std::result::Result<(), String> {
-    if !(c.learning_rate.is_finite() && c.learning_rate > 0.0) {
-        return Err(format!("learning_rate must be positive, got {}", c.learning_rate));
-    }
-    if c.buffer_size == 0 || c.batch_size == 0 {
-        return Err("buffer_size and batch_size must be at least 1".into());
-    }
-    if !(0.0..=1.0).contains(&c.tau) {
-        return Err(format!("tau must be in [0, 1], got {}", c.tau));
-    }
-    if !(0.0..=1.0).contains(&c.gamma) {
-        return Err(format!("gamma must be in [0, 1], got {}", c.gamma));
-    }
     if !(c.exploration_noise.is_finite() && c.exploration_noise >= 0.0) {
         return Err(format!("exploration_noise must be finite and >= 0, got {}", c.exploration_noise));
     }
-    if c.actor_hidden.contains(&0) || c.critic_hidden.contains(&0) {
-        return Err("hidden layer widths must be at least 1".into());
-    }
-    c.schedule().validate()
+    c.settings().validate()
 }
 
 /// Preallocated minibatch buffers of one gradient step.
 struct Scratch {
-    batch: Batch,
     critic_in: Vec<f32>,
     next_actions: Vec<f32>,
     noise: Vec<f32>,
@@ -159,25 +162,14 @@ struct Scratch {
     critic_grads: Vec<f32>,
     actor_grads: Vec<f32>,
     input_grad: InputGradScratch,
-    /// The acting action in the unit box.
-    unit_action: Vec<f32>,
 }
 
 /// A TD3 (or, with [`super::ddpg`]'s settings, DDPG) agent.
 pub struct Td3 {
     config: Td3Config,
-    /// `"td3"` or `"ddpg"`.
-    algo: &'static str,
     /// The resolved config of the outer algorithm, as TOML (what checkpoints record).
     config_toml: String,
-    seed: u64,
-    step: u64,
-    n_updates: u64,
-    schedule: ScheduleState,
-    collector: Collector,
-    buffer: ReplayBuffer,
-    obs_dim: usize,
-    act_dim: usize,
+    core: OffPolicyCore,
     actor: FastMlp,
     actor_target: FastMlp,
     actor_adam: fast::Adam,
@@ -190,12 +182,8 @@ pub struct Td3 {
     critic_ws: Vec<Workspace>,
     critic_target_ws: Vec<Workspace>,
     scratch: Scratch,
-    /// Warm-up actions and exploration noise.
-    explore_rng: DeepRng,
-    /// Seconds spent in gradient steps (for benchmarks: where the time goes).
-    update_seconds: f64,
-    /// Minibatch indices and target smoothing noise.
-    update_rng: DeepRng,
+    /// The Ornstein–Uhlenbeck process with `noise_type = "ornstein_uhlenbeck"`.
+    ou_noise: Option<OrnsteinUhlenbeck>,
 }
 
 impl Td3 {
@@ -226,8 +214,8 @@ impl Td3 {
     ) -> Result<Self> {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let seeds = SeedSequence::new(seed);
-        let collector = Collector::new(env, algo, seeds.env_seed(0))?;
-        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        let core = OffPolicyCore::new(algo, env, &seeds, &config.settings())?;
+        let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
         let mut init_rng = seeds.rng("actor-critic-init");
         let actor_cfg = critic::relu_mlp(obs_dim, &config.actor_hidden, act_dim, Activation::Tanh);
         let actor = critic::build_net(&actor_cfg, "actor", &mut init_rng)?;
@@ -243,7 +231,6 @@ impl Td3 {
         let b = config.batch_size;
         let critic_ws = critics.iter().map(|c| critic::workspace(c, b, "critic")).collect::<Result<Vec<_>>>()?;
         let scratch = Scratch {
-            batch: Batch::new(),
             critic_in: vec![0.0; b * (obs_dim + act_dim)],
             next_actions: vec![0.0; b * act_dim],
             noise: vec![0.0; b * act_dim],
@@ -257,10 +244,15 @@ impl Td3 {
             critic_grads: critics[0].zero_grads(),
             actor_grads: actor.zero_grads(),
             input_grad: InputGradScratch::default(),
-            unit_action: vec![0.0; act_dim],
+        };
+        let ou_noise = match config.noise_type {
+            NoiseType::Normal => None,
+            NoiseType::OrnsteinUhlenbeck => {
+                Some(OrnsteinUhlenbeck::new(act_dim, config.exploration_noise, OU_THETA, OU_DT)?)
+            }
         };
         Ok(Self {
-            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
+            ou_noise,
             actor_ws: critic::workspace(&actor, b, "actor")?,
             actor_target_ws: critic::workspace(&actor, b, "target actor")?,
             act_ws: critic::workspace(&actor, 1, "actor")?,
@@ -273,19 +265,9 @@ impl Td3 {
             critics,
             critic_adams,
             scratch,
-            explore_rng: seeds.rng("exploration"),
-            update_rng: seeds.rng("replay"),
-            collector,
-            obs_dim,
-            act_dim,
+            core,
             config,
-            algo,
             config_toml,
-            seed,
-            step: 0,
-            update_seconds: 0.0,
-            n_updates: 0,
-            schedule: ScheduleState::default(),
         })
     }
 
@@ -296,17 +278,22 @@ impl Td3 {
 
     /// Seconds spent in gradient steps so far in this process (not saved).
     pub fn update_seconds(&self) -> f64 {
-        self.update_seconds
+        self.core.update_seconds
+    }
+
+    /// Seconds spent in each phase of the gradient steps so far in this process (not saved).
+    pub fn phase_seconds(&self) -> &PhaseTimes {
+        &self.core.phases
     }
 
     /// Environment steps taken so far.
     pub fn steps(&self) -> u64 {
-        self.step
+        self.core.step
     }
 
     /// Gradient (critic) updates so far.
     pub fn updates(&self) -> u64 {
-        self.n_updates
+        self.core.n_updates
     }
 
     /// The actor μ(s) (unit-box output).
@@ -321,9 +308,7 @@ impl Td3 {
 
     /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = critic::read_meta(dir, "td3")?;
-        let config: Td3Config = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let (config, seed) = off_policy::checkpoint_config::<Td3Config>(dir, "td3")?;
         let mut agent = Self::new(config, env, seed)?;
         agent.restore(dir)?;
         Ok(agent)
@@ -342,11 +327,10 @@ impl Td3 {
     }
 
     /// Restores weights, optimiser state, counters and generators from checkpoint `dir`
-    /// (written by an agent with the same config). The replay buffer is not saved: a resumed
-    /// run refills it and trains once it holds a minibatch.
+    /// (written by an agent with the same config).
     pub(crate) fn restore(&mut self, dir: &Path) -> Result<()> {
         let weights = self.weight_set()?;
-        let meta = critic::load_weights(dir, &weights, self.algo)?;
+        let meta = critic::load_weights(dir, &weights, self.core.algo)?;
         let extra = &meta.extra;
         weights.load_net("actor", &mut self.actor)?;
         weights.load_net("actor_target", &mut self.actor_target)?;
@@ -358,40 +342,63 @@ impl Td3 {
             let steps = critic_steps.get(i).copied().unwrap_or(0);
             weights.load_adam(&format!("critic{i}"), &mut self.critic_adams[i], steps)?;
         }
-        self.step = meta.step;
-        self.n_updates = critic::extra_field(extra, "n_updates")?;
-        self.schedule = critic::extra_field(extra, "schedule")?;
-        self.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
-        self.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
-        self.collector.reset_with(deeprl_core::seeding::mix64(self.seed ^ self.step));
-        Ok(())
+        self.core.restore(&meta)
     }
 
-    /// The deterministic action μ(s) in the unit box, into `scratch.unit_action`.
+    /// The deterministic action μ(s) in the unit box, into the core's `unit_action`.
     fn policy_action(&mut self, obs: &[f32]) -> Result<()> {
         let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
-        self.scratch.unit_action.copy_from_slice(out);
+        self.core.unit_action.copy_from_slice(out);
         Ok(())
     }
 
-    /// Adds N(0, σ²) exploration noise to `scratch.unit_action` and clips it to the unit box.
+    /// Adds the exploration noise (N(0, σ²) or the next Ornstein–Uhlenbeck value) to the
+    /// core's `unit_action` and clips it to the unit box.
     fn add_exploration_noise(&mut self) {
+        if let Some(ou) = &mut self.ou_noise {
+            for (a, &n) in self.core.unit_action.iter_mut().zip(ou.sample(&mut self.core.explore_rng)) {
+                *a = (*a + n).clamp(-1.0, 1.0);
+            }
+            return;
+        }
         let sigma = self.config.exploration_noise as f32;
         if sigma > 0.0 {
             let mut noise = [0.0f32; 1];
-            for a in &mut self.scratch.unit_action {
-                critic::fill_standard_normal(&mut self.explore_rng, &mut noise);
+            for a in &mut self.core.unit_action {
+                critic::fill_standard_normal(&mut self.core.explore_rng, &mut noise);
                 *a = (*a + sigma * noise[0]).clamp(-1.0, 1.0);
             }
         }
     }
+}
+
+impl OffPolicyAgent for Td3 {
+    fn core(&mut self) -> &mut OffPolicyCore {
+        &mut self.core
+    }
+
+    /// μ(s) + N(0, σ²), clipped to the unit box.
+    fn explore(&mut self) -> Result<()> {
+        let obs = self.core.collector.observation()?;
+        let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
+        self.core.unit_action.copy_from_slice(out);
+        self.add_exploration_noise();
+        Ok(())
+    }
+
+    /// The Ornstein–Uhlenbeck noise restarts from zero with each episode (as SB3 resets it).
+    fn after_env_step(&mut self, episode_ended: bool) {
+        if let (true, Some(ou)) = (episode_ended, &mut self.ou_noise) {
+            ou.reset();
+        }
+    }
 
     /// One TD3 gradient step on a minibatch: both critics, then (every `policy_delay`) the
-    /// actor and the target networks. Returns (critic loss, actor loss if updated).
-    fn gradient_step(&mut self) -> Result<(f64, Option<f64>)> {
+    /// actor and the target networks.
+    fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()> {
         let Self {
             config,
-            buffer,
+            core,
             scratch: s,
             actor,
             actor_target,
@@ -403,22 +410,22 @@ impl Td3 {
             actor_target_ws,
             critic_ws,
             critic_target_ws,
-            update_rng,
-            obs_dim,
-            act_dim,
-            step,
-            n_updates,
             ..
         } = self;
-        let (b, od, ad) = (config.batch_size, *obs_dim, *act_dim);
-        buffer.sample_into(b, update_rng, &mut s.batch)?;
-
-        // Target action with smoothing: a' = clip(μ'(s') + clip(ε, −c, c), −1, 1).
-        let mu_next = critic::forward(actor_target, &s.batch.next_obs, b, actor_target_ws, "target actor")?;
-        s.next_actions.copy_from_slice(mu_next);
+        let (b, od, ad) = (config.batch_size, core.obs_dim, core.act_dim);
+        let mut clock = Stopwatch::start();
+        core.sample(b)?;
+        let OffPolicyCore { batch, update_rng, phases, step, n_updates, .. } = core;
         let sigma = config.target_policy_noise as f32;
         if sigma > 0.0 {
             critic::fill_standard_normal(update_rng, &mut s.noise);
+        }
+        clock.lap(phases, Phase::Sample);
+
+        // Target action with smoothing: a' = clip(μ'(s') + clip(ε, −c, c), −1, 1).
+        let mu_next = critic::forward(actor_target, &batch.next_obs, b, actor_target_ws, "target actor")?;
+        s.next_actions.copy_from_slice(mu_next);
+        if sigma > 0.0 {
             let clip = config.target_noise_clip as f32;
             for (a, &e) in s.next_actions.iter_mut().zip(&s.noise) {
                 *a = (*a + (sigma * e).clamp(-clip, clip)).clamp(-1.0, 1.0);
@@ -426,7 +433,7 @@ impl Td3 {
         }
 
         // y = r + γ (1 − terminated) min_i Q_i'(s', a')  (clipped double Q; one critic: DDPG's target).
-        critic::write_critic_input(&s.batch.next_obs, &s.next_actions, od, ad, &mut s.critic_in);
+        critic::write_critic_input(&batch.next_obs, &s.next_actions, od, ad, &mut s.critic_in);
         for (i, (net, ws)) in critic_targets.iter().zip(critic_target_ws.iter_mut()).enumerate() {
             let q = critic::forward(net, &s.critic_in, b, ws, "target critic")?;
             s.q_next[i].copy_from_slice(q);
@@ -436,125 +443,79 @@ impl Td3 {
         } else {
             s.q_min.copy_from_slice(&s.q_next[0]);
         }
-        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.q_min, config.gamma, &mut s.target);
+        critic::bellman_target(&batch.rewards, &batch.terminated, &s.q_min, config.gamma, &mut s.target);
+        clock.lap(phases, Phase::Target);
 
         // Critic regression: L = Σ_i mean (Q_i(s, a) − y)² (notes §7.1, with the target fixed).
-        critic::write_critic_input(&s.batch.obs, &s.batch.actions, od, ad, &mut s.critic_in);
+        critic::write_critic_input(&batch.obs, &batch.actions, od, ad, &mut s.critic_in);
         let mut critic_loss = 0.0;
         for ((net, ws), adam) in critics.iter_mut().zip(critic_ws.iter_mut()).zip(critic_adams.iter_mut()) {
             let q = critic::forward(net, &s.critic_in, b, ws, "critic")?;
             s.q.copy_from_slice(q);
             critic_loss += critic::mse_and_grad(&s.q, &s.target, 1.0, &mut s.grad_q);
             critic::backward(net, ws, &s.grad_q, &mut s.critic_grads, "critic")?;
+            clock.lap(phases, Phase::Critic);
             critic::adam_step(adam, net, &s.critic_grads, "critic")?;
+            clock.lap(phases, Phase::CriticAdam);
         }
         critic::check_finite("critic loss", critic_loss, *step)?;
+        losses.add("train/critic_loss", critic_loss);
         *n_updates += 1;
         if !n_updates.is_multiple_of(config.policy_delay) {
-            return Ok((critic_loss, None));
+            return Ok(());
         }
 
-        // Actor: maximise Q₁(s, μ(s)); ∂L/∂θ = −∂μ/∂θ · ∂Q₁/∂a (notes §7.5, DDPG).
-        let mu = critic::forward(actor, &s.batch.obs, b, actor_ws, "actor")?;
-        s.next_actions.copy_from_slice(mu);
-        critic::write_critic_input(&s.batch.obs, &s.next_actions, od, ad, &mut s.critic_in);
+        // Actor: maximise Q₁(s, μ(s)); ∂L/∂θ = −∂μ/∂θ · ∂Q₁/∂a (notes §7.5, DDPG). Only ∂Q₁/∂a
+        // is back-propagated through the critic: its weight gradients are never formed.
+        let mu = critic::forward(actor, &batch.obs, b, actor_ws, "actor")?;
+        critic::write_critic_input(&batch.obs, mu, od, ad, &mut s.critic_in);
         let q = critic::forward(&critics[0], &s.critic_in, b, &mut critic_ws[0], "critic")?;
         let actor_loss = -q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
         critic::check_finite("actor loss", actor_loss, *step)?;
+        losses.add("train/actor_loss", actor_loss);
         s.grad_q.fill(-1.0 / b as f32);
         critic::input_gradient(&critics[0], &critic_ws[0], &s.grad_q, &mut s.critic_in_grad, &mut s.input_grad)?;
         for (g, row) in s.actor_grad_out.chunks_exact_mut(ad).zip(s.critic_in_grad.chunks_exact(od + ad)) {
             g.copy_from_slice(&row[od..]);
         }
         critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
+        clock.lap(phases, Phase::Actor);
         critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
+        clock.lap(phases, Phase::ActorAdam);
 
         // Delayed Polyak updates of all targets.
         for (t, c) in critic_targets.iter_mut().zip(critics.iter()) {
             critic::polyak(t, c, config.tau)?;
         }
         critic::polyak(actor_target, actor, config.tau)?;
-        Ok((critic_loss, Some(actor_loss)))
+        clock.lap(phases, Phase::Polyak);
+        Ok(())
     }
 }
 
 impl Agent for Td3 {
     fn algo_name(&self) -> &'static str {
-        self.algo
+        self.core.algo
     }
 
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
-        if obs.len() != self.obs_dim {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{}: observation of {} values, the agent expects {}",
-                self.algo,
-                obs.len(),
-                self.obs_dim
-            )));
-        }
+        self.core.check_obs(obs)?;
         self.policy_action(obs)?;
         if !deterministic {
             self.add_exploration_noise();
         }
-        let mut env_action = vec![0.0; self.act_dim];
-        self.collector.scaler().to_env(&self.scratch.unit_action, &mut env_action);
-        Ok(Action::Continuous(env_action))
+        Ok(self.core.env_action())
     }
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
-        let schedule = self.config.schedule();
-        let mut losses = LossMeans::default();
-        while self.step < total_steps && !ctx.should_stop() {
-            // Uniform warm-up, then μ(s) + N(0, σ²).
-            if self.step < self.config.learning_starts {
-                critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
-            } else {
-                let obs = self.collector.observation()?;
-                let out = critic::forward(&self.actor, obs, 1, &mut self.act_ws, "actor")?;
-                self.scratch.unit_action.copy_from_slice(out);
-                self.add_exploration_noise();
-            }
-            self.step += 1;
-            let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
-            let n = schedule.on_env_step(&mut self.schedule, ended);
-            if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
-                let started = std::time::Instant::now();
-                for _ in 0..n {
-                    let (critic_loss, actor_loss) = self.gradient_step()?;
-                    losses.add("train/critic_loss", critic_loss);
-                    if let Some(a) = actor_loss {
-                        losses.add("train/actor_loss", a);
-                    }
-                    if ctx.should_stop() {
-                        break;
-                    }
-                }
-                self.update_seconds += started.elapsed().as_secs_f64();
-                if self.step.is_multiple_of(1000) || ended {
-                    losses.flush(ctx, self.step)?;
-                    ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
-                }
-            }
-            let step = self.step;
-            if ctx.on_step(self, step)?.is_break() {
-                break;
-            }
-        }
-        losses.flush(ctx, self.step)?;
-        Ok(())
+        off_policy::learn(self, total_steps, ctx)
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        let extra = serde_json::json!({
-            "seed": self.seed,
-            "n_updates": self.n_updates,
-            "schedule": self.schedule,
-            "explore_rng": RngState::capture(&self.explore_rng),
-            "update_rng": RngState::capture(&self.update_rng),
-            "actor_adam_steps": self.actor_adam.steps(),
-            "critic_adam_steps": self.critic_adams.iter().map(|a| a.steps()).collect::<Vec<_>>(),
-        });
-        let env_id = self.collector.env().spec().id.clone();
-        critic::save_weights(dir, &self.weight_set()?, self.algo, &env_id, self.step, &self.config_toml, extra)
+        let mut own = serde_json::Map::new();
+        own.insert("actor_adam_steps".into(), self.actor_adam.steps().into());
+        let critic_steps: Vec<u64> = self.critic_adams.iter().map(|a| a.steps()).collect();
+        own.insert("critic_adam_steps".into(), critic_steps.into());
+        self.core.save(dir, &self.weight_set()?, &self.config_toml, own)
     }
 }

@@ -1,0 +1,358 @@
+//! The off-policy plumbing DDPG, TD3 and SAC share, so that each algorithm's file holds its
+//! own networks and update rule and nothing else:
+//!
+//! - [`OffPolicySettings`]: the hyperparameters every replay-buffer actor-critic has, and
+//!   their checks;
+//! - [`OffPolicyCore`]: the environment ([`Collector`]), the replay buffer, the step and update
+//!   counters, the training schedule, the exploration and replay generators, the timers, and
+//!   the part of a checkpoint that comes from them;
+//! - `OffPolicyAgent` and `learn` (crate-internal): SB3's off-policy loop (uniform warm-up before
+//!   `learning_starts`, the agent's exploration afterwards, `train_freq`/`gradient_steps`
+//!   rounds, loss logging, `ctx.on_step` after each environment step);
+//! - [`Phase`], [`PhaseTimes`]: where the time of the gradient steps goes.
+
+use std::path::Path;
+use std::time::Instant;
+
+use deeprl_core::buffers::{Batch, ReplayBuffer};
+use deeprl_core::seeding::{DeepRng, SeedSequence};
+use deeprl_core::{Action, Env};
+use serde::de::DeserializeOwned;
+
+use super::critic::{self, Collector, LossMeans, RngState, ScheduleState, TrainSchedule, WeightSet};
+use crate::harness::Agent;
+use crate::harness::callbacks::TrainContext;
+use crate::harness::config::{AlgoConfig, ConfigBuilder};
+use crate::harness::error::{HarnessError, Result};
+
+/// The hyperparameters every replay-buffer actor-critic here has (a view of its config).
+#[derive(Clone, Copy, Debug)]
+pub struct OffPolicySettings<'a> {
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Replay buffer capacity.
+    pub buffer_size: usize,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Steps of uniform random actions before training starts.
+    pub learning_starts: u64,
+    /// Polyak coefficient of the targets.
+    pub tau: f64,
+    /// Discount factor.
+    pub gamma: f64,
+    /// When to train and how much.
+    pub schedule: TrainSchedule,
+    /// Hidden widths of the actor.
+    pub actor_hidden: &'a [usize],
+    /// Hidden widths of each critic.
+    pub critic_hidden: &'a [usize],
+}
+
+impl OffPolicySettings<'_> {
+    /// Checks the shared keys, naming them.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!("learning_rate must be positive, got {}", self.learning_rate));
+        }
+        if self.buffer_size == 0 || self.batch_size == 0 {
+            return Err("buffer_size and batch_size must be at least 1".into());
+        }
+        if !(0.0..=1.0).contains(&self.tau) {
+            return Err(format!("tau must be in [0, 1], got {}", self.tau));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(format!("gamma must be in [0, 1], got {}", self.gamma));
+        }
+        if self.actor_hidden.contains(&0) || self.critic_hidden.contains(&0) {
+            return Err("hidden layer widths must be at least 1".into());
+        }
+        self.schedule.validate()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Phase timing
+
+/// A part of a gradient step, for [`PhaseTimes`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Drawing the minibatch (and the step's noise).
+    Sample,
+    /// The Bellman target: target (or next-state) actor, target critics, y.
+    Target,
+    /// The critics' forward and backward passes on the minibatch.
+    Critic,
+    /// The critics' Adam steps.
+    CriticAdam,
+    /// The actor's objective through the critics and its backward pass (SAC: and α).
+    Actor,
+    /// The actor's (and SAC's temperature and gSDE) Adam steps.
+    ActorAdam,
+    /// The Polyak updates of the target networks.
+    Polyak,
+}
+
+impl Phase {
+    /// Every phase, in the order of a gradient step.
+    pub const ALL: [Phase; 7] =
+        [Phase::Sample, Phase::Target, Phase::Critic, Phase::CriticAdam, Phase::Actor, Phase::ActorAdam, Phase::Polyak];
+
+    /// A short name (for tables).
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Sample => "sample",
+            Phase::Target => "target",
+            Phase::Critic => "critic",
+            Phase::CriticAdam => "critic adam",
+            Phase::Actor => "actor",
+            Phase::ActorAdam => "actor adam",
+            Phase::Polyak => "polyak",
+        }
+    }
+}
+
+/// Seconds spent in each [`Phase`] of the gradient steps so far (in this process; not saved).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PhaseTimes {
+    seconds: [f64; 7],
+}
+
+impl PhaseTimes {
+    /// Seconds spent in `phase`.
+    pub fn seconds(&self, phase: Phase) -> f64 {
+        self.seconds[phase as usize]
+    }
+
+    /// Seconds over all phases.
+    pub fn total(&self) -> f64 {
+        self.seconds.iter().sum()
+    }
+}
+
+/// Charges the time since its last lap to a phase.
+pub(crate) struct Stopwatch(Instant);
+
+impl Stopwatch {
+    /// Starts timing now.
+    pub(crate) fn start() -> Self {
+        Self(Instant::now())
+    }
+
+    /// Adds the time since the last lap (or the start) to `phase`.
+    pub(crate) fn lap(&mut self, times: &mut PhaseTimes, phase: Phase) {
+        let now = Instant::now();
+        times.seconds[phase as usize] += (now - self.0).as_secs_f64();
+        self.0 = now;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The shared state
+
+/// The environment, replay buffer, counters, schedule and generators of an off-policy agent.
+pub struct OffPolicyCore {
+    /// `"td3"`, `"ddpg"` or `"sac"` (errors and checkpoints name it).
+    pub(crate) algo: &'static str,
+    pub(crate) seed: u64,
+    /// Environment steps taken.
+    pub(crate) step: u64,
+    /// Gradient steps taken.
+    pub(crate) n_updates: u64,
+    pub(crate) schedule: TrainSchedule,
+    pub(crate) schedule_state: ScheduleState,
+    pub(crate) learning_starts: u64,
+    pub(crate) batch_size: usize,
+    pub(crate) collector: Collector,
+    pub(crate) buffer: ReplayBuffer,
+    /// The minibatch of the current gradient step.
+    pub(crate) batch: Batch,
+    /// The acting action in the unit box (what the collector steps with).
+    pub(crate) unit_action: Vec<f32>,
+    pub(crate) obs_dim: usize,
+    pub(crate) act_dim: usize,
+    /// Warm-up actions and exploration noise.
+    pub(crate) explore_rng: DeepRng,
+    /// Minibatch indices and the noise of the gradient steps.
+    pub(crate) update_rng: DeepRng,
+    /// Seconds spent in gradient steps (for benchmarks).
+    pub(crate) update_seconds: f64,
+    pub(crate) phases: PhaseTimes,
+}
+
+impl OffPolicyCore {
+    /// The state of a fresh agent named `algo` for `env`, with its generators drawn from `seeds`
+    /// (the streams `"exploration"` and `"replay"`, and env seed 0 for the first reset).
+    pub(crate) fn new(
+        algo: &'static str,
+        env: Box<dyn Env>,
+        seeds: &SeedSequence,
+        settings: &OffPolicySettings<'_>,
+    ) -> Result<Self> {
+        let collector = Collector::new(env, algo, seeds.env_seed(0))?;
+        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        Ok(Self {
+            algo,
+            seed: seeds.seed(),
+            step: 0,
+            n_updates: 0,
+            schedule: settings.schedule,
+            schedule_state: ScheduleState::default(),
+            learning_starts: settings.learning_starts,
+            batch_size: settings.batch_size,
+            buffer: ReplayBuffer::new(settings.buffer_size, obs_dim, act_dim)?,
+            collector,
+            batch: Batch::new(),
+            unit_action: vec![0.0; act_dim],
+            obs_dim,
+            act_dim,
+            explore_rng: seeds.rng("exploration"),
+            update_rng: seeds.rng("replay"),
+            update_seconds: 0.0,
+            phases: PhaseTimes::default(),
+        })
+    }
+
+    /// An error unless `obs` has the observation width.
+    pub(crate) fn check_obs(&self, obs: &[f32]) -> Result<()> {
+        if obs.len() == self.obs_dim {
+            return Ok(());
+        }
+        Err(HarnessError::InvalidArgument(format!(
+            "{}: observation of {} values, the agent expects {}",
+            self.algo,
+            obs.len(),
+            self.obs_dim
+        )))
+    }
+
+    /// `unit_action` scaled to the environment's bounds.
+    pub(crate) fn env_action(&self) -> Action {
+        let mut env_action = vec![0.0; self.act_dim];
+        self.collector.scaler().to_env(&self.unit_action, &mut env_action);
+        Action::Continuous(env_action)
+    }
+
+    /// Draws the minibatch of a gradient step into `batch`.
+    pub(crate) fn sample(&mut self, rows: usize) -> Result<()> {
+        self.buffer.sample_into(rows, &mut self.update_rng, &mut self.batch)?;
+        Ok(())
+    }
+
+    /// The checkpoint metadata this state needs to resume (`extra`'s shared keys).
+    pub(crate) fn checkpoint_extra(&self) -> serde_json::Map<String, serde_json::Value> {
+        let mut extra = serde_json::Map::new();
+        extra.insert("seed".into(), self.seed.into());
+        extra.insert("n_updates".into(), self.n_updates.into());
+        extra.insert("schedule".into(), serde_json::json!(self.schedule_state));
+        extra.insert("explore_rng".into(), serde_json::json!(RngState::capture(&self.explore_rng)));
+        extra.insert("update_rng".into(), serde_json::json!(RngState::capture(&self.update_rng)));
+        extra
+    }
+
+    /// Saves `weights`, the resolved `config_toml`, this state and the algorithm's own
+    /// metadata `own` into checkpoint folder `dir`.
+    pub(crate) fn save(
+        &self,
+        dir: &Path,
+        weights: &WeightSet,
+        config_toml: &str,
+        own: serde_json::Map<String, serde_json::Value>,
+    ) -> Result<()> {
+        let mut extra = self.checkpoint_extra();
+        extra.extend(own);
+        let env_id = self.collector.env().spec().id.clone();
+        critic::save_weights(dir, weights, self.algo, &env_id, self.step, config_toml, serde_json::Value::Object(extra))
+    }
+
+    /// Restores the counters, schedule and generators from a checkpoint's metadata. The replay
+    /// buffer is not saved: a resumed run refills it and trains once it holds a minibatch.
+    pub(crate) fn restore(&mut self, meta: &deeprl_nn::CheckpointMeta) -> Result<()> {
+        let extra = &meta.extra;
+        self.step = meta.step;
+        self.n_updates = critic::extra_field(extra, "n_updates")?;
+        self.schedule_state = critic::extra_field(extra, "schedule")?;
+        self.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
+        self.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
+        self.collector.reset_with(deeprl_core::seeding::mix64(self.seed ^ self.step));
+        Ok(())
+    }
+}
+
+/// The config and seed recorded in the `algo` checkpoint in `dir` (to rebuild the agent before
+/// loading its weights); errors if `dir` holds another algorithm's checkpoint.
+pub(crate) fn checkpoint_config<C: AlgoConfig + DeserializeOwned>(dir: &Path, algo: &str) -> Result<(C, u64)> {
+    let meta = critic::read_meta(dir, algo)?;
+    let config: C = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+    let seed = critic::extra_field(&meta.extra, "seed")?;
+    Ok((config, seed))
+}
+
+// ---------------------------------------------------------------------------------------------
+// The loop
+
+/// What an off-policy agent adds to the shared loop: its exploration and its gradient step.
+pub(crate) trait OffPolicyAgent: Agent + Sized {
+    /// The shared state.
+    fn core(&mut self) -> &mut OffPolicyCore;
+
+    /// Writes the exploration action for the current observation into the core's
+    /// `unit_action` (after `learning_starts`; before it the loop draws uniform actions).
+    fn explore(&mut self) -> Result<()>;
+
+    /// Called before each environment step (gSDE resamples its exploration matrix here).
+    fn before_env_step(&mut self) {}
+
+    /// Called after each environment step, with whether it ended the episode.
+    fn after_env_step(&mut self, _episode_ended: bool) {}
+
+    /// Called at the start of each training round, before its gradient steps.
+    fn on_training_round(&mut self) {}
+
+    /// One gradient step; adds its losses to `losses`.
+    fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()>;
+}
+
+/// SB3's off-policy loop up to `total_steps` environment steps: uniform actions in the unit box
+/// before `learning_starts`, the agent's exploration after; every transition into the replay
+/// buffer; `gradient_steps` updates per `train_freq` round once past `learning_starts` with a
+/// minibatch's worth of data; loss means logged every 1000 steps and at episode ends.
+pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+    let mut losses = LossMeans::default();
+    while agent.core().step < total_steps && !ctx.should_stop() {
+        agent.before_env_step();
+        let core = agent.core();
+        if core.step < core.learning_starts {
+            critic::uniform_unit_action(&mut core.explore_rng, &mut core.unit_action);
+        } else {
+            agent.explore()?;
+        }
+        let core = agent.core();
+        core.step += 1;
+        let step = core.step;
+        let ended = core.collector.step(&core.unit_action, &mut core.buffer, ctx, step)?;
+        let n = core.schedule.on_env_step(&mut core.schedule_state, ended);
+        agent.after_env_step(ended);
+        let core = agent.core();
+        if n > 0 && step > core.learning_starts && core.buffer.len() >= core.batch_size {
+            agent.on_training_round();
+            let started = Instant::now();
+            for _ in 0..n {
+                agent.gradient_step(&mut losses)?;
+                if ctx.should_stop() {
+                    break;
+                }
+            }
+            let core = agent.core();
+            core.update_seconds += started.elapsed().as_secs_f64();
+            if step.is_multiple_of(1000) || ended {
+                losses.flush(ctx, step)?;
+                ctx.log(step, "train/n_updates", core.n_updates as f64)?;
+            }
+        }
+        if ctx.on_step(agent, step)?.is_break() {
+            break;
+        }
+    }
+    let step = agent.core().step;
+    losses.flush(ctx, step)
+}

@@ -6,7 +6,9 @@
 //!   and the final deterministic evaluation, next to the Python reference measured on this
 //!   machine (`shared/reference/ANCHORS.md`) and the target the issue tracker set;
 //! - **throughput jobs** step a registered environment with uniformly random actions and report
-//!   steps per second against Gymnasium's figure.
+//!   steps per second against Gymnasium's figure: one environment on one thread (what
+//!   Gymnasium's figure measures, and what the target applies to), and a vector of
+//!   [`VEC_ENVS`] environments stepped by a `ThreadedVecEnv` on [`VEC_WORKERS`] threads.
 //!
 //! Suites: `envs` (classic-control throughput), `pg` (policy gradients), `value` (Q-learning,
 //! DDPG/TD3/SAC), `mujoco` (MuJoCo throughput; its learning rows take hours and are marked
@@ -17,6 +19,7 @@ use std::time::Instant;
 
 use deeprl_core::Action;
 use deeprl_core::seeding::rng_from_seed;
+use deeprl_core::vec_env::{ThreadedVecEnv, VecEnv};
 use serde::Serialize;
 
 use crate::harness::config::closest_key;
@@ -25,6 +28,12 @@ use crate::registry::{TrainRequest, train_request};
 
 /// The benchmark suites, in the order `all` runs them.
 pub const SUITES: &[&str] = &["envs", "pg", "value", "mujoco"];
+
+/// Environments in the vector of a throughput row's multi-threaded figure.
+pub const VEC_ENVS: usize = 8;
+
+/// Worker threads of a throughput row's multi-threaded figure (the build machine's cores).
+pub const VEC_WORKERS: usize = 2;
 
 /// A reference figure a row is compared against.
 #[derive(Clone, Debug, Serialize)]
@@ -280,6 +289,17 @@ pub struct SeedResult {
     pub run_dir: PathBuf,
 }
 
+/// Throughput of a vector of environments stepped on worker threads.
+#[derive(Clone, Debug, Serialize)]
+pub struct VecThroughput {
+    /// Environments in the vector.
+    pub num_envs: usize,
+    /// Worker threads stepping them.
+    pub workers: usize,
+    /// Environment steps per second, all environments together.
+    pub steps_per_s: f64,
+}
+
 /// A finished row.
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchResult {
@@ -291,8 +311,11 @@ pub struct BenchResult {
     pub median_seconds: Option<f64>,
     /// Median evaluation return over seeds.
     pub median_return: Option<f64>,
-    /// Steps per second of a throughput job.
+    /// Steps per second of a throughput job: one environment on one thread.
     pub steps_per_s: Option<f64>,
+    /// Steps per second of a throughput job's vector of [`VEC_ENVS`] environments on
+    /// [`VEC_WORKERS`] threads.
+    pub vec_steps_per_s: Option<VecThroughput>,
     /// Whether every target of the row was met.
     pub passed: bool,
 }
@@ -357,11 +380,25 @@ pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&
                 // Another budget than the reference's: its figures no longer compare.
                 job.anchor = None;
             }
-            Ok(BenchResult { job, seeds, median_seconds, median_return, steps_per_s: None, passed })
+            Ok(BenchResult {
+                job,
+                seeds,
+                median_seconds,
+                median_return,
+                steps_per_s: None,
+                vec_steps_per_s: None,
+                passed,
+            })
         }
         JobKind::Throughput { steps } => {
             let steps = options.throughput_steps.unwrap_or(*steps).max(1);
             let steps_per_s = env_throughput(job.env_id, steps)?;
+            let vec_steps_per_s = VecThroughput {
+                num_envs: VEC_ENVS,
+                workers: VEC_WORKERS,
+                steps_per_s: vec_env_throughput(job.env_id, VEC_ENVS, VEC_WORKERS, steps)?,
+            };
+            // The target is Gymnasium's measure: one environment on one thread.
             let passed = job.target.min_steps_per_s.is_none_or(|t| steps_per_s >= t);
             Ok(BenchResult {
                 job: job.clone(),
@@ -369,6 +406,7 @@ pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&
                 median_seconds: None,
                 median_return: None,
                 steps_per_s: Some(steps_per_s),
+                vec_steps_per_s: Some(vec_steps_per_s),
                 passed,
             })
         }
@@ -404,6 +442,34 @@ pub fn env_throughput(env_id: &str, steps: u64) -> Result<f64> {
     Ok(steps as f64 / secs)
 }
 
+/// Steps per second, all environments together, of `num_envs` copies of `env_id` (made
+/// through the registry) in a [`ThreadedVecEnv`] on `workers` threads, under uniformly
+/// random actions drawn each step on the calling thread, over `steps` environment steps
+/// in all (`steps / num_envs` vector steps; same-step auto-reset at episode ends).
+pub fn vec_env_throughput(env_id: &str, num_envs: usize, workers: usize, steps: u64) -> Result<f64> {
+    let mut venv = ThreadedVecEnv::from_fn(num_envs, workers, |_| deeprl_envs::make(env_id))?;
+    let space = venv.action_space().clone();
+    let mut rng = rng_from_seed(0);
+    let mut actions: Vec<Action> = (0..num_envs.max(1)).map(|_| space.sample(&mut rng)).collect();
+    venv.reset(Some(0))?;
+    let vector_steps = (steps / num_envs.max(1) as u64).max(1);
+    let warmup = (vector_steps / 20).clamp(1, 1_000);
+    let mut run = |n: u64, venv: &mut ThreadedVecEnv, actions: &mut [Action]| -> Result<()> {
+        for _ in 0..n {
+            for action in actions.iter_mut() {
+                resample(&space, &mut rng, action);
+            }
+            venv.step(actions)?;
+        }
+        Ok(())
+    };
+    run(warmup, &mut venv, &mut actions)?;
+    let start = Instant::now();
+    run(vector_steps, &mut venv, &mut actions)?;
+    let secs = start.elapsed().as_secs_f64().max(1e-9);
+    Ok((vector_steps * num_envs as u64) as f64 / secs)
+}
+
 /// Draws a new uniformly random action into `action`, reusing its storage.
 fn resample(space: &deeprl_core::Space, rng: &mut deeprl_core::seeding::DeepRng, action: &mut Action) {
     use rand::RngExt;
@@ -424,13 +490,18 @@ pub fn markdown_table(results: &[BenchResult]) -> String {
     let train: Vec<&BenchResult> = results.iter().filter(|r| !r.seeds.is_empty()).collect();
     let thr: Vec<&BenchResult> = results.iter().filter(|r| r.steps_per_s.is_some()).collect();
     if !thr.is_empty() {
-        out.push_str("| env | steps/s | reference | speed-up | target | met |\n|---|---|---|---|---|---|\n");
+        out.push_str(&format!(
+            "| env | steps/s, 1 env on 1 thread | steps/s, {VEC_ENVS} envs on {VEC_WORKERS} threads (all envs) \
+             | reference | speed-up (1 thread) | target (1 thread) | met |\n|---|---|---|---|---|---|---|\n"
+        ));
         for r in thr {
             let anchor = r.job.anchor.as_ref().and_then(|a| a.steps_per_s).map(|s| format!("{s:.0}"));
+            let vec = r.vec_steps_per_s.as_ref().map(|v| format!("{:.0}", v.steps_per_s));
             out.push_str(&format!(
-                "| {} | {:.0} | {} | {} | {} | {} |\n",
+                "| {} | {:.0} | {} | {} | {} | {} | {} |\n",
                 r.job.env_id,
                 r.steps_per_s.unwrap_or(0.0),
+                vec.unwrap_or_else(|| "—".into()),
                 anchor.unwrap_or_else(|| "—".into()),
                 r.speedup().map(|s| format!("{s:.1}x")).unwrap_or_else(|| "—".into()),
                 r.job.target.min_steps_per_s.map(|t| format!("≥ {t:.0}")).unwrap_or_else(|| "—".into()),
@@ -528,6 +599,7 @@ mod tests {
             median_seconds: Some(2.66),
             median_return: Some(500.0),
             steps_per_s: None,
+            vec_steps_per_s: None,
             passed: true,
         };
         let s = result.speedup().unwrap_or(0.0);
@@ -538,5 +610,30 @@ mod tests {
     fn throughput_counts_steps_over_episode_ends() {
         let rate = env_throughput("CartPole-v1", 2_000).unwrap_or(0.0);
         assert!(rate > 0.0 && rate.is_finite(), "{rate}");
+    }
+
+    #[test]
+    fn threaded_throughput_steps_every_env_and_names_a_bad_id() {
+        // 2,000 CartPole steps over 4 envs on 2 threads: episodes end (and auto-reset) inside.
+        let rate = vec_env_throughput("CartPole-v1", 4, 2, 2_000).unwrap_or(0.0);
+        assert!(rate > 0.0 && rate.is_finite(), "{rate}");
+        let err = vec_env_throughput("CartPole-v9", 4, 2, 10).map(|_| ()).unwrap_err().to_string();
+        assert!(err.contains("CartPole-v9"), "{err}");
+    }
+
+    #[test]
+    fn throughput_table_shows_both_figures() {
+        let job = throughput("CartPole-v1", gym(100.0), Some(150.0));
+        let result = BenchResult {
+            job,
+            seeds: Vec::new(),
+            median_seconds: None,
+            median_return: None,
+            steps_per_s: Some(200.0),
+            vec_steps_per_s: Some(VecThroughput { num_envs: VEC_ENVS, workers: VEC_WORKERS, steps_per_s: 350.0 }),
+            passed: true,
+        };
+        let table = markdown_table(&[result]);
+        assert!(table.contains("| CartPole-v1 | 200 | 350 | 100 | 2.0x | ≥ 150 | yes |"), "{table}");
     }
 }

@@ -247,6 +247,32 @@ pub fn adam_step(adam: &mut fast::Adam, net: &mut FastMlp, grads: &[f32], what: 
     adam.step(net.params_mut(), grads).map_err(|e| HarnessError::algorithm(format!("{what} Adam step"), e))
 }
 
+/// Runs `work(0, parts[0])` and `work(1, parts[1])` — the two critics' independent work of one
+/// gradient step — and returns both results in that order. When the network layer may use two
+/// threads (`deeprl_nn::set_num_threads(2)`, the CLI's `--threads 2`), critic 1 runs on a
+/// second thread while critic 0 runs on this one, each keeping its matrix products on its own
+/// thread (one hand-off per call instead of one per product); otherwise one after the other.
+/// Each critic's arithmetic is the same either way, so results do not depend on the thread
+/// count. A panic on the second thread is re-raised here.
+pub fn for_both_critics<T: Send, R: Send>(
+    parts: [T; 2],
+    work: impl Fn(usize, T) -> Result<R> + Sync,
+) -> Result<[R; 2]> {
+    let [first, second] = parts;
+    if fast::gemm::allowed_threads() < 2 {
+        let r0 = work(0, first)?;
+        let r1 = work(1, second)?;
+        return Ok([r0, r1]);
+    }
+    let work = &work;
+    std::thread::scope(|scope| {
+        let handle = scope.spawn(move || fast::gemm::on_this_thread(|| work(1, second)));
+        let r0 = fast::gemm::on_this_thread(|| work(0, first));
+        let r1 = handle.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        Ok([r0?, r1?])
+    })
+}
+
 // ---------------------------------------------------------------------------------------------
 // Training schedule
 

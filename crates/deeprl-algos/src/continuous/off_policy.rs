@@ -17,6 +17,7 @@ use std::time::Instant;
 use deeprl_core::buffers::{Batch, ReplayBuffer};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::{Action, Env};
+use deeprl_nn::fast;
 use serde::de::DeserializeOwned;
 
 use super::critic::{self, Collector, LossMeans, RngState, ScheduleState, TrainSchedule, WeightSet};
@@ -80,10 +81,9 @@ pub enum Phase {
     Sample,
     /// The Bellman target: target (or next-state) actor, target critics, y.
     Target,
-    /// The critics' forward and backward passes on the minibatch.
+    /// The critics' forward and backward passes on the minibatch and their Adam steps (one
+    /// phase: with two threads the two critics run these side by side).
     Critic,
-    /// The critics' Adam steps.
-    CriticAdam,
     /// The actor's objective through the critics and its backward pass (SAC: and α).
     Actor,
     /// The actor's (and SAC's temperature and gSDE) Adam steps.
@@ -94,8 +94,8 @@ pub enum Phase {
 
 impl Phase {
     /// Every phase, in the order of a gradient step.
-    pub const ALL: [Phase; 7] =
-        [Phase::Sample, Phase::Target, Phase::Critic, Phase::CriticAdam, Phase::Actor, Phase::ActorAdam, Phase::Polyak];
+    pub const ALL: [Phase; 6] =
+        [Phase::Sample, Phase::Target, Phase::Critic, Phase::Actor, Phase::ActorAdam, Phase::Polyak];
 
     /// A short name (for tables).
     pub fn name(self) -> &'static str {
@@ -103,7 +103,6 @@ impl Phase {
             Phase::Sample => "sample",
             Phase::Target => "target",
             Phase::Critic => "critic",
-            Phase::CriticAdam => "critic adam",
             Phase::Actor => "actor",
             Phase::ActorAdam => "actor adam",
             Phase::Polyak => "polyak",
@@ -114,7 +113,7 @@ impl Phase {
 /// Seconds spent in each [`Phase`] of the gradient steps so far (in this process; not saved).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PhaseTimes {
-    seconds: [f64; 7],
+    seconds: [f64; Phase::ALL.len()],
 }
 
 impl PhaseTimes {
@@ -337,7 +336,9 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
             agent.on_training_round();
             let started = Instant::now();
             for _ in 0..n {
-                agent.gradient_step(&mut losses)?;
+                // With two threads the twin critics already keep both cores busy
+                // (`critic::for_both_critics`); splitting each product as well measured slower.
+                fast::gemm::on_this_thread(|| agent.gradient_step(&mut losses))?;
                 if ctx.should_stop() {
                     break;
                 }

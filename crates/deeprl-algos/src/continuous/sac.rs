@@ -434,12 +434,14 @@ struct Scratch {
     v_next: Vec<f32>,
     target: Vec<f32>,
     grad_q: [Vec<f32>; 2],
-    critic_in_grad: Vec<f32>,
+    /// ∂(actor loss)/∂(critic input) through each critic.
+    critic_in_grad: [Vec<f32>; 2],
     dq_da: Vec<f32>,
     actor_grad_out: Vec<f32>,
-    critic_grads: Vec<f32>,
+    /// Each critic's own gradient buffer (the two critics may update on two threads).
+    critic_grads: [Vec<f32>; 2],
     actor_grads: Vec<f32>,
-    input_grad: InputGradScratch,
+    input_grad: [InputGradScratch; 2],
     /// The acting observation (a copy, so the policy can borrow the agent).
     obs: Vec<f32>,
     act_out: Vec<f32>,
@@ -519,12 +521,12 @@ impl Sac {
             v_next: vec![0.0; b],
             target: vec![0.0; b],
             grad_q: [vec![0.0; b], vec![0.0; b]],
-            critic_in_grad: vec![0.0; b * (obs_dim + act_dim)],
+            critic_in_grad: [vec![0.0; b * (obs_dim + act_dim)], vec![0.0; b * (obs_dim + act_dim)]],
             dq_da: vec![0.0; b * act_dim],
             actor_grad_out: vec![0.0; b * 2 * act_dim],
-            critic_grads: critics[0].zero_grads(),
+            critic_grads: [critics[0].zero_grads(), critics[1].zero_grads()],
             actor_grads: actor.zero_grads(),
-            input_grad: InputGradScratch::default(),
+            input_grad: [InputGradScratch::default(), InputGradScratch::default()],
             obs: vec![0.0; obs_dim],
             act_out: vec![0.0; head],
             act_eps: vec![0.0; act_dim],
@@ -819,9 +821,13 @@ impl OffPolicyAgent for Sac {
             );
         }
         critic::write_critic_input(&batch.next_obs, &s.actions_next, od, ad, &mut s.critic_in);
-        for i in 0..2 {
-            let q = critic::forward(&critic_targets[i], &s.critic_in, b, &mut critic_target_ws[i], "target critic")?;
-            s.q[i].copy_from_slice(q);
+        {
+            let critic_in = &s.critic_in;
+            let ([t0, t1], [w0, w1], [q0, q1]) = (&*critic_targets, &mut *critic_target_ws, &mut s.q);
+            critic::for_both_critics([(t0, w0, q0), (t1, w1, q1)], |_, (net, ws, q)| {
+                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "target critic")?);
+                Ok(())
+            })?;
         }
         critic::clipped_double_q(&s.q[0], &s.q[1], alpha, &s.log_probs_next, &mut s.v_next);
         critic::bellman_target(&batch.rewards, &batch.terminated, &s.v_next, config.gamma, &mut s.target);
@@ -829,23 +835,36 @@ impl OffPolicyAgent for Sac {
 
         // Critics: ½ Σ_i mean (Q_i(s, a) − y)².
         critic::write_critic_input(&batch.obs, &batch.actions, od, ad, &mut s.critic_in);
-        let mut critic_loss = 0.0;
-        for i in 0..2 {
-            let q = critic::forward(&critics[i], &s.critic_in, b, &mut critic_ws[i], "critic")?;
-            s.q[i].copy_from_slice(q);
-            critic_loss += 0.5 * critic::mse_and_grad(&s.q[i], &s.target, 0.5, &mut s.grad_q[i]);
-            critic::backward(&critics[i], &mut critic_ws[i], &s.grad_q[i], &mut s.critic_grads, "critic")?;
-            clock.lap(phases, Phase::Critic);
-            critic::adam_step(&mut critic_adams[i], &mut critics[i], &s.critic_grads, "critic")?;
-            clock.lap(phases, Phase::CriticAdam);
-        }
+        // Each critic's forward, backward and Adam step (on two threads with `--threads 2`, so
+        // its Adam time is counted in the critic phase).
+        let [loss0, loss1] = {
+            let (critic_in, target) = (&s.critic_in, &s.target);
+            let ([c0, c1], [w0, w1], [a0, a1]) = (&mut *critics, &mut *critic_ws, &mut *critic_adams);
+            let ([q0, q1], [g0, g1], [d0, d1]) = (&mut s.q, &mut s.grad_q, &mut s.critic_grads);
+            critic::for_both_critics(
+                [(c0, w0, a0, q0, g0, d0), (c1, w1, a1, q1, g1, d1)],
+                |_, (net, ws, adam, q, grad_q, grads)| {
+                    q.copy_from_slice(critic::forward(net, critic_in, b, ws, "critic")?);
+                    let loss = critic::mse_and_grad(q, target, 0.5, grad_q);
+                    critic::backward(net, ws, grad_q, grads, "critic")?;
+                    critic::adam_step(adam, net, grads, "critic")?;
+                    Ok(loss)
+                },
+            )?
+        };
+        clock.lap(phases, Phase::Critic);
+        let critic_loss = 0.5 * loss0 + 0.5 * loss1;
         critic::check_finite("critic loss", critic_loss, *step)?;
 
         // Actor: mean(α log π(a|s) − min_i Q_i(s, a)) through the updated critics.
         critic::write_critic_input(&batch.obs, &s.actions_pi, od, ad, &mut s.critic_in);
-        for i in 0..2 {
-            let q = critic::forward(&critics[i], &s.critic_in, b, &mut critic_ws[i], "critic")?;
-            s.q[i].copy_from_slice(q);
+        {
+            let critic_in = &s.critic_in;
+            let ([c0, c1], [w0, w1], [q0, q1]) = (&*critics, &mut *critic_ws, &mut s.q);
+            critic::for_both_critics([(c0, w0, q0), (c1, w1, q1)], |_, (net, ws, q)| {
+                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "critic")?);
+                Ok(())
+            })?;
         }
         let mut actor_loss = 0.0f64;
         for r in 0..b {
@@ -860,9 +879,15 @@ impl OffPolicyAgent for Sac {
         critic::check_finite("actor loss", actor_loss, *step)?;
         s.dq_da.fill(0.0);
         let mut bc_loss = None;
-        for i in 0..2 {
-            critic::input_gradient(&critics[i], &critic_ws[i], &s.grad_q[i], &mut s.critic_in_grad, &mut s.input_grad)?;
-            for (g, row) in s.dq_da.chunks_exact_mut(ad).zip(s.critic_in_grad.chunks_exact(od + ad)) {
+        {
+            let ([c0, c1], [w0, w1], [g0, g1]) = (&*critics, &*critic_ws, &s.grad_q);
+            let ([d0, d1], [x0, x1]) = (&mut s.critic_in_grad, &mut s.input_grad);
+            critic::for_both_critics([(c0, w0, g0, d0, x0), (c1, w1, g1, d1, x1)], |_, (net, ws, g, d, x)| {
+                critic::input_gradient(net, ws, g, d, x)
+            })?;
+        }
+        for critic_in_grad in &s.critic_in_grad {
+            for (g, row) in s.dq_da.chunks_exact_mut(ad).zip(critic_in_grad.chunks_exact(od + ad)) {
                 for (gj, &rj) in g.iter_mut().zip(&row[od..]) {
                     *gj += rj;
                 }

@@ -152,14 +152,16 @@ struct Scratch {
     critic_in: Vec<f32>,
     next_actions: Vec<f32>,
     noise: Vec<f32>,
-    q: Vec<f32>,
+    /// Per critic (the two critics may work on two threads): Q(s, a), its loss gradient and
+    /// the critic's weight gradients.
+    q: Vec<Vec<f32>>,
     q_next: Vec<Vec<f32>>,
     q_min: Vec<f32>,
     target: Vec<f32>,
-    grad_q: Vec<f32>,
+    grad_q: Vec<Vec<f32>>,
     critic_in_grad: Vec<f32>,
     actor_grad_out: Vec<f32>,
-    critic_grads: Vec<f32>,
+    critic_grads: Vec<Vec<f32>>,
     actor_grads: Vec<f32>,
     input_grad: InputGradScratch,
 }
@@ -234,14 +236,14 @@ impl Td3 {
             critic_in: vec![0.0; b * (obs_dim + act_dim)],
             next_actions: vec![0.0; b * act_dim],
             noise: vec![0.0; b * act_dim],
-            q: vec![0.0; b],
+            q: vec![vec![0.0; b]; config.n_critics],
             q_next: vec![vec![0.0; b]; config.n_critics],
             q_min: vec![0.0; b],
             target: vec![0.0; b],
-            grad_q: vec![0.0; b],
+            grad_q: vec![vec![0.0; b]; config.n_critics],
             critic_in_grad: vec![0.0; b * (obs_dim + act_dim)],
             actor_grad_out: vec![0.0; b * act_dim],
-            critic_grads: critics[0].zero_grads(),
+            critic_grads: critics.iter().map(FastMlp::zero_grads).collect(),
             actor_grads: actor.zero_grads(),
             input_grad: InputGradScratch::default(),
         };
@@ -434,9 +436,22 @@ impl OffPolicyAgent for Td3 {
 
         // y = r + γ (1 − terminated) min_i Q_i'(s', a')  (clipped double Q; one critic: DDPG's target).
         critic::write_critic_input(&batch.next_obs, &s.next_actions, od, ad, &mut s.critic_in);
-        for (i, (net, ws)) in critic_targets.iter().zip(critic_target_ws.iter_mut()).enumerate() {
-            let q = critic::forward(net, &s.critic_in, b, ws, "target critic")?;
-            s.q_next[i].copy_from_slice(q);
+        {
+            let critic_in = &s.critic_in;
+            let work = |_, (net, ws, q): (&FastMlp, &mut Workspace, &mut Vec<f32>)| -> Result<()> {
+                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "target critic")?);
+                Ok(())
+            };
+            match (&critic_targets[..], &mut critic_target_ws[..], &mut s.q_next[..]) {
+                ([t0, t1], [w0, w1], [q0, q1]) => {
+                    critic::for_both_critics([(t0, w0, q0), (t1, w1, q1)], work)?;
+                }
+                (nets, wss, qs) => {
+                    for ((net, ws), q) in nets.iter().zip(wss.iter_mut()).zip(qs.iter_mut()) {
+                        work(0, (net, ws, q))?;
+                    }
+                }
+            }
         }
         if s.q_next.len() == 2 {
             critic::clipped_double_q(&s.q_next[0], &s.q_next[1], 0.0, &[], &mut s.q_min);
@@ -448,16 +463,45 @@ impl OffPolicyAgent for Td3 {
 
         // Critic regression: L = Σ_i mean (Q_i(s, a) − y)² (notes §7.1, with the target fixed).
         critic::write_critic_input(&batch.obs, &batch.actions, od, ad, &mut s.critic_in);
+        // Each critic's forward, backward and Adam step (on two threads with `--threads 2`, so
+        // its Adam time is counted in the critic phase).
         let mut critic_loss = 0.0;
-        for ((net, ws), adam) in critics.iter_mut().zip(critic_ws.iter_mut()).zip(critic_adams.iter_mut()) {
-            let q = critic::forward(net, &s.critic_in, b, ws, "critic")?;
-            s.q.copy_from_slice(q);
-            critic_loss += critic::mse_and_grad(&s.q, &s.target, 1.0, &mut s.grad_q);
-            critic::backward(net, ws, &s.grad_q, &mut s.critic_grads, "critic")?;
-            clock.lap(phases, Phase::Critic);
-            critic::adam_step(adam, net, &s.critic_grads, "critic")?;
-            clock.lap(phases, Phase::CriticAdam);
+        {
+            let (critic_in, target) = (&s.critic_in, &s.target);
+            type Parts<'a> = (
+                &'a mut FastMlp,
+                &'a mut Workspace,
+                &'a mut fast::Adam,
+                &'a mut Vec<f32>,
+                &'a mut Vec<f32>,
+                &'a mut Vec<f32>,
+            );
+            let work = |_, (net, ws, adam, q, grad_q, grads): Parts<'_>| -> Result<f64> {
+                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "critic")?);
+                let loss = critic::mse_and_grad(q, target, 1.0, grad_q);
+                critic::backward(net, ws, grad_q, grads, "critic")?;
+                critic::adam_step(adam, net, grads, "critic")?;
+                Ok(loss)
+            };
+            let (nets, wss, adams) = (&mut critics[..], &mut critic_ws[..], &mut critic_adams[..]);
+            match (nets, wss, adams, &mut s.q[..], &mut s.grad_q[..], &mut s.critic_grads[..]) {
+                ([c0, c1], [w0, w1], [a0, a1], [q0, q1], [g0, g1], [d0, d1]) => {
+                    let [l0, l1] =
+                        critic::for_both_critics([(c0, w0, a0, q0, g0, d0), (c1, w1, a1, q1, g1, d1)], work)?;
+                    critic_loss += l0;
+                    critic_loss += l1;
+                }
+                (nets, wss, adams, qs, gs, ds) => {
+                    let parts = nets.iter_mut().zip(wss.iter_mut()).zip(adams.iter_mut());
+                    for ((((net, ws), adam), q), (g, d)) in
+                        parts.zip(qs.iter_mut()).zip(gs.iter_mut().zip(ds.iter_mut()))
+                    {
+                        critic_loss += work(0, (net, ws, adam, q, g, d))?;
+                    }
+                }
+            }
         }
+        clock.lap(phases, Phase::Critic);
         critic::check_finite("critic loss", critic_loss, *step)?;
         losses.add("train/critic_loss", critic_loss);
         *n_updates += 1;
@@ -473,8 +517,8 @@ impl OffPolicyAgent for Td3 {
         let actor_loss = -q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
         critic::check_finite("actor loss", actor_loss, *step)?;
         losses.add("train/actor_loss", actor_loss);
-        s.grad_q.fill(-1.0 / b as f32);
-        critic::input_gradient(&critics[0], &critic_ws[0], &s.grad_q, &mut s.critic_in_grad, &mut s.input_grad)?;
+        s.grad_q[0].fill(-1.0 / b as f32);
+        critic::input_gradient(&critics[0], &critic_ws[0], &s.grad_q[0], &mut s.critic_in_grad, &mut s.input_grad)?;
         for (g, row) in s.actor_grad_out.chunks_exact_mut(ad).zip(s.critic_in_grad.chunks_exact(od + ad)) {
             g.copy_from_slice(&row[od..]);
         }

@@ -20,7 +20,7 @@
 //! Swapping in another kernel (bf16/AMX) is a change to this file only: add a [`Kernel`] variant
 //! and its branch.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::mlp::kernels::multiversion;
@@ -49,9 +49,39 @@ pub fn set_threads(n: usize) -> Result<()> {
     Ok(())
 }
 
-/// How many threads each matrix product may use now.
+/// How many threads each matrix product may use now (on this thread: 1 inside
+/// [`on_this_thread`]).
 pub fn threads() -> usize {
+    if LOCAL_ONLY.with(Cell::get) { 1 } else { THREADS.load(Ordering::Relaxed) }
+}
+
+/// How many threads [`set_threads`] allows, whatever [`on_this_thread`] says: what a caller
+/// reads to decide whether to run independent work on several threads itself.
+pub fn allowed_threads() -> usize {
     THREADS.load(Ordering::Relaxed)
+}
+
+thread_local! {
+    /// Set inside [`on_this_thread`].
+    static LOCAL_ONLY: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Restores the previous [`LOCAL_ONLY`] value, also when `f` panics.
+struct LocalOnlyGuard(bool);
+
+impl Drop for LocalOnlyGuard {
+    fn drop(&mut self) {
+        LOCAL_ONLY.with(|l| l.set(self.0));
+    }
+}
+
+/// Runs `f` with every product it makes on the calling thread, whatever [`set_threads`] says:
+/// for callers that already keep each core busy with independent work (an agent's two critics
+/// on two threads), where splitting each product as well would put three threads on two cores.
+/// Results are the same bits either way (the split never changes any element's arithmetic).
+pub fn on_this_thread<R>(f: impl FnOnce() -> R) -> R {
+    let _restore = LocalOnlyGuard(LOCAL_ONLY.with(|l| l.replace(true)));
+    f()
 }
 
 /// Which kernel family [`matmul`] uses.

@@ -273,6 +273,31 @@ pub fn for_both_critics<T: Send, R: Send>(
     })
 }
 
+/// `qs[i] = nets[i](input)` for each critic (one or two, each with its workspace): the two
+/// side by side under [`for_both_critics`]'s rules, one alone on this thread.
+pub fn forward_each(
+    nets: &[FastMlp],
+    wss: &mut [Workspace],
+    qs: &mut [Vec<f32>],
+    input: &[f32],
+    batch: usize,
+    what: &str,
+) -> Result<()> {
+    let work = |_, (net, ws, q): (&FastMlp, &mut Workspace, &mut Vec<f32>)| -> Result<()> {
+        q.copy_from_slice(forward(net, input, batch, ws, what)?);
+        Ok(())
+    };
+    match (nets, wss, qs) {
+        ([n0, n1], [w0, w1], [q0, q1]) => for_both_critics([(n0, w0, q0), (n1, w1, q1)], work).map(|_| ()),
+        (nets, wss, qs) => {
+            for ((net, ws), q) in nets.iter().zip(wss.iter_mut()).zip(qs.iter_mut()) {
+                work(0, (net, ws, q))?;
+            }
+            Ok(())
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Training schedule
 

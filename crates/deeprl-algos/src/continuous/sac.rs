@@ -821,14 +821,14 @@ impl OffPolicyAgent for Sac {
             );
         }
         critic::write_critic_input(&batch.next_obs, &s.actions_next, od, ad, &mut s.critic_in);
-        {
-            let critic_in = &s.critic_in;
-            let ([t0, t1], [w0, w1], [q0, q1]) = (&*critic_targets, &mut *critic_target_ws, &mut s.q);
-            critic::for_both_critics([(t0, w0, q0), (t1, w1, q1)], |_, (net, ws, q)| {
-                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "target critic")?);
-                Ok(())
-            })?;
-        }
+        critic::forward_each(
+            &critic_targets[..],
+            &mut critic_target_ws[..],
+            &mut s.q,
+            &s.critic_in,
+            b,
+            "target critic",
+        )?;
         critic::clipped_double_q(&s.q[0], &s.q[1], alpha, &s.log_probs_next, &mut s.v_next);
         critic::bellman_target(&batch.rewards, &batch.terminated, &s.v_next, config.gamma, &mut s.target);
         clock.lap(phases, Phase::Target);
@@ -858,14 +858,7 @@ impl OffPolicyAgent for Sac {
 
         // Actor: mean(α log π(a|s) − min_i Q_i(s, a)) through the updated critics.
         critic::write_critic_input(&batch.obs, &s.actions_pi, od, ad, &mut s.critic_in);
-        {
-            let critic_in = &s.critic_in;
-            let ([c0, c1], [w0, w1], [q0, q1]) = (&*critics, &mut *critic_ws, &mut s.q);
-            critic::for_both_critics([(c0, w0, q0), (c1, w1, q1)], |_, (net, ws, q)| {
-                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "critic")?);
-                Ok(())
-            })?;
-        }
+        critic::forward_each(&critics[..], &mut critic_ws[..], &mut s.q, &s.critic_in, b, "critic")?;
         let mut actor_loss = 0.0f64;
         for r in 0..b {
             let (q0, q1) = (s.q[0][r], s.q[1][r]);

@@ -436,23 +436,7 @@ impl OffPolicyAgent for Td3 {
 
         // y = r + γ (1 − terminated) min_i Q_i'(s', a')  (clipped double Q; one critic: DDPG's target).
         critic::write_critic_input(&batch.next_obs, &s.next_actions, od, ad, &mut s.critic_in);
-        {
-            let critic_in = &s.critic_in;
-            let work = |_, (net, ws, q): (&FastMlp, &mut Workspace, &mut Vec<f32>)| -> Result<()> {
-                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "target critic")?);
-                Ok(())
-            };
-            match (&critic_targets[..], &mut critic_target_ws[..], &mut s.q_next[..]) {
-                ([t0, t1], [w0, w1], [q0, q1]) => {
-                    critic::for_both_critics([(t0, w0, q0), (t1, w1, q1)], work)?;
-                }
-                (nets, wss, qs) => {
-                    for ((net, ws), q) in nets.iter().zip(wss.iter_mut()).zip(qs.iter_mut()) {
-                        work(0, (net, ws, q))?;
-                    }
-                }
-            }
-        }
+        critic::forward_each(critic_targets, critic_target_ws, &mut s.q_next, &s.critic_in, b, "target critic")?;
         if s.q_next.len() == 2 {
             critic::clipped_double_q(&s.q_next[0], &s.q_next[1], 0.0, &[], &mut s.q_min);
         } else {

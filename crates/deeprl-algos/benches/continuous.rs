@@ -202,7 +202,8 @@ fn main() -> Result<()> {
             let (updates, update_s, phases) = job.agents.update_stats();
             let gflop = job.flops_per_update * updates as f64 / 1e9;
             let mut eval_env = deeprl_envs::make(ENV)?;
-            let report = evaluate_agent(eval_env.as_mut(), job.agents.agent(), 20, 0)?;
+            let report =
+                evaluate_agent(eval_env.as_mut(), job.agents.agent(), 20, deeprl_algos::registry::eval_seed(seed))?;
             println!(
                 "{algo} {ENV} {} | {seed} | {wall:.1} | {updates} | {update_s:.1} | {:.1} | {gflop:.0} | {:.0} | {:.1} ± {:.1}",
                 job.total_steps,

@@ -58,7 +58,7 @@ fn main() -> Result<()> {
         train(&mut agent, &mut ctx)?;
         let wall = start.elapsed().as_secs_f64();
         let mut eval_env = deeprl_envs::make("CartPole-v1")?;
-        let report = evaluate_agent(eval_env.as_mut(), &mut agent, 20, 1_000_000 + seed)?;
+        let report = evaluate_agent(eval_env.as_mut(), &mut agent, 20, deeprl_algos::registry::eval_seed(seed))?;
         println!(
             "seed {seed}: {wall:.2} s, {} updates, train return (last 100) {:.1}, eval {:.1} ± {:.1}",
             agent.updates(),

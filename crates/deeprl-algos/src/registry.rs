@@ -51,8 +51,20 @@ use crate::value::naf::{Naf, NafConfig};
 
 /// Step budget when neither the request nor the config gives one.
 pub const DEFAULT_TOTAL_STEPS: u64 = 100_000;
-/// Offset added to the run seed for evaluation episodes (so they differ from training resets).
+/// Seed of run 0's evaluation episodes (far from training resets, which start at the run seed).
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
+/// Spacing of the evaluation seeds of consecutive run seeds: runs 0, 1, 2, … evaluate on
+/// disjoint sets of start states as long as each evaluation has fewer episodes than this.
+pub const EVAL_SEED_STRIDE: u64 = 10_000;
+
+/// The seed of a run's evaluation episodes (episode `i` resets with `eval_seed(seed) + i`).
+///
+/// Runs of consecutive seeds must not share start states: with `seed + offset` the 20-episode
+/// evaluations of seeds 0–4 overlapped in 16 of their 20 starts, so a hard draw of starts
+/// showed up in every seed's score at once.
+pub fn eval_seed(run_seed: u64) -> u64 {
+    EVAL_SEED_OFFSET.wrapping_add(run_seed.wrapping_mul(EVAL_SEED_STRIDE))
+}
 /// File in a run directory recording how it was trained (env options, budget, evaluation).
 pub const TRAIN_INFO_FILE: &str = "train.json";
 
@@ -412,7 +424,7 @@ where
     options.start_step = start_step;
     options.progress = request.progress;
     let mut ctx = TrainContext::for_run(run, options)?;
-    let eval_seed = info.seed.wrapping_add(EVAL_SEED_OFFSET);
+    let eval_seed = eval_seed(info.seed);
     if info.eval_every > 0 {
         ctx.add_callback(
             EvalCallback::new(env_fn()?, info.eval_every, info.eval_episodes, eval_seed).with_best(previous_best),
@@ -507,4 +519,26 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
 /// Makes one environment with `env_fn` (for evaluation and rendering).
 pub fn make_env(env_fn: &EnvFn) -> Result<Box<dyn Env>> {
     Ok(env_fn()?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn evaluation_seeds_of_nearby_runs_do_not_overlap() {
+        // Run 0 keeps the seed it always had, so its recorded evaluations stay reproducible.
+        assert_eq!(eval_seed(0), 1_000_000);
+        assert_eq!(eval_seed(3), 1_030_000);
+        // The 20 (and up to 10,000) episode starts of runs 0..10 are pairwise disjoint.
+        let episodes = 10_000u64;
+        for a in 0..10u64 {
+            for b in (a + 1)..10 {
+                let (lo, hi) = (eval_seed(a), eval_seed(b));
+                assert!(lo + episodes <= hi, "runs {a} and {b} share evaluation starts");
+            }
+        }
+        // Huge run seeds wrap instead of overflowing.
+        let _ = eval_seed(u64::MAX);
+    }
 }

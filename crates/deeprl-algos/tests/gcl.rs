@@ -139,7 +139,7 @@ fn trains_and_reloads_through_the_registry() -> Result<()> {
     let mut loaded = load_agent(&outcome.run_dir, CheckpointKind::Final, None)?;
     assert_eq!(loaded.agent.algo_name(), "gcl");
     let mut env = deeprl_envs::make("CartPole-v1")?;
-    let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), 2, deeprl_algos::registry::EVAL_SEED_OFFSET)?;
+    let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), 2, deeprl_algos::registry::eval_seed(0))?;
     assert_eq!(report.mean, outcome.eval.mean, "the reloaded policy evaluates as the run's final evaluation");
     // Without a demonstrations file the error names the key.
     request.overrides.clear();

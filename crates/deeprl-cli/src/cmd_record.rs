@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use deeprl_algos::harness::run_dir::CheckpointKind;
 use deeprl_algos::imitation::record_from_agent;
-use deeprl_algos::registry::{EVAL_SEED_OFFSET, load_agent};
+use deeprl_algos::registry::{eval_seed, load_agent};
 
 use crate::cmd_train::WhichCheckpoint;
 
@@ -47,7 +47,7 @@ pub fn record(args: &RecordArgs) -> Result<ExitCode> {
         WhichCheckpoint::Best => CheckpointKind::Best,
     };
     let mut loaded = load_agent(&args.run, kind, None)?;
-    let seed = args.seed.unwrap_or_else(|| loaded.info.as_ref().map_or(0, |i| i.seed) + EVAL_SEED_OFFSET);
+    let seed = args.seed.unwrap_or_else(|| eval_seed(loaded.info.as_ref().map_or(0, |i| i.seed)));
     let mut env = (loaded.env_fn)()?;
     let data = record_from_agent(loaded.agent.as_mut(), env.as_mut(), args.episodes, seed, &args.out)?;
     let returns = data.episode_returns();

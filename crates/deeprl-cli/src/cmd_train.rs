@@ -11,7 +11,7 @@ use deeprl_algos::harness::evaluate::{EvalReport, evaluate_agent};
 use deeprl_algos::harness::plot::plot_runs;
 use deeprl_algos::harness::run_dir::{CheckpointKind, EVAL_FILE};
 use deeprl_algos::harness::{ProgressMode, interrupt};
-use deeprl_algos::registry::{EVAL_SEED_OFFSET, TrainRequest, algorithms, load_agent, train_request};
+use deeprl_algos::registry::{TrainRequest, algorithms, eval_seed, load_agent, train_request};
 use deeprl_envs::registry::EnvOptions;
 
 use crate::gif_writer::write_gif;
@@ -184,7 +184,7 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
         bail!("--episodes must be at least 1");
     }
     let mut loaded = load_agent(&args.run, args.checkpoint.kind(), None)?;
-    let seed = args.seed.unwrap_or_else(|| loaded.info.as_ref().map_or(0, |i| i.seed) + EVAL_SEED_OFFSET);
+    let seed = args.seed.unwrap_or_else(|| eval_seed(loaded.info.as_ref().map_or(0, |i| i.seed)));
     let mut env = (loaded.env_fn)()?;
     let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), args.episodes, seed)?;
     if let Some(run) = &loaded.run_dir {

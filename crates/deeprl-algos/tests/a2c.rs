@@ -1,23 +1,13 @@
 //! A2C: learning CartPole-v1, n-step and GAE advantages, shared trunk, checkpoints.
 
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
+mod common;
+
+use common::{one_thread, quiet_options as quiet};
+use deeprl_algos::harness::Result;
+use deeprl_algos::harness::callbacks::{TrainContext, train};
 use deeprl_algos::harness::config::{load_config, zoo_preset};
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::{ProgressMode, Result};
 use deeprl_algos::pg::a2c::{A2c, A2cConfig};
-
-fn quiet(total: u64) -> TrainOptions {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    options
-}
-
-fn one_thread() {
-    // SAFETY: called first in each test; the variables are only read by candle.
-    let _ = unsafe { deeprl_nn::set_num_threads(1) };
-}
 
 #[test]
 fn a2c_solves_cartpole_in_100k_steps_with_the_zoo_preset() -> Result<()> {

@@ -2,29 +2,32 @@
 //! objectives (CEM finds the optimum; uniform sampling's error is ≈ 1/(N + 1) and shrinks with
 //! N), the Q-network search, config checks, save/load, determinism, and learning on Pendulum-v1.
 
+mod common;
+
+use std::path::Path;
 use std::time::Instant;
 
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
+use common::{one_thread, quiet};
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::progress::ProgressMode;
 use deeprl_algos::harness::{Agent, AlgoConfig};
 use deeprl_algos::value::cem_q::{ActionMaximizer, ArgmaxMethod, ArgmaxSettings, CemQ, CemQConfig, QArgmax};
-use deeprl_core::Action;
+use deeprl_algos::value::naf::Naf;
 use deeprl_core::seeding::rng_from_seed;
 use deeprl_nn::Activation;
 use deeprl_nn::fast::FastMlp;
 
-fn one_thread() {
-    // SAFETY: called before any other thread of this test touches the environment.
-    unsafe { deeprl_nn::set_num_threads(1) }.unwrap();
-}
+impl common::Inspect for CemQ {
+    fn steps(&self) -> u64 {
+        CemQ::steps(self)
+    }
 
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
+    fn updates(&self) -> u64 {
+        CemQ::updates(self)
+    }
+
+    fn params(&self) -> Vec<f32> {
+        self.q_network().params().to_vec()
+    }
 }
 
 fn settings(method: ArgmaxMethod) -> ArgmaxSettings {
@@ -139,9 +142,7 @@ fn config_checks_name_the_key() {
 
 #[test]
 fn rejects_discrete_action_spaces() {
-    let env = deeprl_envs::make("CartPole-v1").unwrap();
-    let err = CemQ::new(CemQConfig::default(), env, 0).err().unwrap().to_string();
-    assert!(err.contains("CartPole-v1") && err.contains("Box") && err.contains("cem_q"), "{err}");
+    common::check_rejects_discrete_actions("cem_q", |env| CemQ::new(CemQConfig::default(), env, 0));
 }
 
 fn ci_config() -> CemQConfig {
@@ -152,14 +153,8 @@ fn ci_config() -> CemQConfig {
 fn same_seed_gives_identical_training() {
     one_thread();
     let config = CemQConfig { learning_starts: 200, batch_size: 32, hidden: vec![16], ..ci_config() };
-    let run = || {
-        let mut agent = CemQ::new(config.clone(), deeprl_envs::make("Pendulum-v1").unwrap(), 9).unwrap();
-        agent.learn(500, &mut quiet(500)).unwrap();
-        agent
-    };
-    let (a, b) = (run(), run());
-    assert_eq!(a.updates(), 300);
-    assert_eq!(a.q_network().params(), b.q_network().params());
+    let make = || CemQ::new(config.clone(), deeprl_envs::make("Pendulum-v1").unwrap(), 9).unwrap();
+    common::check_same_seed_gives_identical_training(make, 500, 300);
 }
 
 #[test]
@@ -175,26 +170,13 @@ fn save_and_load_round_trip() {
     };
     let mut agent = CemQ::new(config, deeprl_envs::make("Pendulum-v1").unwrap(), 5).unwrap();
     agent.learn(400, &mut quiet(400)).unwrap();
-    let dir = std::env::temp_dir().join(format!("deeprl-cem-q-ckpt-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    agent.save(&dir).unwrap();
-    let mut loaded = CemQ::load(&dir, deeprl_envs::make("Pendulum-v1").unwrap()).unwrap();
-    assert_eq!(loaded.steps(), 400);
-    assert_eq!(loaded.updates(), agent.updates());
+    let load = |dir: &Path| CemQ::load(dir, deeprl_envs::make("Pendulum-v1").unwrap());
+    let load_naf = |dir: &Path| Naf::load(dir, deeprl_envs::make("Pendulum-v1").unwrap()).err().map(|e| e.to_string());
+    let loaded = common::check_pendulum_round_trip("cem_q", &mut agent, load, load_naf);
     assert_eq!(loaded.config().argmax, ArgmaxMethod::Sampling);
-    assert_eq!(loaded.q_network().params(), agent.q_network().params());
     let obs = [0.3f32, -0.9, 0.5];
-    let (a, b) = (agent.act(&obs, true).unwrap(), loaded.act(&obs, true).unwrap());
-    assert_eq!(a, b);
+    let a = agent.act(&obs, true).unwrap();
     assert_eq!(a, agent.act(&obs, true).unwrap(), "a deterministic action is a function of the observation");
-    assert_eq!(agent.act(&obs, false).unwrap(), loaded.act(&obs, false).unwrap());
-    assert!(matches!(a, Action::Continuous(ref v) if v.len() == 1 && v[0].abs() <= 2.0));
-    assert!(agent.act(&[0.0; 2], true).is_err(), "a wrong observation width is an error");
-    loaded.learn(450, &mut quiet(450)).unwrap();
-    assert_eq!(loaded.steps(), 450);
-    let err = deeprl_algos::value::naf::Naf::load(&dir, deeprl_envs::make("Pendulum-v1").unwrap()).err().unwrap();
-    assert!(err.to_string().contains("cem_q"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 fn learn_pendulum(config: CemQConfig, steps: u64) -> f64 {

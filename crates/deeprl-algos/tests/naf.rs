@@ -2,29 +2,32 @@
 //! A(μ) = 0, its hand-written gradient against finite differences, the noise processes, config
 //! checks, save/load, determinism, and learning on Pendulum-v1.
 
+mod common;
+
+use std::path::Path;
 use std::time::Instant;
 
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
+use common::{one_thread, quiet};
+use deeprl_algos::continuous::Td3;
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::progress::ProgressMode;
 use deeprl_algos::harness::{Agent, AlgoConfig};
 use deeprl_algos::value::naf::{DiagonalTransform, ExplorationNoise, Naf, NafConfig, NafHead, NoiseKind};
-use deeprl_core::Action;
 use deeprl_core::seeding::rng_from_seed;
 use deeprl_nn::fast::FastMlp;
 use deeprl_nn::{Activation, MlpConfig};
 
-fn one_thread() {
-    // SAFETY: called before any other thread of this test touches the environment.
-    unsafe { deeprl_nn::set_num_threads(1) }.unwrap();
-}
+impl common::Inspect for Naf {
+    fn steps(&self) -> u64 {
+        Naf::steps(self)
+    }
 
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
+    fn updates(&self) -> u64 {
+        Naf::updates(self)
+    }
+
+    fn params(&self) -> Vec<f32> {
+        self.network().params().to_vec()
+    }
 }
 
 /// Raw head outputs of a random network at a few observations (2-D actions: 1 + 2 + 3 = 6).
@@ -180,9 +183,7 @@ fn config_checks_name_the_key() {
 
 #[test]
 fn rejects_discrete_action_spaces() {
-    let env = deeprl_envs::make("CartPole-v1").unwrap();
-    let err = Naf::new(NafConfig::default(), env, 0).err().unwrap().to_string();
-    assert!(err.contains("CartPole-v1") && err.contains("Box") && err.contains("naf"), "{err}");
+    common::check_rejects_discrete_actions("naf", |env| Naf::new(NafConfig::default(), env, 0));
 }
 
 fn ci_config() -> NafConfig {
@@ -193,14 +194,8 @@ fn ci_config() -> NafConfig {
 fn same_seed_gives_identical_training() {
     one_thread();
     let config = NafConfig { learning_starts: 200, batch_size: 32, hidden: vec![16], ..ci_config() };
-    let run = || {
-        let mut agent = Naf::new(config.clone(), deeprl_envs::make("Pendulum-v1").unwrap(), 9).unwrap();
-        agent.learn(500, &mut quiet(500)).unwrap();
-        agent
-    };
-    let (a, b) = (run(), run());
-    assert_eq!(a.updates(), 300);
-    assert_eq!(a.network().params(), b.network().params());
+    let make = || Naf::new(config.clone(), deeprl_envs::make("Pendulum-v1").unwrap(), 9).unwrap();
+    common::check_same_seed_gives_identical_training(make, 500, 300);
 }
 
 #[test]
@@ -209,24 +204,9 @@ fn save_and_load_round_trip() {
     let config = NafConfig { learning_starts: 300, batch_size: 32, hidden: vec![16], ..ci_config() };
     let mut agent = Naf::new(config, deeprl_envs::make("Pendulum-v1").unwrap(), 5).unwrap();
     agent.learn(400, &mut quiet(400)).unwrap();
-    let dir = std::env::temp_dir().join(format!("deeprl-naf-ckpt-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    agent.save(&dir).unwrap();
-    let mut loaded = Naf::load(&dir, deeprl_envs::make("Pendulum-v1").unwrap()).unwrap();
-    assert_eq!(loaded.steps(), 400);
-    assert_eq!(loaded.updates(), agent.updates());
-    assert_eq!(loaded.network().params(), agent.network().params());
-    let obs = [0.3f32, -0.9, 0.5];
-    let (a, b) = (agent.act(&obs, true).unwrap(), loaded.act(&obs, true).unwrap());
-    assert_eq!(a, b);
-    assert_eq!(agent.act(&obs, false).unwrap(), loaded.act(&obs, false).unwrap());
-    assert!(matches!(a, Action::Continuous(ref v) if v.len() == 1 && v[0].abs() <= 2.0));
-    assert!(agent.act(&[0.0; 2], true).is_err(), "a wrong observation width is an error");
-    loaded.learn(450, &mut quiet(450)).unwrap();
-    assert_eq!(loaded.steps(), 450);
-    let err = deeprl_algos::continuous::Td3::load(&dir, deeprl_envs::make("Pendulum-v1").unwrap()).err().unwrap();
-    assert!(err.to_string().contains("naf"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
+    let load = |dir: &Path| Naf::load(dir, deeprl_envs::make("Pendulum-v1").unwrap());
+    let load_td3 = |dir: &Path| Td3::load(dir, deeprl_envs::make("Pendulum-v1").unwrap()).err().map(|e| e.to_string());
+    common::check_pendulum_round_trip("naf", &mut agent, load, load_td3);
 }
 
 #[test]

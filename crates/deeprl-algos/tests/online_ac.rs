@@ -1,23 +1,13 @@
 //! Online one-step actor-critic: the TD(0) critic step and the actor step against hand-derived
 //! values, learning CartPole-v1, checkpoints.
 
-use deeprl_algos::harness::callbacks::{EvalCallback, TrainContext, TrainOptions, train};
+mod common;
+
+use common::{one_thread, quiet_options as quiet};
+use deeprl_algos::harness::callbacks::{EvalCallback, TrainContext, train};
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::{Agent, ProgressMode, Result};
+use deeprl_algos::harness::{Agent, Result};
 use deeprl_algos::pg::online_ac::{OnlineAc, OnlineAcConfig, TransitionBatch};
-
-fn quiet(total: u64) -> TrainOptions {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    options
-}
-
-fn one_thread() {
-    // SAFETY: called first in each test; the variables are only read by candle.
-    let _ = unsafe { deeprl_nn::set_num_threads(1) };
-}
 
 /// Linear actor and critic with plain SGD, so one step has a closed form.
 fn linear_sgd(actor_lr: f64, critic_lr: f64, gamma: f64) -> OnlineAcConfig {

@@ -2,29 +2,17 @@
 //! limit, the Boltzmann policy against softmax(Q/α), the soft target of one gradient step,
 //! determinism, checkpoints and learning CartPole-v1 with a fixed seed.
 
+mod common;
+
 use std::time::Instant;
 
+use common::{one_thread, quiet};
 use deeprl_algos::harness::Agent;
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
 use deeprl_algos::harness::config::{load_config, zoo_preset};
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::progress::ProgressMode;
 use deeprl_algos::value::soft_q::{SoftQ, SoftQConfig, boltzmann_probs, sample_boltzmann, soft_value, soft_values};
 use deeprl_core::Env;
 use deeprl_core::seeding::SeedSequence;
-
-fn one_thread() {
-    // SAFETY: called before any other thread of this test touches the environment.
-    unsafe { deeprl_nn::set_num_threads(1) }.unwrap();
-}
-
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
-}
 
 fn cartpole() -> Box<dyn Env> {
     deeprl_envs::make("CartPole-v1").unwrap()

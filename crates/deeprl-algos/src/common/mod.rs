@@ -4,7 +4,10 @@
 //!   their host snapshots for allocation-free rollouts.
 //! - [`rollout`]: the on-policy rollout collector (vector env, normalisation, truncation
 //!   bootstrapping) used by A2C, PPO and TRPO.
+//! - `checkpoint` (crate-internal): optimiser vectors and metadata of the actor-critic
+//!   checkpoints of A2C and the online actor-critic.
 
+pub(crate) mod checkpoint;
 pub mod policy;
 pub mod rollout;
 

@@ -1,5 +1,6 @@
-//! The off-policy plumbing DDPG, TD3 and SAC share, so that each algorithm's file holds its
-//! own networks and update rule and nothing else:
+//! The off-policy plumbing DDPG, TD3, SAC, NAF and CEM-Q share (soft Q-learning its
+//! checkpoint part), so that each algorithm's file holds its own networks and update rule and
+//! nothing else:
 //!
 //! - [`OffPolicySettings`]: the hyperparameters every replay-buffer actor-critic has, and
 //!   their checks;
@@ -9,7 +10,9 @@
 //! - `OffPolicyAgent` and `learn` (crate-internal): SB3's off-policy loop (uniform warm-up before
 //!   `learning_starts`, the agent's exploration afterwards, `train_freq`/`gradient_steps`
 //!   rounds, loss logging, `ctx.on_step` after each environment step);
-//! - [`Phase`], [`PhaseTimes`]: where the time of the gradient steps goes.
+//! - [`Phase`], [`PhaseTimes`]: where the time of the gradient steps goes;
+//! - `q_weight_set` and `load_q_weights` (crate-internal): the checkpoint tensors of a
+//!   Q-learner with one network, its target and its Adam (NAF, CEM-Q, soft Q-learning).
 
 use std::path::Path;
 use std::time::Instant;
@@ -17,7 +20,7 @@ use std::time::Instant;
 use deeprl_core::buffers::{Batch, ReplayBuffer};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::{Action, Env};
-use deeprl_nn::fast;
+use deeprl_nn::fast::{self, FastMlp};
 use serde::de::DeserializeOwned;
 
 use super::critic::{self, Collector, LossMeans, RngState, ScheduleState, TrainSchedule, WeightSet};
@@ -150,7 +153,7 @@ impl Stopwatch {
 
 /// The environment, replay buffer, counters, schedule and generators of an off-policy agent.
 pub struct OffPolicyCore {
-    /// `"td3"`, `"ddpg"` or `"sac"` (errors and checkpoints name it).
+    /// `"td3"`, `"ddpg"`, `"sac"`, `"naf"` or `"cem_q"` (errors and checkpoints name it).
     pub(crate) algo: &'static str,
     pub(crate) seed: u64,
     /// Environment steps taken.
@@ -284,6 +287,36 @@ pub(crate) fn checkpoint_config<C: AlgoConfig + DeserializeOwned>(dir: &Path, al
     let config: C = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
     let seed = critic::extra_field(&meta.extra, "seed")?;
     Ok((config, seed))
+}
+
+/// The weights of a Q-learner with one network: `net` as `name`, its target as `{name}_target`
+/// and the network's Adam moments as `name`.
+pub(crate) fn q_weight_set(name: &str, net: &FastMlp, target: &FastMlp, adam: &fast::Adam) -> Result<WeightSet> {
+    WeightSet::new().net(name, net)?.net(&format!("{name}_target"), target)?.adam(name, adam)
+}
+
+/// Loads what [`q_weight_set`] saved into the `algo` checkpoint in `dir` into `net`, `target`
+/// and `adam` (its step count from the metadata's `adam_steps`); returns the metadata, for the
+/// rest of the agent's state.
+pub(crate) fn load_q_weights(
+    dir: &Path,
+    algo: &str,
+    name: &str,
+    net: &mut FastMlp,
+    target: &mut FastMlp,
+    adam: &mut fast::Adam,
+) -> Result<deeprl_nn::CheckpointMeta> {
+    let weights = q_weight_set(name, net, target, adam)?;
+    let meta = critic::load_weights(dir, &weights, algo)?;
+    weights.load_net(name, net)?;
+    weights.load_net(&format!("{name}_target"), target)?;
+    weights.load_adam(name, adam, critic::extra_field(&meta.extra, "adam_steps")?)?;
+    Ok(meta)
+}
+
+/// The `adam_steps` entry [`load_q_weights`] reads, for [`OffPolicyCore::save`]'s `own`.
+pub(crate) fn adam_steps_extra(adam: &fast::Adam) -> serde_json::Map<String, serde_json::Value> {
+    serde_json::Map::from_iter([("adam_steps".to_string(), adam.steps().into())])
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -13,19 +13,21 @@ use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::Adam as FastAdam;
-use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, Schedule};
-use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
+use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, Schedule, load_checkpoint};
 use serde::{Deserialize, Serialize};
 
 use super::ppo::{
     ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, RngState, check_finite,
-    check_schedule, explained_variance, flat_to_action, replicate_env, schedule_of,
+    check_schedule, explained_variance, flat_to_action, read_actor_critic_checkpoint, replicate_env, schedule_of,
 };
 use crate::common::EnvFn;
+use crate::common::checkpoint::{
+    adam_steps, put_adam_moments, put_vector, read_vector, restore_adam_moments, save_actor_critic_checkpoint,
+};
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
 };
-use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::config::config_to_toml;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 
 /// A2C's hyperparameters (defaults: SB3's A2C).
@@ -336,24 +338,14 @@ impl A2c {
 
     /// Weights and optimiser state in one store.
     fn checkpoint_store(&self) -> Result<ParamStore> {
-        let nn = |e| HarnessError::algorithm("building the A2C checkpoint", e);
         let mut store = self.net.to_param_store()?;
-        let mut put = |name: String, values: &[f32]| {
-            store.insert_f64(&name, &[values.len()], values.iter().map(|&x| f64::from(x)).collect()).map(|_| ())
-        };
         match &self.optim {
             Optim::RmsProp(slots) => {
                 for (k, s) in slots.iter().enumerate() {
-                    put(format!("rmsprop.{k}.square_avg"), &s.square_avg).map_err(nn)?;
+                    put_vector(&mut store, &format!("rmsprop.{k}.square_avg"), &s.square_avg, "A2C")?;
                 }
             }
-            Optim::Adam(slots) => {
-                for (k, s) in slots.iter().enumerate() {
-                    let (m, v) = s.moments();
-                    put(format!("adam.{k}.m"), m).map_err(nn)?;
-                    put(format!("adam.{k}.v"), v).map_err(nn)?;
-                }
-            }
+            Optim::Adam(slots) => put_adam_moments(&mut store, slots, "A2C")?,
         }
         Ok(store)
     }
@@ -369,44 +361,22 @@ impl A2c {
     }
 
     fn load_with(dir: &Path, build: impl FnOnce(A2cConfig, u64) -> Result<Self>) -> Result<Self> {
-        let meta_path = dir.join("meta.json");
-        let meta = read_checkpoint_meta(dir).map_err(|e| HarnessError::algorithm("reading the A2C checkpoint", e))?;
-        if meta.algorithm != "a2c" {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a {} checkpoint, not an A2C one",
-                dir.display(),
-                meta.algorithm
-            )));
-        }
-        let config: A2cConfig =
-            ConfigBuilder::new()?.toml_str(&meta.config, &meta_path.display().to_string())?.build()?;
-        let extra: A2cExtra = serde_json::from_value(meta.extra.clone())
-            .map_err(|e| HarnessError::parse(&meta_path, format!("A2C state: {e}")))?;
-        let norm: NormalizationState = serde_json::from_value(meta.normalization.clone())
-            .map_err(|e| HarnessError::parse(&meta_path, format!("normalisation statistics: {e}")))?;
+        let (config, extra, norm, step): (A2cConfig, A2cExtra, NormalizationState, u64) =
+            read_actor_critic_checkpoint(dir, "a2c", "A2C")?;
         let mut agent = build(config, extra.seed)?;
         let store = agent.checkpoint_store()?;
         load_checkpoint(dir, &store).map_err(|e| HarnessError::algorithm("loading the A2C weights", e))?;
         agent.net.load_param_store(&store)?;
-        let nn = |e| HarnessError::algorithm("restoring the A2C optimiser", e);
-        let read = |name: String| -> Result<Vec<f32>> {
-            store.require(&name).and_then(|v| Ok(v.as_tensor().to_vec1::<f32>()?)).map_err(nn)
-        };
         match &mut agent.optim {
             Optim::RmsProp(slots) => {
                 for (k, s) in slots.iter_mut().enumerate() {
-                    s.square_avg = read(format!("rmsprop.{k}.square_avg"))?;
+                    s.square_avg = read_vector(&store, &format!("rmsprop.{k}.square_avg"), "A2C")?;
                 }
             }
-            Optim::Adam(slots) => {
-                for (k, s) in slots.iter_mut().enumerate() {
-                    let (m, v) = (read(format!("adam.{k}.m"))?, read(format!("adam.{k}.v"))?);
-                    s.restore(&m, &v, extra.adam_steps).map_err(nn)?;
-                }
-            }
+            Optim::Adam(slots) => restore_adam_moments(&store, slots, extra.adam_steps, "A2C")?,
         }
         norm.restore(&mut agent.collector)?;
-        agent.step = meta.step;
+        agent.step = step;
         agent.action_rng = extra.action_rng.restore()?;
         Ok(agent)
     }
@@ -478,16 +448,12 @@ impl Agent for A2c {
 
     fn save(&self, dir: &Path) -> Result<()> {
         let store = self.checkpoint_store()?;
-        let mut meta = CheckpointMeta::new("a2c", &self.env_id, self.step, &config_to_toml(&self.config)?);
-        let json = |e: serde_json::Error| HarnessError::InvalidArgument(format!("serialising A2C state: {e}"));
-        let norm = NormalizationState::capture(&self.collector);
-        meta.normalization = serde_json::to_value(&norm).map_err(json)?;
+        let meta = CheckpointMeta::new("a2c", &self.env_id, self.step, &config_to_toml(&self.config)?);
         let adam_steps = match &self.optim {
-            Optim::Adam(slots) => slots.first().map(FastAdam::steps).unwrap_or(0),
+            Optim::Adam(slots) => adam_steps(slots),
             Optim::RmsProp(_) => 0,
         };
         let extra = A2cExtra { seed: self.seed, adam_steps, action_rng: RngState::capture(&self.action_rng) };
-        meta.extra = serde_json::to_value(&extra).map_err(json)?;
-        save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the A2C checkpoint", e))
+        save_actor_critic_checkpoint(dir, &store, meta, "A2C", &self.collector, &extra)
     }
 }

@@ -22,19 +22,19 @@ use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{Adam as FastAdam, Sgd as FastSgd, grad_norm};
-use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore};
-use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
+use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint};
 use serde::{Deserialize, Serialize};
 
 use super::ppo::{
     ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, RngState, check_finite,
-    flat_to_action, replicate_env,
+    flat_to_action, read_actor_critic_checkpoint, replicate_env,
 };
 use crate::common::EnvFn;
+use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments, save_actor_critic_checkpoint};
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector, RolloutPolicy,
 };
-use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::config::config_to_toml;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 
 /// Online actor-critic hyperparameters.
@@ -172,6 +172,9 @@ enum Optim {
     Adam(Vec<FastAdam>),
     Sgd(Vec<FastSgd>),
 }
+
+/// What errors and checkpoint messages call this algorithm.
+const LABEL: &str = "online actor-critic";
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct OnlineAcExtra {
@@ -450,17 +453,9 @@ impl OnlineAc {
 
     /// Weights and optimiser state in one store.
     fn checkpoint_store(&self) -> Result<ParamStore> {
-        let nn = |e| HarnessError::algorithm("building the online actor-critic checkpoint", e);
         let mut store = self.net.to_param_store()?;
         if let Optim::Adam(slots) = &self.optim {
-            for (k, s) in slots.iter().enumerate() {
-                let (m, v) = s.moments();
-                for (name, values) in [(format!("adam.{k}.m"), m), (format!("adam.{k}.v"), v)] {
-                    store
-                        .insert_f64(&name, &[values.len()], values.iter().map(|&x| f64::from(x)).collect())
-                        .map_err(nn)?;
-                }
-            }
+            put_adam_moments(&mut store, slots, LABEL)?;
         }
         Ok(store)
     }
@@ -476,39 +471,17 @@ impl OnlineAc {
     }
 
     fn load_with(dir: &Path, build: impl FnOnce(OnlineAcConfig, u64) -> Result<Self>) -> Result<Self> {
-        let meta_path = dir.join("meta.json");
-        let meta = read_checkpoint_meta(dir)
-            .map_err(|e| HarnessError::algorithm("reading the online actor-critic checkpoint", e))?;
-        if meta.algorithm != "online_ac" {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a {} checkpoint, not an online actor-critic one",
-                dir.display(),
-                meta.algorithm
-            )));
-        }
-        let config: OnlineAcConfig =
-            ConfigBuilder::new()?.toml_str(&meta.config, &meta_path.display().to_string())?.build()?;
-        let extra: OnlineAcExtra = serde_json::from_value(meta.extra.clone())
-            .map_err(|e| HarnessError::parse(&meta_path, format!("online actor-critic state: {e}")))?;
-        let norm: NormalizationState = serde_json::from_value(meta.normalization.clone())
-            .map_err(|e| HarnessError::parse(&meta_path, format!("normalisation statistics: {e}")))?;
+        let (config, extra, norm, step): (OnlineAcConfig, OnlineAcExtra, NormalizationState, u64) =
+            read_actor_critic_checkpoint(dir, "online_ac", LABEL)?;
         let mut agent = build(config, extra.seed)?;
         let store = agent.checkpoint_store()?;
-        load_checkpoint(dir, &store)
-            .map_err(|e| HarnessError::algorithm("loading the online actor-critic weights", e))?;
+        load_checkpoint(dir, &store).map_err(|e| HarnessError::algorithm(format!("loading the {LABEL} weights"), e))?;
         agent.net.load_param_store(&store)?;
         if let Optim::Adam(slots) = &mut agent.optim {
-            let nn = |e| HarnessError::algorithm("restoring the online actor-critic optimiser", e);
-            for (k, s) in slots.iter_mut().enumerate() {
-                let read = |name: String| -> Result<Vec<f32>> {
-                    store.require(&name).and_then(|v| Ok(v.as_tensor().to_vec1::<f32>()?)).map_err(nn)
-                };
-                let (m, v) = (read(format!("adam.{k}.m"))?, read(format!("adam.{k}.v"))?);
-                s.restore(&m, &v, extra.adam_steps).map_err(nn)?;
-            }
+            restore_adam_moments(&store, slots, extra.adam_steps, LABEL)?;
         }
         norm.restore(&mut agent.collector)?;
-        agent.step = meta.step;
+        agent.step = step;
         agent.action_rng = extra.action_rng.restore()?;
         Ok(agent)
     }
@@ -578,16 +551,12 @@ impl Agent for OnlineAc {
 
     fn save(&self, dir: &Path) -> Result<()> {
         let store = self.checkpoint_store()?;
-        let mut meta = CheckpointMeta::new("online_ac", &self.env_id, self.step, &config_to_toml(&self.config)?);
-        let json = |e: serde_json::Error| HarnessError::InvalidArgument(format!("serialising online AC state: {e}"));
-        meta.normalization = serde_json::to_value(NormalizationState::capture(&self.collector)).map_err(json)?;
+        let meta = CheckpointMeta::new("online_ac", &self.env_id, self.step, &config_to_toml(&self.config)?);
         let adam_steps = match &self.optim {
-            Optim::Adam(slots) => slots.first().map(FastAdam::steps).unwrap_or(0),
+            Optim::Adam(slots) => adam_steps(slots),
             Optim::Sgd(_) => 0,
         };
         let extra = OnlineAcExtra { seed: self.seed, adam_steps, action_rng: RngState::capture(&self.action_rng) };
-        meta.extra = serde_json::to_value(&extra).map_err(json)?;
-        save_checkpoint(dir, &store, &meta)
-            .map_err(|e| HarnessError::algorithm("saving the online actor-critic checkpoint", e))
+        save_actor_critic_checkpoint(dir, &store, meta, LABEL, &self.collector, &extra)
     }
 }

@@ -23,7 +23,6 @@
 
 use std::path::Path;
 
-use deeprl_core::buffers::{Batch, ReplayBuffer};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
@@ -31,11 +30,12 @@ use deeprl_nn::{Activation, AdamConfig};
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::naf::{ExplorationNoise, NoiseKind};
-use crate::continuous::critic::{self, Collector, LossMeans, RngState, ScheduleState, TrainFreqUnit, TrainSchedule};
+use super::naf::{ExplorationNoise, NoiseKind, validate_loss_and_noise};
+use crate::continuous::critic::{self, LossMeans, TrainFreqUnit, TrainSchedule};
+use crate::continuous::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
 use crate::value::dqn::{QLoss, huber, huber_grad};
 
@@ -140,8 +140,23 @@ impl Default for CemQConfig {
 }
 
 impl CemQConfig {
-    fn schedule(&self) -> TrainSchedule {
-        TrainSchedule { every: self.train_freq, unit: self.train_freq_unit, gradient_steps: self.gradient_steps }
+    /// The keys every off-policy agent shares (the one Q-network stands for actor and critic).
+    fn settings(&self) -> OffPolicySettings<'_> {
+        OffPolicySettings {
+            learning_rate: self.learning_rate,
+            buffer_size: self.buffer_size,
+            batch_size: self.batch_size,
+            learning_starts: self.learning_starts,
+            tau: self.tau,
+            gamma: self.gamma,
+            schedule: TrainSchedule {
+                every: self.train_freq,
+                unit: self.train_freq_unit,
+                gradient_steps: self.gradient_steps,
+            },
+            actor_hidden: &self.hidden,
+            critic_hidden: &self.hidden,
+        }
     }
 
     /// The search settings of this config.
@@ -160,38 +175,15 @@ impl CemQConfig {
 
 impl AlgoConfig for CemQConfig {
     fn validate(&self) -> std::result::Result<(), String> {
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(format!("learning_rate must be positive, got {}", self.learning_rate));
-        }
-        if self.buffer_size == 0 || self.batch_size == 0 {
-            return Err("buffer_size and batch_size must be at least 1".into());
-        }
-        if !(0.0..=1.0).contains(&self.tau) {
-            return Err(format!("tau must be in [0, 1], got {}", self.tau));
-        }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return Err(format!("gamma must be in [0, 1], got {}", self.gamma));
-        }
-        for (key, v) in [
-            ("huber_delta", self.huber_delta),
-            ("max_grad_norm", self.max_grad_norm),
-            ("exploration_noise", self.exploration_noise),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{key} must be finite and >= 0, got {v}"));
-            }
-        }
-        if self.loss == QLoss::Huber && self.huber_delta <= 0.0 {
-            return Err("huber_delta must be positive with loss = \"huber\"".into());
-        }
-        if !(self.ou_theta > 0.0 && self.ou_theta <= 1.0) {
-            return Err(format!("ou_theta must be in (0, 1], got {}", self.ou_theta));
-        }
-        if self.hidden.contains(&0) {
-            return Err("hidden layer widths must be at least 1".into());
-        }
-        self.argmax_settings().validate()?;
-        self.schedule().validate()
+        self.settings().validate()?;
+        validate_loss_and_noise(
+            self.loss,
+            self.huber_delta,
+            self.max_grad_norm,
+            self.exploration_noise,
+            self.ou_theta,
+        )?;
+        self.argmax_settings().validate()
     }
 }
 
@@ -480,7 +472,6 @@ impl QArgmax {
 
 /// Preallocated minibatch buffers of one gradient step.
 struct Scratch {
-    batch: Batch,
     critic_in: Vec<f32>,
     next_actions: Vec<f32>,
     next_values: Vec<f32>,
@@ -488,22 +479,17 @@ struct Scratch {
     q: Vec<f32>,
     grad_q: Vec<f32>,
     grads: Vec<f32>,
-    /// The acting action in the unit box, and its value.
-    unit_action: Vec<f32>,
+    /// The value of the acting action.
     act_value: Vec<f32>,
 }
 
 /// A Q-learning agent with a sampled or CEM argmax (registered as `cem_q`).
 pub struct CemQ {
     config: CemQConfig,
-    seed: u64,
-    step: u64,
-    n_updates: u64,
-    schedule: ScheduleState,
-    collector: Collector,
-    buffer: ReplayBuffer,
-    obs_dim: usize,
-    act_dim: usize,
+    /// Environment, replay buffer, counters, schedule and generators: its `explore_rng` draws
+    /// the warm-up actions, the behaviour policy's search and its noise, its `update_rng` the
+    /// minibatch indices and the target's search; its `unit_action` is the acting action.
+    core: OffPolicyCore,
     q_net: FastMlp,
     target_net: FastMlp,
     adam: fast::Adam,
@@ -512,10 +498,6 @@ pub struct CemQ {
     act_search: QArgmax,
     noise: ExplorationNoise,
     scratch: Scratch,
-    /// Warm-up actions, the behaviour policy's search and its exploration noise.
-    explore_rng: DeepRng,
-    /// Minibatch indices and the target's search.
-    update_rng: DeepRng,
     /// Seed of the generator of deterministic actions (re-created at each call).
     greedy_seed: u64,
 }
@@ -525,8 +507,8 @@ impl CemQ {
     pub fn new(config: CemQConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let seeds = SeedSequence::new(seed);
-        let collector = Collector::new(env, "cem_q", seeds.env_seed(0))?;
-        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        let core = OffPolicyCore::new("cem_q", env, &seeds, &config.settings())?;
+        let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
         let net_cfg = critic::relu_mlp(obs_dim + act_dim, &config.hidden, 1, Activation::Identity);
         let q_net = critic::build_net(&net_cfg, "Q", &mut seeds.rng("q-init"))?;
         let adam =
@@ -535,7 +517,6 @@ impl CemQ {
         let b = config.batch_size;
         let settings = config.argmax_settings();
         let scratch = Scratch {
-            batch: Batch::new(),
             critic_in: vec![0.0; b * (obs_dim + act_dim)],
             next_actions: vec![0.0; b * act_dim],
             next_values: vec![0.0; b],
@@ -543,11 +524,9 @@ impl CemQ {
             q: vec![0.0; b],
             grad_q: vec![0.0; b],
             grads: q_net.zero_grads(),
-            unit_action: vec![0.0; act_dim],
             act_value: vec![0.0; 1],
         };
         Ok(Self {
-            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
             ws: critic::workspace(&q_net, b, "Q")?,
             target_search: QArgmax::new(settings, &q_net, obs_dim, act_dim, b)?,
             act_search: QArgmax::new(settings, &q_net, obs_dim, act_dim, 1)?,
@@ -556,17 +535,9 @@ impl CemQ {
             q_net,
             adam,
             scratch,
-            explore_rng: seeds.rng("exploration"),
-            update_rng: seeds.rng("replay"),
             greedy_seed: seeds.component_seed("greedy-search"),
-            collector,
-            obs_dim,
-            act_dim,
+            core,
             config,
-            seed,
-            step: 0,
-            n_updates: 0,
-            schedule: ScheduleState::default(),
         })
     }
 
@@ -587,12 +558,12 @@ impl CemQ {
 
     /// Environment steps taken so far.
     pub fn steps(&self) -> u64 {
-        self.step
+        self.core.step
     }
 
     /// Gradient updates so far.
     pub fn updates(&self) -> u64 {
-        self.n_updates
+        self.core.n_updates
     }
 
     /// The Q-network (input `[obs | unit-box action]`, one output).
@@ -602,57 +573,51 @@ impl CemQ {
 
     /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = critic::read_meta(dir, "cem_q")?;
-        let config: CemQConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let (config, seed) = off_policy::checkpoint_config::<CemQConfig>(dir, "cem_q")?;
         let mut agent = Self::new(config, env, seed)?;
-        let weights = agent.weight_set()?;
-        let meta = critic::load_weights(dir, &weights, "cem_q")?;
-        let extra = &meta.extra;
-        weights.load_net("q", &mut agent.q_net)?;
-        weights.load_net("q_target", &mut agent.target_net)?;
-        weights.load_adam("q", &mut agent.adam, critic::extra_field(extra, "adam_steps")?)?;
-        agent.step = meta.step;
-        agent.n_updates = critic::extra_field(extra, "n_updates")?;
-        agent.schedule = critic::extra_field(extra, "schedule")?;
-        agent.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
-        agent.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
-        // The replay buffer is not saved: a resumed run starts a fresh episode and refills it.
-        agent.collector.reset_with(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
+        let meta =
+            off_policy::load_q_weights(dir, "cem_q", "q", &mut agent.q_net, &mut agent.target_net, &mut agent.adam)?;
+        agent.core.restore(&meta)?;
         Ok(agent)
     }
+}
 
-    fn weight_set(&self) -> Result<critic::WeightSet> {
-        critic::WeightSet::new().net("q", &self.q_net)?.net("q_target", &self.target_net)?.adam("q", &self.adam)
+impl OffPolicyAgent for CemQ {
+    fn core(&mut self) -> &mut OffPolicyCore {
+        &mut self.core
     }
 
-    /// One gradient step on a minibatch; returns (loss, mean Q(s, a) of the batch).
-    fn gradient_step(&mut self) -> Result<(f64, f64)> {
-        let Self {
-            config,
-            buffer,
-            scratch: s,
-            q_net,
-            target_net,
-            adam,
-            ws,
-            target_search,
-            update_rng,
-            obs_dim,
-            act_dim,
-            step,
-            n_updates,
-            ..
-        } = self;
-        let (b, od, ad) = (config.batch_size, *obs_dim, *act_dim);
-        buffer.sample_into(b, update_rng, &mut s.batch)?;
+    /// The searched argmax of the online Q plus the exploration noise.
+    fn explore(&mut self) -> Result<()> {
+        let OffPolicyCore { collector, explore_rng, unit_action, step, .. } = &mut self.core;
+        let obs = collector.observation()?;
+        let s = &mut self.scratch;
+        self.act_search.run(&self.q_net, obs, 1, explore_rng, unit_action, &mut s.act_value)?;
+        critic::check_finite("Q of the behaviour action", f64::from(s.act_value[0]), *step)?;
+        self.noise.perturb(explore_rng, unit_action);
+        Ok(())
+    }
+
+    /// The Ornstein–Uhlenbeck state restarts from zero with each episode.
+    fn after_env_step(&mut self, episode_ended: bool) {
+        if episode_ended {
+            self.noise.reset();
+        }
+    }
+
+    /// One gradient step on a minibatch; logs the loss and the batch's mean Q(s, a).
+    fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()> {
+        let Self { config, core, scratch: s, q_net, target_net, adam, ws, target_search, .. } = self;
+        let (b, od, ad) = (config.batch_size, core.obs_dim, core.act_dim);
+        core.sample(b)?;
+        let OffPolicyCore { batch, update_rng, step, n_updates, .. } = core;
 
         // y = r + γ (1 − terminated) max_a' Q'(s', a'), the max by sampling or CEM (notes §7.5).
-        target_search.run(target_net, &s.batch.next_obs, b, update_rng, &mut s.next_actions, &mut s.next_values)?;
-        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.next_values, config.gamma, &mut s.target);
+        target_search.run(target_net, &batch.next_obs, b, update_rng, &mut s.next_actions, &mut s.next_values)?;
+        critic::bellman_target(&batch.rewards, &batch.terminated, &s.next_values, config.gamma, &mut s.target);
 
         // Regression of Q(s, a) on y with y fixed (notes §7.2).
-        critic::write_critic_input(&s.batch.obs, &s.batch.actions, od, ad, &mut s.critic_in);
+        critic::write_critic_input(&batch.obs, &batch.actions, od, ad, &mut s.critic_in);
         let q = critic::forward(q_net, &s.critic_in, b, ws, "Q")?;
         s.q.copy_from_slice(q);
         let delta_h = config.huber_delta as f32;
@@ -677,7 +642,9 @@ impl CemQ {
         critic::polyak(target_net, q_net, config.tau)?;
         *n_updates += 1;
         let q_mean = s.q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
-        Ok((loss, q_mean))
+        losses.add("train/loss", loss);
+        losses.add("train/q_mean", q_mean);
+        Ok(())
     }
 }
 
@@ -687,93 +654,24 @@ impl Agent for CemQ {
     }
 
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
-        if obs.len() != self.obs_dim {
-            return Err(HarnessError::InvalidArgument(format!(
-                "cem_q: observation of {} values, the agent expects {}",
-                obs.len(),
-                self.obs_dim
-            )));
-        }
-        let s = &mut self.scratch;
+        self.core.check_obs(obs)?;
+        let (unit_action, act_value) = (&mut self.core.unit_action, &mut self.scratch.act_value);
         if deterministic {
             let mut rng = DeepRng::seed_from_u64(self.greedy_seed);
-            self.act_search.run(&self.q_net, obs, 1, &mut rng, &mut s.unit_action, &mut s.act_value)?;
+            self.act_search.run(&self.q_net, obs, 1, &mut rng, unit_action, act_value)?;
         } else {
-            self.act_search.run(&self.q_net, obs, 1, &mut self.explore_rng, &mut s.unit_action, &mut s.act_value)?;
-            // Independent Gaussian draws here: the OU state belongs to the training episode.
-            let sigma = self.config.exploration_noise as f32;
-            let mut draw = [0.0f32; 1];
-            for a in &mut s.unit_action {
-                critic::fill_standard_normal(&mut self.explore_rng, &mut draw);
-                *a = (*a + sigma * draw[0]).clamp(-1.0, 1.0);
-            }
+            self.act_search.run(&self.q_net, obs, 1, &mut self.core.explore_rng, unit_action, act_value)?;
+            self.noise.perturb_independent(&mut self.core.explore_rng, unit_action);
         }
-        let mut env_action = vec![0.0; self.act_dim];
-        self.collector.scaler().to_env(&s.unit_action, &mut env_action);
-        Ok(Action::Continuous(env_action))
+        Ok(self.core.env_action())
     }
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
-        let schedule = self.config.schedule();
-        let mut losses = LossMeans::default();
-        while self.step < total_steps && !ctx.should_stop() {
-            // Uniform warm-up, then the searched argmax of the online Q plus noise.
-            if self.step < self.config.learning_starts {
-                critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
-            } else {
-                let obs = self.collector.observation()?;
-                let s = &mut self.scratch;
-                self.act_search.run(
-                    &self.q_net,
-                    obs,
-                    1,
-                    &mut self.explore_rng,
-                    &mut s.unit_action,
-                    &mut s.act_value,
-                )?;
-                critic::check_finite("Q of the behaviour action", f64::from(s.act_value[0]), self.step)?;
-                self.noise.perturb(&mut self.explore_rng, &mut s.unit_action);
-            }
-            self.step += 1;
-            let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
-            if ended {
-                self.noise.reset();
-            }
-            let n = schedule.on_env_step(&mut self.schedule, ended);
-            if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
-                for _ in 0..n {
-                    let (loss, q_mean) = self.gradient_step()?;
-                    losses.add("train/loss", loss);
-                    losses.add("train/q_mean", q_mean);
-                    if ctx.should_stop() {
-                        break;
-                    }
-                }
-                if self.step.is_multiple_of(1000) || ended {
-                    losses.flush(ctx, self.step)?;
-                    ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
-                }
-            }
-            let step = self.step;
-            if ctx.on_step(self, step)?.is_break() {
-                break;
-            }
-        }
-        losses.flush(ctx, self.step)?;
-        Ok(())
+        off_policy::learn(self, total_steps, ctx)
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        let extra = serde_json::json!({
-            "seed": self.seed,
-            "n_updates": self.n_updates,
-            "schedule": self.schedule,
-            "explore_rng": RngState::capture(&self.explore_rng),
-            "update_rng": RngState::capture(&self.update_rng),
-            "adam_steps": self.adam.steps(),
-        });
-        let env_id = self.collector.env().spec().id.clone();
-        let toml = config_to_toml(&self.config)?;
-        critic::save_weights(dir, &self.weight_set()?, "cem_q", &env_id, self.step, &toml, extra)
+        let weights = off_policy::q_weight_set("q", &self.q_net, &self.target_net, &self.adam)?;
+        self.core.save(dir, &weights, &config_to_toml(&self.config)?, off_policy::adam_steps_extra(&self.adam))
     }
 }

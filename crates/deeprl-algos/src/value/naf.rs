@@ -20,17 +20,17 @@
 
 use std::path::Path;
 
-use deeprl_core::buffers::{Batch, ReplayBuffer};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::continuous::critic::{self, Collector, LossMeans, RngState, ScheduleState, TrainFreqUnit, TrainSchedule};
+use crate::continuous::critic::{self, LossMeans, TrainFreqUnit, TrainSchedule};
+use crate::continuous::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
 use crate::value::dqn::{QLoss, huber, huber_grad};
 
@@ -135,45 +135,55 @@ impl Default for NafConfig {
 }
 
 impl NafConfig {
-    fn schedule(&self) -> TrainSchedule {
-        TrainSchedule { every: self.train_freq, unit: self.train_freq_unit, gradient_steps: self.gradient_steps }
+    /// The keys every off-policy agent shares (NAF's one network stands for actor and critic).
+    fn settings(&self) -> OffPolicySettings<'_> {
+        OffPolicySettings {
+            learning_rate: self.learning_rate,
+            buffer_size: self.buffer_size,
+            batch_size: self.batch_size,
+            learning_starts: self.learning_starts,
+            tau: self.tau,
+            gamma: self.gamma,
+            schedule: TrainSchedule {
+                every: self.train_freq,
+                unit: self.train_freq_unit,
+                gradient_steps: self.gradient_steps,
+            },
+            actor_hidden: &self.hidden,
+            critic_hidden: &self.hidden,
+        }
     }
 }
 
 impl AlgoConfig for NafConfig {
     fn validate(&self) -> std::result::Result<(), String> {
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(format!("learning_rate must be positive, got {}", self.learning_rate));
-        }
-        if self.buffer_size == 0 || self.batch_size == 0 {
-            return Err("buffer_size and batch_size must be at least 1".into());
-        }
-        if !(0.0..=1.0).contains(&self.tau) {
-            return Err(format!("tau must be in [0, 1], got {}", self.tau));
-        }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return Err(format!("gamma must be in [0, 1], got {}", self.gamma));
-        }
-        for (key, v) in [
-            ("huber_delta", self.huber_delta),
-            ("max_grad_norm", self.max_grad_norm),
-            ("exploration_noise", self.exploration_noise),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{key} must be finite and >= 0, got {v}"));
-            }
-        }
-        if self.loss == QLoss::Huber && self.huber_delta <= 0.0 {
-            return Err("huber_delta must be positive with loss = \"huber\"".into());
-        }
-        if !(self.ou_theta > 0.0 && self.ou_theta <= 1.0) {
-            return Err(format!("ou_theta must be in (0, 1], got {}", self.ou_theta));
-        }
-        if self.hidden.contains(&0) {
-            return Err("hidden layer widths must be at least 1".into());
-        }
-        self.schedule().validate()
+        self.settings().validate()?;
+        validate_loss_and_noise(self.loss, self.huber_delta, self.max_grad_norm, self.exploration_noise, self.ou_theta)
     }
+}
+
+/// Checks the regression-loss and exploration-noise keys NAF and CEM-Q share, naming them.
+pub(crate) fn validate_loss_and_noise(
+    loss: QLoss,
+    huber_delta: f64,
+    max_grad_norm: f64,
+    exploration_noise: f64,
+    ou_theta: f64,
+) -> std::result::Result<(), String> {
+    for (key, v) in
+        [("huber_delta", huber_delta), ("max_grad_norm", max_grad_norm), ("exploration_noise", exploration_noise)]
+    {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(format!("{key} must be finite and >= 0, got {v}"));
+        }
+    }
+    if loss == QLoss::Huber && huber_delta <= 0.0 {
+        return Err("huber_delta must be positive with loss = \"huber\"".into());
+    }
+    if !(ou_theta > 0.0 && ou_theta <= 1.0) {
+        return Err(format!("ou_theta must be in (0, 1], got {ou_theta}"));
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -353,6 +363,17 @@ impl ExplorationNoise {
             *a = (*a + n).clamp(-1.0, 1.0);
         }
     }
+
+    /// Adds independent N(0, σ²) draws to `action` and clips it to the unit box, leaving the
+    /// Ornstein–Uhlenbeck state alone (it belongs to the training episode): the noise of
+    /// stochastic actions asked for outside the training loop.
+    pub fn perturb_independent(&self, rng: &mut DeepRng, action: &mut [f32]) {
+        let mut draw = [0.0f32; 1];
+        for a in action {
+            critic::fill_standard_normal(rng, &mut draw);
+            *a = (*a + self.sigma * draw[0]).clamp(-1.0, 1.0);
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -360,26 +381,18 @@ impl ExplorationNoise {
 
 /// Preallocated minibatch buffers of one gradient step.
 struct Scratch {
-    batch: Batch,
     next_values: Vec<f32>,
     target: Vec<f32>,
     grad_raw: Vec<f32>,
     grads: Vec<f32>,
-    /// The acting action in the unit box.
-    unit_action: Vec<f32>,
 }
 
 /// A NAF agent.
 pub struct Naf {
     config: NafConfig,
-    seed: u64,
-    step: u64,
-    n_updates: u64,
-    schedule: ScheduleState,
-    collector: Collector,
-    buffer: ReplayBuffer,
-    obs_dim: usize,
-    act_dim: usize,
+    /// Environment, replay buffer, counters, schedule and generators (the acting action in the
+    /// unit box is its `unit_action`).
+    core: OffPolicyCore,
     net: FastMlp,
     target_net: FastMlp,
     adam: fast::Adam,
@@ -389,10 +402,6 @@ pub struct Naf {
     act_ws: Workspace,
     noise: ExplorationNoise,
     scratch: Scratch,
-    /// Warm-up actions and exploration noise.
-    explore_rng: DeepRng,
-    /// Minibatch indices.
-    update_rng: DeepRng,
 }
 
 impl Naf {
@@ -400,8 +409,8 @@ impl Naf {
     pub fn new(config: NafConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let seeds = SeedSequence::new(seed);
-        let collector = Collector::new(env, "naf", seeds.env_seed(0))?;
-        let (obs_dim, act_dim) = (collector.obs_dim(), collector.scaler().dim());
+        let core = OffPolicyCore::new("naf", env, &seeds, &config.settings())?;
+        let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
         let raw_dim = NafHead::raw_dim(act_dim);
         let net_cfg = critic::relu_mlp(obs_dim, &config.hidden, raw_dim, Activation::Identity);
         let net = critic::build_net(&net_cfg, "NAF", &mut seeds.rng("naf-init"))?;
@@ -409,15 +418,12 @@ impl Naf {
             .map_err(|e| HarnessError::algorithm("creating the optimiser", e))?;
         let b = config.batch_size;
         let scratch = Scratch {
-            batch: Batch::new(),
             next_values: vec![0.0; b],
             target: vec![0.0; b],
             grad_raw: vec![0.0; b * raw_dim],
             grads: net.zero_grads(),
-            unit_action: vec![0.0; act_dim],
         };
         Ok(Self {
-            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, act_dim)?,
             ws: critic::workspace(&net, b, "NAF")?,
             target_ws: critic::workspace(&net, b, "target NAF")?,
             act_ws: critic::workspace(&net, 1, "NAF")?,
@@ -427,16 +433,8 @@ impl Naf {
             net,
             adam,
             scratch,
-            explore_rng: seeds.rng("exploration"),
-            update_rng: seeds.rng("replay"),
-            collector,
-            obs_dim,
-            act_dim,
+            core,
             config,
-            seed,
-            step: 0,
-            n_updates: 0,
-            schedule: ScheduleState::default(),
         })
     }
 
@@ -457,12 +455,12 @@ impl Naf {
 
     /// Environment steps taken so far.
     pub fn steps(&self) -> u64 {
-        self.step
+        self.core.step
     }
 
     /// Gradient updates so far.
     pub fn updates(&self) -> u64 {
-        self.n_updates
+        self.core.n_updates
     }
 
     /// The network (observation → `[V, m, L's lower triangle]`, see [`NafHead`]).
@@ -477,72 +475,64 @@ impl Naf {
 
     /// Loads an agent saved by [`Agent::save`] from checkpoint folder `dir`, for `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = critic::read_meta(dir, "naf")?;
-        let config: NafConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let (config, seed) = off_policy::checkpoint_config::<NafConfig>(dir, "naf")?;
         let mut agent = Self::new(config, env, seed)?;
-        let weights = agent.weight_set()?;
-        let meta = critic::load_weights(dir, &weights, "naf")?;
-        let extra = &meta.extra;
-        weights.load_net("naf", &mut agent.net)?;
-        weights.load_net("naf_target", &mut agent.target_net)?;
-        weights.load_adam("naf", &mut agent.adam, critic::extra_field(extra, "adam_steps")?)?;
-        agent.step = meta.step;
-        agent.n_updates = critic::extra_field(extra, "n_updates")?;
-        agent.schedule = critic::extra_field(extra, "schedule")?;
-        agent.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
-        agent.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
-        // The replay buffer is not saved: a resumed run starts a fresh episode and refills it.
-        agent.collector.reset_with(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
+        let meta =
+            off_policy::load_q_weights(dir, "naf", "naf", &mut agent.net, &mut agent.target_net, &mut agent.adam)?;
+        agent.core.restore(&meta)?;
         Ok(agent)
     }
 
-    fn weight_set(&self) -> Result<critic::WeightSet> {
-        critic::WeightSet::new().net("naf", &self.net)?.net("naf_target", &self.target_net)?.adam("naf", &self.adam)
-    }
-
-    /// μ(s) in the unit box, into `scratch.unit_action`.
+    /// μ(s) in the unit box, into the core's `unit_action`.
     fn greedy_action(&mut self, obs: &[f32]) -> Result<()> {
         let raw = critic::forward(&self.net, obs, 1, &mut self.act_ws, "NAF")?;
-        self.head.mean_action(raw, &mut self.scratch.unit_action);
+        self.head.mean_action(raw, &mut self.core.unit_action);
+        Ok(())
+    }
+}
+
+impl OffPolicyAgent for Naf {
+    fn core(&mut self) -> &mut OffPolicyCore {
+        &mut self.core
+    }
+
+    /// μ(s) plus the exploration noise.
+    fn explore(&mut self) -> Result<()> {
+        let obs = self.core.collector.observation()?;
+        let raw = critic::forward(&self.net, obs, 1, &mut self.act_ws, "NAF")?;
+        self.head.mean_action(raw, &mut self.core.unit_action);
+        self.noise.perturb(&mut self.core.explore_rng, &mut self.core.unit_action);
         Ok(())
     }
 
-    /// One gradient step on a minibatch; returns (loss, mean Q(s, a) of the batch).
-    fn gradient_step(&mut self) -> Result<(f64, f64)> {
-        let Self {
-            config,
-            buffer,
-            scratch: s,
-            net,
-            target_net,
-            adam,
-            head,
-            ws,
-            target_ws,
-            update_rng,
-            act_dim,
-            step,
-            n_updates,
-            ..
-        } = self;
-        let (b, ad) = (config.batch_size, *act_dim);
+    /// The Ornstein–Uhlenbeck state restarts from zero with each episode.
+    fn after_env_step(&mut self, episode_ended: bool) {
+        if episode_ended {
+            self.noise.reset();
+        }
+    }
+
+    /// One gradient step on a minibatch; logs the loss and the batch's mean Q(s, a).
+    fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()> {
+        let Self { config, core, scratch: s, net, target_net, adam, head, ws, target_ws, .. } = self;
+        let (b, ad) = (config.batch_size, core.act_dim);
         let raw_dim = NafHead::raw_dim(ad);
-        buffer.sample_into(b, update_rng, &mut s.batch)?;
+        core.sample(b)?;
+        let OffPolicyCore { batch, step, n_updates, .. } = core;
 
         // y = r + γ (1 − terminated) max_a' Q'(s', a') = r + γ (1 − terminated) V'(s') (notes §7.5).
-        let raw_next = critic::forward(target_net, &s.batch.next_obs, b, target_ws, "target NAF")?;
+        let raw_next = critic::forward(target_net, &batch.next_obs, b, target_ws, "target NAF")?;
         for (v, row) in s.next_values.iter_mut().zip(raw_next.chunks_exact(raw_dim)) {
             *v = NafHead::value(row);
         }
-        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.next_values, config.gamma, &mut s.target);
+        critic::bellman_target(&batch.rewards, &batch.terminated, &s.next_values, config.gamma, &mut s.target);
 
         // Regression of Q(s, a) on y (notes §7.2), the gradient through the quadratic head by hand.
-        let raw = critic::forward(net, &s.batch.obs, b, ws, "NAF")?;
+        let raw = critic::forward(net, &batch.obs, b, ws, "NAF")?;
         let delta_h = config.huber_delta as f32;
         let (mut loss, mut q_sum) = (0.0f64, 0.0f64);
         for (i, (row, grad_row)) in raw.chunks_exact(raw_dim).zip(s.grad_raw.chunks_exact_mut(raw_dim)).enumerate() {
-            let action = &s.batch.actions[i * ad..(i + 1) * ad];
+            let action = &batch.actions[i * ad..(i + 1) * ad];
             let q = head.q_value(row, action);
             let delta = q - s.target[i];
             let (l, g) = match config.loss {
@@ -563,7 +553,9 @@ impl Naf {
         critic::adam_step(adam, net, &s.grads, "NAF")?;
         critic::polyak(target_net, net, config.tau)?;
         *n_updates += 1;
-        Ok((loss, q_sum / b as f64))
+        losses.add("train/loss", loss);
+        losses.add("train/q_mean", q_sum / b as f64);
+        Ok(())
     }
 }
 
@@ -573,81 +565,20 @@ impl Agent for Naf {
     }
 
     fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
-        if obs.len() != self.obs_dim {
-            return Err(HarnessError::InvalidArgument(format!(
-                "naf: observation of {} values, the agent expects {}",
-                obs.len(),
-                self.obs_dim
-            )));
-        }
+        self.core.check_obs(obs)?;
         self.greedy_action(obs)?;
         if !deterministic {
-            // Independent Gaussian draws here: the OU state belongs to the training episode.
-            let sigma = self.config.exploration_noise as f32;
-            let mut draw = [0.0f32; 1];
-            for a in &mut self.scratch.unit_action {
-                critic::fill_standard_normal(&mut self.explore_rng, &mut draw);
-                *a = (*a + sigma * draw[0]).clamp(-1.0, 1.0);
-            }
+            self.noise.perturb_independent(&mut self.core.explore_rng, &mut self.core.unit_action);
         }
-        let mut env_action = vec![0.0; self.act_dim];
-        self.collector.scaler().to_env(&self.scratch.unit_action, &mut env_action);
-        Ok(Action::Continuous(env_action))
+        Ok(self.core.env_action())
     }
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
-        let schedule = self.config.schedule();
-        let mut losses = LossMeans::default();
-        while self.step < total_steps && !ctx.should_stop() {
-            // Uniform warm-up, then μ(s) + noise.
-            if self.step < self.config.learning_starts {
-                critic::uniform_unit_action(&mut self.explore_rng, &mut self.scratch.unit_action);
-            } else {
-                let obs = self.collector.observation()?;
-                let raw = critic::forward(&self.net, obs, 1, &mut self.act_ws, "NAF")?;
-                self.head.mean_action(raw, &mut self.scratch.unit_action);
-                self.noise.perturb(&mut self.explore_rng, &mut self.scratch.unit_action);
-            }
-            self.step += 1;
-            let ended = self.collector.step(&self.scratch.unit_action, &mut self.buffer, ctx, self.step)?;
-            if ended {
-                self.noise.reset();
-            }
-            let n = schedule.on_env_step(&mut self.schedule, ended);
-            if n > 0 && self.step > self.config.learning_starts && self.buffer.len() >= self.config.batch_size {
-                for _ in 0..n {
-                    let (loss, q_mean) = self.gradient_step()?;
-                    losses.add("train/loss", loss);
-                    losses.add("train/q_mean", q_mean);
-                    if ctx.should_stop() {
-                        break;
-                    }
-                }
-                if self.step.is_multiple_of(1000) || ended {
-                    losses.flush(ctx, self.step)?;
-                    ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
-                }
-            }
-            let step = self.step;
-            if ctx.on_step(self, step)?.is_break() {
-                break;
-            }
-        }
-        losses.flush(ctx, self.step)?;
-        Ok(())
+        off_policy::learn(self, total_steps, ctx)
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        let extra = serde_json::json!({
-            "seed": self.seed,
-            "n_updates": self.n_updates,
-            "schedule": self.schedule,
-            "explore_rng": RngState::capture(&self.explore_rng),
-            "update_rng": RngState::capture(&self.update_rng),
-            "adam_steps": self.adam.steps(),
-        });
-        let env_id = self.collector.env().spec().id.clone();
-        let toml = config_to_toml(&self.config)?;
-        critic::save_weights(dir, &self.weight_set()?, "naf", &env_id, self.step, &toml, extra)
+        let weights = off_policy::q_weight_set("naf", &self.net, &self.target_net, &self.adam)?;
+        self.core.save(dir, &weights, &config_to_toml(&self.config)?, off_policy::adam_steps_extra(&self.adam))
     }
 }

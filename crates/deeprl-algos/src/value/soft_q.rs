@@ -30,7 +30,8 @@ use serde::{Deserialize, Serialize};
 use super::dqn::{QLoss, linear_schedule, q_loss_and_gradient};
 use super::qnet::argmax;
 use crate::common::EnvFn;
-use crate::continuous::critic::{self, LossMeans, RngState, WeightSet};
+use crate::continuous::critic::{self, LossMeans, RngState};
+use crate::continuous::off_policy::{load_q_weights, q_weight_set};
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 
@@ -400,12 +401,8 @@ impl SoftQ {
         let config: SoftQConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
         let seed = critic::extra_field(&meta.extra, "seed")?;
         let mut agent = Self::new(config, env, seed)?;
-        let weights = agent.weight_set()?;
-        let meta = critic::load_weights(dir, &weights, "soft_q")?;
+        let meta = load_q_weights(dir, "soft_q", "q", &mut agent.q, &mut agent.q_target, &mut agent.adam)?;
         let extra = &meta.extra;
-        weights.load_net("q", &mut agent.q)?;
-        weights.load_net("q_target", &mut agent.q_target)?;
-        weights.load_adam("q", &mut agent.adam, critic::extra_field(extra, "adam_steps")?)?;
         agent.step = meta.step;
         agent.n_updates = critic::extra_field(extra, "n_updates")?;
         agent.schedule_total = critic::extra_field(extra, "schedule_total")?;
@@ -415,10 +412,6 @@ impl SoftQ {
         // The buffer is not saved: a resumed run refills it and starts a fresh episode.
         agent.next_reset_seed = Some(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
         Ok(agent)
-    }
-
-    fn weight_set(&self) -> Result<WeightSet> {
-        WeightSet::new().net("q", &self.q)?.net("q_target", &self.q_target)?.adam("q", &self.adam)
     }
 
     /// One gradient step on a uniform minibatch; returns the loss.
@@ -566,6 +559,7 @@ impl Agent for SoftQ {
             "update_rng": RngState::capture(&self.update_rng),
             "adam_steps": self.adam.steps(),
         });
-        critic::save_weights(dir, &self.weight_set()?, "soft_q", &self.env_id, self.step, &self.config_toml, extra)
+        let weights = q_weight_set("q", &self.q, &self.q_target, &self.adam)?;
+        critic::save_weights(dir, &weights, "soft_q", &self.env_id, self.step, &self.config_toml, extra)
     }
 }

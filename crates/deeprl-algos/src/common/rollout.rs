@@ -649,4 +649,71 @@ mod tests {
         }
         Ok(())
     }
+    #[test]
+    fn running_return_of_the_reward_normaliser_restarts_after_a_truncation() -> Result<()> {
+        // CartPole with a 2-step limit (the pole cannot fall that fast): rewards are all 1 and
+        // every second step truncates. With γ = ½ the running return is G = 1, 1.5 | 1, 1.5 —
+        // SB3's VecNormalize zeroes it at every done, truncations included (without the reset
+        // the third value would be 1.75).
+        let venv = SyncVecEnv::from_fn(1, |_| {
+            let env = deeprl_envs::registry::make_unwrapped("CartPole-v1")?;
+            Ok(Box::new(TimeLimit::new(env, 2)) as Box<dyn deeprl_core::Env>)
+        })?;
+        let mut collector = RolloutCollector::new(Box::new(venv), None, Some(RewardNormalizer::new(1, 0.5, 10.0)))?;
+        collector.reset(3)?;
+        let mut buffer = RolloutBuffer::new(4, 1, 4, 1);
+        let mut rng = deeprl_core::seeding::rng_from_seed(0);
+        collector.collect(&mut FirstCoordinate, &mut rng, &mut buffer, &mut Vec::new())?;
+        assert_eq!(buffer.truncated, [false, true, false, true]);
+        let mut rms = RunningMeanStd::new(1);
+        for (t, g) in [1.0f32, 1.5, 1.0, 1.5].into_iter().enumerate() {
+            rms.update_batch(&[g]);
+            // Reward 1 scaled by 1/√(var + ε), clipped to ±10 (the first step, with var ≈ 0, is).
+            let want = ((1.0 / (rms.var[0] + DEFAULT_EPSILON).sqrt()) as f32).min(10.0);
+            assert!((buffer.rewards[t] - want).abs() < 1e-5, "step {t}: {} vs {want}", buffer.rewards[t]);
+        }
+        let norm = collector.reward_normalizer().map(|n| (n.returns[0], n.rms.count));
+        assert_eq!(norm, Some((0.0, RunningMeanStd::INITIAL_COUNT + 4.0)));
+        Ok(())
+    }
+
+    #[test]
+    fn observation_statistics_skip_the_final_observation_which_is_normalised_for_bootstrapping() -> Result<()> {
+        // As SB3's VecNormalize: the running statistics see the reset observation and every
+        // observation returned by step (the next episode's first one after a done), never the
+        // real final observation; that one is normalised with the statistics of its step to
+        // bootstrap the truncated step's value.
+        let make = || {
+            SyncVecEnv::from_fn(1, |_| {
+                let env = deeprl_envs::registry::make_unwrapped("CartPole-v1")?;
+                Ok(Box::new(TimeLimit::new(env, 3)) as Box<dyn deeprl_core::Env>)
+            })
+        };
+        let mut collector = RolloutCollector::new(Box::new(make()?), Some(ObsNormalizer::new(4, 10.0)), None)?;
+        collector.reset(11)?;
+        let mut buffer = RolloutBuffer::new(4, 1, 4, 1);
+        let mut rng = deeprl_core::seeding::rng_from_seed(0);
+        collector.collect(&mut FirstCoordinate, &mut rng, &mut buffer, &mut Vec::new())?;
+        // The same environment stepped by hand with the policy's action (always 0).
+        let mut shadow = make()?;
+        let mut rms = RunningMeanStd::new(4);
+        rms.update_batch(shadow.reset(Some(11))?.obs());
+        let mut expected_final_value = None;
+        for t in 0..4 {
+            let batch = shadow.step(&[Action::Discrete(0)])?;
+            rms.update_batch(batch.obs());
+            if let Some(last) = batch.final_obs(0) {
+                assert_eq!(t, 2, "the 3-step limit truncates the third step");
+                let mut z = last.to_vec();
+                rms.normalize(&mut z, DEFAULT_EPSILON, Some(10.0));
+                expected_final_value = Some(z[0]);
+            }
+        }
+        let stats = collector.obs_normalizer().map(|n| n.rms.clone());
+        assert_eq!(stats.as_ref().map(|s| s.count), Some(RunningMeanStd::INITIAL_COUNT + 5.0));
+        assert_eq!(stats, Some(rms), "statistics of the reset and stepped observations only");
+        assert!(buffer.truncated[2]);
+        assert_eq!(Some(buffer.final_values[2]), expected_final_value);
+        Ok(())
+    }
 }

@@ -1019,6 +1019,8 @@ pub(crate) fn replicate_env(env: Box<dyn Env>, n: usize) -> Result<Box<dyn VecEn
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
+    /// Step budget when the command line gives none (RL-Zoo's `n_timesteps`).
+    pub total_steps: u64,
     /// Number of synchronous environments.
     pub n_envs: usize,
     /// Steps per environment per rollout.
@@ -1103,6 +1105,7 @@ pub struct PpoConfig {
 impl Default for PpoConfig {
     fn default() -> Self {
         Self {
+            total_steps: 100_000,
             n_envs: 8,
             n_steps: 256,
             batch_size: 64,
@@ -1746,7 +1749,7 @@ where
         read_checkpoint_meta(dir).map_err(|e| HarnessError::algorithm(format!("reading the {label} checkpoint"), e))?;
     if meta.algorithm != algo {
         return Err(HarnessError::InvalidArgument(format!(
-            "{} holds a {} checkpoint, not a {label} one",
+            "{} holds a checkpoint of {}, not of {label}",
             dir.display(),
             meta.algorithm
         )));

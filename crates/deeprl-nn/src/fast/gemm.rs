@@ -10,9 +10,11 @@
 //! - otherwise, by default ([`Kernel::GemmCrate`]), the `gemm` crate's results (the kernels
 //!   candle 0.11 uses): on CPUs with AVX-512F our own kernels compute the shapes of RL networks
 //!   the crate is slow at (k ≤ 512: few columns or rows, k ≤ 2; middle layers too when
-//!   splitting over threads) with exactly the crate's arithmetic per element, so the results are
-//!   bit-identical to the crate's; the rest goes to the crate itself. [`Kernel::GemmCrateOnly`] sends everything to the crate, and
-//!   [`Kernel::Blocked`] everything to our register-blocked kernel ([`matmul_blocked`]).
+//!   splitting over threads, and shallow weight gradients, on packed column panels of op(B)
+//!   that stay in L1, see gemm_packed.rs) with exactly the crate's arithmetic per element, so
+//!   the results are bit-identical to the crate's; the rest goes to the crate itself.
+//!   [`Kernel::GemmCrateOnly`] sends everything to the crate, and [`Kernel::Blocked`]
+//!   everything to our register-blocked kernel ([`matmul_blocked`]).
 //!
 //! Products run on the calling thread unless [`set_threads`] says otherwise; then big products
 //! are split over column panels or row blocks of C (never over k) between the caller and
@@ -26,6 +28,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use super::mlp::kernels::multiversion;
 use crate::error::{NnError, Result};
 
+#[path = "gemm_packed.rs"]
+#[cfg(target_arch = "x86_64")]
+mod packed;
 #[path = "gemm_pool.rs"]
 #[cfg(target_arch = "x86_64")]
 mod pool;
@@ -261,6 +266,9 @@ enum Path {
     FewColumns,
     /// One FMA chain per element in 12 × 32 register tiles ([`avx512::panels`]).
     Tiles,
+    /// One FMA chain per element in 12 × 32 register tiles over packed column panels of op(B)
+    /// ([`packed::matmul`]).
+    Packed,
 }
 
 /// Deepest k for which the `gemm` crate sums every element in one FMA chain (its depth blocks
@@ -292,16 +300,28 @@ fn crate_identical_path(m: usize, n: usize, k: usize, a: &Mat<'_>, b: &Mat<'_>, 
     if n <= FEW_COLUMNS_MAX && (a.transposed || n > 8) {
         return Some(Path::FewColumns);
     }
-    // On one thread the crate's packed operands stream better through the caches than our
-    // in-place reads on most middle layers (measured 3–15% faster at 256×64×64, 256×256×256,
-    // 100×300×400 in all three patterns); ours win on few rows, on forward products with few
-    // columns (no lane wasted on packing edges) and on forward products of at most 64 rows
-    // (64×256×256: 15–20% faster). With more threads ours run them all, split over the helpers.
-    let ours_faster = m <= 16 || n <= 8 || (!a.transposed && b.transposed && m <= 64);
-    if threads <= 1 && !ours_faster {
+    // Few rows or few columns: the 12 × 32 tiles reading B in place waste the least (no lane
+    // spent on a packing edge).
+    if m <= 16 || n <= 8 {
+        return Some(Path::Tiles);
+    }
+    // Middle layers on one thread: measured (benches/gemm.rs, loaded 2-core box, best of 150
+    // 1 ms windows) the crate and our packed panels are within ±10% of each other at 64–400
+    // rows/columns and k = 64–400, except forward products of at most 64 rows (our in-place
+    // tiles 1.1–1.3× faster) and weight gradients of depth ≤ 64 (packed panels 1.0–1.15×).
+    // With more threads our packed panels run them all, split over the helpers (0.9–1.9× the
+    // crate on rayon, measured with the second core often busy; mostly at least as fast as the
+    // in-place tiles, whose transposed copy of B is made on the calling thread alone).
+    if threads <= 1 {
+        if !a.transposed && b.transposed && m <= 64 {
+            return Some(Path::Tiles);
+        }
+        if a.transposed && !b.transposed && k <= 64 {
+            return Some(Path::Packed);
+        }
         return None;
     }
-    Some(Path::Tiles)
+    Some(Path::Packed)
 }
 
 /// Runs `f(first, last)` over units `0 .. units` of a product of `flops` operations, split
@@ -365,6 +385,26 @@ unsafe fn run_path(
     let flops = 2 * m * n * k;
     match path {
         Path::Tiles => matmul_avx512(m, n, k, alpha, a, b, beta, c, threads),
+        Path::Packed => {
+            let (a_rs, a_cs) = a.op_strides();
+            let (b_rs, b_cs) = b.op_strides();
+            let prod = packed::Product {
+                m,
+                n,
+                k,
+                a: a.data.as_ptr(),
+                a_rs: a_rs as usize,
+                a_cs: a_cs as usize,
+                b: b.data.as_ptr(),
+                b_rs: b_rs as usize,
+                b_cs: b_cs as usize,
+                alpha,
+                beta,
+            };
+            // SAFETY: AVX-512F was detected; the operands hold the checked shapes and `c` is a
+            // unique borrow of m·n values.
+            unsafe { packed::matmul(&prod, c.as_mut_ptr(), threads) };
+        }
         Path::Depth2 => {
             let (a_rs, a_cs) = if a.transposed { (1, a.cols) } else { (a.cols, 1) };
             let run = |b_data: &[f32], c: &mut [f32]| {
@@ -866,7 +906,7 @@ mod avx512 {
     /// Transposes 16 rows of 16 floats in registers (unpack pairs, then 64-bit pairs, then
     /// 128-bit lanes twice).
     #[inline(always)]
-    fn transpose16(r: &mut [__m512; 16]) {
+    pub(super) fn transpose16(r: &mut [__m512; 16]) {
         // SAFETY: register-only AVX-512F shuffles; callers run with AVX-512F enabled.
         unsafe {
             let mut t = [_mm512_setzero_ps(); 16];
@@ -1051,6 +1091,47 @@ mod tests {
     }
 
     #[test]
+    fn packed_panels_match_the_gemm_crate_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        // Rows and columns off the 12 × 32 tile (and under one tile), depths 3..=512, the DQN,
+        // SAC and TD3 middle layers; every pattern, α ≠ 1, β ∈ {0, 1, 0.5, -1.5} (-1.5·C is
+        // rounded, so a fused β·C + α·acc would show), one and two threads.
+        let shapes = [
+            (25, 33, 3),
+            (13, 70, 100),
+            (37, 49, 512),
+            (257, 31, 17),
+            (64, 256, 256),
+            (100, 300, 400),
+            (256, 400, 300),
+            (300, 400, 64),
+            (50, 17, 5),
+        ];
+        for (s, &(m, n, k)) in shapes.iter().enumerate() {
+            for (a_t, b_t) in [(false, true), (false, false), (true, false), (true, true)] {
+                let case = Case::new(m, n, k, a_t, b_t, 40 + s as u64);
+                let c0 = values(41 + s as u64, m * n);
+                for (alpha, beta) in [(1.0, 0.0), (0.75, 0.0), (0.75, 1.0), (1.0, 1.0), (-1.25, 0.5), (0.5, -1.5)] {
+                    let want = case.gemm_crate(alpha, beta, &c0);
+                    for threads in [1, 2] {
+                        let (a, b) = case.mats();
+                        let mut got = if beta == 0.0 { vec![f32::NAN; m * n] } else { c0.clone() };
+                        // SAFETY: AVX-512F was detected; the operands hold the case's shapes.
+                        unsafe { run_path(Path::Packed, m, n, k, alpha, a, b, beta, &mut got, threads) };
+                        assert_bits_equal(
+                            &got,
+                            &want,
+                            &format!("packed {} threads={threads}", case.label(alpha, beta)),
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn every_kernel_matches_the_f64_reference() {
         for &m in &SMALL {
             for &n in &SMALL {
@@ -1180,12 +1261,17 @@ mod tests {
         assert_eq!(case(256, 64, 2, false, false), Some(Path::Depth2));
         assert_eq!(case(64, 256, 256, false, true), Some(Path::Tiles));
         assert_eq!(case(2, 64, 256, true, false), Some(Path::Tiles));
-        // Middle layers: the crate on one thread, ours (split over the helpers) on two.
+        // Middle layers: the crate on one thread (but shallow weight gradients on the packed
+        // panels), the packed panels (split over the helpers) on two.
         assert_eq!(case(256, 64, 64, false, true), None);
         assert_eq!(case(256, 64, 64, false, false), None);
-        let c = Case::new(256, 64, 64, true, false, 1);
-        let (a, b) = c.mats();
-        assert_eq!(crate_identical_path(256, 64, 64, &a, &b, 2), Some(Path::Tiles));
+        assert_eq!(case(256, 256, 64, true, false), Some(Path::Packed));
+        assert_eq!(case(256, 256, 256, true, false), None);
+        for (a_t, b_t) in [(false, true), (false, false), (true, false)] {
+            let c = Case::new(256, 64, 64, a_t, b_t, 1);
+            let (a, b) = c.mats();
+            assert_eq!(crate_identical_path(256, 64, 64, &a, &b, 2), Some(Path::Packed));
+        }
         // The crate's horizontal kernels and split depth blocks stay with the crate.
         assert_eq!(case(64, 2, 64, false, true), None);
         assert_eq!(case(64, 64, 600, true, false), None);

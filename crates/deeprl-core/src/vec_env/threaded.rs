@@ -2,9 +2,10 @@
 
 use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, RecvError, SyncSender, TryRecvError, sync_channel};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use crate::env::{Action, Env, EnvSpec};
 use crate::error::{CoreError, Result};
@@ -63,6 +64,25 @@ pub struct ThreadedVecEnv<E: Env + 'static = Box<dyn Env>> {
     sent: Vec<bool>,
 }
 
+/// How long a worker polls for its next command before it blocks.
+const SPIN: Duration = Duration::from_micros(100);
+
+/// `rx.recv()`, polling for up to [`SPIN`] first: commands come every 10-200 µs, and a blocked
+/// worker's idle (virtual) CPU can take longer than that to wake (measured: HalfCheetah-v5, 8
+/// envs on 2 workers, 10-11k env steps/s blocking at once, 40-50k polling first). The main
+/// thread blocks while it waits for the workers, so the two of them have the CPUs.
+fn recv_soon<T>(rx: &Receiver<T>) -> std::result::Result<T, RecvError> {
+    let start = Instant::now();
+    loop {
+        match rx.try_recv() {
+            Ok(value) => return Ok(value),
+            Err(TryRecvError::Disconnected) => return Err(RecvError),
+            Err(TryRecvError::Empty) if start.elapsed() >= SPIN => return rx.recv(),
+            Err(TryRecvError::Empty) => std::hint::spin_loop(),
+        }
+    }
+}
+
 fn panic_message(payload: &(dyn Any + Send)) -> String {
     if let Some(s) = payload.downcast_ref::<&str>() {
         (*s).to_string()
@@ -79,7 +99,7 @@ fn worker_loop<E: Env>(
     commands: &Receiver<Command>,
     results: &SyncSender<Result<()>>,
 ) {
-    while let Ok(command) = commands.recv() {
+    while let Ok(command) = recv_soon(commands) {
         let run = |f: &mut dyn FnMut(&mut Shared<E>) -> Result<()>| -> Result<()> {
             let mut guard = shared.lock().map_err(|_| CoreError::Worker {
                 index: first,

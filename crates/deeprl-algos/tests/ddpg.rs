@@ -1,22 +1,15 @@
 //! DDPG: its config maps onto TD3 with one critic, no smoothing and no delay; save/load; and
 //! learning on Pendulum-v1.
 
+mod common;
+
+use common::quiet;
 use std::time::Instant;
 
 use deeprl_algos::continuous::ddpg::{Ddpg, DdpgConfig};
 use deeprl_algos::harness::Agent;
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
 use deeprl_algos::harness::config::ConfigBuilder;
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::progress::ProgressMode;
-
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
-}
 
 #[test]
 fn ddpg_is_td3_without_its_three_tricks() {

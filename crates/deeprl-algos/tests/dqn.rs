@@ -1,6 +1,9 @@
 //! DQN: learning on CartPole with fixed seeds, every variant learning something, truncation
 //! bootstrapping, checkpoints and resume, the CNN encoder on a tiny image task, config errors.
 
+mod common;
+
+use common::quiet;
 use std::sync::Once;
 
 use deeprl_algos::harness::callbacks::{EvalCallback, StopReason, TrainContext, TrainOptions, train};
@@ -15,14 +18,6 @@ fn init_threads() {
     static ONCE: Once = Once::new();
     // SAFETY: run before any candle work in this test binary; tests share the setting.
     ONCE.call_once(|| unsafe { deeprl_nn::set_num_threads(1) }.expect("thread count"));
-}
-
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
 }
 
 fn cartpole() -> Box<dyn Env> {

@@ -2,20 +2,13 @@
 //! bit-identical to the one-thread run (its own binary, because the thread count is
 //! process-wide).
 
+mod common;
+
+use common::quiet;
 use deeprl_algos::continuous::sac::{Sac, SacConfig};
 use deeprl_algos::continuous::td3::{Td3, Td3Config};
 use deeprl_algos::harness::Agent;
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
-use deeprl_algos::harness::progress::ProgressMode;
 use deeprl_core::Action;
-
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
-}
 
 /// Deterministic actions of `agent` on fixed Pendulum observations, as bits.
 fn probe(agent: &mut dyn Agent) -> Vec<u32> {

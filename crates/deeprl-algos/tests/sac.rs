@@ -1,6 +1,9 @@
 //! SAC: the squashed-Gaussian log-probability and its gradients against closed forms and
 //! finite differences, the temperature loss, save/load, and learning on Pendulum-v1.
 
+mod common;
+
+use common::quiet;
 use std::time::Instant;
 
 use deeprl_algos::continuous::sac::{
@@ -8,9 +11,7 @@ use deeprl_algos::continuous::sac::{
     sde_sample, squashed_gaussian_sample, temperature_loss_and_grad,
 };
 use deeprl_algos::harness::Agent;
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::progress::ProgressMode;
 use deeprl_core::Action;
 use deeprl_nn::candle_core::{Device, Tensor};
 use deeprl_nn::{Distribution, TanhGaussian};
@@ -18,14 +19,6 @@ use deeprl_nn::{Distribution, TanhGaussian};
 fn one_thread() {
     // SAFETY: called before any other thread of this test touches the environment.
     unsafe { deeprl_nn::set_num_threads(1) }.unwrap();
-}
-
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
 }
 
 #[test]

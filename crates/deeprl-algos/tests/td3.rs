@@ -2,6 +2,9 @@
 //! target on hand examples, Polyak averaging, the critic's input gradient against the full
 //! backward pass, action scaling, the schedule, save/load, and learning on Pendulum-v1.
 
+mod common;
+
+use common::quiet;
 use std::time::Instant;
 
 use deeprl_algos::continuous::critic::{
@@ -9,9 +12,7 @@ use deeprl_algos::continuous::critic::{
 };
 use deeprl_algos::continuous::td3::{Td3, Td3Config};
 use deeprl_algos::harness::Agent;
-use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::harness::progress::ProgressMode;
 use deeprl_core::seeding::rng_from_seed;
 use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Space};
@@ -21,14 +22,6 @@ use deeprl_nn::{Activation, MlpConfig};
 fn one_thread() {
     // SAFETY: called before any other thread of this test touches the environment.
     unsafe { deeprl_nn::set_num_threads(1) }.unwrap();
-}
-
-fn quiet(total: u64) -> TrainContext {
-    let mut options = TrainOptions::new(total);
-    options.progress = ProgressMode::Silent;
-    options.stop_on_ctrl_c = false;
-    options.save_final = false;
-    TrainContext::in_memory(options)
 }
 
 #[test]

@@ -251,7 +251,8 @@ pub fn adam_step(adam: &mut fast::Adam, net: &mut FastMlp, grads: &[f32], what: 
 /// gradient step — and returns both results in that order. When the network layer may use two
 /// threads (`deeprl_nn::set_num_threads(2)`, the CLI's `--threads 2`), critic 1 runs on a
 /// second thread while critic 0 runs on this one, each keeping its matrix products on its own
-/// thread (one hand-off per call instead of one per product); otherwise one after the other.
+/// thread (one hand-off per call, to a persistent helper thread: [`fast::parallel::join`],
+/// instead of one per product); otherwise one after the other.
 /// Each critic's arithmetic is the same either way, so results do not depend on the thread
 /// count. A panic on the second thread is re-raised here.
 pub fn for_both_critics<T: Send, R: Send>(
@@ -259,18 +260,9 @@ pub fn for_both_critics<T: Send, R: Send>(
     work: impl Fn(usize, T) -> Result<R> + Sync,
 ) -> Result<[R; 2]> {
     let [first, second] = parts;
-    if fast::gemm::allowed_threads() < 2 {
-        let r0 = work(0, first)?;
-        let r1 = work(1, second)?;
-        return Ok([r0, r1]);
-    }
     let work = &work;
-    std::thread::scope(|scope| {
-        let handle = scope.spawn(move || fast::gemm::on_this_thread(|| work(1, second)));
-        let r0 = fast::gemm::on_this_thread(|| work(0, first));
-        let r1 = handle.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-        Ok([r0?, r1?])
-    })
+    let (r0, r1) = fast::parallel::join(move || work(0, first), move || work(1, second));
+    Ok([r0?, r1?])
 }
 
 /// `qs[i] = nets[i](input)` for each critic (one or two, each with its workspace): the two

@@ -133,20 +133,95 @@ fn sum_of_squares(values: &[f32]) -> f64 {
     acc.iter().map(|&a| f64::from(a)).sum::<f64>() + tail
 }
 
-/// The MLP back end: `body` is the whole network (plain) or the shared trunk (dueling, then
-/// `head` maps its features to `[V, A…]`).
+/// One thread's buffers for forward and backward passes over some rows of a batch.
 #[derive(Debug)]
-struct FastQ {
-    body: FastMlp,
-    head: Option<FastMlp>,
+struct Lane {
     infer: (Workspace, Option<Workspace>),
     train: (Workspace, Option<Workspace>),
-    q_infer: Vec<f32>,
-    q_train: Vec<f32>,
     grads_body: Vec<f32>,
     grads_head: Vec<f32>,
     grad_va: Vec<f32>,
     grad_features: Vec<f32>,
+}
+
+impl Lane {
+    fn new(body: &FastMlp, head: Option<&FastMlp>, max_batch: usize, n: usize) -> Result<Self> {
+        let workspaces = |b: usize| -> Result<(Workspace, Option<Workspace>)> {
+            Ok((body.workspace(b)?, head.map(|h| h.workspace(b)).transpose()?))
+        };
+        let features = head.map_or(0, FastMlp::input_dim);
+        Ok(Self {
+            infer: workspaces(max_batch)?,
+            train: workspaces(max_batch)?,
+            grads_body: body.zero_grads(),
+            grads_head: head.map_or_else(Vec::new, FastMlp::zero_grads),
+            grad_va: vec![0.0; if head.is_some() { max_batch * (n + 1) } else { 0 }],
+            grad_features: vec![0.0; max_batch * features],
+        })
+    }
+
+    /// `q = Q(obs, ·)` for `rows` rows, through the training or the inference buffers.
+    fn forward(&mut self, nets: Nets<'_>, obs: &[f32], rows: usize, train: bool, q: &mut [f32]) -> Result<()> {
+        let ws = if train { &mut self.train } else { &mut self.infer };
+        let out = nets.body.forward_ws(obs, rows, &mut ws.0)?;
+        match (nets.head, ws.1.as_mut()) {
+            (Some(head), Some(head_ws)) => dueling_combine(head.forward_ws(out, rows, head_ws)?, nets.n, q),
+            _ => q.copy_from_slice(out),
+        }
+        Ok(())
+    }
+
+    /// This lane's gradients (overwritten) from `grad_q` over its last training forward pass.
+    fn backward(&mut self, nets: Nets<'_>, grad_q: &[f32]) -> Result<()> {
+        let rows = self.train.0.batch();
+        match (nets.head, self.train.1.as_mut()) {
+            (Some(head), Some(head_ws)) => {
+                let grad_va = &mut self.grad_va[..rows * (nets.n + 1)];
+                dueling_backward(grad_q, nets.n, grad_va);
+                let grad_features = &mut self.grad_features[..rows * head.input_dim()];
+                head.backward(head_ws, grad_va, &mut self.grads_head, Some(grad_features))?;
+                nets.body.backward(&mut self.train.0, grad_features, &mut self.grads_body, None)
+            }
+            _ => nets.body.backward(&mut self.train.0, grad_q, &mut self.grads_body, None),
+        }
+    }
+}
+
+/// The networks a [`Lane`] runs, shared read-only between the two threads of a split step.
+#[derive(Clone, Copy)]
+struct Nets<'a> {
+    body: &'a FastMlp,
+    head: Option<&'a FastMlp>,
+    n: usize,
+}
+
+/// Fewest rows a batch needs to be split between two threads (16 per thread: below that the
+/// hand-off costs more than the second core saves).
+const SPLIT_MIN_ROWS: usize = 32;
+
+/// The MLP back end: `body` is the whole network (plain) or the shared trunk (dueling, then
+/// `head` maps its features to `[V, A…]`).
+///
+/// With two threads (`--threads 2`) a batch of at least [`SPLIT_MIN_ROWS`] rows is split in
+/// two halves, each run forward and backward on its own core ([`fast::parallel::join`]) into
+/// its own partial gradient; the halves are summed, clipped and stepped on both cores too.
+/// That is one hand-off per pass instead of one per matrix product. Results then differ from
+/// one thread's in the last bits (the sum over rows is taken in two parts), but are the same
+/// for every run with two threads.
+#[derive(Debug)]
+struct FastQ {
+    body: FastMlp,
+    head: Option<FastMlp>,
+    n_actions: usize,
+    max_batch: usize,
+    lane: Lane,
+    /// The second thread's buffers, made on the first split pass.
+    second: Option<Box<Lane>>,
+    q_infer: Vec<f32>,
+    q_train: Vec<f32>,
+    /// Rows of the last training forward pass, and how many of them went to the first lane
+    /// (all of them unless it was split).
+    train_rows: (usize, usize),
     adam: Option<(fast::Adam, fast::Adam)>,
 }
 
@@ -169,67 +244,93 @@ impl FastQ {
             let config = MlpConfig::new(obs_dim, &spec.hidden, n).activation(spec.activation).torch_default_init();
             (FastMlp::new(&config, rng)?, None)
         };
-        let workspaces = |b: usize| -> Result<(Workspace, Option<Workspace>)> {
-            Ok((body.workspace(b)?, head.as_ref().map(|h| h.workspace(b)).transpose()?))
-        };
-        let features = head.as_ref().map_or(0, FastMlp::input_dim);
         Ok(Self {
-            infer: workspaces(max_batch)?,
-            train: workspaces(max_batch)?,
+            lane: Lane::new(&body, head.as_ref(), max_batch, n)?,
+            second: None,
             q_infer: vec![0.0; max_batch * n],
             q_train: vec![0.0; max_batch * n],
-            grads_body: body.zero_grads(),
-            grads_head: head.as_ref().map_or_else(Vec::new, FastMlp::zero_grads),
-            grad_va: vec![0.0; if head.is_some() { max_batch * (n + 1) } else { 0 }],
-            grad_features: vec![0.0; max_batch * features],
+            train_rows: (0, 0),
+            n_actions: n,
+            max_batch,
             body,
             head,
             adam: None,
         })
     }
 
-    fn forward(&mut self, obs: &[f32], batch: usize, train: bool, n: usize) -> Result<&[f32]> {
-        let (ws, q) = if train { (&mut self.train, &mut self.q_train) } else { (&mut self.infer, &mut self.q_infer) };
-        let out = self.body.forward_ws(obs, batch, &mut ws.0)?;
-        match (&self.head, ws.1.as_mut()) {
-            (Some(head), Some(head_ws)) => {
-                let va = head.forward_ws(out, batch, head_ws)?;
-                dueling_combine(va, n, &mut q[..batch * n]);
-                Ok(&q[..batch * n])
-            }
-            _ => Ok(out),
-        }
+    /// Rows of a `batch`-row pass that the first thread takes: half when it is split.
+    fn split_rows(batch: usize) -> usize {
+        if batch >= SPLIT_MIN_ROWS && fast::parallel::two_threads() { batch.div_ceil(2) } else { batch }
     }
 
-    fn backward(&mut self, grad_q: &[f32], batch: usize, n: usize) -> Result<()> {
-        match (&self.head, self.train.1.as_mut()) {
-            (Some(head), Some(head_ws)) => {
-                let grad_va = &mut self.grad_va[..batch * (n + 1)];
-                dueling_backward(grad_q, n, grad_va);
-                let features = head.input_dim();
-                let grad_features = &mut self.grad_features[..batch * features];
-                head.backward(head_ws, grad_va, &mut self.grads_head, Some(grad_features))?;
-                self.body.backward(&mut self.train.0, grad_features, &mut self.grads_body, None)
+    fn forward(&mut self, obs: &[f32], batch: usize, train: bool) -> Result<&[f32]> {
+        let n = self.n_actions;
+        let first = Self::split_rows(batch);
+        let q = if train { &mut self.q_train } else { &mut self.q_infer };
+        let q = &mut q[..batch * n];
+        let nets = Nets { body: &self.body, head: self.head.as_ref(), n };
+        if first == batch {
+            self.lane.forward(nets, obs, batch, train, q)?;
+        } else {
+            if self.second.is_none() {
+                self.second = Some(Box::new(Lane::new(&self.body, self.head.as_ref(), self.max_batch, n)?));
             }
-            _ => self.body.backward(&mut self.train.0, grad_q, &mut self.grads_body, None),
+            let second = self
+                .second
+                .as_deref_mut()
+                .ok_or_else(|| NnError::InvalidArgument("Q-network: no second lane".into()))?;
+            let (q0, q1) = q.split_at_mut(first * n);
+            let (obs0, obs1) = obs.split_at(first * (obs.len() / batch));
+            let lane = &mut self.lane;
+            let (r0, r1) = fast::parallel::join(
+                || lane.forward(nets, obs0, first, train, q0),
+                || second.forward(nets, obs1, batch - first, train, q1),
+            );
+            r0?;
+            r1?;
+        }
+        if train {
+            self.train_rows = (batch, first);
+        }
+        Ok(&q[..])
+    }
+
+    fn backward(&mut self, grad_q: &[f32]) -> Result<()> {
+        let nets = Nets { body: &self.body, head: self.head.as_ref(), n: self.n_actions };
+        let (batch, first) = self.train_rows;
+        match self.second.as_deref_mut() {
+            Some(second) if first < batch => {
+                let (g0, g1) = grad_q.split_at(first * self.n_actions);
+                let lane = &mut self.lane;
+                let (r0, r1) = fast::parallel::join(|| lane.backward(nets, g0), || second.backward(nets, g1));
+                r0?;
+                r1
+            }
+            _ => self.lane.backward(nets, grad_q),
         }
     }
 
     fn clip_and_step(&mut self, max_grad_norm: Option<f64>) -> Result<f64> {
-        let norm = (sum_of_squares(&self.grads_body) + sum_of_squares(&self.grads_head)).sqrt();
-        if let Some(max) = max_grad_norm
-            && norm.is_finite()
-            && norm > max
-        {
-            let scale = (max / norm) as f32;
-            self.grads_body.iter_mut().chain(self.grads_head.iter_mut()).for_each(|g| *g *= scale);
-        }
+        let (batch, first) = self.train_rows;
+        let lane = &mut self.lane;
+        let norm = match self.second.as_deref() {
+            // The two halves' partial gradients, summed (and squared) on both cores.
+            Some(second) if first < batch => (fast::add_and_sum_of_squares(&mut lane.grads_body, &second.grads_body)?
+                + fast::add_and_sum_of_squares(&mut lane.grads_head, &second.grads_head)?)
+            .sqrt(),
+            _ => (sum_of_squares(&lane.grads_body) + sum_of_squares(&lane.grads_head)).sqrt(),
+        };
+        // §7.6: rescale the whole gradient to norm `max` when it is longer.
+        let scale = match max_grad_norm {
+            Some(max) if norm.is_finite() && norm > max => (max / norm) as f32,
+            _ => 1.0,
+        };
         let Some((adam_body, adam_head)) = &mut self.adam else {
             return Err(NnError::InvalidArgument("Q-network: train_step on a network without an optimiser".into()));
         };
-        adam_body.step(self.body.params_mut(), &self.grads_body)?;
+        adam_body.step_scaled(self.body.params_mut(), &lane.grads_body, scale)?;
         if let Some(head) = &mut self.head {
-            adam_head.step(head.params_mut(), &self.grads_head)?;
+            adam_head.step_scaled(head.params_mut(), &lane.grads_head, scale)?;
         }
         Ok(norm)
     }
@@ -463,7 +564,7 @@ impl QNetwork {
         self.check_input(obs, batch)?;
         let n = self.spec.n_actions;
         match &mut self.backend {
-            Backend::Fast(f) => f.forward(obs, batch, false, n),
+            Backend::Fast(f) => f.forward(obs, batch, false),
             Backend::Candle(c) => c.forward(obs, batch, false, n),
         }
     }
@@ -474,7 +575,7 @@ impl QNetwork {
         self.check_input(obs, batch)?;
         let n = self.spec.n_actions;
         match &mut self.backend {
-            Backend::Fast(f) => f.forward(obs, batch, true, n),
+            Backend::Fast(f) => f.forward(obs, batch, true),
             Backend::Candle(c) => c.forward(obs, batch, true, n),
         }
     }
@@ -493,13 +594,13 @@ impl QNetwork {
         let batch = grad_q.len() / n;
         match &mut self.backend {
             Backend::Fast(f) => {
-                if f.train.0.batch() != batch {
+                if f.train_rows.0 != batch {
                     return Err(NnError::Shape(format!(
                         "Q-network: gradient for {batch} rows, the training forward pass had {}",
-                        f.train.0.batch()
+                        f.train_rows.0
                     )));
                 }
-                f.backward(grad_q, batch, n)?;
+                f.backward(grad_q)?;
                 f.clip_and_step(max_grad_norm)
             }
             Backend::Candle(c) => {

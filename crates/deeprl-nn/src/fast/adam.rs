@@ -13,6 +13,11 @@ fn check_lengths(who: &str, params: usize, grads: usize) -> Result<()> {
     Ok(())
 }
 
+/// Parameters from which an Adam step splits its loop between two threads when the network
+/// layer may use two ([`super::parallel::two_threads`]): below it the hand-off costs more than
+/// half the (memory-bound) loop.
+pub const PARALLEL_MIN_PARAMS: usize = 1 << 14;
+
 /// Adam with torch's semantics (bias correction; ε added outside the square root; `weight_decay`
 /// as an L2 term added to the gradient): with g ← g + λθ, m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g²,
 /// θ ← θ − (lr/(1−β₁ᵗ))·m / (√v/√(1−β₂ᵗ) + ε).
@@ -153,7 +158,23 @@ impl Adam {
             grad_scale,
         };
         let _flush = super::FlushSubnormals::new();
-        adam_kernel(params, grads, &mut self.m, &mut self.v, scalars);
+        if params.len() >= PARALLEL_MIN_PARAMS && super::parallel::two_threads() {
+            // Element-wise, so the two halves give the same bits as one pass.
+            let mid = super::parallel::halfway(params.len());
+            let (p0, p1) = params.split_at_mut(mid);
+            let (g0, g1) = grads.split_at(mid);
+            let (m0, m1) = self.m.split_at_mut(mid);
+            let (v0, v1) = self.v.split_at_mut(mid);
+            super::parallel::join(
+                || adam_kernel(p0, g0, m0, v0, scalars),
+                || {
+                    let _flush = super::FlushSubnormals::new();
+                    adam_kernel(p1, g1, m1, v1, scalars)
+                },
+            );
+        } else {
+            adam_kernel(params, grads, &mut self.m, &mut self.v, scalars);
+        }
         Ok(())
     }
 }
@@ -242,6 +263,49 @@ pub fn sum_of_squares(grads: &[f32]) -> f64 {
     let mut out = 0.0;
     sum_of_squares_kernel(grads, &mut out);
     out
+}
+
+multiversion! {
+    fn add_and_square_kernel(acc: &mut [f32], other: &[f32], out: &mut f64) {
+        // 64 f32 partial sums (vectorised on any x86-64), combined in f64: relatively accurate
+        // to about 1e-6, plenty for gradient clipping, and several times faster than f64 lanes.
+        const LANES: usize = 64;
+        let mut lanes = [0.0f32; LANES];
+        let mut a = acc.chunks_exact_mut(LANES);
+        let mut o = other.chunks_exact(LANES);
+        for (ca, co) in (&mut a).zip(&mut o) {
+            for ((l, x), &y) in lanes.iter_mut().zip(ca.iter_mut()).zip(co) {
+                *x += y;
+                *l += *x * *x;
+            }
+        }
+        let mut tail = 0.0f64;
+        for (x, &y) in a.into_remainder().iter_mut().zip(o.remainder()) {
+            *x += y;
+            tail += f64::from(*x * *x);
+        }
+        *out = lanes.iter().map(|&l| f64::from(l)).sum::<f64>() + tail;
+    }
+}
+
+/// Adds `other` into `acc` (two partial gradients of one mini-batch, e.g. its two halves
+/// computed on two cores) and returns `Σ acc²` of the sum, for a global-norm clip. The two
+/// halves of the vector are summed separately and then added, on two threads when
+/// [`super::parallel::two_threads`] (and the vector is long), so the result is the same bits
+/// whatever the thread count.
+pub fn add_and_sum_of_squares(acc: &mut [f32], other: &[f32]) -> Result<f64> {
+    check_lengths("fast::add_and_sum_of_squares", acc.len(), other.len())?;
+    let (len, mid) = (acc.len(), super::parallel::halfway(acc.len()));
+    let (a0, a1) = acc.split_at_mut(mid);
+    let (o0, o1) = other.split_at(mid);
+    let (mut s0, mut s1) = (0.0, 0.0);
+    if len >= PARALLEL_MIN_PARAMS && super::parallel::two_threads() {
+        super::parallel::join(|| add_and_square_kernel(a0, o0, &mut s0), || add_and_square_kernel(a1, o1, &mut s1));
+    } else {
+        add_and_square_kernel(a0, o0, &mut s0);
+        add_and_square_kernel(a1, o1, &mut s1);
+    }
+    Ok(s0 + s1)
 }
 
 /// The global L2 norm of a flat gradient, accumulated in f64.

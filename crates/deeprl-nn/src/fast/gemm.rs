@@ -33,7 +33,7 @@ use crate::error::{NnError, Result};
 mod packed;
 #[path = "gemm_pool.rs"]
 #[cfg(target_arch = "x86_64")]
-mod pool;
+pub(super) mod pool;
 #[path = "gemm_skinny.rs"]
 #[cfg(target_arch = "x86_64")]
 mod skinny;

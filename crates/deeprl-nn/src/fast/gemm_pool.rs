@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 /// # Safety
 /// `ctx` must point at whatever the task expects, valid until the task returns; shares of one
 /// product run concurrently must write disjoint parts of C.
-pub(super) type Task = unsafe fn(ctx: *const (), first: usize, last: usize);
+pub(in crate::fast) type Task = unsafe fn(ctx: *const (), first: usize, last: usize);
 
 /// How long an idle helper spins before parking: long enough to bridge the gaps between the
 /// products of one training step, short enough not to hold a core through an environment step.
@@ -174,7 +174,7 @@ fn spawn_helper() -> Option<&'static Helper> {
 ///
 /// # Safety
 /// As [`Task`]: `ctx` valid for the whole call, and distinct units writing disjoint parts of C.
-pub(super) unsafe fn run_split(task: Task, ctx: *const (), units: usize, threads: usize) {
+pub(in crate::fast) unsafe fn run_split(task: Task, ctx: *const (), units: usize, threads: usize) {
     let wanted_helpers = threads.min(units).saturating_sub(1);
     let mut guard = match (wanted_helpers > 0 && units < 1 << 32).then(|| HELPERS.try_lock()) {
         Some(Ok(guard)) => guard,

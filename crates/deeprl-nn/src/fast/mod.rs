@@ -15,6 +15,9 @@
 //! - [`FlushSubnormals`]: flush-to-zero / denormals-are-zero, held by the forward, backward and
 //!   Adam steps so dead units' decaying Adam moments never hit the slow subnormal path.
 //!
+//! - [`parallel::join`]: two halves of a training step on the two cores, on the products' helper
+//!   threads.
+//!
 //! Everything runs on the calling thread unless [`gemm::set_threads`] says otherwise, and is
 //! deterministic: same weights and inputs give bit-identical results.
 
@@ -22,7 +25,8 @@ pub mod adam;
 pub mod flush;
 pub mod gemm;
 pub mod mlp;
+pub mod parallel;
 
-pub use adam::{Adam, Sgd, clip_grad_norm, grad_norm, hard_update, polyak_update};
+pub use adam::{Adam, Sgd, add_and_sum_of_squares, clip_grad_norm, grad_norm, hard_update, polyak_update};
 pub use flush::FlushSubnormals;
 pub use mlp::{FastMlp, LayerLayout, Workspace};

@@ -243,6 +243,18 @@ fn a_panicking_env_comes_back_as_a_worker_error() -> Result<()> {
     assert!(matches!(venv.step(&discrete(&[0, 0, 0])), Err(CoreError::NeedsReset { .. })));
     venv.reset(Some(2))?;
     assert_eq!(venv.step(&discrete(&[0, 0, 0]))?.obs()[5], 1.0, "usable again after a reset");
+    // Env 0 is stepped on the calling thread: its panic comes back the same way.
+    let err = venv.step(&discrete(&[2, 0, 0])).map(|_| ()).unwrap_err();
+    match &err {
+        CoreError::Worker { index, reason } => {
+            assert_eq!(*index, 0);
+            assert!(reason.contains("action 2 makes Countdown panic"), "{reason}");
+        }
+        other => panic!("expected a worker error, got {other}"),
+    }
+    assert!(matches!(venv.step(&discrete(&[0, 0, 0])), Err(CoreError::NeedsReset { .. })));
+    venv.reset(Some(2))?;
+    assert_eq!(venv.step(&discrete(&[0, 0, 0]))?.obs()[1], 1.0, "usable again after a reset");
     Ok(())
 }
 

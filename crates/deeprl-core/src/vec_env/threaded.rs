@@ -46,7 +46,9 @@ impl<E> Worker<E> {
     }
 }
 
-/// Steps its environments on worker threads, each owning a contiguous slice of them.
+/// Steps its environments on `num_workers` threads, each owning a contiguous slice of them:
+/// the calling thread steps the first slice itself while `num_workers − 1` worker threads
+/// step the others (so with one worker nothing runs on another thread).
 ///
 /// Results are bit-identical to [`SyncVecEnv`] with the same environments and seed:
 /// seeds depend on the global environment index, not on the worker. An environment
@@ -54,6 +56,11 @@ impl<E> Worker<E> {
 /// environment index); a panicking or vanished worker comes back as
 /// [`CoreError::Worker`]. Dropping the vector stops and joins the workers.
 pub struct ThreadedVecEnv<E: Env + 'static = Box<dyn Env>> {
+    /// The first slice, stepped on the calling thread.
+    local: Shared<E>,
+    /// Environments in `local`.
+    local_count: usize,
+    /// The other slices' threads.
     workers: Vec<Worker<E>>,
     num_envs: usize,
     spec: EnvSpec,
@@ -68,9 +75,10 @@ pub struct ThreadedVecEnv<E: Env + 'static = Box<dyn Env>> {
 const SPIN: Duration = Duration::from_micros(100);
 
 /// `rx.recv()`, polling for up to [`SPIN`] first: commands come every 10-200 µs, and a blocked
-/// worker's idle (virtual) CPU can take longer than that to wake (measured: HalfCheetah-v5, 8
-/// envs on 2 workers, 10-11k env steps/s blocking at once, 40-50k polling first). The main
-/// thread blocks while it waits for the workers, so the two of them have the CPUs.
+/// thread's idle (virtual) CPU can take longer than that to wake (measured: HalfCheetah-v5, 8
+/// envs on 2 workers, 10-11k env steps/s blocking at once, 40-50k polling first). The calling
+/// thread polls the same way for the workers' answers: it has just stepped its own slice, so
+/// the wait is short, and each polling thread has a core of its own.
 fn recv_soon<T>(rx: &Receiver<T>) -> std::result::Result<T, RecvError> {
     let start = Instant::now();
     loop {
@@ -161,11 +169,15 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
         let num_envs = envs.len();
         let num_workers = num_workers.min(num_envs);
 
-        let mut workers = Vec::with_capacity(num_workers);
-        let mut first = 0;
-        for w in 0..num_workers {
-            // Balanced contiguous slices: the first `num_envs % num_workers` get one more.
-            let count = num_envs / num_workers + usize::from(w < num_envs % num_workers);
+        // Balanced contiguous slices: the first `num_envs % num_workers` get one more.
+        let slice = |w: usize| num_envs / num_workers + usize::from(w < num_envs % num_workers);
+        let local_count = slice(0);
+        let rest = envs.split_off(local_count);
+        let local = Shared { envs: SyncVecEnv::with_offset(std::mem::replace(&mut envs, rest), 0)?, actions: Vec::new() };
+        let mut workers = Vec::with_capacity(num_workers - 1);
+        let mut first = local_count;
+        for w in 1..num_workers {
+            let count = slice(w);
             let rest = envs.split_off(count);
             let chunk = std::mem::replace(&mut envs, rest);
             let shared =
@@ -188,6 +200,8 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
             first += count;
         }
         Ok(Self {
+            local,
+            local_count,
             batch: VecBatch::new(num_envs, observation_space.flat_dim()),
             sent: vec![false; workers.len()],
             workers,
@@ -208,14 +222,30 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     }
 
-    /// Number of worker threads.
+    /// Number of threads stepping environments (the calling thread included).
     pub fn num_workers(&self) -> usize {
-        self.workers.len()
+        self.workers.len() + 1
     }
 
-    /// Sends `command` to every worker, waits for all answers, and on success gathers
-    /// their batches. The first error (in environment order) is returned, after every
-    /// worker that received the command has answered, so the protocol stays in step.
+    /// Runs `command` on the calling thread's slice, as a worker would: a panic comes back as
+    /// a [`CoreError::Worker`], leaving the interrupted slice needing a reset.
+    fn run_local(&mut self, command: Command) -> Result<()> {
+        let Shared { envs, actions } = &mut self.local;
+        catch_unwind(AssertUnwindSafe(|| match command {
+            Command::Reset(seed) => envs.reset(seed).map(|_| ()),
+            Command::Step => envs.step(actions).map(|_| ()),
+            Command::Shutdown => Ok(()),
+        }))
+        .map_err(|payload| CoreError::Worker {
+            index: 0,
+            reason: format!("an environment panicked: {}", panic_message(payload.as_ref())),
+        })?
+    }
+
+    /// Sends `command` to every worker, runs it on the calling thread's slice, waits for all
+    /// answers, and on success gathers the batches. The first error (in environment order) is
+    /// returned, after every worker that received the command has answered, so the protocol
+    /// stays in step.
     fn broadcast(&mut self, command: Command) -> Result<()> {
         let mut first_error = None;
         for (worker, sent) in self.workers.iter().zip(self.sent.iter_mut()) {
@@ -227,11 +257,15 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
                 });
             }
         }
+        if let Err(e) = self.run_local(command) {
+            // The local slice holds the lowest environment indices.
+            first_error = Some(e);
+        }
         for (worker, sent) in self.workers.iter().zip(&self.sent) {
             if !*sent {
                 continue;
             }
-            let answer = worker.results.recv().unwrap_or_else(|_| {
+            let answer = recv_soon(&worker.results).unwrap_or_else(|_| {
                 Err(CoreError::Worker { index: worker.first, reason: "the worker thread has exited".into() })
             });
             if let Err(e) = answer {
@@ -242,6 +276,7 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
             return Err(e);
         }
         self.batch.clear_step();
+        self.batch.copy_part(0, self.local.envs.batch());
         for worker in &self.workers {
             let shared = worker.lock()?;
             self.batch.copy_part(worker.first, shared.envs.batch());
@@ -281,6 +316,13 @@ impl<E: Env + 'static> VecEnv for ThreadedVecEnv<E> {
             )));
         }
         // Check every action first so an invalid one steps no environment, as SyncVecEnv.
+        let mine = &actions[..self.local_count];
+        self.local.envs.check_actions(mine)?;
+        if self.local.actions.len() == mine.len() {
+            self.local.actions.iter_mut().zip(mine).for_each(|(d, s)| assign_action(d, s));
+        } else {
+            self.local.actions = mine.to_vec();
+        }
         for worker in &self.workers {
             let mut shared = worker.lock()?;
             let mine = &actions[worker.first..worker.first + worker.count];

@@ -173,7 +173,8 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
         let slice = |w: usize| num_envs / num_workers + usize::from(w < num_envs % num_workers);
         let local_count = slice(0);
         let rest = envs.split_off(local_count);
-        let local = Shared { envs: SyncVecEnv::with_offset(std::mem::replace(&mut envs, rest), 0)?, actions: Vec::new() };
+        let local =
+            Shared { envs: SyncVecEnv::with_offset(std::mem::replace(&mut envs, rest), 0)?, actions: Vec::new() };
         let mut workers = Vec::with_capacity(num_workers - 1);
         let mut first = local_count;
         for w in 1..num_workers {

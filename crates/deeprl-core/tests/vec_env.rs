@@ -231,30 +231,21 @@ fn invalid_actions_name_the_env_and_step_nothing() -> Result<()> {
 fn a_panicking_env_comes_back_as_a_worker_error() -> Result<()> {
     let mut venv = ThreadedVecEnv::new(vec![Countdown::new(5), Countdown::new(5), Countdown::new(5)], 2)?;
     venv.reset(Some(2))?;
-    // Worker 1 owns env 2 (workers get envs [0, 1] and [2]).
-    let err = venv.step(&discrete(&[0, 0, 2])).map(|_| ()).unwrap_err();
-    match &err {
-        CoreError::Worker { index, reason } => {
-            assert_eq!(*index, 2);
-            assert!(reason.contains("action 2 makes Countdown panic"), "{reason}");
+    // The calling thread steps envs [0, 1], the worker thread env [2]: a panic on either
+    // comes back as a worker error naming the env's slice, and the vector needs a reset.
+    for (actions, index, watched_obs) in [([0, 0, 2], 2, 5), ([2, 0, 0], 0, 1)] {
+        let err = venv.step(&discrete(&actions)).map(|_| ()).unwrap_err();
+        match &err {
+            CoreError::Worker { index: got, reason } => {
+                assert_eq!(*got, index);
+                assert!(reason.contains("action 2 makes Countdown panic"), "{reason}");
+            }
+            other => panic!("expected a worker error, got {other}"),
         }
-        other => panic!("expected a worker error, got {other}"),
+        assert!(matches!(venv.step(&discrete(&[0, 0, 0])), Err(CoreError::NeedsReset { .. })));
+        venv.reset(Some(2))?;
+        assert_eq!(venv.step(&discrete(&[0, 0, 0]))?.obs()[watched_obs], 1.0, "usable again after a reset");
     }
-    assert!(matches!(venv.step(&discrete(&[0, 0, 0])), Err(CoreError::NeedsReset { .. })));
-    venv.reset(Some(2))?;
-    assert_eq!(venv.step(&discrete(&[0, 0, 0]))?.obs()[5], 1.0, "usable again after a reset");
-    // Env 0 is stepped on the calling thread: its panic comes back the same way.
-    let err = venv.step(&discrete(&[2, 0, 0])).map(|_| ()).unwrap_err();
-    match &err {
-        CoreError::Worker { index, reason } => {
-            assert_eq!(*index, 0);
-            assert!(reason.contains("action 2 makes Countdown panic"), "{reason}");
-        }
-        other => panic!("expected a worker error, got {other}"),
-    }
-    assert!(matches!(venv.step(&discrete(&[0, 0, 0])), Err(CoreError::NeedsReset { .. })));
-    venv.reset(Some(2))?;
-    assert_eq!(venv.step(&discrete(&[0, 0, 0]))?.obs()[1], 1.0, "usable again after a reset");
     Ok(())
 }
 

@@ -54,6 +54,22 @@ fn mse_gradient_is_two_diff_over_n() {
 }
 
 #[test]
+fn lane_squared_errors_average_over_the_whole_minibatch() {
+    // Rows 0..2 of a 4-row minibatch: ∂L/∂q = 2 (q − y) / 4, and Σ (q − y)² = 1 + 4.
+    let mut g = [0.0f32; 2];
+    let sum = critic::squared_error_and_grad(&[1.0, 3.0], &[0.0, 1.0], 1.0, 4, &mut g);
+    assert_eq!(sum, 5.0);
+    assert_eq!(g, [0.5, 1.0]);
+    // Over every row: mse_and_grad's gradient bit for bit, and its loss times the rows.
+    let (q, y) = ([0.3f32, -1.7, 2.9], [0.1f32, 0.4, -0.6]);
+    let (mut whole, mut lane) = ([0.0f32; 3], [0.0f32; 3]);
+    let mean = critic::mse_and_grad(&q, &y, 0.5, &mut whole);
+    let sum = critic::squared_error_and_grad(&q, &y, 0.5, 3, &mut lane);
+    assert_eq!(whole.map(f32::to_bits), lane.map(f32::to_bits));
+    assert_eq!(sum / 3.0, mean);
+}
+
+#[test]
 fn polyak_update_mixes_by_tau() {
     let mut target = FastMlp::zeros(&[2, 1], Activation::Relu, Activation::Identity).unwrap();
     let mut source = target.clone();

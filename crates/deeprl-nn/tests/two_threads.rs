@@ -5,7 +5,9 @@
 use std::panic::catch_unwind;
 use std::sync::Mutex;
 
-use deeprl_nn::fast::{self, Adam, add_and_sum_of_squares, parallel};
+use deeprl_core::seeding::rng_from_seed;
+use deeprl_nn::fast::{self, Adam, FastMlp, add_and_sum_of_squares, parallel};
+use deeprl_nn::{Activation, MlpConfig};
 
 /// Held by each test while it sets the thread count.
 static THREADS: Mutex<()> = Mutex::new(());
@@ -95,4 +97,25 @@ fn adam_step_on_two_threads_matches_one_thread() {
     set_threads(1);
     assert!(finals[0].iter().zip(&finals[1]).all(|(a, b)| a.to_bits() == b.to_bits()));
     assert_ne!(finals[0], ramp(n, 1e-3), "the steps moved the parameters");
+}
+
+/// A Polyak update of a network large enough to be split between two threads gives one
+/// thread's bits.
+#[test]
+fn polyak_update_on_two_threads_matches_one_thread() {
+    let _one_at_a_time = THREADS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    // 16 641 parameters: enough for the two halves to go to two cores.
+    let config = MlpConfig::new(128, &[128], 1).activation(Activation::Relu);
+    let source = FastMlp::new(&config, &mut rng_from_seed(1)).unwrap();
+    let target = FastMlp::new(&config, &mut rng_from_seed(2)).unwrap();
+    assert!(source.num_params() >= fast::adam::PARALLEL_MIN_PARAMS);
+    let (mut one, mut two) = (target.clone(), target.clone());
+    fast::polyak_update(&mut one, &source, 0.005).unwrap();
+    set_threads(2);
+    fast::polyak_update(&mut two, &source, 0.005).unwrap();
+    let bad_tau = fast::polyak_update(&mut two.clone(), &source, 1.5);
+    set_threads(1);
+    assert_ne!(one.params(), target.params(), "the update moved the target");
+    assert!(one.params().iter().zip(two.params()).all(|(a, b)| a.to_bits() == b.to_bits()));
+    assert!(bad_tau.is_err());
 }

@@ -211,6 +211,22 @@ pub fn mse_and_grad(q: &[f32], y: &[f32], scale: f32, grad: &mut [f32]) -> f64 {
     sum / f64::from(n)
 }
 
+/// The rows of a minibatch of `batch` rows that one core handles (a split gradient step):
+/// writes `∂(scale·L)/∂q = scale · 2 (q − y) / batch` into `grad` — the mean of
+/// [`mse_and_grad`] is over the whole minibatch, not these rows — and returns the sum
+/// `Σ (q − y)²` over the rows, so that the lanes' sums over `batch` give the minibatch's loss.
+/// With all `batch` rows the gradient is [`mse_and_grad`]'s, bit for bit.
+pub fn squared_error_and_grad(q: &[f32], y: &[f32], scale: f32, batch: usize, grad: &mut [f32]) -> f64 {
+    let n = batch.max(1) as f32;
+    let mut sum = 0.0f64;
+    for ((g, &qv), &yv) in grad.iter_mut().zip(q).zip(y) {
+        let diff = qv - yv;
+        sum += f64::from(diff) * f64::from(diff);
+        *g = scale * 2.0 * diff / n;
+    }
+    sum
+}
+
 /// An error unless `value` is finite: a diverged loss is reported, never trained on.
 pub fn check_finite(what: &str, value: f64, step: u64) -> Result<()> {
     if value.is_finite() {
@@ -237,7 +253,7 @@ pub fn fill_standard_normal(rng: &mut DeepRng, out: &mut [f32]) {
 }
 
 /// Polyak averaging of a target network, θ' ← (1 − τ) θ' + τ θ (notes §7.2, with the notes'
-/// τ written as 1 − τ here, as SB3 does).
+/// τ written as 1 − τ here, as SB3 does); split over both cores with two threads.
 pub fn polyak(target: &mut FastMlp, source: &FastMlp, tau: f64) -> Result<()> {
     fast::polyak_update(target, source, tau).map_err(|e| HarnessError::algorithm("target-network update", e))
 }

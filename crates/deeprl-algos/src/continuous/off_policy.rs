@@ -85,7 +85,8 @@ pub enum Phase {
     /// The Bellman target: target (or next-state) actor, target critics, y.
     Target,
     /// The critics' forward and backward passes on the minibatch and their Adam steps (one
-    /// phase: with two threads the two critics run these side by side).
+    /// phase: with two threads SAC runs the two critics side by side, TD3 each half of the
+    /// minibatch's rows on its own core).
     Critic,
     /// The actor's objective through the critics and its backward pass (SAC: and α).
     Actor,
@@ -369,8 +370,9 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
             agent.on_training_round();
             let started = Instant::now();
             for _ in 0..n {
-                // With two threads the twin critics already keep both cores busy
-                // (`critic::for_both_critics`); splitting each product as well measured slower.
+                // With two threads the agents use the second core at a coarser grain (SAC: its
+                // twin critics side by side; TD3/DDPG: each half of the minibatch's rows, through
+                // `fast::parallel::join`); splitting each product as well measured slower.
                 fast::gemm::on_this_thread(|| agent.gradient_step(&mut losses))?;
                 if ctx.should_stop() {
                     break;

@@ -12,9 +12,13 @@
 //!
 //! Actions live in the unit box (−1, 1)^A inside the agent (the actor ends in tanh) and are
 //! scaled to the env's bounds when stepping.
+//!
+//! With two threads (`--threads 2`) each gradient step splits its minibatch's rows between the
+//! two cores, phase by phase (targets, critics, actor), each half into its own partial gradient.
 
 use std::path::Path;
 
+use deeprl_core::buffers::Batch;
 use deeprl_core::seeding::SeedSequence;
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
@@ -147,23 +151,261 @@ pub(crate) fn validate_common(c: &Td3Config) -> std::result::Result<(), String> 
     c.settings().validate()
 }
 
-/// Preallocated minibatch buffers of one gradient step.
-struct Scratch {
+/// Fewest rows a minibatch needs to be split between the two cores (16 per core: below that
+/// the hand-off costs more than the second core saves, as for DQN's `FastQ`).
+const SPLIT_MIN_ROWS: usize = 32;
+
+/// The rows of a minibatch one [`Lane`] works on (all of them, or one core's half), with the
+/// target-smoothing noise drawn for them.
+#[derive(Clone, Copy)]
+struct Rows<'a> {
+    obs: &'a [f32],
+    actions: &'a [f32],
+    rewards: &'a [f32],
+    next_obs: &'a [f32],
+    terminated: &'a [f32],
+    noise: &'a [f32],
+    len: usize,
+}
+
+impl<'a> Rows<'a> {
+    /// All `len` rows of `batch`.
+    fn all(batch: &'a Batch, noise: &'a [f32], len: usize) -> Self {
+        Self {
+            obs: &batch.obs,
+            actions: &batch.actions,
+            rewards: &batch.rewards,
+            next_obs: &batch.next_obs,
+            terminated: &batch.terminated,
+            noise,
+            len,
+        }
+    }
+
+    /// The first `first` rows and the rest (`od`, `ad`: observation and action widths).
+    fn split(self, first: usize, od: usize, ad: usize) -> (Self, Self) {
+        let (obs, obs_rest) = self.obs.split_at(first * od);
+        let (actions, actions_rest) = self.actions.split_at(first * ad);
+        let (rewards, rewards_rest) = self.rewards.split_at(first);
+        let (next_obs, next_obs_rest) = self.next_obs.split_at(first * od);
+        let (terminated, terminated_rest) = self.terminated.split_at(first);
+        let (noise, noise_rest) = self.noise.split_at(first * ad);
+        (
+            Self { obs, actions, rewards, next_obs, terminated, noise, len: first },
+            Self {
+                obs: obs_rest,
+                actions: actions_rest,
+                rewards: rewards_rest,
+                next_obs: next_obs_rest,
+                terminated: terminated_rest,
+                noise: noise_rest,
+                len: self.len - first,
+            },
+        )
+    }
+}
+
+/// What a gradient step's lanes share read-only: the minibatch's size and widths and TD3's
+/// target constants.
+#[derive(Clone, Copy)]
+struct StepShape {
+    /// Rows of the whole minibatch (the means are over these).
+    batch: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    gamma: f64,
+    /// Target smoothing (σ, clip), `None` without (DDPG).
+    smoothing: Option<(f32, f32)>,
+}
+
+/// One core's buffers for its rows of a minibatch: workspaces of the actor, the target actor,
+/// each critic and each target critic, the critics' inputs, outputs and targets, and its own
+/// (partial) weight gradients. With one thread a single lane takes every row; with two, each
+/// core runs its half of the rows on its own lane and the partial gradients are summed.
+struct Lane {
+    actor_ws: Workspace,
+    actor_target_ws: Workspace,
+    critic_ws: Vec<Workspace>,
+    critic_target_ws: Vec<Workspace>,
     critic_in: Vec<f32>,
     next_actions: Vec<f32>,
-    noise: Vec<f32>,
-    /// Per critic (the two critics may work on two threads): Q(s, a), its loss gradient and
-    /// the critic's weight gradients.
+    /// Per critic: Q(s, a), Q'(s', a') and ∂L/∂Q.
     q: Vec<Vec<f32>>,
     q_next: Vec<Vec<f32>>,
+    grad_q: Vec<Vec<f32>>,
     q_min: Vec<f32>,
     target: Vec<f32>,
-    grad_q: Vec<Vec<f32>>,
     critic_in_grad: Vec<f32>,
     actor_grad_out: Vec<f32>,
+    /// Per critic: its weight gradient over this lane's rows, and Σ (Q − y)² over them.
     critic_grads: Vec<Vec<f32>>,
+    squared_errors: Vec<f64>,
     actor_grads: Vec<f32>,
     input_grad: InputGradScratch,
+}
+
+impl Lane {
+    /// A lane for up to `rows` rows.
+    fn new(actor: &FastMlp, critics: &[FastMlp], rows: usize, obs_dim: usize, act_dim: usize) -> Result<Self> {
+        let n = critics.len();
+        let critic_ws = critics.iter().map(|c| critic::workspace(c, rows, "critic")).collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            actor_ws: critic::workspace(actor, rows, "actor")?,
+            actor_target_ws: critic::workspace(actor, rows, "target actor")?,
+            critic_target_ws: critic_ws.clone(),
+            critic_ws,
+            critic_in: vec![0.0; rows * (obs_dim + act_dim)],
+            next_actions: vec![0.0; rows * act_dim],
+            q: vec![vec![0.0; rows]; n],
+            q_next: vec![vec![0.0; rows]; n],
+            grad_q: vec![vec![0.0; rows]; n],
+            q_min: vec![0.0; rows],
+            target: vec![0.0; rows],
+            critic_in_grad: vec![0.0; rows * (obs_dim + act_dim)],
+            actor_grad_out: vec![0.0; rows * act_dim],
+            critic_grads: critics.iter().map(FastMlp::zero_grads).collect(),
+            squared_errors: vec![0.0; n],
+            actor_grads: actor.zero_grads(),
+            input_grad: InputGradScratch::default(),
+        })
+    }
+
+    /// The Bellman targets of `rows` into `self.target`: the smoothed target action
+    /// `a' = clip(μ'(s') + clip(ε, −c, c), −1, 1)`, then
+    /// `y = r + γ (1 − terminated) min_i Q_i'(s', a')` (clipped double Q; one critic: DDPG's
+    /// target). Every row on its own, so a split gives each row the same arithmetic.
+    fn targets(
+        &mut self,
+        actor_target: &FastMlp,
+        critic_targets: &[FastMlp],
+        rows: Rows<'_>,
+        shape: StepShape,
+    ) -> Result<()> {
+        let (n, od, ad) = (rows.len, shape.obs_dim, shape.act_dim);
+        let next_actions = &mut self.next_actions[..n * ad];
+        next_actions.copy_from_slice(critic::forward(
+            actor_target,
+            rows.next_obs,
+            n,
+            &mut self.actor_target_ws,
+            "target actor",
+        )?);
+        if let Some((sigma, clip)) = shape.smoothing {
+            for (a, &e) in next_actions.iter_mut().zip(rows.noise) {
+                *a = (*a + (sigma * e).clamp(-clip, clip)).clamp(-1.0, 1.0);
+            }
+        }
+        let critic_in = &mut self.critic_in[..n * (od + ad)];
+        critic::write_critic_input(rows.next_obs, next_actions, od, ad, critic_in);
+        let critic_in = &*critic_in;
+        // The twin target critics side by side when the batch is not split (on two threads).
+        let work = |_, (net, ws, q): (&FastMlp, &mut Workspace, &mut [f32])| -> Result<()> {
+            q.copy_from_slice(critic::forward(net, critic_in, n, ws, "target critic")?);
+            Ok(())
+        };
+        let q_min = &mut self.q_min[..n];
+        match (critic_targets, &mut self.critic_target_ws[..], &mut self.q_next[..]) {
+            ([n0, n1], [w0, w1], [q0, q1]) => {
+                let (q0, q1) = (&mut q0[..n], &mut q1[..n]);
+                critic::for_both_critics([(n0, w0, &mut *q0), (n1, w1, &mut *q1)], work)?;
+                critic::clipped_double_q(q0, q1, 0.0, &[], q_min);
+            }
+            (nets, wss, qs) => {
+                for ((net, ws), q) in nets.iter().zip(wss.iter_mut()).zip(qs.iter_mut()) {
+                    work(0, (net, ws, &mut q[..n]))?;
+                }
+                if let Some(q) = qs.first() {
+                    q_min.copy_from_slice(&q[..n]);
+                }
+            }
+        }
+        critic::bellman_target(rows.rewards, rows.terminated, q_min, shape.gamma, &mut self.target[..n]);
+        Ok(())
+    }
+
+    /// Writes `[s | a]` of the minibatch's `rows` into the critic input.
+    fn write_replay_input(&mut self, rows: Rows<'_>, shape: StepShape) {
+        let (od, ad) = (shape.obs_dim, shape.act_dim);
+        critic::write_critic_input(rows.obs, rows.actions, od, ad, &mut self.critic_in[..rows.len * (od + ad)]);
+    }
+
+    /// Every critic's regression gradient over `rows` (after [`Lane::targets`] on the same
+    /// rows) into this lane's `critic_grads`, and Σ (Q − y)² into `squared_errors`.
+    fn critic_gradients(&mut self, critics: &[FastMlp], rows: Rows<'_>, shape: StepShape) -> Result<()> {
+        self.write_replay_input(rows, shape);
+        let n = rows.len;
+        let (input, target) = (&self.critic_in[..n * (shape.obs_dim + shape.act_dim)], &self.target[..n]);
+        let parts = critics.iter().zip(&mut self.critic_ws).zip(&mut self.q).zip(&mut self.grad_q);
+        for ((((net, ws), q), grad_q), (grads, sq)) in
+            parts.zip(self.critic_grads.iter_mut().zip(&mut self.squared_errors))
+        {
+            *sq = critic_gradient(net, ws, input, target, shape.batch, &mut q[..n], &mut grad_q[..n], grads)?;
+        }
+        Ok(())
+    }
+
+    /// The actor's gradient over `rows` into `actor_grads`: maximise Q₁(s, μ(s)),
+    /// ∂L/∂θ = −∂μ/∂θ · ∂Q₁/∂a (notes §7.5, DDPG), the mean over the whole minibatch. Only
+    /// ∂Q₁/∂a is back-propagated through the critic: its weight gradients are never formed.
+    /// Returns Σ Q₁(s, μ(s)) over the rows.
+    fn actor_gradient(&mut self, actor: &FastMlp, critic0: &FastMlp, rows: Rows<'_>, shape: StepShape) -> Result<f64> {
+        let (n, od, ad) = (rows.len, shape.obs_dim, shape.act_dim);
+        let critic_in = &mut self.critic_in[..n * (od + ad)];
+        let mu = critic::forward(actor, rows.obs, n, &mut self.actor_ws, "actor")?;
+        critic::write_critic_input(rows.obs, mu, od, ad, critic_in);
+        let q = critic::forward(critic0, critic_in, n, &mut self.critic_ws[0], "critic")?;
+        let q_sum = q.iter().map(|&v| f64::from(v)).sum::<f64>();
+        let grad_q = &mut self.grad_q[0][..n];
+        grad_q.fill(-1.0 / shape.batch as f32);
+        let critic_in_grad = &mut self.critic_in_grad[..n * (od + ad)];
+        critic::input_gradient(critic0, &self.critic_ws[0], grad_q, critic_in_grad, &mut self.input_grad)?;
+        let actor_grad_out = &mut self.actor_grad_out[..n * ad];
+        for (g, row) in actor_grad_out.chunks_exact_mut(ad).zip(critic_in_grad.chunks_exact(od + ad)) {
+            g.copy_from_slice(&row[od..]);
+        }
+        critic::backward(actor, &mut self.actor_ws, actor_grad_out, &mut self.actor_grads, "actor")?;
+        Ok(q_sum)
+    }
+}
+
+/// One critic's regression gradient over some rows: Q(s, a) into `q`, ∂L/∂Q into `grad_q`
+/// (L = mean over the `batch` rows of the whole minibatch of (Q − y)², notes §7.1, with the
+/// target fixed) and the weight gradient into `grads`; returns Σ (Q − y)² over the rows.
+#[allow(clippy::too_many_arguments)]
+fn critic_gradient(
+    net: &FastMlp,
+    ws: &mut Workspace,
+    input: &[f32],
+    target: &[f32],
+    batch: usize,
+    q: &mut [f32],
+    grad_q: &mut [f32],
+    grads: &mut [f32],
+) -> Result<f64> {
+    q.copy_from_slice(critic::forward(net, input, target.len(), ws, "critic")?);
+    let squared_errors = critic::squared_error_and_grad(q, target, 1.0, batch, grad_q);
+    critic::backward(net, ws, grad_q, grads, "critic")?;
+    Ok(squared_errors)
+}
+
+/// Runs `work` on `rows` with `lane`, or, given a second lane, on the first `first` rows with
+/// `lane` and the rest with `second`, each on its own core ([`fast::parallel::join`]); returns
+/// the results (the second lane's, if any).
+fn on_lanes<R: Send>(
+    lane: &mut Lane,
+    second: Option<&mut Lane>,
+    rows: Rows<'_>,
+    first: usize,
+    shape: StepShape,
+    work: impl Fn(&mut Lane, Rows<'_>) -> Result<R> + Sync,
+) -> Result<(R, Option<R>)> {
+    let Some(second) = second else {
+        return Ok((work(lane, rows)?, None));
+    };
+    let (rows0, rows1) = rows.split(first, shape.obs_dim, shape.act_dim);
+    let work = &work;
+    let (r0, r1) = fast::parallel::join(move || work(lane, rows0), move || work(second, rows1));
+    Ok((r0?, Some(r1?)))
 }
 
 /// A TD3 (or, with [`super::ddpg`]'s settings, DDPG) agent.
@@ -178,12 +420,14 @@ pub struct Td3 {
     critics: Vec<FastMlp>,
     critic_targets: Vec<FastMlp>,
     critic_adams: Vec<fast::Adam>,
-    actor_ws: Workspace,
-    actor_target_ws: Workspace,
     act_ws: Workspace,
-    critic_ws: Vec<Workspace>,
-    critic_target_ws: Vec<Workspace>,
-    scratch: Scratch,
+    /// The target-smoothing noise of one minibatch, drawn whole on the calling thread (so the
+    /// draws do not depend on how the rows are split).
+    noise: Vec<f32>,
+    /// The buffers of a gradient step's rows: all of them, or the first core's half.
+    lane: Lane,
+    /// The second core's half of the rows (`--threads 2`), made on the first split step.
+    second_lane: Option<Box<Lane>>,
     /// The Ornstein–Uhlenbeck process with `noise_type = "ornstein_uhlenbeck"`.
     ou_noise: Option<OrnsteinUhlenbeck>,
 }
@@ -231,22 +475,7 @@ impl Td3 {
         let critic_adams =
             critics.iter().map(|c| fast::Adam::new(c.num_params(), adam).map_err(nn)).collect::<Result<_>>()?;
         let b = config.batch_size;
-        let critic_ws = critics.iter().map(|c| critic::workspace(c, b, "critic")).collect::<Result<Vec<_>>>()?;
-        let scratch = Scratch {
-            critic_in: vec![0.0; b * (obs_dim + act_dim)],
-            next_actions: vec![0.0; b * act_dim],
-            noise: vec![0.0; b * act_dim],
-            q: vec![vec![0.0; b]; config.n_critics],
-            q_next: vec![vec![0.0; b]; config.n_critics],
-            q_min: vec![0.0; b],
-            target: vec![0.0; b],
-            grad_q: vec![vec![0.0; b]; config.n_critics],
-            critic_in_grad: vec![0.0; b * (obs_dim + act_dim)],
-            actor_grad_out: vec![0.0; b * act_dim],
-            critic_grads: critics.iter().map(FastMlp::zero_grads).collect(),
-            actor_grads: actor.zero_grads(),
-            input_grad: InputGradScratch::default(),
-        };
+        let lane = Lane::new(&actor, &critics, b, obs_dim, act_dim)?;
         let ou_noise = match config.noise_type {
             NoiseType::Normal => None,
             NoiseType::OrnsteinUhlenbeck => {
@@ -255,18 +484,16 @@ impl Td3 {
         };
         Ok(Self {
             ou_noise,
-            actor_ws: critic::workspace(&actor, b, "actor")?,
-            actor_target_ws: critic::workspace(&actor, b, "target actor")?,
             act_ws: critic::workspace(&actor, 1, "actor")?,
-            critic_target_ws: critic_ws.clone(),
-            critic_ws,
+            noise: vec![0.0; b * act_dim],
+            lane,
+            second_lane: None,
             actor_target: actor.clone(),
             critic_targets: critics.clone(),
             actor,
             actor_adam,
             critics,
             critic_adams,
-            scratch,
             core,
             config,
             config_toml,
@@ -396,93 +623,107 @@ impl OffPolicyAgent for Td3 {
     }
 
     /// One TD3 gradient step on a minibatch: both critics, then (every `policy_delay`) the
-    /// actor and the target networks.
+    /// actor and the target networks. With two threads (and at least [`SPLIT_MIN_ROWS`] rows)
+    /// each phase splits the minibatch's rows between the cores, each half on its own [`Lane`]
+    /// into its own partial gradient, summed before the Adam steps: one hand-off per phase
+    /// instead of one per matrix product. The sums over rows are then taken in two parts, so
+    /// results differ from one thread's in the last bits (and are the same for every
+    /// two-thread run).
     fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()> {
         let Self {
             config,
             core,
-            scratch: s,
+            noise,
+            lane,
+            second_lane,
             actor,
             actor_target,
             actor_adam,
             critics,
             critic_targets,
             critic_adams,
-            actor_ws,
-            actor_target_ws,
-            critic_ws,
-            critic_target_ws,
             ..
         } = self;
-        let (b, od, ad) = (config.batch_size, core.obs_dim, core.act_dim);
+        let b = config.batch_size;
         let mut clock = Stopwatch::start();
         core.sample(b)?;
+        let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
         let OffPolicyCore { batch, update_rng, phases, step, n_updates, .. } = core;
         let sigma = config.target_policy_noise as f32;
         if sigma > 0.0 {
-            critic::fill_standard_normal(update_rng, &mut s.noise);
+            critic::fill_standard_normal(update_rng, noise);
         }
+        let first = if b >= SPLIT_MIN_ROWS && fast::parallel::two_threads() { b.div_ceil(2) } else { b };
+        if first < b && second_lane.is_none() {
+            *second_lane = Some(Box::new(Lane::new(actor, critics, b - first, obs_dim, act_dim)?));
+        }
+        let mut second = second_lane.as_deref_mut().filter(|_| first < b);
+        let shape = StepShape {
+            batch: b,
+            obs_dim,
+            act_dim,
+            gamma: config.gamma,
+            smoothing: (sigma > 0.0).then_some((sigma, config.target_noise_clip as f32)),
+        };
+        let rows = Rows::all(batch, noise, b);
         clock.lap(phases, Phase::Sample);
 
-        // Target action with smoothing: a' = clip(μ'(s') + clip(ε, −c, c), −1, 1).
-        let mu_next = critic::forward(actor_target, &batch.next_obs, b, actor_target_ws, "target actor")?;
-        s.next_actions.copy_from_slice(mu_next);
-        if sigma > 0.0 {
-            let clip = config.target_noise_clip as f32;
-            for (a, &e) in s.next_actions.iter_mut().zip(&s.noise) {
-                *a = (*a + (sigma * e).clamp(-clip, clip)).clamp(-1.0, 1.0);
-            }
-        }
-
-        // y = r + γ (1 − terminated) min_i Q_i'(s', a')  (clipped double Q; one critic: DDPG's target).
-        critic::write_critic_input(&batch.next_obs, &s.next_actions, od, ad, &mut s.critic_in);
-        critic::forward_each(critic_targets, critic_target_ws, &mut s.q_next, &s.critic_in, b, "target critic")?;
-        if s.q_next.len() == 2 {
-            critic::clipped_double_q(&s.q_next[0], &s.q_next[1], 0.0, &[], &mut s.q_min);
-        } else {
-            s.q_min.copy_from_slice(&s.q_next[0]);
-        }
-        critic::bellman_target(&batch.rewards, &batch.terminated, &s.q_min, config.gamma, &mut s.target);
+        // Target with smoothing and clipped double Q (see `Lane::targets`).
+        let (actor_target_ref, critic_targets_ref) = (&*actor_target, &critic_targets[..]);
+        on_lanes(lane, second.as_deref_mut(), rows, first, shape, |l, r| {
+            l.targets(actor_target_ref, critic_targets_ref, r, shape)
+        })?;
         clock.lap(phases, Phase::Target);
 
         // Critic regression: L = Σ_i mean (Q_i(s, a) − y)² (notes §7.1, with the target fixed).
-        critic::write_critic_input(&batch.obs, &batch.actions, od, ad, &mut s.critic_in);
-        // Each critic's forward, backward and Adam step (on two threads with `--threads 2`, so
-        // its Adam time is counted in the critic phase).
         let mut critic_loss = 0.0;
-        {
-            let (critic_in, target) = (&s.critic_in, &s.target);
-            type Parts<'a> = (
-                &'a mut FastMlp,
-                &'a mut Workspace,
-                &'a mut fast::Adam,
-                &'a mut Vec<f32>,
-                &'a mut Vec<f32>,
-                &'a mut Vec<f32>,
-            );
-            let work = |_, (net, ws, adam, q, grad_q, grads): Parts<'_>| -> Result<f64> {
-                q.copy_from_slice(critic::forward(net, critic_in, b, ws, "critic")?);
-                let loss = critic::mse_and_grad(q, target, 1.0, grad_q);
-                critic::backward(net, ws, grad_q, grads, "critic")?;
-                critic::adam_step(adam, net, grads, "critic")?;
-                Ok(loss)
-            };
-            let (nets, wss, adams) = (&mut critics[..], &mut critic_ws[..], &mut critic_adams[..]);
-            match (nets, wss, adams, &mut s.q[..], &mut s.grad_q[..], &mut s.critic_grads[..]) {
-                ([c0, c1], [w0, w1], [a0, a1], [q0, q1], [g0, g1], [d0, d1]) => {
-                    let [l0, l1] =
-                        critic::for_both_critics([(c0, w0, a0, q0, g0, d0), (c1, w1, a1, q1, g1, d1)], work)?;
-                    critic_loss += l0;
-                    critic_loss += l1;
-                }
-                (nets, wss, adams, qs, gs, ds) => {
-                    let parts = nets.iter_mut().zip(wss.iter_mut()).zip(adams.iter_mut());
-                    for ((((net, ws), adam), q), (g, d)) in
-                        parts.zip(qs.iter_mut()).zip(gs.iter_mut().zip(ds.iter_mut()))
-                    {
-                        critic_loss += work(0, (net, ws, adam, q, g, d))?;
+        match second.as_deref_mut() {
+            None => {
+                // Each critic's forward, backward and Adam step (on two threads with
+                // `--threads 2`, so its Adam time is counted in the critic phase).
+                lane.write_replay_input(rows, shape);
+                let Lane { critic_in, critic_ws, q, grad_q, critic_grads, target, .. } = lane;
+                let (critic_in, target) = (&critic_in[..], &target[..]);
+                type Parts<'a> = (
+                    &'a mut FastMlp,
+                    &'a mut Workspace,
+                    &'a mut fast::Adam,
+                    &'a mut Vec<f32>,
+                    &'a mut Vec<f32>,
+                    &'a mut Vec<f32>,
+                );
+                let work = |_, (net, ws, adam, q, grad_q, grads): Parts<'_>| -> Result<f64> {
+                    let squared_errors = critic_gradient(net, ws, critic_in, target, b, q, grad_q, grads)?;
+                    critic::adam_step(adam, net, grads, "critic")?;
+                    Ok(squared_errors / b as f64)
+                };
+                let (nets, wss, adams) = (&mut critics[..], &mut critic_ws[..], &mut critic_adams[..]);
+                match (nets, wss, adams, &mut q[..], &mut grad_q[..], &mut critic_grads[..]) {
+                    ([c0, c1], [w0, w1], [a0, a1], [q0, q1], [g0, g1], [d0, d1]) => {
+                        let [l0, l1] =
+                            critic::for_both_critics([(c0, w0, a0, q0, g0, d0), (c1, w1, a1, q1, g1, d1)], work)?;
+                        critic_loss += l0;
+                        critic_loss += l1;
+                    }
+                    (nets, wss, adams, qs, gs, ds) => {
+                        let parts = nets.iter_mut().zip(wss.iter_mut()).zip(adams.iter_mut());
+                        for ((((net, ws), adam), q), (g, d)) in
+                            parts.zip(qs.iter_mut()).zip(gs.iter_mut().zip(ds.iter_mut()))
+                        {
+                            critic_loss += work(0, (net, ws, adam, q, g, d))?;
+                        }
                     }
                 }
+            }
+            Some(second) => {
+                let critics_ref = &critics[..];
+                on_lanes(lane, Some(&mut *second), rows, first, shape, |l, r| {
+                    l.critic_gradients(critics_ref, r, shape)
+                })?;
+                for (sq0, sq1) in lane.squared_errors.iter().zip(&second.squared_errors) {
+                    critic_loss += (sq0 + sq1) / b as f64;
+                }
+                sum_and_step_critics(critics, critic_adams, &mut lane.critic_grads, &second.critic_grads)?;
             }
         }
         clock.lap(phases, Phase::Critic);
@@ -493,22 +734,22 @@ impl OffPolicyAgent for Td3 {
             return Ok(());
         }
 
-        // Actor: maximise Q₁(s, μ(s)); ∂L/∂θ = −∂μ/∂θ · ∂Q₁/∂a (notes §7.5, DDPG). Only ∂Q₁/∂a
-        // is back-propagated through the critic: its weight gradients are never formed.
-        let mu = critic::forward(actor, &batch.obs, b, actor_ws, "actor")?;
-        critic::write_critic_input(&batch.obs, mu, od, ad, &mut s.critic_in);
-        let q = critic::forward(&critics[0], &s.critic_in, b, &mut critic_ws[0], "critic")?;
-        let actor_loss = -q.iter().map(|&v| f64::from(v)).sum::<f64>() / b as f64;
+        // Actor: maximise Q₁(s, μ(s)) (notes §7.5, DDPG; see `Lane::actor_gradient`).
+        let (actor_ref, critic0) = (&*actor, &critics[0]);
+        let q_sum = match on_lanes(lane, second.as_deref_mut(), rows, first, shape, |l, r| {
+            l.actor_gradient(actor_ref, critic0, r, shape)
+        })? {
+            (q0, None) => q0,
+            (q0, Some(q1)) => q0 + q1,
+        };
+        let actor_loss = -q_sum / b as f64;
         critic::check_finite("actor loss", actor_loss, *step)?;
         losses.add("train/actor_loss", actor_loss);
-        s.grad_q[0].fill(-1.0 / b as f32);
-        critic::input_gradient(&critics[0], &critic_ws[0], &s.grad_q[0], &mut s.critic_in_grad, &mut s.input_grad)?;
-        for (g, row) in s.actor_grad_out.chunks_exact_mut(ad).zip(s.critic_in_grad.chunks_exact(od + ad)) {
-            g.copy_from_slice(&row[od..]);
+        if let Some(second) = second.as_deref() {
+            sum_partial_gradients(&mut lane.actor_grads, &second.actor_grads)?;
         }
-        critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
         clock.lap(phases, Phase::Actor);
-        critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
+        critic::adam_step(actor_adam, actor, &lane.actor_grads, "actor")?;
         clock.lap(phases, Phase::ActorAdam);
 
         // Delayed Polyak updates of all targets.
@@ -519,6 +760,28 @@ impl OffPolicyAgent for Td3 {
         clock.lap(phases, Phase::Polyak);
         Ok(())
     }
+}
+
+/// `acc += other`: the two lanes' partial gradients of one minibatch (on both cores for long
+/// vectors, [`fast::add_and_sum_of_squares`]; the norm it also returns is not needed).
+fn sum_partial_gradients(acc: &mut [f32], other: &[f32]) -> Result<()> {
+    fast::add_and_sum_of_squares(acc, other)
+        .map(|_| ())
+        .map_err(|e| HarnessError::algorithm("summing the two halves' gradients", e))
+}
+
+/// Sums each critic's two partial gradients (`grads[i] += other[i]`) and takes its Adam step.
+fn sum_and_step_critics(
+    critics: &mut [FastMlp],
+    adams: &mut [fast::Adam],
+    grads: &mut [Vec<f32>],
+    other: &[Vec<f32>],
+) -> Result<()> {
+    for (((net, adam), acc), other) in critics.iter_mut().zip(adams.iter_mut()).zip(grads.iter_mut()).zip(other) {
+        sum_partial_gradients(acc, other)?;
+        critic::adam_step(adam, net, acc, "critic")?;
+    }
+    Ok(())
 }
 
 impl Agent for Td3 {

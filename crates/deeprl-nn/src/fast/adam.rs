@@ -329,14 +329,26 @@ pub fn clip_grad_norm(grads: &mut [f32], max_norm: f64) -> Result<f64> {
     Ok(norm)
 }
 
-/// Polyak averaging of a target network: θ_target ← (1 − τ)·θ_target + τ·θ_source, τ ∈ [0, 1].
+/// Polyak averaging of a target network: θ_target ← (1 − τ)·θ_target + τ·θ_source, τ ∈ [0, 1];
+/// in two halves on two threads for a large network when [`super::parallel::two_threads`] (the
+/// same bits).
 pub fn polyak_update(target: &mut FastMlp, source: &FastMlp, tau: f64) -> Result<()> {
     if !(0.0..=1.0).contains(&tau) {
         return Err(NnError::InvalidArgument(format!("fast::polyak_update: tau {tau} must lie in [0, 1]")));
     }
     target.check_same_layout(source)?;
     let (keep, take) = ((1.0 - tau) as f32, tau as f32);
-    target.params_mut().iter_mut().zip(source.params()).for_each(|(t, s)| *t = keep * *t + take * s);
+    let mix = |t: &mut [f32], s: &[f32]| t.iter_mut().zip(s).for_each(|(t, s)| *t = keep * *t + take * s);
+    let len = source.num_params();
+    if len >= PARALLEL_MIN_PARAMS && super::parallel::two_threads() {
+        // Element-wise, so the two halves give the same bits as one pass.
+        let mid = super::parallel::halfway(len);
+        let (t0, t1) = target.params_mut().split_at_mut(mid);
+        let (s0, s1) = source.params().split_at(mid);
+        super::parallel::join(|| mix(t0, s0), || mix(t1, s1));
+    } else {
+        mix(target.params_mut(), source.params());
+    }
     Ok(())
 }
 

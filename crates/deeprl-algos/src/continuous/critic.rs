@@ -201,14 +201,7 @@ pub fn clipped_double_q(q1: &[f32], q2: &[f32], alpha: f32, next_log_probs: &[f3
 /// Mean squared error `mean((q − y)²)` and its gradient `∂(scale·L)/∂q = scale · 2 (q − y) / B`
 /// written into `grad` (pass `scale = 0.5` for the ½-MSE of SB3's SAC).
 pub fn mse_and_grad(q: &[f32], y: &[f32], scale: f32, grad: &mut [f32]) -> f64 {
-    let n = q.len().max(1) as f32;
-    let mut sum = 0.0f64;
-    for ((g, &qv), &yv) in grad.iter_mut().zip(q).zip(y) {
-        let diff = qv - yv;
-        sum += f64::from(diff) * f64::from(diff);
-        *g = scale * 2.0 * diff / n;
-    }
-    sum / f64::from(n)
+    squared_error_and_grad(q, y, scale, q.len(), grad) / f64::from(q.len().max(1) as f32)
 }
 
 /// The rows of a minibatch of `batch` rows that one core handles (a split gradient step):

@@ -155,6 +155,16 @@ impl<T: MujocoTask> std::fmt::Debug for MujocoEnv<T> {
 /// materials, which costs far more than making data for it.
 static MODELS: Mutex<Vec<(&'static str, Arc<MjModel>)>> = Mutex::new(Vec::new());
 
+/// Warnings that our own vendored models raise and that say nothing to a user:
+/// `half_cheetah.xml` is Gymnasium's file byte for byte, and its `settotalmass` still
+/// takes effect in MuJoCo 3.17 (the golden replays match), so the notice is only noise.
+const EXPECTED_WARNINGS: &[&str] = &["compiler attribute 'settotalmass' is deprecated"];
+
+/// Whether a MuJoCo warning is worth printing.
+fn is_worth_printing(warning: &str) -> bool {
+    !EXPECTED_WARNINGS.iter().any(|expected| warning.starts_with(expected))
+}
+
 /// Prints a MuJoCo warning to stderr, instead of MuJoCo's default of stdout plus a
 /// `MUJOCO_LOG.TXT` file in the working directory.
 unsafe extern "C" fn warn_on_stderr(message: *const std::ffi::c_char) {
@@ -163,6 +173,9 @@ unsafe extern "C" fn warn_on_stderr(message: *const std::ffi::c_char) {
     }
     // SAFETY: MuJoCo passes a NUL-terminated message that lives for the whole call.
     let text = unsafe { std::ffi::CStr::from_ptr(message) }.to_string_lossy();
+    if !is_worth_printing(&text) {
+        return;
+    }
     // A failed write to stderr has nowhere better to go; it must not unwind into C.
     let _ = writeln!(std::io::stderr(), "MuJoCo warning: {text}");
 }
@@ -508,6 +521,15 @@ mod tests {
         assert_eq!(v.iter().sum::<f64>(), 1.0);
         assert_eq!(numpy_sum(v.len(), &|i| v[i]), 7.0);
         assert_eq!(numpy_sum(200, &|_| 1.0f32), 200.0);
+    }
+
+    #[test]
+    fn only_the_vendored_models_known_warnings_are_hidden() {
+        let settotalmass = "compiler attribute 'settotalmass' is deprecated and will be removed in a future \
+                            release: scale the masses and densities in the model";
+        assert!(!is_worth_printing(settotalmass));
+        assert!(is_worth_printing("Nan, Inf or huge value in QACC at DOF 0. The simulation is unstable."));
+        assert!(is_worth_printing("compiler attribute 'other' is deprecated"));
     }
 
     #[test]

@@ -102,12 +102,34 @@ fn agent_policy_is_softmax_of_its_q_values_and_alpha_anneals() {
 }
 
 #[test]
+fn learning_rate_falls_linearly_over_the_first_budget() {
+    one_thread();
+    let config = SoftQConfig {
+        learning_rate: 1e-3,
+        learning_rate_end: Some(1e-4),
+        n_steps: 3,
+        learning_starts: 50,
+        ..SoftQConfig::default()
+    };
+    let mut agent = SoftQ::new(config, cartpole(), 0).unwrap();
+    assert_eq!(agent.learning_rate(), 1e-3, "before training the rate is learning_rate");
+    agent.learn(400, &mut quiet(400)).unwrap();
+    assert!(agent.updates() > 0);
+    assert!((agent.learning_rate() - 1e-4).abs() < 1e-15, "{}", agent.learning_rate());
+}
+
+#[test]
 fn rejects_continuous_actions_and_bad_configs() {
     one_thread();
     let err = SoftQ::new(SoftQConfig::default(), deeprl_envs::make("Pendulum-v1").unwrap(), 0).unwrap_err();
     assert!(err.to_string().contains("discrete action space"), "{err}");
     let err = SoftQ::new(SoftQConfig { alpha_final: 0.0, ..SoftQConfig::default() }, cartpole(), 0).unwrap_err();
     assert!(err.to_string().contains("alpha_final"), "{err}");
+    let err = SoftQ::new(SoftQConfig { n_steps: 0, ..SoftQConfig::default() }, cartpole(), 0).unwrap_err();
+    assert!(err.to_string().contains("n_steps"), "{err}");
+    let err =
+        SoftQ::new(SoftQConfig { learning_rate_end: Some(-1.0), ..SoftQConfig::default() }, cartpole(), 0).unwrap_err();
+    assert!(err.to_string().contains("learning_rate_end"), "{err}");
     let mut agent = SoftQ::new(SoftQConfig::default(), cartpole(), 0).unwrap();
     let err = agent.act(&[0.0; 3], true).unwrap_err();
     assert!(err.to_string().contains("3 values"), "{err}");
@@ -150,10 +172,12 @@ fn same_seed_gives_identical_runs_and_checkpoints_round_trip() {
 fn soft_q_learns_cartpole() {
     one_thread();
     let steps: u64 = std::env::var("SOFT_Q_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(30_000);
-    // Seed 3 reaches 500 at 30k steps; the final policy is not robust across seeds (measured at
-    // 30k: seed 0 → 39, seed 2 → 399; seed 1 → 191 at 50k), see the report in zoo/soft_q.toml.
-    let seed: u64 = std::env::var("SOFT_Q_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
-    let mut agent = SoftQ::new(cartpole_config(), cartpole(), seed).unwrap();
+    // The preset ([256, 256], 3-step returns, rate → 0) ends at 500 on seeds 0–4 at 30k steps
+    // (see zoo/soft_q.toml).
+    let seed: u64 = std::env::var("SOFT_Q_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+    let preset = zoo_preset("soft_q", "CartPole-v1").unwrap().unwrap();
+    let config: SoftQConfig = load_config(Some(&preset), None, &[]).unwrap();
+    let mut agent = SoftQ::new(config, cartpole(), seed).unwrap();
     let mut ctx = quiet(steps);
     let start = Instant::now();
     agent.learn(steps, &mut ctx).unwrap();

@@ -16,10 +16,15 @@
 //! steps by Polyak averaging (τ = 1: a copy, §7.2), the Huber or squared loss and gradient-norm
 //! clipping (§7.6). Truncated transitions bootstrap from their real final observation. The
 //! Q-network is a [`FastMlp`] (observations must be a `Box`).
+//!
+//! Two DQN extensions carry over: n-step returns (§7.4, `n_steps`), whose target
+//! `Σ_k γ^k r_k + γ^m V(s_{t+m})` leaves out the entropy bonuses of the intermediate steps (the
+//! usual uncorrected n-step return; they vanish as α falls), and a learning rate falling
+//! linearly over the budget (`learning_rate_end`).
 
 use std::path::Path;
 
-use deeprl_core::buffers::{Batch, ReplayBuffer, Transition};
+use deeprl_core::buffers::{Batch, NStepConfig, NStepReplayBuffer, Transition};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
@@ -27,7 +32,7 @@ use deeprl_nn::{Activation, AdamConfig, MlpConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use super::dqn::{QLoss, linear_schedule, q_loss_and_gradient};
+use super::dqn::{QLoss, linear_schedule, q_loss_and_gradient, td_targets};
 use super::qnet::argmax;
 use crate::common::EnvFn;
 use crate::continuous::critic::{self, LossMeans, RngState};
@@ -43,6 +48,11 @@ pub struct SoftQConfig {
     pub total_steps: u64,
     /// Adam learning rate.
     pub learning_rate: f64,
+    /// If set, the learning rate falls linearly from `learning_rate` to this value over the
+    /// budget, set once per training round; unset: constant.
+    pub learning_rate_end: Option<f64>,
+    /// Steps summed per target (§7.4); 1: the one-step soft backup.
+    pub n_steps: usize,
     /// Replay buffer capacity (transitions).
     pub buffer_size: usize,
     /// Steps of uniform random actions before training starts.
@@ -82,6 +92,8 @@ impl Default for SoftQConfig {
         Self {
             total_steps: 100_000,
             learning_rate: 1e-4,
+            learning_rate_end: None,
+            n_steps: 1,
             buffer_size: 1_000_000,
             learning_starts: 100,
             batch_size: 32,
@@ -107,8 +119,13 @@ impl AlgoConfig for SoftQConfig {
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
         }
-        if self.buffer_size == 0 || self.batch_size == 0 {
-            return Err("buffer_size and batch_size must be at least 1".into());
+        if let Some(end) = self.learning_rate_end
+            && !(end.is_finite() && end >= 0.0)
+        {
+            return Err(format!("learning_rate_end must be finite and >= 0, got {end}"));
+        }
+        if self.buffer_size == 0 || self.batch_size == 0 || self.n_steps == 0 {
+            return Err("buffer_size, batch_size and n_steps must be at least 1".into());
         }
         if self.train_freq == 0 || self.target_update_interval == 0 {
             return Err("train_freq and target_update_interval must be at least 1".into());
@@ -224,7 +241,7 @@ pub struct SoftQ {
     train_ws: Workspace,
     target_ws: Workspace,
     act_ws: Workspace,
-    buffer: ReplayBuffer,
+    buffer: NStepReplayBuffer,
     /// Warm-up and Boltzmann action draws.
     explore_rng: DeepRng,
     /// Minibatch indices.
@@ -293,7 +310,12 @@ impl SoftQ {
             ..Scratch::default()
         };
         Ok(Self {
-            buffer: ReplayBuffer::new(config.buffer_size, obs_dim, 1)?,
+            buffer: NStepReplayBuffer::new(
+                config.buffer_size,
+                obs_dim,
+                1,
+                NStepConfig { n: config.n_steps, gamma: config.gamma as f32, num_envs: 1 },
+            )?,
             train_ws: critic::workspace(&q, b, "Q")?,
             target_ws: critic::workspace(&q, b, "target Q")?,
             act_ws: critic::workspace(&q, 1, "Q")?,
@@ -352,6 +374,19 @@ impl SoftQ {
     /// The temperature α at the current step.
     pub fn alpha(&self) -> f64 {
         self.alpha_at(self.step)
+    }
+
+    /// The learning rate at the current step (linear in the budget's progress when
+    /// `learning_rate_end` is set).
+    pub fn learning_rate(&self) -> f64 {
+        let c = &self.config;
+        match c.learning_rate_end {
+            Some(end) if self.schedule_total > 0 => {
+                let progress = (self.step as f64 / self.schedule_total as f64).min(1.0);
+                c.learning_rate + (end - c.learning_rate) * progress
+            }
+            _ => c.learning_rate,
+        }
     }
 
     /// The temperature α at environment step `step` of the schedule (laid over the budget of
@@ -436,11 +471,12 @@ impl SoftQ {
         for (a, &v) in s.actions.iter_mut().zip(&s.batch.actions) {
             *a = v as usize;
         }
-        // y = r + γ (1 − terminated) α log Σ_a' exp(Q_target(s', a') / α)  (notes §13.6).
+        // y = r + γ (1 − terminated) α log Σ_a' exp(Q_target(s', a') / α)  (notes §13.6), with
+        // r the m-step discounted sum and γ^m in place of γ for n-step rows (§7.4).
         let q_next = critic::forward(q_target, &s.batch.next_obs, b, target_ws, "target Q")?;
         s.q_target.copy_from_slice(q_next);
         soft_values(&s.q_target, n, alpha, &mut s.next_values);
-        critic::bellman_target(&s.batch.rewards, &s.batch.terminated, &s.next_values, config.gamma, &mut s.targets);
+        td_targets(&s.batch, config.gamma as f32, &s.next_values, &mut s.targets);
 
         let q_now = critic::forward(q, &s.batch.obs, b, train_ws, "Q")?;
         let loss = q_loss_and_gradient(
@@ -468,14 +504,17 @@ impl SoftQ {
     /// truncation), records a finished episode; returns whether the episode ended.
     fn env_step(&mut self, action: usize, ctx: &mut TrainContext) -> Result<bool> {
         let outcome = self.env.step_into(&Action::Discrete(action), &mut self.next_obs)?;
-        self.buffer.add(&Transition {
-            obs: &self.obs,
-            action: &[action as f32],
-            reward: outcome.reward as f32,
-            next_obs: &self.next_obs,
-            terminated: outcome.terminated,
-            truncated: outcome.truncated,
-        })?;
+        self.buffer.add(
+            0,
+            &Transition {
+                obs: &self.obs,
+                action: &[action as f32],
+                reward: outcome.reward as f32,
+                next_obs: &self.next_obs,
+                terminated: outcome.terminated,
+                truncated: outcome.truncated,
+            },
+        )?;
         self.episode_return += outcome.reward;
         self.episode_length += 1;
         std::mem::swap(&mut self.obs, &mut self.next_obs);
@@ -528,11 +567,15 @@ impl Agent for SoftQ {
                     if self.config.gradient_steps < 0 { self.since_train } else { self.config.gradient_steps as u64 };
                 self.since_train = 0;
                 if self.step > self.config.learning_starts && !self.buffer.is_empty() {
+                    if self.config.learning_rate_end.is_some() {
+                        self.adam.set_learning_rate(self.learning_rate());
+                    }
                     for _ in 0..n {
                         let loss = self.gradient_step(alpha)?;
                         losses.add("train/loss", loss);
                     }
                     losses.add("train/alpha", f64::from(alpha));
+                    losses.add("train/learning_rate", self.learning_rate());
                     losses.flush(ctx, self.step)?;
                 }
             }

@@ -27,7 +27,7 @@ use crate::harness::{HarnessError, ProgressMode, Result};
 use crate::registry::{TrainRequest, train_request};
 
 /// The benchmark suites, in the order `all` runs them.
-pub const SUITES: &[&str] = &["envs", "pg", "value", "mujoco"];
+pub const SUITES: &[&str] = &["envs", "pg", "value", "model-based", "mujoco"];
 
 /// Environments in the vector of a throughput row's multi-threaded figure.
 pub const VEC_ENVS: usize = 8;
@@ -208,6 +208,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             train("naf", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
             train("cem_q", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
         ],
+        "model-based" => vec![train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0))],
         "mujoco" => {
             let mut jobs = vec![
                 throughput("InvertedPendulum-v5", None, None),

@@ -17,6 +17,7 @@ pub mod common;
 pub mod continuous;
 pub mod harness;
 pub mod imitation;
+pub mod model_based;
 pub mod pg;
 pub mod planning;
 pub mod registry;

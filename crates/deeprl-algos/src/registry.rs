@@ -40,6 +40,7 @@ use crate::harness::{
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
 use crate::imitation::{Bc, BcConfig};
+use crate::model_based::{Pets, PetsConfig};
 use crate::pg::a2c::{A2c, A2cConfig};
 use crate::pg::online_ac::{OnlineAc, OnlineAcConfig};
 use crate::pg::ppo::{Ppo, PpoConfig};
@@ -140,6 +141,12 @@ static ALGORITHMS: &[AlgoEntry] = &[
         description: "SAC: max-entropy actor-critic, tanh-Gaussian policy, twin critics, auto temperature (notes §13)",
         train: |req| train_with::<SacConfig, Sac>(req, "sac", Sac::from_factory, Sac::load_from_factory),
         load: |dir, env| Ok(Box::new(Sac::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "pets",
+        description: "PETS: MPC with CEM through a learned probabilistic ensemble of dynamics models (notes §10.3)",
+        train: |req| train_with::<PetsConfig, Pets>(req, "pets", Pets::from_factory, Pets::load_from_factory),
+        load: |dir, env| Ok(Box::new(Pets::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "ppo",

@@ -39,7 +39,7 @@ enum Command {
     Zoo(cmd_train::ZooArgs),
     /// Record a trained run's episodes as a demonstrations file for imitation learning.
     Record(cmd_record::RecordArgs),
-    /// Run a benchmark suite (envs, pg, value, mujoco, all) against the Python references.
+    /// Run a benchmark suite (envs, pg, value, model-based, mujoco, all) against the Python references.
     Bench(cmd_bench::BenchArgs),
 }
 

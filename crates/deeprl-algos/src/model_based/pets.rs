@@ -33,8 +33,8 @@ use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::planning::{Cem, CemOptions, Mpc};
 
-/// PETS hyperparameters; the defaults learn Pendulum-v1 in ten episodes (2,000 steps: −160 to
-/// −203 over seeds 0–2, 10 evaluation episodes each).
+/// PETS hyperparameters; the defaults learn Pendulum-v1 in ten episodes (2,000 steps: −194 /
+/// −160 / −246 on seeds 0–2, 20 evaluation episodes each; BENCHMARKS.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PetsConfig {

@@ -15,7 +15,8 @@ use deeprl_algos::tabular::maxent_irl::{
 use deeprl_algos::tabular::soft_vi::{SoftViOptions, soft_max, soft_value_iteration};
 use deeprl_algos::tabular::td::{LearningRate, TdOptions, greedy_rollouts};
 use deeprl_algos::tabular::{
-    StochasticPolicy, TabularAlgorithm, TabularError, TabularOptions, q_learning, run_tabular_on, sarsa,
+    EmpiricalModel, StochasticPolicy, TabularAlgorithm, TabularError, TabularOptions, dyna_q, q_learning,
+    run_tabular_on, sarsa,
 };
 use deeprl_core::Env;
 use deeprl_core::seeding::mix64;
@@ -202,6 +203,77 @@ fn q_learning_finds_the_six_step_path_on_deterministic_frozen_lake() {
     assert!((result.q.max_value(0) - 0.95f64.powi(5)).abs() < 0.05, "{}", result.q.max_value(0));
     // Same seed, same run.
     assert_eq!(q_learning(&mut env, &options).unwrap(), result);
+}
+
+#[test]
+fn dyna_q_without_planning_is_q_learning() {
+    let mut env = frozen_lake("4x4", false);
+    let options = TdOptions {
+        episodes: 300,
+        gamma: 0.95,
+        learning_rate: LearningRate::Constant { value: 0.5 },
+        max_steps_per_episode: 100,
+        seed: 11,
+        ..TdOptions::default()
+    };
+    assert_eq!(dyna_q(&mut env, &options, 0).unwrap(), q_learning(&mut env, &options).unwrap());
+}
+
+/// Sutton & Barto's Dyna maze (Example 8.1): 9 x 6 cells, start (2, 0), goal (0, 8) paying 1,
+/// walls in columns 2, 5 and 7; the shortest path takes 14 steps.
+fn dyna_maze() -> GridWorld {
+    GridWorld::builder(9, 6)
+        .walls([(1, 2), (2, 2), (3, 2), (4, 5), (0, 7), (1, 7), (2, 7)])
+        .start(2, 0)
+        .goal(0, 8, 1.0)
+        .step_reward(0.0)
+        .max_episode_steps(None)
+        .build()
+        .unwrap()
+}
+
+#[test]
+fn dyna_q_planning_learns_from_far_fewer_episodes_than_q_learning() {
+    // Reward only at the goal: Q-learning moves its value back one step per visit, Dyna's
+    // simulated updates carry it back along the whole remembered path (§11.4.1).
+    let mut env = dyna_maze();
+    let options = TdOptions {
+        episodes: 8,
+        gamma: 0.95,
+        learning_rate: LearningRate::Constant { value: 0.1 },
+        exploration: Exploration::EpsilonGreedy { epsilon: Schedule::Constant { value: 0.1 } },
+        max_steps_per_episode: 5000,
+        seed: 0,
+        ..TdOptions::default()
+    };
+    let dyna = dyna_q(&mut env, &options, 50).unwrap();
+    let plain = q_learning(&mut env, &options).unwrap();
+    let report = format!("episode lengths: Dyna-Q {:?}, Q-learning {:?}", dyna.episode_lengths, plain.episode_lengths);
+    eprintln!("{report}");
+    // Dyna-Q's greedy path is within two steps of the shortest (14) after eight episodes.
+    let (ret, len) = greedy_rollouts(&mut env, &dyna.policy, 1, 0, 100).unwrap()[0];
+    assert!(ret == 1.0 && len <= 16, "Dyna-Q greedy rollout ({ret}, {len}); {report}");
+    let (plain_ret, plain_len) = greedy_rollouts(&mut env, &plain.policy, 1, 0, 100).unwrap()[0];
+    assert!(plain_ret == 0.0 || plain_len > len, "Q-learning greedy rollout ({plain_ret}, {plain_len}); {report}");
+    let (dyna_steps, plain_steps): (usize, usize) =
+        (dyna.episode_lengths.iter().sum(), plain.episode_lengths.iter().sum());
+    assert!(2 * dyna_steps < plain_steps, "steps over 8 episodes: Dyna-Q {dyna_steps}, Q-learning {plain_steps}");
+}
+
+#[test]
+fn empirical_model_holds_the_observed_outcome_frequencies() {
+    let mut model = EmpiricalModel::default();
+    for (next, reward) in [(1, 0.0), (2, 0.0), (1, 0.0), (1, 1.0)] {
+        model.record(0, 3, reward, next, false);
+    }
+    model.record(4, 0, -1.0, 5, true);
+    assert_eq!(model.visited_pairs(), 2);
+    assert_eq!(model.probability(0, 3, 1, 0.0, false), 0.5);
+    assert_eq!(model.probability(0, 3, 2, 0.0, false), 0.25);
+    assert_eq!(model.probability(0, 3, 1, 1.0, false), 0.25);
+    assert_eq!(model.probability(4, 0, 5, -1.0, true), 1.0);
+    assert_eq!(model.probability(4, 0, 5, -1.0, false), 0.0, "terminated is part of the outcome");
+    assert_eq!(model.probability(1, 1, 0, 0.0, false), 0.0, "unvisited pair");
 }
 
 #[test]
@@ -435,6 +507,8 @@ fn run_tabular_makes_registered_envs_by_id_and_names_what_is_wrong() {
     let report = run_tabular("q-learning", "FrozenLake-v1", &options).unwrap();
     assert!(report.mean_eval_return().unwrap() > 0.3, "{}", report.summary());
     assert_eq!(report.episode_returns.len(), 3000);
+    let report = run_tabular("dyna-q", "FrozenLake-v1", &options).unwrap();
+    assert!(report.mean_eval_return().unwrap() > 0.3, "{}", report.summary());
     let err = run_tabular("sarsa", "CartPole-v1", &options).unwrap_err().to_string();
     assert!(err.contains("not tabular") && err.contains("Discrete"), "{err}");
     let err = run_tabular("value-iteration", "FrozenLak-v1", &options).unwrap_err().to_string();

@@ -3,6 +3,7 @@
 //! - [`dp`]: policy evaluation (iterative and exact), policy iteration, value iteration;
 //! - [`soft_vi`]: soft value iteration and the soft-optimal stochastic policy;
 //! - [`mod@q_learning`] and [`mod@sarsa`]: model-free TD control on any tabular [`Env`](deeprl_core::Env);
+//! - [`mod@dyna_q`]: Q-learning on real and model-simulated transitions (Dyna, §11.4.1);
 //! - [`exploration`]: ε-greedy and Boltzmann action selection with decay schedules;
 //! - [`mod@maxent_irl`]: maximum-entropy inverse RL from expert (state, action) trajectories;
 //! - [`run`]: [`run_tabular`], one entry point for the command line.
@@ -12,6 +13,7 @@
 //! bootstrap: the value after them is zero.
 
 pub mod dp;
+pub mod dyna_q;
 pub mod exploration;
 pub mod maxent_irl;
 pub mod q_learning;
@@ -26,6 +28,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use dp::{DpOptions, DpSolution, Evaluation, policy_iteration, value_iteration};
+pub use dyna_q::{EmpiricalModel, dyna_q};
 pub use exploration::{Exploration, Schedule};
 pub use maxent_irl::{IrlHorizon, MaxEntIrlOptions, MaxEntIrlResult, Optimizer, RewardModel, maxent_irl};
 pub use q_learning::q_learning;

@@ -29,16 +29,19 @@ pub enum TabularAlgorithm {
     QLearning,
     /// [`sarsa::sarsa`].
     Sarsa,
+    /// [`dyna_q::dyna_q`](super::dyna_q::dyna_q).
+    DynaQ,
 }
 
 impl TabularAlgorithm {
     /// Every algorithm, in the order the command line lists them.
-    pub const ALL: [TabularAlgorithm; 5] = [
+    pub const ALL: [TabularAlgorithm; 6] = [
         TabularAlgorithm::PolicyIteration,
         TabularAlgorithm::ValueIteration,
         TabularAlgorithm::SoftValueIteration,
         TabularAlgorithm::QLearning,
         TabularAlgorithm::Sarsa,
+        TabularAlgorithm::DynaQ,
     ];
 
     /// The command-line name, e.g. `q-learning`.
@@ -49,12 +52,13 @@ impl TabularAlgorithm {
             TabularAlgorithm::SoftValueIteration => "soft-value-iteration",
             TabularAlgorithm::QLearning => "q-learning",
             TabularAlgorithm::Sarsa => "sarsa",
+            TabularAlgorithm::DynaQ => "dyna-q",
         }
     }
 
     /// Whether the algorithm needs the environment's transition table.
     pub fn needs_model(self) -> bool {
-        !matches!(self, TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa)
+        !matches!(self, TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa | TabularAlgorithm::DynaQ)
     }
 }
 
@@ -103,6 +107,8 @@ pub struct TabularOptions {
     pub exploration: Exploration,
     /// Q-learning / SARSA: initial `Q` value.
     pub initial_q: f64,
+    /// Dyna-Q: simulated updates per real step.
+    pub planning_steps: usize,
     /// Step cap per episode (training and evaluation), on top of the env's time limit.
     pub max_steps_per_episode: usize,
     /// Run seed.
@@ -125,6 +131,7 @@ impl Default for TabularOptions {
             learning_rate: td.learning_rate,
             exploration: td.exploration,
             initial_q: td.initial_q,
+            planning_steps: 10,
             max_steps_per_episode: td.max_steps_per_episode,
             seed: td.seed,
             eval_episodes: 100,
@@ -134,7 +141,7 @@ impl Default for TabularOptions {
 
 impl TabularOptions {
     /// The keys [`set`](TabularOptions::set) accepts.
-    pub const KEYS: [&'static str; 12] = [
+    pub const KEYS: [&'static str; 13] = [
         "gamma",
         "tolerance",
         "max-iterations",
@@ -144,6 +151,7 @@ impl TabularOptions {
         "learning-rate",
         "exploration",
         "initial-q",
+        "planning-steps",
         "max-steps-per-episode",
         "seed",
         "eval-episodes",
@@ -187,7 +195,7 @@ impl TabularOptions {
         match algorithm {
             TabularAlgorithm::PolicyIteration | TabularAlgorithm::ValueIteration => self.dp().validate()?,
             TabularAlgorithm::SoftValueIteration => self.soft_vi().validate()?,
-            TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa => self.td().validate()?,
+            TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa | TabularAlgorithm::DynaQ => self.td().validate()?,
         }
         if self.max_steps_per_episode == 0 {
             return Err(invalid_option("max-steps-per-episode", "must be at least 1"));
@@ -247,6 +255,7 @@ impl TabularOptions {
                 }
             }
             "initial-q" => self.initial_q = parse_number(&key_norm, value)?,
+            "planning-steps" => self.planning_steps = parse_count(&key_norm, value)?,
             "max-steps-per-episode" => self.max_steps_per_episode = parse_count(&key_norm, value)?,
             "seed" => self.seed = parse_count(&key_norm, value)?,
             "eval-episodes" => self.eval_episodes = parse_count(&key_norm, value)?,
@@ -405,11 +414,11 @@ pub fn run_tabular_on<E: Env + ?Sized>(
             report.soft_policy = Some(solution.policy);
             report
         }
-        TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa => {
-            let result = if algorithm == TabularAlgorithm::QLearning {
-                q_learning::q_learning(env, &options.td())?
-            } else {
-                sarsa::sarsa(env, &options.td())?
+        TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa | TabularAlgorithm::DynaQ => {
+            let result = match algorithm {
+                TabularAlgorithm::QLearning => q_learning::q_learning(env, &options.td())?,
+                TabularAlgorithm::Sarsa => sarsa::sarsa(env, &options.td())?,
+                _ => super::dyna_q::dyna_q(env, &options.td(), options.planning_steps)?,
             };
             let v = result.q.state_values();
             let mut report = new_report(algorithm, &shape.env_id, result.q, v, result.policy, options.episodes);

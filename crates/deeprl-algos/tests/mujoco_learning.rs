@@ -1,4 +1,5 @@
-//! Learning on MuJoCo (issue #8): PPO balances InvertedPendulum-v5 with a fixed seed.
+//! Learning on MuJoCo (issue #8): PPO balances InvertedPendulum-v5 with a fixed seed; PETS
+//! learns to keep it up far longer than chance.
 #![cfg(feature = "mujoco")]
 
 use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
@@ -52,5 +53,24 @@ fn ppo_balances_inverted_pendulum() -> Result<()> {
         report.mean
     );
     assert!(report.mean >= 950.0, "PPO InvertedPendulum-v5 eval return {} < 950", report.mean);
+    Ok(())
+}
+
+#[test]
+fn pets_learns_to_keep_inverted_pendulum_up() -> Result<()> {
+    use deeprl_algos::harness::Agent;
+    use deeprl_algos::model_based::{Pets, PetsConfig};
+    one_thread();
+    // Survival is the whole reward here, so only the model's termination head tells a
+    // balancing plan from a falling one. Random actions last about 6 steps; measured: 204.5
+    // (239 and 170) after 3,000 steps with the defaults.
+    let steps: u64 = std::env::var("PETS_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3_000);
+    let mut agent = Pets::new(PetsConfig::default(), deeprl_envs::make("InvertedPendulum-v5")?, 0)?;
+    let mut ctx = TrainContext::in_memory(quiet(steps));
+    agent.learn(steps, &mut ctx)?;
+    let mut env = deeprl_envs::make("InvertedPendulum-v5")?;
+    let report = evaluate_agent(env.as_mut(), &mut agent, 2, 10_001)?;
+    eprintln!("pets InvertedPendulum-v5 after {steps} steps: {:?}", report.returns);
+    assert!(report.mean >= 150.0, "PETS InvertedPendulum-v5 evaluation {} after {steps} steps", report.mean);
     Ok(())
 }

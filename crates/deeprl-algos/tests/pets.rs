@@ -10,7 +10,9 @@ use std::time::Instant;
 use common::{check_rejects_discrete_actions, one_thread, quiet};
 use deeprl_algos::harness::Agent;
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::model_based::ensemble::{bounded_logvar, bounded_variance, gaussian_nll_and_grad};
+use deeprl_algos::model_based::ensemble::{
+    bernoulli_bce_and_grad, bounded_logvar, bounded_variance, gaussian_nll_and_grad,
+};
 use deeprl_algos::model_based::{EnsembleSettings, ModelData, ParticleModel, Pets, PetsConfig, ProbabilisticEnsemble};
 use deeprl_algos::planning::DynamicsModel;
 use deeprl_core::seeding::SeedSequence;
@@ -95,7 +97,7 @@ fn linear_system_data(n: usize) -> ModelData {
     for _ in 0..n {
         let s: f32 = rng.random_range(-1.0..1.0);
         let a: f32 = rng.random_range(-1.0..1.0);
-        data.push(&[s], &[a], -s * s, &[s + 0.1 * a]).unwrap();
+        data.push(&[s], &[a], -s * s, &[s + 0.1 * a], false).unwrap();
     }
     data
 }
@@ -115,9 +117,10 @@ fn ensemble_learns_a_known_linear_system() {
     assert!(last.nll < first.nll - 1.0, "likelihood improves: {first:?} -> {last:?}");
     // Both members predict Δs = 0.1 a and r = −s² at fresh points, with a small spread.
     let inputs = [0.5f32, -1.0, -0.3, 0.8, 0.0, 0.2];
-    let (mut mean, mut std) = ([0.0f32; 6], [0.0f32; 6]);
+    let (mut mean, mut std, mut done) = ([0.0f32; 6], [0.0f32; 6], [0.0f32; 3]);
     for k in 0..2 {
-        ensemble.predict(k, &inputs, 3, &mut mean, &mut std).unwrap();
+        ensemble.predict(k, &inputs, 3, &mut mean, &mut std, &mut done).unwrap();
+        assert!(done.iter().all(|&p| p < 0.05), "no transition terminated: {done:?}");
         for (row, x) in inputs.chunks(2).enumerate() {
             let (s, a) = (x[0], x[1]);
             assert!((mean[2 * row] - 0.1 * a).abs() < 0.02, "member {k} Δs at {x:?}: {}", mean[2 * row]);
@@ -125,6 +128,53 @@ fn ensemble_learns_a_known_linear_system() {
             assert!(std[2 * row] < 0.05, "member {k} σ(Δs) at {x:?}: {}", std[2 * row]);
         }
     }
+}
+
+#[test]
+fn bernoulli_cross_entropy_matches_hand_values_and_finite_differences() {
+    // z = 0: log 2 whatever the flag; gradient σ(0) − y = ±½.
+    let mut grad = [0.0f32; 2];
+    let bce = bernoulli_bce_and_grad(&[0.0, 0.0], &[1.0, 0.0], 1.0, &mut grad);
+    assert!((bce - std::f64::consts::LN_2).abs() < 1e-6);
+    assert_eq!(grad, [-0.5, 0.5]);
+    let (logits, flags) = ([1.5f32, -2.0, 0.3], [1.0f32, 1.0, 0.0]);
+    let mut grad = [0.0f32; 3];
+    bernoulli_bce_and_grad(&logits, &flags, 1.0 / 3.0, &mut grad);
+    for i in 0..3 {
+        let (mut plus, mut minus) = (logits, logits);
+        plus[i] += 1e-3;
+        minus[i] -= 1e-3;
+        let mut scratch = [0.0f32; 3];
+        let fd = (bernoulli_bce_and_grad(&plus, &flags, 1.0, &mut scratch)
+            - bernoulli_bce_and_grad(&minus, &flags, 1.0, &mut scratch))
+            / 2e-3;
+        assert!((fd - f64::from(grad[i])).abs() < 1e-3, "logit {i}: fd {fd} vs {}", grad[i]);
+    }
+}
+
+#[test]
+fn ensemble_learns_where_episodes_terminate() {
+    one_thread();
+    // s' = s + 0.1 a terminates when |s'| > 0.8.
+    let mut rng = SeedSequence::new(2).rng("data");
+    let mut data = ModelData::new(1, 1);
+    for _ in 0..3000 {
+        let s: f32 = rng.random_range(-1.0..1.0);
+        let a: f32 = rng.random_range(-1.0..1.0);
+        let next = s + 0.1 * a;
+        data.push(&[s], &[a], 1.0, &[next], next.abs() > 0.8).unwrap();
+    }
+    let seeds = SeedSequence::new(0);
+    let mut ensemble = ProbabilisticEnsemble::new(settings(1), 1, 1, &mut seeds.rng("init")).unwrap();
+    let mut fit_rng = seeds.rng("fit");
+    for _ in 0..20 {
+        ensemble.fit(&data, 1, &mut fit_rng, 0).unwrap();
+    }
+    let inputs = [0.95f32, 1.0, 0.0, 0.0, -0.5, -1.0, -0.9, -0.5];
+    let (mut mean, mut std, mut done) = ([0.0f32; 8], [0.0f32; 8], [0.0f32; 4]);
+    ensemble.predict(0, &inputs, 4, &mut mean, &mut std, &mut done).unwrap();
+    assert!(done[0] > 0.5 && done[3] > 0.5, "ends past ±0.8: {done:?}");
+    assert!(done[1] < 0.2 && done[2] < 0.2, "continues inside: {done:?}");
 }
 
 #[test]
@@ -137,28 +187,50 @@ fn particle_model_shapes_averages_and_errors() {
     let space = Space::Box(BoxSpace::uniform(-1.0, 1.0, &[1]));
     assert!(ParticleModel::new(&mut ensemble, &space, 3, None).is_err(), "3 particles on 2 members");
     // Mean propagation: the reward is the mean of the members' predicted rewards.
-    let (mut mean, mut std) = ([0.0f32; 2], [0.0f32; 2]);
-    let mut by_member = [0.0f64; 2];
-    let mut next_by_member = [0.0f64; 2];
-    for (k, (r, s)) in by_member.iter_mut().zip(next_by_member.iter_mut()).enumerate() {
-        ensemble.predict(k, &[0.4, 0.5], 1, &mut mean, &mut std).unwrap();
-        *r = f64::from(mean[1]);
-        *s = 0.4 + f64::from(mean[0]);
+    let (mut mean, mut std, mut done) = ([0.0f32; 2], [0.0f32; 2], [0.0f32; 1]);
+    let (mut by_member, mut next_by_member, mut done_by_member) = ([0.0f64; 2], [0.0f64; 2], [0.0f64; 2]);
+    for k in 0..2 {
+        ensemble.predict(k, &[0.4, 0.5], 1, &mut mean, &mut std, &mut done).unwrap();
+        by_member[k] = f64::from(mean[1]);
+        next_by_member[k] = 0.4 + f64::from(mean[0]);
+        done_by_member[k] = f64::from(done[0]);
     }
     let mut model = ParticleModel::new(&mut ensemble, &space, 4, None).unwrap();
-    assert_eq!(model.state_dim(), 4);
+    // Four particles of (observation, alive flag).
+    assert_eq!(model.state_dim(), 8);
     let start = model.start_state(&[0.4]);
-    assert_eq!(start, vec![f64::from(0.4f32); 4]);
-    let mut next = [0.0f64; 4];
+    assert_eq!(start, [f64::from(0.4f32), 1.0].repeat(4));
+    let mut next = [0.0f64; 8];
     let t = model.step(&start, &[0.5], &mut next).unwrap();
     let expected = (by_member[0] + by_member[1]) / 2.0;
     assert!((t.reward - expected).abs() < 1e-5, "{} vs {expected}", t.reward);
-    // Particles 0 and 2 follow member 0, 1 and 3 member 1.
-    for (p, s) in next.iter().enumerate() {
-        assert!((s - next_by_member[p % 2]).abs() < 1e-5, "particle {p}: {s} vs {}", next_by_member[p % 2]);
+    // Particles 0 and 2 follow member 0, 1 and 3 member 1; their running probability is
+    // multiplied by 1 − the member's termination probability, 0 while no transition ever
+    // terminated.
+    for (p, s) in next.chunks(2).enumerate() {
+        let k = p % 2;
+        assert!((s[0] - next_by_member[k]).abs() < 1e-5, "particle {p}: {} vs {}", s[0], next_by_member[k]);
+        assert_eq!(done_by_member[k], 0.0, "member {k}: no termination in the data");
+        assert_eq!(s[1], 1.0, "particle {p} running");
     }
     assert!(!t.done);
-    let err = model.step(&start[..3], &[0.5], &mut next).unwrap_err();
+    // Rewards are weighted by the running probability; ended particles stay put and earn
+    // nothing; a row with none left is done.
+    let mut half_dead = start.clone();
+    half_dead[1] = 0.0;
+    half_dead[3] = 0.0;
+    let t = model.step(&half_dead, &[0.5], &mut next).unwrap();
+    assert!((t.reward - expected / 2.0).abs() < 1e-5, "{} vs {}", t.reward, expected / 2.0);
+    assert_eq!(&next[..4], &half_dead[..4]);
+    assert!(!t.done);
+    let mut halved = start.clone();
+    halved.iter_mut().skip(1).step_by(2).for_each(|v| *v = 0.5);
+    let t = model.step(&halved, &[0.5], &mut next).unwrap();
+    assert!((t.reward - expected / 2.0).abs() < 1e-5, "{} vs {}", t.reward, expected / 2.0);
+    let all_dead: Vec<f64> = [0.4, 0.0].repeat(4);
+    let t = model.step(&all_dead, &[0.5], &mut next).unwrap();
+    assert!(t.done && t.reward == 0.0, "{t:?}");
+    let err = model.step(&start[..7], &[0.5], &mut next).unwrap_err();
     assert!(err.to_string().contains("particle model"), "{err}");
 }
 
@@ -174,8 +246,8 @@ fn rejects_discrete_actions_bad_configs_and_wrong_observations() {
     let err = agent.act(&[0.0; 2], true).unwrap_err();
     assert!(err.to_string().contains("2 values") && err.to_string().contains("Pendulum-v1"), "{err}");
     let mut data = ModelData::new(3, 1);
-    assert!(data.push(&[0.0, f32::NAN, 0.0], &[0.0], 0.0, &[0.0; 3]).is_err(), "NaN refused");
-    assert!(data.push(&[0.0; 3], &[0.0, 1.0], 0.0, &[0.0; 3]).is_err(), "wrong action width refused");
+    assert!(data.push(&[0.0, f32::NAN, 0.0], &[0.0], 0.0, &[0.0; 3], false).is_err(), "NaN refused");
+    assert!(data.push(&[0.0; 3], &[0.0, 1.0], 0.0, &[0.0; 3], false).is_err(), "wrong action width refused");
 }
 
 fn small_config() -> PetsConfig {
@@ -208,10 +280,11 @@ fn same_seed_gives_identical_runs_and_checkpoints_round_trip() {
     assert_eq!(loaded.fits(), 3);
     assert_eq!(loaded.data(), a.data());
     // The same model: the same mean prediction.
-    let (mut m1, mut s1, mut m2, mut s2) = ([0.0f32; 4], [0.0f32; 4], [0.0f32; 4], [0.0f32; 4]);
-    a.ensemble_mut().predict(1, &[0.6, -0.8, 0.3, 1.5], 1, &mut m1, &mut s1).unwrap();
-    loaded.ensemble_mut().predict(1, &[0.6, -0.8, 0.3, 1.5], 1, &mut m2, &mut s2).unwrap();
-    assert_eq!((m1, s1), (m2, s2));
+    let (mut m1, mut s1, mut d1) = ([0.0f32; 4], [0.0f32; 4], [0.0f32; 1]);
+    let (mut m2, mut s2, mut d2) = ([0.0f32; 4], [0.0f32; 4], [0.0f32; 1]);
+    a.ensemble_mut().predict(1, &[0.6, -0.8, 0.3, 1.5], 1, &mut m1, &mut s1, &mut d1).unwrap();
+    loaded.ensemble_mut().predict(1, &[0.6, -0.8, 0.3, 1.5], 1, &mut m2, &mut s2, &mut d2).unwrap();
+    assert_eq!((m1, s1, d1), (m2, s2, d2));
     // Training resumes from the checkpoint.
     loaded.learn(500, &mut quiet(500)).unwrap();
     assert_eq!((loaded.steps(), loaded.fits()), (500, 4));

@@ -1,6 +1,7 @@
 //! A learned dynamics model with uncertainty (notes §10.3): an ensemble of networks, each
 //! predicting a diagonal Gaussian over the state change and the reward,
-//! `p_θk(Δs, r | s, a) = N(μ_θk(s, a), diag σ²_θk(s, a))`, trained by maximum likelihood.
+//! `p_θk(Δs, r | s, a) = N(μ_θk(s, a), diag σ²_θk(s, a))`, and the probability that the
+//! transition terminates the episode (a Bernoulli logit), trained by maximum likelihood.
 //!
 //! - Inputs `[s, a]` and targets `[s' − s, r]` are standardised with the data's mean and
 //!   standard deviation (recomputed at every fit), so one learning rate suits every task.
@@ -16,7 +17,10 @@
 //! state holds `P` particles, particle `p` is propagated by member `p mod K` for the whole
 //! horizon, sampling each next state from that member's Gaussian, and a step's reward is the
 //! particles' mean (§10.3's "sample θ, sample s_{t+1}, average the reward over samples";
-//! PETS's TS∞ trajectory sampling).
+//! PETS's TS∞ trajectory sampling). Each particle also carries the probability that its
+//! episode is still running, multiplied by `1 − p(terminated)` at every step, and earns its
+//! reward weighted by it: the expected return under the model's termination predictions, so
+//! plans that keep a pole up (or a hopper healthy) score higher than plans that end the episode.
 
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::{CoreError, Space};
@@ -37,6 +41,8 @@ pub struct ModelData {
     actions: Vec<f32>,
     rewards: Vec<f32>,
     next_obs: Vec<f32>,
+    /// 1 where the transition terminated the episode, else 0.
+    terminated: Vec<f32>,
 }
 
 impl ModelData {
@@ -55,8 +61,9 @@ impl ModelData {
         self.rewards.is_empty()
     }
 
-    /// Appends one transition; errors on a wrong length or a non-finite value.
-    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32]) -> Result<()> {
+    /// Appends one transition (`terminated`: the MDP ended there; a time limit is not an
+    /// end); errors on a wrong length or a non-finite value.
+    pub fn push(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) -> Result<()> {
         if obs.len() != self.obs_dim || next_obs.len() != self.obs_dim || action.len() != self.act_dim {
             return Err(HarnessError::InvalidArgument(format!(
                 "model data: expected states of {} and actions of {} values, got {}, {} and {}",
@@ -77,6 +84,7 @@ impl ModelData {
         self.actions.extend_from_slice(action);
         self.rewards.push(reward);
         self.next_obs.extend_from_slice(next_obs);
+        self.terminated.push(if terminated { 1.0 } else { 0.0 });
         Ok(())
     }
 
@@ -102,28 +110,50 @@ impl ModelData {
             .vector(&format!("{prefix}.obs"), &self.obs)?
             .vector(&format!("{prefix}.actions"), &self.actions)?
             .vector(&format!("{prefix}.rewards"), &self.rewards)?
-            .vector(&format!("{prefix}.next_obs"), &self.next_obs)
+            .vector(&format!("{prefix}.next_obs"), &self.next_obs)?
+            .vector(&format!("{prefix}.terminated"), &self.terminated)
     }
 
-    /// Replaces the columns with those of a checkpoint; errors if their lengths disagree.
-    pub(crate) fn load_from(
-        &mut self,
-        obs: Vec<f32>,
-        actions: Vec<f32>,
-        rewards: Vec<f32>,
-        next_obs: Vec<f32>,
-    ) -> Result<()> {
+    /// Replaces the columns with those a checkpoint holds under `prefix`; errors if their
+    /// lengths disagree.
+    pub(crate) fn load_from(&mut self, weights: &WeightSet, prefix: &str) -> Result<()> {
+        let column = |name: &str| weights.load_vector(&format!("{prefix}.{name}"));
+        let (obs, actions, rewards) = (column("obs")?, column("actions")?, column("rewards")?);
+        let (next_obs, terminated) = (column("next_obs")?, column("terminated")?);
         let n = rewards.len();
-        if obs.len() != n * self.obs_dim || next_obs.len() != n * self.obs_dim || actions.len() != n * self.act_dim {
+        if obs.len() != n * self.obs_dim
+            || next_obs.len() != n * self.obs_dim
+            || actions.len() != n * self.act_dim
+            || terminated.len() != n
+        {
             return Err(HarnessError::InvalidArgument(format!(
-                "checkpoint model data: {n} rewards but {} states, {} actions and {} next states",
+                "checkpoint model data: {n} rewards but {} states, {} actions, {} next states and {} flags",
                 obs.len(),
                 actions.len(),
-                next_obs.len()
+                next_obs.len(),
+                terminated.len()
             )));
         }
-        (self.obs, self.actions, self.rewards, self.next_obs) = (obs, actions, rewards, next_obs);
+        (self.obs, self.actions, self.rewards, self.next_obs, self.terminated) =
+            (obs, actions, rewards, next_obs, terminated);
         Ok(())
+    }
+
+    /// Whether any transition terminated its episode.
+    pub fn any_terminated(&self) -> bool {
+        self.terminated.iter().any(|&t| t > 0.5)
+    }
+
+    /// Adds zero columns of `len` transitions under `prefix`: the layout the checkpoint
+    /// loader fills.
+    pub(crate) fn layout_into(&self, weights: WeightSet, prefix: &str, len: usize) -> Result<WeightSet> {
+        let (d, m) = (self.obs_dim, self.act_dim);
+        weights
+            .vector(&format!("{prefix}.obs"), &vec![0.0; len * d])?
+            .vector(&format!("{prefix}.actions"), &vec![0.0; len * m])?
+            .vector(&format!("{prefix}.rewards"), &vec![0.0; len])?
+            .vector(&format!("{prefix}.next_obs"), &vec![0.0; len * d])?
+            .vector(&format!("{prefix}.terminated"), &vec![0.0; len])
     }
 }
 
@@ -158,6 +188,8 @@ pub struct FitReport {
     pub nll: f64,
     /// Mean squared error of the predicted means (standardised units).
     pub mse: f64,
+    /// Mean binary cross-entropy of the termination predictions.
+    pub termination_bce: f64,
 }
 
 /// The bounded variance `e^min + e^max · sigmoid(raw − max)`: with `softplus(x) = log(1 + eˣ)`
@@ -194,7 +226,20 @@ pub fn gaussian_nll_and_grad(out: &[f32], y: &[f32], dim: usize, min: f32, max: 
     (nll / n, se / n)
 }
 
-/// `K` Gaussian dynamics-and-reward networks with their optimisers and standardisation.
+/// Mean binary cross-entropy `softplus(z) − y z` of termination logits `z` against flags `y`,
+/// and its gradient `(sigmoid(z) − y) · scale` written into `grad`.
+pub fn bernoulli_bce_and_grad(logits: &[f32], flags: &[f32], scale: f32, grad: &mut [f32]) -> f64 {
+    let mut sum = 0.0f64;
+    for ((&z, &y), g) in logits.iter().zip(flags).zip(grad.iter_mut()) {
+        let softplus = z.max(0.0) + (-z.abs()).exp().ln_1p();
+        sum += f64::from(softplus - y * z);
+        *g = (1.0 / (1.0 + (-z).exp()) - y) * scale;
+    }
+    sum / logits.len().max(1) as f64
+}
+
+/// `K` Gaussian dynamics-and-reward networks with termination heads, their optimisers and
+/// standardisation. Each network's output is `[μ (d + 1), raw log-variance (d + 1), logit]`.
 pub struct ProbabilisticEnsemble {
     settings: EnsembleSettings,
     obs_dim: usize,
@@ -211,9 +256,18 @@ pub struct ProbabilisticEnsemble {
     plan_ws: Vec<Workspace>,
     /// Standardised planning inputs.
     plan_x: Vec<f32>,
+    /// Whether the data fitted so far ever terminated: until it has, predictions say "never"
+    /// (a head fitted to all-zero flags still says a percent or two, which compounds over a
+    /// horizon like an unwanted discount).
+    terminations_seen: bool,
     grads: Vec<f32>,
     batch_x: Vec<f32>,
     batch_y: Vec<f32>,
+    batch_done: Vec<f32>,
+    gauss_out: Vec<f32>,
+    gauss_grad: Vec<f32>,
+    logits: Vec<f32>,
+    logit_grad: Vec<f32>,
     grad_out: Vec<f32>,
 }
 
@@ -245,7 +299,7 @@ impl ProbabilisticEnsemble {
             )));
         }
         let (in_dim, out_dim) = (obs_dim + act_dim, obs_dim + 1);
-        let net = MlpConfig::new(in_dim, &settings.hidden_sizes, 2 * out_dim)
+        let net = MlpConfig::new(in_dim, &settings.hidden_sizes, 2 * out_dim + 1)
             .activation(settings.activation)
             .output_activation(Activation::Identity);
         let members = (0..settings.members)
@@ -265,10 +319,16 @@ impl ProbabilisticEnsemble {
             train_ws: critic::workspace(&members[0], b, "model")?,
             plan_ws: Vec::new(),
             plan_x: Vec::new(),
+            terminations_seen: false,
             grads: members[0].zero_grads(),
             batch_x: vec![0.0; b * in_dim],
             batch_y: vec![0.0; b * out_dim],
-            grad_out: vec![0.0; b * 2 * out_dim],
+            batch_done: vec![0.0; b],
+            gauss_out: vec![0.0; b * 2 * out_dim],
+            gauss_grad: vec![0.0; b * 2 * out_dim],
+            logits: vec![0.0; b],
+            logit_grad: vec![0.0; b],
+            grad_out: vec![0.0; b * (2 * out_dim + 1)],
             input_mean: vec![0.0; in_dim],
             input_std: vec![1.0; in_dim],
             target_mean: vec![0.0; out_dim],
@@ -346,10 +406,11 @@ impl ProbabilisticEnsemble {
             )));
         }
         self.standardise(data);
+        self.terminations_seen = data.any_terminated();
         let (in_dim, out_dim) = (self.obs_dim + self.act_dim, self.obs_dim + 1);
         let b = self.settings.batch_size;
         let updates = (epochs * data.len()).div_ceil(b).max(1);
-        let (mut nll_sum, mut mse_sum) = (0.0, 0.0);
+        let (mut nll_sum, mut mse_sum, mut bce_sum) = (0.0, 0.0, 0.0);
         for k in 0..self.members.len() {
             for _ in 0..updates {
                 for r in 0..b {
@@ -364,32 +425,63 @@ impl ProbabilisticEnsemble {
                     for (j, v) in y.iter_mut().enumerate() {
                         *v = (*v - self.target_mean[j]) / self.target_std[j];
                     }
+                    self.batch_done[r] = data.terminated[i];
                 }
                 let net = &mut self.members[k];
                 // max_θ Σ log N(y; μ_θ(x), σ²_θ(x)): the Gaussian likelihood of §10.3's p(s'|s, a, θ).
+                // Plus the Bernoulli likelihood of the termination flags.
                 let out = critic::forward(net, &self.batch_x, b, &mut self.train_ws, "model")?;
+                let width = 2 * out_dim + 1;
+                for ((row, gauss), logit) in
+                    out.chunks_exact(width).zip(self.gauss_out.chunks_exact_mut(2 * out_dim)).zip(&mut self.logits)
+                {
+                    gauss.copy_from_slice(&row[..2 * out_dim]);
+                    *logit = row[2 * out_dim];
+                }
                 let (min, max) = (self.settings.min_logvar, self.settings.max_logvar);
-                let (nll, mse) = gaussian_nll_and_grad(out, &self.batch_y, out_dim, min, max, &mut self.grad_out);
-                critic::check_finite("dynamics model likelihood", nll, step)?;
+                let (nll, mse) =
+                    gaussian_nll_and_grad(&self.gauss_out, &self.batch_y, out_dim, min, max, &mut self.gauss_grad);
+                let bce = bernoulli_bce_and_grad(&self.logits, &self.batch_done, 1.0 / b as f32, &mut self.logit_grad);
+                for ((row, gauss), g) in self
+                    .grad_out
+                    .chunks_exact_mut(width)
+                    .zip(self.gauss_grad.chunks_exact(2 * out_dim))
+                    .zip(&self.logit_grad)
+                {
+                    row[..2 * out_dim].copy_from_slice(gauss);
+                    row[2 * out_dim] = *g;
+                }
+                critic::check_finite("dynamics model likelihood", nll + bce, step)?;
                 critic::backward(net, &mut self.train_ws, &self.grad_out, &mut self.grads, "model")?;
                 critic::adam_step(&mut self.adams[k], net, &self.grads, "model")?;
                 nll_sum += nll;
                 mse_sum += mse;
+                bce_sum += bce;
             }
         }
         let count = (updates * self.members.len()) as f64;
-        Ok(FitReport { updates, nll: nll_sum / count, mse: mse_sum / count })
+        Ok(FitReport { updates, nll: nll_sum / count, mse: mse_sum / count, termination_bce: bce_sum / count })
     }
 
-    /// Member `k`'s Gaussian for `rows` inputs `[s, a]` (raw units, `rows × (obs_dim +
+    /// Member `k`'s prediction for `rows` inputs `[s, a]` (raw units, `rows × (obs_dim +
     /// act_dim)`): writes the mean and standard deviation of `[Δs, r]` (raw units, `rows ×
-    /// (obs_dim + 1)` each).
-    pub fn predict(&mut self, k: usize, inputs: &[f32], rows: usize, mean: &mut [f32], std: &mut [f32]) -> Result<()> {
+    /// (obs_dim + 1)` each) and the probability that each transition terminates (`rows`; 0
+    /// while the fitted data never terminated).
+    pub fn predict(
+        &mut self,
+        k: usize,
+        inputs: &[f32],
+        rows: usize,
+        mean: &mut [f32],
+        std: &mut [f32],
+        p_terminated: &mut [f32],
+    ) -> Result<()> {
         let (in_dim, out_dim) = (self.obs_dim + self.act_dim, self.obs_dim + 1);
         if k >= self.members.len()
             || inputs.len() != rows * in_dim
             || mean.len() != rows * out_dim
             || std.len() != rows * out_dim
+            || p_terminated.len() != rows
         {
             return Err(HarnessError::InvalidArgument(format!(
                 "model prediction: member {k} of {}, {} input values for {rows} rows of {in_dim}, outputs {} and {} for {}",
@@ -413,13 +505,15 @@ impl ProbabilisticEnsemble {
         }
         let out = critic::forward(&self.members[k], &self.plan_x, rows, &mut self.plan_ws[k], "model")?;
         let (min, max) = (self.settings.min_logvar, self.settings.max_logvar);
-        for ((o, mu), sd) in
-            out.chunks_exact(2 * out_dim).zip(mean.chunks_exact_mut(out_dim)).zip(std.chunks_exact_mut(out_dim))
+        let rows_out = out.chunks_exact(2 * out_dim + 1);
+        for (((o, mu), sd), done) in
+            rows_out.zip(mean.chunks_exact_mut(out_dim)).zip(std.chunks_exact_mut(out_dim)).zip(p_terminated.iter_mut())
         {
             for j in 0..out_dim {
                 mu[j] = o[j] * self.target_std[j] + self.target_mean[j];
                 sd[j] = bounded_variance(o[out_dim + j], min, max).sqrt() * self.target_std[j];
             }
+            *done = if self.terminations_seen { 1.0 / (1.0 + (-o[2 * out_dim]).exp()) } else { 0.0 };
         }
         Ok(())
     }
@@ -461,14 +555,23 @@ impl ProbabilisticEnsemble {
         Ok(())
     }
 
+    /// Tells the ensemble whether its data ever terminated (after loading weights without a fit).
+    pub fn set_terminations_seen(&mut self, seen: bool) {
+        self.terminations_seen = seen;
+    }
+
     /// Adam steps member 0 has taken (all members take the same number).
     pub fn adam_steps(&self) -> u64 {
         self.adams.first().map_or(0, fast::Adam::steps)
     }
 }
 
+/// Below this probability of still running, a particle counts as ended.
+const MIN_RUNNING: f64 = 1e-3;
+
 /// The ensemble as a planning model over `particles` copies of the state (see the module
-/// docs): the model state is `particles × obs_dim` values, the action that of the env.
+/// docs): the model state is `particles × (obs_dim + 1)` values, each particle's observation
+/// followed by the probability that its episode is still running; the action is that of the env.
 pub struct ParticleModel<'a> {
     ensemble: &'a mut ProbabilisticEnsemble,
     action_space: &'a Space,
@@ -480,6 +583,10 @@ pub struct ParticleModel<'a> {
     std: Vec<f32>,
     /// N(0, 1) draws for one member's rows.
     noise: Vec<f32>,
+    /// Predicted termination probabilities of one member's rows.
+    p_done: Vec<f32>,
+    /// Particles of each plan row still likely to be running after the step.
+    alive: Vec<usize>,
     /// Where row `r` of a member's batch comes from: (plan row, particle).
     origin: Vec<(usize, usize)>,
 }
@@ -514,19 +621,21 @@ impl<'a> ParticleModel<'a> {
             mean: Vec::new(),
             std: Vec::new(),
             noise: Vec::new(),
+            p_done: Vec::new(),
+            alive: Vec::new(),
             origin: Vec::new(),
         })
     }
 
     /// The plan start state of an observation: `particles` copies of it.
     pub fn start_state(&self, obs: &[f32]) -> Vec<f64> {
-        obs.iter().map(|&v| f64::from(v)).collect::<Vec<_>>().repeat(self.particles)
+        obs.iter().map(|&v| f64::from(v)).chain([1.0]).collect::<Vec<_>>().repeat(self.particles)
     }
 }
 
 impl DynamicsModel for ParticleModel<'_> {
     fn state_dim(&self) -> usize {
-        self.particles * self.ensemble.obs_dim
+        self.particles * (self.ensemble.obs_dim + 1)
     }
 
     fn action_space(&self) -> &Space {
@@ -547,13 +656,14 @@ impl DynamicsModel for ParticleModel<'_> {
         transitions: &mut [Transition],
     ) -> deeprl_core::Result<()> {
         let (d, m, p) = (self.ensemble.obs_dim, self.ensemble.act_dim, self.particles);
+        let w = d + 1;
         let n = transitions.len();
-        if states.len() != n * p * d || next_states.len() != n * p * d || actions.len() != n * m {
+        if states.len() != n * p * w || next_states.len() != n * p * w || actions.len() != n * m {
             return Err(CoreError::Shape(format!(
                 "particle model step of {n} rows: states {} and next states {} (want {}), actions {} (want {})",
                 states.len(),
                 next_states.len(),
-                n * p * d,
+                n * p * w,
                 actions.len(),
                 n * m
             )));
@@ -564,6 +674,9 @@ impl DynamicsModel for ParticleModel<'_> {
         self.inputs.resize(rows * (d + m), 0.0);
         self.mean.resize(rows * out_dim, 0.0);
         self.std.resize(rows * out_dim, 0.0);
+        self.p_done.resize(rows, 0.0);
+        self.alive.clear();
+        self.alive.resize(n, 0);
         transitions.iter_mut().for_each(|t| *t = Transition::default());
         for k in 0..members {
             // Member k carries particles k, k + K, k + 2K, … of every plan row (TS∞).
@@ -575,7 +688,7 @@ impl DynamicsModel for ParticleModel<'_> {
             }
             for (r, &(i, particle)) in self.origin.iter().enumerate() {
                 let row = &mut self.inputs[r * (d + m)..(r + 1) * (d + m)];
-                let s = &states[(i * p + particle) * d..(i * p + particle + 1) * d];
+                let s = &states[(i * p + particle) * w..(i * p + particle) * w + d];
                 for (dst, &v) in row[..d].iter_mut().zip(s) {
                     *dst = v as f32;
                 }
@@ -584,7 +697,7 @@ impl DynamicsModel for ParticleModel<'_> {
                 }
             }
             self.ensemble
-                .predict(k, &self.inputs, rows, &mut self.mean, &mut self.std)
+                .predict(k, &self.inputs, rows, &mut self.mean, &mut self.std, &mut self.p_done)
                 .map_err(|e| CoreError::InvalidArgument(format!("dynamics model: {e}")))?;
             // The sampled change: μ + σ ε, or μ alone when propagating means.
             self.noise.resize(rows * out_dim, 0.0);
@@ -593,15 +706,28 @@ impl DynamicsModel for ParticleModel<'_> {
                 None => self.noise.iter_mut().for_each(|e| *e = 0.0),
             }
             for (r, &(i, particle)) in self.origin.iter().enumerate() {
+                let base = (i * p + particle) * w;
+                let running = states[base + d];
+                if running < MIN_RUNNING {
+                    // Ended (almost surely): the particle stays where it is and earns nothing.
+                    next_states[base..base + w].copy_from_slice(&states[base..base + w]);
+                    continue;
+                }
                 let span = r * out_dim..(r + 1) * out_dim;
                 let (mu, sd, eps) = (&self.mean[span.clone()], &self.std[span.clone()], &self.noise[span]);
                 let change = |j: usize| f64::from(mu[j] + sd[j] * eps[j]);
-                let base = (i * p + particle) * d;
                 for j in 0..d {
                     next_states[base + j] = states[base + j] + change(j);
                 }
-                transitions[i].reward += change(d) / p as f64;
+                // E[r · 1{running}]: this step's reward counts if the episode is running before it.
+                transitions[i].reward += running * change(d) / p as f64;
+                let still = running * (1.0 - f64::from(self.p_done[r]));
+                next_states[base + d] = still;
+                self.alive[i] += usize::from(still >= MIN_RUNNING);
             }
+        }
+        for (t, &alive) in transitions.iter_mut().zip(&self.alive) {
+            t.done = alive == 0;
         }
         Ok(())
     }

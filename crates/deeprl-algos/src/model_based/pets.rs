@@ -12,11 +12,11 @@
 //! 4. execute only the first action, append the transition to `D` (§10.2.2, MPC);
 //! 5. refit the model every `train_freq` steps (steps 2–4 repeat).
 //!
-//! The reward is learned with the dynamics (the model predicts `[s' − s, r]`), so any
-//! environment with `Box` observations and bounded `Box` actions can be used; termination is
-//! not modelled, so tasks whose reward needs the end of an episode to mean something (a
-//! survival bonus, as in Hopper or InvertedPendulum) are out of its reach. Acting needs no
-//! separate policy: `act` plans with MPC (deterministic or not: the plan is the CEM mean).
+//! The reward and termination are learned with the dynamics (the model predicts `[s' − s, r]`
+//! and the probability that the step ends the episode), so any environment with `Box`
+//! observations and bounded `Box` actions can be used, survival bonuses included (a plan that
+//! falls over stops earning). Acting needs no separate policy: `act` plans with MPC
+//! (deterministic or not: the plan is the CEM mean).
 
 use std::path::Path;
 
@@ -33,8 +33,8 @@ use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::planning::{Cem, CemOptions, Mpc};
 
-/// PETS hyperparameters; the defaults learn Pendulum-v1 in ten episodes (2,000 steps: −194 /
-/// −160 / −246 on seeds 0–2, 20 evaluation episodes each; BENCHMARKS.md).
+/// PETS hyperparameters; the defaults learn Pendulum-v1 in ten episodes (2,000 steps: −192 /
+/// −161 / −205 on seeds 0–2, 20 evaluation episodes each; BENCHMARKS.md).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PetsConfig {
@@ -365,27 +365,18 @@ impl Pets {
         let seed = critic::extra_field(&meta.extra, "seed")?;
         let mut agent = Self::new(config, env, seed)?;
         let data_len: usize = critic::extra_field(&meta.extra, "data_len")?;
-        let (d, m) = (agent.obs_dim, agent.act_dim);
         let mut weights = agent.ensemble.save_into(WeightSet::new())?;
         if data_len > 0 {
             // The loader fills tensors of the saved shapes: lay out zeros of the saved length.
-            weights = weights
-                .vector("data.obs", &vec![0.0; data_len * d])?
-                .vector("data.actions", &vec![0.0; data_len * m])?
-                .vector("data.rewards", &vec![0.0; data_len])?
-                .vector("data.next_obs", &vec![0.0; data_len * d])?;
+            weights = agent.data.layout_into(weights, "data", data_len)?;
         }
         let meta = critic::load_weights(dir, &weights, "pets")?;
         let extra = &meta.extra;
         agent.ensemble.load_from(&weights, critic::extra_field(extra, "adam_steps")?)?;
         if data_len > 0 {
-            agent.data.load_from(
-                weights.load_vector("data.obs")?,
-                weights.load_vector("data.actions")?,
-                weights.load_vector("data.rewards")?,
-                weights.load_vector("data.next_obs")?,
-            )?;
+            agent.data.load_from(&weights, "data")?;
         }
+        agent.ensemble.set_terminations_seen(agent.data.any_terminated());
         agent.step = meta.step;
         agent.fits = critic::extra_field(extra, "fits")?;
         agent.since_fit = critic::extra_field(extra, "since_fit")?;
@@ -445,7 +436,7 @@ impl Agent for Pets {
                 self.means.add("train/predicted_return", self.train_planner.last_predicted_return());
             }
             let outcome = self.env.step_into(&Action::Continuous(self.action.clone()), &mut self.next_obs)?;
-            self.data.push(&self.obs, &self.action, outcome.reward as f32, &self.next_obs)?;
+            self.data.push(&self.obs, &self.action, outcome.reward as f32, &self.next_obs, outcome.terminated)?;
             self.step += 1;
             self.since_fit += 1;
             self.episode_return += outcome.reward;
@@ -462,6 +453,7 @@ impl Agent for Pets {
                 self.since_fit = 0;
                 ctx.log(self.step, "train/model_nll", report.nll)?;
                 ctx.log(self.step, "train/model_mse", report.mse)?;
+                ctx.log(self.step, "train/model_termination_bce", report.termination_bce)?;
                 ctx.log(self.step, "train/model_updates", report.updates as f64)?;
                 self.means.flush(ctx, self.step)?;
             }

@@ -561,10 +561,16 @@ pub(crate) mod kernels {
 
     /// tanh as a rational function of x: x·P(x²)/Q(x²) with P of degree 4 and Q of degree 3 in x²
     /// (odd degree 9 over even degree 6), a relative-error minimax fit on [0, 7.9] made for this
-    /// crate; past ±7.9, where 1 − tanh is 2.7e-7, it is frozen at its value there. Within 4.5e-7
-    /// (absolute and relative) of the exact value, measured on a 2⁻¹² grid of [−12, 12] and on
-    /// magnitudes down to 1e-30 (`tests::tanh_is_accurate`). Seven fused multiply-adds, two
-    /// products and one division, branch-free, so loops of it vectorise.
+    /// crate; past ±7.9, where 1 − tanh is 2.7e-7, it is exactly ±1. Within 4.5e-7 (absolute and
+    /// relative) of the exact value, measured on a 2⁻¹² grid of [−12, 12] and on magnitudes down
+    /// to 1e-30 (`tests::tanh_is_accurate`). Seven fused multiply-adds, two products, one
+    /// division and a select, branch-free, so loops of it vectorise.
+    ///
+    /// Saturating to exactly ±1 matters: the backward pass uses `1 − tanh²`, and a value frozen a
+    /// hair below 1 left a tiny gradient of constant sign on saturated units, which Adam (whose
+    /// steps do not shrink with the gradient) turned into weights growing without bound: a TD3
+    /// actor on Hopper-v5 reached pre-activations of 1e11 and never moved again. With exactly ±1
+    /// the gradient there is 0, as in torch (whose f32 tanh rounds to 1 past about 9).
     #[inline(always)]
     pub(crate) fn tanh(x: f32) -> f32 {
         const CLAMP: f32 = 7.9;
@@ -576,11 +582,11 @@ pub(crate) mod kernels {
         const Q1: f32 = 0.460_541_46;
         const Q2: f32 = 2.288_784_5e-2;
         const Q3: f32 = 1.978_841_5e-4;
-        let x = x.clamp(-CLAMP, CLAMP);
-        let t = x * x;
-        let p = P4.mul_add(t, P3).mul_add(t, P2).mul_add(t, P1).mul_add(t, P0) * x;
+        let clamped = x.clamp(-CLAMP, CLAMP);
+        let t = clamped * clamped;
+        let p = P4.mul_add(t, P3).mul_add(t, P2).mul_add(t, P1).mul_add(t, P0) * clamped;
         let q = Q3.mul_add(t, Q2).mul_add(t, Q1).mul_add(t, 1.0);
-        p / q
+        if x.abs() < CLAMP { p / q } else { 1.0f32.copysign(x) }
     }
 
     multiversion! {
@@ -724,14 +730,35 @@ mod tests {
     }
 
     #[test]
+    fn a_saturated_tanh_output_gets_no_gradient() {
+        // 2 → 2 with a tanh output; unit 0 is driven far past saturation by its bias, unit 1
+        // stays in range. Only unit 1's weights and bias may receive gradient.
+        use crate::mlp::Activation;
+        let mut net = super::FastMlp::zeros(&[2, 2], Activation::Relu, Activation::Tanh).unwrap();
+        net.set_params(&[0.5, -0.25, 0.3, 0.2, 1e6, 0.1]).unwrap();
+        let mut ws = net.workspace(1).unwrap();
+        let out = net.forward_ws(&[1.0, 2.0], 1, &mut ws).unwrap().to_vec();
+        assert_eq!(out[0], 1.0);
+        let mut grads = net.zero_grads();
+        net.backward(&mut ws, &[1.0, 1.0], &mut grads, None).unwrap();
+        // Layout: weights row-major [out][in], then biases.
+        assert_eq!([grads[0], grads[1], grads[4]], [0.0, 0.0, 0.0], "saturated unit: {grads:?}");
+        assert!(grads[2] != 0.0 && grads[3] != 0.0 && grads[5] != 0.0, "live unit: {grads:?}");
+    }
+
+    #[test]
     fn tanh_saturates_and_keeps_sign_and_zero() {
         assert_eq!(kernels::tanh(0.0), 0.0);
-        // Past the clamp the value is frozen at the clamp's, within 3e-7 of ±1 and never beyond.
-        for x in [8.0f32, 50.0, 1e30, f32::INFINITY] {
+        // Past the clamp the value is exactly ±1, so the backward pass's 1 − tanh² is exactly 0
+        // there (a saturated unit gets no gradient, as with torch's tanh).
+        for x in [7.9f32, 8.0, 50.0, 1e11, 1e30, f32::INFINITY] {
             let (up, down) = (kernels::tanh(x), kernels::tanh(-x));
-            assert!(up <= 1.0 && 1.0 - up <= 5.0e-7, "tanh({x}) = {up}");
-            assert_eq!(down, -up, "tanh(-{x})");
+            assert_eq!((up, down), (1.0, -1.0), "tanh(±{x})");
+            assert_eq!(1.0 - up * up, 0.0);
         }
+        // Just inside it, within 3e-7 of 1 and never beyond.
+        let below = kernels::tanh(7.899);
+        assert!(below < 1.0 && 1.0 - below <= 5.0e-7, "tanh(7.899) = {below}");
         for x in [1e-3f32, 0.3, 1.0, 2.5, 6.0] {
             assert_eq!(kernels::tanh(-x), -kernels::tanh(x), "odd symmetry at {x}");
         }

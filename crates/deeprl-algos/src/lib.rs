@@ -10,11 +10,15 @@
 //! - [`common`]: the shared policy and value networks;
 //! - [`continuous`]: continuous-action Q-learning and maximum entropy: DDPG, TD3, SAC;
 //! - [`value`]: DQN and its family, fitted Q-iteration and fitted value iteration;
+//! - [`exploration`]: bandit strategies (UCB, Thompson, information-directed) and count-based
+//!   exploration bonuses;
+//! - [`model_based`]: PETS (probabilistic ensembles and CEM-MPC through them);
 //! - [`harness`]: configs, run directories, metrics, TensorBoard events, plots, callbacks.
 
 pub mod bench;
 pub mod common;
 pub mod continuous;
+pub mod exploration;
 pub mod harness;
 pub mod imitation;
 pub mod model_based;

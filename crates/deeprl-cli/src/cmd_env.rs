@@ -78,7 +78,8 @@ fn truncate(s: &str, n: usize) -> String {
     if s.chars().count() <= n { s.to_string() } else { format!("{}…", s.chars().take(n - 1).collect::<String>()) }
 }
 
-fn parse_options(pairs: &[String]) -> Result<EnvOptions> {
+/// `KEY=VALUE` pairs of `--option` as environment options.
+pub(crate) fn parse_options(pairs: &[String]) -> Result<EnvOptions> {
     let mut options = EnvOptions::new();
     for pair in pairs {
         let Some((key, value)) = pair.split_once('=') else {

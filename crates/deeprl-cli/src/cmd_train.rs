@@ -12,8 +12,8 @@ use deeprl_algos::harness::plot::plot_runs;
 use deeprl_algos::harness::run_dir::{CheckpointKind, EVAL_FILE};
 use deeprl_algos::harness::{ProgressMode, interrupt};
 use deeprl_algos::registry::{TrainRequest, algorithms, eval_seed, load_agent, train_request};
-use deeprl_envs::registry::EnvOptions;
 
+use crate::cmd_env::parse_options;
 use crate::gif_writer::write_gif;
 
 /// Sets the number of threads candle uses (`--threads`, default 1) before any tensor work.
@@ -125,15 +125,6 @@ pub fn train(args: &TrainArgs) -> Result<ExitCode> {
         }
     }
     Ok(if interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
-}
-
-fn parse_options(pairs: &[String]) -> Result<EnvOptions> {
-    let mut options = EnvOptions::new();
-    for pair in pairs {
-        let (key, value) = pair.split_once('=').with_context(|| format!("--option {pair}: expected KEY=VALUE"))?;
-        options.insert(key.trim(), value.trim())?;
-    }
-    Ok(options)
 }
 
 /// Which checkpoint of a run to load.

@@ -1,5 +1,6 @@
 //! `deeprl`: the command-line tool of the deeprl toolkit.
 
+mod cmd_bandit;
 mod cmd_bench;
 mod cmd_env;
 mod cmd_plan;
@@ -39,6 +40,8 @@ enum Command {
     Zoo(cmd_train::ZooArgs),
     /// Record a trained run's episodes as a demonstrations file for imitation learning.
     Record(cmd_record::RecordArgs),
+    /// Compare bandit exploration strategies (ε-greedy, UCB, Thompson, IDS) by their regret.
+    Bandit(cmd_bandit::BanditArgs),
     /// Run a benchmark suite (envs, pg, value, model-based, mujoco, all) against the Python references.
     Bench(cmd_bench::BenchArgs),
 }
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Plot(args) => cmd_train::plot(&args),
         Command::Zoo(args) => cmd_train::zoo(&args),
         Command::Record(args) => cmd_record::record(&args),
+        Command::Bandit(args) => cmd_bandit::bandit(&args),
         Command::Bench(args) => cmd_bench::bench(&args),
     };
     match result {

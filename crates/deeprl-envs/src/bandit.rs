@@ -10,6 +10,7 @@ use rand::{RngExt, SeedableRng};
 use deeprl_core::env::check_action;
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::space::Space;
+use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
 
 use crate::linear_gaussian::standard_normal;
@@ -26,10 +27,26 @@ struct BanditCore {
     pulls: usize,
     started: bool,
     rng: DeepRng,
+    /// One state, each arm a self-loop: the arms' reward distributions (Bernoulli) or
+    /// means (Gaussian), for methods that need the true means (regret) or plan with them.
+    mdp: TabularMdp,
 }
 
 impl BanditCore {
-    fn new(id: &str, means: Vec<f64>) -> Self {
+    /// `bernoulli`: rewards are 1 with probability `means[i]`, else 0 (listed as two
+    /// outcomes in the table); otherwise the table holds each arm's mean.
+    fn new(id: &str, means: Vec<f64>, bernoulli: bool) -> Self {
+        let arm = |mean: f64| {
+            let outcome = |prob, reward| Transition { prob, next_state: 0, reward, terminated: true };
+            if bernoulli { vec![outcome(mean, 1.0), outcome(1.0 - mean, 0.0)] } else { vec![outcome(1.0, mean)] }
+        };
+        let mdp = TabularMdp {
+            n_states: 1,
+            n_actions: means.len(),
+            transitions: vec![means.iter().map(|m| arm(*m)).collect()],
+            initial: vec![1.0],
+            state_features: None,
+        };
         Self {
             spec: EnvSpec::new(id),
             observation_space: Space::Discrete(1),
@@ -39,6 +56,7 @@ impl BanditCore {
             pulls: 0,
             started: false,
             rng: DeepRng::seed_from_u64(0),
+            mdp,
         }
     }
 
@@ -47,6 +65,13 @@ impl BanditCore {
             return Err(CoreError::InvalidArgument(format!("{}: horizon must be at least 1 pull", self.spec.id)));
         }
         self.horizon = horizon;
+        // With several pulls an episode ends by counting pulls, which one state cannot say:
+        // the table then describes the continuing problem.
+        for outcomes in &mut self.mdp.transitions[0] {
+            for t in outcomes {
+                t.terminated = horizon == 1;
+            }
+        }
         Ok(())
     }
 
@@ -127,6 +152,12 @@ macro_rules! bandit_env_common {
         fn elapsed_steps(&self) -> Option<usize> {
             Some(self.core.pulls)
         }
+        fn mdp(&self) -> Option<&TabularMdp> {
+            Some(&self.core.mdp)
+        }
+        fn tabular_state(&self) -> Option<usize> {
+            Some(0)
+        }
     };
 }
 
@@ -149,7 +180,7 @@ impl BernoulliBandit {
                 probs[i]
             )));
         }
-        Ok(Self { core: BanditCore::new("BernoulliBandit-v0", probs) })
+        Ok(Self { core: BanditCore::new("BernoulliBandit-v0", probs, true) })
     }
 
     /// `k` arms with probabilities drawn uniformly from `[0, 1)` with `seed`.
@@ -225,7 +256,7 @@ impl GaussianBandit {
         if let Some(i) = stds.iter().position(|s| !s.is_finite() || *s < 0.0) {
             return Err(bad(format!("standard deviation {} of arm {i} is not a finite value >= 0", stds[i])));
         }
-        Ok(Self { core: BanditCore::new("GaussianBandit-v0", means), stds })
+        Ok(Self { core: BanditCore::new("GaussianBandit-v0", means, false), stds })
     }
 
     /// All arms with the same standard deviation.

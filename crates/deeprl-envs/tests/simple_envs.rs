@@ -129,6 +129,24 @@ fn bandit_optimal_arm_and_regret() {
 }
 
 #[test]
+fn a_bandit_table_holds_its_arms_reward_distributions() {
+    let b = BernoulliBandit::new(vec![0.25, 0.75]).unwrap();
+    let mdp = b.mdp().expect("bandits have a table");
+    mdp.validate().unwrap();
+    assert_eq!((mdp.n_states, mdp.n_actions), (1, 2));
+    // Arm 0 pays 1 with probability 1/4 and 0 otherwise; one pull ends the episode.
+    let arm0: Vec<(f64, f64, bool)> = mdp.transitions[0][0].iter().map(|t| (t.prob, t.reward, t.terminated)).collect();
+    assert_eq!(arm0, vec![(0.25, 1.0, true), (0.75, 0.0, true)]);
+    assert_eq!(mdp.expected_reward(0, 1), 0.75);
+    assert_eq!(b.tabular_state(), Some(0));
+    // Several pulls per episode: the one-state table is the continuing problem.
+    let g = GaussianBandit::with_common_std(vec![-1.0, 2.0], 1.0).unwrap().with_horizon(5).unwrap();
+    let mdp = g.mdp().unwrap();
+    assert_eq!((mdp.expected_reward(0, 0), mdp.expected_reward(0, 1)), (-1.0, 2.0));
+    assert!(mdp.transitions[0].iter().flatten().all(|t| !t.terminated && t.next_state == 0));
+}
+
+#[test]
 fn bandit_rewards_have_the_arm_means() {
     let mut b = BernoulliBandit::new(vec![0.1, 0.8]).unwrap();
     let mut g = GaussianBandit::new(vec![1.5, -0.5], vec![2.0, 0.5]).unwrap();

@@ -8,6 +8,7 @@
 //! [`EnvExt`] adds builder methods: `env.time_limit(500).record_stats()`.
 
 mod actions;
+mod count_bonus;
 mod normalize;
 mod observation;
 mod record_stats;
@@ -15,6 +16,7 @@ mod time_limit;
 mod transform;
 
 pub use actions::{ClipAction, RescaleAction};
+pub use count_bonus::{BonusFunction, CountBasedBonus, CountBonus, SimHash, StateKey, VisitCounts, pseudo_count};
 pub use normalize::{NormalizeObservation, NormalizeReward, RunningMeanStd};
 pub use observation::{FlattenObservation, FramePadding, FrameStack, OneHot};
 pub use record_stats::{EpisodeStats, RecordEpisodeStatistics};

@@ -5,6 +5,7 @@ mod cmd_bench;
 mod cmd_env;
 mod cmd_plan;
 mod cmd_record;
+mod cmd_tabular;
 mod cmd_train;
 mod gif_writer;
 
@@ -40,6 +41,8 @@ enum Command {
     Zoo(cmd_train::ZooArgs),
     /// Record a trained run's episodes as a demonstrations file for imitation learning.
     Record(cmd_record::RecordArgs),
+    /// Solve or learn a tabular environment: policy/value iteration, soft VI, Q-learning, SARSA, Dyna-Q.
+    Tabular(cmd_tabular::TabularArgs),
     /// Compare bandit exploration strategies (ε-greedy, UCB, Thompson, IDS) by their regret.
     Bandit(cmd_bandit::BanditArgs),
     /// Run a benchmark suite (envs, pg, value, model-based, mujoco, all) against the Python references.
@@ -47,6 +50,14 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Rust ignores SIGPIPE, so `deeprl envs | head` would panic in `println!` once the reader
+    // has gone; with the default disposition the process ends quietly, as other Unix tools do.
+    #[cfg(unix)]
+    // SAFETY: called first thing in `main`, before any other thread exists; SIG_DFL is a
+    // valid disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Envs(args) => cmd_env::envs(&args),
@@ -58,6 +69,7 @@ fn main() -> ExitCode {
         Command::Plot(args) => cmd_train::plot(&args),
         Command::Zoo(args) => cmd_train::zoo(&args),
         Command::Record(args) => cmd_record::record(&args),
+        Command::Tabular(args) => cmd_tabular::tabular(&args),
         Command::Bandit(args) => cmd_bandit::bandit(&args),
         Command::Bench(args) => cmd_bench::bench(&args),
     };

@@ -79,3 +79,22 @@ fn unknown_ids_and_options_are_clear_errors() {
     assert!(!out.status.success());
     assert!(text(&out).contains("/nonexistent/file.json"), "{}", text(&out));
 }
+
+#[cfg(unix)]
+#[test]
+fn a_reader_that_stops_early_ends_the_listing_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    // `deeprl envs | head -0`: the reader is gone before the first line is written.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_deeprl"))
+        .arg("envs")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the deeprl binary runs");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("deeprl ends");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.signal(), Some(13), "ended by SIGPIPE, as other Unix tools: {:?}", out.status);
+}

@@ -1,0 +1,45 @@
+//! `deeprl tabular`, run as a user would.
+
+use std::process::{Command, Output};
+
+fn deeprl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
+}
+
+fn json_report(out: &Output) -> serde_json::Value {
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).expect("JSON report")
+}
+
+#[test]
+fn value_iteration_and_q_learning_solve_deterministic_frozen_lake() {
+    let env = ["--env", "FrozenLake-v1", "--option", "is_slippery=false"];
+    let vi = json_report(&deeprl(&[&["tabular", "value-iteration"], &env[..], &["--json"]].concat()));
+    // Six steps to the goal, reward 1 on arrival: V(start) = γ⁵ with the default γ = 0.99.
+    let v0 = vi["greedy_start_value"].as_f64().unwrap();
+    assert!((v0 - 0.99f64.powi(5)).abs() < 1e-6, "{v0}");
+    let learned = json_report(&deeprl(
+        &[&["tabular", "q-learning"], &env[..], &["--set", "episodes=1500", "--set", "seed=1", "--json"]].concat(),
+    ));
+    let returns = learned["eval_returns"].as_array().unwrap();
+    assert!(returns.iter().all(|r| r.as_f64() == Some(1.0)), "greedy Q-learning policy reaches the goal");
+    assert_eq!(learned["episode_returns"].as_array().unwrap().len(), 1500);
+
+    let text = deeprl(&[&["tabular", "dyna-q"], &env[..], &["--set", "episodes=200"]].concat());
+    assert!(text.status.success(), "{}", String::from_utf8_lossy(&text.stderr));
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(text.contains("dyna-q on FrozenLake-v1") && text.contains("greedy policy"), "{text}");
+}
+
+#[test]
+fn tabular_errors_name_what_is_wrong() {
+    let out = deeprl(&["tabular", "monte-carlo", "--env", "FrozenLake-v1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("policy-iteration, value-iteration"));
+    let out = deeprl(&["tabular", "q-learning", "--env", "FrozenLake-v1", "--set", "alpha=0.1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("learning-rate"));
+    let out = deeprl(&["tabular", "value-iteration", "--env", "CartPole-v1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not tabular"));
+}

@@ -2,10 +2,10 @@
 //! differential entropies of the Beta and Normal distributions.
 //!
 //! Both functions shift the argument up by the recurrences `ln Γ(x) = ln Γ(x + 1) − ln x`
-//! and `ψ(x) = ψ(x + 1) − 1/x` until `x ≥ 8`, then sum their Stirling series; the
-//! truncation error there is below 1e-13.
+//! and `ψ(x) = ψ(x + 1) − 1/x` until `x ≥ 16`, then sum their Stirling series; the
+//! truncation error there is below 1e-14 (at `x ≥ 8` it was 1e-11).
 
-const SHIFT_TO: f64 = 8.0;
+const SHIFT_TO: f64 = 16.0;
 
 /// `ln Γ(x)` for `x > 0`.
 pub fn ln_gamma(mut x: f64) -> f64 {

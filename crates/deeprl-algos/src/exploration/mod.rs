@@ -2,11 +2,9 @@
 //!
 //! - [`bandit`]: the bandit strategies of §17.1 — ε-greedy, UCB (optimism), Thompson
 //!   sampling (posterior sampling) and information-directed sampling — and their regret;
-//! - count-based bonuses for RL (§17.2–17.3) are an environment wrapper,
-//!   [`CountBonus`](deeprl_core::wrappers::CountBonus), re-exported here with its
-//!   [`SimHash`](deeprl_core::wrappers::SimHash) state hashing and the
-//!   [`pseudo_count`](deeprl_core::wrappers::pseudo_count) of a density model, so any
-//!   algorithm can train on `r + β B(N(s))`.
+//! - count-based bonuses for RL (§17.2–17.3) are an environment wrapper of `deeprl-core`,
+//!   [`CountBonus`], re-exported here with its [`SimHash`] state hashing and the
+//!   [`pseudo_count`] of a density model, so any algorithm can train on `r + β B(N(s'))`.
 
 pub mod bandit;
 mod special;

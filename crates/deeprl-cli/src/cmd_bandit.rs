@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use anyhow::{Result, bail};
 use clap::Args;
 use deeprl_algos::exploration::{BanditAgent, BanditReport, BanditStrategy, RewardModel, arm_means, run_bandit};
+use deeprl_algos::harness::evaluate::mean_std;
 use deeprl_core::seeding::SeedSequence;
 use deeprl_envs::registry::make_with_options;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -97,7 +98,7 @@ pub fn bandit(args: &BanditArgs) -> Result<ExitCode> {
             bar.inc(1);
         }
         let regrets: Vec<f64> = reports.iter().map(BanditReport::final_pseudo_regret).collect();
-        let (mean, sd) = mean_sd(&regrets);
+        let (mean, sd) = mean_std(&regrets);
         let best = reports.iter().map(BanditReport::optimal_fraction).sum::<f64>() / reports.len() as f64;
         let seconds = started.elapsed().as_secs_f64();
         if args.json {
@@ -142,11 +143,4 @@ fn strategies(args: &BanditArgs) -> Result<Vec<BanditStrategy>> {
             })
         })
         .collect()
-}
-
-fn mean_sd(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
-    (mean, var.sqrt())
 }

@@ -1,0 +1,165 @@
+//! Behaviour fingerprints: a short fixed-seed run of every algorithm the registry trains,
+//! through the same path as `deeprl train` (zoo preset, evaluation and checkpoint
+//! callbacks, final evaluation), must reproduce its committed `metrics.csv` bit for bit.
+//!
+//! The fingerprint is every metrics row but wall time (`time` column, `time/*` keys), plus
+//! the final evaluation's returns. A refactor that claims to preserve behaviour keeps these
+//! files unchanged; a change that is meant to move numbers regenerates them with
+//! `DEEPRL_BLESS=1 cargo test --release -p deeprl-algos --test behaviour` and says why in its
+//! commit.
+
+use std::path::{Path, PathBuf};
+
+use deeprl_algos::harness::ProgressMode;
+use deeprl_algos::harness::metrics::read_metrics;
+use deeprl_algos::imitation::{CartPoleExpert, record_from_expert};
+use deeprl_algos::registry::{TrainRequest, algorithms, train_request};
+
+/// One fingerprinted run: algorithm, env, step budget, `--set` overrides.
+struct Case {
+    algo: &'static str,
+    env: &'static str,
+    steps: u64,
+    overrides: &'static [&'static str],
+}
+
+const fn case(algo: &'static str, env: &'static str, steps: u64, overrides: &'static [&'static str]) -> Case {
+    Case { algo, env, steps, overrides }
+}
+
+/// Budgets are a few updates' worth: enough that losses, targets and optimiser state move.
+const CASES: &[Case] = &[
+    case("reinforce", "CartPole-v1", 3000, &[]),
+    case("reinforce", "Pendulum-v1", 3000, &[]),
+    case("dqn", "CartPole-v1", 2000, &["learning_starts=500"]),
+    case("soft_q", "CartPole-v1", 2000, &["learning_starts=500"]),
+    case("naf", "Pendulum-v1", 1000, &["learning_starts=400"]),
+    case("cem_q", "Pendulum-v1", 700, &["learning_starts=400"]),
+    case("ddpg", "Pendulum-v1", 1000, &["learning_starts=400"]),
+    case("td3", "Pendulum-v1", 1000, &["learning_starts=400"]),
+    case("sac", "Pendulum-v1", 1000, &["learning_starts=400"]),
+    case(
+        "pets",
+        "Pendulum-v1",
+        400,
+        &["initial_random_steps=200", "train_freq=100", "model_epochs=2", "horizon=8", "population=40", "cem_iterations=2"],
+    ),
+    case("ppo", "CartPole-v1", 2048, &[]),
+    case("ppo", "Pendulum-v1", 2048, &["n_steps=256"]),
+    case("a2c", "CartPole-v1", 2000, &[]),
+    case("trpo", "CartPole-v1", 3000, &[]),
+    case("trpo", "Pendulum-v1", 3000, &[]),
+    case("online_ac", "CartPole-v1", 1000, &[]),
+    case("bc", "CartPole-v1", 200, &[]),
+    case("gail", "CartPole-v1", 2048, &[]),
+    case("gcl", "CartPole-v1", 2048, &[]),
+];
+
+/// Algorithms that read demonstrations, and the config key naming the file.
+fn demo_key(algo: &str) -> Option<&'static str> {
+    match algo {
+        "bc" => Some("dataset"),
+        "gail" | "gcl" => Some("demo_path"),
+        _ => None,
+    }
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("deeprl-behaviour-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Ten scripted-expert CartPole-v1 episodes, saved where the imitation algorithms read them.
+fn cartpole_demos(dir: &Path) -> PathBuf {
+    let mut env = deeprl_envs::make("CartPole-v1").unwrap();
+    let demos = record_from_expert(&mut CartPoleExpert::new(), "CartPoleExpert", env.as_mut(), 10, 7).unwrap();
+    let path = dir.join("demos.safetensors");
+    demos.save(&path).unwrap();
+    path
+}
+
+/// The fingerprint of one run directory (see the module docs).
+fn fingerprint(run: &Path) -> String {
+    let rows = read_metrics(&run.join("metrics.csv")).unwrap();
+    let mut out = String::from("step,key,value\n");
+    for row in rows.iter().filter(|r| !r.key.starts_with("time/")) {
+        out.push_str(&format!("{},{},{}\n", row.step, row.key, row.value));
+    }
+    let eval: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap()).unwrap();
+    out.push_str(&format!("final_eval,returns,{}\n", eval["returns"]));
+    out
+}
+
+fn run_case(case: &Case, demos: &Path, runs: &Path) -> String {
+    let mut request = TrainRequest::new(case.algo, case.env);
+    request.steps = Some(case.steps);
+    request.seed = 0;
+    request.runs_dir = runs.to_path_buf();
+    request.progress = ProgressMode::Silent;
+    request.eval_every = case.steps / 2;
+    request.eval_episodes = 2;
+    request.checkpoint_every = case.steps / 2;
+    request.keep_checkpoints = 0;
+    request.overrides = case.overrides.iter().map(|s| s.to_string()).collect();
+    if let Some(key) = demo_key(case.algo) {
+        request.overrides.push(format!("{key}={}", demos.display()));
+    }
+    let outcome = train_request(&request).unwrap_or_else(|e| panic!("{} on {}: {e}", case.algo, case.env));
+    fingerprint(&outcome.run_dir)
+}
+
+fn expected_path(case: &Case) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/behaviour")
+        .join(format!("{}-{}.csv", case.algo, case.env))
+}
+
+#[test]
+fn every_registered_algorithm_has_a_fingerprint() {
+    for entry in algorithms() {
+        assert!(CASES.iter().any(|c| c.algo == entry.name), "no behaviour fingerprint for `{}`", entry.name);
+    }
+}
+
+#[test]
+fn fixed_seed_runs_reproduce_their_fingerprints() {
+    // SAFETY: set before this test's first network operation; every test here uses one thread.
+    unsafe { deeprl_nn::set_num_threads(1) }.unwrap();
+    let dir = scratch("all");
+    let demos = cartpole_demos(&dir);
+    let bless = std::env::var_os("DEEPRL_BLESS").is_some();
+    let mut mismatches = Vec::new();
+    for case in CASES {
+        let got = run_case(case, &demos, &dir.join("runs"));
+        // A fingerprint without training rows would pass vacuously.
+        let learned = got.lines().skip(1).any(|l| {
+            let key = l.split(',').nth(1).unwrap_or("");
+            !(key.starts_with("rollout/") || key.starts_with("eval/") || key == "returns")
+        });
+        assert!(learned, "{} on {}: no training metrics", case.algo, case.env);
+        let path = expected_path(case);
+        if bless {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(&path, &got).unwrap();
+            continue;
+        }
+        let want = std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("{}: {e} (bless with DEEPRL_BLESS=1)", path.display()));
+        if got != want {
+            let line = got.lines().zip(want.lines()).position(|(a, b)| a != b).unwrap_or(0);
+            mismatches.push(format!(
+                "{} on {}: line {}: got `{}`, want `{}`",
+                case.algo,
+                case.env,
+                line + 1,
+                got.lines().nth(line).unwrap_or("<end>"),
+                want.lines().nth(line).unwrap_or("<end>")
+            ));
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(mismatches.is_empty(), "behaviour changed:\n{}", mismatches.join("\n"));
+}

@@ -42,7 +42,14 @@ const CASES: &[Case] = &[
         "pets",
         "Pendulum-v1",
         400,
-        &["initial_random_steps=200", "train_freq=100", "model_epochs=2", "horizon=8", "population=40", "cem_iterations=2"],
+        &[
+            "initial_random_steps=200",
+            "train_freq=100",
+            "model_epochs=2",
+            "horizon=8",
+            "population=40",
+            "cem_iterations=2",
+        ],
     ),
     case("ppo", "CartPole-v1", 2048, &[]),
     case("ppo", "Pendulum-v1", 2048, &["n_steps=256"]),
@@ -112,9 +119,7 @@ fn run_case(case: &Case, demos: &Path, runs: &Path) -> String {
 }
 
 fn expected_path(case: &Case) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data/behaviour")
-        .join(format!("{}-{}.csv", case.algo, case.env))
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/behaviour").join(format!("{}-{}.csv", case.algo, case.env))
 }
 
 #[test]

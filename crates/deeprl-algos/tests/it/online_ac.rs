@@ -1,7 +1,7 @@
 //! Online one-step actor-critic: the TD(0) critic step and the actor step against hand-derived
 //! values, learning CartPole-v1, checkpoints.
 
-mod common;
+use crate::common;
 
 use common::{one_thread, quiet_options as quiet};
 use deeprl_algos::harness::callbacks::{EvalCallback, TrainContext, train};

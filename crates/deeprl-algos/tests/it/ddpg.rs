@@ -1,7 +1,7 @@
 //! DDPG: its config maps onto TD3 with one critic, no smoothing and no delay; save/load; and
 //! learning on Pendulum-v1.
 
-mod common;
+use crate::common;
 
 use common::quiet;
 use std::time::Instant;

@@ -6,9 +6,7 @@
 //! the sums over rows are taken in two parts: two-thread runs repeat bit for bit, and one split
 //! gradient step matches the unsplit one to float rounding.
 
-mod common;
-
-use std::sync::{Mutex, MutexGuard};
+use crate::common;
 
 use common::quiet;
 use deeprl_algos::continuous::sac::{Sac, SacConfig};
@@ -16,14 +14,6 @@ use deeprl_algos::continuous::td3::{Td3, Td3Config};
 use deeprl_algos::harness::Agent;
 use deeprl_core::Action;
 use deeprl_nn::fast::FastMlp;
-
-/// Held by each test for its whole run: the network layer's thread count is one per process.
-static THREAD_COUNT: Mutex<()> = Mutex::new(());
-
-/// Takes [`THREAD_COUNT`] (a failed test elsewhere does not poison the others).
-fn lock_threads() -> MutexGuard<'static, ()> {
-    THREAD_COUNT.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
 
 /// Sets how many threads the fast networks may use (what `--threads` sets for them).
 fn set_threads(n: usize) {
@@ -95,7 +85,7 @@ fn distance(a: &[f32], b: &[f32]) -> f64 {
 
 #[test]
 fn sac_two_threads_give_the_one_thread_run_bit_for_bit() {
-    let _threads = lock_threads();
+    let _threads = crate::lock_threads();
     set_threads(1);
     let (one, alpha_one) = train_sac(600);
     set_threads(2);
@@ -109,7 +99,7 @@ fn sac_two_threads_give_the_one_thread_run_bit_for_bit() {
 
 #[test]
 fn td3_two_thread_runs_repeat_bit_for_bit_and_train() {
-    let _threads = lock_threads();
+    let _threads = crate::lock_threads();
     set_threads(2);
     let mut first = trained_td3(small_td3(), 600);
     let mut again = trained_td3(small_td3(), 600);
@@ -123,7 +113,7 @@ fn td3_two_thread_runs_repeat_bit_for_bit_and_train() {
 
 #[test]
 fn td3_split_gradient_steps_match_the_unsplit_ones_to_rounding() {
-    let _threads = lock_threads();
+    let _threads = crate::lock_threads();
     // Six gradient steps past learning_starts (TD3: three actor updates; DDPG: six).
     for (what, config) in [("td3", small_td3()), ("ddpg", small_ddpg())] {
         set_threads(1);

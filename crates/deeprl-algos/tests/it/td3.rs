@@ -2,7 +2,7 @@
 //! target on hand examples, Polyak averaging, the critic's input gradient against the full
 //! backward pass, action scaling, the schedule, save/load, and learning on Pendulum-v1.
 
-mod common;
+use crate::common;
 
 use common::quiet;
 use std::time::Instant;

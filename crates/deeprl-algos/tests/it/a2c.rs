@@ -1,6 +1,6 @@
 //! A2C: learning CartPole-v1, n-step and GAE advantages, shared trunk, checkpoints.
 
-mod common;
+use crate::common;
 
 use common::{one_thread, quiet_options as quiet};
 use deeprl_algos::harness::Result;

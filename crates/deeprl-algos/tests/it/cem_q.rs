@@ -2,7 +2,7 @@
 //! objectives (CEM finds the optimum; uniform sampling's error is ≈ 1/(N + 1) and shrinks with
 //! N), the Q-network search, config checks, save/load, determinism, and learning on Pendulum-v1.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::time::Instant;

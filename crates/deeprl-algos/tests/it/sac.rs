@@ -1,7 +1,7 @@
 //! SAC: the squashed-Gaussian log-probability and its gradients against closed forms and
 //! finite differences, the temperature loss, save/load, and learning on Pendulum-v1.
 
-mod common;
+use crate::common;
 
 use common::quiet;
 use std::time::Instant;

@@ -1,9 +1,7 @@
 //! DQN's Q-network with `--threads 2`: each mini-batch is split between the two cores. The
-//! thread count is process-wide, so these tests live in their own binary and take turns.
+//! thread count is process-wide, so these tests take turns with the binary's other thread tests.
 
-mod common;
-
-use std::sync::Mutex;
+use crate::common;
 
 use common::quiet;
 use deeprl_algos::harness::Agent;
@@ -14,9 +12,6 @@ use deeprl_algos::value::qnet::EncoderKind;
 use deeprl_algos::value::{Dqn, DqnConfig, QNetSpec, QNetwork};
 use deeprl_core::seeding::rng_from_seed;
 use deeprl_nn::{Activation, AdamConfig};
-
-/// Held by each test while it sets the thread count.
-static THREADS: Mutex<()> = Mutex::new(());
 
 fn net_spec(dueling: bool) -> QNetSpec {
     QNetSpec {
@@ -34,7 +29,7 @@ fn net_spec(dueling: bool) -> QNetSpec {
 /// stepped) track one thread's to float rounding, with and without the dueling head.
 #[test]
 fn a_batch_split_between_two_threads_trains_like_one_thread() {
-    let _one_at_a_time = THREADS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _one_at_a_time = crate::lock_threads();
     let batch = 40;
     let obs: Vec<f32> = (0..batch * 3).map(|i| ((i * 7 % 23) as f32 - 11.0) * 0.1).collect();
     let grad_q: Vec<f32> = (0..batch * 2).map(|i| ((i * 5 % 13) as f32 - 6.0) * 0.05).collect();
@@ -85,7 +80,7 @@ fn probe(agent: &mut Dqn) -> Vec<u32> {
 /// bit, and it learns CartPole like the one-thread run (which tests/dqn.rs checks).
 #[test]
 fn two_thread_runs_reproduce_and_solve_cartpole() {
-    let _one_at_a_time = THREADS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _one_at_a_time = crate::lock_threads();
     let preset = zoo_preset("dqn", "CartPole-v1").unwrap().unwrap();
     let config: DqnConfig = load_config(Some(&preset), None, &[]).unwrap();
     let run = |steps: u64| {

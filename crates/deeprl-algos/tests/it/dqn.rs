@@ -1,7 +1,7 @@
 //! DQN: learning on CartPole with fixed seeds, every variant learning something, truncation
 //! bootstrapping, checkpoints and resume, the CNN encoder on a tiny image task, config errors.
 
-mod common;
+use crate::common;
 
 use common::quiet;
 use std::sync::Once;

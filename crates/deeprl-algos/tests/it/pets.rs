@@ -3,7 +3,7 @@
 //! particle model's shapes and averaging, determinism, checkpoints and learning Pendulum-v1
 //! with a fixed seed.
 
-mod common;
+use crate::common;
 
 use std::time::Instant;
 

@@ -2,7 +2,7 @@
 //! A(μ) = 0, its hand-written gradient against finite differences, the noise processes, config
 //! checks, save/load, determinism, and learning on Pendulum-v1.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::time::Instant;

@@ -2,7 +2,7 @@
 //! limit, the Boltzmann policy against softmax(Q/α), the soft target of one gradient step,
 //! determinism, checkpoints and learning CartPole-v1 with a fixed seed.
 
-mod common;
+use crate::common;
 
 use std::time::Instant;
 

@@ -1,0 +1,8 @@
+//! The `deeprl` binary's tests, one test binary.
+
+mod cli_bandit;
+mod cli_bench;
+mod cli_env;
+mod cli_plan;
+mod cli_tabular;
+mod cli_train;

@@ -12,13 +12,13 @@
 
 use std::time::Instant;
 
-use deeprl_algos::continuous::off_policy::{Phase, PhaseTimes};
 use deeprl_algos::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
 use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions};
 use deeprl_algos::harness::config::{load_config, zoo_preset};
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::harness::progress::ProgressMode;
 use deeprl_algos::harness::{Agent, Result};
+use deeprl_algos::off_policy::{Phase, PhaseTimes};
 
 const ENV: &str = "Pendulum-v1";
 const CEILING_GFLOPS: f64 = 207.0;

@@ -13,7 +13,7 @@
 use std::time::Instant;
 
 use deeprl_algos::harness::{HarnessError, Result};
-use deeprl_algos::pg::ppo::{
+use deeprl_algos::nets::actor_critic::{
     LossCoefs, LossGrads, MinibatchView, NetOutputs, PolicyHead, PolicyObjective, actor_critic_gradients,
 };
 use deeprl_core::returns::normalize_advantages;

@@ -22,6 +22,8 @@ pub mod exploration;
 pub mod harness;
 pub mod imitation;
 pub mod model_based;
+pub mod nets;
+pub mod off_policy;
 pub mod pg;
 pub mod planning;
 pub mod registry;

@@ -1,5 +1,5 @@
 //! `deeprl record`: a trained run's episodes as a demonstrations file for imitation learning
-//! (the format of `deeprl_algos::imitation::dataset`).
+//! (the format of `deeprl_algos::common::demonstrations`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;

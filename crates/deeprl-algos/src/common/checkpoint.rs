@@ -1,14 +1,15 @@
-//! Checkpoint plumbing of the on-policy agents built on PPO's
-//! [`ActorCritic`](crate::pg::ppo::ActorCritic) (A2C and the online actor-critic; they read
-//! their checkpoints back with PPO's and TRPO's `read_actor_critic_checkpoint`): optimiser state
-//! as flat vectors beside the weights, and the metadata (config, normalisation statistics,
-//! algorithm state) written around them.
+//! The checkpoint state every algorithm writes beside its weights, by one code path: generator
+//! states ([`RngState`]), named weight and optimiser vectors ([`WeightSet`], [`put_vector`],
+//! the Adam moments), the metadata (config, normalisation statistics, algorithm state), and
+//! the algorithm check on reading.
 
 use std::path::Path;
 
-use deeprl_nn::fast::Adam as FastAdam;
+use deeprl_core::seeding::DeepRng;
+use deeprl_nn::fast::{self, Adam as FastAdam, FastMlp};
 use deeprl_nn::{CheckpointMeta, ParamStore, save_checkpoint};
-use serde::Serialize;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
 
 use crate::common::rollout::{NormalizationState, RolloutCollector};
 use crate::harness::{HarnessError, Result};
@@ -73,4 +74,196 @@ pub(crate) fn save_actor_critic_checkpoint<E: Serialize>(
     meta.normalization = serde_json::to_value(NormalizationState::capture(collector)).map_err(json)?;
     meta.extra = serde_json::to_value(extra).map_err(json)?;
     save_checkpoint(dir, store, &meta).map_err(|e| HarnessError::algorithm(format!("saving the {label} checkpoint"), e))
+}
+
+/// A generator's full state (seed, stream, position), for resuming bit for bit.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RngState {
+    /// The 32-byte key, hex (checkpoints of the on-policy learners before 0.2 wrote a list of
+    /// bytes; both read).
+    #[serde(deserialize_with = "hex_or_bytes")]
+    pub seed: String,
+    /// The stream id.
+    pub stream: u64,
+    /// The position in the stream (in 32-bit words), decimal (a `u128`).
+    pub word_pos: String,
+}
+
+impl RngState {
+    /// Captures `rng`.
+    pub fn capture(rng: &DeepRng) -> Self {
+        let seed = rng.get_seed().iter().map(|b| format!("{b:02x}")).collect();
+        Self { seed, stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
+    }
+
+    /// A generator in the captured state.
+    pub fn restore(&self) -> Result<DeepRng> {
+        let bad = || HarnessError::InvalidArgument(format!("corrupt generator state {self:?} in the checkpoint"));
+        if self.seed.len() != 64 {
+            return Err(bad());
+        }
+        let mut key = [0u8; 32];
+        for (i, k) in key.iter_mut().enumerate() {
+            *k = u8::from_str_radix(&self.seed[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
+        }
+        let word_pos: u128 = self.word_pos.parse().map_err(|_| bad())?;
+        let mut rng = DeepRng::from_seed(key);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(word_pos);
+        Ok(rng)
+    }
+}
+
+/// Collects networks and flat vectors (optimiser moments, scalars) under names, into one
+/// [`ParamStore`] for `save_checkpoint`, and reads them back.
+#[derive(Default)]
+pub struct WeightSet {
+    store: ParamStore,
+}
+
+impl WeightSet {
+    /// An empty set.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds `net` as `{prefix}.{i}.weight` / `.bias`.
+    pub fn net(mut self, prefix: &str, net: &FastMlp) -> Result<Self> {
+        let tensors = net.to_tensors(prefix).map_err(|e| HarnessError::algorithm("saving weights", e))?;
+        for (name, t) in tensors {
+            self.store.insert(&name, &t).map_err(|e| HarnessError::algorithm("saving weights", e))?;
+        }
+        Ok(self)
+    }
+
+    /// Adds a network's Adam moments as `{prefix}.adam_m` / `.adam_v`.
+    pub fn adam(self, prefix: &str, adam: &fast::Adam) -> Result<Self> {
+        let (m, v) = adam.moments();
+        self.vector(&format!("{prefix}.adam_m"), m)?.vector(&format!("{prefix}.adam_v"), v)
+    }
+
+    /// Adds a flat vector.
+    pub fn vector(mut self, name: &str, values: &[f32]) -> Result<Self> {
+        let t = deeprl_nn::candle_core::Tensor::from_slice(values, values.len(), &deeprl_nn::candle_core::Device::Cpu)
+            .map_err(|e| HarnessError::algorithm(format!("saving {name}"), e))?;
+        self.store.insert(name, &t).map_err(|e| HarnessError::algorithm("saving weights", e))?;
+        Ok(self)
+    }
+
+    /// The store.
+    pub fn store(&self) -> &ParamStore {
+        &self.store
+    }
+
+    /// Loads the network `prefix` from the store into `net`.
+    pub fn load_net(&self, prefix: &str, net: &mut FastMlp) -> Result<()> {
+        net.load_from_store(&self.store, prefix).map_err(|e| HarnessError::algorithm(format!("loading {prefix}"), e))
+    }
+
+    /// The flat vector `name`.
+    pub fn load_vector(&self, name: &str) -> Result<Vec<f32>> {
+        let var = self.store.require(name).map_err(|e| HarnessError::algorithm(format!("loading {name}"), e))?;
+        var.as_tensor().to_vec1::<f32>().map_err(|e| HarnessError::algorithm(format!("loading {name}"), e))
+    }
+
+    /// Restores Adam moments saved by [`adam`](Self::adam) with `steps` steps taken.
+    pub fn load_adam(&self, prefix: &str, adam: &mut fast::Adam, steps: u64) -> Result<()> {
+        let m = self.load_vector(&format!("{prefix}.adam_m"))?;
+        let v = self.load_vector(&format!("{prefix}.adam_v"))?;
+        adam.restore(&m, &v, steps).map_err(|e| HarnessError::algorithm(format!("restoring {prefix} Adam"), e))
+    }
+}
+
+/// Saves `weights` and the resolved config and extra state into checkpoint folder `dir`.
+pub fn save_weights(
+    dir: &std::path::Path,
+    weights: &WeightSet,
+    algo: &str,
+    env_id: &str,
+    step: u64,
+    config_toml: &str,
+    extra: serde_json::Value,
+) -> Result<()> {
+    let mut meta = deeprl_nn::CheckpointMeta::new(algo, env_id, step, config_toml);
+    meta.extra = extra;
+    deeprl_nn::save_checkpoint(dir, weights.store(), &meta).map_err(|e| HarnessError::algorithm("saving checkpoint", e))
+}
+
+/// Loads the checkpoint in `dir` into `weights` (which must have the saved layout, i.e. come
+/// from an agent built with the saved config) and returns its metadata; errors if it was
+/// written by another algorithm.
+pub fn load_weights(dir: &std::path::Path, weights: &WeightSet, algo: &str) -> Result<deeprl_nn::CheckpointMeta> {
+    let meta = deeprl_nn::load_checkpoint(dir, weights.store())
+        .map_err(|e| HarnessError::algorithm(format!("loading the {algo} checkpoint"), e))?;
+    if meta.algorithm != algo {
+        return Err(HarnessError::InvalidArgument(format!(
+            "{} holds a {} checkpoint, not {algo}",
+            dir.display(),
+            meta.algorithm
+        )));
+    }
+    Ok(meta)
+}
+
+/// Reads the metadata of the checkpoint in `dir` (to rebuild the agent from its config
+/// before loading the weights), checking the algorithm.
+pub fn read_meta(dir: &std::path::Path, algo: &str) -> Result<deeprl_nn::CheckpointMeta> {
+    let meta = deeprl_nn::read_checkpoint_meta(dir)
+        .map_err(|e| HarnessError::algorithm(format!("reading the {algo} checkpoint"), e))?;
+    if meta.algorithm != algo {
+        return Err(HarnessError::InvalidArgument(format!(
+            "{} holds a {} checkpoint, not {algo}",
+            dir.display(),
+            meta.algorithm
+        )));
+    }
+    Ok(meta)
+}
+
+/// A field of a checkpoint's `extra` JSON, deserialised, or an error naming it.
+pub fn extra_field<T: serde::de::DeserializeOwned>(extra: &serde_json::Value, key: &str) -> Result<T> {
+    let value =
+        extra.get(key).ok_or_else(|| HarnessError::InvalidArgument(format!("checkpoint metadata lacks `{key}`")))?;
+    serde_json::from_value(value.clone())
+        .map_err(|e| HarnessError::InvalidArgument(format!("checkpoint metadata `{key}`: {e}")))
+}
+
+/// A generator key written as a hex string, or as a list of bytes (the older on-policy form).
+fn hex_or_bytes<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<String, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Key {
+        Hex(String),
+        Bytes(Vec<u8>),
+    }
+    Ok(match Key::deserialize(d)? {
+        Key::Hex(hex) => hex,
+        Key::Bytes(bytes) => bytes.iter().map(|b| format!("{b:02x}")).collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use deeprl_core::seeding::rng_from_seed;
+    use rand::RngExt;
+
+    #[test]
+    fn generator_states_round_trip_in_both_key_forms() {
+        let mut rng = rng_from_seed(3);
+        let _: u64 = rng.random();
+        let state = RngState::capture(&rng);
+        let json = serde_json::to_value(&state).unwrap();
+        let back: RngState = serde_json::from_value(json.clone()).unwrap();
+        let (mut a, mut b) = (rng.clone(), back.restore().unwrap());
+        assert_eq!(a.random::<u64>(), b.random::<u64>());
+        // The older form: the key as a list of bytes.
+        let bytes: Vec<u8> = rng.get_seed().to_vec();
+        let old = serde_json::json!({"seed": bytes, "stream": json["stream"], "word_pos": json["word_pos"]});
+        let old: RngState = serde_json::from_value(old).unwrap();
+        assert_eq!(old, state);
+        // A torn key is an error, not a panic.
+        let bad = RngState { seed: "abc".into(), ..state };
+        assert!(bad.restore().is_err());
+    }
 }

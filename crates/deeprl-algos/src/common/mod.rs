@@ -7,12 +7,12 @@
 //! - `checkpoint` (crate-internal): optimiser vectors and metadata of the actor-critic
 //!   checkpoints of A2C and the online actor-critic.
 
-pub(crate) mod checkpoint;
-pub mod policy;
+pub mod checkpoint;
+pub mod demonstrations;
+pub mod expert;
 pub mod rollout;
+pub mod schedule;
 
 /// Makes one environment of a run; algorithms call it once per vector-env slot (and the harness
 /// once more for evaluation).
 pub type EnvFn = std::sync::Arc<dyn Fn() -> deeprl_core::Result<Box<dyn deeprl_core::Env>> + Send + Sync>;
-
-pub use policy::{PolicyNet, PolicySnapshot, ValueNet, ValueSnapshot};

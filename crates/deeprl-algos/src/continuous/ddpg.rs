@@ -12,14 +12,14 @@ use std::path::Path;
 use deeprl_core::{Action, Env};
 use serde::{Deserialize, Serialize};
 
-use super::critic::TrainFreqUnit;
 use super::noise::NoiseType;
-use super::off_policy;
 use super::td3::{Td3, Td3Config, validate_common};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::Result;
+use crate::off_policy;
+use crate::off_policy::collect::TrainFreqUnit;
 
 /// DDPG's hyperparameters (SB3's names and defaults).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -10,10 +10,8 @@
 //!
 //! The networks are [`deeprl_nn::fast::FastMlp`]s with hand-written backward passes.
 
-pub mod critic;
 pub mod ddpg;
 pub mod noise;
-pub mod off_policy;
 pub mod sac;
 pub mod td3;
 

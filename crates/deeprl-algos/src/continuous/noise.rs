@@ -5,8 +5,8 @@
 use deeprl_core::seeding::DeepRng;
 use serde::{Deserialize, Serialize};
 
-use super::critic::fill_standard_normal;
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::critic::fill_standard_normal;
 
 /// Mean-reversion rate θ of the Ornstein–Uhlenbeck noise (SB3's default).
 pub const OU_THETA: f64 = 0.15;

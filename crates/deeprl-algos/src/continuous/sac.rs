@@ -22,12 +22,16 @@ use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
 use serde::{Deserialize, Serialize};
 
-use super::critic::{self, InputGradScratch, LossMeans, TrainFreqUnit, TrainSchedule, WeightSet};
-use super::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
+use crate::common::checkpoint::WeightSet;
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::critic;
+use crate::nets::critic::InputGradScratch;
+use crate::off_policy;
+use crate::off_policy::collect::{LossMeans, TrainFreqUnit, TrainSchedule};
+use crate::off_policy::{OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
 
 /// Lower clamp of the policy's log σ (SB3's `LOG_STD_MIN`).
 pub const LOG_STD_MIN: f32 = -20.0;
@@ -80,7 +84,7 @@ pub struct SacConfig {
     /// Steps between resamplings of gSDE's exploration matrix; −1: once per training round
     /// (SB3 resamples at the start of each rollout).
     pub sde_sample_freq: i64,
-    /// A demonstration file (the format of [`crate::imitation::dataset`]) whose transitions
+    /// A demonstration file (the format of [`crate::common::demonstrations`]) whose transitions
     /// are kept permanently in a buffer of their own and mixed into every minibatch (notes
     /// §17.4); none by default.
     pub demo_path: Option<String>,
@@ -474,7 +478,7 @@ pub struct Sac {
     /// Draw a new gSDE exploration matrix before the next step.
     resample_explore: bool,
     /// Demonstration transitions mixed into every minibatch (`demo_path`).
-    demos: Option<critic::DemoBuffer>,
+    demos: Option<crate::off_policy::collect::DemoBuffer>,
 }
 
 impl Sac {
@@ -486,7 +490,11 @@ impl Sac {
         let core = OffPolicyCore::new("sac", env, &seeds, &config.settings())?;
         let collector = &core.collector;
         let demos = match &config.demo_path {
-            Some(path) => Some(critic::DemoBuffer::load(Path::new(path), collector.env(), collector.scaler())?),
+            Some(path) => Some(crate::off_policy::collect::DemoBuffer::load(
+                Path::new(path),
+                collector.env(),
+                collector.scaler(),
+            )?),
             None => None,
         };
         let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
@@ -617,7 +625,7 @@ impl Sac {
 
     /// Number of demonstration transitions mixed into minibatches (0 without `demo_path`).
     pub fn demo_transitions(&self) -> usize {
-        self.demos.as_ref().map_or(0, critic::DemoBuffer::len)
+        self.demos.as_ref().map_or(0, crate::off_policy::collect::DemoBuffer::len)
     }
 
     /// The target entropy H̄.
@@ -630,10 +638,10 @@ impl Sac {
         let (config, seed) = off_policy::checkpoint_config::<SacConfig>(dir, "sac")?;
         let mut agent = Self::new(config, env, seed)?;
         let weights = agent.weight_set()?;
-        let meta = critic::load_weights(dir, &weights, "sac")?;
+        let meta = crate::common::checkpoint::load_weights(dir, &weights, "sac")?;
         let extra = &meta.extra;
         weights.load_net("actor", &mut agent.actor)?;
-        let steps: Vec<u64> = critic::extra_field(extra, "adam_steps")?;
+        let steps: Vec<u64> = crate::common::checkpoint::extra_field(extra, "adam_steps")?;
         let step_of = |i: usize| steps.get(i).copied().unwrap_or(0);
         weights.load_adam("actor", &mut agent.actor_adam, step_of(0))?;
         for i in 0..2 {
@@ -773,7 +781,7 @@ impl OffPolicyAgent for Sac {
         let last_hidden = config.actor_hidden.len().saturating_sub(1);
         let mut clock = Stopwatch::start();
         // The last `n_demo` rows come from the demonstrations (notes §17.4).
-        let n_demo = if demos.is_some() { critic::demo_rows(b, config.demo_ratio) } else { 0 };
+        let n_demo = if demos.is_some() { crate::off_policy::collect::demo_rows(b, config.demo_ratio) } else { 0 };
         core.sample(b - n_demo)?;
         let OffPolicyCore { batch, update_rng, phases, step, n_updates, .. } = core;
         if let Some(d) = demos.as_mut() {
@@ -854,7 +862,7 @@ impl OffPolicyAgent for Sac {
         };
         clock.lap(phases, Phase::Critic);
         let critic_loss = 0.5 * loss0 + 0.5 * loss1;
-        critic::check_finite("critic loss", critic_loss, *step)?;
+        crate::harness::error::check_finite("critic loss", critic_loss, *step)?;
 
         // Actor: mean(α log π(a|s) − min_i Q_i(s, a)) through the updated critics.
         critic::write_critic_input(&batch.obs, &s.actions_pi, od, ad, &mut s.critic_in);
@@ -869,7 +877,7 @@ impl OffPolicyAgent for Sac {
             s.grad_q[1][r] = if first { 0.0 } else { 1.0 };
         }
         actor_loss /= b as f64;
-        critic::check_finite("actor loss", actor_loss, *step)?;
+        crate::harness::error::check_finite("actor loss", actor_loss, *step)?;
         s.dq_da.fill(0.0);
         let mut bc_loss = None;
         {
@@ -906,7 +914,7 @@ impl OffPolicyAgent for Sac {
                 let out = &actor_ws.output()[first * 2 * ad..];
                 let grad = &mut s.actor_grad_out[first * 2 * ad..];
                 let loss = bc_loss_and_grad(out, &batch.actions[first * ad..], ad, config.bc_coef as f32, grad);
-                critic::check_finite("behaviour-cloning loss", loss, *step)?;
+                crate::harness::error::check_finite("behaviour-cloning loss", loss, *step)?;
                 bc_loss = Some(loss);
             }
             critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;

@@ -25,13 +25,17 @@ use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
 use serde::{Deserialize, Serialize};
 
-use super::critic::{self, InputGradScratch, LossMeans, TrainFreqUnit, TrainSchedule, WeightSet};
 use super::noise::{NoiseType, OU_DT, OU_THETA, OrnsteinUhlenbeck};
-use super::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
+use crate::common::checkpoint::WeightSet;
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::critic;
+use crate::nets::critic::InputGradScratch;
+use crate::off_policy;
+use crate::off_policy::collect::{LossMeans, TrainFreqUnit, TrainSchedule};
+use crate::off_policy::{OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
 
 /// TD3's hyperparameters (SB3's names and defaults where SB3 has them).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -559,12 +563,16 @@ impl Td3 {
     /// (written by an agent with the same config).
     pub(crate) fn restore(&mut self, dir: &Path) -> Result<()> {
         let weights = self.weight_set()?;
-        let meta = critic::load_weights(dir, &weights, self.core.algo)?;
+        let meta = crate::common::checkpoint::load_weights(dir, &weights, self.core.algo)?;
         let extra = &meta.extra;
         weights.load_net("actor", &mut self.actor)?;
         weights.load_net("actor_target", &mut self.actor_target)?;
-        weights.load_adam("actor", &mut self.actor_adam, critic::extra_field(extra, "actor_adam_steps")?)?;
-        let critic_steps: Vec<u64> = critic::extra_field(extra, "critic_adam_steps")?;
+        weights.load_adam(
+            "actor",
+            &mut self.actor_adam,
+            crate::common::checkpoint::extra_field(extra, "actor_adam_steps")?,
+        )?;
+        let critic_steps: Vec<u64> = crate::common::checkpoint::extra_field(extra, "critic_adam_steps")?;
         for i in 0..self.critics.len() {
             weights.load_net(&format!("critic{i}"), &mut self.critics[i])?;
             weights.load_net(&format!("critic{i}_target"), &mut self.critic_targets[i])?;
@@ -727,7 +735,7 @@ impl OffPolicyAgent for Td3 {
             }
         }
         clock.lap(phases, Phase::Critic);
-        critic::check_finite("critic loss", critic_loss, *step)?;
+        crate::harness::error::check_finite("critic loss", critic_loss, *step)?;
         losses.add("train/critic_loss", critic_loss);
         *n_updates += 1;
         if !n_updates.is_multiple_of(config.policy_delay) {
@@ -743,7 +751,7 @@ impl OffPolicyAgent for Td3 {
             (q0, Some(q1)) => q0 + q1,
         };
         let actor_loss = -q_sum / b as f64;
-        critic::check_finite("actor loss", actor_loss, *step)?;
+        crate::harness::error::check_finite("actor loss", actor_loss, *step)?;
         losses.add("train/actor_loss", actor_loss);
         if let Some(second) = second.as_deref() {
             sum_partial_gradients(&mut lane.actor_grads, &second.actor_grads)?;

@@ -34,6 +34,18 @@ pub enum HarnessError {
     /// The config parsed but its `validate()` rejected it.
     #[error("invalid config: {0}")]
     InvalidConfig(String),
+    /// A loss, gradient or parameter became NaN or infinite: the run stopped before writing
+    /// another checkpoint, so the last one written is the last good state.
+    #[error(
+        "training diverged at step {step}: {what} is not finite; the last checkpoint before it is kept. \
+         Lower the learning rate (`--set learning_rate=...`) or clip gradients harder (`max_grad_norm`)"
+    )]
+    Diverged {
+        /// Environment step at which it was seen.
+        step: u64,
+        /// What became non-finite and its value (`critic loss = NaN`).
+        what: String,
+    },
     /// A file or folder could not be read or written.
     #[error("{}: {source}", .path.display())]
     Io {
@@ -100,6 +112,11 @@ impl HarnessError {
     pub fn algorithm(context: impl Into<String>, source: impl std::error::Error + Send + Sync + 'static) -> Self {
         HarnessError::Algorithm { context: context.into(), source: Box::new(source) }
     }
+}
+
+/// The divergence guard of every gradient learner: `Err(Diverged)` unless `value` is finite.
+pub fn check_finite(what: &str, value: f64, step: u64) -> Result<()> {
+    if value.is_finite() { Ok(()) } else { Err(HarnessError::Diverged { step, what: format!("{what} = {value}") }) }
 }
 
 /// `Result` with [`HarnessError`].

@@ -38,11 +38,12 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 
-use super::dataset::{Demonstrations, space_from_json, space_to_json};
-use super::expert::ExpertLogProb;
-use crate::common::{EnvFn, PolicyNet, PolicySnapshot};
+use crate::common::EnvFn;
+use crate::common::demonstrations::{Demonstrations, space_from_json, space_to_json};
+use crate::common::expert::ExpertLogProb;
 use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::nets::policy::{PolicyNet, PolicySnapshot};
 
 /// Wraps a network-layer error with what was being done.
 fn nn<T, E: std::error::Error + Send + Sync + 'static>(what: &str, r: std::result::Result<T, E>) -> Result<T> {

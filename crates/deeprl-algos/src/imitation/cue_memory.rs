@@ -15,7 +15,7 @@ use deeprl_core::seeding::{DeepRng, rng_from_seed};
 use deeprl_core::{Action, BoxSpace, CoreError, Env, EnvSpec, Space, StepOutcome};
 use rand::RngExt;
 
-use super::expert::ExpertPolicy;
+use crate::common::expert::ExpertPolicy;
 use crate::harness::{HarnessError, Result};
 
 /// Environment id of [`CueMemory`].

@@ -12,8 +12,8 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use super::bc::Bc;
-use super::dataset::{DemoStep, Demonstrations};
-use super::expert::{CountingExpert, ExpertPolicy};
+use crate::common::demonstrations::{DemoStep, Demonstrations};
+use crate::common::expert::{CountingExpert, ExpertPolicy};
 use crate::harness::evaluate::DEFAULT_MAX_EPISODE_STEPS;
 use crate::harness::{HarnessError, Result};
 

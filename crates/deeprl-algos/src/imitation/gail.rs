@@ -39,14 +39,15 @@ use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use super::dataset::Demonstrations;
 use crate::common::EnvFn;
+use crate::common::checkpoint::RngState;
+use crate::common::demonstrations::Demonstrations;
 use crate::common::rollout::{EpisodeEnd, RolloutBuffer, RolloutCollector};
+use crate::common::schedule::{check_schedule, schedule_of};
 use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
-use crate::pg::ppo::{
-    ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective, RngState, check_schedule,
-    schedule_of,
+use crate::nets::actor_critic::{
+    ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective,
 };
 
 // =============================================================================================

@@ -3,7 +3,7 @@
 
 use deeprl_core::{Action, Env, EnvSpec, Space, StepOutcome};
 
-use super::expert::ExpertLogProb;
+use crate::common::expert::ExpertLogProb;
 
 /// Replaces the reward of `env` by log π*(a|s) of `expert`, where s is the observation the
 /// action was taken in (the last one `reset`/`step` wrote). Episode flags and observations pass

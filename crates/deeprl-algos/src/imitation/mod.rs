@@ -1,10 +1,10 @@
 //! Imitation learning (notes §2): demonstration datasets, behaviour cloning, DAgger and the
 //! imitation reward.
 //!
-//! - [`expert`]: the [`ExpertPolicy`] oracle that labels observations (a trained agent or a
+//! - [`expert`](crate::common::expert): the [`ExpertPolicy`] oracle that labels observations (a trained agent or a
 //!   scripted controller such as [`CartPoleExpert`]) and [`ExpertLogProb`] for experts with
 //!   log-probabilities;
-//! - [`dataset`]: [`Demonstrations`], the safetensors demonstration format, recording from an
+//! - [`demonstrations`](crate::common::demonstrations): [`Demonstrations`], the safetensors demonstration format, recording from an
 //!   expert or an agent;
 //! - [`bc`]: behaviour cloning [`Bc`] (Categorical, Gaussian, MSE or mixture-of-Gaussians policies, on
 //!   an MLP or a GRU over the episode for non-Markovian experts);
@@ -33,19 +33,17 @@
 pub mod bc;
 pub mod cue_memory;
 pub mod dagger;
-pub mod dataset;
-pub mod expert;
 pub mod gail;
 pub mod gcl;
 pub mod imitation_reward;
 pub mod tightrope;
 
+pub use crate::common::demonstrations::{
+    DemoStep, Demonstrations, record_episodes, record_episodes_with_start, record_from_agent, record_from_expert,
+};
+pub use crate::common::expert::{AgentExpert, CartPoleExpert, CountingExpert, ExpertLogProb, ExpertPolicy, FnExpert};
 pub use bc::{Bc, BcConfig, BcLoss, BcPolicy};
 pub use cue_memory::{CueMemory, CueMemoryExpert};
 pub use dagger::{DaggerConfig, DaggerIteration, DaggerReport, record_expert_labels, run_dagger};
-pub use dataset::{
-    DemoStep, Demonstrations, record_episodes, record_episodes_with_start, record_from_agent, record_from_expert,
-};
-pub use expert::{AgentExpert, CartPoleExpert, CountingExpert, ExpertLogProb, ExpertPolicy, FnExpert};
 pub use imitation_reward::ImitationReward;
 pub use tightrope::{Tightrope, TightropeExpert};

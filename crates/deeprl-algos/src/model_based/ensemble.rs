@@ -28,8 +28,9 @@ use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig, MlpConfig};
 use rand::RngExt;
 
-use crate::continuous::critic::{self, WeightSet};
+use crate::common::checkpoint::WeightSet;
 use crate::harness::{HarnessError, Result};
+use crate::nets::critic;
 use crate::planning::dynamics::{DynamicsModel, Transition};
 
 /// Transitions `(s, a, r, s')` the model learns from, in flat row-major columns.
@@ -451,7 +452,7 @@ impl ProbabilisticEnsemble {
                     row[..2 * out_dim].copy_from_slice(gauss);
                     row[2 * out_dim] = *g;
                 }
-                critic::check_finite("dynamics model likelihood", nll + bce, step)?;
+                crate::harness::error::check_finite("dynamics model likelihood", nll + bce, step)?;
                 critic::backward(net, &mut self.train_ws, &self.grad_out, &mut self.grads, "model")?;
                 critic::adam_step(&mut self.adams[k], net, &self.grads, "model")?;
                 nll_sum += nll;

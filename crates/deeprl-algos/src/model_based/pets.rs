@@ -28,9 +28,10 @@ use serde::{Deserialize, Serialize};
 
 use super::ensemble::{EnsembleSettings, ModelData, ParticleModel, ProbabilisticEnsemble};
 use crate::common::EnvFn;
-use crate::continuous::critic::{self, LossMeans, RngState, WeightSet};
+use crate::common::checkpoint::{RngState, WeightSet};
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
+use crate::off_policy::collect::LossMeans;
 use crate::planning::{Cem, CemOptions, Mpc};
 
 /// PETS hyperparameters; the defaults learn Pendulum-v1 in ten episodes (2,000 steps: −192 /
@@ -352,7 +353,7 @@ impl Pets {
 
     /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = critic::read_meta(dir, "pets")?;
+        let meta = crate::common::checkpoint::read_meta(dir, "pets")?;
         if meta.env_id != env.spec().id {
             return Err(HarnessError::InvalidArgument(format!(
                 "{} holds a pets agent for {}, not {}",
@@ -362,27 +363,27 @@ impl Pets {
             )));
         }
         let config: PetsConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let seed = crate::common::checkpoint::extra_field(&meta.extra, "seed")?;
         let mut agent = Self::new(config, env, seed)?;
-        let data_len: usize = critic::extra_field(&meta.extra, "data_len")?;
+        let data_len: usize = crate::common::checkpoint::extra_field(&meta.extra, "data_len")?;
         let mut weights = agent.ensemble.save_into(WeightSet::new())?;
         if data_len > 0 {
             // The loader fills tensors of the saved shapes: lay out zeros of the saved length.
             weights = agent.data.layout_into(weights, "data", data_len)?;
         }
-        let meta = critic::load_weights(dir, &weights, "pets")?;
+        let meta = crate::common::checkpoint::load_weights(dir, &weights, "pets")?;
         let extra = &meta.extra;
-        agent.ensemble.load_from(&weights, critic::extra_field(extra, "adam_steps")?)?;
+        agent.ensemble.load_from(&weights, crate::common::checkpoint::extra_field(extra, "adam_steps")?)?;
         if data_len > 0 {
             agent.data.load_from(&weights, "data")?;
         }
         agent.ensemble.set_terminations_seen(agent.data.any_terminated());
         agent.step = meta.step;
-        agent.fits = critic::extra_field(extra, "fits")?;
-        agent.since_fit = critic::extra_field(extra, "since_fit")?;
-        agent.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
-        agent.fit_rng = critic::extra_field::<RngState>(extra, "fit_rng")?.restore()?;
-        agent.model_rng = critic::extra_field::<RngState>(extra, "model_rng")?.restore()?;
+        agent.fits = crate::common::checkpoint::extra_field(extra, "fits")?;
+        agent.since_fit = crate::common::checkpoint::extra_field(extra, "since_fit")?;
+        agent.explore_rng = crate::common::checkpoint::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
+        agent.fit_rng = crate::common::checkpoint::extra_field::<RngState>(extra, "fit_rng")?.restore()?;
+        agent.model_rng = crate::common::checkpoint::extra_field::<RngState>(extra, "model_rng")?.restore()?;
         // A resumed run starts a fresh episode (and a fresh plan).
         agent.next_reset_seed = Some(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
         Ok(agent)
@@ -480,6 +481,14 @@ impl Agent for Pets {
         if !self.data.is_empty() {
             weights = self.data.save_into(weights, "data")?;
         }
-        critic::save_weights(dir, &weights, "pets", &self.env_id, self.step, &self.config_toml, extra)
+        crate::common::checkpoint::save_weights(
+            dir,
+            &weights,
+            "pets",
+            &self.env_id,
+            self.step,
+            &self.config_toml,
+            extra,
+        )
     }
 }

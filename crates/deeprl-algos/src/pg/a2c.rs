@@ -16,19 +16,22 @@ use deeprl_nn::fast::Adam as FastAdam;
 use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, Schedule, load_checkpoint};
 use serde::{Deserialize, Serialize};
 
-use super::ppo::{
-    ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, RngState, check_finite,
-    check_schedule, explained_variance, flat_to_action, read_actor_critic_checkpoint, replicate_env, schedule_of,
-};
 use crate::common::EnvFn;
+use crate::common::checkpoint::RngState;
 use crate::common::checkpoint::{
     adam_steps, put_adam_moments, put_vector, read_vector, restore_adam_moments, save_actor_critic_checkpoint,
 };
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
 };
+use crate::common::rollout::{explained_variance, flat_to_action, replicate_env};
+use crate::common::schedule::{check_schedule, schedule_of};
 use crate::harness::config::config_to_toml;
+use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::nets::actor_critic::{
+    ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint,
+};
 
 /// A2C's hyperparameters (defaults: SB3's A2C).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

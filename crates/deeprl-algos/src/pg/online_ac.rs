@@ -25,17 +25,19 @@ use deeprl_nn::fast::{Adam as FastAdam, Sgd as FastSgd, grad_norm};
 use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint};
 use serde::{Deserialize, Serialize};
 
-use super::ppo::{
-    ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, RngState, check_finite,
-    flat_to_action, read_actor_critic_checkpoint, replicate_env,
-};
 use crate::common::EnvFn;
+use crate::common::checkpoint::RngState;
 use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments, save_actor_critic_checkpoint};
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector, RolloutPolicy,
 };
+use crate::common::rollout::{flat_to_action, replicate_env};
 use crate::harness::config::config_to_toml;
+use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::nets::actor_critic::{
+    ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint,
+};
 
 /// Online actor-critic hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

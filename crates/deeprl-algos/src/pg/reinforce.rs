@@ -32,9 +32,10 @@ use deeprl_nn::{Activation, MlpInit, ParamStore, flatten_grads, flatten_params, 
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use crate::common::{EnvFn, PolicyNet, PolicySnapshot, ValueNet};
+use crate::common::EnvFn;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
+use crate::nets::policy::{PolicyNet, PolicySnapshot, ValueNet};
 
 /// Algorithm name (command line, run folders, checkpoints).
 pub const NAME: &str = "reinforce";

@@ -32,16 +32,16 @@ use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore};
 use deeprl_nn::{load_checkpoint, save_checkpoint};
 use serde::{Deserialize, Serialize};
 
-use super::ppo::{
-    ActorCritic, NetSpec, PolicyHead, RngState, check_finite, explained_variance, flat_to_action,
-    read_actor_critic_checkpoint, replicate_env, shuffle,
-};
 use crate::common::EnvFn;
+use crate::common::checkpoint::RngState;
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
 };
+use crate::common::rollout::{explained_variance, flat_to_action, replicate_env};
 use crate::harness::config::config_to_toml;
+use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::nets::actor_critic::{ActorCritic, NetSpec, PolicyHead, read_actor_critic_checkpoint, shuffle};
 
 /// Conjugate gradient stops once the squared residual norm falls below this.
 const CG_RESIDUAL_TOL: f64 = 1e-10;

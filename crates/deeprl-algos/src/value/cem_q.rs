@@ -31,12 +31,14 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::naf::{ExplorationNoise, NoiseKind, validate_loss_and_noise};
-use crate::continuous::critic::{self, LossMeans, TrainFreqUnit, TrainSchedule};
-use crate::continuous::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::critic;
+use crate::off_policy;
+use crate::off_policy::collect::{LossMeans, TrainFreqUnit, TrainSchedule};
+use crate::off_policy::{OffPolicyAgent, OffPolicyCore, OffPolicySettings};
 use crate::value::dqn::{QLoss, huber, huber_grad};
 
 // ---------------------------------------------------------------------------------------------
@@ -593,7 +595,7 @@ impl OffPolicyAgent for CemQ {
         let obs = collector.observation()?;
         let s = &mut self.scratch;
         self.act_search.run(&self.q_net, obs, 1, explore_rng, unit_action, &mut s.act_value)?;
-        critic::check_finite("Q of the behaviour action", f64::from(s.act_value[0]), *step)?;
+        crate::harness::error::check_finite("Q of the behaviour action", f64::from(s.act_value[0]), *step)?;
         self.noise.perturb(explore_rng, unit_action);
         Ok(())
     }
@@ -632,7 +634,7 @@ impl OffPolicyAgent for CemQ {
             *g = dl / b as f32;
         }
         let loss = loss / b as f64;
-        critic::check_finite("Q loss", loss, *step)?;
+        crate::harness::error::check_finite("Q loss", loss, *step)?;
         critic::backward(q_net, ws, &s.grad_q, &mut s.grads, "Q")?;
         if config.max_grad_norm > 0.0 {
             fast::clip_grad_norm(&mut s.grads, config.max_grad_norm)

@@ -26,12 +26,14 @@ use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::continuous::critic::{self, LossMeans, TrainFreqUnit, TrainSchedule};
-use crate::continuous::off_policy::{self, OffPolicyAgent, OffPolicyCore, OffPolicySettings};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::critic;
+use crate::off_policy;
+use crate::off_policy::collect::{LossMeans, TrainFreqUnit, TrainSchedule};
+use crate::off_policy::{OffPolicyAgent, OffPolicyCore, OffPolicySettings};
 use crate::value::dqn::{QLoss, huber, huber_grad};
 
 // ---------------------------------------------------------------------------------------------
@@ -544,7 +546,7 @@ impl OffPolicyAgent for Naf {
             head.q_and_grad(row, action, g / b as f32, grad_row);
         }
         let loss = loss / b as f64;
-        critic::check_finite("NAF loss", loss, *step)?;
+        crate::harness::error::check_finite("NAF loss", loss, *step)?;
         critic::backward(net, ws, &s.grad_raw, &mut s.grads, "NAF")?;
         if config.max_grad_norm > 0.0 {
             fast::clip_grad_norm(&mut s.grads, config.max_grad_norm)

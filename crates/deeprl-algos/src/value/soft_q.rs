@@ -35,10 +35,12 @@ use serde::{Deserialize, Serialize};
 use super::dqn::{QLoss, linear_schedule, q_loss_and_gradient, td_targets};
 use super::qnet::argmax;
 use crate::common::EnvFn;
-use crate::continuous::critic::{self, LossMeans, RngState};
-use crate::continuous::off_policy::{load_q_weights, q_weight_set};
+use crate::common::checkpoint::RngState;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
+use crate::nets::critic;
+use crate::off_policy::collect::LossMeans;
+use crate::off_policy::{load_q_weights, q_weight_set};
 
 /// Soft Q-learning hyperparameters; the DQN-shaped ones default to SB3's DQN values.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -424,7 +426,7 @@ impl SoftQ {
 
     /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = critic::read_meta(dir, "soft_q")?;
+        let meta = crate::common::checkpoint::read_meta(dir, "soft_q")?;
         if meta.env_id != env.spec().id {
             return Err(HarnessError::InvalidArgument(format!(
                 "{} holds a soft_q agent for {}, not {}",
@@ -434,16 +436,16 @@ impl SoftQ {
             )));
         }
         let config: SoftQConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-        let seed = critic::extra_field(&meta.extra, "seed")?;
+        let seed = crate::common::checkpoint::extra_field(&meta.extra, "seed")?;
         let mut agent = Self::new(config, env, seed)?;
         let meta = load_q_weights(dir, "soft_q", "q", &mut agent.q, &mut agent.q_target, &mut agent.adam)?;
         let extra = &meta.extra;
         agent.step = meta.step;
-        agent.n_updates = critic::extra_field(extra, "n_updates")?;
-        agent.schedule_total = critic::extra_field(extra, "schedule_total")?;
-        agent.since_train = critic::extra_field(extra, "since_train")?;
-        agent.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
-        agent.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
+        agent.n_updates = crate::common::checkpoint::extra_field(extra, "n_updates")?;
+        agent.schedule_total = crate::common::checkpoint::extra_field(extra, "schedule_total")?;
+        agent.since_train = crate::common::checkpoint::extra_field(extra, "since_train")?;
+        agent.explore_rng = crate::common::checkpoint::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
+        agent.update_rng = crate::common::checkpoint::extra_field::<RngState>(extra, "update_rng")?.restore()?;
         // The buffer is not saved: a resumed run refills it and starts a fresh episode.
         agent.next_reset_seed = Some(deeprl_core::seeding::mix64(agent.seed ^ agent.step));
         Ok(agent)
@@ -489,7 +491,7 @@ impl SoftQ {
             &mut s.grad_q,
             &mut s.td_errors,
         );
-        critic::check_finite("soft Q loss", loss, *step)?;
+        crate::harness::error::check_finite("soft Q loss", loss, *step)?;
         critic::backward(q, train_ws, &s.grad_q, &mut s.grads, "Q")?;
         if config.max_grad_norm > 0.0 {
             fast::clip_grad_norm(&mut s.grads, config.max_grad_norm)
@@ -603,6 +605,14 @@ impl Agent for SoftQ {
             "adam_steps": self.adam.steps(),
         });
         let weights = q_weight_set("q", &self.q, &self.q_target, &self.adam)?;
-        critic::save_weights(dir, &weights, "soft_q", &self.env_id, self.step, &self.config_toml, extra)
+        crate::common::checkpoint::save_weights(
+            dir,
+            &weights,
+            "soft_q",
+            &self.env_id,
+            self.step,
+            &self.config_toml,
+            extra,
+        )
     }
 }

@@ -3,10 +3,10 @@
 
 use std::path::PathBuf;
 
+use deeprl_algos::common::expert::log_sigmoid;
 use deeprl_algos::harness::evaluate::{evaluate, evaluate_agent};
 use deeprl_algos::harness::{Agent, HarnessError, Result};
 use deeprl_algos::imitation::dagger::{DaggerConfig, record_expert_labels, run_dagger};
-use deeprl_algos::imitation::expert::log_sigmoid;
 use deeprl_algos::imitation::{
     Bc, BcConfig, BcLoss, BcPolicy, CartPoleExpert, CountingExpert, CueMemory, CueMemoryExpert, DemoStep,
     Demonstrations, ExpertLogProb, ExpertPolicy, FnExpert, ImitationReward, Tightrope, TightropeExpert,

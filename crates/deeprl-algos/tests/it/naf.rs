@@ -164,7 +164,7 @@ fn ou_noise_with_full_reversion_is_gaussian_and_otherwise_correlated() {
     let (mut a, mut eps) = ([0.0f32], [0.0f32]);
     let mut r2 = rng.clone();
     ou.perturb(&mut rng, &mut a);
-    deeprl_algos::continuous::critic::fill_standard_normal(&mut r2, &mut eps);
+    deeprl_algos::nets::critic::fill_standard_normal(&mut r2, &mut eps);
     assert!((a[0] - 0.05 * eps[0]).abs() < 1e-7);
 }
 

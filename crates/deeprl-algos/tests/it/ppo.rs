@@ -4,10 +4,11 @@
 use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::harness::{Agent, ProgressMode, Result};
-use deeprl_algos::pg::ppo::{
-    ActorCritic, LossCoefs, LossGrads, MinibatchView, NetOutputs, NetSpec, PolicyHead, PolicyObjective, Ppo, PpoConfig,
+use deeprl_algos::nets::actor_critic::{
+    ActorCritic, LossCoefs, LossGrads, MinibatchView, NetOutputs, NetSpec, PolicyHead, PolicyObjective,
     actor_critic_gradients, bc_gradients,
 };
+use deeprl_algos::pg::ppo::{Ppo, PpoConfig};
 use deeprl_nn::candle_core::{Device, Tensor, Var};
 use deeprl_nn::{Categorical, DiagGaussian, Distribution};
 

@@ -4,7 +4,7 @@
 
 use deeprl_algos::common::rollout::RolloutPolicy;
 use deeprl_algos::harness::Result;
-use deeprl_algos::pg::ppo::{
+use deeprl_algos::nets::actor_critic::{
     ActorCritic, LossCoefs, LossGrads, MinibatchView, NetOutputs, NetSpec, PolicyHead, PolicyObjective,
     actor_critic_gradients,
 };

@@ -3,10 +3,11 @@
 
 use std::sync::Arc;
 
-use deeprl_algos::common::{EnvFn, PolicyNet};
+use deeprl_algos::common::EnvFn;
 use deeprl_algos::harness::config::zoo_preset;
 use deeprl_algos::harness::{Agent, TrainContext, TrainOptions, evaluate_agent, load_config, train};
 use deeprl_algos::harness::{ProgressMode, Result};
+use deeprl_algos::nets::policy::PolicyNet;
 use deeprl_algos::pg::reinforce::{
     Baseline, Reinforce, ReinforceConfig, episode_returns, per_decision_weights, pseudo_loss, rewards_to_go,
 };

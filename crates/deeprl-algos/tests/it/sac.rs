@@ -242,8 +242,9 @@ fn sac_gsde_preset_trains_in_rounds_with_state_dependent_noise() {
 
 #[test]
 fn demo_buffer_keeps_successors_and_fills_its_share_of_the_minibatch() {
-    use deeprl_algos::continuous::critic::{ActionScaler, DemoBuffer, demo_rows};
     use deeprl_algos::imitation::{DemoStep, Demonstrations};
+    use deeprl_algos::nets::critic::ActionScaler;
+    use deeprl_algos::off_policy::collect::{DemoBuffer, demo_rows};
     use deeprl_core::buffers::Batch;
     let env = deeprl_envs::make("Pendulum-v1").unwrap();
     let mut demos = Demonstrations::for_env(env.as_ref(), "test");

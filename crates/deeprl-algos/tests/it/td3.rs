@@ -7,12 +7,12 @@ use crate::common;
 use common::quiet;
 use std::time::Instant;
 
-use deeprl_algos::continuous::critic::{
-    self, ActionScaler, InputGradScratch, ScheduleState, TrainFreqUnit, TrainSchedule,
-};
 use deeprl_algos::continuous::td3::{Td3, Td3Config};
 use deeprl_algos::harness::Agent;
 use deeprl_algos::harness::evaluate::evaluate_agent;
+use deeprl_algos::nets::critic;
+use deeprl_algos::nets::critic::{ActionScaler, InputGradScratch};
+use deeprl_algos::off_policy::collect::{ScheduleState, TrainFreqUnit, TrainSchedule};
 use deeprl_core::seeding::rng_from_seed;
 use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Space};

@@ -6,7 +6,7 @@ use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
 use deeprl_algos::harness::config::zoo_preset;
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::harness::{Agent, AlgoConfig, ProgressMode, Result, load_config};
-use deeprl_algos::pg::ppo::PolicyHead;
+use deeprl_algos::nets::actor_critic::PolicyHead;
 use deeprl_algos::pg::trpo::{
     NaturalGradient, PolicyBatch, StepOptions, StepRule, Trpo, TrpoConfig, conjugate_gradient,
 };

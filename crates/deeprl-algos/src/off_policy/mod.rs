@@ -14,6 +14,8 @@
 //! - `q_weight_set` and `load_q_weights` (crate-internal): the checkpoint tensors of a
 //!   Q-learner with one network, its target and its Adam (NAF, CEM-Q, soft Q-learning).
 
+pub mod collect;
+
 use std::path::Path;
 use std::time::Instant;
 
@@ -23,11 +25,13 @@ use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp};
 use serde::de::DeserializeOwned;
 
-use super::critic::{self, Collector, LossMeans, RngState, ScheduleState, TrainSchedule, WeightSet};
+use crate::common::checkpoint::{RngState, WeightSet};
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, ConfigBuilder};
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::critic;
+use crate::off_policy::collect::{Collector, LossMeans, ScheduleState, TrainSchedule};
 
 /// The hyperparameters every replay-buffer actor-critic here has (a view of its config).
 #[derive(Clone, Copy, Debug)]
@@ -264,7 +268,15 @@ impl OffPolicyCore {
         let mut extra = self.checkpoint_extra();
         extra.extend(own);
         let env_id = self.collector.env().spec().id.clone();
-        critic::save_weights(dir, weights, self.algo, &env_id, self.step, config_toml, serde_json::Value::Object(extra))
+        crate::common::checkpoint::save_weights(
+            dir,
+            weights,
+            self.algo,
+            &env_id,
+            self.step,
+            config_toml,
+            serde_json::Value::Object(extra),
+        )
     }
 
     /// Restores the counters, schedule and generators from a checkpoint's metadata. The replay
@@ -272,10 +284,10 @@ impl OffPolicyCore {
     pub(crate) fn restore(&mut self, meta: &deeprl_nn::CheckpointMeta) -> Result<()> {
         let extra = &meta.extra;
         self.step = meta.step;
-        self.n_updates = critic::extra_field(extra, "n_updates")?;
-        self.schedule_state = critic::extra_field(extra, "schedule")?;
-        self.explore_rng = critic::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
-        self.update_rng = critic::extra_field::<RngState>(extra, "update_rng")?.restore()?;
+        self.n_updates = crate::common::checkpoint::extra_field(extra, "n_updates")?;
+        self.schedule_state = crate::common::checkpoint::extra_field(extra, "schedule")?;
+        self.explore_rng = crate::common::checkpoint::extra_field::<RngState>(extra, "explore_rng")?.restore()?;
+        self.update_rng = crate::common::checkpoint::extra_field::<RngState>(extra, "update_rng")?.restore()?;
         self.collector.reset_with(deeprl_core::seeding::mix64(self.seed ^ self.step));
         Ok(())
     }
@@ -284,9 +296,9 @@ impl OffPolicyCore {
 /// The config and seed recorded in the `algo` checkpoint in `dir` (to rebuild the agent before
 /// loading its weights); errors if `dir` holds another algorithm's checkpoint.
 pub(crate) fn checkpoint_config<C: AlgoConfig + DeserializeOwned>(dir: &Path, algo: &str) -> Result<(C, u64)> {
-    let meta = critic::read_meta(dir, algo)?;
+    let meta = crate::common::checkpoint::read_meta(dir, algo)?;
     let config: C = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
-    let seed = critic::extra_field(&meta.extra, "seed")?;
+    let seed = crate::common::checkpoint::extra_field(&meta.extra, "seed")?;
     Ok((config, seed))
 }
 
@@ -308,10 +320,10 @@ pub(crate) fn load_q_weights(
     adam: &mut fast::Adam,
 ) -> Result<deeprl_nn::CheckpointMeta> {
     let weights = q_weight_set(name, net, target, adam)?;
-    let meta = critic::load_weights(dir, &weights, algo)?;
+    let meta = crate::common::checkpoint::load_weights(dir, &weights, algo)?;
     weights.load_net(name, net)?;
     weights.load_net(&format!("{name}_target"), target)?;
-    weights.load_adam(name, adam, critic::extra_field(&meta.extra, "adam_steps")?)?;
+    weights.load_adam(name, adam, crate::common::checkpoint::extra_field(&meta.extra, "adam_steps")?)?;
     Ok(meta)
 }
 

@@ -31,7 +31,7 @@ use deeprl_core::{Action, Env, Space};
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use serde_json::{Value, json};
 
-use super::expert::ExpertPolicy;
+use crate::common::expert::ExpertPolicy;
 use crate::harness::evaluate::DEFAULT_MAX_EPISODE_STEPS;
 use crate::harness::run_dir::write_atomic;
 use crate::harness::{Agent, HarnessError, Result};

@@ -1,0 +1,17 @@
+//! The networks the deep learners share, with their losses and hand-derived gradients.
+//!
+//! - [`actor_critic`]: [`ActorCritic`], the policy and value MLPs of the on-policy family (PPO,
+//!   A2C, TRPO/NPG, online actor-critic, GAIL, GCL) on the fused fast path;
+//! - [`critic`]: the off-policy pieces (Q-network construction and input layout, Bellman
+//!   targets, clipped double Q, losses and their gradients, the input gradient through a
+//!   critic, Polyak averaging, twin critics side by side);
+//! - [`policy`]: [`PolicyNet`] (MLP + categorical or diagonal-Gaussian head) and [`ValueNet`] on
+//!   candle, with their host snapshots for allocation-free rollouts (REINFORCE, behaviour
+//!   cloning).
+
+pub mod actor_critic;
+pub mod critic;
+pub mod policy;
+
+pub use actor_critic::{ActorCritic, NetSpec, PolicyHead};
+pub use policy::{PolicyNet, PolicySnapshot, ValueNet, ValueSnapshot};

@@ -1,6 +1,6 @@
 //! The checkpoint state every algorithm writes beside its weights, by one code path: generator
-//! states ([`RngState`]), named weight and optimiser vectors ([`WeightSet`], [`put_vector`],
-//! the Adam moments), the metadata (config, normalisation statistics, algorithm state), and
+//! states ([`RngState`]), named weight and optimiser vectors ([`WeightSet`], and the Adam
+//! moments), the metadata (config, normalisation statistics, algorithm state), and
 //! the algorithm check on reading.
 
 use std::path::Path;

@@ -1,11 +1,12 @@
 //! Pieces shared by the deep RL algorithms.
 //!
-//! - [`policy`]: [`PolicyNet`] (MLP + Categorical or diagonal-Gaussian head), [`ValueNet`], and
-//!   their host snapshots for allocation-free rollouts.
 //! - [`rollout`]: the on-policy rollout collector (vector env, normalisation, truncation
 //!   bootstrapping) used by A2C, PPO and TRPO.
-//! - `checkpoint` (crate-internal): optimiser vectors and metadata of the actor-critic
-//!   checkpoints of A2C and the online actor-critic.
+//! - [`checkpoint`]: the state every checkpoint carries beside its weights (generator states,
+//!   named weight and optimiser vectors, metadata), written and read by one code path;
+//! - [`demonstrations`] and [`expert`]: the demonstration format and the experts that label it
+//!   (imitation learning, demonstrations in PPO's and SAC's replay);
+//! - [`schedule`]: learning-rate schedules named in configs.
 
 pub mod checkpoint;
 pub mod demonstrations;

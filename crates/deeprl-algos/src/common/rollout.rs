@@ -543,6 +543,46 @@ impl RolloutCollector {
     }
 }
 
+/// Explained variance 1 − Var(R − V)/Var(R) of value predictions (NaN if the targets are constant).
+pub(crate) fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
+    let n = returns.len().max(1) as f64;
+    let mean = |x: &mut dyn Iterator<Item = f64>| x.sum::<f64>() / n;
+    let r_mean = mean(&mut returns.iter().map(|&r| f64::from(r)));
+    let r_var = mean(&mut returns.iter().map(|&r| (f64::from(r) - r_mean).powi(2)));
+    let d_mean = mean(&mut returns.iter().zip(values).map(|(&r, &v)| f64::from(r - v)));
+    let d_var = mean(&mut returns.iter().zip(values).map(|(&r, &v)| (f64::from(r - v) - d_mean).powi(2)));
+    if r_var == 0.0 { f64::NAN } else { 1.0 - d_var / r_var }
+}
+
+/// Builds `n` copies of `env` (with [`Env::boxed_clone`]) in a synchronous vector env.
+pub(crate) fn replicate_env(env: Box<dyn Env>, n: usize) -> Result<Box<dyn VecEnv>> {
+    let mut envs = Vec::with_capacity(n);
+    for _ in 1..n {
+        let copy = env.boxed_clone().ok_or_else(|| {
+            HarnessError::InvalidArgument(format!(
+                "{} cannot be copied into {n} vectorised environments (boxed_clone is unsupported); \
+                 build the vector env yourself and use with_vec_env",
+                env.spec().id
+            ))
+        })?;
+        envs.push(copy);
+    }
+    envs.insert(0, env);
+    Ok(Box::new(SyncVecEnv::new(envs)?))
+}
+
+/// Converts a flat action of `space` (clipping continuous ones to the bounds).
+pub(crate) fn flat_to_action(space: &Space, flat: &mut [f32]) -> Result<Action> {
+    match space {
+        Space::Discrete(_) => Ok(Action::Discrete(flat[0] as usize)),
+        Space::Box(b) => {
+            b.clip(flat);
+            Ok(Action::Continuous(flat.to_vec()))
+        }
+        other => Err(HarnessError::InvalidArgument(format!("unsupported action space {other}"))),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -715,45 +755,5 @@ mod tests {
         assert!(buffer.truncated[2]);
         assert_eq!(Some(buffer.final_values[2]), expected_final_value);
         Ok(())
-    }
-}
-
-/// Explained variance 1 − Var(R − V)/Var(R) of value predictions (NaN if the targets are constant).
-pub(crate) fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
-    let n = returns.len().max(1) as f64;
-    let mean = |x: &mut dyn Iterator<Item = f64>| x.sum::<f64>() / n;
-    let r_mean = mean(&mut returns.iter().map(|&r| f64::from(r)));
-    let r_var = mean(&mut returns.iter().map(|&r| (f64::from(r) - r_mean).powi(2)));
-    let d_mean = mean(&mut returns.iter().zip(values).map(|(&r, &v)| f64::from(r - v)));
-    let d_var = mean(&mut returns.iter().zip(values).map(|(&r, &v)| (f64::from(r - v) - d_mean).powi(2)));
-    if r_var == 0.0 { f64::NAN } else { 1.0 - d_var / r_var }
-}
-
-/// Builds `n` copies of `env` (with [`Env::boxed_clone`]) in a synchronous vector env.
-pub(crate) fn replicate_env(env: Box<dyn Env>, n: usize) -> Result<Box<dyn VecEnv>> {
-    let mut envs = Vec::with_capacity(n);
-    for _ in 1..n {
-        let copy = env.boxed_clone().ok_or_else(|| {
-            HarnessError::InvalidArgument(format!(
-                "{} cannot be copied into {n} vectorised environments (boxed_clone is unsupported); \
-                 build the vector env yourself and use with_vec_env",
-                env.spec().id
-            ))
-        })?;
-        envs.push(copy);
-    }
-    envs.insert(0, env);
-    Ok(Box::new(SyncVecEnv::new(envs)?))
-}
-
-/// Converts a flat action of `space` (clipping continuous ones to the bounds).
-pub(crate) fn flat_to_action(space: &Space, flat: &mut [f32]) -> Result<Action> {
-    match space {
-        Space::Discrete(_) => Ok(Action::Discrete(flat[0] as usize)),
-        Space::Box(b) => {
-            b.clip(flat);
-            Ok(Action::Continuous(flat.to_vec()))
-        }
-        other => Err(HarnessError::InvalidArgument(format!("unsupported action space {other}"))),
     }
 }

@@ -4,9 +4,11 @@
 //! - [`td3`]: DDPG with clipped double Q, target policy smoothing and delayed actor updates;
 //! - [`sac`]: soft actor-critic, a tanh-squashed Gaussian policy maximising Q − α log π with
 //!   automatic temperature tuning (notes §13.7–13.8);
-//! - [`critic`]: the pieces they share (action scaling, targets, losses, the interaction loop);
 //! - [`noise`]: Gaussian and Ornstein–Uhlenbeck exploration noise for DDPG and TD3;
-//! - [`off_policy`]: the replay-buffer loop, counters, generators and checkpoint state they share.
+//!
+//! What they share lives below them: [`crate::nets::critic`] (action scaling, targets, losses and
+//! their gradients) and [`crate::off_policy`] (the replay-buffer loop, counters, generators and
+//! checkpoint state).
 //!
 //! The networks are [`deeprl_nn::fast::FastMlp`]s with hand-written backward passes.
 

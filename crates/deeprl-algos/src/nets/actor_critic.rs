@@ -720,7 +720,7 @@ impl ActorCritic {
 
     /// The global L2 norm of all gradients (networks and log-std) and the factor that clips it
     /// to at most `max_norm` (1 when it is already within, or not finite), without applying it:
-    /// for an optimiser that scales as it reads ([`FastAdam::step_scaled`]).
+    /// for an optimiser that scales as it reads ([`deeprl_nn::fast::Adam::step_scaled`]).
     pub fn clip_scale(&self, max_norm: f64) -> (f64, f32) {
         let sq: f64 = self
             .grads

@@ -5,12 +5,10 @@
 //! shuffled minibatches over the clipped surrogate (eq. 58), the value loss (eq. 59) and the
 //! entropy bonus (eq. 60), with global gradient-norm clipping and Adam.
 //!
-//! The networks are [`ActorCritic`]: hand-written fused MLPs ([`deeprl_nn::fast`]) whose loss
-//! gradients with respect to the policy head (logits, or Gaussian means and the
-//! state-independent log-std) and the values are derived by hand in
-//! [`actor_critic_gradients`] (checked against candle autograd in `tests/ppo.rs`). On RL-sized
-//! networks this avoids candle's per-op overhead, which dominates a PPO update. A2C and TRPO use
-//! the same networks.
+//! The networks are [`ActorCritic`] ([`crate::nets::actor_critic`]): fused MLPs whose loss
+//! gradients are derived by hand in [`crate::nets::actor_critic::actor_critic_gradients`]
+//! (checked against candle autograd in `tests/it/ppo.rs`). A2C, TRPO, the online actor-critic,
+//! GAIL and GCL use the same networks.
 
 use std::path::Path;
 

@@ -11,6 +11,7 @@
 //! - [`buffers`]: uniform, n-step and prioritized replay buffers;
 //! - [`render`]: RGB frames and a tiny software rasteriser.
 
+pub mod action;
 pub mod buffers;
 pub mod env;
 pub mod error;

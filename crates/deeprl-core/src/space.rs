@@ -5,7 +5,7 @@ use std::fmt;
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
-use crate::env::Action;
+use crate::action::Action;
 
 /// A box in `R^n` (f32), possibly unbounded in some coordinates (`±inf`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -14,7 +14,7 @@ use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
 
 use crate::linear_gaussian::standard_normal;
-use crate::registry::{EnvOption, EnvOptions, finish};
+use crate::options::{EnvOption, EnvOptions, finish};
 
 /// Episode bookkeeping shared by both bandits.
 #[derive(Clone, Debug)]

@@ -14,7 +14,7 @@ use deeprl_core::render::{Rgb, RgbFrame};
 use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{CoreError, Env, EnvSpec, Result};
 
-use crate::registry::{EnvOption, EnvOptions, finish};
+use crate::options::{EnvOption, EnvOptions, finish};
 use crate::toy_text::{TabularEnv, forward_tabular_env, paint_agent, paint_cell};
 
 const LEFT: usize = 0;

@@ -18,6 +18,7 @@ pub mod gridworld;
 pub mod linear_gaussian;
 #[cfg(feature = "mujoco")]
 pub mod mujoco;
+pub mod options;
 pub mod registry;
 pub mod toy_text;
 

@@ -16,7 +16,7 @@ use deeprl_core::seeding::DeepRng;
 use deeprl_core::space::{BoxSpace, Space};
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
 
-use crate::registry::{EnvOption, EnvOptions, finish};
+use crate::options::{EnvOption, EnvOptions, finish};
 
 /// A dense row-major `f64` matrix.
 #[derive(Clone, Debug, PartialEq)]

@@ -5,7 +5,7 @@ use std::path::Path;
 use deeprl_core::{Action, Env};
 use serde::{Deserialize, Serialize};
 
-use super::agent::Agent;
+use super::context::Agent;
 use super::error::{HarnessError, Result};
 use super::run_dir::write_json_atomic;
 

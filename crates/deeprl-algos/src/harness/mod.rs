@@ -7,14 +7,14 @@
 //! - [`tfevents`]: TensorBoard event files written by hand;
 //! - [`plot`]: `learning_curve.png` and multi-run overlays;
 //! - [`progress`]: progress bar or rate-limited JSON lines;
-//! - [`agent`]: the [`Agent`] trait every algorithm implements;
-//! - [`callbacks`]: [`TrainContext`], [`train`], evaluation/checkpoint/threshold callbacks;
+//! - [`context`]: the [`Agent`] trait every algorithm implements, [`TrainContext`] and [`train`];
+//! - [`callbacks`]: the evaluation, checkpoint and threshold callbacks;
 //! - [`evaluate`](mod@evaluate): deterministic evaluation and `eval.json`;
 //! - [`interrupt`]: the Ctrl-C handler.
 
-pub mod agent;
 pub mod callbacks;
 pub mod config;
+pub mod context;
 pub mod error;
 pub mod evaluate;
 pub mod interrupt;
@@ -24,13 +24,12 @@ pub mod progress;
 pub mod run_dir;
 pub mod tfevents;
 
-pub use agent::Agent;
-pub use callbacks::{
-    Callback, CallbackContext, CheckpointCallback, EpisodeStats, EvalCallback, StopOnReturn, StopReason, TrainContext,
-    TrainOptions, TrainSummary, train,
-};
+pub use callbacks::{CheckpointCallback, EvalCallback, StopOnReturn};
 pub use config::{AlgoConfig, ConfigBuilder, load_config};
-pub use error::{HarnessError, Result};
+pub use context::{
+    Agent, Callback, CallbackContext, EpisodeStats, StopReason, TrainContext, TrainOptions, TrainSummary, train,
+};
+pub use error::{HarnessError, Result, check_finite};
 pub use evaluate::{EvalReport, evaluate, evaluate_agent};
 pub use metrics::MetricsLogger;
 pub use progress::{Progress, ProgressMode};

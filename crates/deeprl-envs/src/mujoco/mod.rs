@@ -70,7 +70,7 @@ pub use mujoco_rs::prelude::{MjData, MjModel};
 use rand::RngExt;
 
 use crate::classic::{check_obs_len, default_rng, invalid_action, maybe_reseed, needs_reset};
-use crate::registry::{EnvOption, EnvOptions};
+use crate::options::{EnvOption, EnvOptions};
 
 /// The simulator data of a task, sharing its compiled model.
 pub type SimData = MjData<Arc<MjModel>>;
@@ -495,7 +495,7 @@ const EXCLUDE_POSITIONS_OPTION: EnvOption = EnvOption::new(
 
 /// Builds a task's environment and applies the time limit (the registry's builders).
 fn finish<T: MujocoTask>(task: T, time_limit: bool) -> Result<Box<dyn Env>> {
-    Ok(crate::registry::finish(MujocoEnv::new(task)?, time_limit))
+    Ok(crate::options::finish(MujocoEnv::new(task)?, time_limit))
 }
 
 #[cfg(test)]

@@ -27,7 +27,7 @@ use deeprl_core::space::Space;
 use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
 
-use crate::registry::{EnvOption, EnvOptions, finish};
+use crate::options::{EnvOption, EnvOptions, finish};
 
 /// Index of the first entry whose running sum of `probs` exceeds `u`, or 0 when none
 /// does (NumPy's `argmax` of an all-false array), as Gymnasium's `categorical_sample`.

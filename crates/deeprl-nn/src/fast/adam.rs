@@ -2,7 +2,7 @@
 //! (the layout of [`FastMlp::params`] and of its gradients).
 
 use super::mlp::FastMlp;
-use super::mlp::kernels::multiversion;
+use super::multiversion::multiversion;
 use crate::error::{NnError, Result};
 use crate::optim::AdamConfig;
 

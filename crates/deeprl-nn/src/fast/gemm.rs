@@ -25,7 +25,7 @@
 use std::cell::{Cell, RefCell};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use super::mlp::kernels::multiversion;
+use super::multiversion::multiversion;
 use crate::error::{NnError, Result};
 
 #[path = "gemm_packed.rs"]

@@ -25,6 +25,7 @@ pub mod adam;
 pub mod flush;
 pub mod gemm;
 pub mod mlp;
+mod multiversion;
 pub mod parallel;
 
 pub use adam::{Adam, Sgd, add_and_sum_of_squares, clip_grad_norm, grad_norm, hard_update, polyak_update};

@@ -1,4 +1,4 @@
-//! The callbacks a [`TrainContext`] runs (the context itself, with [`Agent`], is in
+//! The callbacks a [`TrainContext`] runs (the context itself, with [`Agent`](super::Agent), is in
 //! [`super::context`]).
 //!
 //! [`TrainContext`] bundles the metrics logger, the progress display, the callbacks, the run

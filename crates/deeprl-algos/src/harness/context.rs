@@ -10,7 +10,7 @@
 //! }
 //! ```
 //!
-//! Training goes through [`train`](train):
+//! Training goes through [`train`]:
 //!
 //! ```text
 //! let run = RunDir::create("runs".as_ref(), "reinforce", "CartPole-v1", seed)?;
@@ -29,7 +29,7 @@
 //! - After every update (at least every few thousand steps), call
 //!   `if ctx.on_step(self, step)?.is_break() { break; }`: it updates progress, runs the
 //!   callbacks (evaluation, checkpoints, reward threshold) and reports Ctrl-C.
-//! - Return `Ok(())` when done or stopped; [`train`](train) then writes the
+//! - Return `Ok(())` when done or stopped; [`train`] then writes the
 //!   `final` checkpoint (so an interrupted run can be resumed) and the learning curve.
 //!
 //! [`TrainContext`] bundles the metrics logger, the progress display, the callbacks, the run

@@ -69,7 +69,7 @@ impl CheckpointKind {
 /// What `checkpoint.json` records about a checkpoint.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointMeta {
-    /// Algorithm name (as [`Agent::algo_name`](super::agent::Agent::algo_name)).
+    /// Algorithm name (as [`Agent::algo_name`](super::Agent::algo_name)).
     pub algo: String,
     /// Which checkpoint this is.
     pub kind: CheckpointKind,

@@ -14,6 +14,7 @@ mod gcl;
 mod harness;
 mod imitation;
 mod imitation_ppo;
+mod layering;
 mod mujoco_learning;
 mod naf;
 mod online_ac;

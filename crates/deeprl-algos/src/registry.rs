@@ -367,7 +367,7 @@ where
     C: AlgoConfig,
     A: Agent + 'static,
 {
-    let (run, info, mut agent, start_step, env_fn) = match &request.resume {
+    let (run, info, mut agent, resumed, env_fn) = match &request.resume {
         Some(dir) => {
             let run = RunDir::open(dir)?;
             let mut info = TrainInfo::read(dir)?;
@@ -388,11 +388,14 @@ where
                 .latest_checkpoint()?
                 .ok_or_else(|| HarnessError::parse(run.checkpoints_dir(), "no complete checkpoint to resume from"))?;
             let agent = load(&latest.path, &env_fn)?;
+            if request.progress != ProgressMode::Silent {
+                eprintln!("resuming from {} (step {})", latest.path.display(), latest.meta.step);
+            }
             if let Some(steps) = request.steps {
                 info.total_steps = steps;
             }
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
-            (run, info, agent, latest.meta.step, env_fn)
+            (run, info, agent, Some(latest.meta), env_fn)
         }
         None => {
             let preset = if request.use_zoo { zoo_preset(algo, &request.env_id)? } else { None };
@@ -422,15 +425,17 @@ where
                 custom_env: request.env_fn.is_some(),
             };
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
-            (run, info, agent, 0, env_fn)
+            (run, info, agent, None, env_fn)
         }
     };
     let run_path = run.path().to_path_buf();
     let previous_best = if request.resume.is_some() { run.best_eval_return()? } else { None };
     let mut options = TrainOptions::new(info.total_steps);
-    options.start_step = start_step;
     options.progress = request.progress;
-    let mut ctx = TrainContext::for_run(run, options)?;
+    let mut ctx = match &resumed {
+        Some(checkpoint) => TrainContext::resume_run(run, options, checkpoint)?,
+        None => TrainContext::for_run(run, options)?,
+    };
     let eval_seed = eval_seed(info.seed);
     if info.eval_every > 0 {
         ctx.add_callback(
@@ -475,23 +480,59 @@ pub struct LoadedAgent {
     pub run_dir: Option<PathBuf>,
     /// The run's `train.json`, when there is one.
     pub info: Option<TrainInfo>,
+    /// What the caller should tell the user: which checkpoint was taken instead of the one
+    /// asked for (a killed run has no `final`).
+    pub notes: Vec<String>,
+}
+
+/// The folder of `run`'s `kind` checkpoint, or, when it is missing or incomplete (a run killed
+/// before it finished), of the next best: `best` falls back to `final`, and both to the newest
+/// complete checkpoint; the second value says which was taken instead.
+pub fn pick_checkpoint(run: &RunDir, kind: CheckpointKind) -> Result<(PathBuf, Option<String>)> {
+    let complete = |k: CheckpointKind| {
+        let p = run.checkpoint_path(k);
+        p.join(CHECKPOINT_META_FILE).is_file().then_some(p)
+    };
+    if let Some(p) = complete(kind) {
+        return Ok((p, None));
+    }
+    let asked = kind.dir_name();
+    if kind == CheckpointKind::Best
+        && let Some(p) = complete(CheckpointKind::Final)
+    {
+        return Ok((p, Some(format!("no complete `{asked}` checkpoint; using `final`"))));
+    }
+    match run.latest_checkpoint()? {
+        Some(latest) => {
+            let why = format!(
+                "no complete `{asked}` checkpoint (was the run killed?); using the newest complete one, {} (step {})",
+                latest.meta.kind.dir_name(),
+                latest.meta.step
+            );
+            Ok((latest.path, Some(why)))
+        }
+        None => Err(HarnessError::parse(
+            run.checkpoints_dir(),
+            format!(
+                "no complete checkpoint in this run (no `{asked}`, and no periodic or final checkpoint has a checkpoint.json)"
+            ),
+        )),
+    }
 }
 
 /// Loads an agent from a run directory (its `kind` checkpoint; `best` falls back to `final`)
 /// or from a checkpoint folder. The environment comes from the run's `train.json` (or, for
 /// a bare checkpoint, the env id its metadata records) unless `env_fn` is given.
 pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> Result<LoadedAgent> {
+    let mut notes = Vec::new();
     let (checkpoint, run_dir) = if path.join(CHECKPOINT_META_FILE).is_file() {
         let run = path.parent().and_then(Path::parent).filter(|r| r.join(TRAIN_INFO_FILE).is_file());
         (path.to_path_buf(), run.map(Path::to_path_buf))
     } else {
         let run = RunDir::open(path)?;
-        let mut ckpt = run.checkpoint_path(kind);
-        if !ckpt.join(CHECKPOINT_META_FILE).is_file() && kind == CheckpointKind::Best {
-            ckpt = run.checkpoint_path(CheckpointKind::Final);
-        }
-        if !ckpt.join(CHECKPOINT_META_FILE).is_file() {
-            return Err(HarnessError::parse(&ckpt, "no complete checkpoint here (missing checkpoint.json)"));
+        let (ckpt, fallback) = pick_checkpoint(&run, kind)?;
+        if let Some(why) = fallback {
+            notes.push(why);
         }
         (ckpt, Some(path.to_path_buf()))
     };
@@ -520,7 +561,7 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
     };
     let entry = find(&meta.algo)?;
     let agent = (entry.load)(&checkpoint, &env_fn)?;
-    Ok(LoadedAgent { agent, env_fn, checkpoint, run_dir, info })
+    Ok(LoadedAgent { agent, env_fn, checkpoint, run_dir, info, notes })
 }
 
 /// Makes one environment with `env_fn` (for evaluation and rendering).

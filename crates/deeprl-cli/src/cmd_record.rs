@@ -47,6 +47,9 @@ pub fn record(args: &RecordArgs) -> Result<ExitCode> {
         WhichCheckpoint::Best => CheckpointKind::Best,
     };
     let mut loaded = load_agent(&args.run, kind, None)?;
+    for note in &loaded.notes {
+        eprintln!("note: {note}");
+    }
     let seed = args.seed.unwrap_or_else(|| eval_seed(loaded.info.as_ref().map_or(0, |i| i.seed)));
     let mut env = (loaded.env_fn)()?;
     let data = record_from_agent(loaded.agent.as_mut(), env.as_mut(), args.episodes, seed, &args.out)?;

@@ -175,6 +175,9 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
         bail!("--episodes must be at least 1");
     }
     let mut loaded = load_agent(&args.run, args.checkpoint.kind(), None)?;
+    for note in &loaded.notes {
+        eprintln!("note: {note}");
+    }
     let seed = args.seed.unwrap_or_else(|| eval_seed(loaded.info.as_ref().map_or(0, |i| i.seed)));
     let mut env = (loaded.env_fn)()?;
     let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), args.episodes, seed)?;
@@ -234,6 +237,9 @@ pub fn render(args: &RenderArgs) -> Result<ExitCode> {
         bail!("--episodes must be at least 1");
     }
     let mut loaded = load_agent(&args.run, args.checkpoint.kind(), None)?;
+    for note in &loaded.notes {
+        eprintln!("note: {note}");
+    }
     let mut env = (loaded.env_fn)()?;
     let id = env.spec().id.clone();
     let limit = env.spec().max_episode_steps.unwrap_or(deeprl_algos::harness::evaluate::DEFAULT_MAX_EPISODE_STEPS);

@@ -43,7 +43,7 @@ use std::path::PathBuf;
 
 use super::error::{HarnessError, Result};
 use super::interrupt;
-use super::metrics::{MetricsLogger, keys};
+use super::metrics::{MetricsLogger, keys, read_metrics, series};
 use super::plot::write_learning_curve;
 use super::progress::{Progress, ProgressMode};
 use super::run_dir::{CheckpointKind, CheckpointMeta, RunDir};
@@ -144,6 +144,8 @@ impl CallbackContext<'_> {
     /// Saves a checkpoint of the agent if the run has a directory; returns its folder.
     pub fn save_checkpoint(&mut self, kind: CheckpointKind, eval_mean_return: Option<f64>) -> Result<Option<PathBuf>> {
         let Some(run) = self.run_dir else { return Ok(None) };
+        // The history up to this step is on disk before the checkpoint that points at it.
+        let log_mark = self.logger.mark()?;
         let meta = CheckpointMeta {
             algo: self.agent.algo_name().to_string(),
             kind,
@@ -151,6 +153,7 @@ impl CallbackContext<'_> {
             episodes: self.episodes.episodes(),
             wall_time_s: self.logger.elapsed_s(),
             eval_mean_return,
+            log_mark,
         };
         let agent = &*self.agent;
         run.save_checkpoint(&meta, |dir| agent.save(dir)).map(Some)
@@ -245,11 +248,33 @@ impl TrainContext {
     /// `options.start_step > 0`, i.e. on resume).
     pub fn for_run(run: RunDir, options: TrainOptions) -> Result<Self> {
         let logger = if options.start_step > 0 {
-            MetricsLogger::resume(run.path())?
+            MetricsLogger::resume_at(run.path(), None, options.start_step)?
         } else {
             MetricsLogger::create(run.path())?
         };
         Ok(Self::new(Some(run), logger, options))
+    }
+
+    /// A context continuing `run` from the checkpoint described by `checkpoint` (its step is
+    /// the start step): the run's logs are cut back to where they were when it was written.
+    pub fn resume_run(run: RunDir, mut options: TrainOptions, checkpoint: &CheckpointMeta) -> Result<Self> {
+        options.start_step = checkpoint.step;
+        let step = checkpoint.step;
+        let logger = MetricsLogger::resume_at(run.path(), checkpoint.log_mark.as_ref(), step)?;
+        let rows = read_metrics(&run.metrics_path())?;
+        let mut ctx = Self::new(Some(run), logger, options);
+        // The episode count and return window continue from the history the checkpoint kept,
+        // so `rollout/*` rows after the resume are those of the uninterrupted run.
+        let returns = series(&rows, keys::EPISODE_RETURN);
+        let lengths = series(&rows, keys::EPISODE_LENGTH);
+        for ((_, episode_return), (_, length)) in returns.iter().zip(&lengths) {
+            ctx.episodes.push(*episode_return, *length as usize);
+        }
+        ctx.step = step;
+        if rows.iter().any(|r| r.step == step && r.key == keys::EPISODES) {
+            ctx.last_rollout_log = Some(step);
+        }
+        Ok(ctx)
     }
 
     /// A context that writes no files (tests, quick experiments); the latest metric values are

@@ -20,6 +20,8 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime};
 
+use serde::{Deserialize, Serialize};
+
 use super::error::{HarnessError, Result};
 use super::run_dir::METRICS_FILE;
 use super::tfevents::EventWriter;
@@ -60,6 +62,18 @@ pub struct MetricRow {
     pub value: f64,
 }
 
+/// How far the run's log files reached when a checkpoint was taken (after a flush): resuming
+/// from that checkpoint cuts them back to it, so rows written after it (or torn by a kill) are
+/// dropped and written again by the resumed run.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LogMark {
+    /// Length of `metrics.csv` in bytes.
+    pub metrics_bytes: u64,
+    /// Each TensorBoard event file of the run and its length; files not listed were created
+    /// after the checkpoint.
+    pub events: Vec<(String, u64)>,
+}
+
 struct CsvSink {
     out: BufWriter<File>,
     path: PathBuf,
@@ -91,11 +105,22 @@ impl MetricsLogger {
     /// Continues a run's `dir/metrics.csv` (appending; times go on from its last row) and starts
     /// a new event file beside the old ones (TensorBoard merges them).
     pub fn resume(dir: &Path) -> Result<Self> {
+        Self::resume_at(dir, None, u64::MAX)
+    }
+
+    /// Continues a run from a checkpoint at `step` whose log files reached `mark`: cuts
+    /// `metrics.csv` and the event files back to the mark (without a mark, as older checkpoints
+    /// have: drops the rows after `step` and a torn last line), then appends.
+    pub fn resume_at(dir: &Path, mark: Option<&LogMark>, step: u64) -> Result<Self> {
         let path = dir.join(METRICS_FILE);
-        let time_offset = match std::fs::metadata(&path) {
-            Ok(_) => read_metrics(&path)?.iter().map(|r| r.time).fold(0.0, f64::max),
-            Err(_) => return Self::create(dir),
-        };
+        if std::fs::metadata(&path).is_err() {
+            return Self::create(dir);
+        }
+        match mark {
+            Some(mark) => cut_back(dir, mark)?,
+            None => drop_rows_after(&path, step)?,
+        }
+        let time_offset = read_metrics(&path)?.iter().map(|r| r.time).fold(0.0, f64::max);
         let file = OpenOptions::new().append(true).open(&path).map_err(|e| HarnessError::io(&path, e))?;
         Ok(Self {
             csv: Some(CsvSink { out: BufWriter::new(file), path }),
@@ -171,6 +196,26 @@ impl MetricsLogger {
         self.tb.as_ref().map(EventWriter::path)
     }
 
+    /// Flushes, then says how far the files reach (`None` for an in-memory logger).
+    pub fn mark(&mut self) -> Result<Option<LogMark>> {
+        self.flush()?;
+        let Some(csv) = &self.csv else { return Ok(None) };
+        let len = |p: &Path| std::fs::metadata(p).map(|m| m.len()).map_err(|e| HarnessError::io(p, e));
+        let metrics_bytes = len(&csv.path)?;
+        let mut events = Vec::new();
+        if let Some(dir) = csv.path.parent() {
+            for entry in std::fs::read_dir(dir).map_err(|e| HarnessError::io(dir, e))? {
+                let entry = entry.map_err(|e| HarnessError::io(dir, e))?;
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if name.contains("tfevents") {
+                    events.push((name, len(&entry.path())?));
+                }
+            }
+        }
+        events.sort();
+        Ok(Some(LogMark { metrics_bytes, events }))
+    }
+
     /// Writes buffered rows and events to their files.
     pub fn flush(&mut self) -> Result<()> {
         if let Some(csv) = &mut self.csv {
@@ -197,6 +242,54 @@ fn check_key(key: &str) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// Cuts `dir`'s log files back to `mark` (see [`LogMark`]).
+fn cut_back(dir: &Path, mark: &LogMark) -> Result<()> {
+    truncate(&dir.join(METRICS_FILE), mark.metrics_bytes)?;
+    for entry in std::fs::read_dir(dir).map_err(|e| HarnessError::io(dir, e))? {
+        let entry = entry.map_err(|e| HarnessError::io(dir, e))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !name.contains("tfevents") {
+            continue;
+        }
+        match mark.events.iter().find(|(n, _)| *n == name) {
+            Some((_, bytes)) => truncate(&entry.path(), *bytes)?,
+            // Written after the checkpoint (a later resume, or the killed run's own tail).
+            None => std::fs::remove_file(entry.path()).map_err(|e| HarnessError::io(entry.path(), e))?,
+        }
+    }
+    Ok(())
+}
+
+/// Cuts `path` to `bytes` (a file shorter than that was not written by this run: an error).
+fn truncate(path: &Path, bytes: u64) -> Result<()> {
+    let file = OpenOptions::new().write(true).open(path).map_err(|e| HarnessError::io(path, e))?;
+    let len = file.metadata().map_err(|e| HarnessError::io(path, e))?.len();
+    if len < bytes {
+        return Err(HarnessError::parse(
+            path,
+            format!("{len} bytes, shorter than the {bytes} the checkpoint recorded: the file was cut or replaced"),
+        ));
+    }
+    file.set_len(bytes).map_err(|e| HarnessError::io(path, e))?;
+    file.sync_all().map_err(|e| HarnessError::io(path, e))
+}
+
+/// Keeps the header and the complete rows of `path` up to `step` (for checkpoints without a
+/// [`LogMark`]); a torn last line, as a kill leaves, is dropped.
+fn drop_rows_after(path: &Path, step: u64) -> Result<()> {
+    let text = std::fs::read_to_string(path).map_err(|e| HarnessError::io(path, e))?;
+    let mut keep = 0;
+    for (i, line) in text.split_inclusive('\n').enumerate() {
+        let complete = line.ends_with('\n') && line.split(',').count() >= 4;
+        let row_step = line.split(',').next().and_then(|s| s.parse::<u64>().ok());
+        if i > 0 && !(complete && row_step.is_some_and(|s| s <= step)) {
+            break;
+        }
+        keep += line.len();
+    }
+    truncate(path, keep as u64)
 }
 
 /// Reads a long-format `metrics.csv`.
@@ -232,4 +325,57 @@ pub fn read_metrics(path: &Path) -> Result<Vec<MetricRow>> {
 /// The `(step, value)` points of one series, in file order.
 pub fn series(rows: &[MetricRow], key: &str) -> Vec<(u64, f64)> {
     rows.iter().filter(|r| r.key == key).map(|r| (r.step, r.value)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("deeprl-metrics-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn resuming_without_a_mark_drops_later_rows_and_a_torn_tail() {
+        let dir = scratch("torn");
+        let text = "step,time,key,value\n10,0.1,a,1\n20,0.2,a,2\n30,0.3,a,3\n40,0.4,a";
+        std::fs::write(dir.join(METRICS_FILE), text).unwrap();
+        drop(MetricsLogger::resume_at(&dir, None, 20).unwrap());
+        let rows = read_metrics(&dir.join(METRICS_FILE)).unwrap();
+        assert_eq!(rows.iter().map(|r| r.step).collect::<Vec<_>>(), vec![10, 20]);
+        // A torn line even before the checkpoint's step ends the kept history there.
+        std::fs::write(dir.join(METRICS_FILE), "step,time,key,value\n10,0.1,a,1\n20,0.2").unwrap();
+        drop(MetricsLogger::resume_at(&dir, None, 20).unwrap());
+        assert_eq!(read_metrics(&dir.join(METRICS_FILE)).unwrap().len(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn resuming_at_a_mark_cuts_the_files_back_to_it() {
+        let dir = scratch("mark");
+        let mut logger = MetricsLogger::create(&dir).unwrap();
+        logger.log(1, "a", 1.0).unwrap();
+        let mark = logger.mark().unwrap().unwrap();
+        logger.log(2, "a", 2.0).unwrap();
+        drop(logger);
+        // A second event file, as a later (killed) resume leaves.
+        std::fs::write(dir.join("events.out.tfevents.9.later"), b"junk").unwrap();
+        let mut resumed = MetricsLogger::resume_at(&dir, Some(&mark), 1).unwrap();
+        resumed.log(2, "a", 5.0).unwrap();
+        drop(resumed);
+        let rows = read_metrics(&dir.join(METRICS_FILE)).unwrap();
+        assert_eq!(rows.iter().map(|r| (r.step, r.value)).collect::<Vec<_>>(), vec![(1, 1.0), (2, 5.0)]);
+        assert!(!dir.join("events.out.tfevents.9.later").exists());
+        // The marked event file is back at its marked length.
+        let (name, bytes) = &mark.events[0];
+        assert_eq!(std::fs::metadata(dir.join(name)).unwrap().len(), *bytes);
+        // A file shorter than its mark was cut or replaced: an error, not a silent resume.
+        std::fs::write(dir.join(METRICS_FILE), "step,time,key,value\n").unwrap();
+        let err = MetricsLogger::resume_at(&dir, Some(&mark), 1).err().expect("refused").to_string();
+        assert!(err.contains("shorter than"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

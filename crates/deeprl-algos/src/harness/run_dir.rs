@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::config_to_toml;
 use super::error::{HarnessError, Result};
+use super::metrics::LogMark;
 
 /// File name of the resolved config in a run directory.
 pub const CONFIG_FILE: &str = "config.toml";
@@ -81,6 +82,10 @@ pub struct CheckpointMeta {
     pub wall_time_s: f64,
     /// The evaluation mean return that made it the best, for `best`.
     pub eval_mean_return: Option<f64>,
+    /// How far `metrics.csv` and the event files reached (resume cuts them back to it);
+    /// absent in checkpoints written before 0.2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_mark: Option<LogMark>,
 }
 
 /// A complete checkpoint found on disk.

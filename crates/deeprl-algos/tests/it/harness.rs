@@ -366,6 +366,7 @@ fn checkpoints_resume_from_the_latest_complete_one() {
         episodes: step / 10,
         wall_time_s: 1.0,
         eval_mean_return: None,
+        log_mark: None,
     };
     let save = |kind, step, content: &str| {
         let content = content.to_string();

@@ -6,3 +6,4 @@ mod cli_env;
 mod cli_plan;
 mod cli_tabular;
 mod cli_train;
+mod kill;

@@ -1,0 +1,151 @@
+//! Runs killed with SIGKILL at arbitrary moments (as the OOM killer or a preempted node does)
+//! can still be evaluated and resumed: `eval` takes the newest complete checkpoint when `final`
+//! is missing, and `--resume` cuts `metrics.csv` (and the event files) back to the checkpoint,
+//! torn tail included. For REINFORCE, which resets its environments at every batch, the
+//! resumed run's metrics equal an uninterrupted run's row for row; the others resume with
+//! their environments (and, off-policy, their replay buffer) started afresh, so their
+//! numbers after the resume differ (reliability issue: exact resume for every algorithm).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use rand::{RngExt, SeedableRng};
+
+fn deeprl(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("deeprl-cli-kill-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// One algorithm's kill test: a short run with frequent checkpoints.
+struct Case {
+    algo: &'static str,
+    env: &'static str,
+    steps: &'static str,
+    extra: &'static [&'static str],
+    /// Whether a resumed run reproduces the uninterrupted run's metrics exactly.
+    exact: bool,
+}
+
+const CASES: &[Case] = &[
+    Case { algo: "reinforce", env: "CartPole-v1", steps: "60000", extra: &[], exact: true },
+    Case { algo: "ppo", env: "CartPole-v1", steps: "40000", extra: &[], exact: false },
+    Case { algo: "dqn", env: "CartPole-v1", steps: "8000", extra: &[], exact: false },
+    Case { algo: "sac", env: "Pendulum-v1", steps: "700", extra: &["--set", "batch_size=64"], exact: false },
+];
+
+fn train_args<'a>(case: &'a Case, runs: &'a str) -> Vec<&'a str> {
+    let mut args = vec!["train", case.algo, "--env", case.env, "--steps", case.steps, "--seed", "1", "--quiet"];
+    args.extend_from_slice(&["--eval-every", "0", "--checkpoint-every", "500", "--runs-dir", runs]);
+    args.extend_from_slice(case.extra);
+    args
+}
+
+fn only_run(runs: &Path) -> Option<PathBuf> {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(runs).ok()?.map(|e| e.expect("entry").path()).collect();
+    assert!(dirs.len() <= 1, "expected at most one run in {}: {dirs:?}", runs.display());
+    dirs.into_iter().next()
+}
+
+/// `metrics.csv` without the wall-clock parts (the `time` column and `time/*` rows).
+fn metrics_without_time(run: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics.csv");
+    text.lines()
+        .filter_map(|l| {
+            let f: Vec<&str> = l.splitn(4, ',').collect();
+            assert_eq!(f.len(), 4, "a metrics row with {} fields: {l:?}", f.len());
+            (!f[2].starts_with("time/")).then(|| format!("{},{},{}", f[0], f[2], f[3]))
+        })
+        .collect()
+}
+
+/// Starts a run, kills it with SIGKILL after `delay`, and returns the run directory (if the
+/// process got as far as creating one).
+fn run_and_kill(case: &Case, runs: &Path, delay: Duration) -> Option<PathBuf> {
+    let runs_str = runs.to_str().expect("utf-8");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_deeprl"))
+        .args(train_args(case, runs_str))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn deeprl train");
+    std::thread::sleep(delay);
+    // Child::kill sends SIGKILL on Unix: no handler runs, buffers are not flushed.
+    let _ = child.kill();
+    let _ = child.wait();
+    only_run(runs)
+}
+
+#[test]
+fn runs_killed_at_random_moments_evaluate_and_resume() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+    // Kills that landed mid-run (no `final` yet): the test means nothing without them.
+    let mut mid_run = 0;
+    for case in CASES {
+        let reference = if case.exact {
+            let dir = temp(&format!("{}-reference", case.algo));
+            let out = deeprl(&train_args(case, dir.to_str().expect("utf-8")));
+            assert!(out.status.success(), "{}: uninterrupted run failed: {}", case.algo, stderr(&out));
+            Some(metrics_without_time(&only_run(&dir).expect("a run")))
+        } else {
+            None
+        };
+        for attempt in 0..3 {
+            let runs = temp(&format!("{}-{attempt}", case.algo));
+            let delay = Duration::from_millis(rng.random_range(150..1500));
+            let Some(run) = run_and_kill(case, &runs, delay) else { continue };
+            let run_s = run.to_str().expect("utf-8");
+            let what = format!("{} killed after {delay:?} ({run_s})", case.algo);
+            let has_checkpoint = std::fs::read_dir(run.join("checkpoints"))
+                .map(|d| d.flatten().any(|e| e.path().join("checkpoint.json").is_file()))
+                .unwrap_or(false);
+
+            let eval = deeprl(&["eval", run_s, "--episodes", "1"]);
+            assert!(!stderr(&eval).contains("panicked"), "{what}: eval panicked: {}", stderr(&eval));
+            if !has_checkpoint {
+                assert!(!eval.status.success(), "{what}: eval without a checkpoint succeeded");
+                assert!(stderr(&eval).contains("no complete checkpoint"), "{what}: {}", stderr(&eval));
+                continue;
+            }
+            assert!(eval.status.success(), "{what}: eval failed: {}", stderr(&eval));
+            if !run.join("checkpoints/final/checkpoint.json").is_file() {
+                mid_run += 1;
+                assert!(stderr(&eval).contains("using the newest complete one"), "{what}: {}", stderr(&eval));
+            }
+
+            let resumed = deeprl(&["train", "--resume", run_s, "--quiet"]);
+            assert!(resumed.status.success(), "{what}: resume failed: {}", stderr(&resumed));
+            let rows = metrics_without_time(&run);
+            let last_step: u64 =
+                rows.last().and_then(|r| r.split(',').next()).and_then(|s| s.parse().ok()).unwrap_or(0);
+            let budget: u64 = case.steps.parse().expect("a step count");
+            assert!(last_step >= budget, "{what}: the resumed run stopped at step {last_step}, before {budget}");
+            if let Some(reference) = &reference {
+                let at = rows.iter().zip(reference).position(|(a, b)| a != b);
+                assert!(
+                    at.is_none() && rows.len() == reference.len(),
+                    "{what}: resumed metrics differ from the uninterrupted run's at row {at:?} \
+                     (rows {} vs {}): {:?} vs {:?}",
+                    rows.len(),
+                    reference.len(),
+                    at.map(|i| &rows[i]),
+                    at.map(|i| &reference[i]),
+                );
+            }
+            let eval = deeprl(&["eval", run_s, "--episodes", "1"]);
+            assert!(eval.status.success(), "{what}: eval after resume failed: {}", stderr(&eval));
+            let _ = std::fs::remove_dir_all(&runs);
+        }
+    }
+    assert!(mid_run >= 4, "only {mid_run} kills landed mid-run");
+}

@@ -1,19 +1,37 @@
 //! # deeprl-algos
 //!
 //! Reinforcement-learning algorithms, one file per algorithm, readable top to bottom,
-//! and the training harness they share.
+//! and the training harness they share. Most users need only the [`prelude`]:
 //!
-//! - [`planning`]: planning and optimal control with known dynamics (shooting, CEM,
-//!   MPPI, MCTS, LQR, iLQR, collocation);
-//! - [`tabular`]: dynamic programming, tabular Q-learning and SARSA, soft value iteration;
-//! - [`imitation`]: demonstration datasets, behaviour cloning, DAgger, the imitation reward;
-//! - [`common`]: the shared policy and value networks;
-//! - [`continuous`]: continuous-action Q-learning and maximum entropy: DDPG, TD3, SAC;
-//! - [`value`]: DQN and its family, fitted Q-iteration and fitted value iteration;
-//! - [`exploration`]: bandit strategies (UCB, Thompson, information-directed) and count-based
-//!   exploration bonuses;
-//! - [`model_based`]: PETS (probabilistic ensembles and CEM-MPC through them);
-//! - [`harness`]: configs, run directories, metrics, TensorBoard events, plots, callbacks.
+//! ```no_run
+//! use deeprl_algos::prelude::*;
+//!
+//! let mut request = TrainRequest::new("ppo", "CartPole-v1");
+//! request.steps = Some(100_000);
+//! let outcome = train_request(&request)?; // zoo preset, run directory, checkpoints, eval.json
+//! let mut loaded = load_agent(&outcome.run_dir, CheckpointKind::Best, None)?;
+//! let mut env = make("CartPole-v1")?;
+//! let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), 10, 0)?;
+//! println!("mean return {} ± {}", report.mean, report.std);
+//! # Ok::<(), HarnessError>(())
+//! ```
+//!
+//! The layers, bottom up (each imports only those below it; `tests/it/layering.rs`):
+//!
+//! - [`harness`]: the [`Agent`](harness::Agent) trait, the training context and callbacks,
+//!   configs, run directories, metrics, TensorBoard events, plots, errors;
+//! - [`common`]: rollout collection, checkpoint state, demonstrations, schedules;
+//! - [`nets`]: the shared networks with their losses and gradients (actor-critic, critics,
+//!   candle policy and value nets);
+//! - [`planning`], [`tabular`], [`exploration`]: planning and optimal control (shooting, CEM,
+//!   MPPI, MCTS, LQR, iLQR, collocation), dynamic programming and tabular TD, bandits and
+//!   count-based bonuses;
+//! - [`off_policy`]: the replay driver of DDPG, TD3, SAC, NAF and CEM-Q;
+//! - the families: [`pg`] (REINFORCE, A2C, PPO, TRPO/NPG, online actor-critic), [`value`]
+//!   (DQN and its relatives, soft Q, NAF, CEM-Q, fitted Q/value iteration), [`continuous`]
+//!   (DDPG, TD3, SAC), [`imitation`] (BC, DAgger, GAIL, GCL), [`model_based`] (PETS);
+//! - [`registry`]: the table of trainable algorithms, training and loading by name;
+//!   [`bench`](mod@bench): the benchmark suites.
 
 pub mod bench;
 pub mod common;
@@ -29,3 +47,18 @@ pub mod planning;
 pub mod registry;
 pub mod tabular;
 pub mod value;
+
+/// What a user of the library needs most: make an environment, train an algorithm by name,
+/// load a run, evaluate, and the types around them.
+pub mod prelude {
+    pub use crate::common::EnvFn;
+    pub use crate::harness::{
+        Agent, AlgoConfig, CheckpointKind, EvalReport, HarnessError, ProgressMode, Result, RunDir, TrainContext,
+        TrainOptions, TrainSummary, evaluate_agent, train,
+    };
+    pub use crate::registry::{
+        AlgoEntry, LoadedAgent, TrainOutcome, TrainRequest, algorithms, load_agent, train_request,
+    };
+    pub use deeprl_core::{Action, BoxSpace, Env, Space, Step};
+    pub use deeprl_envs::registry::{make, make_with};
+}

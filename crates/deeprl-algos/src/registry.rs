@@ -348,6 +348,9 @@ impl TrainInfo {
 
 /// Trains with the entry of `request.algo` (or, on resume, of the run's algorithm).
 pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
+    if request.steps == Some(0) {
+        return Err(HarnessError::InvalidArgument("a step budget of 0 trains nothing; give --steps 1 or more".into()));
+    }
     let name = match &request.resume {
         Some(dir) => TrainInfo::read(dir)?.algo,
         None => request.algo.clone(),
@@ -392,6 +395,13 @@ where
                 eprintln!("resuming from {} (step {})", latest.path.display(), latest.meta.step);
             }
             if let Some(steps) = request.steps {
+                // Refused before train.json is touched: a bad request changes nothing.
+                if steps < latest.meta.step {
+                    return Err(HarnessError::InvalidArgument(format!(
+                        "the run is already at step {}, past the budget of {steps} steps",
+                        latest.meta.step
+                    )));
+                }
                 info.total_steps = steps;
             }
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
@@ -559,6 +569,20 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
             registry_env_fn(&nn_meta.env_id, &EnvOptions::new())
         }
     };
+    // A checkpoint loaded with another env than its own fails on shapes deep inside the
+    // loader; say what is wrong first.
+    if let Some(info) = &info
+        && let Ok(nn_meta) = deeprl_nn::read_checkpoint_meta(&checkpoint)
+        && !nn_meta.env_id.is_empty()
+        && nn_meta.env_id != info.env_id
+    {
+        return Err(HarnessError::InvalidArgument(format!(
+            "{}: the checkpoint was trained on {}, but the run's train.json names {}",
+            checkpoint.display(),
+            nn_meta.env_id,
+            info.env_id
+        )));
+    }
     let entry = find(&meta.algo)?;
     let agent = (entry.load)(&checkpoint, &env_fn)?;
     Ok(LoadedAgent { agent, env_fn, checkpoint, run_dir, info, notes })

@@ -199,5 +199,6 @@ fn replay(env: &mut Box<dyn Env>, id: &str, path: &PathBuf) -> Result<ExitCode> 
         }
     }
     println!("{} of {} episodes match {}", reports.len() - failed, reports.len(), path.display());
+    println!("tolerance: {}", file.tolerance());
     Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

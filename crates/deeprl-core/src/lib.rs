@@ -16,6 +16,7 @@ pub mod buffers;
 pub mod env;
 pub mod error;
 pub mod render;
+pub mod resources;
 pub mod returns;
 pub mod seeding;
 pub mod space;

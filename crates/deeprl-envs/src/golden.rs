@@ -265,17 +265,31 @@ fn parse_action(a: &Value) -> std::result::Result<GoldenAction, String> {
 /// How close a replay must come to the recording.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Tolerance {
-    /// Largest allowed absolute difference of any observation coordinate.
-    pub obs_abs: f64,
+    /// Largest allowed difference of any observation coordinate, relative to
+    /// `max(1, |recorded value|)` (absolute for values within ±1). Observations are f32, whose
+    /// rounding alone is 6e-8 of a value: an absolute bound would fail Humanoid's `cfrc_ext`
+    /// values near 1,000 on rounding, a relative one does not.
+    pub obs_rel: f64,
     /// Largest allowed reward difference, relative to `max(1, |recorded reward|)`.
     pub reward_rel: f64,
 }
 
 impl Tolerance {
     /// Classic control: observations to 1e-5, rewards to 1e-6.
-    pub const CLASSIC: Tolerance = Tolerance { obs_abs: 1e-5, reward_rel: 1e-6 };
-    /// MuJoCo (f64 observations): observations and rewards to 1e-6.
-    pub const MUJOCO: Tolerance = Tolerance { obs_abs: 1e-6, reward_rel: 1e-6 };
+    pub const CLASSIC: Tolerance = Tolerance { obs_rel: 1e-5, reward_rel: 1e-6 };
+    /// MuJoCo: observations and rewards to 1e-6 (the f64 simulator state itself matches to
+    /// 1e-13; this compares the f32 observations every caller sees).
+    pub const MUJOCO: Tolerance = Tolerance { obs_rel: 1e-6, reward_rel: 1e-6 };
+}
+
+impl fmt::Display for Tolerance {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "observations within {:e} and rewards within {:e}, relative to max(1, |recorded value|)",
+            self.obs_rel, self.reward_rel
+        )
+    }
 }
 
 /// How a replayed episode compares with its recording.
@@ -285,10 +299,11 @@ pub struct EpisodeReport {
     pub recorded_steps: usize,
     /// Steps replayed (fewer than recorded if the environment ended the episode early).
     pub replayed_steps: usize,
-    /// Largest absolute deviation of the observation written by `set_state` from `obs0`.
+    /// Largest deviation of the observation written by `set_state` from `obs0`, relative to
+    /// `max(1, |recorded|)`.
     pub obs0_deviation: f64,
-    /// Largest absolute deviation of any observation coordinate, `obs0` included
-    /// (infinite where the replay produced NaN).
+    /// Largest deviation of any observation coordinate relative to `max(1, |recorded|)`,
+    /// `obs0` included (infinite where the replay produced NaN).
     pub max_obs_deviation: f64,
     /// Where it occurred: `(step, coordinate)`, with `step = None` for `obs0`.
     pub max_obs_deviation_at: Option<(Option<usize>, usize)>,
@@ -310,7 +325,7 @@ impl EpisodeReport {
     /// Whether every step matched within the tolerance and the whole recording was replayed.
     pub fn passed(&self) -> bool {
         self.replayed_steps == self.recorded_steps
-            && self.obs0_deviation <= self.tolerance.obs_abs
+            && self.obs0_deviation <= self.tolerance.obs_rel
             && self.obs_mismatches.is_empty()
             && self.reward_mismatches.is_empty()
             && self.terminated_mismatches.is_empty()
@@ -329,7 +344,7 @@ impl fmt::Display for EpisodeReport {
         let verdict = if self.passed() { "ok" } else { "MISMATCH" };
         write!(
             f,
-            "{verdict}: {}/{} steps, max |obs diff| {:.3e}",
+            "{verdict}: {}/{} steps, max obs error {:.3e}",
             self.replayed_steps, self.recorded_steps, self.max_obs_deviation
         )?;
         match self.max_obs_deviation_at {
@@ -355,11 +370,12 @@ impl fmt::Display for EpisodeReport {
     }
 }
 
-/// Largest deviation of `ours` from `recorded` and its coordinate; NaN counts as infinite.
+/// Largest deviation of `ours` from `recorded`, relative to `max(1, |recorded|)`, and its
+/// coordinate; NaN counts as infinite.
 fn deviation(ours: &[f32], recorded: &[f64]) -> (f64, usize) {
     let mut worst = (0.0, 0);
     for (i, (o, r)) in ours.iter().zip(recorded).enumerate() {
-        let d = (f64::from(*o) - r).abs();
+        let d = (f64::from(*o) - r).abs() / r.abs().max(1.0);
         let d = if d.is_nan() { f64::INFINITY } else { d };
         if d > worst.0 {
             worst = (d, i);
@@ -441,7 +457,7 @@ where
             report.max_obs_deviation = d;
             report.max_obs_deviation_at = Some((Some(t), coord));
         }
-        if d > tolerance.obs_abs {
+        if d > tolerance.obs_rel {
             report.obs_mismatches.push(t);
         }
         let expected = episode.rewards[t];

@@ -72,8 +72,9 @@ pub use candle_core;
 /// Call it from `main` before starting threads (and before any candle operation, since
 /// candle's element-wise pool reads the count only once).
 pub unsafe fn set_num_threads(n: usize) -> Result<()> {
-    if n == 0 {
-        return Err(NnError::InvalidArgument("thread count must be at least 1".into()));
+    if let Err(deeprl_core::CoreError::InvalidArgument(why)) = deeprl_core::resources::check_threads("thread count", n)
+    {
+        return Err(NnError::InvalidArgument(why));
     }
     let value = n.to_string();
     // SAFETY: forwarded to the caller (single-threaded at this point, as documented above).

@@ -556,6 +556,7 @@ pub(crate) fn explained_variance(values: &[f32], returns: &[f32]) -> f64 {
 
 /// Builds `n` copies of `env` (with [`Env::boxed_clone`]) in a synchronous vector env.
 pub(crate) fn replicate_env(env: Box<dyn Env>, n: usize) -> Result<Box<dyn VecEnv>> {
+    deeprl_core::vec_env::check_num_envs(n)?;
     let mut envs = Vec::with_capacity(n);
     for _ in 1..n {
         let copy = env.boxed_clone().ok_or_else(|| {

@@ -345,8 +345,17 @@ impl TrainContext {
     }
 
     /// Logs a scalar (losses, entropies, learning rates, ...) at `step`.
+    ///
+    /// This is also the divergence guard of every learner: a non-finite value of a loss
+    /// (`…loss…` keys) or a gradient norm stops training with [`HarnessError::Diverged`] after it
+    /// is written, before the next checkpoint could save the broken weights.
     pub fn log(&mut self, step: u64, key: &str, value: f64) -> Result<()> {
-        self.logger.log(step, key, value)
+        self.logger.log(step, key, value)?;
+        if !value.is_finite() && (key.contains("loss") || key.ends_with("grad_norm")) {
+            self.logger.flush()?;
+            return Err(HarnessError::Diverged { step, what: format!("{key} = {value}") });
+        }
+        Ok(())
     }
 
     /// Records a finished training episode (logs `rollout/episode_return` and

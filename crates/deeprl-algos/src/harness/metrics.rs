@@ -20,10 +20,8 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime};
 
-use serde::{Deserialize, Serialize};
-
 use super::error::{HarnessError, Result};
-use super::run_dir::METRICS_FILE;
+use super::run_dir::{LogMark, METRICS_FILE};
 use super::tfevents::EventWriter;
 
 /// Metric keys written by the harness.
@@ -60,18 +58,6 @@ pub struct MetricRow {
     pub key: String,
     /// Value.
     pub value: f64,
-}
-
-/// How far the run's log files reached when a checkpoint was taken (after a flush): resuming
-/// from that checkpoint cuts them back to it, so rows written after it (or torn by a kill) are
-/// dropped and written again by the resumed run.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct LogMark {
-    /// Length of `metrics.csv` in bytes.
-    pub metrics_bytes: u64,
-    /// Each TensorBoard event file of the run and its length; files not listed were created
-    /// after the checkpoint.
-    pub events: Vec<(String, u64)>,
 }
 
 struct CsvSink {

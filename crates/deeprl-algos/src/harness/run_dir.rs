@@ -27,7 +27,6 @@ use serde::{Deserialize, Serialize};
 
 use super::config::config_to_toml;
 use super::error::{HarnessError, Result};
-use super::metrics::LogMark;
 
 /// File name of the resolved config in a run directory.
 pub const CONFIG_FILE: &str = "config.toml";
@@ -86,6 +85,18 @@ pub struct CheckpointMeta {
     /// absent in checkpoints written before 0.2.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log_mark: Option<LogMark>,
+}
+
+/// How far the run's log files reached when a checkpoint was taken (after a flush): resuming
+/// from that checkpoint cuts them back to it, so rows written after it (or torn by a kill) are
+/// dropped and written again by the resumed run.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LogMark {
+    /// Length of `metrics.csv` in bytes.
+    pub metrics_bytes: u64,
+    /// Each TensorBoard event file of the run and its length; files not listed were created
+    /// after the checkpoint.
+    pub events: Vec<(String, u64)>,
 }
 
 /// A complete checkpoint found on disk.
@@ -150,6 +161,13 @@ impl RunDir {
             return Err(HarnessError::io(
                 path,
                 std::io::Error::new(std::io::ErrorKind::NotFound, "no such run folder"),
+            ));
+        }
+        let marks = [RUN_INFO_FILE, "train.json", CHECKPOINTS_DIR, METRICS_FILE, CONFIG_FILE];
+        if !marks.iter().any(|m| path.join(m).exists()) {
+            return Err(HarnessError::parse(
+                path,
+                format!("not a run directory (it has none of {}); pass a folder under runs/", marks.join(", ")),
             ));
         }
         Ok(RunDir { root: path.to_path_buf() })

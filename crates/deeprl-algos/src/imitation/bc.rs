@@ -50,18 +50,6 @@ fn nn<T, E: std::error::Error + Send + Sync + 'static>(what: &str, r: std::resul
     r.map_err(|e| HarnessError::algorithm(what, e))
 }
 
-/// A loss that came out NaN or infinite.
-#[derive(Debug, thiserror::Error)]
-#[error("{quantity} is {value} at update {update}")]
-pub struct NonFiniteLoss {
-    /// The quantity, e.g. `bc loss`.
-    pub quantity: String,
-    /// The value found.
-    pub value: f64,
-    /// The gradient update it happened at.
-    pub update: u64,
-}
-
 /// The likelihood model behaviour cloning fits.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -430,10 +418,7 @@ impl Bc {
     /// Checks the loss, backpropagates it and steps the optimiser; returns its value.
     fn apply_loss(&mut self, loss: Tensor) -> Result<f64> {
         let value = f64::from(nn("reading the loss", loss.to_scalar::<f32>())?);
-        if !value.is_finite() {
-            let err = NonFiniteLoss { quantity: "bc loss".into(), value, update: self.updates };
-            return Err(HarnessError::algorithm("behaviour cloning update", err));
-        }
+        crate::harness::check_finite("the behaviour-cloning loss", value, self.updates)?;
         let mut grads = nn("bc backward pass", loss.backward())?;
         if self.config.max_grad_norm > 0.0 {
             nn("gradient clipping", clip_grad_norm(&mut grads, &self.store, self.config.max_grad_norm))?;

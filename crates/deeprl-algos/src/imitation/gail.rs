@@ -45,7 +45,9 @@ use crate::common::demonstrations::Demonstrations;
 use crate::common::rollout::{EpisodeEnd, RolloutBuffer, RolloutCollector};
 use crate::common::schedule::{check_schedule, schedule_of};
 use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::nets::actor_critic::shuffle;
 use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective,
 };
@@ -120,26 +122,6 @@ pub fn encode_pairs(space: &Space, obs: &[f32], actions: &[f32], obs_dim: usize,
         encode_action(space, &actions[i * act_dim..(i + 1) * act_dim], &mut row[obs_dim..])?;
     }
     Ok(())
-}
-
-/// Fails with an error naming `what` and the step if `value` is not finite.
-pub(crate) fn check_finite(what: &str, value: f64, step: u64) -> Result<()> {
-    if value.is_finite() {
-        Ok(())
-    } else {
-        Err(HarnessError::algorithm(
-            format!("update at step {step}"),
-            std::io::Error::other(format!("{what} is {value}")),
-        ))
-    }
-}
-
-/// Fisher–Yates shuffle with our generator.
-fn shuffle(indices: &mut [usize], rng: &mut DeepRng) {
-    for i in (1..indices.len()).rev() {
-        let j = rng.random_range(0..=i);
-        indices.swap(i, j);
-    }
 }
 
 /// Writes Adam's moments into `store` as `{prefix}.m` / `{prefix}.v`.

@@ -33,14 +33,14 @@ use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
 use serde::{Deserialize, Serialize};
 
 use super::gail::{
-    PolicyLearner, PpoSettings, action_encoding_dim, check_finite, encode_pairs, flat_to_action, restore_adam,
-    store_adam,
+    PolicyLearner, PpoSettings, action_encoding_dim, encode_pairs, flat_to_action, restore_adam, store_adam,
 };
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::demonstrations::Demonstrations;
 use crate::common::rollout::{RolloutBuffer, RolloutPolicy};
 use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::error::check_finite;
 use crate::harness::evaluate::DEFAULT_MAX_EPISODE_STEPS;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{ActorCritic, LossCoefs, NetSpec, PolicyHead};

@@ -354,11 +354,7 @@ impl ValueFit {
                 self.grad_out[t] = 2.0 * d / b as f32;
             }
             loss /= b as f64;
-            if !loss.is_finite() {
-                return Err(HarnessError::InvalidArgument(format!(
-                    "value loss is {loss} at step {at_step} (diverged)"
-                )));
-            }
+            crate::harness::check_finite("value loss", loss, at_step)?;
             nn("value backward pass", self.net.backward(ws, &self.grad_out, &mut self.grads, None))?;
             if max_norm > 0.0 {
                 nn("clipping gradients", fast::clip_grad_norm(&mut self.grads, max_norm))?;
@@ -804,9 +800,7 @@ pub const OPTIMIZER_DIR: &str = "optimizer";
 /// The value of a scalar tensor, or an error naming the quantity and step if it is not finite.
 fn scalar(t: &Tensor, what: &str, step: u64) -> Result<f64> {
     let v: f32 = nn(what, t.to_dtype(deeprl_nn::candle_core::DType::F32).and_then(|t| t.to_scalar()))?;
-    if !v.is_finite() {
-        return Err(HarnessError::InvalidArgument(format!("{what} is {v} at step {step} (diverged)")));
-    }
+    crate::harness::check_finite(what, f64::from(v), step)?;
     Ok(f64::from(v))
 }
 

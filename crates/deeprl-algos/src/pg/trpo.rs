@@ -501,10 +501,9 @@ impl NaturalGradient {
             self.surrogate_gradient(&mut grad)?;
             stats.grad_norm = dot(&grad, &grad).sqrt();
             if !stats.grad_norm.is_finite() {
-                return Err(HarnessError::algorithm(
-                    "the policy step",
-                    std::io::Error::other(format!("the surrogate gradient norm is {}", stats.grad_norm)),
-                ));
+                // The caller knows the environment step and puts it in.
+                let what = format!("the surrogate gradient norm = {} (a NaN advantage or loss)", stats.grad_norm);
+                return Err(HarnessError::Diverged { step: 0, what });
             }
             if stats.grad_norm == 0.0 {
                 return Ok(());
@@ -982,7 +981,10 @@ impl Trpo {
         }
         let batch = PolicyBatch { obs: &self.buffer.obs, actions: &self.buffer.actions, advantages: &self.advantages };
         self.natural.prepare(&self.net.nets()[0], self.net.log_std(), &batch)?;
-        let policy = self.natural.step(&self.config.step_options())?;
+        let policy = self.natural.step(&self.config.step_options()).map_err(|e| match e {
+            HarnessError::Diverged { what, .. } => HarnessError::Diverged { step: self.step, what },
+            other => other,
+        })?;
         check_finite("the policy KL", policy.kl, self.step)?;
         check_finite("the surrogate improvement", policy.surrogate_improvement, self.step)?;
         if policy.accepted {

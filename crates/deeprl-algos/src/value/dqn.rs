@@ -360,12 +360,7 @@ impl FitRows<'_> {
             grad_q,
             td_errors,
         );
-        if !loss.is_finite() {
-            return Err(HarnessError::InvalidArgument(format!(
-                "DQN: the TD loss is {loss} at step {} (update {}); lower learning_rate or check rewards",
-                at.0, at.1
-            )));
-        }
+        crate::harness::check_finite(&format!("DQN's TD loss (update {})", at.1), loss, at.0)?;
         let clip = (c.max_grad_norm > 0.0).then_some(c.max_grad_norm);
         let norm = learner.train_step(grad_q, clip).map_err(nn_err("Q-network update"))?;
         Ok((loss, norm, q_taken_mean))

@@ -2,10 +2,12 @@
 //! The tests that change the process-wide thread count are in `tests/threads/`.
 
 mod a2c;
+mod bad_bytes;
 mod behaviour;
 mod cem_q;
 mod common;
 mod ddpg;
+mod divergence;
 mod dqn;
 mod exploration;
 mod fqi;

@@ -98,3 +98,40 @@ fn a_reader_that_stops_early_ends_the_listing_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(out.status.signal(), Some(13), "ended by SIGPIPE, as other Unix tools: {:?}", out.status);
 }
+
+/// Every golden recording shipped with the project, replayed from the command line as a user
+/// would (`deeprl env ID --replay FILE`), matches within the tolerance the CLI states.
+#[test]
+fn every_golden_recording_matches_from_the_cli() {
+    let golden = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deeprl-envs/tests/data/golden");
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(&golden).unwrap().map(|e| e.unwrap().path()).collect();
+    if cfg!(feature = "mujoco") {
+        files.extend(std::fs::read_dir(golden.join("mujoco")).unwrap().map(|e| e.unwrap().path()));
+    }
+    let mut replayed = 0;
+    for file in files.iter().filter(|f| f.extension().is_some_and(|e| e == "json")) {
+        // `FrozenLake-v1-map_name=4x4-is_slippery=False.json`: the id, then its options.
+        let stem = file.file_stem().unwrap().to_string_lossy().into_owned();
+        let mut parts = stem.split('-').peekable();
+        let mut id = String::new();
+        while let Some(part) = parts.next_if(|p| !p.contains('=')) {
+            id = if id.is_empty() { part.to_string() } else { format!("{id}-{part}") };
+        }
+        let mut args = vec!["env".to_string(), id.clone(), "--replay".into(), file.display().to_string()];
+        for option in parts {
+            args.extend(["--option".to_string(), option.to_string()]);
+        }
+        let out = Command::new(env!("CARGO_BIN_EXE_deeprl")).args(&args).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        let err = String::from_utf8_lossy(&out.stderr);
+        if err.contains("holds a transition table") {
+            continue; // toy-text recordings are transition tables, checked by deeprl-envs.
+        }
+        assert!(out.status.success(), "{id}: {text}{err}");
+        assert!(text.contains("tolerance: observations within") && !text.contains("MISMATCH"), "{id}: {text}");
+        replayed += 1;
+    }
+    // The five classic-control tasks and the nine MuJoCo tasks (the toy-text files are tables).
+    let expected = if cfg!(feature = "mujoco") { 14 } else { 5 };
+    assert_eq!(replayed, expected, "golden files replayed");
+}

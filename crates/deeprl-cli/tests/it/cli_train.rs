@@ -144,6 +144,34 @@ fn an_unknown_algorithm_suggests_the_closest_name() {
 }
 
 #[test]
+fn impossible_resources_are_refused_naming_the_limit() {
+    let runs = temp("resources");
+    let runs_s = runs.to_str().expect("utf-8");
+    let out = deeprl(&["train", "ppo", "--env", "CartPole-v1", "--threads", "100000", "--runs-dir", runs_s]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("--threads") && err.contains("100000") && err.contains("between 1 and"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let out =
+        deeprl(&["train", "dqn", "--env", "CartPole-v1", "--set", "buffer_size=100000000000", "--runs-dir", runs_s]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(err.contains("buffer_size") && err.contains("available"), "{err}");
+}
+
+#[test]
+fn a_diverging_run_stops_naming_the_knob_and_keeps_no_broken_final_checkpoint() {
+    let runs = temp("diverge");
+    let runs_s = runs.to_str().expect("utf-8");
+    let args = ["train", "ppo", "--env", "CartPole-v1", "--set", "learning_rate=1e37", "--steps", "4096"];
+    let out = deeprl(&[&args[..], &["--quiet", "--eval-every", "0", "--runs-dir", runs_s]].concat());
+    assert!(!out.status.success(), "a diverging run succeeded");
+    let err = stderr(&out);
+    assert!(err.contains("training diverged at step") && err.contains("learning_rate"), "{err}");
+    assert!(!only_run(&runs).join("checkpoints/final").exists());
+}
+
+#[test]
 fn a_corrupt_checkpoint_is_an_error_naming_the_file() {
     let runs = temp("corrupt");
     assert!(train_tiny(&runs, "1000").status.success());

@@ -1,5 +1,6 @@
 //! The `deeprl` binary's tests, one test binary.
 
+mod bad_input;
 mod cli_bandit;
 mod cli_bench;
 mod cli_env;

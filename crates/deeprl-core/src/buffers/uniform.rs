@@ -59,6 +59,11 @@ impl ReplayBuffer {
             .and_then(|x| x.checked_add(2 + usize::from(with_discounts)))
             .ok_or_else(too_big)?;
         let total = capacity.checked_mul(row_len).ok_or_else(too_big)?;
+        let bytes = u64::try_from(total).ok().and_then(|t| t.checked_mul(4)).ok_or_else(too_big)?;
+        crate::resources::check_fits(
+            &format!("a replay buffer of {capacity} transitions (buffer_size) with obs_dim {obs_dim}"),
+            bytes,
+        )?;
         Ok(Self {
             capacity,
             obs_dim,

@@ -257,3 +257,15 @@ pub(crate) fn tag_env_index(err: CoreError, index: usize) -> CoreError {
         other => other,
     }
 }
+
+/// The most environments one vector env is built with: far past what a few cores step
+/// usefully, and a typo of a few zeros would otherwise build environments until memory runs out.
+pub const MAX_ENVS: usize = 65_536;
+
+/// Checks a vector-env size before any environment is built: 1 to [`MAX_ENVS`].
+pub fn check_num_envs(n: usize) -> Result<()> {
+    if n == 0 || n > MAX_ENVS {
+        return Err(CoreError::InvalidArgument(format!("n_envs {n}: a vector env takes 1 to {MAX_ENVS} environments")));
+    }
+    Ok(())
+}

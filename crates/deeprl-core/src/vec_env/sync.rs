@@ -31,6 +31,7 @@ impl<E: Env> SyncVecEnv<E> {
 
     /// A vector of `num_envs` environments built by `make(i)`.
     pub fn from_fn(num_envs: usize, make: impl FnMut(usize) -> Result<E>) -> Result<Self> {
+        super::check_num_envs(num_envs)?;
         Self::new((0..num_envs).map(make).collect::<Result<_>>()?)
     }
 

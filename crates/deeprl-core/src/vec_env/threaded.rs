@@ -215,6 +215,7 @@ impl<E: Env + 'static> ThreadedVecEnv<E> {
 
     /// `num_envs` environments built by `make(i)`, spread over `num_workers` threads.
     pub fn from_fn(num_envs: usize, num_workers: usize, make: impl FnMut(usize) -> Result<E>) -> Result<Self> {
+        super::check_num_envs(num_envs)?;
         Self::new((0..num_envs).map(make).collect::<Result<_>>()?, num_workers)
     }
 

@@ -58,20 +58,20 @@ fn check_f64<T: MujocoTask>(task: T) {
     }
 }
 
-/// Replays the recording through `make(id)` (time limit and f32 observations included)
-/// with the golden helper. The f32 observations are compared to the recorded f64 values
-/// with 1e-6 plus the f32 rounding of the largest recorded value (half an ulp,
-/// `|v| * 2^-24`), since large values (Humanoid's contact forces) cannot be closer in f32.
+/// Replays the recording through `make(id)` (time limit and f32 observations included) with
+/// the file's own tolerance, as `deeprl env ID --replay FILE` does: f32 observations compared
+/// with the recorded f64 values relative to `max(1, |value|)`, which large values (Humanoid's
+/// contact forces near 1,000) meet despite f32 rounding.
 fn check_registry(id: &str) {
     let file = golden(id);
-    let largest =
-        file.episodes.iter().flat_map(|ep| ep.obs.iter().flatten().chain(&ep.obs0)).fold(0.0f64, |m, v| m.max(v.abs()));
-    let tolerance =
-        Tolerance { obs_abs: Tolerance::MUJOCO.obs_abs + largest * f64::from(f32::EPSILON) / 2.0, ..Tolerance::MUJOCO };
     let mut env = make(id).unwrap();
-    assert_eq!(replay_file(&mut env, &file).unwrap().len(), file.episodes.len());
+    let reports = replay_file(&mut env, &file).unwrap();
+    assert_eq!(reports.len(), file.episodes.len());
+    for (e, report) in reports.iter().enumerate() {
+        assert!(report.passed(), "{id} episode {e} through make(): {report}");
+    }
     for (e, ep) in file.episodes.iter().enumerate() {
-        let report = replay_episode(&mut env, ep, tolerance).unwrap();
+        let report = replay_episode(&mut env, ep, Tolerance::MUJOCO).unwrap();
         assert!(report.passed(), "{id} episode {e} through make(): {report}");
     }
 }

@@ -47,8 +47,10 @@ static THREADS: AtomicUsize = AtomicUsize::new(1);
 /// a product, then park), bit-identical to one thread; products left to the `gemm` crate run on
 /// the rayon global pool.
 pub fn set_threads(n: usize) -> Result<()> {
-    if n == 0 {
-        return Err(NnError::InvalidArgument("fast::gemm::set_threads: thread count must be at least 1".into()));
+    if let Err(deeprl_core::CoreError::InvalidArgument(why)) =
+        deeprl_core::resources::check_threads("fast::gemm::set_threads: thread count", n)
+    {
+        return Err(NnError::InvalidArgument(why));
     }
     THREADS.store(n, Ordering::Relaxed);
     Ok(())

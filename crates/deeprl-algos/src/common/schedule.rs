@@ -1,24 +1,58 @@
-//! Learning-rate schedules named in configs (`"constant"`, `"linear"`).
+//! Learning-rate (and clip-range) schedules named in configs: `"constant"`, `"linear"`,
+//! `"cosine"`. An unknown name is a serde error listing the valid ones.
 
 use deeprl_nn::Schedule;
+use serde::{Deserialize, Serialize};
 
-/// The schedule named `kind` from `start` to `end` over training progress.
-pub fn schedule_of(kind: &str, start: f64, end: f64) -> std::result::Result<Schedule, String> {
-    match kind {
-        "constant" => Ok(Schedule::constant(start)),
-        "linear" => Ok(Schedule::linear(start, end)),
-        "cosine" => Ok(Schedule::cosine(start, end)),
-        other => Err(format!("unknown schedule {other:?} (expected \"constant\", \"linear\" or \"cosine\")")),
+/// How a scheduled hyperparameter moves from its start value to its `_end` value over training.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScheduleKind {
+    /// The start value throughout.
+    #[default]
+    Constant,
+    /// Linear from start to end (SB3's `linear_schedule`).
+    Linear,
+    /// Half a cosine from start to end.
+    Cosine,
+}
+
+impl ScheduleKind {
+    /// The schedule of this kind from `start` to `end` over training progress.
+    pub fn schedule(self, start: f64, end: f64) -> Schedule {
+        match self {
+            ScheduleKind::Constant => Schedule::constant(start),
+            ScheduleKind::Linear => Schedule::linear(start, end),
+            ScheduleKind::Cosine => Schedule::cosine(start, end),
+        }
     }
 }
 
-/// Checks a scheduled hyperparameter: known kind, finite non-negative ends, positive start.
-pub(crate) fn check_schedule(name: &str, kind: &str, start: f64, end: f64) -> std::result::Result<(), String> {
-    schedule_of(kind, start, end).map_err(|e| format!("{name}_schedule: {e}"))?;
+/// Checks a scheduled hyperparameter's ends: a finite positive start, a finite non-negative end.
+pub(crate) fn check_schedule(name: &str, start: f64, end: f64) -> std::result::Result<(), String> {
     if !(start.is_finite() && start > 0.0 && end.is_finite() && end >= 0.0) {
         return Err(format!(
             "{name} must be finite and positive and {name}_end finite and >= 0, got {start} and {end}"
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedule_names_parse_and_unknown_ones_list_the_valid_ones() {
+        #[derive(Deserialize)]
+        struct C {
+            kind: ScheduleKind,
+        }
+        let c: C = toml::from_str("kind = \"linear\"").unwrap();
+        assert_eq!(c.kind, ScheduleKind::Linear);
+        let err = toml::from_str::<C>("kind = \"exponential\"").err().unwrap().to_string();
+        assert!(err.contains("constant") && err.contains("linear") && err.contains("cosine"), "{err}");
+        let s = ScheduleKind::Linear.schedule(1.0, 0.0);
+        assert_eq!(s.value(0.5), 0.5);
+    }
 }

@@ -43,7 +43,7 @@ use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::demonstrations::Demonstrations;
 use crate::common::rollout::{EpisodeEnd, RolloutBuffer, RolloutCollector};
-use crate::common::schedule::{check_schedule, schedule_of};
+use crate::common::schedule::{ScheduleKind, check_schedule};
 use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
@@ -609,7 +609,7 @@ pub struct GailConfig {
     /// Policy Adam learning rate at the start of training.
     pub learning_rate: f64,
     /// `"constant"`, `"linear"` or `"cosine"` from `learning_rate` to `learning_rate_end`.
-    pub learning_rate_schedule: String,
+    pub learning_rate_schedule: ScheduleKind,
     /// Policy learning rate at the end of training.
     pub learning_rate_end: f64,
     /// Surrogate clip range ε.
@@ -654,7 +654,7 @@ impl Default for GailConfig {
             gamma: 0.99,
             gae_lambda: 0.95,
             learning_rate: 3e-4,
-            learning_rate_schedule: "constant".into(),
+            learning_rate_schedule: ScheduleKind::Constant,
             learning_rate_end: 0.0,
             clip_range: 0.2,
             ent_coef: 0.0,
@@ -695,7 +695,7 @@ impl AlgoConfig for GailConfig {
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
             return Err(format!("gamma {} and gae_lambda {} must lie in [0, 1]", self.gamma, self.gae_lambda));
         }
-        check_schedule("learning_rate", &self.learning_rate_schedule, self.learning_rate, self.learning_rate_end)?;
+        check_schedule("learning_rate", self.learning_rate, self.learning_rate_end)?;
         for (name, v) in [
             ("clip_range", self.clip_range),
             ("disc_learning_rate", self.disc_learning_rate),
@@ -976,9 +976,7 @@ impl Gail {
 
     fn ppo_settings(&self, fraction_done: f64) -> PpoSettings {
         let c = &self.config;
-        let lr = schedule_of(&c.learning_rate_schedule, c.learning_rate, c.learning_rate_end)
-            .map(|s| s.value(fraction_done))
-            .unwrap_or(c.learning_rate);
+        let lr = c.learning_rate_schedule.schedule(c.learning_rate, c.learning_rate_end).value(fraction_done);
         PpoSettings {
             n_epochs: c.n_epochs,
             batch_size: c.batch_size,

@@ -25,7 +25,7 @@ use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
 };
 use crate::common::rollout::{explained_variance, flat_to_action, replicate_env};
-use crate::common::schedule::{check_schedule, schedule_of};
+use crate::common::schedule::{ScheduleKind, check_schedule};
 use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
@@ -34,6 +34,28 @@ use crate::nets::actor_critic::{
 };
 
 /// A2C's hyperparameters (defaults: SB3's A2C).
+/// How A2C estimates advantages.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum A2cAdvantage {
+    /// GAE(λ) (notes eq. 51–52, with `gae_lambda`).
+    #[default]
+    Gae,
+    /// n-step returns minus the value (eq. 50, with `n_step_horizon`).
+    NStep,
+}
+
+/// A2C's optimiser.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum A2cOptimizer {
+    /// RMSprop with SB3's settings (α, ε).
+    #[default]
+    Rmsprop,
+    /// Adam.
+    Adam,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct A2cConfig {
@@ -44,7 +66,7 @@ pub struct A2cConfig {
     /// Discount γ.
     pub gamma: f64,
     /// `"gae"` (eq. 51–52, with `gae_lambda`) or `"n_step"` (eq. 50, with `n_step_horizon`).
-    pub advantage: String,
+    pub advantage: A2cAdvantage,
     /// GAE λ (1.0: bootstrapped returns to the end of the rollout).
     pub gae_lambda: f64,
     /// Horizon n of the n-step advantages (at most `n_steps`).
@@ -52,11 +74,11 @@ pub struct A2cConfig {
     /// Learning rate at the start of training.
     pub learning_rate: f64,
     /// `"constant"`, `"linear"` or `"cosine"` from `learning_rate` to `learning_rate_end`.
-    pub learning_rate_schedule: String,
+    pub learning_rate_schedule: ScheduleKind,
     /// Learning rate at the end of training (for a varying schedule).
     pub learning_rate_end: f64,
     /// `"rmsprop"` or `"adam"`.
-    pub optimizer: String,
+    pub optimizer: A2cOptimizer,
     /// RMSprop smoothing α.
     pub rms_prop_alpha: f64,
     /// RMSprop (or Adam) ε.
@@ -95,13 +117,13 @@ impl Default for A2cConfig {
             n_envs: 8,
             n_steps: 5,
             gamma: 0.99,
-            advantage: "gae".into(),
+            advantage: A2cAdvantage::Gae,
             gae_lambda: 1.0,
             n_step_horizon: 5,
             learning_rate: 7e-4,
-            learning_rate_schedule: "constant".into(),
+            learning_rate_schedule: ScheduleKind::Constant,
             learning_rate_end: 0.0,
-            optimizer: "rmsprop".into(),
+            optimizer: A2cOptimizer::Rmsprop,
             rms_prop_alpha: 0.99,
             optimizer_eps: 1e-5,
             ent_coef: 0.0,
@@ -124,8 +146,7 @@ impl Default for A2cConfig {
 impl A2cConfig {
     /// The learning-rate schedule.
     pub fn lr_schedule(&self) -> Schedule {
-        schedule_of(&self.learning_rate_schedule, self.learning_rate, self.learning_rate_end)
-            .unwrap_or(Schedule::constant(self.learning_rate))
+        self.learning_rate_schedule.schedule(self.learning_rate, self.learning_rate_end)
     }
 }
 
@@ -137,16 +158,10 @@ impl AlgoConfig for A2cConfig {
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
             return Err(format!("gamma {} and gae_lambda {} must lie in [0, 1]", self.gamma, self.gae_lambda));
         }
-        if !matches!(self.advantage.as_str(), "gae" | "n_step") {
-            return Err(format!("advantage must be \"gae\" or \"n_step\", got {:?}", self.advantage));
-        }
         if self.n_step_horizon == 0 || self.n_step_horizon > self.n_steps {
             return Err(format!("n_step_horizon {} must be in 1..={} (n_steps)", self.n_step_horizon, self.n_steps));
         }
-        if !matches!(self.optimizer.as_str(), "rmsprop" | "adam") {
-            return Err(format!("optimizer must be \"rmsprop\" or \"adam\", got {:?}", self.optimizer));
-        }
-        check_schedule("learning_rate", &self.learning_rate_schedule, self.learning_rate, self.learning_rate_end)?;
+        check_schedule("learning_rate", self.learning_rate, self.learning_rate_end)?;
         if !(0.0..1.0).contains(&self.rms_prop_alpha) {
             return Err(format!("rms_prop_alpha {} must lie in [0, 1)", self.rms_prop_alpha));
         }
@@ -249,7 +264,7 @@ impl A2c {
         let rollout = n * config.n_steps;
         let net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, rollout)?;
         let sizes = net.param_sizes();
-        let optim = if config.optimizer == "adam" {
+        let optim = if config.optimizer == A2cOptimizer::Adam {
             let adam = AdamConfig { lr: config.learning_rate, eps: config.optimizer_eps, ..AdamConfig::default() };
             Optim::Adam(
                 sizes
@@ -302,7 +317,7 @@ impl A2c {
     fn update(&mut self, fraction_done: f64) -> Result<(f64, f64, f64, f64)> {
         let c = &self.config;
         let gamma = c.gamma as f32;
-        if c.advantage == "n_step" {
+        if c.advantage == A2cAdvantage::NStep {
             // Notes eq. 50: Â = Σ_{k<n} γ^k r_{t+k} + γ^n V(s_{t+n}) − V(s_t).
             self.buffer.compute_n_step(gamma, c.n_step_horizon)?;
         } else {

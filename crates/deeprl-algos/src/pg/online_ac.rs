@@ -40,6 +40,17 @@ use crate::nets::actor_critic::{
 };
 
 /// Online actor-critic hyperparameters.
+/// The online actor-critic's optimiser.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnlineAcOptimizer {
+    /// Adam.
+    #[default]
+    Adam,
+    /// Plain θ ← θ − lr·g, as in the notes.
+    Sgd,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OnlineAcConfig {
@@ -52,7 +63,7 @@ pub struct OnlineAcConfig {
     /// Learning rate of the critic (value network).
     pub critic_learning_rate: f64,
     /// `"adam"` or `"sgd"` (plain θ ← θ − lr·g, as in the notes).
-    pub optimizer: String,
+    pub optimizer: OnlineAcOptimizer,
     /// Adam ε.
     pub adam_eps: f64,
     /// Entropy bonus coefficient.
@@ -86,7 +97,7 @@ impl Default for OnlineAcConfig {
             gamma: 0.99,
             actor_learning_rate: 3e-4,
             critic_learning_rate: 1e-3,
-            optimizer: "adam".into(),
+            optimizer: OnlineAcOptimizer::Adam,
             adam_eps: 1e-8,
             ent_coef: 0.0,
             max_grad_norm: 0.0,
@@ -110,9 +121,6 @@ impl AlgoConfig for OnlineAcConfig {
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return Err(format!("gamma {} must lie in [0, 1]", self.gamma));
-        }
-        if !matches!(self.optimizer.as_str(), "adam" | "sgd") {
-            return Err(format!("optimizer must be \"adam\" or \"sgd\", got {:?}", self.optimizer));
         }
         for (name, v) in [
             ("actor_learning_rate", self.actor_learning_rate),
@@ -270,7 +278,7 @@ impl OnlineAc {
             .collect();
         let sizes = net.param_sizes();
         let nn = |e| HarnessError::algorithm("building the online actor-critic optimiser", e);
-        let optim = if config.optimizer == "sgd" {
+        let optim = if config.optimizer == OnlineAcOptimizer::Sgd {
             Optim::Sgd(
                 sizes
                     .iter()

@@ -29,7 +29,7 @@ use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
     explained_variance, flat_to_action, replicate_env,
 };
-use crate::common::schedule::{check_schedule, schedule_of};
+use crate::common::schedule::{ScheduleKind, check_schedule};
 use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
@@ -37,6 +37,17 @@ use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective,
     read_actor_critic_checkpoint, shuffle,
 };
+
+/// PPO's policy objective.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PpoObjective {
+    /// The clipped surrogate (notes eq. 58).
+    #[default]
+    Clip,
+    /// The KL-penalised surrogate with dual gradient descent on the penalty (§8.4.1).
+    KlPenalty,
+}
 
 /// PPO's hyperparameters (defaults: SB3's PPO).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -60,7 +71,7 @@ pub struct PpoConfig {
     pub learning_rate: f64,
     /// How the learning rate changes over training: `"constant"`, `"linear"` or `"cosine"`
     /// (from `learning_rate` to `learning_rate_end`).
-    pub learning_rate_schedule: String,
+    pub learning_rate_schedule: ScheduleKind,
     /// Learning rate at the end of training (for a varying schedule).
     pub learning_rate_end: f64,
     /// Adam ε.
@@ -68,7 +79,7 @@ pub struct PpoConfig {
     /// Surrogate clip range ε at the start of training.
     pub clip_range: f64,
     /// How the clip range changes: `"constant"`, `"linear"` or `"cosine"` (to `clip_range_end`).
-    pub clip_range_schedule: String,
+    pub clip_range_schedule: ScheduleKind,
     /// Clip range at the end of training (for a varying schedule).
     pub clip_range_end: f64,
     /// Value clip range around the old prediction; 0 disables value clipping.
@@ -84,7 +95,7 @@ pub struct PpoConfig {
     /// Stop an update's epochs once the approximate KL exceeds 1.5 × this; 0 disables.
     pub target_kl: f64,
     /// `"clip"` (eq. 58) or `"kl_penalty"` (§8.4.1, dual gradient descent on the penalty).
-    pub objective: String,
+    pub objective: PpoObjective,
     /// KL limit ε of the penalty objective's dual update.
     pub kl_target: f64,
     /// Initial penalty weight λ of the penalty objective.
@@ -136,11 +147,11 @@ impl Default for PpoConfig {
             gamma: 0.99,
             gae_lambda: 0.95,
             learning_rate: 3e-4,
-            learning_rate_schedule: "constant".into(),
+            learning_rate_schedule: ScheduleKind::Constant,
             learning_rate_end: 0.0,
             adam_eps: 1e-5,
             clip_range: 0.2,
-            clip_range_schedule: "constant".into(),
+            clip_range_schedule: ScheduleKind::Constant,
             clip_range_end: 0.0,
             clip_range_vf: 0.0,
             normalize_advantage: true,
@@ -148,7 +159,7 @@ impl Default for PpoConfig {
             vf_coef: 0.5,
             max_grad_norm: 0.5,
             target_kl: 0.0,
-            objective: "clip".into(),
+            objective: PpoObjective::Clip,
             kl_target: 0.01,
             kl_coef_init: 1.0,
             kl_coef_lr: 1.0,
@@ -173,14 +184,12 @@ impl Default for PpoConfig {
 impl PpoConfig {
     /// The learning-rate schedule.
     pub fn lr_schedule(&self) -> Schedule {
-        schedule_of(&self.learning_rate_schedule, self.learning_rate, self.learning_rate_end)
-            .unwrap_or(Schedule::constant(self.learning_rate))
+        self.learning_rate_schedule.schedule(self.learning_rate, self.learning_rate_end)
     }
 
     /// The clip-range schedule.
     pub fn clip_schedule(&self) -> Schedule {
-        schedule_of(&self.clip_range_schedule, self.clip_range, self.clip_range_end)
-            .unwrap_or(Schedule::constant(self.clip_range))
+        self.clip_range_schedule.schedule(self.clip_range, self.clip_range_end)
     }
 
     /// Whether demonstrations are used (pre-training or the imitation loss).
@@ -214,8 +223,8 @@ impl AlgoConfig for PpoConfig {
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
             return Err(format!("gamma {} and gae_lambda {} must lie in [0, 1]", self.gamma, self.gae_lambda));
         }
-        check_schedule("learning_rate", &self.learning_rate_schedule, self.learning_rate, self.learning_rate_end)?;
-        check_schedule("clip_range", &self.clip_range_schedule, self.clip_range, self.clip_range_end)?;
+        check_schedule("learning_rate", self.learning_rate, self.learning_rate_end)?;
+        check_schedule("clip_range", self.clip_range, self.clip_range_end)?;
         for (name, v) in [
             ("clip_range_vf", self.clip_range_vf),
             ("ent_coef", self.ent_coef),
@@ -232,9 +241,6 @@ impl AlgoConfig for PpoConfig {
         }
         if !(self.max_grad_norm.is_finite() && self.max_grad_norm > 0.0) {
             return Err(format!("max_grad_norm must be positive, got {}", self.max_grad_norm));
-        }
-        if !matches!(self.objective.as_str(), "clip" | "kl_penalty") {
-            return Err(format!("objective must be \"clip\" or \"kl_penalty\", got {:?}", self.objective));
         }
         if self.hidden_sizes.contains(&0) || (self.shared_trunk && self.hidden_sizes.is_empty()) {
             return Err(format!(
@@ -528,7 +534,7 @@ impl Ppo {
         for opt in &mut self.optimizers {
             opt.set_learning_rate(lr);
         }
-        let objective = if c.objective == "kl_penalty" {
+        let objective = if c.objective == PpoObjective::KlPenalty {
             PolicyObjective::KlPenalty { beta: self.kl_coef as f32 }
         } else {
             PolicyObjective::Clipped { clip }
@@ -616,7 +622,7 @@ impl Ppo {
         out.bc_coef = bc_coef;
         out.bc_loss = if bc_batches > 0 { bc_total / bc_batches as f64 } else { f64::NAN };
         self.updates += 1;
-        if self.config.objective == "kl_penalty" {
+        if self.config.objective == PpoObjective::KlPenalty {
             // Notes §8.4.1, dual step: λ ← max(0, λ + α (KL(π_old ‖ π) − ε)), with the KL
             // measured on the whole rollout after the update.
             self.net.log_probs(&self.buffer.obs, &self.buffer.actions, &mut self.log_prob_scratch)?;

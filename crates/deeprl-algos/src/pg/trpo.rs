@@ -61,10 +61,12 @@ pub struct PolicyBatch<'a> {
     pub advantages: &'a [f32],
 }
 
-/// How the policy step is taken.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How the policy step is taken (the config's `mode`: `"trpo"` or `"npg"`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum StepRule {
     /// Natural-gradient direction, largest KL-feasible step, backtracking line search (§8.5).
+    #[default]
     Trpo,
     /// The natural-gradient step itself, no line search (§8.4.2).
     Npg,
@@ -682,7 +684,7 @@ pub fn conjugate_gradient(
 #[serde(deny_unknown_fields, default)]
 pub struct TrpoConfig {
     /// `"trpo"` (line search, notes §8.5) or `"npg"` (the natural-gradient step, §8.4.2).
-    pub mode: String,
+    pub mode: StepRule,
     /// Number of synchronous environments.
     pub n_envs: usize,
     /// Steps per environment per rollout (one policy step per rollout).
@@ -734,7 +736,7 @@ pub struct TrpoConfig {
 impl Default for TrpoConfig {
     fn default() -> Self {
         Self {
-            mode: "trpo".into(),
+            mode: StepRule::Trpo,
             n_envs: 1,
             n_steps: 2048,
             batch_size: 128,
@@ -766,7 +768,7 @@ impl TrpoConfig {
     /// The policy-step options this config describes.
     pub fn step_options(&self) -> StepOptions {
         StepOptions {
-            rule: if self.mode == "npg" { StepRule::Npg } else { StepRule::Trpo },
+            rule: self.mode,
             max_kl: self.max_kl,
             cg_iters: self.cg_iters,
             cg_damping: self.cg_damping,
@@ -780,9 +782,6 @@ impl TrpoConfig {
 
 impl AlgoConfig for TrpoConfig {
     fn validate(&self) -> std::result::Result<(), String> {
-        if !matches!(self.mode.as_str(), "trpo" | "npg") {
-            return Err(format!("mode must be \"trpo\" or \"npg\", got {:?}", self.mode));
-        }
         let rollout = self.n_envs * self.n_steps;
         if self.n_envs == 0 || self.n_steps == 0 {
             return Err("n_envs and n_steps must be at least 1".into());

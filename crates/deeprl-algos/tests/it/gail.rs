@@ -46,7 +46,7 @@ fn zoo_cartpole() -> GailConfig {
         gamma: 0.98,
         gae_lambda: 0.8,
         learning_rate: 1e-3,
-        learning_rate_schedule: "linear".into(),
+        learning_rate_schedule: deeprl_algos::common::schedule::ScheduleKind::Linear,
         disc_hidden_sizes: vec![32, 32],
         disc_activation: Activation::Tanh,
         disc_learning_rate: 3e-4,

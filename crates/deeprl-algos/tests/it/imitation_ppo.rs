@@ -46,9 +46,9 @@ fn zoo_cartpole() -> PpoConfig {
         gamma: 0.98,
         gae_lambda: 0.8,
         learning_rate: 1e-3,
-        learning_rate_schedule: "linear".into(),
+        learning_rate_schedule: deeprl_algos::common::schedule::ScheduleKind::Linear,
         clip_range: 0.2,
-        clip_range_schedule: "linear".into(),
+        clip_range_schedule: deeprl_algos::common::schedule::ScheduleKind::Linear,
         ent_coef: 0.0,
         ..PpoConfig::default()
     }

@@ -13,7 +13,7 @@ use deeprl_algos::pg::online_ac::{OnlineAc, OnlineAcConfig, TransitionBatch};
 fn linear_sgd(actor_lr: f64, critic_lr: f64, gamma: f64) -> OnlineAcConfig {
     OnlineAcConfig {
         hidden_sizes: vec![],
-        optimizer: "sgd".into(),
+        optimizer: deeprl_algos::pg::online_ac::OnlineAcOptimizer::Sgd,
         actor_learning_rate: actor_lr,
         critic_learning_rate: critic_lr,
         gamma,

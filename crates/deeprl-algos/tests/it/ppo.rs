@@ -224,9 +224,9 @@ fn zoo_cartpole() -> PpoConfig {
         gamma: 0.98,
         gae_lambda: 0.8,
         learning_rate: 1e-3,
-        learning_rate_schedule: "linear".into(),
+        learning_rate_schedule: deeprl_algos::common::schedule::ScheduleKind::Linear,
         clip_range: 0.2,
-        clip_range_schedule: "linear".into(),
+        clip_range_schedule: deeprl_algos::common::schedule::ScheduleKind::Linear,
         ent_coef: 0.0,
         ..PpoConfig::default()
     }
@@ -281,7 +281,7 @@ fn kl_penalty_dual_update_raises_the_weight_when_the_kl_exceeds_its_target() -> 
     one_thread();
     // A tiny KL target and a large learning rate: every update overshoots it, so λ grows.
     let config = PpoConfig {
-        objective: "kl_penalty".into(),
+        objective: deeprl_algos::pg::ppo::PpoObjective::KlPenalty,
         kl_target: 1e-6,
         kl_coef_init: 0.0,
         kl_coef_lr: 10.0,

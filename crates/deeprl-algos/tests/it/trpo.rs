@@ -478,7 +478,7 @@ fn natural_policy_gradient_learns_cartpole() -> Result<()> {
     one_thread();
     // NPG: the same preset with the natural-gradient step and no line search; untuned, so the
     // threshold is well below solving (a random policy scores about 22).
-    let config = TrpoConfig { mode: "npg".into(), ..cartpole_preset()? };
+    let config = TrpoConfig { mode: deeprl_algos::pg::trpo::StepRule::Npg, ..cartpole_preset()? };
     let mut agent = Trpo::new(config, deeprl_envs::make("CartPole-v1")?, 2)?;
     let mut ctx = TrainContext::in_memory(quiet(100_000));
     let start = std::time::Instant::now();

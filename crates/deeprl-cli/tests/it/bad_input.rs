@@ -4,18 +4,9 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
-
-fn temp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("deeprl-cli-bad-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
+use crate::common::deeprl;
 
 /// Every file under `dir` with its bytes, to check that a refused command changed nothing.
 fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
@@ -66,7 +57,7 @@ fn damaged_copy(src: &Path, dst: &Path, damage: impl FnOnce(&Path)) -> PathBuf {
 
 #[test]
 fn bad_input_is_refused_naming_the_problem_and_changes_nothing() {
-    let root = temp("corpus");
+    let root = crate::common::temp("bad-corpus");
     let run = good_run(&root);
     let ckpt = run.join("checkpoints/final");
     let weights = std::fs::read_dir(&ckpt)

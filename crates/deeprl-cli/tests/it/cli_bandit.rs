@@ -1,10 +1,6 @@
 //! `deeprl bandit`, run as a user would.
 
-use std::process::{Command, Output};
-
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
+use crate::common::deeprl;
 
 #[test]
 fn bandit_compares_every_strategy_by_regret() {

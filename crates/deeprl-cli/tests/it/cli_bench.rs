@@ -1,11 +1,8 @@
 //! `deeprl bench` end to end on tiny budgets (speed itself is never asserted in tests).
 
 use std::path::PathBuf;
-use std::process::{Command, Output};
 
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
+use crate::common::deeprl;
 
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()

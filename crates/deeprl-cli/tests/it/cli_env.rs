@@ -3,9 +3,7 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
+use crate::common::deeprl;
 
 fn golden(name: &str) -> String {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deeprl-envs/tests/data/golden").join(name);

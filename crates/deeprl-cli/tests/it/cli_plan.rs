@@ -1,10 +1,6 @@
 //! `deeprl plan`, run as a user would.
 
-use std::process::{Command, Output};
-
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
+use crate::common::deeprl;
 
 #[test]
 fn cem_mpc_controls_pendulum_and_writes_a_gif() {

@@ -1,10 +1,8 @@
 //! `deeprl tabular`, run as a user would.
 
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
+use crate::common::deeprl;
 
 fn json_report(out: &Output) -> serde_json::Value {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

@@ -1,26 +1,13 @@
 //! `deeprl train / eval / render / plot / zoo` end to end on tiny runs.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
+use crate::common::{deeprl, stderr, stdout};
 
 /// A fresh temporary folder for one test.
 fn temp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("deeprl-cli-train-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
+    crate::common::temp(&format!("train-{name}"))
 }
 
 /// The only run directory under `runs`.

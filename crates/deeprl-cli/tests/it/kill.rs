@@ -7,25 +7,12 @@
 //! numbers after the resume differ (reliability issue: exact resume for every algorithm).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use rand::{RngExt, SeedableRng};
 
-fn deeprl(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deeprl")).args(args).output().expect("the deeprl binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn temp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("deeprl-cli-kill-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
-}
+use crate::common::{deeprl, stderr};
 
 /// One algorithm's kill test: a short run with frequent checkpoints.
 struct Case {
@@ -93,7 +80,7 @@ fn runs_killed_at_random_moments_evaluate_and_resume() {
     let mut mid_run = 0;
     for case in CASES {
         let reference = if case.exact {
-            let dir = temp(&format!("{}-reference", case.algo));
+            let dir = crate::common::temp(&format!("kill-{}-reference", case.algo));
             let out = deeprl(&train_args(case, dir.to_str().expect("utf-8")));
             assert!(out.status.success(), "{}: uninterrupted run failed: {}", case.algo, stderr(&out));
             Some(metrics_without_time(&only_run(&dir).expect("a run")))
@@ -101,7 +88,7 @@ fn runs_killed_at_random_moments_evaluate_and_resume() {
             None
         };
         for attempt in 0..3 {
-            let runs = temp(&format!("{}-{attempt}", case.algo));
+            let runs = crate::common::temp(&format!("kill-{}-{attempt}", case.algo));
             let delay = Duration::from_millis(rng.random_range(150..1500));
             let Some(run) = run_and_kill(case, &runs, delay) else { continue };
             let run_s = run.to_str().expect("utf-8");

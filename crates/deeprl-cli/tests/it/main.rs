@@ -7,4 +7,5 @@ mod cli_env;
 mod cli_plan;
 mod cli_tabular;
 mod cli_train;
+mod common;
 mod kill;

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 pub use crate::action::Action;
 use crate::error::{CoreError, Result};
 use crate::render::RgbFrame;
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::space::Space;
 use crate::tabular::TabularMdp;
 
@@ -145,6 +146,22 @@ pub trait Env: Send {
         Err(CoreError::Unsupported { env: self.spec().id.clone(), what: "setting the state".into() })
     }
 
+    /// Writes everything that decides this environment's future (physical state, episode
+    /// counters, random generator, running statistics) so that
+    /// [`load_snapshot`](Env::load_snapshot) continues it bit for bit; used for exact resume.
+    /// Wrappers write the inner environment's state, then their own.
+    fn save_snapshot(&self, _out: &mut SnapshotWriter) -> Result<()> {
+        Err(CoreError::Unsupported { env: self.spec().id.clone(), what: "saving its state for an exact resume".into() })
+    }
+
+    /// Restores what [`save_snapshot`](Env::save_snapshot) wrote.
+    fn load_snapshot(&mut self, _input: &mut SnapshotReader<'_>) -> Result<()> {
+        Err(CoreError::Unsupported {
+            env: self.spec().id.clone(),
+            what: "restoring its state for an exact resume".into(),
+        })
+    }
+
     /// A boxed copy of the environment (simulator state included), if it can be copied.
     /// Built-in environments all can; planners use this to look ahead.
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
@@ -200,6 +217,12 @@ impl Env for Box<dyn Env> {
     }
     fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
         (**self).set_state(state, obs)
+    }
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        (**self).save_snapshot(out)
+    }
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        (**self).load_snapshot(input)
     }
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
         (**self).boxed_clone()

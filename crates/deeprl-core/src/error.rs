@@ -64,6 +64,9 @@ pub enum CoreError {
         /// What is wrong.
         reason: String,
     },
+    /// A state snapshot that does not fit what reads it (see [`crate::snapshot`]).
+    #[error("state snapshot: {0}")]
+    Snapshot(String),
     /// A worker thread of a vectorized environment died.
     #[error("vector env worker {index} failed: {reason}")]
     Worker {

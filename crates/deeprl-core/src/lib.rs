@@ -19,6 +19,7 @@ pub mod render;
 pub mod resources;
 pub mod returns;
 pub mod seeding;
+pub mod snapshot;
 pub mod space;
 pub mod tabular;
 pub mod vec_env;

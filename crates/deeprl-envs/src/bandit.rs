@@ -149,6 +149,20 @@ macro_rules! bandit_env_common {
         fn boxed_clone(&self) -> Option<Box<dyn Env>> {
             Some(Box::new(self.clone()))
         }
+        fn save_snapshot(&self, out: &mut deeprl_core::snapshot::SnapshotWriter) -> Result<()> {
+            out.section(&self.core.spec.id);
+            out.usize(self.core.pulls);
+            out.bool(self.core.started);
+            out.rng(&self.core.rng);
+            Ok(())
+        }
+        fn load_snapshot(&mut self, input: &mut deeprl_core::snapshot::SnapshotReader<'_>) -> Result<()> {
+            input.section(&self.core.spec.id)?;
+            self.core.pulls = input.usize()?;
+            self.core.started = input.bool()?;
+            self.core.rng = input.rng()?;
+            Ok(())
+        }
         fn elapsed_steps(&self) -> Option<usize> {
             Some(self.core.pulls)
         }

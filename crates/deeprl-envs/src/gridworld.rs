@@ -11,6 +11,7 @@
 //! reward 0, as FrozenLake's holes and goal; wall cells are unreachable self-loops.
 
 use deeprl_core::render::{Rgb, RgbFrame};
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{CoreError, Env, EnvSpec, Result};
 
@@ -374,6 +375,14 @@ impl Env for GridWorld {
         let s = self.core.state_index();
         paint_agent(&mut frame, s / self.width, s % self.width, (side, side), AGENT);
         Some(frame)
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)
     }
 
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {

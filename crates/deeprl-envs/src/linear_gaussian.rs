@@ -13,6 +13,7 @@ use rand::SeedableRng;
 
 use deeprl_core::env::{check_action, check_state};
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::{BoxSpace, Space};
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
 
@@ -433,6 +434,26 @@ impl Env for LinearGaussian {
         self.t = 0;
         self.started = true;
         self.write_obs(obs)
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section(&self.spec.id);
+        out.f64s(&self.x);
+        out.f64s(&self.u);
+        out.usize(self.t);
+        out.bool(self.started);
+        out.rng(&self.rng);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section(&self.spec.id)?;
+        input.f64s_into(&mut self.x, "x")?;
+        input.f64s_into(&mut self.u, "u")?;
+        self.t = input.usize()?;
+        self.started = input.bool()?;
+        self.rng = input.rng()?;
+        Ok(())
     }
 
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {

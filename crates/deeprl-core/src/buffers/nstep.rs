@@ -1,6 +1,7 @@
 //! n-step transitions (notes §7.4): per-environment accumulation of the last `n` steps,
 //! emitted into ring-buffer storage with the discount actually applied.
 
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use rand::Rng;
 
 use super::{Batch, ReplayBuffer, Transition, TransitionBatch};
@@ -51,6 +52,39 @@ pub(crate) struct NStepAccumulator {
 }
 
 impl NStepAccumulator {
+    pub(crate) fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        out.section("NStepAccumulator");
+        out.usizes(&[self.config.n, self.config.num_envs, self.obs_dim, self.action_dim]);
+        out.f32s(&self.obs);
+        out.f32s(&self.actions);
+        out.f32s(&self.rewards);
+        out.usizes(&self.head);
+        out.usizes(&self.count);
+    }
+
+    pub(crate) fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("NStepAccumulator")?;
+        let shape = input.usizes()?;
+        let ours = [self.config.n, self.config.num_envs, self.obs_dim, self.action_dim];
+        if shape != ours {
+            return Err(CoreError::Snapshot(format!(
+                "an n-step queue of n/envs/obs_dim/action_dim {shape:?}, this run has {ours:?}"
+            )));
+        }
+        input.f32s_into(&mut self.obs, "n-step observations")?;
+        input.f32s_into(&mut self.actions, "n-step actions")?;
+        input.f32s_into(&mut self.rewards, "n-step rewards")?;
+        let (head, count) = (input.usizes()?, input.usizes()?);
+        input.check_len(head.len(), self.head.len(), "n-step ring positions")?;
+        input.check_len(count.len(), self.count.len(), "n-step pending counts")?;
+        if head.iter().chain(&count).any(|&v| v > self.config.n) {
+            return Err(CoreError::Snapshot("n-step ring positions out of range".into()));
+        }
+        self.head = head;
+        self.count = count;
+        Ok(())
+    }
+
     pub(crate) fn new(config: NStepConfig, obs_dim: usize, action_dim: usize) -> Result<Self> {
         config.validate()?;
         let slots = config.num_envs * config.n;
@@ -191,6 +225,18 @@ impl NStepReplayBuffer {
     /// Steps of environment `env` waiting for their n-step window.
     pub fn pending(&self, env: usize) -> usize {
         self.accumulator.pending(env)
+    }
+
+    /// Writes the stored transitions and the pending steps into a snapshot.
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        self.storage.save_snapshot(out);
+        self.accumulator.save_snapshot(out);
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.storage.load_snapshot(input)?;
+        self.accumulator.load_snapshot(input)
     }
 
     /// Discards all pending steps (e.g. after resetting the environments by hand).

@@ -1,6 +1,7 @@
 //! Proportional prioritized experience replay (Schaul et al., 2016, "Prioritized
 //! Experience Replay"), optionally over n-step transitions (as in Rainbow).
 
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use rand::{Rng, RngExt};
 
 use super::nstep::{NStepAccumulator, NStepConfig};
@@ -100,6 +101,51 @@ impl PrioritizedReplayBuffer {
             epsilon: config.epsilon,
             max_priority: 1.0,
         })
+    }
+
+    /// Writes the transitions, their priorities, β, the running maximum priority and any
+    /// pending n-step steps into a snapshot.
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        self.storage.save_snapshot(out);
+        out.section("Priorities");
+        let priorities: Vec<f64> = (0..self.storage.len()).map(|i| self.sums.get(i).unwrap_or(0.0)).collect();
+        out.f64s(&priorities);
+        out.f64(self.beta);
+        out.f64(self.max_priority);
+        out.bool(self.n_step.is_some());
+        if let Some(acc) = &self.n_step {
+            acc.save_snapshot(out);
+        }
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote into a buffer of the same
+    /// shape; the trees are rebuilt from the priorities (the same sums, bit for bit).
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.storage.load_snapshot(input)?;
+        input.section("Priorities")?;
+        let priorities = input.f64s()?;
+        input.check_len(priorities.len(), self.storage.len(), "priorities")?;
+        let capacity = self.storage.capacity();
+        self.sums = SumTree::new(capacity)?;
+        self.mins = MinTree::new(capacity)?;
+        for (i, &p) in priorities.iter().enumerate() {
+            self.sums.set(i, p)?;
+            self.mins.set(i, p)?;
+        }
+        self.beta = input.f64()?;
+        check_beta(self.beta)?;
+        self.max_priority = input.f64()?;
+        let has_n_step = input.bool()?;
+        match (&mut self.n_step, has_n_step) {
+            (Some(acc), true) => acc.load_snapshot(input)?,
+            (None, false) => {}
+            _ => {
+                return Err(CoreError::Snapshot(
+                    "n-step prioritized replay saved into a one-step buffer or the reverse".into(),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The underlying transition storage.

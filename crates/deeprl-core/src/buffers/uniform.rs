@@ -1,5 +1,6 @@
 //! The uniform ring buffer, also the storage under the n-step and prioritized buffers.
 
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use std::mem::size_of;
 
 use rand::{Rng, RngExt};
@@ -36,6 +37,40 @@ const TRUNCATED_BIT: u8 = 2;
 
 impl ReplayBuffer {
     /// An empty buffer for `capacity` transitions with `obs_dim`-value observations and
+    /// Writes the held transitions (oldest slots included, nothing past `len`) and the ring
+    /// position into a snapshot.
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        out.section("ReplayBuffer");
+        out.usizes(&[self.capacity, self.obs_dim, self.action_dim, usize::from(self.with_discounts)]);
+        out.usize(self.next_slot);
+        out.usize(self.len);
+        out.f32s(&self.rows[..self.len * self.row_len]);
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote into a buffer of the same
+    /// shape (capacity, widths).
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("ReplayBuffer")?;
+        let shape = input.usizes()?;
+        let ours = [self.capacity, self.obs_dim, self.action_dim, usize::from(self.with_discounts)];
+        if shape != ours {
+            return Err(CoreError::Snapshot(format!(
+                "a replay buffer of capacity/obs_dim/action_dim/discounts {shape:?}, this run has {ours:?}"
+            )));
+        }
+        let next_slot = input.usize()?;
+        let len = input.usize()?;
+        if len > self.capacity || next_slot >= self.capacity || (len < self.capacity && next_slot != len) {
+            return Err(CoreError::Snapshot(format!(
+                "replay buffer position {next_slot} and length {len} are inconsistent"
+            )));
+        }
+        input.f32s_into(&mut self.rows[..len * self.row_len], "replay buffer rows")?;
+        self.next_slot = next_slot;
+        self.len = len;
+        Ok(())
+    }
+
     /// `action_dim`-value flat actions (1 for a discrete action). All memory is allocated here.
     pub fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> Result<Self> {
         Self::allocate(capacity, obs_dim, action_dim, false)

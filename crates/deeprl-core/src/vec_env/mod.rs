@@ -24,6 +24,7 @@ pub use threaded::ThreadedVecEnv;
 
 use crate::env::{Action, EnvSpec};
 use crate::error::{CoreError, Result};
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::space::Space;
 
 /// One episode that ended during the last step.
@@ -179,6 +180,15 @@ pub trait VecEnv: Send {
 
     /// The result of the last `reset` or `step`.
     fn batch(&self) -> &VecBatch;
+
+    /// Writes every environment's state, the current observations and the running episode
+    /// counters, for an exact resume (see [`Env::save_snapshot`]).
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()>;
+
+    /// Restores what [`save_snapshot`](VecEnv::save_snapshot) wrote; afterwards
+    /// [`batch`](VecEnv::batch)'s observations are the saved ones and the vector steps on
+    /// from them.
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()>;
 }
 
 impl VecEnv for Box<dyn VecEnv> {
@@ -205,6 +215,12 @@ impl VecEnv for Box<dyn VecEnv> {
     }
     fn batch(&self) -> &VecBatch {
         (**self).batch()
+    }
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        (**self).save_snapshot(out)
+    }
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        (**self).load_snapshot(input)
     }
 }
 

@@ -3,6 +3,7 @@
 use crate::env::{Action, Env, EnvSpec, check_action};
 use crate::error::{CoreError, Result};
 use crate::seeding::SeedSequence;
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::space::Space;
 use crate::vec_env::{FinishedEpisode, VecBatch, VecEnv, tag_env_index};
 
@@ -183,5 +184,43 @@ impl<E: Env> VecEnv for SyncVecEnv<E> {
 
     fn batch(&self) -> &VecBatch {
         &self.batch
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        if self.needs_reset {
+            return Err(CoreError::NeedsReset {
+                env: self.spec.id.clone(),
+                reason: "a vector env that needs a reset has no state to save".into(),
+            });
+        }
+        out.section("SyncVecEnv");
+        out.usize(self.envs.len());
+        for (i, env) in self.envs.iter().enumerate() {
+            env.save_snapshot(out).map_err(|e| tag_env_index(e, self.offset + i))?;
+        }
+        out.f32s(&self.batch.obs);
+        out.f64s(&self.episode_returns);
+        out.usizes(&self.episode_lengths);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.needs_reset = true;
+        input.section("SyncVecEnv")?;
+        let n = input.usize()?;
+        input.check_len(n, self.envs.len(), "environments in the vector")?;
+        for (i, env) in self.envs.iter_mut().enumerate() {
+            env.load_snapshot(input).map_err(|e| tag_env_index(e, self.offset + i))?;
+        }
+        self.batch.clear_step();
+        input.f32s_into(&mut self.batch.obs, "current observations")?;
+        let returns = input.f64s()?;
+        let lengths = input.usizes()?;
+        input.check_len(returns.len(), self.envs.len(), "running episode returns")?;
+        input.check_len(lengths.len(), self.envs.len(), "running episode lengths")?;
+        self.episode_returns = returns;
+        self.episode_lengths = lengths;
+        self.needs_reset = false;
+        Ok(())
     }
 }

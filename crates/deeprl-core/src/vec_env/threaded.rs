@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use crate::env::{Action, Env, EnvSpec};
 use crate::error::{CoreError, Result};
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::space::Space;
 use crate::vec_env::{SyncVecEnv, VecBatch, VecEnv};
 
@@ -341,6 +342,39 @@ impl<E: Env + 'static> VecEnv for ThreadedVecEnv<E> {
 
     fn batch(&self) -> &VecBatch {
         &self.batch
+    }
+
+    /// Saves each slice in environment order (workers are idle between commands, so their
+    /// environments are read under the lock); the result equals `SyncVecEnv`'s sections.
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section("ThreadedVecEnv");
+        out.usize(self.workers.len() + 1);
+        self.local.envs.save_snapshot(out)?;
+        for worker in &self.workers {
+            worker.lock()?.envs.save_snapshot(out)?;
+        }
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("ThreadedVecEnv")?;
+        let slices = input.usize()?;
+        input.check_len(
+            slices,
+            self.workers.len() + 1,
+            "stepping threads (use the same --threads as the saved run)",
+        )?;
+        self.local.envs.load_snapshot(input)?;
+        for worker in &self.workers {
+            worker.lock()?.envs.load_snapshot(input)?;
+        }
+        self.batch.clear_step();
+        self.batch.copy_part(0, self.local.envs.batch());
+        for worker in &self.workers {
+            let shared = worker.lock()?;
+            self.batch.copy_part(worker.first, shared.envs.batch());
+        }
+        Ok(())
     }
 }
 

@@ -61,7 +61,18 @@ impl<E: Env> ClipAction<E> {
 }
 
 impl<E: Env> Env for ClipAction<E> {
-    forward_env!(spec, observation_space, render, state, set_state, elapsed_steps, last_episode, mdp, tabular_state);
+    forward_env!(
+        spec,
+        observation_space,
+        render,
+        state,
+        set_state,
+        elapsed_steps,
+        last_episode,
+        mdp,
+        tabular_state,
+        snapshot
+    );
 
     fn action_space(&self) -> &Space {
         &self.action_space
@@ -174,7 +185,18 @@ impl<E: Env> RescaleAction<E> {
 }
 
 impl<E: Env> Env for RescaleAction<E> {
-    forward_env!(spec, observation_space, render, state, set_state, elapsed_steps, last_episode, mdp, tabular_state);
+    forward_env!(
+        spec,
+        observation_space,
+        render,
+        state,
+        set_state,
+        elapsed_steps,
+        last_episode,
+        mdp,
+        tabular_state,
+        snapshot
+    );
 
     fn action_space(&self) -> &Space {
         &self.action_space

@@ -55,6 +55,14 @@ macro_rules! forward_env {
     (@mdp) => {
         fn mdp(&self) -> Option<&$crate::tabular::TabularMdp> { self.inner.mdp() }
     };
+    (@snapshot) => {
+        fn save_snapshot(&self, out: &mut $crate::snapshot::SnapshotWriter) -> $crate::error::Result<()> {
+            self.inner.save_snapshot(out)
+        }
+        fn load_snapshot(&mut self, input: &mut $crate::snapshot::SnapshotReader<'_>) -> $crate::error::Result<()> {
+            self.inner.load_snapshot(input)
+        }
+    };
     (@tabular_state) => {
         fn tabular_state(&self) -> Option<usize> { self.inner.tabular_state() }
     };

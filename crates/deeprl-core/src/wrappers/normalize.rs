@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{Action, Env, StepOutcome};
 use crate::error::{CoreError, Result};
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::space::{BoxSpace, Space};
 use crate::wrappers::forward_env;
 
@@ -36,6 +37,21 @@ impl RunningMeanStd {
     /// Number of coordinates.
     pub fn dim(&self) -> usize {
         self.mean.len()
+    }
+
+    /// Writes the statistics into a snapshot.
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        out.f64s(&self.mean);
+        out.f64s(&self.var);
+        out.f64(self.count);
+    }
+
+    /// Reads statistics of the same width back.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.f64s_into(&mut self.mean, "running mean")?;
+        input.f64s_into(&mut self.var, "running variance")?;
+        self.count = input.f64()?;
+        Ok(())
     }
 
     /// Checks that the statistics describe `dim` coordinates with finite mean, finite
@@ -261,6 +277,22 @@ impl<E: Env> Env for NormalizeObservation<E> {
         Ok(outcome)
     }
 
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.inner.save_snapshot(out)?;
+        out.section("NormalizeObservation");
+        self.rms.save_snapshot(out);
+        out.bool(self.training);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.inner.load_snapshot(input)?;
+        input.section("NormalizeObservation")?;
+        self.rms.load_snapshot(input)?;
+        self.training = input.bool()?;
+        Ok(())
+    }
+
     /// Sets the inner state; the observation is normalised without updating statistics.
     fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
         self.inner.set_state(state, obs)?;
@@ -398,6 +430,24 @@ impl<E: Env> Env for NormalizeReward<E> {
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         self.inner.reset_into(seed, obs)
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.inner.save_snapshot(out)?;
+        out.section("NormalizeReward");
+        self.rms.save_snapshot(out);
+        out.f64(self.discounted_return);
+        out.bool(self.training);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.inner.load_snapshot(input)?;
+        input.section("NormalizeReward")?;
+        self.rms.load_snapshot(input)?;
+        self.discounted_return = input.f64()?;
+        self.training = input.bool()?;
+        Ok(())
     }
 
     fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome> {

@@ -2,6 +2,7 @@
 
 use crate::env::{Action, Env, StepOutcome};
 use crate::error::{CoreError, Result};
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::space::{BoxSpace, Space};
 use crate::wrappers::forward_env;
 
@@ -181,6 +182,24 @@ impl<E: Env> Env for FrameStack<E> {
         Ok(outcome)
     }
 
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.inner.save_snapshot(out)?;
+        out.section("FrameStack");
+        out.f32s(&self.frames);
+        out.usize(self.next);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.inner.load_snapshot(input)?;
+        input.section("FrameStack")?;
+        input.f32s_into(&mut self.frames, "FrameStack frames")?;
+        let next = input.usize()?;
+        input.check_len(next.min(self.stack), next, "FrameStack slot")?;
+        self.next = next % self.stack;
+        Ok(())
+    }
+
     /// Sets the inner state and restarts the history from its observation, as a reset.
     fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
         check_obs_len(&self.inner.spec().id, obs, self.stack * self.frame_dim)?;
@@ -259,7 +278,7 @@ impl<E: Env> FlattenObservation<E> {
 }
 
 impl<E: Env> Env for FlattenObservation<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state);
+    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, snapshot);
 
     fn observation_space(&self) -> &Space {
         &self.observation_space
@@ -348,7 +367,7 @@ impl<E: Env> OneHot<E> {
 }
 
 impl<E: Env> Env for OneHot<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state);
+    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, snapshot);
 
     fn observation_space(&self) -> &Space {
         &self.observation_space

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::env::{Action, Env, StepOutcome};
 use crate::error::Result;
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::wrappers::forward_env;
 
 /// Return and length of one finished episode.
@@ -130,6 +131,40 @@ impl<E: Env> Env for RecordEpisodeStatistics<E> {
 
     fn last_episode(&self) -> Option<(f64, usize)> {
         self.last.map(|s| (s.episode_return, s.length))
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.inner.save_snapshot(out)?;
+        out.section("RecordEpisodeStatistics");
+        out.f64(self.episode_return);
+        out.usize(self.episode_length);
+        out.usize(self.episode_count);
+        // The last episode first (if any), then the history, oldest first.
+        let episodes: Vec<EpisodeStats> = self.last.iter().chain(&self.history).copied().collect();
+        out.bool(self.last.is_some());
+        out.f64s(&episodes.iter().map(|e| e.episode_return).collect::<Vec<_>>());
+        out.usizes(&episodes.iter().map(|e| e.length).collect::<Vec<_>>());
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.inner.load_snapshot(input)?;
+        input.section("RecordEpisodeStatistics")?;
+        self.episode_return = input.f64()?;
+        self.episode_length = input.usize()?;
+        self.episode_count = input.usize()?;
+        let has_last = input.bool()?;
+        let returns = input.f64s()?;
+        let lengths = input.usizes()?;
+        input.check_len(lengths.len(), returns.len(), "recorded episode lengths")?;
+        let mut episodes =
+            returns.into_iter().zip(lengths).map(|(episode_return, length)| EpisodeStats { episode_return, length });
+        self.last = if has_last { episodes.next() } else { None };
+        self.history = episodes.collect();
+        while self.history.len() > self.capacity {
+            self.history.pop_front();
+        }
+        Ok(())
     }
 
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {

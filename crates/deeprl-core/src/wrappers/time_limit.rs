@@ -2,6 +2,7 @@
 
 use crate::env::{Action, Env, EnvSpec, StepOutcome};
 use crate::error::Result;
+use crate::snapshot::{SnapshotReader, SnapshotWriter};
 use crate::wrappers::forward_env;
 
 /// Sets `truncated` once an episode has run `max_episode_steps` steps, as Gymnasium's
@@ -56,6 +57,20 @@ impl<E: Env> Env for TimeLimit<E> {
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         self.inner.reset_into(seed, obs)?;
         self.elapsed = 0;
+        Ok(())
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.inner.save_snapshot(out)?;
+        out.section("TimeLimit");
+        out.usize(self.elapsed);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.inner.load_snapshot(input)?;
+        input.section("TimeLimit")?;
+        self.elapsed = input.usize()?;
         Ok(())
     }
 

@@ -74,7 +74,7 @@ impl<E: fmt::Debug> fmt::Debug for TransformObservation<E> {
 }
 
 impl<E: Env> Env for TransformObservation<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state);
+    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, snapshot);
 
     fn observation_space(&self) -> &Space {
         &self.observation_space
@@ -154,7 +154,8 @@ impl<E: Env> Env for TransformReward<E> {
         elapsed_steps,
         last_episode,
         mdp,
-        tabular_state
+        tabular_state,
+        snapshot
     );
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {

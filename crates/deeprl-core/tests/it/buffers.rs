@@ -413,3 +413,59 @@ fn prioritized_n_step_buffer_fills_discounts() {
         assert!((batch.weights[k] - 1.0).abs() < 1e-6);
     }
 }
+
+fn batch_bits(b: &Batch) -> Vec<u32> {
+    [&b.obs, &b.actions, &b.rewards, &b.next_obs, &b.terminated, &b.truncated, &b.discounts, &b.weights]
+        .iter()
+        .flat_map(|v| v.iter().map(|x| x.to_bits()))
+        .chain(b.indices.iter().map(|&i| i as u32))
+        .collect()
+}
+
+/// A prioritized n-step buffer part-way through its ring, with steps pending, continues bit
+/// for bit from a snapshot: same samples, same priorities after updates, same emitted
+/// transitions when the pending steps complete.
+#[test]
+fn buffers_continue_bit_for_bit_from_a_snapshot() {
+    use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
+    let config = PrioritizedConfig { alpha: 0.6, beta: 0.4, epsilon: 1e-3 };
+    let n_step = NStepConfig { n: 3, gamma: 0.9, num_envs: 2 };
+    let make = || PrioritizedReplayBuffer::with_n_step(16, 2, 1, config, n_step).unwrap();
+    let mut rng = rng_from_seed(9);
+    let feed = |buffer: &mut PrioritizedReplayBuffer, rng: &mut rand_chacha::ChaCha8Rng, steps: usize| {
+        for t in 0..steps {
+            let obs = [rng.random::<f32>(), t as f32];
+            let next = [rng.random::<f32>(), t as f32 + 1.0];
+            let end = rng.random::<f64>() < 0.1;
+            buffer.add(t % 2, &step(&obs, &next, rng.random(), end, false)).unwrap();
+        }
+    };
+    let mut buffer = make();
+    feed(&mut buffer, &mut rng, 41);
+    let b = buffer.sample(6, &mut rng).unwrap();
+    buffer.update_priorities(&b.indices, &[0.3, 2.0, 0.01, 5.0, 1.0, 0.7]).unwrap();
+    buffer.set_beta(0.55).unwrap();
+    let mut w = SnapshotWriter::new();
+    buffer.save_snapshot(&mut w);
+    let bytes = w.into_bytes();
+    let mut restored = make();
+    let mut r = SnapshotReader::new(&bytes);
+    restored.load_snapshot(&mut r).unwrap();
+    r.finish().unwrap();
+    for buffer in [&mut buffer, &mut restored] {
+        let mut rng = rng_from_seed(10);
+        feed(buffer, &mut rng, 7);
+        let b = buffer.sample(8, &mut rng).unwrap();
+        buffer.update_priorities(&b.indices, &[1.0; 8]).unwrap();
+    }
+    let mut rng_a = rng_from_seed(11);
+    let mut rng_b = rng_from_seed(11);
+    assert_eq!(
+        batch_bits(&buffer.sample(32, &mut rng_a).unwrap()),
+        batch_bits(&restored.sample(32, &mut rng_b).unwrap())
+    );
+    // A snapshot of another shape is refused.
+    let mut other = PrioritizedReplayBuffer::with_n_step(32, 2, 1, config, n_step).unwrap();
+    let err = other.load_snapshot(&mut SnapshotReader::new(&bytes)).unwrap_err().to_string();
+    assert!(err.contains("capacity"), "{err}");
+}

@@ -7,6 +7,7 @@ use std::f64::consts::PI;
 use deeprl_core::env::check_state;
 use deeprl_core::render::RgbFrame;
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Env, EnvSpec, Result, Space, StepOutcome};
 
@@ -218,6 +219,22 @@ impl Env for Acrobot {
         self.state.copy_from_slice(state);
         self.ready = true;
         self.write_obs(obs);
+        Ok(())
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section(&self.spec.id);
+        out.f64s(&self.state);
+        out.bool(self.ready);
+        out.rng(&self.rng);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section(&self.spec.id)?;
+        input.f64s_into(&mut self.state, "state")?;
+        self.ready = input.bool()?;
+        self.rng = input.rng()?;
         Ok(())
     }
 

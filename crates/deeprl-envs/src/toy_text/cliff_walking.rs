@@ -3,6 +3,7 @@
 //! -100 and sends the walker back to the start (the episode goes on).
 
 use deeprl_core::render::{Rgb, RgbFrame};
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{Env, EnvSpec, Result};
 
@@ -110,6 +111,14 @@ impl Env for CliffWalking {
         let s = self.core.state_index();
         paint_agent(&mut frame, s / NCOL, s % NCOL, CELL, AGENT);
         Some(frame)
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)
     }
 
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {

@@ -5,6 +5,7 @@ use rand::RngExt;
 
 use deeprl_core::render::{Rgb, RgbFrame};
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{CoreError, Env, EnvSpec, Result};
 
@@ -280,6 +281,14 @@ impl Env for FrozenLake {
         let colour = if self.desc[r][c] == b'H' { AGENT_IN_HOLE } else { AGENT };
         paint_agent(&mut frame, r, c, cell, colour);
         Some(frame)
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)
     }
 
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {

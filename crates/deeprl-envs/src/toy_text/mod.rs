@@ -23,6 +23,7 @@ use rand::{RngExt, SeedableRng};
 use deeprl_core::env::check_action;
 use deeprl_core::render::{Rgb, RgbFrame};
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::Space;
 use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
@@ -211,6 +212,24 @@ impl Env for TabularEnv {
         self.set_state_index(s)?;
         self.write_obs(obs)
     }
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section(&self.spec.id);
+        out.usize(self.state);
+        out.bool(self.started);
+        out.opt_u64(self.last_action.map(|v| v as u64));
+        out.rng(&self.rng);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section(&self.spec.id)?;
+        self.state = input.usize()?;
+        self.started = input.bool()?;
+        self.last_action = input.opt_u64()?.map(|v| v as usize);
+        self.rng = input.rng()?;
+        Ok(())
+    }
+
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
         Some(Box::new(self.clone()))
     }

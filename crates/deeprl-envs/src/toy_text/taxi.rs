@@ -4,6 +4,7 @@
 use rand::RngExt;
 
 use deeprl_core::render::{Rgb, RgbFrame};
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::tabular::{TabularMdp, Transition};
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, StepOutcome};
 
@@ -331,6 +332,18 @@ impl Env for Taxi {
             frame.fill_rect(x0, y0, x1, y1, WALL);
         }
         Some(frame)
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)?;
+        out.bool(self.fickle_step);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)?;
+        self.fickle_step = input.bool()?;
+        Ok(())
     }
 
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {

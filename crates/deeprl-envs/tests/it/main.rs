@@ -4,4 +4,5 @@ mod classic_golden;
 mod mujoco_golden;
 mod registry;
 mod simple_envs;
+mod snapshot;
 mod toy_text_golden;

@@ -35,7 +35,7 @@ use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
 use crate::harness::{
     Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, TrainContext,
-    TrainOptions, TrainSummary, load_config, train,
+    TrainOptions, TrainSummary, ResumeKind, load_config, load_resume_state, train,
 };
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
@@ -254,6 +254,9 @@ pub struct TrainRequest {
     pub keep_checkpoints: usize,
     /// Whether to use the zoo preset for the environment, if there is one.
     pub use_zoo: bool,
+    /// Whether checkpoints hold the run-time state (environments, replay buffer) that makes
+    /// `--resume` exact; off saves disk, and a resume then restarts the environments.
+    pub resume_state: bool,
 }
 
 impl TrainRequest {
@@ -277,6 +280,7 @@ impl TrainRequest {
             checkpoint_every: 50_000,
             keep_checkpoints: 3,
             use_zoo: true,
+            resume_state: true,
         }
     }
 
@@ -330,6 +334,13 @@ pub struct TrainInfo {
     pub keep_checkpoints: usize,
     /// Whether the environment was user-supplied (not in the registry).
     pub custom_env: bool,
+    /// Whether checkpoints hold the exact-resume state (runs from before it existed: yes).
+    #[serde(default = "default_true")]
+    pub resume_state: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 impl TrainInfo {
@@ -390,9 +401,13 @@ where
             let latest = run
                 .latest_checkpoint()?
                 .ok_or_else(|| HarnessError::parse(run.checkpoints_dir(), "no complete checkpoint to resume from"))?;
-            let agent = load(&latest.path, &env_fn)?;
+            let mut agent = load(&latest.path, &env_fn)?;
+            let how = match load_resume_state(&mut agent, &latest.path)? {
+                ResumeKind::Exact => "exact: environments and buffers restored".to_string(),
+                ResumeKind::Approximate(why) => format!("approximate, environments restart: {why}"),
+            };
             if request.progress != ProgressMode::Silent {
-                eprintln!("resuming from {} (step {})", latest.path.display(), latest.meta.step);
+                eprintln!("resuming from {} (step {}; {how})", latest.path.display(), latest.meta.step);
             }
             if let Some(steps) = request.steps {
                 // Refused before train.json is touched: a bad request changes nothing.
@@ -433,6 +448,7 @@ where
                 checkpoint_every: request.checkpoint_every,
                 keep_checkpoints: request.keep_checkpoints,
                 custom_env: request.env_fn.is_some(),
+                resume_state: request.resume_state,
             };
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
             (run, info, agent, None, env_fn)
@@ -442,6 +458,7 @@ where
     let previous_best = if request.resume.is_some() { run.best_eval_return()? } else { None };
     let mut options = TrainOptions::new(info.total_steps);
     options.progress = request.progress;
+    options.resume_state = info.resume_state;
     let mut ctx = match &resumed {
         Some(checkpoint) => TrainContext::resume_run(run, options, checkpoint)?,
         None => TrainContext::for_run(run, options)?,

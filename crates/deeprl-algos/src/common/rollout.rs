@@ -12,6 +12,7 @@
 //! both clipped to ±10 by default). Their statistics are serialisable so checkpoints keep them
 //! and evaluation uses the same normalisation as training.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::returns::{Rollout, gae_into, n_step_targets_into};
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::space::Space;
@@ -428,6 +429,28 @@ impl RolloutCollector {
         if let Some(norm) = &self.obs_norm {
             norm.normalize(obs);
         }
+    }
+
+    /// Writes the environments and the observations they hold now (for an exact resume; the
+    /// normalisers' statistics are saved with the checkpoint).
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        if !self.started {
+            return Err(HarnessError::InvalidArgument("the rollout has not started; nothing to save".into()));
+        }
+        out.section("RolloutCollector");
+        self.venv.save_snapshot(out)?;
+        out.f32s(&self.obs);
+        Ok(())
+    }
+
+    /// Restores what [`save_snapshot`](Self::save_snapshot) wrote; the next `collect`
+    /// continues from the saved observations without a reset.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("RolloutCollector")?;
+        self.venv.load_snapshot(input)?;
+        input.f32s_into(&mut self.obs, "the collector's observations")?;
+        self.started = true;
+        Ok(())
     }
 
     /// Resets every environment (environment `i` seeded from `seed` as

@@ -7,6 +7,7 @@
 //! This is TD3 with one critic, no target smoothing and no update delay (as SB3 defines DDPG),
 //! so the agent is a [`Td3`] built with those settings; its config has only DDPG's keys.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::{Action, Env};
@@ -169,5 +170,13 @@ impl Agent for Ddpg {
 
     fn save(&self, dir: &Path) -> Result<()> {
         self.inner.save(dir)
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.inner.save_resume_state(out)
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.inner.load_resume_state(input)
     }
 }

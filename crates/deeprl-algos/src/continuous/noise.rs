@@ -38,6 +38,19 @@ pub struct OrnsteinUhlenbeck {
 }
 
 impl OrnsteinUhlenbeck {
+    /// Sets the current value (restoring a snapshot); errors on a width mismatch.
+    pub fn set_state(&mut self, state: &[f32]) -> Result<()> {
+        if state.len() != self.state.len() {
+            return Err(HarnessError::InvalidArgument(format!(
+                "OU noise of {} values restored into {}",
+                state.len(),
+                self.state.len()
+            )));
+        }
+        self.state.copy_from_slice(state);
+        Ok(())
+    }
+
     /// The process for `dim` coordinates with scale `sigma`, rate `theta` and step `dt`
     /// (finite, σ ≥ 0, θ, dt > 0 and θ dt ≤ 1), starting at zero.
     pub fn new(dim: usize, sigma: f64, theta: f64, dt: f64) -> Result<Self> {

@@ -14,6 +14,7 @@
 //! log(1 − tanh² u) = 2 (log 2 − u − softplus(−2u)) (as [`deeprl_nn::TanhGaussian`]).
 //! The loop follows SB3's `SAC` (uniform warm-up, train every step, log σ clamped to [−20, 2]).
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence};
@@ -969,5 +970,24 @@ impl Agent for Sac {
         let mut own = serde_json::Map::new();
         own.insert("adam_steps".into(), adam_steps.into());
         self.core.save(dir, &self.weight_set()?, &self.config_toml, own)
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)?;
+        // gSDE's exploration matrix is held between resamples.
+        out.f32s(self.sde.as_ref().map(|sde| &sde.explore_w[..]).unwrap_or(&[]));
+        out.bool(self.resample_explore);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)?;
+        let explore_w = input.f32s()?;
+        if let Some(sde) = &mut self.sde {
+            input.check_len(explore_w.len(), sde.explore_w.len(), "gSDE exploration matrix")?;
+            sde.explore_w = explore_w;
+        }
+        self.resample_explore = input.bool()?;
+        Ok(())
     }
 }

@@ -16,6 +16,7 @@
 //! With two threads (`--threads 2`) each gradient step splits its minibatch's rows between the
 //! two cores, phase by phase (targets, critics, actor), each half into its own partial gradient.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::buffers::Batch;
@@ -816,5 +817,20 @@ impl Agent for Td3 {
         let critic_steps: Vec<u64> = self.critic_adams.iter().map(|a| a.steps()).collect();
         own.insert("critic_adam_steps".into(), critic_steps.into());
         self.core.save(dir, &self.weight_set()?, &self.config_toml, own)
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)?;
+        out.f32s(self.ou_noise.as_ref().map(|ou| ou.state()).unwrap_or(&[]));
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)?;
+        let ou = input.f32s()?;
+        if let Some(noise) = &mut self.ou_noise {
+            noise.set_state(&ou)?;
+        }
+        Ok(())
     }
 }

@@ -35,6 +35,7 @@
 //! [`TrainContext`] bundles the metrics logger, the progress display, the callbacks, the run
 //! directory and the stop flags; the concrete callbacks are in [`super::callbacks`].
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::Action;
 use std::collections::VecDeque;
 use std::ops::ControlFlow;
@@ -138,6 +139,8 @@ pub struct CallbackContext<'a> {
     pub episodes: &'a EpisodeStats,
     /// The progress display (for messages that must not break the bar).
     pub progress: &'a Progress,
+    /// Whether checkpoints hold the exact-resume state.
+    pub resume_state: bool,
 }
 
 impl CallbackContext<'_> {
@@ -156,7 +159,12 @@ impl CallbackContext<'_> {
             log_mark,
         };
         let agent = &*self.agent;
-        run.save_checkpoint(&meta, |dir| agent.save(dir)).map(Some)
+        let resume_state = self.resume_state;
+        run.save_checkpoint(&meta, |dir| {
+            agent.save(dir)?;
+            if resume_state { save_resume_state(agent, dir) } else { Ok(()) }
+        })
+        .map(Some)
     }
 }
 
@@ -193,6 +201,9 @@ pub struct TrainOptions {
     /// Whether [`TrainContext::finish`] writes the `final` checkpoint (when there is a run
     /// directory).
     pub save_final: bool,
+    /// Whether checkpoints also hold the run-time state an exact resume needs (environments
+    /// mid-episode, replay buffer, collector counters; see [`Agent::save_resume_state`]).
+    pub resume_state: bool,
 }
 
 impl TrainOptions {
@@ -207,6 +218,7 @@ impl TrainOptions {
             return_window: 100,
             stop_on_ctrl_c: true,
             save_final: true,
+            resume_state: true,
         }
     }
 }
@@ -408,6 +420,7 @@ impl TrainContext {
                 run_dir: self.run_dir.as_ref(),
                 episodes: &self.episodes,
                 progress: &self.progress,
+                resume_state: self.options.resume_state,
             };
             for callback in &mut self.callbacks {
                 if let ControlFlow::Break(reason) = callback.on_step(&mut cb_ctx)? {
@@ -448,6 +461,7 @@ impl TrainContext {
             run_dir: self.run_dir.as_ref(),
             episodes: &self.episodes,
             progress: &self.progress,
+            resume_state: self.options.resume_state,
         };
         cb_ctx.save_checkpoint(kind, None)
     }
@@ -466,6 +480,7 @@ impl TrainContext {
                 run_dir: self.run_dir.as_ref(),
                 episodes: &self.episodes,
                 progress: &self.progress,
+                resume_state: self.options.resume_state,
             };
             for callback in &mut self.callbacks {
                 callback.on_end(&mut cb_ctx)?;
@@ -533,6 +548,65 @@ pub trait Agent {
     /// Writes everything `load` needs (weights, config, normalisation statistics, step count)
     /// into the existing, empty folder `dir`.
     fn save(&self, dir: &Path) -> Result<()>;
+
+    /// Writes what an exact resume needs beyond [`save`](Agent::save): the environments
+    /// mid-episode, the current observations, the replay buffer, collector counters. The
+    /// harness stores it beside the checkpoint ([`RESUME_STATE_FILE`]); an agent (or an
+    /// environment) that cannot says why, and its resume is approximate.
+    fn save_resume_state(&self, _out: &mut SnapshotWriter) -> Result<()> {
+        Err(HarnessError::InvalidArgument(format!("{} does not save its run-time state", self.algo_name())))
+    }
+
+    /// Restores what [`save_resume_state`](Agent::save_resume_state) wrote, after the agent
+    /// was loaded from the same checkpoint.
+    fn load_resume_state(&mut self, _input: &mut SnapshotReader<'_>) -> Result<()> {
+        Err(HarnessError::InvalidArgument(format!("{} does not restore run-time state", self.algo_name())))
+    }
+}
+
+/// The file of a checkpoint holding [`Agent::save_resume_state`]'s snapshot.
+pub const RESUME_STATE_FILE: &str = "resume_state.bin";
+/// Written instead of [`RESUME_STATE_FILE`] when the state could not be saved: why.
+pub const RESUME_STATE_MISSING_FILE: &str = "resume_state.missing";
+
+/// Saves `agent`'s resume state into the checkpoint folder `dir`; an agent or environment
+/// that cannot save it leaves a note saying why instead (the checkpoint itself is fine).
+pub fn save_resume_state(agent: &dyn Agent, dir: &Path) -> Result<()> {
+    let mut out = SnapshotWriter::new();
+    match agent.save_resume_state(&mut out) {
+        Ok(()) => Ok(deeprl_core::snapshot::write_file(&dir.join(RESUME_STATE_FILE), &out.into_bytes())?),
+        Err(e) => std::fs::write(dir.join(RESUME_STATE_MISSING_FILE), format!("{e}\n"))
+            .map_err(|io| HarnessError::io(&dir.join(RESUME_STATE_MISSING_FILE), io)),
+    }
+}
+
+/// How a resumed agent continues: exactly (its run-time state was restored) or not, and why.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum ResumeKind {
+    /// The checkpoint's run-time state was restored: the run continues bit for bit.
+    Exact,
+    /// Only weights and counters were restored; environments restart (the reason says why).
+    Approximate(String),
+}
+
+/// Restores the resume state saved in the checkpoint folder `dir` into `agent` (loaded from
+/// the same checkpoint). A corrupt or mismatched state is an error: it is refused, never
+/// half-applied into a run that then looks exact.
+pub fn load_resume_state(agent: &mut dyn Agent, dir: &Path) -> Result<ResumeKind> {
+    let path = dir.join(RESUME_STATE_FILE);
+    if !path.exists() {
+        let why = std::fs::read_to_string(dir.join(RESUME_STATE_MISSING_FILE))
+            .map(|s| s.trim().to_string())
+            .unwrap_or_else(|_| "the checkpoint holds no run-time state".into());
+        return Ok(ResumeKind::Approximate(why));
+    }
+    let bytes = deeprl_core::snapshot::read_file(&path)?;
+    let mut input = SnapshotReader::new(&bytes);
+    agent
+        .load_resume_state(&mut input)
+        .and_then(|()| Ok(input.finish()?))
+        .map_err(|e| HarnessError::parse(&path, format!("cannot restore the run-time state: {e}")))?;
+    Ok(ResumeKind::Exact)
 }
 
 /// Fires when `step` reaches the next multiple of a period.

@@ -722,6 +722,13 @@ impl Agent for Bc {
     /// Trains on the dataset until `total_steps` gradient updates, logging `train/loss` and
     /// calling `ctx.on_step` every 100 updates.
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        // A checkpoint keeps the file's name, not its contents: a resumed run reads it again.
+        if self.dataset.is_none() && !self.config.dataset.is_empty() {
+            let path = Path::new(&self.config.dataset);
+            let data =
+                Demonstrations::load_for_spaces(path, &self.env_id, &self.observation_space, &self.action_space)?;
+            self.set_dataset(data)?;
+        }
         let data = self.dataset.take().ok_or_else(|| {
             HarnessError::InvalidArgument("BC needs demonstrations: set `dataset` in the config to a file".into())
         })?;

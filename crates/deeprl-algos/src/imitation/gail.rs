@@ -26,6 +26,7 @@
 //! [`encode_action`] (the discriminator/reward input), [`PolicyLearner`] (the actor-critic with its
 //! PPO update on any [`RolloutBuffer`]) and [`PpoSettings`].
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::Action;
@@ -39,6 +40,7 @@ use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
+use crate::common::checkpoint::load_permutation;
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::demonstrations::Demonstrations;
@@ -187,6 +189,17 @@ pub struct PolicyLearner {
 }
 
 impl PolicyLearner {
+    /// Writes the minibatch permutation (shuffled in place each epoch, so it carries over).
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        out.usizes(&self.indices);
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.indices = load_permutation(input, self.indices.len(), "PPO minibatch permutation")?;
+        Ok(())
+    }
+
     /// Networks for `obs_dim` observations and `head` (initialised from the `policy-init` stream
     /// of `seeds`; minibatches shuffled by its `minibatch` stream), able to act on `act_batch` rows
     /// at once, trained in minibatches of `batch_size`.
@@ -1094,6 +1107,23 @@ impl Agent for Gail {
                 break;
             }
         }
+        Ok(())
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.collector.save_snapshot(out)?;
+        out.rng(&self.eval_rng);
+        out.usizes(&self.disc_indices);
+        self.learner.save_snapshot(out);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.collector.load_snapshot(input)?;
+        self.eval_rng = input.rng()?;
+        self.disc_indices = load_permutation(input, self.disc_indices.len(), "minibatch permutation")?;
+        self.learner.load_snapshot(input)?;
+        self.collector_started = true;
         Ok(())
     }
 

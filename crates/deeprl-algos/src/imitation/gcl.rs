@@ -22,6 +22,7 @@
 //! r_ψ; improve the policy against that reward by PPO epochs (notes §8.6, with GAE eq. 51–52 and
 //! an entropy bonus, the "soft" optimal policy the MaxEnt model asks for).
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
@@ -746,6 +747,20 @@ impl Agent for Gcl {
             }
         }
         Ok(())
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        // Whole episodes per iteration: the environment's generator decides the next resets.
+        self.env.save_snapshot(out)?;
+        out.rng(&self.eval_rng);
+        self.learner.save_snapshot(out);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.env.load_snapshot(input)?;
+        self.eval_rng = input.rng()?;
+        self.learner.load_snapshot(input)
     }
 
     fn save(&self, dir: &Path) -> Result<()> {

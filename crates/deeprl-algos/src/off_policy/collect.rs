@@ -2,11 +2,13 @@
 //! loop ([`Collector`]), the training schedule (`train_freq` in steps or episodes, gradient
 //! steps per round), the demonstration buffer mixed into mini-batches, and loss means per round.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use deeprl_core::buffers::{Batch, ReplayBuffer, Transition};
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::{Action, Env};
 use serde::{Deserialize, Serialize};
 
@@ -173,6 +175,30 @@ impl Collector {
         Ok(outcome.done())
     }
 
+    /// Writes the environment, the observation it holds and the episode so far.
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section("Collector");
+        self.env.save_snapshot(out)?;
+        out.f32s(&self.obs);
+        out.f64(self.episode_return);
+        out.usize(self.episode_length);
+        out.bool(self.needs_reset);
+        out.opt_u64(self.next_reset_seed);
+        Ok(())
+    }
+
+    /// Restores what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("Collector")?;
+        self.env.load_snapshot(input)?;
+        input.f32s_into(&mut self.obs, "the collector's observation")?;
+        self.episode_return = input.f64()?;
+        self.episode_length = input.usize()?;
+        self.needs_reset = input.bool()?;
+        self.next_reset_seed = input.opt_u64()?;
+        Ok(())
+    }
+
     /// Forces a reset with `seed` before the next step (used on resume).
     pub fn reset_with(&mut self, seed: u64) {
         self.needs_reset = true;
@@ -293,22 +319,52 @@ pub fn demo_rows(batch_size: usize, ratio: f64) -> usize {
 /// Means of the losses logged over one training round, by key.
 #[derive(Default)]
 pub struct LossMeans {
-    sums: BTreeMap<&'static str, (f64, u64)>,
+    sums: BTreeMap<Cow<'static, str>, (f64, u64)>,
 }
 
 impl LossMeans {
     /// Adds one value of `key`.
     pub fn add(&mut self, key: &'static str, value: f64) {
-        let e = self.sums.entry(key).or_insert((0.0, 0));
+        let e = match self.sums.get_mut(key) {
+            Some(e) => e,
+            None => self.sums.entry(Cow::Borrowed(key)).or_insert((0.0, 0)),
+        };
         e.0 += value;
         e.1 += 1;
+    }
+
+    /// Writes the sums not yet logged (a resumed run logs the same means).
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        out.section("LossMeans");
+        out.usize(self.sums.len());
+        for (key, (sum, n)) in &self.sums {
+            out.usize(key.len());
+            out.f64s(&key.bytes().map(f64::from).collect::<Vec<_>>());
+            out.f64(*sum);
+            out.u64(*n);
+        }
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("LossMeans")?;
+        self.sums.clear();
+        for _ in 0..input.usize()? {
+            let _len = input.usize()?;
+            let bytes: Vec<u8> = input.f64s()?.into_iter().map(|b| b as u8).collect();
+            let key = String::from_utf8(bytes)
+                .map_err(|_| HarnessError::InvalidArgument("a loss name in the snapshot is not UTF-8".into()))?;
+            let (sum, n) = (input.f64()?, input.u64()?);
+            self.sums.insert(Cow::Owned(key), (sum, n));
+        }
+        Ok(())
     }
 
     /// Logs each mean at `step` and clears.
     pub fn flush(&mut self, ctx: &mut TrainContext, step: u64) -> Result<()> {
         for (key, (sum, n)) in std::mem::take(&mut self.sums) {
             if n > 0 {
-                ctx.log(step, key, sum / n as f64)?;
+                ctx.log(step, &key, sum / n as f64)?;
             }
         }
         Ok(())

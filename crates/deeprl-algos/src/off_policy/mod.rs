@@ -21,6 +21,7 @@ use std::time::Instant;
 
 use deeprl_core::buffers::{Batch, ReplayBuffer};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp};
 use serde::de::DeserializeOwned;
@@ -184,6 +185,8 @@ pub struct OffPolicyCore {
     /// Seconds spent in gradient steps (for benchmarks).
     pub(crate) update_seconds: f64,
     pub(crate) phases: PhaseTimes,
+    /// Loss sums since they were last logged.
+    pub(crate) losses: LossMeans,
 }
 
 impl OffPolicyCore {
@@ -216,6 +219,7 @@ impl OffPolicyCore {
             update_rng: seeds.rng("replay"),
             update_seconds: 0.0,
             phases: PhaseTimes::default(),
+            losses: LossMeans::default(),
         })
     }
 
@@ -291,6 +295,22 @@ impl OffPolicyCore {
         self.collector.reset_with(deeprl_core::seeding::mix64(self.seed ^ self.step));
         Ok(())
     }
+
+    /// Writes the run-time state an exact resume needs (the checkpoint holds the rest): the
+    /// environment mid-episode, the replay buffer and the loss sums not yet logged.
+    pub(crate) fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.collector.save_snapshot(out)?;
+        self.buffer.save_snapshot(out);
+        self.losses.save_snapshot(out);
+        Ok(())
+    }
+
+    /// Restores what [`save_snapshot`](Self::save_snapshot) wrote (after [`restore`](Self::restore)).
+    pub(crate) fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.collector.load_snapshot(input)?;
+        self.buffer.load_snapshot(input)?;
+        self.losses.load_snapshot(input)
+    }
 }
 
 /// The config and seed recorded in the `algo` checkpoint in `dir` (to rebuild the agent before
@@ -362,7 +382,6 @@ pub(crate) trait OffPolicyAgent: Agent + Sized {
 /// buffer; `gradient_steps` updates per `train_freq` round once past `learning_starts` with a
 /// minibatch's worth of data; loss means logged every 1000 steps and at episode ends.
 pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
-    let mut losses = LossMeans::default();
     while agent.core().step < total_steps && !ctx.should_stop() {
         agent.before_env_step();
         let core = agent.core();
@@ -381,6 +400,8 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
         if n > 0 && step > core.learning_starts && core.buffer.len() >= core.batch_size {
             agent.on_training_round();
             let started = Instant::now();
+            // The sums live in the core between rounds, so a checkpoint keeps the unlogged ones.
+            let mut losses = std::mem::take(&mut agent.core().losses);
             for _ in 0..n {
                 // With two threads the agents use the second core at a coarser grain (SAC: its
                 // twin critics side by side; TD3/DDPG: each half of the minibatch's rows, through
@@ -391,9 +412,10 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
                 }
             }
             let core = agent.core();
+            core.losses = losses;
             core.update_seconds += started.elapsed().as_secs_f64();
             if step.is_multiple_of(1000) || ended {
-                losses.flush(ctx, step)?;
+                core.losses.flush(ctx, step)?;
                 ctx.log(step, "train/n_updates", core.n_updates as f64)?;
             }
         }
@@ -401,6 +423,6 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
             break;
         }
     }
-    let step = agent.core().step;
-    losses.flush(ctx, step)
+    let core = agent.core();
+    core.losses.flush(ctx, core.step)
 }

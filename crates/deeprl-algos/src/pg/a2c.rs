@@ -7,6 +7,7 @@
 //! networks or share a trunk (notes §5.4). The networks and loss gradients are PPO's
 //! [`ActorCritic`] with the plain policy-gradient objective.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
@@ -461,6 +462,19 @@ impl Agent for A2c {
                 break;
             }
         }
+        Ok(())
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.collector.save_snapshot(out)?;
+        out.rng(&self.eval_rng);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.collector.load_snapshot(input)?;
+        self.eval_rng = input.rng()?;
+        self.collector_started = true;
         Ok(())
     }
 

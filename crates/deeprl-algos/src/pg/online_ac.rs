@@ -16,6 +16,7 @@
 //! the per-step collection is the shared [`RolloutCollector`] with one-step rollouts, so
 //! observation/reward normalisation and the truncation bootstrap are the same as A2C's.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
@@ -556,6 +557,19 @@ impl Agent for OnlineAc {
                 break;
             }
         }
+        Ok(())
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.collector.save_snapshot(out)?;
+        out.rng(&self.eval_rng);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.collector.load_snapshot(input)?;
+        self.eval_rng = input.rng()?;
+        self.collector_started = true;
         Ok(())
     }
 

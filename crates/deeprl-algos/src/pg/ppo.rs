@@ -10,6 +10,7 @@
 //! (checked against candle autograd in `tests/it/ppo.rs`). A2C, TRPO, the online actor-critic,
 //! GAIL and GCL use the same networks.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::returns::normalize_advantages;
@@ -821,5 +822,23 @@ impl Agent for Ppo {
         };
         meta.extra = serde_json::to_value(&extra).map_err(json)?;
         save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the PPO checkpoint", e))
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.collector.save_snapshot(out)?;
+        out.rng(&self.eval_rng);
+        // Each epoch shuffles the previous permutation, so it carries over between updates.
+        out.usizes(&self.indices);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.collector.load_snapshot(input)?;
+        self.eval_rng = input.rng()?;
+        let indices = input.usizes()?;
+        input.check_len(indices.len(), self.indices.len(), "PPO minibatch permutation")?;
+        self.indices = indices;
+        self.collector_started = true;
+        Ok(())
     }
 }

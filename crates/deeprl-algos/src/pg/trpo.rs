@@ -20,6 +20,7 @@
 //! of mean((V − R)²) on the GAE returns. The networks are PPO's [`ActorCritic`] (separate policy
 //! and value MLPs on [`deeprl_nn::fast`], a state-independent log-std for Gaussian policies).
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::Env;
@@ -32,6 +33,7 @@ use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore};
 use deeprl_nn::{load_checkpoint, save_checkpoint};
 use serde::{Deserialize, Serialize};
 
+use crate::common::checkpoint::load_permutation;
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::rollout::{
@@ -1157,6 +1159,21 @@ impl Agent for Trpo {
                 break;
             }
         }
+        Ok(())
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.collector.save_snapshot(out)?;
+        out.rng(&self.eval_rng);
+        out.usizes(&self.indices);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.collector.load_snapshot(input)?;
+        self.eval_rng = input.rng()?;
+        self.indices = load_permutation(input, self.indices.len(), "minibatch permutation")?;
+        self.collector_started = true;
         Ok(())
     }
 

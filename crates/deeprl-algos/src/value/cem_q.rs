@@ -21,6 +21,7 @@
 //! re-seeded from the run seed at every call, so it is a function of the weights and the
 //! observation, and evaluating does not shift the training streams.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence};
@@ -675,5 +676,16 @@ impl Agent for CemQ {
     fn save(&self, dir: &Path) -> Result<()> {
         let weights = off_policy::q_weight_set("q", &self.q_net, &self.target_net, &self.adam)?;
         self.core.save(dir, &weights, &config_to_toml(&self.config)?, off_policy::adam_steps_extra(&self.adam))
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)?;
+        self.noise.save_snapshot(out);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)?;
+        self.noise.load_snapshot(input)
     }
 }

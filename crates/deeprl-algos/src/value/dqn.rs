@@ -18,6 +18,7 @@
 //! phase's mini-batches are drawn ahead in groups and the target evaluates their successors in
 //! a few large forward passes: the same draws and targets, at a lower cost per row.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -601,6 +602,8 @@ pub struct Dqn {
     q_sum: Vec<f32>,
     probs: Vec<f64>,
     scratch: Scratch,
+    /// Loss sums since they were last logged (kept across a checkpoint for exact resume).
+    stats: TrainStats,
 }
 
 impl std::fmt::Debug for Dqn {
@@ -681,6 +684,7 @@ impl Dqn {
             q_sum: vec![0.0; n_actions],
             probs: vec![0.0; n_actions],
             scratch: Scratch::default(),
+            stats: TrainStats::default(),
             encoding,
             config,
         })
@@ -1129,7 +1133,6 @@ impl Agent for Dqn {
         self.schedule_total = total_steps;
         let log_every = ctx.options().log_every.max(1);
         let mut next_log = (self.step / log_every + 1) * log_every;
-        let mut stats = TrainStats::default();
         while self.step < total_steps {
             let start = self.step;
             while self.step < total_steps && self.step - start < self.config.train_freq {
@@ -1139,18 +1142,21 @@ impl Agent for Dqn {
                 let steps =
                     if self.config.gradient_steps < 0 { self.step - start } else { self.config.gradient_steps as u64 };
                 self.update_learning_rate();
-                self.train_phase(steps, &mut stats)?;
+                let mut stats = std::mem::take(&mut self.stats);
+                let trained = self.train_phase(steps, &mut stats);
+                self.stats = stats;
+                trained?;
             }
             if self.step >= next_log || self.step >= total_steps {
                 next_log = (self.step / log_every + 1) * log_every;
                 ctx.log(self.step, "rollout/exploration_rate", self.exploration_rate())?;
-                if stats.count > 0 {
+                if self.stats.count > 0 {
+                    let stats = std::mem::take(&mut self.stats);
                     let k = stats.count as f64;
                     ctx.log(self.step, "train/loss", stats.loss / k)?;
                     ctx.log(self.step, "train/grad_norm", stats.grad_norm / k)?;
                     ctx.log(self.step, "train/q_taken_mean", stats.q_taken / k)?;
                     ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
-                    stats = TrainStats::default();
                 }
             }
             let step = self.step;
@@ -1178,6 +1184,40 @@ impl Agent for Dqn {
             store.insert(&name, &t).map_err(nn_err("collecting the DQN weights"))?;
         }
         save_checkpoint(dir, &store, &meta).map_err(nn_err("saving the DQN checkpoint"))
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        if self.needs_reset {
+            return Err(HarnessError::InvalidArgument("DQN has not started its environment".into()));
+        }
+        self.env.save_snapshot(out)?;
+        out.f32s(&self.obs);
+        match &self.replay {
+            Replay::Uniform(b) => b.save_snapshot(out),
+            Replay::NStep(b) => b.save_snapshot(out),
+            Replay::Prioritized(b) => b.save_snapshot(out),
+        }
+        out.opt_u64(self.target_synced_at);
+        let s = &self.stats;
+        out.f64s(&[s.loss, s.grad_norm, s.q_taken]);
+        out.u64(s.count);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.env.load_snapshot(input)?;
+        input.f32s_into(&mut self.obs, "DQN observations")?;
+        match &mut self.replay {
+            Replay::Uniform(b) => b.load_snapshot(input)?,
+            Replay::NStep(b) => b.load_snapshot(input)?,
+            Replay::Prioritized(b) => b.load_snapshot(input)?,
+        }
+        self.target_synced_at = input.opt_u64()?;
+        let mut sums = [0.0; 3];
+        input.f64s_into(&mut sums, "DQN loss sums")?;
+        self.stats = TrainStats { loss: sums[0], grad_norm: sums[1], q_taken: sums[2], count: input.u64()? };
+        self.needs_reset = false;
+        Ok(())
     }
 }
 

@@ -18,6 +18,7 @@
 //! actions. The head's forward and backward passes are written by hand (checked against finite
 //! differences in the tests) and the trunk is a [`FastMlp`].
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence};
@@ -337,6 +338,16 @@ pub struct ExplorationNoise {
 }
 
 impl ExplorationNoise {
+    /// Writes the Ornstein–Uhlenbeck state (it carries over between steps).
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        out.f32s(&self.state);
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        Ok(input.f32s_into(&mut self.state, "exploration noise state")?)
+    }
+
     /// Noise of `kind` with standard deviation `sigma` (and OU mean reversion `theta`) for
     /// `act_dim`-dimensional actions.
     pub fn new(kind: NoiseKind, sigma: f64, theta: f64, act_dim: usize) -> Self {
@@ -582,5 +593,16 @@ impl Agent for Naf {
     fn save(&self, dir: &Path) -> Result<()> {
         let weights = off_policy::q_weight_set("naf", &self.net, &self.target_net, &self.adam)?;
         self.core.save(dir, &weights, &config_to_toml(&self.config)?, off_policy::adam_steps_extra(&self.adam))
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.core.save_snapshot(out)?;
+        self.noise.save_snapshot(out);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.core.load_snapshot(input)?;
+        self.noise.load_snapshot(input)
     }
 }

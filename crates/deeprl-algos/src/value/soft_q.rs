@@ -22,6 +22,7 @@
 //! usual uncorrected n-step return; they vanish as α falls), and a learning rate falling
 //! linearly over the budget (`learning_rate_end`).
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::buffers::{Batch, NStepConfig, NStepReplayBuffer, Transition};
@@ -614,5 +615,26 @@ impl Agent for SoftQ {
             &self.config_toml,
             extra,
         )
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.env.save_snapshot(out)?;
+        out.f32s(&self.obs);
+        out.f64(self.episode_return);
+        out.usize(self.episode_length);
+        out.bool(self.needs_reset);
+        out.opt_u64(self.next_reset_seed);
+        self.buffer.save_snapshot(out);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.env.load_snapshot(input)?;
+        input.f32s_into(&mut self.obs, "soft Q observation")?;
+        self.episode_return = input.f64()?;
+        self.episode_length = input.usize()?;
+        self.needs_reset = input.bool()?;
+        self.next_reset_seed = input.opt_u64()?;
+        Ok(self.buffer.load_snapshot(input)?)
     }
 }

@@ -100,7 +100,7 @@ fn fingerprint(run: &Path) -> String {
     out
 }
 
-fn run_case(case: &Case, demos: &Path, runs: &Path) -> String {
+fn run_case(case: &Case, demos: &Path, runs: &Path) -> (String, PathBuf) {
     let mut request = TrainRequest::new(case.algo, case.env);
     request.steps = Some(case.steps);
     request.seed = 0;
@@ -115,7 +115,64 @@ fn run_case(case: &Case, demos: &Path, runs: &Path) -> String {
         request.overrides.push(format!("{key}={}", demos.display()));
     }
     let outcome = train_request(&request).unwrap_or_else(|e| panic!("{} on {}: {e}", case.algo, case.env));
-    fingerprint(&outcome.run_dir)
+    (fingerprint(&outcome.run_dir), outcome.run_dir)
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
+/// A copy of the finished run `run` as a kill would have left it just after its first
+/// periodic checkpoint: later checkpoints (and `final`, and a `best` from later) and
+/// `eval.json` gone, `metrics.csv` still holding the rows written after it.
+fn interrupted_copy(run: &Path, dest: &Path) -> (PathBuf, u64) {
+    copy_dir(run, dest);
+    let checkpoints = dest.join("checkpoints");
+    let step_of = |dir: &Path| -> u64 {
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint.json")).unwrap()).unwrap();
+        meta["step"].as_u64().unwrap()
+    };
+    let mut periodic: Vec<PathBuf> = std::fs::read_dir(&checkpoints)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("step_"))
+        .collect();
+    periodic.sort_by_key(|p| step_of(p));
+    let keep = periodic.first().unwrap_or_else(|| panic!("{}: no periodic checkpoint", run.display()));
+    let at = step_of(keep);
+    for entry in std::fs::read_dir(&checkpoints).unwrap() {
+        let path = entry.unwrap().path();
+        if path.join("checkpoint.json").exists() && step_of(&path) > at || path.ends_with("final") {
+            std::fs::remove_dir_all(&path).unwrap();
+        }
+    }
+    std::fs::remove_file(dest.join("eval.json")).unwrap();
+    (dest.to_path_buf(), at)
+}
+
+/// Resumes an interrupted copy of `run` and returns the fingerprint of the finished copy
+/// (`None` when the first checkpoint already reached the budget: REINFORCE's whole-episode
+/// batches overshoot it, and its kill test checks its resume).
+fn resumed_fingerprint(case: &Case, run: &Path, scratch: &Path) -> Option<String> {
+    let (copy, at) = interrupted_copy(run, &scratch.join(format!("resumed-{}-{}", case.algo, case.env)));
+    if at >= case.steps {
+        return None;
+    }
+    let mut request = TrainRequest::new(case.algo, case.env);
+    request.resume = Some(copy.clone());
+    request.progress = ProgressMode::Silent;
+    train_request(&request).unwrap_or_else(|e| panic!("resuming {} on {}: {e}", case.algo, case.env));
+    Some(fingerprint(&copy))
 }
 
 fn expected_path(case: &Case) -> PathBuf {
@@ -137,8 +194,24 @@ fn fixed_seed_runs_reproduce_their_fingerprints() {
     let demos = cartpole_demos(&dir);
     let bless = std::env::var_os("DEEPRL_BLESS").is_some();
     let mut mismatches = Vec::new();
+    let mut resumes_checked = 0;
     for case in CASES {
-        let got = run_case(case, &demos, &dir.join("runs"));
+        let (got, run) = run_case(case, &demos, &dir.join("runs"));
+        // Exact resume: the run interrupted after its first checkpoint and resumed finishes
+        // with the same fingerprint as the uninterrupted one.
+        let resumed = resumed_fingerprint(case, &run, &dir);
+        resumes_checked += usize::from(resumed.is_some());
+        if let Some(resumed) = resumed.filter(|r| *r != got) {
+            let line = got.lines().zip(resumed.lines()).position(|(a, b)| a != b).unwrap_or(0);
+            mismatches.push(format!(
+                "{} on {} resumed: line {}: got `{}`, uninterrupted `{}`",
+                case.algo,
+                case.env,
+                line + 1,
+                resumed.lines().nth(line).unwrap_or("<end>"),
+                got.lines().nth(line).unwrap_or("<end>")
+            ));
+        }
         // A fingerprint without training rows would pass vacuously.
         let learned = got.lines().skip(1).any(|l| {
             let key = l.split(',').nth(1).unwrap_or("");
@@ -166,5 +239,6 @@ fn fixed_seed_runs_reproduce_their_fingerprints() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+    assert!(resumes_checked >= CASES.len() - 2, "only {resumes_checked} resumes checked");
     assert!(mismatches.is_empty(), "behaviour changed:\n{}", mismatches.join("\n"));
 }

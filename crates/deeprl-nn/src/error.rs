@@ -40,6 +40,9 @@ pub enum NnError {
         /// What is wrong.
         reason: String,
     },
+    /// An error of the core layer (e.g. a state snapshot that does not fit).
+    #[error(transparent)]
+    Core(#[from] deeprl_core::CoreError),
 }
 
 impl From<candle_core::Error> for NnError {

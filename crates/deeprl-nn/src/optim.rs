@@ -150,6 +150,52 @@ impl Adam {
     pub fn config(&self) -> &AdamConfig {
         &self.config
     }
+
+    /// Writes every parameter's moments and step count (for an exact resume).
+    pub fn save_snapshot(&self, out: &mut deeprl_core::snapshot::SnapshotWriter) -> Result<()> {
+        out.section("Adam");
+        out.usize(self.slots.len());
+        for slot in &self.slots {
+            out.u64(slot.step as u64);
+            let (m, v) = match &slot.moments {
+                AdamMoments::Host { m, v } => (m.clone(), v.clone()),
+                AdamMoments::Tensors { m, v } => (
+                    m.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?,
+                    v.flatten_all()?.to_dtype(DType::F32)?.to_vec1()?,
+                ),
+            };
+            out.f32s(&m);
+            out.f32s(&v);
+        }
+        Ok(())
+    }
+
+    /// Restores what [`save_snapshot`](Self::save_snapshot) wrote, for the same parameters.
+    pub fn load_snapshot(&mut self, input: &mut deeprl_core::snapshot::SnapshotReader<'_>) -> Result<()> {
+        input.section("Adam")?;
+        let n = input.usize()?;
+        input.check_len(n, self.slots.len(), "Adam parameter slots")?;
+        for slot in &mut self.slots {
+            let step = i32::try_from(input.u64()?)
+                .map_err(|_| NnError::InvalidArgument("Adam step count out of range".into()))?;
+            let (m, v) = (input.f32s()?, input.f32s()?);
+            let count = slot.var.elem_count();
+            input.check_len(m.len(), count, &slot.name)?;
+            input.check_len(v.len(), count, &slot.name)?;
+            slot.moments = match &slot.moments {
+                AdamMoments::Host { .. } => AdamMoments::Host { m, v },
+                AdamMoments::Tensors { m: old, .. } => {
+                    let (shape, dtype, device) = (old.shape().clone(), old.dtype(), old.device().clone());
+                    AdamMoments::Tensors {
+                        m: Tensor::from_vec(m, shape.clone(), &device)?.to_dtype(dtype)?,
+                        v: Tensor::from_vec(v, shape, &device)?.to_dtype(dtype)?,
+                    }
+                }
+            };
+            slot.step = step;
+        }
+        Ok(())
+    }
 }
 
 impl Optimizer for Adam {

@@ -24,6 +24,7 @@
 //! dataset of [`Bc::set_dataset`] (or the file named by `dataset` in the config) and counts
 //! *gradient updates* as its steps, since BC takes no environment steps.
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence};
@@ -746,6 +747,50 @@ impl Agent for Bc {
         })();
         self.dataset = Some(data);
         result
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        nn("saving BC's Adam state", self.optimizer.save_snapshot(out))?;
+        // The GRU's truncated-BPTT streams: their layout, position and carried hidden state.
+        out.bool(self.streams.is_some());
+        if let Some(s) = &self.streams {
+            out.usize(s.data_len);
+            out.usize(s.rows.len());
+            for rows in &s.rows {
+                out.usizes(rows);
+            }
+            out.usize(s.position);
+            let hidden = match &s.hidden {
+                Some(h) => Some((h.dims().to_vec(), nn("reading the GRU state", h.flatten_all().and_then(|t| t.to_vec1::<f32>()))?)),
+                None => None,
+            };
+            out.bool(hidden.is_some());
+            if let Some((dims, values)) = hidden {
+                out.usizes(&dims);
+                out.f32s(&values);
+            }
+        }
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        nn("restoring BC's Adam state", self.optimizer.load_snapshot(input))?;
+        self.streams = if input.bool()? {
+            let data_len = input.usize()?;
+            let rows = (0..input.usize()?).map(|_| input.usizes()).collect::<deeprl_core::Result<Vec<_>>>()?;
+            let position = input.usize()?;
+            let hidden = if input.bool()? {
+                let dims = input.usizes()?;
+                let values = input.f32s()?;
+                Some(nn("restoring the GRU state", Tensor::from_vec(values, dims, &self.device))?)
+            } else {
+                None
+            };
+            Some(SequenceStreams { data_len, rows, position, hidden })
+        } else {
+            None
+        };
+        Ok(())
     }
 
     fn save(&self, dir: &Path) -> Result<()> {

@@ -18,6 +18,7 @@
 //! falls over stops earning). Acting needs no separate policy: `act` plans with MPC
 //! (deterministic or not: the plan is the CEM mean).
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence};
@@ -464,6 +465,33 @@ impl Agent for Pets {
             }
         }
         Ok(())
+    }
+
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        self.env.save_snapshot(out)?;
+        out.f32s(&self.obs);
+        out.f64(self.episode_return);
+        out.usize(self.episode_length);
+        out.bool(self.needs_reset);
+        out.opt_u64(self.next_reset_seed);
+        self.train_planner.save_snapshot(out)?;
+        self.act_planner.save_snapshot(out)?;
+        out.rng(&self.act_model_rng);
+        self.means.save_snapshot(out);
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        self.env.load_snapshot(input)?;
+        input.f32s_into(&mut self.obs, "PETS observation")?;
+        self.episode_return = input.f64()?;
+        self.episode_length = input.usize()?;
+        self.needs_reset = input.bool()?;
+        self.next_reset_seed = input.opt_u64()?;
+        self.train_planner.load_snapshot(input)?;
+        self.act_planner.load_snapshot(input)?;
+        self.act_model_rng = input.rng()?;
+        self.means.load_snapshot(input)
     }
 
     fn save(&self, dir: &Path) -> Result<()> {

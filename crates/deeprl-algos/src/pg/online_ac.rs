@@ -238,6 +238,8 @@ pub struct OnlineAc {
     obs_scratch: Vec<f32>,
     action_scratch: Vec<f32>,
     value_scratch: Vec<f32>,
+    /// Update scalars since the last log row (kept across a checkpoint for exact resume).
+    window: LogWindow,
 }
 
 impl OnlineAc {
@@ -320,6 +322,7 @@ impl OnlineAc {
             obs_scratch: vec![0.0; d],
             action_scratch: vec![0.0; head.act_dim()],
             value_scratch: vec![0.0; n],
+            window: LogWindow::default(),
             config,
         })
     }
@@ -516,7 +519,6 @@ impl Agent for OnlineAc {
         let gamma = self.config.gamma as f32;
         // Log window means every ~1000 steps rather than every update.
         let log_every = (1000 / n_envs).max(1);
-        let mut window = LogWindow::default();
         while self.step < total_steps && !ctx.should_stop() {
             if !self.collector_started {
                 let seed = if self.step == 0 { self.seed } else { mix64(self.seed ^ mix64(self.step)) };
@@ -532,15 +534,16 @@ impl Agent for OnlineAc {
             for e in &self.episodes {
                 ctx.record_episode(start + n_envs, e.episode_return, e.length)?;
             }
-            let last_of_window = window.count + 1 >= log_every;
+            let last_of_window = self.window.count + 1 >= log_every;
             let stats = self.update(self.config.discount_actor, last_of_window)?;
             for (i, discount) in self.discounts.iter_mut().enumerate() {
                 let done = self.buffer.terminated[i] || self.buffer.truncated[i];
                 *discount = if done { 1.0 } else { *discount * gamma };
             }
-            window.add(&stats);
+            self.window.add(&stats);
             let step = self.step;
-            if window.count >= log_every {
+            if self.window.count >= log_every {
+                let window = std::mem::take(&mut self.window);
                 let c = window.count as f64;
                 for (key, sum) in ["train/policy_loss", "train/value_loss", "train/entropy", "train/td_error"]
                     .into_iter()
@@ -551,7 +554,6 @@ impl Agent for OnlineAc {
                 if window.grad_norm.is_finite() {
                     ctx.log(step, "train/grad_norm", window.grad_norm)?;
                 }
-                window = LogWindow::default();
             }
             if ctx.on_step(self, step)?.is_break() {
                 break;
@@ -563,12 +565,22 @@ impl Agent for OnlineAc {
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
         self.collector.save_snapshot(out)?;
         out.rng(&self.eval_rng);
+        // γᵗ of each environment's episode so far (the actor's weight, notes §9.2).
+        out.f32s(&self.discounts);
+        let w = &self.window;
+        out.f64s(&w.sums);
+        out.f64(w.grad_norm);
+        out.u64(w.count);
         Ok(())
     }
 
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         self.collector.load_snapshot(input)?;
         self.eval_rng = input.rng()?;
+        input.f32s_into(&mut self.discounts, "per-environment discounts")?;
+        input.f64s_into(&mut self.window.sums, "online AC log sums")?;
+        self.window.grad_norm = input.f64()?;
+        self.window.count = input.u64()?;
         self.collector_started = true;
         Ok(())
     }

@@ -5,6 +5,7 @@
 //! previous plan.
 
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::{CoreError, Result, Space};
 use rand::{RngExt, SeedableRng};
 
@@ -31,6 +32,16 @@ pub trait SequenceOptimizer {
 
     /// Forgets the plan (a new episode).
     fn reset(&mut self);
+
+    /// Writes the plan and the generator (for an exact resume of an agent that plans).
+    fn save_snapshot(&self, _out: &mut SnapshotWriter) -> Result<()> {
+        Err(CoreError::InvalidArgument("this sequence optimiser does not save its state".into()))
+    }
+
+    /// Restores what [`save_snapshot`](SequenceOptimizer::save_snapshot) wrote.
+    fn load_snapshot(&mut self, _input: &mut SnapshotReader<'_>) -> Result<()> {
+        Err(CoreError::InvalidArgument("this sequence optimiser does not restore its state".into()))
+    }
 }
 
 /// Model-predictive control around a [`SequenceOptimizer`]: every step, shift the previous
@@ -63,6 +74,24 @@ impl<O: SequenceOptimizer> Mpc<O> {
     }
 
     /// Starts a new episode (no warm start from the last one).
+    /// Writes the warm-start plan, the last action and the optimiser's state.
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section("Mpc");
+        out.bool(self.started);
+        out.f64s(&self.action);
+        out.f64(self.last_predicted_return);
+        self.optimizer.save_snapshot(out)
+    }
+
+    /// Restores what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("Mpc")?;
+        self.started = input.bool()?;
+        input.f64s_into(&mut self.action, "MPC action")?;
+        self.last_predicted_return = input.f64()?;
+        self.optimizer.load_snapshot(input)
+    }
+
     pub fn reset(&mut self) {
         self.started = false;
         self.optimizer.reset();
@@ -496,5 +525,21 @@ impl SequenceOptimizer for Cem {
         let m = self.domain.dim();
         self.mean = self.domain.center().repeat(self.options.horizon);
         self.std = (0..self.options.horizon * m).map(|i| self.initial_std(i % m)).collect();
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section("Cem");
+        out.f64s(&self.mean);
+        out.f64s(&self.std);
+        out.rng(&self.rng);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("Cem")?;
+        input.f64s_into(&mut self.mean, "CEM mean")?;
+        input.f64s_into(&mut self.std, "CEM std")?;
+        self.rng = input.rng()?;
+        Ok(())
     }
 }

@@ -34,8 +34,8 @@ use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
 use crate::harness::{
-    Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, TrainContext,
-    TrainOptions, TrainSummary, ResumeKind, load_config, load_resume_state, train,
+    Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, ResumeKind, TrainContext,
+    TrainOptions, TrainSummary, load_config, load_resume_state, train,
 };
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
@@ -403,7 +403,9 @@ where
                 .ok_or_else(|| HarnessError::parse(run.checkpoints_dir(), "no complete checkpoint to resume from"))?;
             let mut agent = load(&latest.path, &env_fn)?;
             let how = match load_resume_state(&mut agent, &latest.path)? {
-                ResumeKind::Exact => "exact: environments and buffers restored".to_string(),
+                ResumeKind::Exact(bytes) => {
+                    format!("exact: environments and buffers restored, {}", deeprl_core::resources::human_bytes(bytes))
+                }
                 ResumeKind::Approximate(why) => format!("approximate, environments restart: {why}"),
             };
             if request.progress != ProgressMode::Silent {

@@ -64,6 +64,10 @@ pub struct TrainArgs {
     /// Ignore the zoo preset for this environment.
     #[arg(long)]
     no_zoo: bool,
+    /// Leave the run-time state (environments mid-episode, replay buffer) out of checkpoints:
+    /// they get smaller, and a later --resume restarts the environments (approximate).
+    #[arg(long, conflicts_with = "resume")]
+    no_resume_state: bool,
     /// Continue this run directory from its latest checkpoint.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["algo", "env", "config", "sets", "seed", "options"])]
     resume: Option<PathBuf>,
@@ -92,6 +96,7 @@ pub fn train(args: &TrainArgs) -> Result<ExitCode> {
     request.eval_episodes = args.eval_episodes;
     request.checkpoint_every = args.checkpoint_every;
     request.use_zoo = !args.no_zoo;
+    request.resume_state = !args.no_resume_state;
     let outcome = train_request(&request)?;
     let s = &outcome.summary;
     let interrupted = interrupt::interrupted();

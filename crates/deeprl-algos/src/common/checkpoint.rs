@@ -271,7 +271,11 @@ mod tests {
 /// Reads a minibatch permutation saved with `out.usizes(&indices)`: epochs shuffle the previous
 /// permutation in place, so it is part of the run's state. Errors unless it permutes `0..len`
 /// (`len` 0 accepts any length: a permutation sized on first use).
-pub fn load_permutation(input: &mut deeprl_core::snapshot::SnapshotReader<'_>, len: usize, what: &str) -> Result<Vec<usize>> {
+pub fn load_permutation(
+    input: &mut deeprl_core::snapshot::SnapshotReader<'_>,
+    len: usize,
+    what: &str,
+) -> Result<Vec<usize>> {
     let indices = input.usizes()?;
     let n = if len == 0 { indices.len() } else { len };
     input.check_len(indices.len(), n, what)?;

@@ -12,9 +12,9 @@
 //! both clipped to ±10 by default). Their statistics are serialisable so checkpoints keep them
 //! and evaluation uses the same normalisation as training.
 
-use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::returns::{Rollout, gae_into, n_step_targets_into};
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::Space;
 use deeprl_core::vec_env::{SyncVecEnv, VecBatch, VecEnv, actions_from_flat};
 use deeprl_core::wrappers::RunningMeanStd;

@@ -35,8 +35,8 @@
 //! [`TrainContext`] bundles the metrics logger, the progress display, the callbacks, the run
 //! directory and the stop flags; the concrete callbacks are in [`super::callbacks`].
 
-use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::Action;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::collections::VecDeque;
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -583,8 +583,9 @@ pub fn save_resume_state(agent: &dyn Agent, dir: &Path) -> Result<()> {
 /// How a resumed agent continues: exactly (its run-time state was restored) or not, and why.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum ResumeKind {
-    /// The checkpoint's run-time state was restored: the run continues bit for bit.
-    Exact,
+    /// The checkpoint's run-time state (this many bytes) was restored: the run continues bit
+    /// for bit.
+    Exact(u64),
     /// Only weights and counters were restored; environments restart (the reason says why).
     Approximate(String),
 }
@@ -600,13 +601,15 @@ pub fn load_resume_state(agent: &mut dyn Agent, dir: &Path) -> Result<ResumeKind
             .unwrap_or_else(|_| "the checkpoint holds no run-time state".into());
         return Ok(ResumeKind::Approximate(why));
     }
-    let bytes = deeprl_core::snapshot::read_file(&path)?;
+    let hint = "delete the file to resume approximately (environments restart)";
+    let bytes =
+        deeprl_core::snapshot::read_file(&path).map_err(|e| HarnessError::parse(&path, format!("{e}; {hint}")))?;
     let mut input = SnapshotReader::new(&bytes);
     agent
         .load_resume_state(&mut input)
         .and_then(|()| Ok(input.finish()?))
-        .map_err(|e| HarnessError::parse(&path, format!("cannot restore the run-time state: {e}")))?;
-    Ok(ResumeKind::Exact)
+        .map_err(|e| HarnessError::parse(&path, format!("cannot restore the run-time state: {e}; {hint}")))?;
+    Ok(ResumeKind::Exact(bytes.len() as u64))
 }
 
 /// Fires when `step` reaches the next multiple of a period.

@@ -27,7 +27,8 @@ pub mod tfevents;
 pub use callbacks::{CheckpointCallback, EvalCallback, StopOnReturn};
 pub use config::{AlgoConfig, ConfigBuilder, load_config};
 pub use context::{
-    Agent, Callback, CallbackContext, EpisodeStats, StopReason, TrainContext, TrainOptions, TrainSummary, train, RESUME_STATE_FILE, RESUME_STATE_MISSING_FILE, ResumeKind, load_resume_state, save_resume_state,
+    Agent, Callback, CallbackContext, EpisodeStats, RESUME_STATE_FILE, RESUME_STATE_MISSING_FILE, ResumeKind,
+    StopReason, TrainContext, TrainOptions, TrainSummary, load_resume_state, save_resume_state, train,
 };
 pub use error::{HarnessError, Result, check_finite};
 pub use evaluate::{EvalReport, evaluate, evaluate_agent};

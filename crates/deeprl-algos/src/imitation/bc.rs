@@ -761,7 +761,10 @@ impl Agent for Bc {
             }
             out.usize(s.position);
             let hidden = match &s.hidden {
-                Some(h) => Some((h.dims().to_vec(), nn("reading the GRU state", h.flatten_all().and_then(|t| t.to_vec1::<f32>()))?)),
+                Some(h) => Some((
+                    h.dims().to_vec(),
+                    nn("reading the GRU state", h.flatten_all().and_then(|t| t.to_vec1::<f32>()))?,
+                )),
                 None => None,
             };
             out.bool(hidden.is_some());

@@ -40,9 +40,9 @@ use deeprl_nn::{load_checkpoint, read_checkpoint_meta, save_checkpoint};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use crate::common::checkpoint::load_permutation;
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
+use crate::common::checkpoint::load_permutation;
 use crate::common::demonstrations::Demonstrations;
 use crate::common::rollout::{EpisodeEnd, RolloutBuffer, RolloutCollector};
 use crate::common::schedule::{ScheduleKind, check_schedule};

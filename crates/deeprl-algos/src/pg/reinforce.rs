@@ -20,6 +20,7 @@
 //! Discrete actions use a Categorical policy, continuous ones a diagonal Gaussian
 //! ([`PolicyNet`]).
 
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
@@ -839,6 +840,17 @@ impl Agent for Reinforce {
             }
         }
         Ok(())
+    }
+
+    /// Batches are whole episodes from environments reset with seeds drawn from the step, so
+    /// the checkpoint alone continues the run exactly; the section marks that it was checked.
+    fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section("Reinforce");
+        Ok(())
+    }
+
+    fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        Ok(input.section("Reinforce")?)
     }
 
     fn save(&self, dir: &Path) -> Result<()> {

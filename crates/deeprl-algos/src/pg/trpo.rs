@@ -33,9 +33,9 @@ use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore};
 use deeprl_nn::{load_checkpoint, save_checkpoint};
 use serde::{Deserialize, Serialize};
 
-use crate::common::checkpoint::load_permutation;
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
+use crate::common::checkpoint::load_permutation;
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
 };

@@ -1,10 +1,9 @@
 //! Runs killed with SIGKILL at arbitrary moments (as the OOM killer or a preempted node does)
 //! can still be evaluated and resumed: `eval` takes the newest complete checkpoint when `final`
 //! is missing, and `--resume` cuts `metrics.csv` (and the event files) back to the checkpoint,
-//! torn tail included. For REINFORCE, which resets its environments at every batch, the
-//! resumed run's metrics equal an uninterrupted run's row for row; the others resume with
-//! their environments (and, off-policy, their replay buffer) started afresh, so their
-//! numbers after the resume differ (reliability issue: exact resume for every algorithm).
+//! torn tail included, and the checkpoint's run-time state (environments mid-episode, replay
+//! buffer, unlogged sums) makes the resumed run's metrics equal an uninterrupted run's row for
+//! row, on-policy and off-policy alike.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -26,9 +25,9 @@ struct Case {
 
 const CASES: &[Case] = &[
     Case { algo: "reinforce", env: "CartPole-v1", steps: "60000", extra: &[], exact: true },
-    Case { algo: "ppo", env: "CartPole-v1", steps: "40000", extra: &[], exact: false },
-    Case { algo: "dqn", env: "CartPole-v1", steps: "8000", extra: &[], exact: false },
-    Case { algo: "sac", env: "Pendulum-v1", steps: "700", extra: &["--set", "batch_size=64"], exact: false },
+    Case { algo: "ppo", env: "CartPole-v1", steps: "40000", extra: &[], exact: true },
+    Case { algo: "dqn", env: "CartPole-v1", steps: "8000", extra: &[], exact: true },
+    Case { algo: "sac", env: "Pendulum-v1", steps: "700", extra: &["--set", "batch_size=64"], exact: true },
 ];
 
 fn train_args<'a>(case: &'a Case, runs: &'a str) -> Vec<&'a str> {
@@ -110,8 +109,11 @@ fn runs_killed_at_random_moments_evaluate_and_resume() {
                 assert!(stderr(&eval).contains("using the newest complete one"), "{what}: {}", stderr(&eval));
             }
 
-            let resumed = deeprl(&["train", "--resume", run_s, "--quiet"]);
+            let resumed = deeprl(&["train", "--resume", run_s]);
             assert!(resumed.status.success(), "{what}: resume failed: {}", stderr(&resumed));
+            if case.exact {
+                assert!(stderr(&resumed).contains("; exact"), "{what}: {}", stderr(&resumed));
+            }
             let rows = metrics_without_time(&run);
             let last_step: u64 =
                 rows.last().and_then(|r| r.split(',').next()).and_then(|s| s.parse().ok()).unwrap_or(0);
@@ -135,4 +137,57 @@ fn runs_killed_at_random_moments_evaluate_and_resume() {
         }
     }
     assert!(mid_run >= 4, "only {mid_run} kills landed mid-run");
+}
+
+/// A finished short PPO run with one periodic checkpoint, cut back as a kill after it would
+/// leave it (no `final`); returns the run and that checkpoint.
+fn interrupted_ppo_run(name: &str, extra: &[&str]) -> (PathBuf, PathBuf) {
+    let runs = crate::common::temp(name);
+    let runs_s = runs.to_str().expect("utf-8");
+    let mut args = vec!["train", "ppo", "--env", "CartPole-v1", "--steps", "2048", "--quiet", "--runs-dir", runs_s];
+    args.extend_from_slice(&["--eval-every", "0", "--checkpoint-every", "1024"]);
+    args.extend_from_slice(extra);
+    let out = deeprl(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run = only_run(&runs).expect("a run");
+    std::fs::remove_dir_all(run.join("checkpoints/final")).expect("remove final");
+    let checkpoint = std::fs::read_dir(run.join("checkpoints"))
+        .expect("checkpoints")
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("step_")))
+        .expect("a periodic checkpoint");
+    (run, checkpoint)
+}
+
+#[test]
+fn without_resume_state_a_resume_says_it_is_approximate() {
+    let (run, checkpoint) = interrupted_ppo_run("kill-no-state", &["--no-resume-state"]);
+    assert!(!checkpoint.join("resume_state.bin").exists());
+    let out = deeprl(&["train", "--resume", run.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("approximate, environments restart"), "{}", stderr(&out));
+}
+
+#[test]
+fn a_corrupt_resume_state_is_refused_naming_the_file_and_changes_nothing() {
+    let (run, checkpoint) = interrupted_ppo_run("kill-corrupt-state", &[]);
+    let state = checkpoint.join("resume_state.bin");
+    let mut bytes = std::fs::read(&state).expect("resume state");
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x5a;
+    std::fs::write(&state, &bytes).expect("corrupt it");
+    let metrics_before = std::fs::read(run.join("metrics.csv")).expect("metrics");
+    let train_before = std::fs::read(run.join("train.json")).expect("train.json");
+    let out = deeprl(&["train", "--resume", run.to_str().expect("utf-8")]);
+    let err = stderr(&out);
+    assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    assert!(err.contains("resume_state.bin") && err.contains("checksum") && err.contains("delete the file"), "{err}");
+    assert_eq!(std::fs::read(run.join("metrics.csv")).expect("metrics"), metrics_before);
+    assert_eq!(std::fs::read(run.join("train.json")).expect("train.json"), train_before);
+    // Following the advice resumes (approximately).
+    std::fs::remove_file(&state).expect("delete");
+    let out = deeprl(&["train", "--resume", run.to_str().expect("utf-8")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("approximate"), "{}", stderr(&out));
 }

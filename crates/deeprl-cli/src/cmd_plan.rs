@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::{Result, bail};
 use clap::Args;
-use deeprl_algos::planning::{PLANNERS, PlannerOptions, run_planner_with};
+use deeprl_algos::planning::{PLANNERS, PlannerOptions, planner_preset, run_planner_with};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::gif_writer::write_gif;
@@ -18,7 +18,8 @@ pub struct PlanArgs {
     /// Registered environment id (the planner plans on a copy of it).
     #[arg(long)]
     env: String,
-    /// Planning horizon (rollout depth for MCTS); lqr plans over the whole episode.
+    /// Planning horizon (rollout depth for MCTS); lqr plans over the whole episode. Unset
+    /// options come from the planner's preset for the env (printed), else the defaults.
     #[arg(long)]
     horizon: Option<usize>,
     /// Candidate sequences (random shooting, CEM), samples (MPPI), simulations (MCTS) per step,
@@ -52,7 +53,8 @@ pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
     if !PLANNERS.contains(&args.planner.as_str()) {
         bail!("unknown planner `{}`; choose one of {}", args.planner, PLANNERS.join(", "));
     }
-    let defaults = PlannerOptions::default();
+    let preset = planner_preset(&args.planner, &args.env);
+    let defaults = preset.map(PlannerOptions::from_preset).unwrap_or_default();
     let options = PlannerOptions {
         horizon: args.horizon.unwrap_or(defaults.horizon),
         budget: args.budget.unwrap_or(defaults.budget),
@@ -62,6 +64,12 @@ pub fn plan(args: &PlanArgs) -> Result<ExitCode> {
         max_steps: args.max_steps,
         seed: args.seed,
     };
+    if let (Some(p), false) = (preset, args.quiet) {
+        eprintln!(
+            "using the {} preset for {} (horizon {}, budget {}, iterations {}, exploration {}; flags override it)",
+            p.planner, p.env_id, p.horizon, p.budget, p.iterations, p.exploration
+        );
+    }
     let bar = if args.quiet {
         ProgressBar::hidden()
     } else {

@@ -98,6 +98,64 @@ impl PlannerOptions {
     }
 }
 
+/// Settings of a planner tuned for one task (as `zoo/` holds for the learners): what `deeprl
+/// plan PLANNER --env ID` uses when no flag overrides them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannerPreset {
+    /// Planner name (one of [`PLANNERS`]).
+    pub planner: &'static str,
+    /// Environment id.
+    pub env_id: &'static str,
+    /// [`PlannerOptions::horizon`].
+    pub horizon: usize,
+    /// [`PlannerOptions::budget`].
+    pub budget: usize,
+    /// [`PlannerOptions::iterations`].
+    pub iterations: usize,
+    /// [`PlannerOptions::exploration`].
+    pub exploration: f64,
+    /// The mean return these settings reach (checked by `tests/it/planning.rs`).
+    pub reaches: f64,
+}
+
+const fn preset(
+    planner: &'static str,
+    env_id: &'static str,
+    (horizon, budget, iterations, exploration): (usize, usize, usize, f64),
+    reaches: f64,
+) -> PlannerPreset {
+    PlannerPreset { planner, env_id, horizon, budget, iterations, exploration, reaches }
+}
+
+/// The per-task presets (measured over 10 episodes of seeds 0-2 with `deeprl plan`). MCTS rolls
+/// out uniformly, so a rollout's return is up to its depth (100 here) and the UCT constant must
+/// be of that scale: with the default 10 it exploits noisy early estimates and averages 330-470;
+/// with 100 it averages 490-500. iLQR's default horizon of 30 is too short to plan the swing-up
+/// from some starts (−199 mean); 40 gives −163 to −165.
+pub const PLANNER_PRESETS: &[PlannerPreset] = &[
+    preset("mcts", "CartPole-v1", (100, 1000, 1, 100.0), 475.0),
+    preset("cem", "Pendulum-v1", (30, 200, 5, 10.0), -200.0),
+    preset("ilqr", "Pendulum-v1", (40, 200, 5, 10.0), -200.0),
+];
+
+/// The preset of `planner` for `env_id`, if there is one.
+pub fn planner_preset(planner: &str, env_id: &str) -> Option<&'static PlannerPreset> {
+    PLANNER_PRESETS.iter().find(|p| p.planner == planner && p.env_id == env_id)
+}
+
+impl PlannerOptions {
+    /// The defaults with `preset`'s settings.
+    pub fn from_preset(preset: &PlannerPreset) -> Self {
+        Self {
+            horizon: preset.horizon,
+            budget: preset.budget,
+            iterations: preset.iterations,
+            exploration: preset.exploration,
+            ..Self::default()
+        }
+    }
+}
+
 /// What [`run_planner`] measured.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlanReport {

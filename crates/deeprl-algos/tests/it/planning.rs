@@ -635,3 +635,24 @@ fn lqr_planner_on_linear_gaussian_matches_the_closed_form_and_beats_zero_control
     let err = run_planner("lqr", "Pendulum-v1", &options).unwrap_err().to_string();
     assert!(err.contains("LinearGaussian-v0") && err.contains("Pendulum-v1"), "{err}");
 }
+
+/// Every planner preset reaches the return it claims with its settings alone (seed 0, as
+/// `deeprl plan PLANNER --env ID` runs it).
+#[test]
+fn planner_presets_reach_their_stated_returns() {
+    use deeprl_algos::planning::{PLANNER_PRESETS, PlannerOptions, planner_preset, run_planner};
+    assert!(planner_preset("mcts", "CartPole-v1").is_some() && planner_preset("ilqr", "Pendulum-v1").is_some());
+    for preset in PLANNER_PRESETS {
+        let options = PlannerOptions { episodes: 3, ..PlannerOptions::from_preset(preset) };
+        let report = run_planner(preset.planner, preset.env_id, &options).unwrap();
+        assert!(
+            report.mean_return >= preset.reaches,
+            "{} on {}: mean return {} over {:?}, the preset claims {}",
+            preset.planner,
+            preset.env_id,
+            report.mean_return,
+            report.episode_returns,
+            preset.reaches
+        );
+    }
+}

@@ -106,3 +106,15 @@ fn collocation_mpc_swings_up_pendulum_and_reports_its_time_per_step() {
         .unwrap();
     assert!(ms > 0.0, "{stdout}");
 }
+
+/// With no flags, `deeprl plan mcts --env CartPole-v1` takes its preset, says so, and balances
+/// the pole for the whole episode.
+#[test]
+fn mcts_with_its_preset_and_no_flags_solves_cart_pole() {
+    let out = deeprl(&["plan", "mcts", "--env", "CartPole-v1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("using the mcts preset for CartPole-v1 (horizon 100"), "{err}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("episode 0: return 500.00"), "{stdout}");
+}

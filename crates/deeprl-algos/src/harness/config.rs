@@ -361,6 +361,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("online_ac", include_str!("../../../../zoo/online_ac.toml")),
     ("bc", include_str!("../../../../zoo/bc.toml")),
     ("gail", include_str!("../../../../zoo/gail.toml")),
+    ("pets", include_str!("../../../../zoo/pets.toml")),
 ];
 
 /// Parses a zoo file: one table per environment id. `source` names the file in errors.

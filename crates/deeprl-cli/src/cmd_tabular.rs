@@ -11,7 +11,8 @@ use crate::cmd_env::parse_options;
 /// Arguments of `deeprl tabular`.
 #[derive(Args)]
 pub struct TabularArgs {
-    /// Algorithm: policy-iteration, value-iteration, soft-value-iteration, q-learning, sarsa or dyna-q.
+    /// Algorithm: policy-iteration, value-iteration, soft-value-iteration, q-learning, sarsa, dyna-q
+    /// or maxent-irl (a reward learned from `episodes` demonstrations of the optimal policy).
     algorithm: String,
     /// A tabular environment: FrozenLake-v1, CliffWalking-v1, Taxi-v4, GridWorld-v0, the bandits.
     #[arg(long)]

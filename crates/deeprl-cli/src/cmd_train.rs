@@ -324,5 +324,12 @@ pub fn zoo(args: &ZooArgs) -> Result<ExitCode> {
         let presets = if envs.is_empty() { "(none)".to_string() } else { envs.join(", ") };
         println!("{:<12} presets: {presets}", "");
     }
+    // The methods with commands of their own, so the zoo lists everything the library runs.
+    let tabular: Vec<&str> = deeprl_algos::tabular::TabularAlgorithm::ALL.iter().map(|a| a.name()).collect();
+    println!("\ntabular methods (deeprl tabular METHOD --env ID): {}", tabular.join(", "));
+    let presets: Vec<String> =
+        deeprl_algos::planning::PLANNER_PRESETS.iter().map(|p| format!("{} on {}", p.planner, p.env_id)).collect();
+    println!("planners (deeprl plan PLANNER --env ID): {}", deeprl_algos::planning::PLANNERS.join(", "));
+    println!("{:<12} presets: {}", "", presets.join(", "));
     Ok(ExitCode::SUCCESS)
 }

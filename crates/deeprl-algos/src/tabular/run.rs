@@ -31,17 +31,21 @@ pub enum TabularAlgorithm {
     Sarsa,
     /// [`dyna_q::dyna_q`](super::dyna_q::dyna_q).
     DynaQ,
+    /// [`maxent_irl`](super::maxent_irl::maxent_irl) (needs the MDP): `episodes` demonstrations of
+    /// the optimal policy, a reward learned from them alone, and its soft-optimal policy.
+    MaxEntIrl,
 }
 
 impl TabularAlgorithm {
     /// Every algorithm, in the order the command line lists them.
-    pub const ALL: [TabularAlgorithm; 6] = [
+    pub const ALL: [TabularAlgorithm; 7] = [
         TabularAlgorithm::PolicyIteration,
         TabularAlgorithm::ValueIteration,
         TabularAlgorithm::SoftValueIteration,
         TabularAlgorithm::QLearning,
         TabularAlgorithm::Sarsa,
         TabularAlgorithm::DynaQ,
+        TabularAlgorithm::MaxEntIrl,
     ];
 
     /// The command-line name, e.g. `q-learning`.
@@ -53,6 +57,7 @@ impl TabularAlgorithm {
             TabularAlgorithm::QLearning => "q-learning",
             TabularAlgorithm::Sarsa => "sarsa",
             TabularAlgorithm::DynaQ => "dyna-q",
+            TabularAlgorithm::MaxEntIrl => "maxent-irl",
         }
     }
 
@@ -194,7 +199,7 @@ impl TabularOptions {
     pub fn validate(&self, algorithm: TabularAlgorithm) -> Result<()> {
         match algorithm {
             TabularAlgorithm::PolicyIteration | TabularAlgorithm::ValueIteration => self.dp().validate()?,
-            TabularAlgorithm::SoftValueIteration => self.soft_vi().validate()?,
+            TabularAlgorithm::SoftValueIteration | TabularAlgorithm::MaxEntIrl => self.soft_vi().validate()?,
             TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa | TabularAlgorithm::DynaQ => self.td().validate()?,
         }
         if self.max_steps_per_episode == 0 {
@@ -414,6 +419,23 @@ pub fn run_tabular_on<E: Env + ?Sized>(
             report.soft_policy = Some(solution.policy);
             report
         }
+        TabularAlgorithm::MaxEntIrl => {
+            let mdp = model()?;
+            let result = irl_from_optimal_demonstrations(&mdp, options)?;
+            // The learned reward's soft values, for the report; its policy is scored on the true
+            // MDP below (exactly) and by rollouts in the real env.
+            let mut learned = mdp.clone();
+            for (s, row) in learned.transitions.iter_mut().enumerate() {
+                for (a, outcomes) in row.iter_mut().enumerate() {
+                    outcomes.iter_mut().for_each(|t| t.reward = result.rewards[s * mdp.n_actions + a]);
+                }
+            }
+            let soft = soft_value_iteration(&learned, &options.soft_vi())?;
+            let iterations = result.log_likelihoods.len();
+            let mut report = new_report(algorithm, &shape.env_id, soft.q, soft.v, result.policy.mode(), iterations);
+            report.soft_policy = Some(result.policy);
+            report
+        }
         TabularAlgorithm::QLearning | TabularAlgorithm::Sarsa | TabularAlgorithm::DynaQ => {
             let result = match algorithm {
                 TabularAlgorithm::QLearning => q_learning::q_learning(env, &options.td())?,
@@ -445,6 +467,33 @@ pub fn run_tabular_on<E: Env + ?Sized>(
                 .collect();
     }
     Ok(report)
+}
+
+/// MaxEnt IRL (notes §14.6) on `options.episodes` demonstrations of the optimal policy of `mdp`
+/// (value iteration at `options.gamma`, episodes capped at `max_steps_per_episode`): a linear
+/// reward of the MDP's state features where it has them, else one value per state, fitted by
+/// 500 Adam steps at learning rate 0.3 against the soft-optimal policy at `temperature`.
+fn irl_from_optimal_demonstrations(
+    mdp: &deeprl_core::tabular::TabularMdp,
+    options: &TabularOptions,
+) -> Result<super::MaxEntIrlResult> {
+    use super::maxent_irl::{IrlHorizon, MaxEntIrlOptions, Optimizer, RewardModel, sample_demonstrations};
+    let gamma = options.gamma.min(0.99);
+    let expert = dp::value_iteration(mdp, &DpOptions { gamma, ..options.dp() })?;
+    let expert_policy = StochasticPolicy::from_deterministic(&expert.policy, mdp.n_actions)?;
+    let demos =
+        sample_demonstrations(mdp, &expert_policy, options.episodes, options.max_steps_per_episode, options.seed)?;
+    let reward_model =
+        if mdp.state_features.is_some() { RewardModel::StateFeatures } else { RewardModel::TabularState };
+    let irl = MaxEntIrlOptions {
+        reward_model,
+        horizon: IrlHorizon::Discounted { gamma },
+        temperature: options.temperature,
+        iterations: 500,
+        optimizer: Optimizer::Adam { learning_rate: 0.3 },
+        ..MaxEntIrlOptions::default()
+    };
+    super::maxent_irl::maxent_irl(mdp, &demos, &irl)
 }
 
 fn new_report(

@@ -516,3 +516,17 @@ fn run_tabular_makes_registered_envs_by_id_and_names_what_is_wrong() {
     let err = run_tabular("value-iteration", "Taxi-v4", &TabularOptions { tolerance: -1.0, ..options }).unwrap_err();
     assert!(err.to_string().contains("tolerance"), "{err}");
 }
+
+/// `deeprl tabular maxent-irl`: a reward learned from 100 demonstrations of the optimal
+/// CliffWalking policy alone, whose greedy policy walks the optimal path (return −13) in the
+/// real environment.
+#[test]
+fn maxent_irl_from_the_command_line_entry_point_recovers_the_optimal_path() {
+    let mut options = deeprl_algos::tabular::TabularOptions { episodes: 100, ..Default::default() };
+    options.eval_episodes = 5;
+    let report = deeprl_algos::tabular::run_tabular("maxent-irl", "CliffWalking-v1", &options).unwrap();
+    assert_eq!(report.mean_eval_return(), Some(-13.0), "{}", report.summary());
+    assert!(report.soft_policy.is_some());
+    let err = deeprl_algos::tabular::run_tabular("maxent-irl", "CartPole-v1", &options).unwrap_err().to_string();
+    assert!(err.contains("CartPole-v1"), "{err}");
+}

@@ -242,6 +242,26 @@ fn hex_or_bytes<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<S
     })
 }
 
+/// Reads a minibatch permutation saved with `out.usizes(&indices)`: epochs shuffle the previous
+/// permutation in place, so it is part of the run's state. Errors unless it permutes `0..len`
+/// (`len` 0 accepts any length: a permutation sized on first use).
+pub fn load_permutation(
+    input: &mut deeprl_core::snapshot::SnapshotReader<'_>,
+    len: usize,
+    what: &str,
+) -> Result<Vec<usize>> {
+    let indices = input.usizes()?;
+    let n = if len == 0 { indices.len() } else { len };
+    input.check_len(indices.len(), n, what)?;
+    let mut seen = vec![false; n];
+    for &i in &indices {
+        if i >= n || std::mem::replace(&mut seen[i], true) {
+            return Err(HarnessError::InvalidArgument(format!("{what}: not a permutation of 0..{n}")));
+        }
+    }
+    Ok(indices)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -266,24 +286,4 @@ mod tests {
         let bad = RngState { seed: "abc".into(), ..state };
         assert!(bad.restore().is_err());
     }
-}
-
-/// Reads a minibatch permutation saved with `out.usizes(&indices)`: epochs shuffle the previous
-/// permutation in place, so it is part of the run's state. Errors unless it permutes `0..len`
-/// (`len` 0 accepts any length: a permutation sized on first use).
-pub fn load_permutation(
-    input: &mut deeprl_core::snapshot::SnapshotReader<'_>,
-    len: usize,
-    what: &str,
-) -> Result<Vec<usize>> {
-    let indices = input.usizes()?;
-    let n = if len == 0 { indices.len() } else { len };
-    input.check_len(indices.len(), n, what)?;
-    let mut seen = vec![false; n];
-    for &i in &indices {
-        if i >= n || std::mem::replace(&mut seen[i], true) {
-            return Err(HarnessError::InvalidArgument(format!("{what}: not a permutation of 0..{n}")));
-        }
-    }
-    Ok(indices)
 }

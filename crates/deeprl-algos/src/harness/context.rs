@@ -576,7 +576,7 @@ pub fn save_resume_state(agent: &dyn Agent, dir: &Path) -> Result<()> {
     match agent.save_resume_state(&mut out) {
         Ok(()) => Ok(deeprl_core::snapshot::write_file(&dir.join(RESUME_STATE_FILE), &out.into_bytes())?),
         Err(e) => std::fs::write(dir.join(RESUME_STATE_MISSING_FILE), format!("{e}\n"))
-            .map_err(|io| HarnessError::io(&dir.join(RESUME_STATE_MISSING_FILE), io)),
+            .map_err(|io| HarnessError::io(dir.join(RESUME_STATE_MISSING_FILE), io)),
     }
 }
 

@@ -182,7 +182,7 @@ pub trait VecEnv: Send {
     fn batch(&self) -> &VecBatch;
 
     /// Writes every environment's state, the current observations and the running episode
-    /// counters, for an exact resume (see [`Env::save_snapshot`]).
+    /// counters, for an exact resume (see [`Env::save_snapshot`](crate::env::Env::save_snapshot)).
     fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()>;
 
     /// Restores what [`save_snapshot`](VecEnv::save_snapshot) wrote; afterwards

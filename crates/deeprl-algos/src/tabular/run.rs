@@ -471,7 +471,8 @@ pub fn run_tabular_on<E: Env + ?Sized>(
 
 /// MaxEnt IRL (notes §14.6) on `options.episodes` demonstrations of the optimal policy of `mdp`
 /// (value iteration at `options.gamma`, episodes capped at `max_steps_per_episode`): a linear
-/// reward of the MDP's state features where it has them, else one value per state, fitted by
+/// reward of the MDP's state features where it has them, else one value per state-action pair
+/// (a state reward cannot see a terminal goal, which is never acted in), fitted by
 /// 500 Adam steps at learning rate 0.3 against the soft-optimal policy at `temperature`.
 fn irl_from_optimal_demonstrations(
     mdp: &deeprl_core::tabular::TabularMdp,
@@ -484,7 +485,7 @@ fn irl_from_optimal_demonstrations(
     let demos =
         sample_demonstrations(mdp, &expert_policy, options.episodes, options.max_steps_per_episode, options.seed)?;
     let reward_model =
-        if mdp.state_features.is_some() { RewardModel::StateFeatures } else { RewardModel::TabularState };
+        if mdp.state_features.is_some() { RewardModel::StateFeatures } else { RewardModel::TabularStateAction };
     let irl = MaxEntIrlOptions {
         reward_model,
         horizon: IrlHorizon::Discounted { gamma },

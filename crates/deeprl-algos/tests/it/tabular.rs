@@ -352,7 +352,10 @@ fn run_tabular_runs_every_algorithm_and_rejects_bad_input() {
         assert_eq!(report.eval_returns, vec![1.0; 3], "{algorithm}");
         let v0 = report.greedy_start_value.unwrap();
         assert!((v0 - optimum).abs() < 1e-9, "{algorithm}: {v0}");
-        assert_eq!(report.soft_policy.is_some(), algorithm == TabularAlgorithm::SoftValueIteration);
+        assert_eq!(
+            report.soft_policy.is_some(),
+            matches!(algorithm, TabularAlgorithm::SoftValueIteration | TabularAlgorithm::MaxEntIrl)
+        );
         assert!(!report.summary().is_empty());
     }
     assert!(matches!("q_learning".parse::<TabularAlgorithm>(), Ok(TabularAlgorithm::QLearning)));

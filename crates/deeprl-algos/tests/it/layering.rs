@@ -153,11 +153,14 @@ fn find_cycle(graph: &BTreeMap<Vec<String>, BTreeSet<Vec<String>>>) -> Option<Ve
     None
 }
 
-const CRATES: &[&str] = &["deeprl-core", "deeprl-envs", "deeprl-nn", "deeprl-algos", "deeprl-cli"];
+const CRATES: &[&str] = &["deeprl-core", "deeprl-envs", "deeprl-nn", "deeprl-algos", "deeprl-cli", "deeprl-py"];
+
+/// Crates of one file, which cannot hold an import cycle.
+const SINGLE_FILE: &[&str] = &["deeprl-py"];
 
 #[test]
 fn no_file_imports_a_file_that_imports_it_back() {
-    for krate in CRATES {
+    for krate in CRATES.iter().filter(|k| !SINGLE_FILE.contains(k)) {
         let graph = import_graph(&crates_dir().join(krate).join("src"));
         assert!(graph.len() > 3, "{krate}: the scan found no modules");
         if let Some(cycle) = find_cycle(&graph) {

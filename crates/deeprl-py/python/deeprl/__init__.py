@@ -1,0 +1,200 @@
+"""deeprl from Python: the toolkit's environments as Gymnasium environments, and its
+agents trained, loaded and evaluated from Python.
+
+    import deeprl, gymnasium as gym
+    env = deeprl.make("CartPole-v1")              # a gymnasium.Env stepped in Rust
+    env = gym.make("deeprl/CartPole-v1")          # the same, through Gymnasium's registry
+    run = deeprl.train("ppo", env="CartPole-v1", steps=50_000, seed=1)
+    agent = deeprl.load(run["run_dir"])
+    actions = agent.predict(observations)          # batched over numpy arrays
+    agent.evaluate(episodes=10)
+
+Runs, metrics and checkpoints are the CLI's (`deeprl eval RUN` reads what `train` wrote).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Optional
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import _deeprl
+
+__all__ = ["DeeprlEnv", "Agent", "make", "train", "load", "env_ids", "algorithms", "register_envs"]
+
+env_ids = _deeprl.env_ids
+algorithms = _deeprl.algorithms
+
+
+def _option_text(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return ",".join(_option_text(v) for v in value)
+    return str(value)
+
+
+def _config_text(value: Any) -> str:
+    """A Python value as the TOML text `--set key=value` takes."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_config_text(v) for v in value) + "]"
+    if isinstance(value, str):
+        return value
+    raise ValueError(f"config value {value!r}: expected a bool, number, string or list")
+
+
+def _space(d: Mapping[str, Any]) -> spaces.Space:
+    kind = d["kind"]
+    if kind == "discrete":
+        return spaces.Discrete(d["n"])
+    if kind == "box":
+        shape = tuple(d["shape"])
+        low = np.asarray(d["low"], dtype=np.float32).reshape(shape)
+        high = np.asarray(d["high"], dtype=np.float32).reshape(shape)
+        return spaces.Box(low=low, high=high, shape=shape, dtype=np.float32)
+    if kind == "multi_discrete":
+        return spaces.MultiDiscrete(d["nvec"])
+    if kind == "multi_binary":
+        return spaces.MultiBinary(d["n"])
+    raise ValueError(f"unknown space kind {kind!r}")
+
+
+class DeeprlEnv(gym.Env):
+    """A registered deeprl environment as a `gymnasium.Env`; every step runs in Rust.
+
+    Seeding follows Gymnasium: `reset(seed=s)` reseeds the environment's generator, `reset()`
+    continues it. `render_mode="rgb_array"` makes `render()` return an `H × W × 3` uint8 frame
+    (for the environments that draw themselves).
+    """
+
+    def __init__(self, env_id: str, render_mode: Optional[str] = None, **options: Any) -> None:
+        self._env = _deeprl.Env(env_id, {k: _option_text(v) for k, v in options.items()})
+        self.env_id = env_id
+        self.observation_space = _space(self._env.observation_space())
+        self.action_space = _space(self._env.action_space())
+        modes = ["rgb_array"] if self._env.can_render() else []
+        self.metadata = {"render_modes": modes, "render_fps": 30}
+        if render_mode is not None and render_mode not in modes:
+            raise ValueError(f"{env_id}: render_mode {render_mode!r} is not supported (supported: {modes})")
+        self.render_mode = render_mode
+        spec = self._env.spec()
+        self.reward_threshold = spec["reward_threshold"]
+        self.max_episode_steps = spec["max_episode_steps"]
+
+    def _observation(self, flat: np.ndarray):
+        space = self.observation_space
+        if isinstance(space, spaces.Discrete):
+            return int(flat[0])
+        if isinstance(space, spaces.Box):
+            return flat.reshape(space.shape)
+        return flat.astype(space.dtype)
+
+    def _action(self, action: Any):
+        space = self.action_space
+        if isinstance(space, spaces.Discrete):
+            array = np.asarray(action)
+            if array.size != 1 or not np.issubdtype(array.dtype, np.integer):
+                raise ValueError(f"{self.env_id}: expected one integer action for {space}, got {action!r}")
+            return int(array.reshape(()))
+        array = np.asarray(action, dtype=np.float64 if isinstance(space, spaces.Box) else np.int64)
+        if array.shape != space.shape:
+            raise ValueError(f"{self.env_id}: expected an action of shape {space.shape}, got {array.shape}")
+        return array.ravel().tolist()
+
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        super().reset(seed=seed)
+        if seed is not None and seed < 0:
+            raise ValueError(f"seed must be non-negative, got {seed}")
+        return self._observation(self._env.reset(seed)), {}
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated = self._env.step(self._action(action))
+        return self._observation(obs), float(reward), bool(terminated), bool(truncated), {}
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        return self._env.render()
+
+    def close(self) -> None:
+        self._env.close()
+
+
+def make(env_id: str, render_mode: Optional[str] = None, **options: Any) -> DeeprlEnv:
+    """The registered environment `env_id` (with its time limit) as a `gymnasium.Env`;
+    `options` are its Gymnasium keyword arguments (e.g. `map_name="8x8"`)."""
+    return DeeprlEnv(env_id, render_mode=render_mode, **options)
+
+
+def register_envs() -> None:
+    """Registers every deeprl environment with Gymnasium as `deeprl/ID` (idempotent)."""
+    for env_id in env_ids():
+        name = f"deeprl/{env_id}"
+        if name not in gym.registry:
+            gym.register(id=name, entry_point="deeprl:DeeprlEnv", kwargs={"env_id": env_id}, disable_env_checker=True)
+
+
+register_envs()
+
+
+def train(
+    algo: str,
+    env: str,
+    steps: Optional[int] = None,
+    seed: int = 0,
+    config: Optional[Mapping[str, Any]] = None,
+    env_options: Optional[Mapping[str, Any]] = None,
+    runs_dir: str = "runs",
+    eval_every: int = 0,
+    eval_episodes: int = 10,
+    checkpoint_every: int = 0,
+    use_zoo: bool = True,
+    progress: bool = False,
+) -> dict:
+    """Trains `algo` on the registered environment `env` as `deeprl train` does (the zoo
+    preset for the env unless `use_zoo=False`, then `config` over it) and returns
+    `{"run_dir", "steps", "episodes", "eval_mean", "eval_std", "eval_returns"}`."""
+    if not isinstance(env, str):
+        raise ValueError("env must be a registered deeprl id (Python environments are not supported yet)")
+    overrides = [f"{k}={_config_text(v)}" for k, v in (config or {}).items()]
+    options = {k: _option_text(v) for k, v in (env_options or {}).items()}
+    return _deeprl.train(
+        algo, env, steps, seed, overrides, options, runs_dir, eval_every, eval_episodes, checkpoint_every, use_zoo,
+        progress,
+    )
+
+
+class Agent:
+    """A trained agent (see `load`)."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+
+    @property
+    def algo(self) -> str:
+        return self._inner.algo
+
+    def predict(self, obs: Any, deterministic: bool = True) -> np.ndarray:
+        """Actions for one observation or a batch `[N, ...]`: float32 rows (a discrete action as
+        its index, cast with `.astype(int)`)."""
+        array = np.asarray(obs, dtype=np.float32)
+        single = array.ndim <= 1
+        batch = np.ascontiguousarray(array.reshape(1, -1) if single else array.reshape(array.shape[0], -1))
+        actions = self._inner.predict(batch, deterministic)
+        return actions[0] if single else actions
+
+    def evaluate(self, episodes: int = 10, seed: Optional[int] = None) -> dict:
+        """Evaluates on the run's environment: `{"mean", "std", "returns", "lengths"}`."""
+        return self._inner.evaluate(episodes, seed)
+
+
+def load(path: str) -> Agent:
+    """Loads a run directory's best checkpoint (else final, else the newest complete one) or a
+    checkpoint folder."""
+    return Agent(_deeprl.Agent.load(str(path)))

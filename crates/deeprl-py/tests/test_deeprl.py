@@ -1,0 +1,89 @@
+"""The Python package as a user runs it: Gymnasium's own checker on every environment, the
+registry entry point, bad input as exceptions, and training, loading and evaluating an agent."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import deeprl
+
+
+@pytest.mark.parametrize("env_id", deeprl.env_ids())
+def test_gymnasium_checker_passes_for_every_env(env_id):
+    env = deeprl.make(env_id, render_mode="rgb_array" if deeprl.make(env_id).metadata["render_modes"] else None)
+    check_env(env, skip_render_check=False)
+
+
+def test_gymnasium_make_reaches_every_env_through_the_registry():
+    for env_id in deeprl.env_ids():
+        env = gym.make(f"deeprl/{env_id}")
+        obs, info = env.reset(seed=3)
+        assert env.observation_space.contains(obs), env_id
+
+
+def test_episodes_match_the_rust_env_and_seeding_is_gymnasiums():
+    env = deeprl.make("CartPole-v1")
+    first, _ = env.reset(seed=42)
+    again, _ = env.reset(seed=42)
+    np.testing.assert_array_equal(first, again)
+    total, steps = 0.0, 0
+    while True:
+        obs, reward, terminated, truncated, _ = env.step(1)
+        total += reward
+        steps += 1
+        if terminated or truncated:
+            break
+    assert terminated and 5 <= steps < 50 and total == steps
+    frame = deeprl.make("CartPole-v1", render_mode="rgb_array")
+    frame.reset(seed=0)
+    image = frame.render()
+    assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+
+
+def test_bad_input_raises_clear_errors():
+    env = deeprl.make("CartPole-v1")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="integer action"):
+        env.step(0.5)
+    with pytest.raises(ValueError, match="out of range|invalid action"):
+        env.step(7)
+    pendulum = deeprl.make("Pendulum-v1")
+    pendulum.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        pendulum.step(np.zeros(3))
+    with pytest.raises(ValueError, match="NaN|finite|invalid"):
+        pendulum.step(np.array([np.nan]))
+    with pytest.raises(ValueError, match="unknown|NoSuchEnv"):
+        deeprl.make("NoSuchEnv-v0")
+    with pytest.raises(ValueError, match="option"):
+        deeprl.make("FrozenLake-v1", no_such_option=1)
+    env.close()
+    with pytest.raises(ValueError, match="closed"):
+        env.reset()
+    with pytest.raises(ValueError, match="unknown config key"):
+        deeprl.train("ppo", env="CartPole-v1", steps=10, config={"no_such_key": 1})
+
+
+def test_ppo_trained_from_python_solves_cart_pole_and_loads_back(tmp_path):
+    run = deeprl.train("ppo", env="CartPole-v1", seed=1, runs_dir=str(tmp_path), eval_episodes=5)
+    assert run["steps"] >= 50_000 and run["eval_mean"] >= 475, run
+    agent = deeprl.load(run["run_dir"])
+    assert agent.algo == "ppo"
+    env = deeprl.make("CartPole-v1")
+    obs, _ = env.reset(seed=5)
+    batch = np.stack([obs, obs * 0.5, obs * 0.0])
+    actions = agent.predict(batch)
+    assert actions.shape == (3, 1) and set(np.unique(actions)) <= {0.0, 1.0}
+    assert agent.predict(obs).shape == (1,)
+    total = 0.0
+    while True:
+        obs, reward, terminated, truncated, _ = env.step(int(agent.predict(obs)[0]))
+        total += reward
+        if terminated or truncated:
+            break
+    assert total >= 475
+    report = agent.evaluate(episodes=3)
+    assert report["mean"] >= 475 and len(report["returns"]) == 3
+    with pytest.raises(ValueError, match="observations of 3 values"):
+        agent.predict(np.zeros((2, 3), dtype=np.float32))

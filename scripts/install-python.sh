@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Builds the Python package into a virtual environment inside the project (.venv/): creates
+# the venv if it is missing, installs maturin and the test dependencies (numpy, gymnasium,
+# pytest) from PyPI, then `maturin develop --release` compiles deeprl-py against the
+# workspace's target/ and installs `import deeprl` into the venv. Safe to run again.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+    echo "install-python: creating .venv with $("$PYTHON" --version)"
+    "$PYTHON" -m venv .venv
+fi
+echo "install-python: maturin, numpy, gymnasium, pytest into .venv"
+.venv/bin/python -m pip install --quiet --disable-pip-version-check "maturin>=1.7,<2" "numpy>=1.21" "gymnasium>=1.0" pytest
+echo "install-python: building deeprl-py (release) into .venv"
+(cd crates/deeprl-py && VIRTUAL_ENV="$PWD/../../.venv" ../../.venv/bin/maturin develop --release --quiet)
+.venv/bin/python -c "import deeprl; print('install-python: deeprl', len(deeprl.env_ids()), 'environments,', len(deeprl.algorithms()), 'algorithms')"

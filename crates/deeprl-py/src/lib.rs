@@ -4,14 +4,17 @@
 //! numpy values, and every Rust error comes back as a Python `ValueError` naming the problem
 //! (panics become `pyo3_runtime.PanicException`, never an abort).
 
+mod python_env;
+
 use std::collections::HashMap;
 use std::fmt::Display;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use deeprl_algos::common::EnvFn;
 use deeprl_algos::harness::{Agent, CheckpointKind, ProgressMode, evaluate_agent};
 use deeprl_algos::registry::{TrainRequest, eval_seed, load_agent, train_request};
-use deeprl_core::{Action, Env, Space};
+use deeprl_core::{Action, BoxSpace, Env, EnvSpec, Space};
 use deeprl_envs::registry::{EnvOptions, entries, make_with_options};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -46,6 +49,54 @@ fn space_dict<'py>(py: Python<'py>, space: &Space) -> PyResult<Bound<'py, PyDict
         }
     }
     Ok(d)
+}
+
+/// Reads a space from the dict the Python side made of a Gymnasium space.
+fn space_from_dict(d: &Bound<'_, PyAny>) -> PyResult<Space> {
+    let kind: String = d.get_item("kind")?.extract()?;
+    Ok(match kind.as_str() {
+        "discrete" => Space::Discrete(d.get_item("n")?.extract()?),
+        "box" => {
+            let low: Vec<f32> = d.get_item("low")?.extract()?;
+            let high: Vec<f32> = d.get_item("high")?.extract()?;
+            let shape: Vec<usize> = d.get_item("shape")?.extract()?;
+            if low.len() != high.len() || shape.iter().product::<usize>() != low.len() {
+                return Err(PyValueError::new_err(format!(
+                    "a Box space with {} low and {} high values for shape {shape:?}",
+                    low.len(),
+                    high.len()
+                )));
+            }
+            Space::Box(BoxSpace { low, high, shape })
+        }
+        "multi_discrete" => Space::MultiDiscrete(d.get_item("nvec")?.extract()?),
+        "multi_binary" => Space::MultiBinary(d.get_item("n")?.extract()?),
+        other => return Err(PyValueError::new_err(format!("unsupported space kind {other}"))),
+    })
+}
+
+/// An environment factory over a Python callable that returns `deeprl._PythonEnvAdapter`s,
+/// with the id and spaces of a first copy (made here, so a bad env fails before training).
+fn python_env_fn(py: Python<'_>, factory: Py<PyAny>) -> PyResult<(EnvFn, String)> {
+    let probe = factory.call0(py)?;
+    let probe = probe.bind(py);
+    let mut spec = EnvSpec::new(probe.getattr("id")?.extract::<String>()?);
+    spec.max_episode_steps = probe.getattr("max_episode_steps")?.extract()?;
+    spec.reward_threshold = probe.getattr("reward_threshold")?.extract()?;
+    let observation_space = space_from_dict(&probe.getattr("observation_space_dict")?)?;
+    let action_space = space_from_dict(&probe.getattr("action_space_dict")?)?;
+    let id = spec.id.clone();
+    let env_fn: EnvFn = Arc::new(move || {
+        Python::attach(|py| {
+            let adapter = factory.call0(py).map_err(|e| {
+                deeprl_core::CoreError::InvalidArgument(format!("{}: making the Python environment: {e}", spec.id))
+            })?;
+            let env =
+                python_env::PythonEnv::new(adapter, spec.clone(), observation_space.clone(), action_space.clone());
+            Ok(Box::new(env) as Box<dyn Env>)
+        })
+    });
+    Ok((env_fn, id))
 }
 
 /// Reads an action for `space` from a Python value: an int for `Discrete`, a sequence of
@@ -179,7 +230,7 @@ fn algorithms() -> Vec<&'static str> {
 /// directory under `runs_dir`), with the GIL released; returns what it produced.
 #[pyfunction]
 #[pyo3(signature = (algo, env, steps=None, seed=0, overrides=Vec::new(), env_options=None, runs_dir="runs".into(),
-    eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false))]
+    eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None))]
 #[allow(clippy::too_many_arguments)]
 fn train<'py>(
     py: Python<'py>,
@@ -195,8 +246,14 @@ fn train<'py>(
     checkpoint_every: u64,
     use_zoo: bool,
     progress: bool,
+    env_factory: Option<Py<PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let mut request = TrainRequest::new(algo, env);
+    if let Some(factory) = env_factory {
+        let (env_fn, id) = python_env_fn(py, factory)?;
+        request.env_fn = Some(env_fn);
+        request.env_id = id;
+    }
     let pairs: Vec<(String, String)> = env_options.unwrap_or_default().into_iter().collect();
     request.env_options = EnvOptions::from_pairs(&pairs).map_err(err)?;
     request.steps = steps;
@@ -234,8 +291,13 @@ impl PyAgent {
     /// Loads the `best` checkpoint of a run (falling back to `final`, then the newest complete
     /// one), or the checkpoint folder `path`.
     #[staticmethod]
-    fn load(path: PathBuf) -> PyResult<Self> {
-        let loaded = load_agent(Path::new(&path), CheckpointKind::Best, None).map_err(err)?;
+    #[pyo3(signature = (path, env_factory=None))]
+    fn load(py: Python<'_>, path: PathBuf, env_factory: Option<Py<PyAny>>) -> PyResult<Self> {
+        let env_fn = match env_factory {
+            Some(factory) => Some(python_env_fn(py, factory)?.0),
+            None => None,
+        };
+        let loaded = load_agent(Path::new(&path), CheckpointKind::Best, env_fn).map_err(err)?;
         let env = (loaded.env_fn)().map_err(err)?;
         let action_dim = match env.action_space() {
             Space::Discrete(_) => 1,

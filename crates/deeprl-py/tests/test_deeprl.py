@@ -87,3 +87,42 @@ def test_ppo_trained_from_python_solves_cart_pole_and_loads_back(tmp_path):
     assert report["mean"] >= 475 and len(report["returns"]) == 3
     with pytest.raises(ValueError, match="observations of 3 values"):
         agent.predict(np.zeros((2, 3), dtype=np.float32))
+
+
+def test_ppo_trains_on_gymnasiums_own_cart_pole(tmp_path):
+    # Gymnasium's CartPole-v1, stepped in Python by the Rust learner.
+    run = deeprl.train("ppo", env="gym:CartPole-v1", seed=1, runs_dir=str(tmp_path), eval_episodes=5)
+    assert run["eval_mean"] >= 475, run
+    agent = deeprl.load(run["run_dir"], env="gym:CartPole-v1")
+    assert agent.evaluate(episodes=3)["mean"] >= 475
+    with pytest.raises(ValueError, match="custom environment"):
+        deeprl.load(run["run_dir"]).evaluate(episodes=1)
+
+
+class _Raises(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, dtype=np.float32), {}
+
+    def step(self, action):
+        raise RuntimeError("the simulator broke")
+
+
+class _DictObs(_Raises):
+    observation_space = gym.spaces.Dict({"a": gym.spaces.Discrete(2)})
+
+
+def test_python_env_problems_are_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="the simulator broke"):
+        deeprl.train("dqn", env=_Raises, steps=300, runs_dir=str(tmp_path))
+    with pytest.raises(ValueError, match="observation space Dict"):
+        deeprl.train("ppo", env=_DictObs, steps=100, runs_dir=str(tmp_path))
+    with pytest.raises(ValueError, match="expected a gymnasium.Env"):
+        deeprl.train("ppo", env=lambda: object(), steps=100, runs_dir=str(tmp_path))
+    with pytest.raises(ValueError, match="not a deeprl id and not registered with Gymnasium"):
+        deeprl.train("ppo", env="NoSuchGymEnv-v9", steps=100, runs_dir=str(tmp_path))
+    with pytest.raises(ValueError, match="Discrete|Box|action space"):
+        deeprl.train("sac", env="gym:CartPole-v1", steps=100, runs_dir=str(tmp_path))

@@ -11,7 +11,10 @@ use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Env, EnvSpec, Result, Space, StepOutcome};
 
-use super::{BLACK, canvas, check_obs_len, default_rng, invalid_action, maybe_reseed, needs_reset, place, uniform};
+use super::{
+    BLACK, canvas, check_obs_len, default_rng, invalid_action, load_physics, maybe_reseed, needs_reset, place,
+    save_physics, uniform,
+};
 
 /// The acrobot: state `[θ1, θ2, θ̇1, θ̇2]`, observation
 /// `[cos θ1, sin θ1, cos θ2, sin θ2, θ̇1, θ̇2]`, actions `0, 1, 2` applying torque
@@ -223,18 +226,12 @@ impl Env for Acrobot {
     }
 
     fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
-        out.section(&self.spec.id);
-        out.f64s(&self.state);
-        out.bool(self.ready);
-        out.rng(&self.rng);
+        save_physics(out, &self.spec.id, &self.state, self.ready, &self.rng);
         Ok(())
     }
 
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        input.section(&self.spec.id)?;
-        input.f64s_into(&mut self.state, "state")?;
-        self.ready = input.bool()?;
-        self.rng = input.rng()?;
+        load_physics(input, &self.spec.id, &mut self.state, &mut self.ready, &mut self.rng)?;
         Ok(())
     }
 

@@ -8,7 +8,10 @@ use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Env, EnvSpec, Result, Space, StepOutcome};
 
-use super::{BLACK, canvas, check_obs_len, default_rng, invalid_action, maybe_reseed, needs_reset, place, uniform};
+use super::{
+    BLACK, canvas, check_obs_len, default_rng, invalid_action, load_physics, maybe_reseed, needs_reset, place,
+    save_physics, uniform,
+};
 
 /// The cart-pole system: observation `[x, ẋ, θ, θ̇]`, actions `0` (push left) and `1`
 /// (push right), reward `+1` per step including the terminating one, termination when
@@ -229,20 +232,14 @@ impl Env for CartPole {
     }
 
     fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
-        out.section(&self.spec.id);
-        out.f64s(&self.state);
-        out.bool(self.ready);
+        save_physics(out, &self.spec.id, &self.state, self.ready, &self.rng);
         out.opt_u64(self.steps_beyond_terminated.map(|v| v as u64));
-        out.rng(&self.rng);
         Ok(())
     }
 
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        input.section(&self.spec.id)?;
-        input.f64s_into(&mut self.state, "state")?;
-        self.ready = input.bool()?;
+        load_physics(input, &self.spec.id, &mut self.state, &mut self.ready, &mut self.rng)?;
         self.steps_beyond_terminated = input.opt_u64()?.map(|v| v as usize);
-        self.rng = input.rng()?;
         Ok(())
     }
 

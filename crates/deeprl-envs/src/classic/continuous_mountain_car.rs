@@ -9,7 +9,9 @@ use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Env, EnvSpec, Result, Space, StepOutcome};
 
 use super::mountain_car::render_mountain;
-use super::{check_obs_len, default_rng, invalid_action, maybe_reseed, needs_reset, uniform};
+use super::{
+    check_obs_len, default_rng, invalid_action, load_physics, maybe_reseed, needs_reset, save_physics, uniform,
+};
 
 /// The continuous mountain car: observation `[position, velocity]`, action a force in
 /// `[-1, 1]` (clipped inside `step`, as Gymnasium does), reward `-0.1 a²` per step (on the
@@ -227,20 +229,14 @@ impl Env for MountainCarContinuous {
     }
 
     fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
-        out.section(&self.spec.id);
-        out.f64s(&self.state);
+        save_physics(out, &self.spec.id, &self.state, self.ready, &self.rng);
         out.bool(self.float32_state);
-        out.bool(self.ready);
-        out.rng(&self.rng);
         Ok(())
     }
 
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        input.section(&self.spec.id)?;
-        input.f64s_into(&mut self.state, "state")?;
+        load_physics(input, &self.spec.id, &mut self.state, &mut self.ready, &mut self.rng)?;
         self.float32_state = input.bool()?;
-        self.ready = input.bool()?;
-        self.rng = input.rng()?;
         Ok(())
     }
 

@@ -24,6 +24,7 @@ pub use pendulum::Pendulum;
 use deeprl_core::env::check_action;
 use deeprl_core::render::{Rgb, RgbFrame};
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::{Action, CoreError, Space};
 use rand::{RngExt, SeedableRng};
 
@@ -52,6 +53,30 @@ pub(crate) fn uniform(rng: &mut DeepRng, low: f64, high: f64) -> f64 {
 /// The fast tests mirror [`Space::check`]; should the two ever disagree, the action is
 /// still rejected, with the reason spelled out.
 #[cold]
+/// Writes what every classic env's snapshot starts with: a section named by its id, the
+/// physical state, whether it is ready to step, and its generator.
+pub(crate) fn save_physics(out: &mut SnapshotWriter, id: &str, state: &[f64], ready: bool, rng: &DeepRng) {
+    out.section(id);
+    out.f64s(state);
+    out.bool(ready);
+    out.rng(rng);
+}
+
+/// Reads what [`save_physics`] wrote.
+pub(crate) fn load_physics(
+    input: &mut SnapshotReader<'_>,
+    id: &str,
+    state: &mut [f64],
+    ready: &mut bool,
+    rng: &mut DeepRng,
+) -> Result<(), CoreError> {
+    input.section(id)?;
+    input.f64s_into(state, "state")?;
+    *ready = input.bool()?;
+    *rng = input.rng()?;
+    Ok(())
+}
+
 pub(crate) fn invalid_action(env: &str, space: &Space, action: &Action) -> CoreError {
     match check_action(env, space, action) {
         Err(e) => e,

@@ -8,7 +8,9 @@ use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Env, EnvSpec, Result, Space, StepOutcome};
 
-use super::{check_obs_len, default_rng, invalid_action, maybe_reseed, needs_reset, uniform};
+use super::{
+    check_obs_len, default_rng, invalid_action, load_physics, maybe_reseed, needs_reset, save_physics, uniform,
+};
 
 /// The discrete mountain car: observation `[position, velocity]`, actions `0` (accelerate
 /// left), `1` (coast), `2` (accelerate right), reward `-1` per step, termination at
@@ -183,18 +185,12 @@ impl Env for MountainCar {
     }
 
     fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
-        out.section(&self.spec.id);
-        out.f64s(&self.state);
-        out.bool(self.ready);
-        out.rng(&self.rng);
+        save_physics(out, &self.spec.id, &self.state, self.ready, &self.rng);
         Ok(())
     }
 
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        input.section(&self.spec.id)?;
-        input.f64s_into(&mut self.state, "state")?;
-        self.ready = input.bool()?;
-        self.rng = input.rng()?;
+        load_physics(input, &self.spec.id, &mut self.state, &mut self.ready, &mut self.rng)?;
         Ok(())
     }
 

@@ -10,7 +10,10 @@ use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, Env, EnvSpec, Result, Space, StepOutcome};
 
-use super::{BLACK, canvas, check_obs_len, default_rng, invalid_action, maybe_reseed, needs_reset, place, uniform};
+use super::{
+    BLACK, canvas, check_obs_len, default_rng, invalid_action, load_physics, maybe_reseed, needs_reset, place,
+    save_physics, uniform,
+};
 
 /// The pendulum: state `[θ, θ̇]` with `θ = 0` upright, observation `[cos θ, sin θ, θ̇]`,
 /// action a torque in `[-2, 2]` (clipped inside `step`, as Gymnasium does), reward
@@ -219,20 +222,14 @@ impl Env for Pendulum {
     }
 
     fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
-        out.section(&self.spec.id);
-        out.f64s(&self.state);
+        save_physics(out, &self.spec.id, &self.state, self.ready, &self.rng);
         out.opt_u64(self.last_u.map(f64::to_bits));
-        out.bool(self.ready);
-        out.rng(&self.rng);
         Ok(())
     }
 
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        input.section(&self.spec.id)?;
-        input.f64s_into(&mut self.state, "state")?;
+        load_physics(input, &self.spec.id, &mut self.state, &mut self.ready, &mut self.rng)?;
         self.last_u = input.opt_u64()?.map(f64::from_bits);
-        self.ready = input.bool()?;
-        self.rng = input.rng()?;
         Ok(())
     }
 

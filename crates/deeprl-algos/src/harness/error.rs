@@ -77,6 +77,10 @@ pub enum HarnessError {
     /// An environment error (invalid action, reset needed, ...).
     #[error(transparent)]
     Env(#[from] CoreError),
+    /// An error of the network layer passed on with `?` (wrap it with
+    /// [`HarnessError::algorithm`] where saying what was being done helps).
+    #[error(transparent)]
+    Nn(#[from] deeprl_nn::NnError),
     /// An error from an algorithm's own machinery (networks, tensors, optimisers), with what
     /// was being done.
     #[error("{context}: {source}")]
@@ -121,3 +125,18 @@ pub fn check_finite(what: &str, value: f64, step: u64) -> Result<()> {
 
 /// `Result` with [`HarnessError`].
 pub type Result<T, E = HarnessError> = std::result::Result<T, E>;
+
+#[cfg(test)]
+mod nn_error_tests {
+    use super::*;
+
+    #[test]
+    fn network_layer_errors_pass_through_the_question_mark() {
+        fn fails() -> Result<()> {
+            Err(deeprl_nn::NnError::Shape("3 inputs for 4".into()))?
+        }
+        let err = fails().unwrap_err();
+        assert!(matches!(err, HarnessError::Nn(_)));
+        assert_eq!(err.to_string(), "shape mismatch: 3 inputs for 4");
+    }
+}

@@ -82,6 +82,14 @@ pub fn train(args: &TrainArgs) -> Result<ExitCode> {
     if args.eval_episodes == 0 {
         bail!("--eval-episodes must be at least 1");
     }
+    if let Some(id) = args.env.as_deref().and_then(|e| e.strip_prefix("gym:")) {
+        bail!(
+            "--env gym:{id}: Python (Gymnasium) environments run from the Python package, not yet from the \
+             CLI: `bash scripts/install-python.sh`, then in `.venv/bin/python`: \
+             deeprl.train(\"{}\", env=\"gym:{id}\")",
+            args.algo.as_deref().unwrap_or("ppo")
+        );
+    }
     let mut request = TrainRequest::new(args.algo.as_deref().unwrap_or(""), args.env.as_deref().unwrap_or(""));
     request.env_options = parse_options(&args.options)?;
     request.config_file = args.config.clone();

@@ -94,6 +94,12 @@ impl SnapshotWriter {
         self.bytes.extend(values.iter().map(|&b| u8::from(b)));
     }
 
+    /// A length-prefixed UTF-8 string.
+    pub fn str(&mut self, value: &str) {
+        self.usize(value.len());
+        self.bytes.extend_from_slice(value.as_bytes());
+    }
+
     /// A random generator's whole state (seed, stream, position), so it continues its stream.
     pub fn rng(&mut self, rng: &DeepRng) {
         self.bytes.extend_from_slice(&rng.get_seed());
@@ -258,6 +264,13 @@ impl<'a> SnapshotReader<'a> {
         (0..n).map(|_| self.bool()).collect()
     }
 
+    /// A string saved by [`SnapshotWriter::str`].
+    pub fn string(&mut self) -> Result<String> {
+        let n = self.count(1, "a string")?;
+        let bytes = self.take(n, "a string")?;
+        String::from_utf8(bytes.to_vec()).map_err(|_| self.error("a string that is not UTF-8"))
+    }
+
     /// A random generator saved by [`SnapshotWriter::rng`].
     pub fn rng(&mut self) -> Result<DeepRng> {
         use rand::SeedableRng;
@@ -359,6 +372,7 @@ mod tests {
         w.bools(&[true, false]);
         w.rng(&rng);
         w.opt_u64(Some(9));
+        w.str("train/loss");
         let bytes = w.into_bytes();
         let mut r = SnapshotReader::new(&bytes);
         r.section("thing")?;
@@ -370,6 +384,7 @@ mod tests {
         assert_eq!(r.bools()?, vec![true, false]);
         let mut restored = r.rng()?;
         assert_eq!(r.opt_u64()?, Some(9));
+        assert_eq!(r.string()?, "train/loss");
         r.finish()?;
         assert_eq!(restored.random::<u64>(), rng.random::<u64>());
         Ok(())

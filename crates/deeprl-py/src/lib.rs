@@ -118,6 +118,10 @@ fn action_from_py(space: &Space, value: &Bound<'_, PyAny>) -> PyResult<Action> {
     })
 }
 
+fn closed(id: &str) -> PyErr {
+    PyValueError::new_err(format!("{id}: the environment is closed"))
+}
+
 /// One registered environment, stepped in Rust.
 #[pyclass(name = "Env", unsendable)]
 struct PyEnv {
@@ -128,8 +132,7 @@ struct PyEnv {
 
 impl PyEnv {
     fn env(&mut self) -> PyResult<&mut Box<dyn Env>> {
-        let id = &self.id;
-        self.env.as_mut().ok_or_else(|| PyValueError::new_err(format!("{id}: the environment is closed")))
+        self.env.as_mut().ok_or_else(|| closed(&self.id))
     }
 }
 
@@ -150,10 +153,8 @@ impl PyEnv {
     /// `reset(seed=None)`: the first observation (flat float32).
     #[pyo3(signature = (seed=None))]
     fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<Bound<'py, PyArray1<f32>>> {
-        let mut obs = std::mem::take(&mut self.obs);
-        let result = self.env()?.reset_into(seed, &mut obs).map_err(err);
-        self.obs = obs;
-        result?;
+        let env = self.env.as_mut().ok_or_else(|| closed(&self.id))?;
+        env.reset_into(seed, &mut self.obs).map_err(err)?;
         Ok(PyArray1::from_slice(py, &self.obs))
     }
 
@@ -163,12 +164,9 @@ impl PyEnv {
         py: Python<'py>,
         action: &Bound<'py, PyAny>,
     ) -> PyResult<(Bound<'py, PyArray1<f32>>, f64, bool, bool)> {
-        let space = self.env()?.action_space().clone();
-        let action = action_from_py(&space, action)?;
-        let mut obs = std::mem::take(&mut self.obs);
-        let result = self.env()?.step_into(&action, &mut obs).map_err(err);
-        self.obs = obs;
-        let outcome = result?;
+        let env = self.env.as_mut().ok_or_else(|| closed(&self.id))?;
+        let action = action_from_py(env.action_space(), action)?;
+        let outcome = env.step_into(&action, &mut self.obs).map_err(err)?;
         Ok((PyArray1::from_slice(py, &self.obs), outcome.reward, outcome.terminated, outcome.truncated))
     }
 

@@ -262,6 +262,46 @@ pub fn load_permutation(
     Ok(indices)
 }
 
+/// Writes a single-environment learner's episode in progress (the off-policy collector, soft
+/// Q-learning, PETS): the environment, the observation it holds, the return and length so far,
+/// and whether (and with which seed) the next step resets first.
+pub fn save_single_env(
+    out: &mut deeprl_core::snapshot::SnapshotWriter,
+    env: &dyn deeprl_core::Env,
+    obs: &[f32],
+    episode: (f64, usize),
+    needs_reset: bool,
+    next_reset_seed: Option<u64>,
+) -> Result<()> {
+    out.section("SingleEnv");
+    env.save_snapshot(out)?;
+    out.f32s(obs);
+    out.f64(episode.0);
+    out.usize(episode.1);
+    out.bool(needs_reset);
+    out.opt_u64(next_reset_seed);
+    Ok(())
+}
+
+/// Reads what [`save_single_env`] wrote into the same fields.
+pub fn load_single_env(
+    input: &mut deeprl_core::snapshot::SnapshotReader<'_>,
+    env: &mut dyn deeprl_core::Env,
+    obs: &mut [f32],
+    episode: (&mut f64, &mut usize),
+    needs_reset: &mut bool,
+    next_reset_seed: &mut Option<u64>,
+) -> Result<()> {
+    input.section("SingleEnv")?;
+    env.load_snapshot(input)?;
+    input.f32s_into(obs, "the current observation")?;
+    *episode.0 = input.f64()?;
+    *episode.1 = input.usize()?;
+    *needs_reset = input.bool()?;
+    *next_reset_seed = input.opt_u64()?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -12,6 +12,7 @@ use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::{Action, Env};
 use serde::{Deserialize, Serialize};
 
+use crate::common::checkpoint::{load_single_env, save_single_env};
 use crate::harness::callbacks::TrainContext;
 use crate::harness::error::{HarnessError, Result};
 use crate::nets::critic::ActionScaler;
@@ -177,26 +178,21 @@ impl Collector {
 
     /// Writes the environment, the observation it holds and the episode so far.
     pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
-        out.section("Collector");
-        self.env.save_snapshot(out)?;
-        out.f32s(&self.obs);
-        out.f64(self.episode_return);
-        out.usize(self.episode_length);
-        out.bool(self.needs_reset);
-        out.opt_u64(self.next_reset_seed);
-        Ok(())
+        let episode = (self.episode_return, self.episode_length);
+        save_single_env(out, self.env.as_ref(), &self.obs, episode, self.needs_reset, self.next_reset_seed)
     }
 
     /// Restores what [`save_snapshot`](Self::save_snapshot) wrote.
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        input.section("Collector")?;
-        self.env.load_snapshot(input)?;
-        input.f32s_into(&mut self.obs, "the collector's observation")?;
-        self.episode_return = input.f64()?;
-        self.episode_length = input.usize()?;
-        self.needs_reset = input.bool()?;
-        self.next_reset_seed = input.opt_u64()?;
-        Ok(())
+        let episode = (&mut self.episode_return, &mut self.episode_length);
+        load_single_env(
+            input,
+            self.env.as_mut(),
+            &mut self.obs,
+            episode,
+            &mut self.needs_reset,
+            &mut self.next_reset_seed,
+        )
     }
 
     /// Forces a reset with `seed` before the next step (used on resume).
@@ -338,8 +334,7 @@ impl LossMeans {
         out.section("LossMeans");
         out.usize(self.sums.len());
         for (key, (sum, n)) in &self.sums {
-            out.usize(key.len());
-            out.f64s(&key.bytes().map(f64::from).collect::<Vec<_>>());
+            out.str(key);
             out.f64(*sum);
             out.u64(*n);
         }
@@ -350,10 +345,7 @@ impl LossMeans {
         input.section("LossMeans")?;
         self.sums.clear();
         for _ in 0..input.usize()? {
-            let _len = input.usize()?;
-            let bytes: Vec<u8> = input.f64s()?.into_iter().map(|b| b as u8).collect();
-            let key = String::from_utf8(bytes)
-                .map_err(|_| HarnessError::InvalidArgument("a loss name in the snapshot is not UTF-8".into()))?;
+            let key = input.string()?;
             let (sum, n) = (input.f64()?, input.u64()?);
             self.sums.insert(Cow::Owned(key), (sum, n));
         }

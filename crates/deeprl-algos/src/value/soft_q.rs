@@ -37,6 +37,7 @@ use super::dqn::{QLoss, linear_schedule, q_loss_and_gradient, td_targets};
 use super::qnet::argmax;
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
+use crate::common::checkpoint::{load_single_env, save_single_env};
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::critic;
@@ -618,23 +619,16 @@ impl Agent for SoftQ {
     }
 
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
-        self.env.save_snapshot(out)?;
-        out.f32s(&self.obs);
-        out.f64(self.episode_return);
-        out.usize(self.episode_length);
-        out.bool(self.needs_reset);
-        out.opt_u64(self.next_reset_seed);
+        let episode = (self.episode_return, self.episode_length);
+        save_single_env(out, self.env.as_ref(), &self.obs, episode, self.needs_reset, self.next_reset_seed)?;
         self.buffer.save_snapshot(out);
         Ok(())
     }
 
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        self.env.load_snapshot(input)?;
-        input.f32s_into(&mut self.obs, "soft Q observation")?;
-        self.episode_return = input.f64()?;
-        self.episode_length = input.usize()?;
-        self.needs_reset = input.bool()?;
-        self.next_reset_seed = input.opt_u64()?;
+        let episode = (&mut self.episode_return, &mut self.episode_length);
+        let (obs, needs_reset, seed) = (&mut self.obs, &mut self.needs_reset, &mut self.next_reset_seed);
+        load_single_env(input, self.env.as_mut(), obs, episode, needs_reset, seed)?;
         Ok(self.buffer.load_snapshot(input)?)
     }
 }

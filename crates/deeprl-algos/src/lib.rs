@@ -29,13 +29,15 @@
 //! - [`off_policy`]: the replay driver of DDPG, TD3, SAC, NAF and CEM-Q;
 //! - the families: [`pg`] (REINFORCE, A2C, PPO, TRPO/NPG, online actor-critic), [`value`]
 //!   (DQN and its relatives, soft Q, NAF, CEM-Q, fitted Q/value iteration), [`continuous`]
-//!   (DDPG, TD3, SAC), [`imitation`] (BC, DAgger, GAIL, GCL), [`model_based`] (PETS);
+//!   (DDPG, TD3, SAC), [`imitation`] (BC, DAgger, GAIL, GCL), [`model_based`] (PETS),
+//!   [`distributed`] (IMPALA with V-trace over in-process channels or Redis);
 //! - [`registry`]: the table of trainable algorithms, training and loading by name;
 //!   [`bench`](mod@bench): the benchmark suites.
 
 pub mod bench;
 pub mod common;
 pub mod continuous;
+pub mod distributed;
 pub mod exploration;
 pub mod harness;
 pub mod imitation;

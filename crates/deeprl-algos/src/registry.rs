@@ -30,6 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
+use crate::distributed::{Impala, ImpalaConfig};
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
@@ -159,6 +160,12 @@ static ALGORITHMS: &[AlgoEntry] = &[
         description: "A2C: synchronous batch actor-critic with n-step or GAE advantages, RMSprop (notes §5)",
         train: |req| train_with::<A2cConfig, A2c>(req, "a2c", A2c::from_factory, A2c::load_from_factory),
         load: |dir, env| Ok(Box::new(A2c::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "impala",
+        description: "IMPALA: actors on a stale policy, V-trace off-policy correction; in-process or over Redis (notes §16)",
+        train: |req| train_with::<ImpalaConfig, Impala>(req, "impala", Impala::from_factory, Impala::load_from_factory),
+        load: |dir, env| Ok(Box::new(Impala::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "trpo",

@@ -362,6 +362,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("bc", include_str!("../../../../zoo/bc.toml")),
     ("gail", include_str!("../../../../zoo/gail.toml")),
     ("pets", include_str!("../../../../zoo/pets.toml")),
+    ("impala", include_str!("../../../../zoo/impala.toml")),
 ];
 
 /// Parses a zoo file: one table per environment id. `source` names the file in errors.

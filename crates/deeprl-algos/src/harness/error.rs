@@ -74,6 +74,14 @@ pub enum HarnessError {
     /// An invalid argument to a harness function (e.g. a metric key with a comma).
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
+    /// A malformed message between actors and learners (truncated, corrupted, foreign, of
+    /// another format version or of the wrong shape): what is wrong with it.
+    #[error("malformed message: {0}")]
+    Message(String),
+    /// The transport between actors and learners failed (a broker unreachable, refused, or
+    /// closed), with where and what was being done; never carries a password.
+    #[error("transport: {0}")]
+    Transport(String),
     /// An environment error (invalid action, reset needed, ...).
     #[error(transparent)]
     Env(#[from] CoreError),

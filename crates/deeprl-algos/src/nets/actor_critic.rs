@@ -754,6 +754,36 @@ impl ActorCritic {
         sizes
     }
 
+    /// All parameters (networks in order, then the log-std) as one flat vector: what a
+    /// distributed learner publishes to its actors.
+    pub fn flat_params(&self, out: &mut Vec<f32>) {
+        out.clear();
+        for net in &self.nets {
+            out.extend_from_slice(net.params());
+        }
+        out.extend_from_slice(&self.log_std);
+    }
+
+    /// Overwrites every parameter from a vector written by [`flat_params`](Self::flat_params)
+    /// of networks of the same shape.
+    pub fn set_flat_params(&mut self, flat: &[f32]) -> Result<()> {
+        let total: usize = self.param_sizes().iter().sum();
+        if flat.len() != total {
+            return Err(HarnessError::InvalidArgument(format!(
+                "actor-critic parameters: {} values given, the networks have {total}",
+                flat.len()
+            )));
+        }
+        let mut start = 0;
+        for net in &mut self.nets {
+            let dst = net.params_mut();
+            dst.copy_from_slice(&flat[start..start + dst.len()]);
+            start += dst.len();
+        }
+        self.log_std.copy_from_slice(&flat[start..]);
+        Ok(())
+    }
+
     /// Log-probabilities of `actions` for `obs` (n rows, any n), in training-sized chunks.
     pub fn log_probs(&mut self, obs: &[f32], actions: &[f32], out: &mut [f32]) -> Result<()> {
         let (d, a, k) = (self.obs_dim, self.head.act_dim(), self.head.out_dim());

@@ -1,0 +1,483 @@
+//! The Redis backend of the actor/learner transport.
+//!
+//! Keys live under `deeprl:{run}:` (`run` names the training run both sides agree on):
+//! - `experience`: a stream; actors `XADD` one entry per unroll (field `m`, the message
+//!   bytes), capped with `MAXLEN ~`; the learners' consumer group `learners` reads it with
+//!   `XREADGROUP`, acknowledges (`XACK`) and deletes each entry only after the update that used
+//!   it, and a starting learner takes over its dead predecessor's unacknowledged entries with
+//!   `XAUTOCLAIM`. Actors wait while the stream holds `max_len` entries (backpressure), so
+//!   the server's memory stays bounded;
+//! - `params`, `params_version`: the newest parameters message and its version, written
+//!   together (`MULTI`); actors poll the version and fetch the parameters when it changed;
+//! - `spec`: what the learner trains (algorithm, env, config), for stateless actors;
+//! - `state`: `running` or `done`; actors stop at `done`.
+//!
+//! Connection losses (a Redis restart) are retried with exponential backoff for
+//! `retry_for`, said once per outage; a server error (wrong password, ...) fails at once.
+//! The URL's password is never printed: logs and errors show it as `***`.
+
+use std::time::{Duration, Instant};
+
+use redis::{Client, Connection, ConnectionAddr, IntoConnectionInfo, RedisResult, Value};
+use serde::{Deserialize, Serialize};
+
+use crate::distributed::transport::{ActorTransport, Delivery, LearnerTransport, ParamsPoll};
+use crate::harness::{HarnessError, Result};
+use std::sync::Arc;
+
+/// Where the broker is and how to use it.
+#[derive(Clone)]
+pub struct BrokerSettings {
+    url: String,
+    redacted: String,
+    /// Run name: the key prefix `deeprl:{run}:` both sides use.
+    pub run: String,
+    /// Unconsumed entries the experience stream may hold before actors wait.
+    pub max_len: usize,
+    /// How long a lost connection is retried before giving up.
+    pub retry_for: Duration,
+}
+
+impl std::fmt::Debug for BrokerSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "BrokerSettings {{ url: {}, run: {}, max_len: {} }}", self.redacted, self.run, self.max_len)
+    }
+}
+
+fn transport_err(what: impl Into<String>) -> HarnessError {
+    HarnessError::Transport(what.into())
+}
+
+/// `url` with any password replaced by `***`.
+pub fn redact_url(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else { return "<not a URL>".into() };
+    let (authority, tail) = match rest.find(['/', '?', '#']) {
+        Some(i) => rest.split_at(i),
+        None => (rest, ""),
+    };
+    match authority.rsplit_once('@') {
+        Some((user_info, host)) => {
+            let user = user_info.split_once(':').map_or(user_info, |(u, _)| u);
+            format!("{scheme}://{user}:***@{host}{tail}")
+        }
+        None => format!("{scheme}://{authority}{tail}"),
+    }
+}
+
+fn is_loopback(host: &str) -> bool {
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost") || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
+}
+
+impl BrokerSettings {
+    /// Checks `url` before anything connects: a `redis://`, `rediss://` (TLS) or
+    /// `unix://` URL; a password is required unless the server is on this machine (a
+    /// loopback address or a unix socket).
+    pub fn new(url: &str, run: &str) -> Result<Self> {
+        let redacted = redact_url(url);
+        if run.is_empty() || !run.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)) {
+            return Err(transport_err(format!("run name `{run}`: use letters, digits, `-`, `_` and `.` only")));
+        }
+        if url.starts_with("rediss://") && !cfg!(feature = "redis-tls") {
+            return Err(transport_err(format!(
+                "{redacted}: TLS (rediss://) needs a build with the `redis-tls` feature \
+                 (cargo install deeprl-cli --features redis-tls)"
+            )));
+        }
+        let info = url.into_connection_info().map_err(|e| transport_err(format!("{redacted}: {e}")))?;
+        let local = match info.addr() {
+            ConnectionAddr::Tcp(host, _) => is_loopback(host),
+            ConnectionAddr::TcpTls { host, .. } => is_loopback(host),
+            ConnectionAddr::Unix(_) => true,
+            _ => false,
+        };
+        if !local && info.redis_settings().password().is_none_or(str::is_empty) {
+            return Err(transport_err(format!(
+                "{redacted}: refusing a Redis server on another machine without a password; \
+                 give one in the URL (redis://:PASSWORD@host:port) and set `requirepass` on the server"
+            )));
+        }
+        Ok(Self {
+            url: url.to_string(),
+            redacted,
+            run: run.to_string(),
+            max_len: 256,
+            retry_for: Duration::from_secs(60),
+        })
+    }
+
+    /// The URL with its password hidden.
+    pub fn redacted_url(&self) -> &str {
+        &self.redacted
+    }
+
+    fn key(&self, name: &str) -> String {
+        format!("deeprl:{}:{name}", self.run)
+    }
+}
+
+/// A connection that reconnects with backoff.
+struct Link {
+    settings: BrokerSettings,
+    client: Client,
+    conn: Option<Connection>,
+}
+
+fn is_connection_error(e: &redis::RedisError) -> bool {
+    e.is_io_error() || e.is_connection_refusal() || e.is_connection_dropped() || e.is_timeout()
+}
+
+impl Link {
+    fn open(settings: &BrokerSettings) -> Result<Self> {
+        let client =
+            Client::open(settings.url.as_str()).map_err(|e| transport_err(format!("{}: {e}", settings.redacted)))?;
+        Ok(Self { settings: settings.clone(), client, conn: None })
+    }
+
+    /// Runs `f` on a live connection, reconnecting with backoff while the server is away.
+    fn run<T>(&mut self, what: &str, mut f: impl FnMut(&mut Connection) -> RedisResult<T>) -> Result<T> {
+        let started = Instant::now();
+        let mut delay = Duration::from_millis(50);
+        let mut said = false;
+        loop {
+            if self.conn.is_none() {
+                match self.client.get_connection_with_timeout(Duration::from_secs(2)) {
+                    Ok(c) => self.conn = Some(c),
+                    Err(e) if is_connection_error(&e) => {
+                        self.wait(what, &e, started, &mut delay, &mut said)?;
+                        continue;
+                    }
+                    Err(e) => return Err(transport_err(format!("{}: {what}: {e}", self.settings.redacted))),
+                }
+            }
+            let Some(conn) = self.conn.as_mut() else { continue };
+            match f(conn) {
+                Ok(v) => {
+                    if said {
+                        eprintln!("redis {}: reconnected", self.settings.redacted);
+                    }
+                    return Ok(v);
+                }
+                Err(e) if is_connection_error(&e) => {
+                    self.conn = None;
+                    self.wait(what, &e, started, &mut delay, &mut said)?;
+                }
+                Err(e) => return Err(transport_err(format!("{}: {what}: {e}", self.settings.redacted))),
+            }
+        }
+    }
+
+    fn wait(
+        &self,
+        what: &str,
+        e: &redis::RedisError,
+        started: Instant,
+        delay: &mut Duration,
+        said: &mut bool,
+    ) -> Result<()> {
+        if started.elapsed() > self.settings.retry_for {
+            return Err(transport_err(format!(
+                "{}: {what}: no connection for {:.0} s, giving up ({e})",
+                self.settings.redacted,
+                self.settings.retry_for.as_secs_f64()
+            )));
+        }
+        if !*said {
+            eprintln!("redis {}: connection lost while {what} ({e}); retrying with backoff", self.settings.redacted);
+            *said = true;
+        }
+        std::thread::sleep(*delay);
+        *delay = (*delay * 2).min(Duration::from_secs(2));
+        Ok(())
+    }
+}
+
+/// What a learner publishes for actors: enough to build the same environments and networks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunSpec {
+    /// Algorithm name.
+    pub algo: String,
+    /// Environment id.
+    pub env_id: String,
+    /// The learner's config as TOML.
+    pub config: String,
+}
+
+/// The learner's end over Redis.
+pub struct RedisLearner {
+    link: Link,
+    consumer: String,
+    claimed: Vec<Delivery>,
+}
+
+fn bytes_of(v: &Value) -> Option<Vec<u8>> {
+    match v {
+        Value::BulkString(b) => Some(b.clone()),
+        Value::SimpleString(s) => Some(s.clone().into_bytes()),
+        _ => None,
+    }
+}
+
+/// Stream entries `[[id, [field, value, ...]], ...]` as deliveries (an entry without an `m`
+/// field, or deleted meanwhile, becomes an empty message: counted as malformed and acked).
+fn entries(v: &Value) -> Vec<Delivery> {
+    let Value::Array(items) = v else { return Vec::new() };
+    items
+        .iter()
+        .filter_map(|item| {
+            let Value::Array(pair) = item else { return None };
+            let id = String::from_utf8(bytes_of(pair.first()?)?).ok()?;
+            let mut bytes = Vec::new();
+            if let Some(Value::Array(fields)) = pair.get(1) {
+                for kv in fields.chunks(2) {
+                    if kv.len() == 2 && bytes_of(&kv[0]).as_deref() == Some(b"m") {
+                        bytes = bytes_of(&kv[1]).unwrap_or_default();
+                    }
+                }
+            }
+            Some(Delivery { id, bytes })
+        })
+        .collect()
+}
+
+impl RedisLearner {
+    /// Connects, publishes `spec`, marks the run `running`, creates the consumer group and
+    /// takes over every entry a previous learner of this run received but did not acknowledge.
+    pub fn connect(settings: &BrokerSettings, spec: &RunSpec) -> Result<Self> {
+        let mut link = Link::open(settings)?;
+        let (stream, spec_key, state) = (settings.key("experience"), settings.key("spec"), settings.key("state"));
+        let spec_json = serde_json::to_string(spec).map_err(|e| transport_err(format!("run spec: {e}")))?;
+        link.run("publishing the run spec", |c| {
+            redis::pipe().atomic().set(&spec_key, &spec_json).set(&state, "running").exec(c)
+        })?;
+        link.run("creating the consumer group", |c| {
+            match redis::cmd("XGROUP").arg("CREATE").arg(&stream).arg("learners").arg("0").arg("MKSTREAM").exec(c) {
+                Err(e) if e.code() == Some("BUSYGROUP") => Ok(()),
+                other => other,
+            }
+        })?;
+        let consumer = format!("learner-{}-{}", std::process::id(), mix_time());
+        let mut claimed = Vec::new();
+        let mut cursor = "0-0".to_string();
+        loop {
+            let reply: Value = link.run("claiming unacknowledged entries", |c| {
+                redis::cmd("XAUTOCLAIM")
+                    .arg(&stream)
+                    .arg("learners")
+                    .arg(&consumer)
+                    .arg(0)
+                    .arg(&cursor)
+                    .arg("COUNT")
+                    .arg(100)
+                    .query(c)
+            })?;
+            let Value::Array(parts) = &reply else { break };
+            let next = parts.first().and_then(bytes_of).and_then(|b| String::from_utf8(b).ok());
+            claimed.extend(parts.get(1).map(entries).unwrap_or_default());
+            match next {
+                Some(n) if n != "0-0" => cursor = n,
+                _ => break,
+            }
+        }
+        if !claimed.is_empty() {
+            eprintln!("redis {}: took over {} unacknowledged unrolls", settings.redacted, claimed.len());
+        }
+        Ok(Self { link, consumer, claimed })
+    }
+}
+
+fn mix_time() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64 % 1_000_000)
+}
+
+impl LearnerTransport for RedisLearner {
+    fn receive(&mut self, max: usize, timeout: Duration) -> Result<Vec<Delivery>> {
+        if !self.claimed.is_empty() {
+            let n = max.min(self.claimed.len());
+            return Ok(self.claimed.drain(..n).collect());
+        }
+        let stream = self.link.settings.key("experience");
+        let consumer = self.consumer.clone();
+        let block = timeout.as_millis().max(1) as u64;
+        let reply: Value = self.link.run("reading experience", |c| {
+            redis::cmd("XREADGROUP")
+                .arg("GROUP")
+                .arg("learners")
+                .arg(&consumer)
+                .arg("COUNT")
+                .arg(max.max(1))
+                .arg("BLOCK")
+                .arg(block)
+                .arg("STREAMS")
+                .arg(&stream)
+                .arg(">")
+                .query(c)
+        })?;
+        // [[stream, [entries...]]] or nil on timeout.
+        let Value::Array(streams) = &reply else { return Ok(Vec::new()) };
+        Ok(streams
+            .iter()
+            .filter_map(|s| match s {
+                Value::Array(kv) => kv.get(1).map(entries),
+                _ => None,
+            })
+            .flatten()
+            .collect())
+    }
+
+    fn acknowledge(&mut self, ids: &[String]) -> Result<()> {
+        if ids.is_empty() {
+            return Ok(());
+        }
+        let stream = self.link.settings.key("experience");
+        self.link.run("acknowledging experience", |c| {
+            redis::pipe()
+                .atomic()
+                .cmd("XACK")
+                .arg(&stream)
+                .arg("learners")
+                .arg(ids)
+                .cmd("XDEL")
+                .arg(&stream)
+                .arg(ids)
+                .exec(c)
+        })
+    }
+
+    fn publish(&mut self, version: u64, bytes: Vec<u8>) -> Result<()> {
+        let (params, version_key) = (self.link.settings.key("params"), self.link.settings.key("params_version"));
+        self.link.run("publishing parameters", |c| {
+            redis::pipe().atomic().set(&params, bytes.as_slice()).set(&version_key, version).exec(c)
+        })
+    }
+
+    fn close(&mut self) -> Result<()> {
+        let state = self.link.settings.key("state");
+        self.link.run("marking the run done", |c| redis::cmd("SET").arg(&state).arg("done").exec(c))
+    }
+
+    fn describe(&self) -> String {
+        format!("redis {} (run `{}`)", self.link.settings.redacted, self.link.settings.run)
+    }
+}
+
+/// An actor's end over Redis.
+pub struct RedisActor {
+    link: Link,
+}
+
+impl RedisActor {
+    /// Connects and waits up to `wait` for a learner to publish its run spec.
+    pub fn connect(settings: &BrokerSettings, wait: Duration) -> Result<(Self, RunSpec)> {
+        let mut link = Link::open(settings)?;
+        let key = settings.key("spec");
+        let started = Instant::now();
+        let mut said = false;
+        loop {
+            let spec: Option<String> = link.run("reading the run spec", |c| redis::cmd("GET").arg(&key).query(c))?;
+            if let Some(json) = spec {
+                let spec: RunSpec = serde_json::from_str(&json)
+                    .map_err(|e| HarnessError::Message(format!("run spec at {key}: {e}")))?;
+                return Ok((Self { link }, spec));
+            }
+            if started.elapsed() > wait {
+                return Err(transport_err(format!(
+                    "{}: no learner has published run `{}` within {:.0} s (start `deeprl learner` first)",
+                    settings.redacted,
+                    settings.run,
+                    wait.as_secs_f64()
+                )));
+            }
+            if !said {
+                eprintln!("redis {}: waiting for a learner of run `{}`", settings.redacted, settings.run);
+                said = true;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+impl ActorTransport for RedisActor {
+    fn send(&mut self, bytes: Vec<u8>) -> Result<bool> {
+        let (stream, state) = (self.link.settings.key("experience"), self.link.settings.key("state"));
+        let max_len = self.link.settings.max_len;
+        loop {
+            let (len, run_state): (usize, Option<String>) = self.link.run("checking the experience stream", |c| {
+                redis::pipe().cmd("XLEN").arg(&stream).cmd("GET").arg(&state).query(c)
+            })?;
+            if run_state.as_deref() == Some("done") {
+                return Ok(false);
+            }
+            if len < max_len {
+                break;
+            }
+            // The learner is behind (or restarting): wait rather than grow the stream.
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let cap = 2 * max_len;
+        self.link.run("sending an unroll", |c| {
+            redis::cmd("XADD")
+                .arg(&stream)
+                .arg("MAXLEN")
+                .arg("~")
+                .arg(cap)
+                .arg("*")
+                .arg("m")
+                .arg(bytes.as_slice())
+                .exec(c)
+        })?;
+        Ok(true)
+    }
+
+    fn params(&mut self, have: Option<u64>, at_least: u64, timeout: Duration) -> Result<ParamsPoll> {
+        let (version_key, params_key, state) = (
+            self.link.settings.key("params_version"),
+            self.link.settings.key("params"),
+            self.link.settings.key("state"),
+        );
+        let deadline = Instant::now() + timeout;
+        loop {
+            let (version, run_state): (Option<u64>, Option<String>) =
+                self.link.run("polling the parameters", |c| redis::pipe().get(&version_key).get(&state).query(c))?;
+            if run_state.as_deref() == Some("done") {
+                return Ok(ParamsPoll::Closed);
+            }
+            if let Some(v) = version
+                && v >= at_least
+                && have.is_none_or(|h| v > h)
+            {
+                let bytes: Option<Vec<u8>> =
+                    self.link.run("fetching the parameters", |c| redis::cmd("GET").arg(&params_key).query(c))?;
+                if let Some(bytes) = bytes {
+                    return Ok(ParamsPoll::New(v, Arc::new(bytes)));
+                }
+            }
+            if Instant::now() >= deadline {
+                return Ok(ParamsPoll::Unchanged);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn passwords_never_show_and_remote_servers_need_one() {
+        assert_eq!(redact_url("redis://:s3cret@127.0.0.1:6379/0"), "redis://:***@127.0.0.1:6379/0");
+        assert_eq!(redact_url("redis://bob:s3cret@db.invalid"), "redis://bob:***@db.invalid");
+        assert_eq!(redact_url("redis://127.0.0.1:6379"), "redis://127.0.0.1:6379");
+        // Decided before any connection: a `.invalid` host is never resolved.
+        let err = BrokerSettings::new("redis://redis.example.invalid:6379", "r").unwrap_err().to_string();
+        assert!(err.contains("without a password"), "{err}");
+        let ok = BrokerSettings::new("redis://:pw@redis.example.invalid:6379", "r").unwrap();
+        assert!(!format!("{ok:?}").contains("pw@"), "{ok:?}");
+        for local in ["redis://127.0.0.1:1", "redis://localhost:1", "redis://[::1]:1", "unix:///tmp/redis.sock"] {
+            BrokerSettings::new(local, "r").unwrap_or_else(|e| panic!("{local}: {e}"));
+        }
+        assert!(BrokerSettings::new("redis://127.0.0.1:1", "a b").is_err(), "run names are key-safe");
+        assert!(BrokerSettings::new("http://127.0.0.1:1", "r").is_err());
+    }
+}

@@ -1,0 +1,579 @@
+//! IMPALA (notes §16; Espeholt et al., 2018): actors act with a possibly stale copy of the
+//! policy and send unrolls; one learner corrects for the lag with V-trace.
+//!
+//! For each batch of unrolls the learner computes, with its current policy π and the actors'
+//! behaviour policy μ, `log ρ_t = log π(a_t|x_t) − log μ(a_t|x_t)` and the V-trace targets
+//! `v_s` and advantages `ρ_t (r_t + γ v_{t+1} − V(x_t))` (IMPALA eq. 1 and §4.2,
+//! [`deeprl_core::returns::vtrace_into`]), then takes one Adam step on
+//! `−mean(log π(a|x)·Â) + c₁·mean((V(x) − v_s)²) − c₂·mean(H(π(·|x)))` with PPO's
+//! [`ActorCritic`] networks and hand-derived gradients.
+//!
+//! In-process (`deeprl train impala`), `n_actors` actor threads each step `n_envs`
+//! environments; the learner reads their unrolls in turn and every actor acts with the
+//! parameters exactly `policy_lag` updates old, so a run is reproducible bit for bit while
+//! actors and learner still work at the same time. Over Redis (`deeprl learner impala`,
+//! `deeprl actor`) actors take the newest parameters and join or leave at will.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use deeprl_core::Action;
+use deeprl_core::Space;
+use deeprl_core::returns::{Rollout, VTraceConfig, vtrace_into};
+use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
+use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
+use deeprl_nn::fast::Adam as FastAdam;
+use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
+use serde::{Deserialize, Serialize};
+
+use crate::common::EnvFn;
+use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments};
+use crate::common::rollout::{NormalizationState, RolloutPolicy, flat_to_action};
+use crate::common::schedule::{ScheduleKind, check_schedule};
+use crate::distributed::message::{Params, Unroll};
+use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, in_process};
+use crate::distributed::unroll::UnrollCollector;
+use crate::harness::config::config_to_toml;
+use crate::harness::error::check_finite;
+use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::nets::actor_critic::{
+    ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint,
+};
+
+/// IMPALA's hyperparameters. The defaults (γ 0.98, Adam 1e-3 decaying linearly to 0, 2 actors
+/// × 8 envs × 16 steps, one update behind) solve CartPole-v1 in 300k frames on 8 of 8 seeds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImpalaConfig {
+    /// Frame budget when the command line gives none.
+    pub total_steps: u64,
+    /// Actor threads of an in-process run (a Redis learner starts none; actors join).
+    pub n_actors: usize,
+    /// Environments each actor steps.
+    pub n_envs: usize,
+    /// Steps per environment in one unroll (V-trace's n).
+    pub unroll_length: usize,
+    /// Unrolls in one learner batch (in-process: a multiple of `n_actors`).
+    pub batch_unrolls: usize,
+    /// In-process: actors act with the parameters this many learner updates old (0: the
+    /// learner's current ones, on-policy).
+    pub policy_lag: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// V-trace ρ̄ (truncation of the importance weights of the TD errors and the policy gradient).
+    pub rho_bar: f64,
+    /// V-trace c̄ (truncation of the trace coefficients).
+    pub c_bar: f64,
+    /// Adam learning rate at the start of training.
+    pub learning_rate: f64,
+    /// `"constant"`, `"linear"` or `"cosine"` from `learning_rate` to `learning_rate_end`.
+    pub learning_rate_schedule: ScheduleKind,
+    /// Learning rate at the end of training (for a varying schedule).
+    pub learning_rate_end: f64,
+    /// Entropy coefficient c₂.
+    pub ent_coef: f64,
+    /// Value-loss coefficient c₁.
+    pub vf_coef: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f64,
+    /// Hidden widths.
+    pub hidden_sizes: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// Share one trunk between policy and value.
+    pub shared_trunk: bool,
+    /// Initial log-std of a Gaussian policy.
+    pub log_std_init: f64,
+}
+
+impl Default for ImpalaConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 300_000,
+            n_actors: 2,
+            n_envs: 8,
+            unroll_length: 16,
+            batch_unrolls: 2,
+            policy_lag: 1,
+            gamma: 0.98,
+            rho_bar: 1.0,
+            c_bar: 1.0,
+            learning_rate: 1e-3,
+            learning_rate_schedule: ScheduleKind::Linear,
+            learning_rate_end: 0.0,
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            hidden_sizes: vec![64, 64],
+            activation: Activation::Tanh,
+            shared_trunk: false,
+            log_std_init: 0.0,
+        }
+    }
+}
+
+impl AlgoConfig for ImpalaConfig {
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.n_envs == 0 || self.unroll_length == 0 || self.batch_unrolls == 0 {
+            return Err("n_envs, unroll_length and batch_unrolls must be at least 1".into());
+        }
+        if self.n_actors > 64 {
+            return Err(format!("n_actors {} is more than 64 threads", self.n_actors));
+        }
+        if self.n_actors > 0 && !self.batch_unrolls.is_multiple_of(self.n_actors) {
+            return Err(format!(
+                "batch_unrolls {} must be a multiple of n_actors {} (the learner takes the same number from each)",
+                self.batch_unrolls, self.n_actors
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return Err(format!("gamma {} must lie in [0, 1]", self.gamma));
+        }
+        check_schedule("learning_rate", self.learning_rate, self.learning_rate_end)?;
+        for (name, v) in [("rho_bar", self.rho_bar), ("c_bar", self.c_bar)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} must be positive and finite, got {v}"));
+            }
+        }
+        for (name, v) in [("ent_coef", self.ent_coef), ("vf_coef", self.vf_coef), ("max_grad_norm", self.max_grad_norm)]
+        {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be finite and >= 0, got {v}"));
+            }
+        }
+        if self.hidden_sizes.contains(&0) || (self.shared_trunk && self.hidden_sizes.is_empty()) {
+            return Err(format!("hidden_sizes {:?} must be positive (non-empty with shared_trunk)", self.hidden_sizes));
+        }
+        Ok(())
+    }
+}
+
+impl ImpalaConfig {
+    fn net_spec(&self) -> NetSpec {
+        NetSpec {
+            hidden: self.hidden_sizes.clone(),
+            activation: self.activation,
+            ortho_init: true,
+            log_std_init: self.log_std_init,
+            shared: self.shared_trunk,
+        }
+    }
+}
+
+/// What a learner's update reports.
+#[derive(Clone, Copy, Debug, Default)]
+struct UpdateStats {
+    policy_loss: f64,
+    value_loss: f64,
+    entropy: f64,
+    grad_norm: f64,
+    mean_rho: f64,
+}
+
+/// An IMPALA learner (with in-process actors, or fed over a transport).
+pub struct Impala {
+    config: ImpalaConfig,
+    seed: u64,
+    env_id: String,
+    env_fn: EnvFn,
+    action_space: Space,
+    obs_dim: usize,
+    net: ActorCritic,
+    adam: Vec<FastAdam>,
+    /// Environment frames the learner has trained on.
+    step: u64,
+    /// Learner updates so far: the version of the parameters.
+    updates: u64,
+    remote: Option<Box<dyn LearnerTransport>>,
+    eval_rng: DeepRng,
+    act_scratch: Vec<f32>,
+    dropped: u64,
+}
+
+impl Impala {
+    /// A learner for environments made by `env_fn`; in-process actors use the same factory.
+    pub fn from_factory(config: ImpalaConfig, env_fn: &EnvFn, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let probe = env_fn()?;
+        let (obs_dim, action_space, env_id) =
+            (probe.observation_space().flat_dim(), probe.action_space().clone(), probe.spec().id.clone());
+        let head = PolicyHead::for_space(&action_space)?;
+        let seeds = SeedSequence::new(seed);
+        let batch = config.n_envs * config.batch_unrolls;
+        let net = ActorCritic::new(
+            obs_dim,
+            head,
+            &config.net_spec(),
+            &mut seeds.rng("policy-init"),
+            batch,
+            batch * config.unroll_length,
+        )?;
+        let adam_config = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
+        let adam = net.param_sizes().into_iter().map(|s| FastAdam::new(s, adam_config)).collect::<Result<_, _>>()?;
+        Ok(Self {
+            act_scratch: vec![0.0; head.act_dim()],
+            config,
+            seed,
+            env_id,
+            env_fn: Arc::clone(env_fn),
+            action_space,
+            obs_dim,
+            net,
+            adam,
+            step: 0,
+            updates: 0,
+            remote: None,
+            eval_rng: seeds.rng("eval-action"),
+            dropped: 0,
+        })
+    }
+
+    /// Learns from `transport` (actors elsewhere) instead of starting in-process actors.
+    pub fn with_transport(mut self, transport: Box<dyn LearnerTransport>) -> Self {
+        self.remote = Some(transport);
+        self
+    }
+
+    /// The config.
+    pub fn config(&self) -> &ImpalaConfig {
+        &self.config
+    }
+
+    /// Learner updates so far (the parameters' version).
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The current parameters as a [`Params`] message.
+    pub fn params_message(&self) -> Vec<u8> {
+        let mut values = Vec::new();
+        self.net.flat_params(&mut values);
+        Params { version: self.updates, values }.encode()
+    }
+
+    /// One V-trace update on `unrolls` (each `unroll_length × n_envs`), concatenated along
+    /// the environment axis.
+    fn update(&mut self, unrolls: &[Unroll], fraction_done: f64) -> Result<UpdateStats> {
+        let c = &self.config;
+        let lr = c.learning_rate_schedule.schedule(c.learning_rate, c.learning_rate_end).value(fraction_done);
+        let (t_len, d, a) = (c.unroll_length, self.obs_dim, self.action_space.flat_dim());
+        let n: usize = unrolls.iter().map(|u| u.num_envs).sum();
+        let len = t_len * n;
+        let mut obs = vec![0.0; len * d];
+        let mut actions = vec![0.0; len * a];
+        let (mut behaviour, mut rewards) = (vec![0.0; len], vec![0.0; len]);
+        let (mut terminated, mut truncated) = (vec![false; len], vec![false; len]);
+        let (mut next_obs, mut final_obs, mut final_at) = (Vec::with_capacity(n * d), Vec::new(), Vec::new());
+        let mut col = 0;
+        for u in unrolls {
+            let m = u.num_envs;
+            for t in 0..t_len {
+                let (src, dst) = (t * m, t * n + col);
+                obs[dst * d..(dst + m) * d].copy_from_slice(&u.obs[src * d..(src + m) * d]);
+                actions[dst * a..(dst + m) * a].copy_from_slice(&u.actions[src * a..(src + m) * a]);
+                behaviour[dst..dst + m].copy_from_slice(&u.behaviour_log_probs[src..src + m]);
+                rewards[dst..dst + m].copy_from_slice(&u.rewards[src..src + m]);
+                terminated[dst..dst + m].copy_from_slice(&u.terminated[src..src + m]);
+                truncated[dst..dst + m].copy_from_slice(&u.truncated[src..src + m]);
+            }
+            next_obs.extend_from_slice(&u.next_obs);
+            for (j, &i) in u.final_index.iter().enumerate() {
+                final_at.push((i / m) * n + col + i % m);
+                final_obs.extend_from_slice(&u.final_obs[j * d..(j + 1) * d]);
+            }
+            col += m;
+        }
+        let mut values = vec![0.0; len];
+        self.net.values(&obs, len, &mut values)?;
+        let mut last_values = vec![0.0; n];
+        self.net.values(&next_obs, n, &mut last_values)?;
+        let mut finals = vec![0.0; final_at.len()];
+        self.net.values(&final_obs, final_at.len(), &mut finals)?;
+        let mut final_values = vec![0.0; len];
+        for (&i, &v) in final_at.iter().zip(&finals) {
+            final_values[i] = v;
+        }
+        // log ρ_t = log π(a_t|x_t) − log μ(a_t|x_t): the learner's policy against the actor's.
+        let mut log_rhos = vec![0.0; len];
+        self.net.log_probs(&obs, &actions, &mut log_rhos)?;
+        for (lr, b) in log_rhos.iter_mut().zip(&behaviour) {
+            *lr -= b;
+        }
+        let mean_rho = log_rhos.iter().map(|x| f64::from(x.exp()).min(c.rho_bar)).sum::<f64>() / len as f64;
+        let rollout = Rollout {
+            num_envs: n,
+            rewards: &rewards,
+            values: &values,
+            terminated: &terminated,
+            truncated: &truncated,
+            final_values: &final_values,
+            last_values: &last_values,
+        };
+        let vtrace = VTraceConfig { gamma: c.gamma as f32, rho_bar: c.rho_bar as f32, c_bar: c.c_bar as f32 };
+        let (mut vs, mut advantages) = (vec![0.0; len], vec![0.0; len]);
+        // IMPALA eq. 1: v_s and the ρ-weighted policy-gradient advantages.
+        vtrace_into(&rollout, &log_rhos, &vtrace, &mut vs, &mut advantages)?;
+        let coefs = LossCoefs { vf_coef: c.vf_coef as f32, ent_coef: c.ent_coef as f32, clip_range_vf: None };
+        let view = MinibatchView {
+            actions: &actions,
+            old_log_probs: &behaviour,
+            advantages: &advantages,
+            old_values: &values,
+            returns: &vs,
+        };
+        let stats = self.net.loss_and_grads(&obs, &view, PolicyObjective::Vanilla, &coefs)?;
+        check_finite("the policy loss", stats.policy_loss, self.step)?;
+        check_finite("the value loss", stats.value_loss, self.step)?;
+        let grad_norm = self.net.clip_grad_norm(c.max_grad_norm);
+        check_finite("the gradient norm", grad_norm, self.step)?;
+        let adam = &mut self.adam;
+        self.net.for_each_param(|k, params, grads| {
+            adam[k].set_learning_rate(lr);
+            Ok(adam[k].step(params, grads)?)
+        })?;
+        Ok(UpdateStats {
+            policy_loss: stats.policy_loss,
+            value_loss: stats.value_loss,
+            entropy: stats.entropy,
+            grad_norm,
+            mean_rho,
+        })
+    }
+
+    /// The learner loop over `transport` until `total_steps` frames or a stop.
+    fn learn_from(
+        &mut self,
+        transport: &mut dyn LearnerTransport,
+        total_steps: u64,
+        ctx: &mut TrainContext,
+    ) -> Result<()> {
+        let want = self.config.batch_unrolls;
+        let mut batch: Vec<Unroll> = Vec::with_capacity(want);
+        let mut ids: Vec<String> = Vec::new();
+        let mut waiting_since = Instant::now();
+        let mut said_waiting = false;
+        transport.publish(self.updates, self.params_message())?;
+        while self.step < total_steps && !ctx.should_stop() {
+            for delivery in transport.receive(want - batch.len(), Duration::from_millis(500))? {
+                ids.push(delivery.id);
+                match Unroll::decode(&delivery.bytes, self.obs_dim, &self.action_space).and_then(|u| self.fits(u)) {
+                    Ok(u) => batch.push(u),
+                    Err(e) => {
+                        self.dropped += 1;
+                        if self.dropped == 1 {
+                            ctx.println(&format!("impala: dropped a message ({e}); later ones are only counted"));
+                        }
+                    }
+                }
+            }
+            if batch.len() < want {
+                if !said_waiting && waiting_since.elapsed() > Duration::from_secs(5) {
+                    ctx.println(&format!("impala: waiting for actors on {}", transport.describe()));
+                    said_waiting = true;
+                }
+                continue;
+            }
+            let stats = self.update(&batch, self.step as f64 / total_steps.max(1) as f64)?;
+            self.updates += 1;
+            transport.publish(self.updates, self.params_message())?;
+            // Acknowledged only now: the update that used them is done.
+            transport.acknowledge(&ids)?;
+            let start = self.step;
+            let lag = batch.iter().map(|u| (self.updates - 1).saturating_sub(u.params_version) as f64).sum::<f64>();
+            // The batch's unrolls ran side by side: row r of each ended at frame (r + 1)·N.
+            let row_frames: usize = batch.iter().map(|u| u.num_envs).sum();
+            let mut ends: Vec<_> = batch.iter().flat_map(|u| u.episodes.iter()).collect();
+            ends.sort_by_key(|e| e.row);
+            for e in ends {
+                ctx.record_episode(start + ((e.row + 1) * row_frames) as u64, e.episode_return, e.length)?;
+            }
+            self.step += batch.iter().map(|u| u.frames() as u64).sum::<u64>();
+            if self.updates.is_multiple_of(10) {
+                let step = self.step;
+                for (key, value) in [
+                    ("train/policy_loss", stats.policy_loss),
+                    ("train/value_loss", stats.value_loss),
+                    ("train/entropy", stats.entropy),
+                    ("train/grad_norm", stats.grad_norm),
+                    ("train/mean_rho", stats.mean_rho),
+                    ("train/policy_lag", lag / batch.len() as f64),
+                    ("train/dropped_messages", self.dropped as f64),
+                ] {
+                    ctx.log(step, key, value)?;
+                }
+            }
+            batch.clear();
+            ids.clear();
+            waiting_since = Instant::now();
+            said_waiting = false;
+            let step = self.step;
+            if ctx.on_step(self, step)?.is_break() {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    /// Refuses an unroll whose shape this learner's batch cannot take.
+    fn fits(&self, u: Unroll) -> Result<Unroll> {
+        if u.n_steps != self.config.unroll_length || u.num_envs != self.config.n_envs {
+            return Err(HarnessError::Message(format!(
+                "unroll of {} steps × {} envs, this learner takes unroll_length {} × n_envs {}",
+                u.n_steps, u.num_envs, self.config.unroll_length, self.config.n_envs
+            )));
+        }
+        Ok(u)
+    }
+
+    /// Loads a learner saved by [`Agent::save`].
+    pub fn load_from_factory(dir: &Path, env_fn: &EnvFn) -> Result<Self> {
+        let (config, extra, _norm, step): (ImpalaConfig, ImpalaExtra, NormalizationState, u64) =
+            read_actor_critic_checkpoint(dir, "impala", "IMPALA")?;
+        let mut agent = Self::from_factory(config, env_fn, extra.seed)?;
+        let mut store = agent.net.to_param_store()?;
+        put_adam_moments(&mut store, &agent.adam, "IMPALA")?;
+        load_checkpoint(dir, &store).map_err(|e| HarnessError::algorithm("loading the IMPALA weights", e))?;
+        agent.net.load_param_store(&store)?;
+        restore_adam_moments(&store, &mut agent.adam, extra.adam_steps, "IMPALA")?;
+        agent.step = step;
+        agent.updates = extra.updates;
+        Ok(agent)
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct ImpalaExtra {
+    seed: u64,
+    updates: u64,
+    adam_steps: u64,
+}
+
+/// Everything an actor needs to act for a learner: the config, environments, its identity.
+pub struct ActorSetup {
+    /// The learner's config (network shape, `n_envs`, `unroll_length`).
+    pub config: ImpalaConfig,
+    /// Makes the actor's environments.
+    pub env_fn: EnvFn,
+    /// This actor's id (its seeds derive from it and `seed`).
+    pub actor: u64,
+    /// Run seed.
+    pub seed: u64,
+    /// In-process: `(first version, unrolls per actor per update)`, to act exactly
+    /// `policy_lag` updates behind; `None` for a remote actor, which takes the newest.
+    pub lockstep: Option<(u64, usize)>,
+}
+
+/// An actor's loop: fetch parameters, collect an unroll, send it; until the learner closes
+/// the transport or `max_unrolls` are sent.
+pub fn run_actor(setup: &ActorSetup, transport: &mut dyn ActorTransport, max_unrolls: Option<u64>) -> Result<u64> {
+    let c = &setup.config;
+    let seeds = SeedSequence::new(setup.seed).child(&format!("actor-{}", setup.actor));
+    let venv = SyncVecEnv::from_fn(c.n_envs, |_| (setup.env_fn)())?;
+    let head = PolicyHead::for_space(venv.action_space())?;
+    let mut net =
+        ActorCritic::new(venv.obs_dim(), head, &c.net_spec(), &mut seeds.rng("unused-init"), c.n_envs, c.n_envs)?;
+    let n_params: usize = net.param_sizes().iter().sum();
+    let mut collector = UnrollCollector::new(Box::new(venv), mix64(seeds.component_seed("envs")))?;
+    let mut rng = seeds.rng("action");
+    let mut have: Option<u64> = None;
+    let mut sent = 0u64;
+    while max_unrolls.is_none_or(|m| sent < m) {
+        let at_least = match setup.lockstep {
+            Some((first, per_update)) => first + (sent / per_update.max(1) as u64).saturating_sub(c.policy_lag as u64),
+            None => 0,
+        };
+        while have.is_none_or(|h| h < at_least) {
+            match transport.params(have, at_least, Duration::from_millis(200))? {
+                ParamsPoll::New(version, bytes) => {
+                    net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
+                    have = Some(version);
+                }
+                ParamsPoll::Unchanged => {}
+                ParamsPoll::Closed => return Ok(sent),
+            }
+        }
+        if setup.lockstep.is_none()
+            && let ParamsPoll::New(version, bytes) = transport.params(have, 0, Duration::ZERO)?
+        {
+            net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
+            have = Some(version);
+        }
+        let version = have.unwrap_or(0);
+        let unroll = collector.collect(&mut net, &mut rng, c.unroll_length, setup.actor, version)?;
+        if !transport.send(unroll.encode())? {
+            return Ok(sent);
+        }
+        sent += 1;
+    }
+    Ok(sent)
+}
+
+impl Agent for Impala {
+    fn algo_name(&self) -> &'static str {
+        "impala"
+    }
+
+    fn act(&mut self, obs: &[f32], deterministic: bool) -> Result<Action> {
+        if obs.len() != self.obs_dim {
+            return Err(HarnessError::InvalidArgument(format!(
+                "IMPALA act: observation of {} values, the policy takes {}",
+                obs.len(),
+                self.obs_dim
+            )));
+        }
+        self.net.act_one(obs, deterministic, &mut self.eval_rng, &mut self.act_scratch)?;
+        flat_to_action(&self.action_space, &mut self.act_scratch)
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        if let Some(mut transport) = self.remote.take() {
+            let result = self.learn_from(transport.as_mut(), total_steps, ctx);
+            let closed = if result.is_ok() { transport.close() } else { Ok(()) };
+            self.remote = Some(transport);
+            return result.and(closed);
+        }
+        let c = self.config.clone();
+        let per_update = c.batch_unrolls / c.n_actors.max(1);
+        let (mut learner, actors) = in_process(c.n_actors, per_update * (c.policy_lag + 1));
+        let (first, env_fn, seed) = (self.updates, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.updates)));
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = actors
+                .into_iter()
+                .enumerate()
+                .map(|(i, mut end)| {
+                    let setup = ActorSetup {
+                        config: c.clone(),
+                        env_fn: Arc::clone(&env_fn),
+                        actor: i as u64,
+                        seed,
+                        lockstep: Some((first, per_update)),
+                    };
+                    scope.spawn(move || run_actor(&setup, &mut end, None))
+                })
+                .collect();
+            let result = self.learn_from(&mut learner, total_steps, ctx);
+            learner.close()?;
+            for (i, h) in handles.into_iter().enumerate() {
+                match h.join() {
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => return Err(HarnessError::Transport(format!("in-process actor {i} failed: {e}"))),
+                    Err(_) => return Err(HarnessError::Transport(format!("in-process actor {i} panicked"))),
+                }
+            }
+            result
+        })
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let mut store: ParamStore = self.net.to_param_store()?;
+        put_adam_moments(&mut store, &self.adam, "IMPALA")?;
+        let mut meta = CheckpointMeta::new("impala", &self.env_id, self.step, &config_to_toml(&self.config)?);
+        let json = |e: serde_json::Error| HarnessError::InvalidArgument(format!("serialising IMPALA state: {e}"));
+        let none = NormalizationState { obs: None, reward: None, exact_bits: Vec::new() };
+        meta.normalization = serde_json::to_value(none).map_err(json)?;
+        let extra = ImpalaExtra { seed: self.seed, updates: self.updates, adam_steps: adam_steps(&self.adam) };
+        meta.extra = serde_json::to_value(extra).map_err(json)?;
+        save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the IMPALA checkpoint", e))
+    }
+}

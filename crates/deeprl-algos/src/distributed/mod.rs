@@ -1,0 +1,17 @@
+//! Distributed RL (notes §16): actors that generate experience in parallel and learners that
+//! consume it, in one process or across machines.
+//!
+//! - [`message`]: the versioned, checksummed messages (unrolls, parameters);
+//! - [`transport`]: the learner/actor traits and the in-process backend (channels);
+//! - [`broker`]: the Redis backend (streams with a consumer group, versioned parameters);
+//! - [`unroll`]: an actor's experience collection;
+//! - [`impala`]: IMPALA with V-trace.
+
+pub mod broker;
+pub mod impala;
+pub mod message;
+pub mod transport;
+pub mod unroll;
+
+pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
+pub use impala::{ActorSetup, Impala, ImpalaConfig, run_actor};

@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
-use crate::distributed::{Impala, ImpalaConfig};
+use crate::distributed::{BrokerSettings, Impala, ImpalaConfig};
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
@@ -164,7 +164,18 @@ static ALGORITHMS: &[AlgoEntry] = &[
     AlgoEntry {
         name: "impala",
         description: "IMPALA: actors on a stale policy, V-trace off-policy correction; in-process or over Redis (notes §16)",
-        train: |req| train_with::<ImpalaConfig, Impala>(req, "impala", Impala::from_factory, Impala::load_from_factory),
+        train: |req| {
+            let attach = |agent: Impala, fresh: bool| match &req.broker {
+                Some(broker) => agent.connect_broker(broker, fresh),
+                None => Ok(agent),
+            };
+            train_with::<ImpalaConfig, Impala>(
+                req,
+                "impala",
+                |config, env_fn, seed| attach(Impala::from_factory(config, env_fn, seed)?, true),
+                |dir, env_fn| attach(Impala::load_from_factory(dir, env_fn)?, false),
+            )
+        },
         load: |dir, env| Ok(Box::new(Impala::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
@@ -264,6 +275,9 @@ pub struct TrainRequest {
     /// Whether checkpoints hold the run-time state (environments, replay buffer) that makes
     /// `--resume` exact; off saves disk, and a resume then restarts the environments.
     pub resume_state: bool,
+    /// Learn from actors over this broker instead of starting them in-process (IMPALA:
+    /// `deeprl learner`); never written to the run directory (the URL may hold a password).
+    pub broker: Option<BrokerSettings>,
 }
 
 impl TrainRequest {
@@ -288,6 +302,7 @@ impl TrainRequest {
             keep_checkpoints: 3,
             use_zoo: true,
             resume_state: true,
+            broker: None,
         }
     }
 
@@ -373,6 +388,12 @@ pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
         Some(dir) => TrainInfo::read(dir)?.algo,
         None => request.algo.clone(),
     };
+    if request.broker.is_some() && name != "impala" {
+        return Err(HarnessError::InvalidArgument(format!(
+            "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala learns \
+             (`deeprl learner impala`)"
+        )));
+    }
     (find(&name)?.train)(request)
 }
 
@@ -381,8 +402,8 @@ pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
 pub fn train_with<C, A>(
     request: &TrainRequest,
     algo: &str,
-    new: fn(C, &EnvFn, u64) -> Result<A>,
-    load: fn(&Path, &EnvFn) -> Result<A>,
+    new: impl FnOnce(C, &EnvFn, u64) -> Result<A>,
+    load: impl FnOnce(&Path, &EnvFn) -> Result<A>,
 ) -> Result<TrainOutcome>
 where
     C: AlgoConfig,

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use deeprl_algos::distributed::{BrokerSettings, impala::run_remote_actor};
 use deeprl_algos::harness::config::zoo_envs;
 use deeprl_algos::harness::evaluate::{EvalReport, evaluate_agent};
 use deeprl_algos::harness::plot::plot_runs;
@@ -78,6 +79,95 @@ pub struct TrainArgs {
 
 /// `deeprl train`.
 pub fn train(args: &TrainArgs) -> Result<ExitCode> {
+    train_over(args, None)
+}
+
+/// Arguments of `deeprl learner`.
+#[derive(Args)]
+pub struct LearnerArgs {
+    #[command(flatten)]
+    train: TrainArgs,
+    #[command(flatten)]
+    broker: BrokerArgs,
+}
+
+/// Where the broker is, for `deeprl learner` and `deeprl actor`.
+#[derive(Args)]
+pub struct BrokerArgs {
+    /// Redis URL, e.g. redis://:PASSWORD@10.0.0.5:6379 (default: $DEEPRL_REDIS_URL, which keeps
+    /// the password out of the process list). A server on another machine needs a password.
+    #[arg(long, value_name = "URL")]
+    redis: Option<String>,
+    /// Name of the run learner and actors share (the Redis key prefix deeprl:RUN:).
+    #[arg(long, default_value = "deeprl", value_name = "RUN")]
+    run: String,
+    /// Unconsumed unrolls the stream may hold before actors wait: more keeps a slow learner
+    /// busy, fewer keeps the actors' policy fresher.
+    #[arg(long, default_value_t = 16)]
+    max_len: usize,
+}
+
+impl BrokerArgs {
+    /// The checked broker settings (nothing connects yet).
+    pub fn settings(&self) -> Result<BrokerSettings> {
+        let url = match &self.redis {
+            Some(url) => url.clone(),
+            None => std::env::var("DEEPRL_REDIS_URL")
+                .map_err(|_| anyhow::anyhow!("give --redis URL or set DEEPRL_REDIS_URL"))?,
+        };
+        if self.max_len == 0 {
+            bail!("--max-len must be at least 1");
+        }
+        let mut settings = BrokerSettings::new(&url, &self.run)?;
+        settings.max_len = self.max_len;
+        Ok(settings)
+    }
+}
+
+/// `deeprl learner`: trains from actors that connect over Redis.
+pub fn learner(args: &LearnerArgs) -> Result<ExitCode> {
+    let broker = args.broker.settings()?;
+    eprintln!(
+        "learner: run `{}` on {}; start actors with `deeprl actor --run {}`",
+        broker.run,
+        broker.redacted_url(),
+        broker.run
+    );
+    train_over(&args.train, Some(broker))
+}
+
+/// Arguments of `deeprl actor`.
+#[derive(Args)]
+pub struct ActorArgs {
+    #[command(flatten)]
+    broker: BrokerArgs,
+    /// This actor's id (its seeds derive from it): give each actor its own.
+    #[arg(long, default_value_t = 0)]
+    actor_id: u64,
+    /// Seed of the actor's environments and action noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Stop after sending this many unrolls (default: until the learner finishes).
+    #[arg(long)]
+    max_unrolls: Option<u64>,
+    /// Seconds to wait for a learner to publish the run.
+    #[arg(long, default_value_t = 60.0)]
+    wait: f64,
+}
+
+/// `deeprl actor`: acts for a learner over Redis until it finishes.
+pub fn actor(args: &ActorArgs) -> Result<ExitCode> {
+    let broker = args.broker.settings()?;
+    if !(args.wait.is_finite() && args.wait >= 0.0) {
+        bail!("--wait must be a number of seconds >= 0");
+    }
+    let sent =
+        run_remote_actor(&broker, args.actor_id, args.seed, args.max_unrolls, Duration::from_secs_f64(args.wait))?;
+    println!("actor {}: sent {sent} unrolls", args.actor_id);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCode> {
     set_threads(args.threads)?;
     if args.eval_episodes == 0 {
         bail!("--eval-episodes must be at least 1");
@@ -105,6 +195,7 @@ pub fn train(args: &TrainArgs) -> Result<ExitCode> {
     request.checkpoint_every = args.checkpoint_every;
     request.use_zoo = !args.no_zoo;
     request.resume_state = !args.no_resume_state;
+    request.broker = broker;
     let outcome = train_request(&request)?;
     let s = &outcome.summary;
     let interrupted = interrupt::interrupted();

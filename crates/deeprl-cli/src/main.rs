@@ -31,6 +31,10 @@ enum Command {
     Plan(cmd_plan::PlanArgs),
     /// Train an agent (`deeprl train reinforce --env CartPole-v1`), or resume a run.
     Train(cmd_train::TrainArgs),
+    /// Learn from actors that join over Redis (`deeprl learner impala --env CartPole-v1 --redis URL`).
+    Learner(cmd_train::LearnerArgs),
+    /// Act for a learner over Redis: collect experience with its newest policy, until it finishes.
+    Actor(cmd_train::ActorArgs),
     /// Evaluate a trained run's deterministic policy.
     Eval(cmd_train::EvalArgs),
     /// Record a trained run's episodes as an animated GIF.
@@ -64,6 +68,8 @@ fn main() -> ExitCode {
         Command::Env(args) => cmd_env::env(&args),
         Command::Plan(args) => cmd_plan::plan(&args),
         Command::Train(args) => cmd_train::train(&args),
+        Command::Learner(args) => cmd_train::learner(&args),
+        Command::Actor(args) => cmd_train::actor(&args),
         Command::Eval(args) => cmd_train::eval(&args),
         Command::Render(args) => cmd_train::render(&args),
         Command::Plot(args) => cmd_train::plot(&args),

@@ -101,7 +101,7 @@ impl BrokerSettings {
             url: url.to_string(),
             redacted,
             run: run.to_string(),
-            max_len: 256,
+            max_len: 16,
             retry_for: Duration::from_secs(60),
         })
     }
@@ -207,7 +207,10 @@ pub struct RunSpec {
 pub struct RedisLearner {
     link: Link,
     consumer: String,
+    spec_json: String,
     claimed: Vec<Delivery>,
+    /// The newest parameters published, republished after a server restart lost them.
+    last_params: Option<(u64, Vec<u8>)>,
 }
 
 fn bytes_of(v: &Value) -> Option<Vec<u8>> {
@@ -240,27 +243,66 @@ fn entries(v: &Value) -> Vec<Delivery> {
         .collect()
 }
 
+/// Whether a reply is Redis' "no such consumer group" (the server restarted empty).
+fn is_no_group(e: &redis::RedisError) -> bool {
+    e.code() == Some("NOGROUP")
+}
+
 impl RedisLearner {
     /// Connects, publishes `spec`, marks the run `running`, creates the consumer group and
     /// takes over every entry a previous learner of this run received but did not acknowledge.
-    pub fn connect(settings: &BrokerSettings, spec: &RunSpec) -> Result<Self> {
-        let mut link = Link::open(settings)?;
-        let (stream, spec_key, state) = (settings.key("experience"), settings.key("spec"), settings.key("state"));
+    /// A `fresh` learner (a new run, not a resume) first drops what an earlier run of the same
+    /// name left in the stream.
+    pub fn connect(settings: &BrokerSettings, spec: &RunSpec, fresh: bool) -> Result<Self> {
+        let link = Link::open(settings)?;
         let spec_json = serde_json::to_string(spec).map_err(|e| transport_err(format!("run spec: {e}")))?;
-        link.run("publishing the run spec", |c| {
+        let consumer = format!("learner-{}-{}", std::process::id(), mix_time());
+        let mut learner = Self { link, consumer, spec_json, claimed: Vec::new(), last_params: None };
+        if fresh {
+            let stream = settings.key("experience");
+            learner.link.run("clearing the previous run's experience", |c| redis::cmd("DEL").arg(&stream).exec(c))?;
+        }
+        learner.setup()?;
+        let claimed = learner.claim()?;
+        if !claimed.is_empty() {
+            eprintln!("redis {}: took over {} unacknowledged unrolls", settings.redacted, claimed.len());
+        }
+        learner.claimed = claimed;
+        Ok(learner)
+    }
+
+    /// The spec, the `running` state, the consumer group and the newest parameters: what a
+    /// restarted, empty server needs again.
+    fn setup(&mut self) -> Result<()> {
+        let s = &self.link.settings;
+        let (stream, spec_key, state) = (s.key("experience"), s.key("spec"), s.key("state"));
+        let (params_key, version_key) = (s.key("params"), s.key("params_version"));
+        let spec_json = self.spec_json.clone();
+        self.link.run("publishing the run spec", |c| {
             redis::pipe().atomic().set(&spec_key, &spec_json).set(&state, "running").exec(c)
         })?;
-        link.run("creating the consumer group", |c| {
+        self.link.run("creating the consumer group", |c| {
             match redis::cmd("XGROUP").arg("CREATE").arg(&stream).arg("learners").arg("0").arg("MKSTREAM").exec(c) {
                 Err(e) if e.code() == Some("BUSYGROUP") => Ok(()),
                 other => other,
             }
         })?;
-        let consumer = format!("learner-{}-{}", std::process::id(), mix_time());
+        if let Some((version, bytes)) = &self.last_params {
+            self.link.run("publishing parameters", |c| {
+                redis::pipe().atomic().set(&params_key, bytes.as_slice()).set(&version_key, *version).exec(c)
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Every entry delivered to some consumer and never acknowledged, now this learner's.
+    fn claim(&mut self) -> Result<Vec<Delivery>> {
+        let stream = self.link.settings.key("experience");
+        let consumer = self.consumer.clone();
         let mut claimed = Vec::new();
         let mut cursor = "0-0".to_string();
         loop {
-            let reply: Value = link.run("claiming unacknowledged entries", |c| {
+            let reply: Value = self.link.run("claiming unacknowledged entries", |c| {
                 redis::cmd("XAUTOCLAIM")
                     .arg(&stream)
                     .arg("learners")
@@ -279,10 +321,7 @@ impl RedisLearner {
                 _ => break,
             }
         }
-        if !claimed.is_empty() {
-            eprintln!("redis {}: took over {} unacknowledged unrolls", settings.redacted, claimed.len());
-        }
-        Ok(Self { link, consumer, claimed })
+        Ok(claimed)
     }
 }
 
@@ -299,8 +338,9 @@ impl LearnerTransport for RedisLearner {
         let stream = self.link.settings.key("experience");
         let consumer = self.consumer.clone();
         let block = timeout.as_millis().max(1) as u64;
+        let mut lost_group = false;
         let reply: Value = self.link.run("reading experience", |c| {
-            redis::cmd("XREADGROUP")
+            let reply = redis::cmd("XREADGROUP")
                 .arg("GROUP")
                 .arg("learners")
                 .arg(&consumer)
@@ -311,8 +351,23 @@ impl LearnerTransport for RedisLearner {
                 .arg("STREAMS")
                 .arg(&stream)
                 .arg(">")
-                .query(c)
+                .query(c);
+            match reply {
+                Err(e) if is_no_group(&e) => {
+                    lost_group = true;
+                    Ok(Value::Nil)
+                }
+                other => other,
+            }
         })?;
+        if lost_group {
+            eprintln!(
+                "redis {}: the server lost the run's keys (restarted empty); setting them up again",
+                self.link.settings.redacted
+            );
+            self.setup()?;
+            return Ok(Vec::new());
+        }
         // [[stream, [entries...]]] or nil on timeout.
         let Value::Array(streams) = &reply else { return Ok(Vec::new()) };
         Ok(streams
@@ -331,7 +386,7 @@ impl LearnerTransport for RedisLearner {
         }
         let stream = self.link.settings.key("experience");
         self.link.run("acknowledging experience", |c| {
-            redis::pipe()
+            let done = redis::pipe()
                 .atomic()
                 .cmd("XACK")
                 .arg(&stream)
@@ -340,7 +395,9 @@ impl LearnerTransport for RedisLearner {
                 .cmd("XDEL")
                 .arg(&stream)
                 .arg(ids)
-                .exec(c)
+                .exec(c);
+            // After a server restart the entries are gone with the group: nothing to forget.
+            if done.as_ref().is_err_and(is_no_group) { Ok(()) } else { done }
         })
     }
 
@@ -348,12 +405,16 @@ impl LearnerTransport for RedisLearner {
         let (params, version_key) = (self.link.settings.key("params"), self.link.settings.key("params_version"));
         self.link.run("publishing parameters", |c| {
             redis::pipe().atomic().set(&params, bytes.as_slice()).set(&version_key, version).exec(c)
-        })
+        })?;
+        self.last_params = Some((version, bytes));
+        Ok(())
     }
 
     fn close(&mut self) -> Result<()> {
-        let state = self.link.settings.key("state");
-        self.link.run("marking the run done", |c| redis::cmd("SET").arg(&state).arg("done").exec(c))
+        let (state, stream) = (self.link.settings.key("state"), self.link.settings.key("experience"));
+        // Done: actors stop, and what they sent after the last update is not needed.
+        self.link
+            .run("marking the run done", |c| redis::pipe().atomic().set(&state, "done").cmd("DEL").arg(&stream).exec(c))
     }
 
     fn describe(&self) -> String {

@@ -22,6 +22,7 @@ use deeprl_core::Action;
 use deeprl_core::Space;
 use deeprl_core::returns::{Rollout, VTraceConfig, vtrace_into};
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
+use deeprl_core::snapshot::SnapshotWriter;
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_nn::fast::Adam as FastAdam;
 use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
@@ -31,6 +32,7 @@ use crate::common::EnvFn;
 use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments};
 use crate::common::rollout::{NormalizationState, RolloutPolicy, flat_to_action};
 use crate::common::schedule::{ScheduleKind, check_schedule};
+use crate::distributed::broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
 use crate::distributed::message::{Params, Unroll};
 use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, in_process};
 use crate::distributed::unroll::UnrollCollector;
@@ -233,6 +235,17 @@ impl Impala {
     pub fn with_transport(mut self, transport: Box<dyn LearnerTransport>) -> Self {
         self.remote = Some(transport);
         self
+    }
+
+    /// Connects to `broker` as the run's learner (publishing what actors need to join) and
+    /// learns from its actors instead of in-process ones.
+    /// `fresh`: a new run (not a resume), which drops experience an earlier run of the same
+    /// name left behind.
+    pub fn connect_broker(self, broker: &BrokerSettings, fresh: bool) -> Result<Self> {
+        let spec =
+            RunSpec { algo: "impala".into(), env_id: self.env_id.clone(), config: config_to_toml(&self.config)? };
+        let learner = RedisLearner::connect(broker, &spec, fresh)?;
+        Ok(self.with_transport(Box::new(learner)))
     }
 
     /// The config.
@@ -509,6 +522,32 @@ pub fn run_actor(setup: &ActorSetup, transport: &mut dyn ActorTransport, max_unr
     Ok(sent)
 }
 
+/// A remote actor (`deeprl actor`): joins the run `broker.run`, builds its environments and
+/// networks from the learner's published spec, and sends unrolls until the learner finishes
+/// (or `max_unrolls`). Returns the number of unrolls sent.
+pub fn run_remote_actor(
+    broker: &BrokerSettings,
+    actor: u64,
+    seed: u64,
+    max_unrolls: Option<u64>,
+    wait: Duration,
+) -> Result<u64> {
+    let (mut transport, spec) = RedisActor::connect(broker, wait)?;
+    if spec.algo != "impala" {
+        return Err(HarnessError::InvalidArgument(format!("run `{}` trains {}, not impala", broker.run, spec.algo)));
+    }
+    let config: ImpalaConfig =
+        crate::harness::config::ConfigBuilder::new()?.toml_str(&spec.config, "the learner's config")?.build()?;
+    let env_id = spec.env_id.clone();
+    let env_fn: EnvFn = Arc::new(move || deeprl_envs::registry::make(&env_id));
+    eprintln!(
+        "actor {actor}: run `{}` on {}, {} envs × {} steps an unroll",
+        broker.run, spec.env_id, config.n_envs, config.unroll_length
+    );
+    let setup = ActorSetup { config, env_fn, actor, seed, lockstep: None };
+    run_actor(&setup, &mut transport, max_unrolls)
+}
+
 impl Agent for Impala {
     fn algo_name(&self) -> &'static str {
         "impala"
@@ -563,6 +602,14 @@ impl Agent for Impala {
             }
             result
         })
+    }
+
+    fn save_resume_state(&self, _out: &mut SnapshotWriter) -> Result<()> {
+        Err(HarnessError::InvalidArgument(
+            "IMPALA's actors hold the environments (in their own threads or processes); a resume restarts them \
+             from the learner's weights, optimiser and frame count"
+                .into(),
+        ))
     }
 
     fn save(&self, dir: &Path) -> Result<()> {

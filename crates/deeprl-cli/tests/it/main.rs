@@ -8,4 +8,5 @@ mod cli_plan;
 mod cli_tabular;
 mod cli_train;
 mod common;
+mod distributed;
 mod kill;

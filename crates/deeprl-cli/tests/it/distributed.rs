@@ -1,0 +1,290 @@
+//! IMPALA across processes over a real Redis server (installed into `.deps/redis/` by
+//! `scripts/install-redis.sh`): each test starts its own server on a free loopback port with a
+//! password, runs `deeprl learner` and `deeprl actor` processes against it and stops it.
+
+use std::io::Read;
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::common::temp;
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn redis_tool(name: &str) -> PathBuf {
+    let path = workspace_root().join(".deps/redis/bin").join(name);
+    assert!(path.exists(), "{} is missing: run `bash scripts/install-redis.sh` first", path.display());
+    path
+}
+
+/// A redis-server of this test's own, on loopback, stopped on drop.
+struct RedisServer {
+    child: Option<Child>,
+    port: u16,
+    password: String,
+    dir: PathBuf,
+}
+
+impl RedisServer {
+    fn start(name: &str) -> Self {
+        let port = TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("a free port").port();
+        let password = format!("pw-{}-{port}", std::process::id());
+        let mut server = Self { child: None, port, password, dir: temp(&format!("redis-{name}")) };
+        server.spawn();
+        server
+    }
+
+    fn spawn(&mut self) {
+        let child = Command::new(redis_tool("redis-server"))
+            .args(["--port", &self.port.to_string(), "--bind", "127.0.0.1", "--requirepass", &self.password])
+            .args(["--save", "", "--appendonly", "no", "--dir"])
+            .arg(&self.dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("redis-server starts");
+        self.child = Some(child);
+        let started = Instant::now();
+        while !self.cli(&["PING"]).status.success()
+            || !String::from_utf8_lossy(&self.cli(&["PING"]).stdout).contains("PONG")
+        {
+            assert!(started.elapsed() < Duration::from_secs(10), "redis-server did not answer within 10 s");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn stop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+
+    fn url(&self) -> String {
+        format!("redis://:{}@127.0.0.1:{}", self.password, self.port)
+    }
+
+    /// `redis-cli -x`: the last argument is `stdin` (binary-safe).
+    fn cli_with_stdin(&self, args: &[&str], stdin: &[u8]) -> bool {
+        let mut child = Command::new(redis_tool("redis-cli"))
+            .args(["-h", "127.0.0.1", "-p", &self.port.to_string(), "-a", &self.password, "--no-auth-warning", "-x"])
+            .args(args)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("redis-cli runs");
+        use std::io::Write;
+        child.stdin.take().expect("stdin").write_all(stdin).expect("write to redis-cli");
+        child.wait().expect("redis-cli exits").success()
+    }
+
+    fn cli(&self, args: &[&str]) -> Output {
+        Command::new(redis_tool("redis-cli"))
+            .args(["-h", "127.0.0.1", "-p", &self.port.to_string(), "-a", &self.password, "--no-auth-warning"])
+            .args(args)
+            .output()
+            .expect("redis-cli runs")
+    }
+}
+
+impl Drop for RedisServer {
+    fn drop(&mut self) {
+        self.stop();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn deeprl_cmd(args: &[&str], url: &str) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_deeprl"));
+    cmd.args(args).env("DEEPRL_REDIS_URL", url).stdout(Stdio::piped()).stderr(Stdio::piped());
+    cmd
+}
+
+fn learner(run: &str, runs_dir: &Path, url: &str, extra: &[&str]) -> Child {
+    let dir = runs_dir.to_str().expect("utf-8 temp path");
+    let mut args = vec!["learner", "impala", "--env", "CartPole-v1", "--run", run, "--runs-dir", dir, "--quiet"];
+    args.extend_from_slice(extra);
+    deeprl_cmd(&args, url).spawn().expect("deeprl learner starts")
+}
+
+fn actor(run: &str, id: u64, url: &str) -> Child {
+    let id = id.to_string();
+    deeprl_cmd(&["actor", "--run", run, "--actor-id", &id, "--seed", &id, "--wait", "30"], url)
+        .spawn()
+        .expect("deeprl actor starts")
+}
+
+/// Waits for `child` (at most `limit`), returning its exit status and output.
+fn finish(mut child: Child, limit: Duration, what: &str) -> (bool, String, String) {
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            let (mut out, mut err) = (String::new(), String::new());
+            child.stdout.take().map(|mut s| s.read_to_string(&mut out));
+            child.stderr.take().map(|mut s| s.read_to_string(&mut err));
+            return (status.success(), out, err);
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            let (mut out, mut err) = (String::new(), String::new());
+            child.stdout.take().map(|mut s| s.read_to_string(&mut out));
+            child.stderr.take().map(|mut s| s.read_to_string(&mut err));
+            panic!("{what} did not finish within {limit:?}\nstdout: {out}\nstderr: {err}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn wait_for_key(server: &RedisServer, key: &str) {
+    let started = Instant::now();
+    while String::from_utf8_lossy(&server.cli(&["EXISTS", key]).stdout).trim() != "1" {
+        assert!(started.elapsed() < Duration::from_secs(30), "{key} never appeared");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The best `eval/mean_return` and the last `train/dropped_messages` in a run's metrics.
+fn metrics_of(run_dir: &Path) -> (f64, f64) {
+    let csv = std::fs::read_to_string(run_dir.join("metrics.csv")).expect("metrics.csv");
+    let (mut best, mut dropped) = (f64::NEG_INFINITY, 0.0);
+    for line in csv.lines().skip(1) {
+        let cols: Vec<&str> = line.split(',').collect();
+        let value = cols.get(3).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+        match cols.get(2) {
+            Some(&"eval/mean_return") => best = best.max(value),
+            Some(&"train/dropped_messages") => dropped = value,
+            _ => {}
+        }
+    }
+    (best, dropped)
+}
+
+fn run_dir_of(stdout: &str) -> PathBuf {
+    let line = stdout.lines().rev().find(|l| l.contains("\"event\":\"done\"")).expect("a done line");
+    let v: serde_json::Value = serde_json::from_str(line).expect("json");
+    PathBuf::from(v["run_dir"].as_str().expect("run_dir"))
+}
+
+#[test]
+fn impala_learns_cart_pole_from_two_actor_processes_and_drops_garbage_messages() {
+    let server = RedisServer::start("learn");
+    let runs = temp("impala-redis-learn");
+    let url = server.url();
+    let learner = learner("learn", &runs, &url, &["--steps", "400000", "--eval-every", "25000"]);
+    wait_for_key(&server, "deeprl:learn:spec");
+    // Garbage on the stream: not a message, a truncated header, a wrong version, no `m` field.
+    let stream = "deeprl:learn:experience";
+    let mut wrong_version = b"DRLM".to_vec();
+    wrong_version.extend_from_slice(&[9, 0, 1, 0]);
+    wrong_version.extend_from_slice(&[0u8; 16]);
+    for payload in [&b"garbage"[..], b"DRLM", &wrong_version] {
+        assert!(server.cli_with_stdin(&["XADD", stream, "*", "m"], payload));
+    }
+    assert!(server.cli(&["XADD", stream, "*", "other", "field"]).status.success());
+    let actors: Vec<Child> = (0..2).map(|i| actor("learn", i, &url)).collect();
+    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the learner");
+    assert!(ok, "learner failed\nstdout: {out}\nstderr: {err}");
+    assert!(!err.contains(&server.password), "the password was printed: {err}");
+    assert!(err.contains("dropped a message"), "garbage was not reported once: {err}");
+    for (i, a) in actors.into_iter().enumerate() {
+        let (ok, out, err) = finish(a, Duration::from_secs(30), "an actor");
+        assert!(ok && out.contains("sent"), "actor {i} did not stop cleanly when the learner finished: {out} {err}");
+    }
+    let (best, dropped) = metrics_of(&run_dir_of(&out));
+    assert!(dropped >= 4.0, "{dropped} messages counted as dropped, 4 were garbage");
+    assert!(best >= 475.0, "IMPALA over Redis reached only {best} on CartPole-v1 in 400k frames");
+}
+
+#[test]
+fn killed_actors_and_a_killed_learner_are_replaced_and_training_goes_on() {
+    let server = RedisServer::start("faults");
+    let runs = temp("impala-redis-faults");
+    let url = server.url();
+    let extra = ["--steps", "200000", "--eval-every", "0", "--checkpoint-every", "20000"];
+    let first = learner("faults", &runs, &url, &extra);
+    let mut doomed = actor("faults", 0, &url);
+    // Kill the actor once the learner has trained on some of its experience.
+    wait_for_key(&server, "deeprl:faults:params_version");
+    let started = Instant::now();
+    let version =
+        || String::from_utf8_lossy(&server.cli(&["GET", "deeprl:faults:params_version"]).stdout).trim().parse::<u64>();
+    while version().unwrap_or(0) < 5 {
+        assert!(started.elapsed() < Duration::from_secs(30), "no learner update within 30 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    doomed.kill().expect("SIGKILL the actor");
+    let _ = doomed.wait();
+    let survivor = actor("faults", 1, &url);
+    // Kill the learner after its first checkpoint; the actor keeps trying meanwhile.
+    let started = Instant::now();
+    let run_dir = loop {
+        let found = std::fs::read_dir(&runs).ok().and_then(|mut d| d.next()).and_then(|e| e.ok()).map(|e| e.path());
+        if let Some(dir) = found
+            && dir.join("checkpoints").read_dir().is_ok_and(|mut d| d.next().is_some())
+        {
+            break dir;
+        }
+        assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint within 60 s");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(200));
+    let mut first = first;
+    first.kill().expect("SIGKILL the learner");
+    let _ = first.wait();
+    let dir = run_dir.to_str().expect("utf-8");
+    let resumed = deeprl_cmd(&["learner", "--resume", dir, "--run", "faults", "--quiet"], &url)
+        .spawn()
+        .expect("resumed learner starts");
+    let (ok, out, err) = finish(resumed, Duration::from_secs(240), "the resumed learner");
+    assert!(ok, "resumed learner failed\nstdout: {out}\nstderr: {err}");
+    assert!(err.contains("resuming from"), "{err}");
+    let (ok, out, err) = finish(survivor, Duration::from_secs(30), "the surviving actor");
+    assert!(ok && out.contains("sent"), "the actor did not follow the resumed learner to the end: {out} {err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(std::fs::read_to_string(run_dir.join("eval.json")).expect("eval.json").as_str())
+            .expect("eval.json parses");
+    assert!(summary["mean"].as_f64().is_some(), "{summary}");
+}
+
+#[test]
+fn a_redis_restart_is_retried_with_backoff_on_both_sides() {
+    let mut server = RedisServer::start("restart");
+    let runs = temp("impala-redis-restart");
+    let url = server.url();
+    let learner = learner("restart", &runs, &url, &["--steps", "200000", "--eval-every", "0"]);
+    let actor = actor("restart", 0, &url);
+    wait_for_key(&server, "deeprl:restart:params_version");
+    std::thread::sleep(Duration::from_millis(300));
+    // The server goes away (losing every key: no persistence) and comes back on the same port.
+    server.stop();
+    std::thread::sleep(Duration::from_millis(700));
+    server.spawn();
+    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the learner");
+    assert!(ok, "learner failed after the restart\nstdout: {out}\nstderr: {err}");
+    assert!(err.contains("connection lost") && err.contains("reconnected"), "no retry was reported: {err}");
+    let (ok, _, err) = finish(actor, Duration::from_secs(30), "the actor");
+    assert!(ok, "actor failed after the restart: {err}");
+}
+
+#[test]
+fn a_learner_refuses_a_remote_server_without_a_password_before_connecting() {
+    let runs = temp("impala-redis-refuse");
+    let dir = runs.to_str().expect("utf-8");
+    let out = deeprl_cmd(
+        &["learner", "impala", "--env", "CartPole-v1", "--runs-dir", dir],
+        "redis://broker.example.invalid:6379",
+    )
+    .output()
+    .expect("runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("without a password"), "{err}");
+    assert!(std::fs::read_dir(&runs).expect("dir").next().is_none(), "a refused learner created a run directory");
+    let out = deeprl_cmd(&["learner", "ppo", "--env", "CartPole-v1", "--runs-dir", dir], "redis://127.0.0.1:1")
+        .output()
+        .expect("runs");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("only impala"), "{}", String::from_utf8_lossy(&out.stderr));
+}

@@ -164,13 +164,20 @@ impl ImpalaConfig {
 }
 
 /// What a learner's update reports.
-#[derive(Clone, Copy, Debug, Default)]
-struct UpdateStats {
-    policy_loss: f64,
-    value_loss: f64,
-    entropy: f64,
-    grad_norm: f64,
-    mean_rho: f64,
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    /// −mean(log π(a|x)·Â).
+    pub policy_loss: f64,
+    /// mean((V(x) − v_s)²).
+    pub value_loss: f64,
+    /// Mean policy entropy.
+    pub entropy: f64,
+    /// Gradient norm before clipping.
+    pub grad_norm: f64,
+    /// Mean truncated importance weight min(ρ̄, π/μ) over the batch (1 on-policy).
+    pub mean_rho: f64,
+    /// Mean number of learner updates between the parameters the actors used and these.
+    pub policy_lag: f64,
 }
 
 /// An IMPALA learner (with in-process actors, or fed over a transport).
@@ -188,6 +195,7 @@ pub struct Impala {
     /// Learner updates so far: the version of the parameters.
     updates: u64,
     remote: Option<Box<dyn LearnerTransport>>,
+    last_update: Option<UpdateStats>,
     eval_rng: DeepRng,
     act_scratch: Vec<f32>,
     dropped: u64,
@@ -226,6 +234,7 @@ impl Impala {
             step: 0,
             updates: 0,
             remote: None,
+            last_update: None,
             eval_rng: seeds.rng("eval-action"),
             dropped: 0,
         })
@@ -251,6 +260,11 @@ impl Impala {
     /// The config.
     pub fn config(&self) -> &ImpalaConfig {
         &self.config
+    }
+
+    /// What the latest update reported.
+    pub fn last_update(&self) -> Option<UpdateStats> {
+        self.last_update
     }
 
     /// Learner updates so far (the parameters' version).
@@ -351,6 +365,7 @@ impl Impala {
             entropy: stats.entropy,
             grad_norm,
             mean_rho,
+            policy_lag: 0.0,
         })
     }
 
@@ -387,13 +402,15 @@ impl Impala {
                 }
                 continue;
             }
-            let stats = self.update(&batch, self.step as f64 / total_steps.max(1) as f64)?;
+            let mut stats = self.update(&batch, self.step as f64 / total_steps.max(1) as f64)?;
+            stats.policy_lag = batch.iter().map(|u| self.updates.saturating_sub(u.params_version) as f64).sum::<f64>()
+                / batch.len() as f64;
+            self.last_update = Some(stats);
             self.updates += 1;
             transport.publish(self.updates, self.params_message())?;
             // Acknowledged only now: the update that used them is done.
             transport.acknowledge(&ids)?;
             let start = self.step;
-            let lag = batch.iter().map(|u| (self.updates - 1).saturating_sub(u.params_version) as f64).sum::<f64>();
             // The batch's unrolls ran side by side: row r of each ended at frame (r + 1)·N.
             let row_frames: usize = batch.iter().map(|u| u.num_envs).sum();
             let mut ends: Vec<_> = batch.iter().flat_map(|u| u.episodes.iter()).collect();
@@ -410,7 +427,7 @@ impl Impala {
                     ("train/entropy", stats.entropy),
                     ("train/grad_norm", stats.grad_norm),
                     ("train/mean_rho", stats.mean_rho),
-                    ("train/policy_lag", lag / batch.len() as f64),
+                    ("train/policy_lag", stats.policy_lag),
                     ("train/dropped_messages", self.dropped as f64),
                 ] {
                     ctx.log(step, key, value)?;

@@ -14,4 +14,4 @@ pub mod transport;
 pub mod unroll;
 
 pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
-pub use impala::{ActorSetup, Impala, ImpalaConfig, run_actor};
+pub use impala::{ActorSetup, Impala, ImpalaConfig, UpdateStats, run_actor, run_remote_actor};

@@ -60,7 +60,12 @@ const CASES: &[Case] = &[
     case("bc", "CartPole-v1", 200, &[]),
     case("gail", "CartPole-v1", 2048, &[]),
     case("gcl", "CartPole-v1", 2048, &[]),
+    case("impala", "CartPole-v1", 4096, &[]),
 ];
+
+/// Algorithms whose resume restarts the environments (IMPALA's actors own them): resumed,
+/// but not compared bit for bit.
+const APPROXIMATE_RESUME: &[&str] = &["impala"];
 
 /// Algorithms that read demonstrations, and the config key naming the file.
 fn demo_key(algo: &str) -> Option<&'static str> {
@@ -199,7 +204,7 @@ fn fixed_seed_runs_reproduce_their_fingerprints() {
         let (got, run) = run_case(case, &demos, &dir.join("runs"));
         // Exact resume: the run interrupted after its first checkpoint and resumed finishes
         // with the same fingerprint as the uninterrupted one.
-        let resumed = resumed_fingerprint(case, &run, &dir);
+        let resumed = resumed_fingerprint(case, &run, &dir).filter(|_| !APPROXIMATE_RESUME.contains(&case.algo));
         resumes_checked += usize::from(resumed.is_some());
         if let Some(resumed) = resumed.filter(|r| *r != got) {
             let line = got.lines().zip(resumed.lines()).position(|(a, b)| a != b).unwrap_or(0);
@@ -239,6 +244,6 @@ fn fixed_seed_runs_reproduce_their_fingerprints() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    assert!(resumes_checked >= CASES.len() - 2, "only {resumes_checked} resumes checked");
+    assert!(resumes_checked >= CASES.len() - 2 - APPROXIMATE_RESUME.len(), "only {resumes_checked} resumes checked");
     assert!(mismatches.is_empty(), "behaviour changed:\n{}", mismatches.join("\n"));
 }

@@ -16,6 +16,7 @@ mod gcl;
 mod harness;
 mod imitation;
 mod imitation_ppo;
+mod impala;
 mod layering;
 mod mujoco_learning;
 mod naf;

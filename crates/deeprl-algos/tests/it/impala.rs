@@ -69,7 +69,7 @@ fn bad_configs_are_refused() {
         (ImpalaConfig { unroll_length: 0, ..ImpalaConfig::default() }, "at least 1"),
         (ImpalaConfig { rho_bar: 0.0, ..ImpalaConfig::default() }, "rho_bar"),
     ] {
-        let err = Impala::from_factory(config, &cartpole(), 0).err().expect("refused").to_string();
+        let err = Impala::from_factory(config, &cartpole(), 0).err().map(|e| e.to_string()).unwrap_or_default();
         assert!(err.contains(needle), "{err}");
     }
 }
@@ -102,7 +102,7 @@ fn messages_round_trip_and_bad_bytes_are_refused_with_the_reason() {
     let good = unroll();
     let bytes = good.encode();
     assert_eq!(Unroll::decode(&bytes, 1, &space).expect("decodes"), good);
-    let err = |b: &[u8]| Unroll::decode(b, 1, &space).err().expect("refused").to_string();
+    let err = |b: &[u8]| Unroll::decode(b, 1, &space).expect_err("refused").to_string();
     assert!(err(&bytes[..bytes.len() - 1]).contains("truncated"));
     assert!(err(&bytes[..10]).contains("shorter than"));
     assert!(err(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n").contains("does not start with"));
@@ -116,10 +116,11 @@ fn messages_round_trip_and_bad_bytes_are_refused_with_the_reason() {
     let params = Params { version: 4, values: vec![1.0, 2.0] }.encode();
     assert!(err(&params).contains("kind"), "a parameters message is not an unroll");
     assert_eq!(Params::decode(&params, 2).expect("decodes").version, 4);
-    assert!(Params::decode(&params, 3).err().expect("refused").to_string().contains("3"));
+    assert!(Params::decode(&params, 3).expect_err("refused").to_string().contains("3"));
     // Well-framed but wrong for this learner: shape, values, actions, bookkeeping.
-    assert!(Unroll::decode(&bytes, 4, &space).err().expect("refused").to_string().contains("4"));
-    let cases: Vec<(Box<dyn Fn(&mut Unroll)>, &str)> = vec![
+    assert!(Unroll::decode(&bytes, 4, &space).expect_err("refused").to_string().contains("4"));
+    type Breakage = Box<dyn Fn(&mut Unroll)>;
+    let cases: Vec<(Breakage, &str)> = vec![
         (Box::new(|u| u.rewards[1] = f32::NAN), "rewards[1]"),
         (Box::new(|u| u.actions[0] = 2.0), "Discrete(2)"),
         (Box::new(|u| u.obs.pop().map(drop).unwrap_or(())), "obs"),

@@ -29,7 +29,15 @@ fi
 echo "install-redis: downloading Debian's redis-server, redis-tools, liblzf1, libjemalloc2 into $DEST"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-(cd "$work" && apt-get download redis-server redis-tools liblzf1 libjemalloc2 >apt.log 2>&1) || { cat "$work/apt.log" >&2; exit 1; }
+fetch() { (cd "$work" && apt-get download redis-server redis-tools liblzf1 libjemalloc2 >apt.log 2>&1); }
+if ! fetch; then
+    # A fresh machine may have no package lists yet.
+    if [ "$(id -u)" = 0 ]; then
+        echo "install-redis: apt-get update (no package lists yet?)"
+        apt-get update -qq >/dev/null 2>&1 || true
+    fi
+    fetch || { cat "$work/apt.log" >&2; exit 1; }
+fi
 rm -rf "$DEST.tmp" && mkdir -p "$DEST.tmp/root"
 for deb in "$work"/*.deb; do dpkg -x "$deb" "$DEST.tmp/root"; done
 mkdir -p "$DEST.tmp/bin"

@@ -27,7 +27,7 @@ use crate::harness::{HarnessError, ProgressMode, Result};
 use crate::registry::{TrainRequest, train_request};
 
 /// The benchmark suites, in the order `all` runs them.
-pub const SUITES: &[&str] = &["envs", "pg", "value", "model-based", "mujoco"];
+pub const SUITES: &[&str] = &["envs", "pg", "value", "model-based", "distributed", "mujoco"];
 
 /// Environments in the vector of a throughput row's multi-threaded figure.
 pub const VEC_ENVS: usize = 8;
@@ -71,6 +71,15 @@ pub enum JobKind {
         /// Extra `key=value` config overrides.
         overrides: Vec<&'static str>,
     },
+    /// IMPALA's learner in this thread with `actors` actor threads, talking over a Redis server
+    /// this process starts (loopback, a free port, a password): the transport's cost next to
+    /// the in-process rows.
+    OverRedis {
+        /// Frame budget.
+        steps: u64,
+        /// Actor threads.
+        actors: usize,
+    },
     /// Step the environment with random actions for `steps` steps.
     Throughput {
         /// Steps to run (after a short warm-up).
@@ -97,7 +106,12 @@ impl BenchJob {
     /// A short name: `ppo/CartPole-v1` or `steps/CartPole-v1`.
     pub fn name(&self) -> String {
         match &self.kind {
+            JobKind::Train { algo, overrides, .. } if *algo == "impala" => {
+                let actors = overrides.iter().find_map(|o| o.strip_prefix("n_actors=")).unwrap_or("2");
+                format!("impala, {actors} actor threads/{}", self.env_id)
+            }
             JobKind::Train { algo, .. } => format!("{algo}/{}", self.env_id),
+            JobKind::OverRedis { actors, .. } => format!("impala over Redis, {actors} actor threads/{}", self.env_id),
             JobKind::Throughput { .. } => format!("steps/{}", self.env_id),
         }
     }
@@ -209,6 +223,28 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             train("cem_q", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
         ],
         "model-based" => vec![train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0))],
+        "distributed" => {
+            let frames = 300_000;
+            let impala = |overrides: Vec<&'static str>| BenchJob {
+                env_id: "CartPole-v1",
+                kind: JobKind::Train { algo: "impala", steps: Some(frames), overrides },
+                anchor: None,
+                target: returns(475.0),
+                long: false,
+            };
+            vec![
+                impala(vec!["n_actors=2", "batch_unrolls=2"]),
+                impala(vec!["n_actors=1", "batch_unrolls=2"]),
+                BenchJob {
+                    env_id: "CartPole-v1",
+                    kind: JobKind::OverRedis { steps: frames, actors: 2 },
+                    anchor: None,
+                    target: returns(475.0),
+                    long: false,
+                },
+                train("a2c", "CartPole-v1", Some(frames), None, returns(475.0)),
+            ]
+        }
         "mujoco" => {
             let mut jobs = vec![
                 throughput("InvertedPendulum-v5", None, None),
@@ -347,7 +383,13 @@ pub fn median(values: &[f64]) -> Option<f64> {
 /// Runs one row; `on_seed` hears about each finished seed (for progress output).
 pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&SeedResult)) -> Result<BenchResult> {
     match &job.kind {
-        JobKind::Train { algo, steps, overrides } => {
+        JobKind::Train { .. } | JobKind::OverRedis { .. } => {
+            let (algo, steps, overrides, redis_actors) = match &job.kind {
+                JobKind::Train { algo, steps, overrides } => (*algo, *steps, overrides.clone(), None),
+                JobKind::OverRedis { steps, actors } => ("impala", Some(*steps), Vec::new(), Some(*actors)),
+                JobKind::Throughput { .. } => unreachable!("matched above"),
+            };
+            let steps = &steps;
             let mut seeds = Vec::new();
             for seed in 0..options.seeds.max(1) {
                 let mut request = TrainRequest::new(algo, job.env_id);
@@ -359,7 +401,10 @@ pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&
                 request.eval_every = 0;
                 request.eval_episodes = options.eval_episodes.max(1);
                 request.checkpoint_every = 0;
-                let outcome = train_request(&request)?;
+                let outcome = match redis_actors {
+                    Some(actors) => train_over_local_redis(request, actors, seed)?,
+                    None => train_request(&request)?,
+                };
                 let result = SeedResult {
                     seed,
                     train_seconds: outcome.summary.wall_time_s,
@@ -412,6 +457,91 @@ pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&
             })
         }
     }
+}
+
+/// A redis-server this process starts for a benchmark row and stops on drop: loopback, a free
+/// port, a password. The binary: `$DEEPRL_REDIS_SERVER`, else `.deps/redis/bin/redis-server`
+/// (what `scripts/install-redis.sh` installs), else `redis-server` on PATH.
+struct LocalRedis {
+    child: std::process::Child,
+    url: String,
+}
+
+impl LocalRedis {
+    fn start() -> Result<Self> {
+        let binary = std::env::var_os("DEEPRL_REDIS_SERVER").map(PathBuf::from).unwrap_or_else(|| {
+            let local = PathBuf::from(".deps/redis/bin/redis-server");
+            if local.exists() { local } else { PathBuf::from("redis-server") }
+        });
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map_err(|e| HarnessError::io("127.0.0.1:0", e))?
+            .port();
+        let password = format!("bench-{}-{}", std::process::id(), deeprl_core::seeding::mix64(port as u64));
+        let child = std::process::Command::new(&binary)
+            .args(["--port", &port.to_string(), "--bind", "127.0.0.1", "--requirepass", &password])
+            .args(["--save", "", "--appendonly", "no"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .map_err(|e| {
+                HarnessError::Transport(format!(
+                    "starting {} for the Redis rows ({e}); install it with `bash scripts/install-redis.sh`",
+                    binary.display()
+                ))
+            })?;
+        let server = Self { child, url: format!("redis://:{password}@127.0.0.1:{port}") };
+        let started = Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            if started.elapsed().as_secs() > 10 {
+                return Err(HarnessError::Transport(format!(
+                    "{} did not listen on port {port} within 10 s",
+                    binary.display()
+                )));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        Ok(server)
+    }
+}
+
+impl Drop for LocalRedis {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Trains `request` as a Redis learner with `actors` actor threads on a fresh local server.
+fn train_over_local_redis(
+    mut request: TrainRequest,
+    actors: usize,
+    seed: u64,
+) -> Result<crate::registry::TrainOutcome> {
+    let server = LocalRedis::start()?;
+    let broker = crate::distributed::BrokerSettings::new(&server.url, "bench")?;
+    request.broker = Some(broker.clone());
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..actors)
+            .map(|i| {
+                let broker = broker.clone();
+                scope.spawn(move || {
+                    let wait = std::time::Duration::from_secs(30);
+                    crate::distributed::run_remote_actor(&broker, i as u64, seed * 100 + i as u64, None, wait)
+                })
+            })
+            .collect();
+        let outcome = train_request(&request);
+        for h in handles {
+            match h.join() {
+                Ok(result) => {
+                    result?;
+                }
+                Err(_) => return Err(HarnessError::Transport("a benchmark actor thread panicked".into())),
+            }
+        }
+        outcome
+    })
 }
 
 /// Steps per second of `env_id` (made through the registry, time limit included) under
@@ -515,8 +645,8 @@ pub fn markdown_table(results: &[BenchResult]) -> String {
             out.push('\n');
         }
         out.push_str(
-            "| job | steps | seeds | train s (median) | eval (median) | eval per seed | reference | speed-up | target | met |\n\
-             |---|---|---|---|---|---|---|---|---|---|\n",
+            "| job | steps | seeds | train s (median) | steps/s | eval (median) | eval per seed | reference | speed-up | target | met |\n\
+             |---|---|---|---|---|---|---|---|---|---|---|\n",
         );
         for r in train {
             let per_seed: Vec<String> = r.seeds.iter().map(|s| format!("{:.1}", s.eval_return)).collect();
@@ -538,11 +668,15 @@ pub fn markdown_table(results: &[BenchResult]) -> String {
                 target.push(format!("≤ {t} s"));
             }
             out.push_str(&format!(
-                "| {} | {} | {} | {:.2} | {:.1} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {:.2} | {} | {:.1} | {} | {} | {} | {} | {} |\n",
                 r.job.name(),
                 r.seeds.first().map(|s| s.steps).unwrap_or(0),
                 r.seeds.len(),
                 r.median_seconds.unwrap_or(0.0),
+                match (r.seeds.first(), r.median_seconds) {
+                    (Some(s), Some(t)) if t > 0.0 => format!("{:.0}", s.steps as f64 / t),
+                    _ => "—".into(),
+                },
                 r.median_return.unwrap_or(f64::NAN),
                 per_seed.join(" / "),
                 anchor.unwrap_or_else(|| "—".into()),

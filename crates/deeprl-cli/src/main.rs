@@ -49,7 +49,7 @@ enum Command {
     Tabular(cmd_tabular::TabularArgs),
     /// Compare bandit exploration strategies (ε-greedy, UCB, Thompson, IDS) by their regret.
     Bandit(cmd_bandit::BanditArgs),
-    /// Run a benchmark suite (envs, pg, value, model-based, mujoco, all) against the Python references.
+    /// Run a benchmark suite (envs, pg, value, model-based, distributed, mujoco, all) against the Python references.
     Bench(cmd_bench::BenchArgs),
 }
 

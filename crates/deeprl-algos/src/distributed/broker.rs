@@ -209,6 +209,8 @@ pub struct RedisLearner {
     consumer: String,
     spec_json: String,
     claimed: Vec<Delivery>,
+    /// Ids used by the last update, acknowledged (and deleted) with the next read.
+    to_acknowledge: Vec<String>,
     /// The newest parameters published, republished after a server restart lost them.
     last_params: Option<(u64, Vec<u8>)>,
 }
@@ -245,7 +247,8 @@ fn entries(v: &Value) -> Vec<Delivery> {
 
 /// Whether a reply is Redis' "no such consumer group" (the server restarted empty).
 fn is_no_group(e: &redis::RedisError) -> bool {
-    e.code() == Some("NOGROUP")
+    // Inside a pipeline the code is wrapped in a "pipeline failure" that names it.
+    e.code() == Some("NOGROUP") || e.to_string().contains("NOGROUP")
 }
 
 impl RedisLearner {
@@ -257,7 +260,8 @@ impl RedisLearner {
         let link = Link::open(settings)?;
         let spec_json = serde_json::to_string(spec).map_err(|e| transport_err(format!("run spec: {e}")))?;
         let consumer = format!("learner-{}-{}", std::process::id(), mix_time());
-        let mut learner = Self { link, consumer, spec_json, claimed: Vec::new(), last_params: None };
+        let mut learner =
+            Self { link, consumer, spec_json, claimed: Vec::new(), to_acknowledge: Vec::new(), last_params: None };
         if fresh {
             let stream = settings.key("experience");
             learner.link.run("clearing the previous run's experience", |c| redis::cmd("DEL").arg(&stream).exec(c))?;
@@ -339,8 +343,16 @@ impl LearnerTransport for RedisLearner {
         let consumer = self.consumer.clone();
         let block = timeout.as_millis().max(1) as u64;
         let mut lost_group = false;
+        let acks = std::mem::take(&mut self.to_acknowledge);
         let reply: Value = self.link.run("reading experience", |c| {
-            let reply = redis::cmd("XREADGROUP")
+            let mut pipe = redis::pipe();
+            if !acks.is_empty() {
+                // The last update's entries: used, so acknowledged and deleted, in the same
+                // round trip as the next read.
+                pipe.cmd("XACK").arg(&stream).arg("learners").arg(&acks).ignore();
+                pipe.cmd("XDEL").arg(&stream).arg(&acks).ignore();
+            }
+            pipe.cmd("XREADGROUP")
                 .arg("GROUP")
                 .arg("learners")
                 .arg(&consumer)
@@ -350,14 +362,14 @@ impl LearnerTransport for RedisLearner {
                 .arg(block)
                 .arg("STREAMS")
                 .arg(&stream)
-                .arg(">")
-                .query(c);
-            match reply {
+                .arg(">");
+            match pipe.query::<(Value,)>(c) {
+                Ok((v,)) => Ok(v),
                 Err(e) if is_no_group(&e) => {
                     lost_group = true;
                     Ok(Value::Nil)
                 }
-                other => other,
+                Err(e) => Err(e),
             }
         })?;
         if lost_group {
@@ -381,24 +393,10 @@ impl LearnerTransport for RedisLearner {
     }
 
     fn acknowledge(&mut self, ids: &[String]) -> Result<()> {
-        if ids.is_empty() {
-            return Ok(());
-        }
-        let stream = self.link.settings.key("experience");
-        self.link.run("acknowledging experience", |c| {
-            let done = redis::pipe()
-                .atomic()
-                .cmd("XACK")
-                .arg(&stream)
-                .arg("learners")
-                .arg(ids)
-                .cmd("XDEL")
-                .arg(&stream)
-                .arg(ids)
-                .exec(c);
-            // After a server restart the entries are gone with the group: nothing to forget.
-            if done.as_ref().is_err_and(is_no_group) { Ok(()) } else { done }
-        })
+        // Sent with the next read (one round trip for both); a learner killed before then
+        // leaves them pending, and its successor uses them again rather than losing them.
+        self.to_acknowledge.extend_from_slice(ids);
+        Ok(())
     }
 
     fn publish(&mut self, version: u64, bytes: Vec<u8>) -> Result<()> {
@@ -425,6 +423,10 @@ impl LearnerTransport for RedisLearner {
 /// An actor's end over Redis.
 pub struct RedisActor {
     link: Link,
+    /// The parameters' version and the run's state as the last send saw them (one round
+    /// trip per unroll carries the send, the backpressure check and the version poll).
+    seen_version: Option<u64>,
+    done: bool,
 }
 
 impl RedisActor {
@@ -439,7 +441,7 @@ impl RedisActor {
             if let Some(json) = spec {
                 let spec: RunSpec = serde_json::from_str(&json)
                     .map_err(|e| HarnessError::Message(format!("run spec at {key}: {e}")))?;
-                return Ok((Self { link }, spec));
+                return Ok((Self { link, seen_version: None, done: false }, spec));
             }
             if started.elapsed() > wait {
                 return Err(transport_err(format!(
@@ -460,33 +462,48 @@ impl RedisActor {
 
 impl ActorTransport for RedisActor {
     fn send(&mut self, bytes: Vec<u8>) -> Result<bool> {
-        let (stream, state) = (self.link.settings.key("experience"), self.link.settings.key("state"));
-        let max_len = self.link.settings.max_len;
-        loop {
-            let (len, run_state): (usize, Option<String>) = self.link.run("checking the experience stream", |c| {
-                redis::pipe().cmd("XLEN").arg(&stream).cmd("GET").arg(&state).query(c)
+        if self.done {
+            return Ok(false);
+        }
+        let s = &self.link.settings;
+        let (stream, state, version_key) = (s.key("experience"), s.key("state"), s.key("params_version"));
+        let (max_len, cap) = (s.max_len, 2 * s.max_len);
+        let (_, len, run_state, version): (Value, usize, Option<String>, Option<u64>) =
+            self.link.run("sending an unroll", |c| {
+                redis::pipe()
+                    .cmd("XADD")
+                    .arg(&stream)
+                    .arg("MAXLEN")
+                    .arg("~")
+                    .arg(cap)
+                    .arg("*")
+                    .arg("m")
+                    .arg(bytes.as_slice())
+                    .cmd("XLEN")
+                    .arg(&stream)
+                    .get(&state)
+                    .get(&version_key)
+                    .query(c)
+            })?;
+        self.seen_version = version;
+        if run_state.as_deref() == Some("done") {
+            self.done = true;
+            return Ok(true);
+        }
+        let mut len = len;
+        while len >= max_len {
+            // The learner is behind (or restarting): wait before the next unroll rather than
+            // grow the stream; the actor's next unroll is then fresher too.
+            std::thread::sleep(Duration::from_millis(1));
+            let (l, run_state): (usize, Option<String>) = self.link.run("checking the experience stream", |c| {
+                redis::pipe().cmd("XLEN").arg(&stream).get(&state).query(c)
             })?;
             if run_state.as_deref() == Some("done") {
-                return Ok(false);
-            }
-            if len < max_len {
+                self.done = true;
                 break;
             }
-            // The learner is behind (or restarting): wait rather than grow the stream.
-            std::thread::sleep(Duration::from_millis(20));
+            len = l;
         }
-        let cap = 2 * max_len;
-        self.link.run("sending an unroll", |c| {
-            redis::cmd("XADD")
-                .arg(&stream)
-                .arg("MAXLEN")
-                .arg("~")
-                .arg(cap)
-                .arg("*")
-                .arg("m")
-                .arg(bytes.as_slice())
-                .exec(c)
-        })?;
         Ok(true)
     }
 
@@ -497,13 +514,12 @@ impl ActorTransport for RedisActor {
             self.link.settings.key("state"),
         );
         let deadline = Instant::now() + timeout;
+        let mut fresh = false;
         loop {
-            let (version, run_state): (Option<u64>, Option<String>) =
-                self.link.run("polling the parameters", |c| redis::pipe().get(&version_key).get(&state).query(c))?;
-            if run_state.as_deref() == Some("done") {
+            if self.done {
                 return Ok(ParamsPoll::Closed);
             }
-            if let Some(v) = version
+            if let Some(v) = self.seen_version
                 && v >= at_least
                 && have.is_none_or(|h| v > h)
             {
@@ -513,10 +529,21 @@ impl ActorTransport for RedisActor {
                     return Ok(ParamsPoll::New(v, Arc::new(bytes)));
                 }
             }
-            if Instant::now() >= deadline {
+            if fresh && Instant::now() >= deadline {
                 return Ok(ParamsPoll::Unchanged);
             }
-            std::thread::sleep(Duration::from_millis(20));
+            if timeout.is_zero() {
+                // The last send just looked: no extra round trip for a poll that may not wait.
+                return Ok(ParamsPoll::Unchanged);
+            }
+            if fresh {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let (version, run_state): (Option<u64>, Option<String>) =
+                self.link.run("polling the parameters", |c| redis::pipe().get(&version_key).get(&state).query(c))?;
+            self.seen_version = version;
+            self.done = run_state.as_deref() == Some("done");
+            fresh = true;
         }
     }
 }

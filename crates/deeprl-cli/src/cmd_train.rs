@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use deeprl_algos::distributed::{BrokerSettings, impala::run_remote_actor};
+use deeprl_algos::distributed::{BrokerSettings, run_remote_actor};
 use deeprl_algos::harness::config::zoo_envs;
 use deeprl_algos::harness::evaluate::{EvalReport, evaluate_agent};
 use deeprl_algos::harness::plot::plot_runs;

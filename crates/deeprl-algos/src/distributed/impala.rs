@@ -23,7 +23,6 @@ use deeprl_core::Space;
 use deeprl_core::returns::{Rollout, VTraceConfig, vtrace_into};
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::snapshot::SnapshotWriter;
-use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_nn::fast::Adam as FastAdam;
 use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
 use serde::{Deserialize, Serialize};
@@ -32,11 +31,11 @@ use crate::common::EnvFn;
 use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments};
 use crate::common::rollout::{NormalizationState, RolloutPolicy, flat_to_action};
 use crate::common::schedule::{ScheduleKind, check_schedule};
+use crate::distributed::actor::{ActorSetup, run_actor};
 use crate::distributed::broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
 use crate::distributed::message::{Params, Unroll};
-use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, in_process};
-use crate::distributed::unroll::UnrollCollector;
-use crate::harness::config::config_to_toml;
+use crate::distributed::transport::{LearnerTransport, in_process};
+use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
@@ -152,6 +151,20 @@ impl AlgoConfig for ImpalaConfig {
 }
 
 impl ImpalaConfig {
+    /// What an actor of this config needs (`lockstep` as in [`ActorSetup`]).
+    pub fn actor_setup(&self, env_fn: EnvFn, actor: u64, seed: u64, lockstep: Option<(u64, usize)>) -> ActorSetup {
+        ActorSetup {
+            net: self.net_spec(),
+            n_envs: self.n_envs,
+            unroll_length: self.unroll_length,
+            policy_lag: self.policy_lag,
+            env_fn,
+            actor,
+            seed,
+            lockstep,
+        }
+    }
+
     fn net_spec(&self) -> NetSpec {
         NetSpec {
             hidden: self.hidden_sizes.clone(),
@@ -479,66 +492,6 @@ struct ImpalaExtra {
     adam_steps: u64,
 }
 
-/// Everything an actor needs to act for a learner: the config, environments, its identity.
-pub struct ActorSetup {
-    /// The learner's config (network shape, `n_envs`, `unroll_length`).
-    pub config: ImpalaConfig,
-    /// Makes the actor's environments.
-    pub env_fn: EnvFn,
-    /// This actor's id (its seeds derive from it and `seed`).
-    pub actor: u64,
-    /// Run seed.
-    pub seed: u64,
-    /// In-process: `(first version, unrolls per actor per update)`, to act exactly
-    /// `policy_lag` updates behind; `None` for a remote actor, which takes the newest.
-    pub lockstep: Option<(u64, usize)>,
-}
-
-/// An actor's loop: fetch parameters, collect an unroll, send it; until the learner closes
-/// the transport or `max_unrolls` are sent.
-pub fn run_actor(setup: &ActorSetup, transport: &mut dyn ActorTransport, max_unrolls: Option<u64>) -> Result<u64> {
-    let c = &setup.config;
-    let seeds = SeedSequence::new(setup.seed).child(&format!("actor-{}", setup.actor));
-    let venv = SyncVecEnv::from_fn(c.n_envs, |_| (setup.env_fn)())?;
-    let head = PolicyHead::for_space(venv.action_space())?;
-    let mut net =
-        ActorCritic::new(venv.obs_dim(), head, &c.net_spec(), &mut seeds.rng("unused-init"), c.n_envs, c.n_envs)?;
-    let n_params: usize = net.param_sizes().iter().sum();
-    let mut collector = UnrollCollector::new(Box::new(venv), mix64(seeds.component_seed("envs")))?;
-    let mut rng = seeds.rng("action");
-    let mut have: Option<u64> = None;
-    let mut sent = 0u64;
-    while max_unrolls.is_none_or(|m| sent < m) {
-        let at_least = match setup.lockstep {
-            Some((first, per_update)) => first + (sent / per_update.max(1) as u64).saturating_sub(c.policy_lag as u64),
-            None => 0,
-        };
-        while have.is_none_or(|h| h < at_least) {
-            match transport.params(have, at_least, Duration::from_millis(200))? {
-                ParamsPoll::New(version, bytes) => {
-                    net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
-                    have = Some(version);
-                }
-                ParamsPoll::Unchanged => {}
-                ParamsPoll::Closed => return Ok(sent),
-            }
-        }
-        if setup.lockstep.is_none()
-            && let ParamsPoll::New(version, bytes) = transport.params(have, 0, Duration::ZERO)?
-        {
-            net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
-            have = Some(version);
-        }
-        let version = have.unwrap_or(0);
-        let unroll = collector.collect(&mut net, &mut rng, c.unroll_length, setup.actor, version)?;
-        if !transport.send(unroll.encode())? {
-            return Ok(sent);
-        }
-        sent += 1;
-    }
-    Ok(sent)
-}
-
 /// A remote actor (`deeprl actor`): joins the run `broker.run`, builds its environments and
 /// networks from the learner's published spec, and sends unrolls until the learner finishes
 /// (or `max_unrolls`). Returns the number of unrolls sent.
@@ -553,15 +506,14 @@ pub fn run_remote_actor(
     if spec.algo != "impala" {
         return Err(HarnessError::InvalidArgument(format!("run `{}` trains {}, not impala", broker.run, spec.algo)));
     }
-    let config: ImpalaConfig =
-        crate::harness::config::ConfigBuilder::new()?.toml_str(&spec.config, "the learner's config")?.build()?;
+    let config: ImpalaConfig = ConfigBuilder::new()?.toml_str(&spec.config, "the learner's config")?.build()?;
     let env_id = spec.env_id.clone();
     let env_fn: EnvFn = Arc::new(move || deeprl_envs::registry::make(&env_id));
     eprintln!(
         "actor {actor}: run `{}` on {}, {} envs × {} steps an unroll",
         broker.run, spec.env_id, config.n_envs, config.unroll_length
     );
-    let setup = ActorSetup { config, env_fn, actor, seed, lockstep: None };
+    let setup = config.actor_setup(env_fn, actor, seed, None);
     run_actor(&setup, &mut transport, max_unrolls)
 }
 
@@ -598,13 +550,7 @@ impl Agent for Impala {
                 .into_iter()
                 .enumerate()
                 .map(|(i, mut end)| {
-                    let setup = ActorSetup {
-                        config: c.clone(),
-                        env_fn: Arc::clone(&env_fn),
-                        actor: i as u64,
-                        seed,
-                        lockstep: Some((first, per_update)),
-                    };
+                    let setup = c.actor_setup(Arc::clone(&env_fn), i as u64, seed, Some((first, per_update)));
                     scope.spawn(move || run_actor(&setup, &mut end, None))
                 })
                 .collect();

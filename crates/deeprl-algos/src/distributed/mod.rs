@@ -5,13 +5,15 @@
 //! - [`transport`]: the learner/actor traits and the in-process backend (channels);
 //! - [`broker`]: the Redis backend (streams with a consumer group, versioned parameters);
 //! - [`unroll`]: an actor's experience collection;
-//! - [`impala`]: IMPALA with V-trace.
+//! - [`impala`]: IMPALA's learner with V-trace; [`actor`]: its actors' loop.
 
+pub mod actor;
 pub mod broker;
 pub mod impala;
 pub mod message;
 pub mod transport;
 pub mod unroll;
 
+pub use actor::{ActorSetup, run_actor};
 pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
-pub use impala::{ActorSetup, Impala, ImpalaConfig, UpdateStats, run_actor, run_remote_actor};
+pub use impala::{Impala, ImpalaConfig, UpdateStats, run_remote_actor};

@@ -1,6 +1,6 @@
 //! How experience reaches the learner and parameters reach the actors: one small pair of
 //! traits, with an in-process backend (channels, no server; the default) here and a Redis
-//! backend in [`super::redis`].
+//! backend in [`super::broker`].
 //!
 //! Messages are opaque bytes ([`super::message`] encodes and checks them). The learner
 //! acknowledges a message only after the update that used it, so a broker can hand a dead

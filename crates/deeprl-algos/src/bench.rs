@@ -243,6 +243,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                     long: false,
                 },
                 train("a2c", "CartPole-v1", Some(frames), None, returns(475.0)),
+                train("a3c", "CartPole-v1", Some(frames), None, returns(475.0)),
             ]
         }
         "mujoco" => {

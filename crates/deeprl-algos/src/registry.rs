@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
-use crate::distributed::{BrokerSettings, Impala, ImpalaConfig};
+use crate::distributed::{A3c, A3cConfig, BrokerSettings, Impala, ImpalaConfig};
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
@@ -177,6 +177,12 @@ static ALGORITHMS: &[AlgoEntry] = &[
             )
         },
         load: |dir, env| Ok(Box::new(Impala::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "a3c",
+        description: "A3C: worker threads send gradients of n-step actor-critic losses to one learner (notes §16)",
+        train: |req| train_with::<A3cConfig, A3c>(req, "a3c", A3c::from_factory, A3c::load_from_factory),
+        load: |dir, env| Ok(Box::new(A3c::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "trpo",

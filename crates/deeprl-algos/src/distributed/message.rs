@@ -26,6 +26,8 @@ pub enum MessageKind {
     Unroll = 1,
     /// A learner's parameters ([`Params`]).
     Params = 2,
+    /// A worker's gradient ([`Gradients`]).
+    Gradients = 3,
 }
 
 fn bad(what: impl Into<String>) -> HarnessError {
@@ -307,5 +309,76 @@ impl Params {
             return Err(bad(format!("parameter {i} = {} is not finite", params.values[i])));
         }
         Ok(params)
+    }
+}
+
+/// A worker's gradient (A3C): what it computed with which parameters, on how many frames.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Gradients {
+    /// The worker that computed it.
+    pub worker: u64,
+    /// The worker's running count of gradients.
+    pub sequence: u64,
+    /// Version of the parameters it was computed with.
+    pub params_version: u64,
+    /// Environment steps behind it.
+    pub frames: u64,
+    /// The flat gradient (the learner's parameter order).
+    pub values: Vec<f32>,
+    /// Policy loss, value loss, entropy and gradient norm of the worker's rollout.
+    pub losses: Vec<f64>,
+    /// Episodes that ended in the worker's rollout.
+    pub episodes: Vec<UnrollEpisode>,
+}
+
+impl Gradients {
+    /// The message bytes.
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = SnapshotWriter::new();
+        w.section("gradients");
+        for v in [self.worker, self.sequence, self.params_version, self.frames] {
+            w.u64(v);
+        }
+        w.f32s(&self.values);
+        w.f64s(&self.losses);
+        w.usize(self.episodes.len());
+        for e in &self.episodes {
+            w.usize(e.row);
+            w.f64(e.episode_return);
+            w.usize(e.length);
+        }
+        frame(MessageKind::Gradients, w.into_bytes())
+    }
+
+    /// Decodes a message of a gradient of `expected_len` finite values.
+    pub fn decode(bytes: &[u8], expected_len: usize) -> Result<Self> {
+        let payload = unframe(bytes, MessageKind::Gradients)?;
+        let mut r = SnapshotReader::new(payload);
+        let read = |r: &mut SnapshotReader<'_>| -> deeprl_core::Result<Self> {
+            r.section("gradients")?;
+            let (worker, sequence, params_version, frames) = (r.u64()?, r.u64()?, r.u64()?, r.u64()?);
+            let (values, losses) = (r.f32s()?, r.f64s()?);
+            let count = r.usize()?;
+            let mut episodes = Vec::with_capacity(count.min(1 << 16));
+            for _ in 0..count {
+                episodes.push(UnrollEpisode { row: r.usize()?, episode_return: r.f64()?, length: r.usize()? });
+            }
+            r.finish()?;
+            Ok(Self { worker, sequence, params_version, frames, values, losses, episodes })
+        };
+        let g = read(&mut r).map_err(|e| bad(format!("gradients payload: {e}")))?;
+        if g.values.len() != expected_len {
+            return Err(bad(format!("gradient of {} values, the networks have {expected_len}", g.values.len())));
+        }
+        if let Some(i) = g.values.iter().position(|x| !x.is_finite()) {
+            return Err(bad(format!("gradient value {i} = {} is not finite", g.values[i])));
+        }
+        if g.frames == 0 || g.losses.len() != 4 || g.losses.iter().any(|x| !x.is_finite()) {
+            return Err(bad(format!("gradients of {} frames with losses {:?}", g.frames, g.losses)));
+        }
+        if let Some(e) = g.episodes.iter().find(|e| !e.episode_return.is_finite()) {
+            return Err(bad(format!("gradients: episode return {}", e.episode_return)));
+        }
+        Ok(g)
     }
 }

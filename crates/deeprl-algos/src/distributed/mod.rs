@@ -5,8 +5,10 @@
 //! - [`transport`]: the learner/actor traits and the in-process backend (channels);
 //! - [`broker`]: the Redis backend (streams with a consumer group, versioned parameters);
 //! - [`unroll`]: an actor's experience collection;
-//! - [`impala`]: IMPALA's learner with V-trace; [`actor`]: its actors' loop.
+//! - [`impala`]: IMPALA's learner with V-trace; [`actor`]: its actors' loop;
+//! - [`a3c`]: A3C, workers sending gradients.
 
+pub mod a3c;
 pub mod actor;
 pub mod broker;
 pub mod impala;
@@ -14,6 +16,7 @@ pub mod message;
 pub mod transport;
 pub mod unroll;
 
+pub use a3c::{A3c, A3cConfig};
 pub use actor::{ActorSetup, run_actor};
 pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
 pub use impala::{Impala, ImpalaConfig, UpdateStats, run_remote_actor};

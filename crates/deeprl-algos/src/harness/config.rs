@@ -363,6 +363,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("gail", include_str!("../../../../zoo/gail.toml")),
     ("pets", include_str!("../../../../zoo/pets.toml")),
     ("impala", include_str!("../../../../zoo/impala.toml")),
+    ("a3c", include_str!("../../../../zoo/a3c.toml")),
 ];
 
 /// Parses a zoo file: one table per environment id. `source` names the file in errors.

@@ -764,6 +764,16 @@ impl ActorCritic {
         out.extend_from_slice(&self.log_std);
     }
 
+    /// The gradients of the last [`loss_and_grads`](Self::loss_and_grads) in the order of
+    /// [`flat_params`](Self::flat_params): what an A3C worker sends.
+    pub fn flat_grads(&self, out: &mut Vec<f32>) {
+        out.clear();
+        for g in &self.grads {
+            out.extend_from_slice(g);
+        }
+        out.extend_from_slice(&self.log_std_grad);
+    }
+
     /// Overwrites every parameter from a vector written by [`flat_params`](Self::flat_params)
     /// of networks of the same shape.
     pub fn set_flat_params(&mut self, flat: &[f32]) -> Result<()> {

@@ -1,6 +1,7 @@
-//! IMPALA in-process: learning CartPole-v1, actors exactly `policy_lag` updates behind
-//! (reproducible runs, on-policy importance weights of 1 at lag 0), and the message format's
-//! refusal of corrupt, foreign and wrong-shape bytes.
+//! Distributed RL in-process: IMPALA learning CartPole-v1 with actors exactly `policy_lag`
+//! updates behind (reproducible runs, on-policy importance weights of 1 at lag 0), A3C
+//! learning it from worker gradients, and the message format's refusal of corrupt, foreign
+//! and wrong-shape bytes. (Across processes over Redis: `deeprl-cli/tests/it/distributed.rs`.)
 
 use std::sync::Arc;
 
@@ -8,8 +9,8 @@ use crate::common;
 
 use common::{one_thread, quiet_options as quiet};
 use deeprl_algos::common::EnvFn;
-use deeprl_algos::distributed::message::{Params, Unroll, UnrollEpisode};
-use deeprl_algos::distributed::{Impala, ImpalaConfig};
+use deeprl_algos::distributed::message::{Gradients, Params, Unroll, UnrollEpisode};
+use deeprl_algos::distributed::{A3c, A3cConfig, Impala, ImpalaConfig};
 use deeprl_algos::harness::Result;
 use deeprl_algos::harness::callbacks::{TrainContext, train};
 use deeprl_algos::harness::config::{load_config, zoo_preset};
@@ -134,4 +135,49 @@ fn messages_round_trip_and_bad_bytes_are_refused_with_the_reason() {
         let e = err(&u.encode());
         assert!(e.contains(needle), "{needle}: {e}");
     }
+}
+
+#[test]
+fn a3c_solves_cart_pole_from_two_workers_gradients_and_reproduces_its_run() -> Result<()> {
+    one_thread();
+    let preset = zoo_preset("a3c", "CartPole-v1")?;
+    let config: A3cConfig = load_config(preset.as_ref(), None, &[])?;
+    assert_eq!((config.n_workers, config.policy_lag), (2, 1));
+    let mut agent = A3c::from_factory(config.clone(), &cartpole(), 0)?;
+    let mut ctx = TrainContext::in_memory(quiet(300_000));
+    let start = std::time::Instant::now();
+    train(&mut agent, &mut ctx)?;
+    eprintln!("A3C CartPole 300k frames: {:.2} s", start.elapsed().as_secs_f64());
+    assert_eq!(agent.updates(), 300_000 / 32, "one update per worker gradient of 4 envs × 8 steps");
+    let mut env = deeprl_envs::make("CartPole-v1")?;
+    let report = evaluate_agent(env.as_mut(), &mut agent, 20, 10_000)?;
+    assert!(report.mean >= 475.0, "A3C CartPole eval return {} < 475", report.mean);
+    // The workers' gradients are applied in a fixed order: a short run repeats exactly.
+    let short = |seed| -> Result<Vec<u8>> {
+        let mut a = A3c::from_factory(config.clone(), &cartpole(), seed)?;
+        train(&mut a, &mut TrainContext::in_memory(quiet(5_000)))?;
+        Ok(a.params_message())
+    };
+    assert_eq!(short(4)?, short(4)?, "two A3C runs of one seed end with different weights");
+    Ok(())
+}
+
+#[test]
+fn gradient_messages_round_trip_and_refuse_bad_values() {
+    let g = Gradients {
+        worker: 1,
+        sequence: 2,
+        params_version: 3,
+        frames: 32,
+        values: vec![0.5, -1.0, 2.0],
+        losses: vec![0.1, 0.2, 0.6, 1.5],
+        episodes: vec![UnrollEpisode { row: 3, episode_return: 20.0, length: 20 }],
+    };
+    assert_eq!(Gradients::decode(&g.encode(), 3).expect("decodes"), g);
+    assert!(Gradients::decode(&g.encode(), 4).expect_err("wrong length").to_string().contains("3 values"));
+    let mut nan = g.clone();
+    nan.values[1] = f32::INFINITY;
+    assert!(Gradients::decode(&nan.encode(), 3).expect_err("inf").to_string().contains("not finite"));
+    let params = Params { version: 1, values: vec![0.0; 3] }.encode();
+    assert!(Gradients::decode(&params, 3).expect_err("kind").to_string().contains("kind"));
 }

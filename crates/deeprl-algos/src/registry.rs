@@ -181,7 +181,18 @@ static ALGORITHMS: &[AlgoEntry] = &[
     AlgoEntry {
         name: "a3c",
         description: "A3C: worker threads send gradients of n-step actor-critic losses to one learner (notes §16)",
-        train: |req| train_with::<A3cConfig, A3c>(req, "a3c", A3c::from_factory, A3c::load_from_factory),
+        train: |req| {
+            let attach = |agent: A3c, fresh: bool| match &req.broker {
+                Some(broker) => agent.connect_broker(broker, fresh),
+                None => Ok(agent),
+            };
+            train_with::<A3cConfig, A3c>(
+                req,
+                "a3c",
+                |config, env_fn, seed| attach(A3c::from_factory(config, env_fn, seed)?, true),
+                |dir, env_fn| attach(A3c::load_from_factory(dir, env_fn)?, false),
+            )
+        },
         load: |dir, env| Ok(Box::new(A3c::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
@@ -394,9 +405,9 @@ pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
         Some(dir) => TrainInfo::read(dir)?.algo,
         None => request.algo.clone(),
     };
-    if request.broker.is_some() && name != "impala" {
+    if request.broker.is_some() && !["impala", "a3c"].contains(&name.as_str()) {
         return Err(HarnessError::InvalidArgument(format!(
-            "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala learns \
+            "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala and a3c learn \
              (`deeprl learner impala`)"
         )));
     }

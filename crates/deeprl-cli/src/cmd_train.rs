@@ -163,7 +163,7 @@ pub fn actor(args: &ActorArgs) -> Result<ExitCode> {
     }
     let sent =
         run_remote_actor(&broker, args.actor_id, args.seed, args.max_unrolls, Duration::from_secs_f64(args.wait))?;
-    println!("actor {}: sent {sent} unrolls", args.actor_id);
+    println!("actor {}: sent {sent} messages (unrolls or gradients)", args.actor_id);
     Ok(ExitCode::SUCCESS)
 }
 

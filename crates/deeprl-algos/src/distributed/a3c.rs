@@ -5,6 +5,9 @@
 //! gradient, not the experience; the learner applies each gradient as it arrives (Adam) and
 //! publishes the new parameters, which the worker takes before its next rollout.
 //!
+//! Over Redis (`deeprl learner a3c`, `deeprl actor`) workers are processes that join and
+//! leave, each computing on the newest parameters.
+//!
 //! In-process (`deeprl train a3c`), the workers are threads and worker `i`'s `k`-th
 //! gradient is computed with the parameters of update `k·n + i − policy_lag` exactly (the
 //! learner takes the workers' gradients in turn), so a run is reproducible bit for bit while
@@ -26,6 +29,7 @@ use serde::{Deserialize, Serialize};
 use crate::common::EnvFn;
 use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments};
 use crate::common::rollout::{EpisodeEnd, NormalizationState, RolloutBuffer, RolloutCollector, flat_to_action};
+use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::{Gradients, Params, UnrollEpisode};
 use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, in_process};
 use crate::harness::config::config_to_toml;
@@ -123,14 +127,18 @@ impl A3cConfig {
     }
 }
 
-/// One worker's loop: take the parameters, collect, compute and send the gradient.
-fn run_worker(
+/// One worker's loop: take the parameters, collect, compute and send the gradient, until the
+/// learner finishes or `max_gradients` are sent. `lockstep` (in-process) is the learner's
+/// first version: worker `i`'s `k`-th gradient then uses exactly version `k·n + i −
+/// policy_lag` after it; without it (a remote worker) each gradient uses the newest.
+pub fn run_worker(
     config: &A3cConfig,
     env_fn: &EnvFn,
     worker: u64,
     seed: u64,
-    first_version: u64,
+    lockstep: Option<u64>,
     transport: &mut dyn ActorTransport,
+    max_gradients: Option<u64>,
 ) -> Result<u64> {
     let c = config;
     let seeds = SeedSequence::new(seed).child(&format!("worker-{worker}"));
@@ -148,8 +156,18 @@ fn run_worker(
     let n = c.n_workers as u64;
     let mut have: Option<u64> = None;
     for k in 0u64.. {
+        if max_gradients.is_some_and(|m| k >= m) {
+            return Ok(k);
+        }
         // Worker i's k-th gradient is update k·n + i: computed `policy_lag` updates before it.
-        let at_least = first_version + (k * n + worker).saturating_sub(c.policy_lag as u64);
+        let at_least = lockstep.map_or(0, |first| first + (k * n + worker).saturating_sub(c.policy_lag as u64));
+        if lockstep.is_none()
+            && have.is_some()
+            && let ParamsPoll::New(version, bytes) = transport.params(have, 0, Duration::ZERO)?
+        {
+            net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
+            have = Some(version);
+        }
         while have.is_none_or(|h| h < at_least) {
             match transport.params(have, at_least, Duration::from_millis(200))? {
                 ParamsPoll::New(version, bytes) => {
@@ -209,6 +227,7 @@ pub struct A3c {
     eval_rng: DeepRng,
     act_scratch: Vec<f32>,
     dropped: u64,
+    remote: Option<Box<dyn LearnerTransport>>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -246,7 +265,16 @@ impl A3c {
             updates: 0,
             eval_rng: seeds.rng("eval-action"),
             dropped: 0,
+            remote: None,
         })
+    }
+
+    /// Connects to `broker` as the run's learner and learns from the gradients of workers
+    /// that join there (`deeprl actor`) instead of in-process ones; `fresh`: a new run.
+    pub fn connect_broker(mut self, broker: &BrokerSettings, fresh: bool) -> Result<Self> {
+        let spec = RunSpec { algo: "a3c".into(), env_id: self.env_id.clone(), config: config_to_toml(&self.config)? };
+        self.remote = Some(Box::new(RedisLearner::connect(broker, &spec, fresh)?));
+        Ok(self)
     }
 
     /// The current parameters as a [`Params`] message.
@@ -350,6 +378,12 @@ impl Agent for A3c {
     }
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        if let Some(mut transport) = self.remote.take() {
+            let result = self.learn_from(transport.as_mut(), total_steps, ctx);
+            let closed = if result.is_ok() { transport.close() } else { Ok(()) };
+            self.remote = Some(transport);
+            return result.and(closed);
+        }
         let c = self.config.clone();
         let (mut learner, workers) = in_process(c.n_workers, c.policy_lag + 1);
         let (first, env_fn, seed) = (self.updates, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.updates)));
@@ -359,7 +393,7 @@ impl Agent for A3c {
                 .enumerate()
                 .map(|(i, mut end)| {
                     let (c, env_fn) = (&c, &env_fn);
-                    scope.spawn(move || run_worker(c, env_fn, i as u64, seed, first, &mut end))
+                    scope.spawn(move || run_worker(c, env_fn, i as u64, seed, Some(first), &mut end, None))
                 })
                 .collect();
             let result = self.learn_from(&mut learner, total_steps, ctx);

@@ -32,10 +32,10 @@ use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_momen
 use crate::common::rollout::{NormalizationState, RolloutPolicy, flat_to_action};
 use crate::common::schedule::{ScheduleKind, check_schedule};
 use crate::distributed::actor::{ActorSetup, run_actor};
-use crate::distributed::broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
+use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::{Params, Unroll};
 use crate::distributed::transport::{LearnerTransport, in_process};
-use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
@@ -490,31 +490,6 @@ struct ImpalaExtra {
     seed: u64,
     updates: u64,
     adam_steps: u64,
-}
-
-/// A remote actor (`deeprl actor`): joins the run `broker.run`, builds its environments and
-/// networks from the learner's published spec, and sends unrolls until the learner finishes
-/// (or `max_unrolls`). Returns the number of unrolls sent.
-pub fn run_remote_actor(
-    broker: &BrokerSettings,
-    actor: u64,
-    seed: u64,
-    max_unrolls: Option<u64>,
-    wait: Duration,
-) -> Result<u64> {
-    let (mut transport, spec) = RedisActor::connect(broker, wait)?;
-    if spec.algo != "impala" {
-        return Err(HarnessError::InvalidArgument(format!("run `{}` trains {}, not impala", broker.run, spec.algo)));
-    }
-    let config: ImpalaConfig = ConfigBuilder::new()?.toml_str(&spec.config, "the learner's config")?.build()?;
-    let env_id = spec.env_id.clone();
-    let env_fn: EnvFn = Arc::new(move || deeprl_envs::registry::make(&env_id));
-    eprintln!(
-        "actor {actor}: run `{}` on {}, {} envs × {} steps an unroll",
-        broker.run, spec.env_id, config.n_envs, config.unroll_length
-    );
-    let setup = config.actor_setup(env_fn, actor, seed, None);
-    run_actor(&setup, &mut transport, max_unrolls)
 }
 
 impl Agent for Impala {

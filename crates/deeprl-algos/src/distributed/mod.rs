@@ -6,17 +6,20 @@
 //! - [`broker`]: the Redis backend (streams with a consumer group, versioned parameters);
 //! - [`unroll`]: an actor's experience collection;
 //! - [`impala`]: IMPALA's learner with V-trace; [`actor`]: its actors' loop;
-//! - [`a3c`]: A3C, workers sending gradients.
+//! - [`a3c`]: A3C, workers sending gradients;
+//! - [`remote`]: a `deeprl actor` process, for either.
 
 pub mod a3c;
 pub mod actor;
 pub mod broker;
 pub mod impala;
 pub mod message;
+pub mod remote;
 pub mod transport;
 pub mod unroll;
 
 pub use a3c::{A3c, A3cConfig};
 pub use actor::{ActorSetup, run_actor};
 pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
-pub use impala::{Impala, ImpalaConfig, UpdateStats, run_remote_actor};
+pub use impala::{Impala, ImpalaConfig, UpdateStats};
+pub use remote::run_remote_actor;

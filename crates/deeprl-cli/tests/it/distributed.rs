@@ -104,8 +104,12 @@ fn deeprl_cmd(args: &[&str], url: &str) -> Command {
 }
 
 fn learner(run: &str, runs_dir: &Path, url: &str, extra: &[&str]) -> Child {
+    learner_of("impala", run, runs_dir, url, extra)
+}
+
+fn learner_of(algo: &str, run: &str, runs_dir: &Path, url: &str, extra: &[&str]) -> Child {
     let dir = runs_dir.to_str().expect("utf-8 temp path");
-    let mut args = vec!["learner", "impala", "--env", "CartPole-v1", "--run", run, "--runs-dir", dir, "--quiet"];
+    let mut args = vec!["learner", algo, "--env", "CartPole-v1", "--run", run, "--runs-dir", dir, "--quiet"];
     args.extend_from_slice(extra);
     deeprl_cmd(&args, url).spawn().expect("deeprl learner starts")
 }
@@ -196,6 +200,24 @@ fn impala_learns_cart_pole_from_two_actor_processes_and_drops_garbage_messages()
     let (best, dropped) = metrics_of(&run_dir_of(&out));
     assert!(dropped >= 4.0, "{dropped} messages counted as dropped, 4 were garbage");
     assert!(best >= 475.0, "IMPALA over Redis reached only {best} on CartPole-v1 in 400k frames");
+}
+
+#[test]
+fn a3c_learns_cart_pole_from_the_gradients_of_two_worker_processes() {
+    let server = RedisServer::start("a3c");
+    let runs = temp("a3c-redis-learn");
+    let url = server.url();
+    let learner = learner_of("a3c", "a3c", &runs, &url, &["--steps", "300000", "--eval-every", "25000"]);
+    let workers: Vec<Child> = (0..2).map(|i| actor("a3c", i, &url)).collect();
+    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the A3C learner");
+    assert!(ok, "A3C learner failed\nstdout: {out}\nstderr: {err}");
+    for (i, w) in workers.into_iter().enumerate() {
+        let (ok, out, err) = finish(w, Duration::from_secs(30), "an A3C worker");
+        assert!(ok && out.contains("sent"), "worker {i} did not stop cleanly: {out} {err}");
+        assert!(err.contains("A3C run"), "worker {i} did not take the learner's spec: {err}");
+    }
+    let (best, _) = metrics_of(&run_dir_of(&out));
+    assert!(best >= 475.0, "A3C over Redis reached only {best} on CartPole-v1 in 300k frames");
 }
 
 #[test]

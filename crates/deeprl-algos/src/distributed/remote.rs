@@ -1,0 +1,52 @@
+//! A remote actor (`deeprl actor`): joins a run on a broker and works for its learner, as
+//! the learner's published spec says (an IMPALA actor sending unrolls, or an A3C worker
+//! sending gradients).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::common::EnvFn;
+use crate::distributed::a3c::{A3cConfig, run_worker};
+use crate::distributed::actor::run_actor;
+use crate::distributed::broker::{BrokerSettings, RedisActor};
+use crate::distributed::impala::ImpalaConfig;
+use crate::harness::config::ConfigBuilder;
+use crate::harness::{HarnessError, Result};
+
+/// Joins the run `broker.run` (waiting up to `wait` for its learner), builds environments and
+/// networks from the learner's spec, and sends unrolls or gradients until the learner
+/// finishes (or `max_messages` are sent). Returns the number sent.
+pub fn run_remote_actor(
+    broker: &BrokerSettings,
+    actor: u64,
+    seed: u64,
+    max_messages: Option<u64>,
+    wait: Duration,
+) -> Result<u64> {
+    let (mut transport, spec) = RedisActor::connect(broker, wait)?;
+    let env_id = spec.env_id.clone();
+    let env_fn: EnvFn = Arc::new(move || deeprl_envs::registry::make(&env_id));
+    let source = "the learner's config";
+    match spec.algo.as_str() {
+        "impala" => {
+            let config: ImpalaConfig = ConfigBuilder::new()?.toml_str(&spec.config, source)?.build()?;
+            eprintln!(
+                "actor {actor}: IMPALA run `{}` on {}, {} envs × {} steps an unroll",
+                broker.run, spec.env_id, config.n_envs, config.unroll_length
+            );
+            run_actor(&config.actor_setup(env_fn, actor, seed, None), &mut transport, max_messages)
+        }
+        "a3c" => {
+            let config: A3cConfig = ConfigBuilder::new()?.toml_str(&spec.config, source)?.build()?;
+            eprintln!(
+                "actor {actor}: A3C run `{}` on {}, {} envs × {} steps a gradient",
+                broker.run, spec.env_id, config.n_envs, config.n_steps
+            );
+            run_worker(&config, &env_fn, actor, seed, None, &mut transport, max_messages)
+        }
+        other => Err(HarnessError::InvalidArgument(format!(
+            "run `{}` trains `{other}`, which has no remote actors (impala and a3c do)",
+            broker.run
+        ))),
+    }
+}

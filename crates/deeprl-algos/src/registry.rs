@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
-use crate::distributed::{A3c, A3cConfig, BrokerSettings, Impala, ImpalaConfig};
+use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, BrokerSettings, Impala, ImpalaConfig};
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
@@ -194,6 +194,23 @@ static ALGORITHMS: &[AlgoEntry] = &[
             )
         },
         load: |dir, env| Ok(Box::new(A3c::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "apex",
+        description: "Ape-X DQN: ε-ladder actors send prioritized n-step transitions to a central replay (notes §16)",
+        train: |req| {
+            let attach = |agent: Apex, fresh: bool| match &req.broker {
+                Some(broker) => agent.connect_broker(broker, fresh),
+                None => Ok(agent),
+            };
+            train_with::<ApexConfig, Apex>(
+                req,
+                "apex",
+                |config, env_fn, seed| attach(Apex::from_factory(config, env_fn, seed)?, true),
+                |dir, env_fn| attach(Apex::load_from_factory(dir, env_fn)?, false),
+            )
+        },
+        load: |dir, env| Ok(Box::new(Apex::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "trpo",
@@ -405,9 +422,9 @@ pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
         Some(dir) => TrainInfo::read(dir)?.algo,
         None => request.algo.clone(),
     };
-    if request.broker.is_some() && !["impala", "a3c"].contains(&name.as_str()) {
+    if request.broker.is_some() && !["impala", "a3c", "apex"].contains(&name.as_str()) {
         return Err(HarnessError::InvalidArgument(format!(
-            "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala and a3c learn \
+            "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala, a3c and apex learn \
              (`deeprl learner impala`)"
         )));
     }

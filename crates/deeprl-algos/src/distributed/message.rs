@@ -28,14 +28,16 @@ pub enum MessageKind {
     Params = 2,
     /// A worker's gradient ([`Gradients`]).
     Gradients = 3,
+    /// An Ape-X actor's prioritized transitions ([`super::transitions::Transitions`]).
+    Transitions = 4,
 }
 
-fn bad(what: impl Into<String>) -> HarnessError {
+pub(super) fn bad(what: impl Into<String>) -> HarnessError {
     HarnessError::Message(what.into())
 }
 
 /// Frames `payload` as a message of `kind`.
-fn frame(kind: MessageKind, payload: Vec<u8>) -> Vec<u8> {
+pub(super) fn frame(kind: MessageKind, payload: Vec<u8>) -> Vec<u8> {
     let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -48,7 +50,7 @@ fn frame(kind: MessageKind, payload: Vec<u8>) -> Vec<u8> {
 }
 
 /// Checks the frame of `bytes` and returns the payload of a message of `kind`.
-fn unframe(bytes: &[u8], kind: MessageKind) -> Result<&[u8]> {
+pub(super) fn unframe(bytes: &[u8], kind: MessageKind) -> Result<&[u8]> {
     if bytes.len() < HEADER_LEN {
         return Err(bad(format!("{} bytes, shorter than the {HEADER_LEN}-byte header", bytes.len())));
     }

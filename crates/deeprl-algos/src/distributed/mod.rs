@@ -7,19 +7,24 @@
 //! - [`unroll`]: an actor's experience collection;
 //! - [`impala`]: IMPALA's learner with V-trace; [`actor`]: its actors' loop;
 //! - [`a3c`]: A3C, workers sending gradients;
+//! - [`apex`]: Ape-X, ε-greedy actors feeding a central prioritized replay with their
+//!   [`transitions`] and initial priorities;
 //! - [`remote`]: a `deeprl actor` process, for either.
 
 pub mod a3c;
 pub mod actor;
+pub mod apex;
 pub mod broker;
 pub mod impala;
 pub mod message;
 pub mod remote;
+pub mod transitions;
 pub mod transport;
 pub mod unroll;
 
 pub use a3c::{A3c, A3cConfig};
 pub use actor::{ActorSetup, run_actor};
+pub use apex::{Apex, ApexConfig};
 pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
 pub use impala::{Impala, ImpalaConfig, UpdateStats};
 pub use remote::run_remote_actor;

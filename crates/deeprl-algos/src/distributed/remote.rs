@@ -1,6 +1,6 @@
 //! A remote actor (`deeprl actor`): joins a run on a broker and works for its learner, as
 //! the learner's published spec says (an IMPALA actor sending unrolls, or an A3C worker
-//! sending gradients).
+//! sending gradients, or an Ape-X actor sending prioritized transitions).
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -8,6 +8,7 @@ use std::time::Duration;
 use crate::common::EnvFn;
 use crate::distributed::a3c::{A3cConfig, run_worker};
 use crate::distributed::actor::run_actor;
+use crate::distributed::apex::{ApexConfig, run_apex_actor};
 use crate::distributed::broker::{BrokerSettings, RedisActor};
 use crate::distributed::impala::ImpalaConfig;
 use crate::harness::config::ConfigBuilder;
@@ -44,8 +45,20 @@ pub fn run_remote_actor(
             );
             run_worker(&config, &env_fn, actor, seed, None, &mut transport, max_messages)
         }
+        "apex" => {
+            let config: ApexConfig = ConfigBuilder::new()?.toml_str(&spec.config, source)?.build()?;
+            eprintln!(
+                "actor {actor}: Ape-X run `{}` on {}, {} envs × {} steps a message, ε = {:.4}",
+                broker.run,
+                spec.env_id,
+                config.n_envs,
+                config.unroll_length,
+                config.actor_epsilon(actor)
+            );
+            run_apex_actor(&config, &env_fn, actor, seed, None, &mut transport, max_messages)
+        }
         other => Err(HarnessError::InvalidArgument(format!(
-            "run `{}` trains `{other}`, which has no remote actors (impala and a3c do)",
+            "run `{}` trains `{other}`, which has no remote actors (impala, a3c and apex do)",
             broker.run
         ))),
     }

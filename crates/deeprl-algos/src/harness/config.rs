@@ -364,6 +364,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("pets", include_str!("../../../../zoo/pets.toml")),
     ("impala", include_str!("../../../../zoo/impala.toml")),
     ("a3c", include_str!("../../../../zoo/a3c.toml")),
+    ("apex", include_str!("../../../../zoo/apex.toml")),
 ];
 
 /// Parses a zoo file: one table per environment id. `source` names the file in errors.

@@ -5,6 +5,8 @@
 //! - [`critic`]: the off-policy pieces (Q-network construction and input layout, Bellman
 //!   targets, clipped double Q, losses and their gradients, the input gradient through a
 //!   critic, Polyak averaging, twin critics side by side);
+//! - [`qnet`]: [`QNetwork`], `Q(s, ·)` for discrete actions (MLP or CNN, optional dueling
+//!   head), and [`q_loss`], the TD targets and losses on it (DQN, soft Q, FQI, Ape-X);
 //! - [`policy`]: [`PolicyNet`] (MLP + categorical or diagonal-Gaussian head) and [`ValueNet`] on
 //!   candle, with their host snapshots for allocation-free rollouts (REINFORCE, behaviour
 //!   cloning).
@@ -12,6 +14,9 @@
 pub mod actor_critic;
 pub mod critic;
 pub mod policy;
+pub mod q_loss;
+pub mod qnet;
 
 pub use actor_critic::{ActorCritic, NetSpec, PolicyHead};
 pub use policy::{PolicyNet, PolicySnapshot, ValueNet, ValueSnapshot};
+pub use qnet::{QNetSpec, QNetwork};

@@ -15,9 +15,9 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use super::dqn::{QLoss, q_loss_and_gradient};
-use super::qnet::{EncoderKind, FlushSubnormals, QNetSpec, QNetwork};
 use crate::harness::config::AlgoConfig;
 use crate::harness::{HarnessError, Result};
+use crate::nets::qnet::{EncoderKind, FlushSubnormals, QNetSpec, QNetwork};
 
 /// Settings of fitted Q-iteration and fitted value iteration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

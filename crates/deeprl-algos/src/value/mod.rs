@@ -1,7 +1,7 @@
 //! Value-based deep RL: DQN and its family (notes §7) and fitted Q- / value iteration on a fixed
 //! dataset (notes §6.3).
 //!
-//! - [`qnet`]: the Q-network shared by both (MLP or CNN encoder, optional dueling head);
+//! - [`qnet`]: the Q-network (re-exported from `nets`, where Ape-X shares it);
 //! - [`dqn`]: DQN with target network, double Q-learning, n-step returns, prioritized replay;
 //! - [`soft_q`]: soft Q-learning, the maximum-entropy backup with a Boltzmann policy (notes §13);
 //! - [`naf`]: normalized advantage functions, Q with a closed-form argmax over continuous actions (§7.5);
@@ -12,7 +12,7 @@ pub mod cem_q;
 pub mod dqn;
 pub mod fqi;
 pub mod naf;
-pub mod qnet;
+pub use crate::nets::qnet;
 pub mod soft_q;
 
 pub use dqn::{Dqn, DqnConfig};

@@ -34,13 +34,13 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use super::dqn::{QLoss, linear_schedule, q_loss_and_gradient, td_targets};
-use super::qnet::argmax;
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::checkpoint::{load_single_env, save_single_env};
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::critic;
+use crate::nets::qnet::argmax;
 use crate::off_policy::collect::LossMeans;
 use crate::off_policy::{load_q_weights, q_weight_set};
 

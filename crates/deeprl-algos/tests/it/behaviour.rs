@@ -62,12 +62,12 @@ const CASES: &[Case] = &[
     case("gcl", "CartPole-v1", 2048, &[]),
     case("impala", "CartPole-v1", 4096, &[]),
     case("a3c", "CartPole-v1", 4096, &[]),
+    case("apex", "CartPole-v1", 4096, &[]),
 ];
 
-/// Algorithms whose resume restarts the environments (IMPALA's actors and A3C's workers own
-/// them): resumed,
-/// but not compared bit for bit.
-const APPROXIMATE_RESUME: &[&str] = &["impala", "a3c"];
+/// Algorithms whose resume restarts the environments (the actors and workers of IMPALA, A3C
+/// and Ape-X own them): resumed, but not compared bit for bit.
+const APPROXIMATE_RESUME: &[&str] = &["impala", "a3c", "apex"];
 
 /// Algorithms that read demonstrations, and the config key naming the file.
 fn demo_key(algo: &str) -> Option<&'static str> {

@@ -2,6 +2,7 @@
 //! The tests that change the process-wide thread count are in `tests/threads/`.
 
 mod a2c;
+mod apex;
 mod bad_bytes;
 mod behaviour;
 mod cem_q;

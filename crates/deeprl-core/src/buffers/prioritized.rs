@@ -76,6 +76,19 @@ impl PrioritizedReplayBuffer {
         Self::build(storage, Some(accumulator), config)
     }
 
+    /// An empty buffer of `capacity` transitions that arrive already accumulated over several
+    /// steps, each with its own discount and initial priority ([`Self::add_with_priority`]):
+    /// the central replay of Ape-X, fed by actors that compute both (`Batch::discounts` is
+    /// filled).
+    pub fn with_discounts(
+        capacity: usize,
+        obs_dim: usize,
+        action_dim: usize,
+        config: PrioritizedConfig,
+    ) -> Result<Self> {
+        Self::build(ReplayBuffer::allocate(capacity, obs_dim, action_dim, true)?, None, config)
+    }
+
     fn build(storage: ReplayBuffer, n_step: Option<NStepAccumulator>, config: PrioritizedConfig) -> Result<Self> {
         if !(0.0..=1.0).contains(&config.alpha) {
             return Err(CoreError::InvalidArgument(format!(
@@ -226,6 +239,31 @@ impl PrioritizedReplayBuffer {
             }
         }
         Ok(())
+    }
+
+    /// Stores one transition whose reward is already a discounted sum over `discount`'s steps
+    /// (`discount = γ^k` for `k` steps; a buffer made by [`Self::with_discounts`]) with the
+    /// priority `|td_error| + ε` its sender computed, instead of the running maximum. Nothing
+    /// is stored if the shapes are wrong, the discount is outside `[0, 1]` or the error is not
+    /// finite.
+    pub fn add_with_priority(&mut self, t: &Transition<'_>, discount: f32, td_error: f32) -> Result<usize> {
+        if self.n_step.is_some() || !self.storage.has_discounts() {
+            return Err(CoreError::InvalidArgument(
+                "add_with_priority needs a buffer made by PrioritizedReplayBuffer::with_discounts".into(),
+            ));
+        }
+        self.storage.check_transition(t)?;
+        if !(0.0..=1.0).contains(&discount) {
+            return Err(CoreError::InvalidArgument(format!("transition discount {discount} must lie in [0, 1]")));
+        }
+        if !td_error.is_finite() {
+            return Err(CoreError::InvalidArgument(format!("initial TD error {td_error} is not finite")));
+        }
+        let priority = f64::from(td_error.abs()) + self.epsilon;
+        self.max_priority = self.max_priority.max(priority);
+        let slot = self.storage.push(t, discount);
+        Self::set_slot_priority(&mut self.sums, &mut self.mins, slot, priority.powf(self.alpha));
+        Ok(slot)
     }
 
     /// Records one vector-environment step (row `e` is environment `e`; with n-step

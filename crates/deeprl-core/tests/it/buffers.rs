@@ -469,3 +469,38 @@ fn buffers_continue_bit_for_bit_from_a_snapshot() {
     let err = other.load_snapshot(&mut SnapshotReader::new(&bytes)).unwrap_err().to_string();
     assert!(err.contains("capacity"), "{err}");
 }
+
+#[test]
+fn transitions_with_their_own_priority_and_discount_are_sampled_by_that_priority() {
+    let (alpha, epsilon) = (0.6, 0.01);
+    let config = PrioritizedConfig { alpha, beta: 0.4, epsilon };
+    let mut buffer = PrioritizedReplayBuffer::with_discounts(8, 1, 1, config).unwrap();
+    for (i, &td) in TD_ERRORS.iter().enumerate() {
+        let obs = [i as f32];
+        let discount = 0.9f32.powi(i as i32 % 3 + 1);
+        assert_eq!(buffer.add_with_priority(&step(&obs, &obs, 0.0, i == 3, false), discount, -td).unwrap(), i);
+    }
+    // Each slot's mass is (|δ| + ε)^α exactly as if update_priorities had set it.
+    let expected = probabilities(alpha, epsilon);
+    let total = buffer.total_priority();
+    for (i, p) in expected.iter().enumerate() {
+        assert!((buffer.priority(i).unwrap() / total - p).abs() < 1e-9, "slot {i}");
+    }
+    assert!((buffer.max_priority() - 4.01).abs() < 1e-6);
+    let batch = buffer.sample(64, &mut rng_from_seed(5)).unwrap();
+    for (k, &i) in batch.indices.iter().enumerate() {
+        assert_eq!(batch.obs[k], i as f32);
+        assert_eq!(batch.discounts[k], 0.9f32.powi(i as i32 % 3 + 1), "row {k} keeps its own discount");
+        assert_eq!(batch.terminated[k], if i == 3 { 1.0 } else { 0.0 });
+    }
+    // Bad input stores nothing.
+    let len = buffer.len();
+    assert!(buffer.add_with_priority(&step(&[1.0], &[1.0], 0.0, false, false), 1.5, 0.1).is_err());
+    assert!(buffer.add_with_priority(&step(&[1.0], &[1.0], 0.0, false, false), 0.5, f32::NAN).is_err());
+    assert!(buffer.add_with_priority(&step(&[1.0, 2.0], &[1.0], 0.0, false, false), 0.5, 0.1).is_err());
+    assert_eq!(buffer.len(), len);
+    assert_eq!(buffer.storage().get(0).unwrap().obs, [0.0], "slot 0 not overwritten");
+    // A buffer without stored discounts refuses.
+    let mut plain = PrioritizedReplayBuffer::new(4, 1, 1, config).unwrap();
+    assert!(plain.add_with_priority(&step(&[1.0], &[1.0], 0.0, false, false), 0.5, 0.1).is_err());
+}

@@ -643,6 +643,46 @@ impl QNetwork {
         }
     }
 
+    /// Every parameter in one flat vector (body, then the dueling head), as a distributed
+    /// learner publishes them; the MLP back end only.
+    pub fn flat_params(&self, out: &mut Vec<f32>) -> Result<()> {
+        out.clear();
+        match &self.backend {
+            Backend::Fast(f) => {
+                f.nets().for_each(|net| out.extend_from_slice(net.params()));
+                Ok(())
+            }
+            Backend::Candle(_) => {
+                Err(NnError::InvalidArgument("Q-network: flat parameters exist for the MLP encoder only".into()))
+            }
+        }
+    }
+
+    /// Sets every parameter from [`flat_params`](Self::flat_params)' layout.
+    pub fn set_flat_params(&mut self, values: &[f32]) -> Result<()> {
+        let expected = self.num_params();
+        if values.len() != expected {
+            return Err(NnError::Shape(format!(
+                "Q-network: {} flat parameters, the network has {expected}",
+                values.len()
+            )));
+        }
+        match &mut self.backend {
+            Backend::Fast(f) => {
+                let mut rest = values;
+                for net in f.nets_mut() {
+                    let (mine, tail) = rest.split_at(net.num_params());
+                    net.set_params(mine)?;
+                    rest = tail;
+                }
+                Ok(())
+            }
+            Backend::Candle(_) => {
+                Err(NnError::InvalidArgument("Q-network: flat parameters exist for the MLP encoder only".into()))
+            }
+        }
+    }
+
     /// The weights as named tensors under `prefix` (`{prefix}.mlp.{i}.weight`, or
     /// `{prefix}.body.*`/`{prefix}.head.*` with the dueling head, or the CNN's parameter names),
     /// plus the Adam moments (`{prefix}.adam.*`) when `with_optimizer` and the MLP back end.

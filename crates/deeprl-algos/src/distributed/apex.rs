@@ -1,0 +1,631 @@
+//! Ape-X DQN (notes §16 with §7; Horgan et al., 2018): many ε-greedy actors, each with its own
+//! exploration rate `ε_i = ε^(1 + α·i/(N−1))`, compute n-step transitions and their initial
+//! priorities with their copy of the Q-network and send them to one learner, which keeps them
+//! in a central prioritized replay and trains double Q-learning on it:
+//!
+//! `y = R_t^{(k)} + γ^k (1 − done) Q_φ'(s_{t+k}, argmax_a Q_φ(s_{t+k}, a))` (notes §7.3–7.4),
+//! loss `Σ_i w_i·Huber(Q_φ(s_i, a_i) − y_i) / B` with importance weights `w_i` (§7.6), then
+//! the sampled rows' priorities become `|δ_i|`.
+//!
+//! In-process (`deeprl train apex`) the actors are threads; the learner reads their messages
+//! in turn and publishes new parameters after every round of one message per actor, and actor
+//! `i`'s `k`-th message acts with the parameters of round `k − policy_lag` exactly, so a run
+//! is reproducible bit for bit. Over Redis (`deeprl learner apex`, `deeprl actor`) actors
+//! join and leave and act with the newest parameters.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use deeprl_core::buffers::{Batch, PrioritizedConfig, PrioritizedReplayBuffer, Transition};
+use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
+use deeprl_core::snapshot::SnapshotWriter;
+use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
+use deeprl_core::{Action, Space};
+use deeprl_nn::candle_core::Tensor;
+use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+use crate::common::EnvFn;
+use crate::common::checkpoint::read_meta;
+use crate::common::rollout::RolloutPolicy;
+use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
+use crate::distributed::message::Params;
+use crate::distributed::transitions::{Transitions, pack_transitions, successor_observations};
+use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, in_process};
+use crate::distributed::unroll::UnrollCollector;
+use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::error::check_finite;
+use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
+use crate::nets::q_loss::{QLoss, greedy_next_values, q_loss_and_gradient, td_targets};
+use crate::nets::qnet::{EncoderKind, QNetSpec, QNetwork, argmax};
+
+/// Ape-X's hyperparameters (defaults solve CartPole-v1 in-process).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ApexConfig {
+    /// Frame budget when the command line gives none.
+    pub total_steps: u64,
+    /// Actor threads of an in-process run (over Redis: the actors expected, which sets the
+    /// rounds between parameter publications and the ε ladder).
+    pub n_actors: usize,
+    /// Environments each actor steps.
+    pub n_envs: usize,
+    /// Steps per environment in one message.
+    pub unroll_length: usize,
+    /// In-process: actors act with the parameters this many rounds old.
+    pub policy_lag: usize,
+    /// Base exploration rate ε of the ladder `ε_i = ε^(1 + α·i/(N−1))`.
+    pub epsilon: f64,
+    /// Exponent α of the ladder.
+    pub epsilon_alpha: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Steps n of the n-step returns.
+    pub n_steps: usize,
+    /// Capacity of the central replay.
+    pub buffer_size: usize,
+    /// Transitions in the replay before the first gradient step.
+    pub learning_starts: usize,
+    /// Mini-batch size.
+    pub batch_size: usize,
+    /// Gradient steps per actor message received.
+    pub updates_per_message: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Gradient-norm clip (0: none).
+    pub max_grad_norm: f64,
+    /// Gradient steps between copies of the online network into the target network.
+    pub target_update_interval: u64,
+    /// Priority exponent α of the replay.
+    pub prioritized_alpha: f64,
+    /// Initial importance exponent β, annealed linearly to 1 over the budget.
+    pub prioritized_beta0: f64,
+    /// Priority floor ε added to `|δ|`.
+    pub prioritized_eps: f64,
+    /// Huber threshold.
+    pub huber_delta: f64,
+    /// Hidden widths of the Q-network.
+    pub hidden_sizes: Vec<usize>,
+    /// Hidden activation.
+    pub activation: Activation,
+    /// Dueling head `Q = V + A − mean A`.
+    pub dueling: bool,
+}
+
+impl Default for ApexConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 250_000,
+            n_actors: 2,
+            n_envs: 4,
+            unroll_length: 32,
+            policy_lag: 1,
+            epsilon: 0.4,
+            epsilon_alpha: 7.0,
+            gamma: 0.99,
+            n_steps: 3,
+            buffer_size: 100_000,
+            learning_starts: 2_000,
+            batch_size: 64,
+            updates_per_message: 32,
+            learning_rate: 5e-4,
+            max_grad_norm: 10.0,
+            target_update_interval: 500,
+            prioritized_alpha: 0.6,
+            prioritized_beta0: 0.4,
+            prioritized_eps: 1e-6,
+            huber_delta: 1.0,
+            hidden_sizes: vec![64, 64],
+            activation: Activation::Relu,
+            dueling: false,
+        }
+    }
+}
+
+impl AlgoConfig for ApexConfig {
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.n_actors == 0 || self.n_actors > 256 || self.n_envs == 0 || self.unroll_length == 0 {
+            return Err("n_actors (1..=256), n_envs and unroll_length must be at least 1".into());
+        }
+        if self.n_envs * self.unroll_length > 1 << 16 {
+            return Err(format!("n_envs × unroll_length = {} exceeds 65536", self.n_envs * self.unroll_length));
+        }
+        if self.n_steps == 0 || self.batch_size == 0 || self.buffer_size < self.batch_size {
+            return Err("n_steps and batch_size must be at least 1 and buffer_size at least batch_size".into());
+        }
+        for (name, v) in [("epsilon", self.epsilon), ("gamma", self.gamma)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name} {v} must lie in [0, 1]"));
+            }
+        }
+        if !(self.epsilon_alpha.is_finite() && self.epsilon_alpha >= 0.0) {
+            return Err(format!("epsilon_alpha must be finite and >= 0, got {}", self.epsilon_alpha));
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!("learning_rate must be positive, got {}", self.learning_rate));
+        }
+        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
+            return Err(format!("max_grad_norm must be finite and >= 0, got {}", self.max_grad_norm));
+        }
+        if !(self.huber_delta.is_finite() && self.huber_delta > 0.0) {
+            return Err(format!("huber_delta must be positive, got {}", self.huber_delta));
+        }
+        if self.target_update_interval == 0 {
+            return Err("target_update_interval must be at least 1".into());
+        }
+        if self.hidden_sizes.contains(&0) {
+            return Err(format!("hidden_sizes {:?} must be positive", self.hidden_sizes));
+        }
+        // The replay checks α, β and its ε with its own messages when it is built.
+        Ok(())
+    }
+}
+
+impl ApexConfig {
+    /// Actor `i`'s exploration rate: `ε^(1 + α·i/(N−1))` (Horgan et al., §4.1); `ε` for one actor.
+    pub fn actor_epsilon(&self, actor: u64) -> f64 {
+        let n = self.n_actors.max(1) as f64;
+        let i = (actor as f64).min(n - 1.0);
+        let exponent = if n > 1.0 { 1.0 + self.epsilon_alpha * i / (n - 1.0) } else { 1.0 };
+        self.epsilon.powf(exponent)
+    }
+
+    fn q_spec(&self, obs_dim: usize, n_actions: usize) -> QNetSpec {
+        QNetSpec {
+            obs_shape: vec![obs_dim],
+            n_actions,
+            hidden: self.hidden_sizes.clone(),
+            activation: self.activation,
+            dueling: self.dueling,
+            encoder: EncoderKind::Mlp,
+        }
+    }
+}
+
+/// The observation and action sizes Ape-X needs: flat observations, discrete actions.
+fn spaces(probe: &dyn deeprl_core::Env) -> Result<(usize, usize)> {
+    match probe.action_space() {
+        Space::Discrete(n) => Ok((probe.observation_space().flat_dim(), *n)),
+        other => Err(HarnessError::InvalidArgument(format!(
+            "Ape-X needs discrete actions; {} has {other:?} (use sac or td3 for continuous ones)",
+            probe.spec().id
+        ))),
+    }
+}
+
+/// ε-greedy acting with an actor's Q-network; the log-probability is that of the ε-greedy
+/// distribution, the value `max_a Q`.
+struct EpsilonGreedy<'a> {
+    q: &'a mut QNetwork,
+    epsilon: f64,
+}
+
+impl RolloutPolicy for EpsilonGreedy<'_> {
+    fn act_and_value(
+        &mut self,
+        obs: &[f32],
+        n: usize,
+        rng: &mut DeepRng,
+        actions: &mut [f32],
+        log_probs: &mut [f32],
+        values: &mut [f32],
+    ) -> Result<()> {
+        let q = self.q.q_values(obs, n)?;
+        let a = q.len() / n.max(1);
+        for (i, row) in q.chunks_exact(a).enumerate() {
+            let greedy = argmax(row);
+            let action = if rng.random::<f64>() < self.epsilon { rng.random_range(0..a) } else { greedy };
+            let p = self.epsilon / a as f64 + if action == greedy { 1.0 - self.epsilon } else { 0.0 };
+            actions[i] = action as f32;
+            log_probs[i] = p.ln() as f32;
+            values[i] = row[greedy];
+        }
+        Ok(())
+    }
+
+    fn values(&mut self, obs: &[f32], n: usize, values: &mut [f32]) -> Result<()> {
+        let q = self.q.q_values(obs, n)?;
+        let a = q.len() / n.max(1);
+        q.chunks_exact(a).zip(values.iter_mut()).for_each(|(row, v)| *v = row[argmax(row)]);
+        Ok(())
+    }
+}
+
+/// One actor's loop: take the parameters, act ε-greedily for an unroll, send it as prioritized
+/// n-step transitions; until the learner finishes or `max_messages` are sent. `lockstep`
+/// (in-process) is the learner's first version: message `k` then acts with version
+/// `first + k − policy_lag` exactly; without it (a remote actor) with the newest.
+pub fn run_apex_actor(
+    config: &ApexConfig,
+    env_fn: &EnvFn,
+    actor: u64,
+    seed: u64,
+    lockstep: Option<u64>,
+    transport: &mut dyn ActorTransport,
+    max_messages: Option<u64>,
+) -> Result<u64> {
+    let c = config;
+    let seeds = SeedSequence::new(seed).child(&format!("apex-actor-{actor}"));
+    let venv = SyncVecEnv::from_fn(c.n_envs, |_| env_fn())?;
+    let (obs_dim, n_actions) = match venv.action_space() {
+        Space::Discrete(n) => (venv.obs_dim(), *n),
+        other => return Err(HarnessError::InvalidArgument(format!("Ape-X needs discrete actions, got {other:?}"))),
+    };
+    let rows = c.n_envs * c.unroll_length;
+    let mut q = QNetwork::new(&c.q_spec(obs_dim, n_actions), rows, &mut seeds.rng("unused-init"))?;
+    let mut collector = UnrollCollector::new(Box::new(venv), mix64(seeds.component_seed("envs")))?;
+    let (mut rng, epsilon, gamma) = (seeds.rng("action"), c.actor_epsilon(actor), c.gamma as f32);
+    let mut have: Option<u64> = None;
+    let mut q_obs = Vec::new();
+    for k in 0u64.. {
+        if max_messages.is_some_and(|m| k >= m) {
+            return Ok(k);
+        }
+        let at_least = lockstep.map_or(0, |first| first + k.saturating_sub(c.policy_lag as u64));
+        if lockstep.is_none()
+            && have.is_some()
+            && let ParamsPoll::New(version, bytes) = transport.params(have, 0, Duration::ZERO)?
+        {
+            q.set_flat_params(&Params::decode(&bytes, q.num_params())?.values)?;
+            have = Some(version);
+        }
+        while have.is_none_or(|h| h < at_least) {
+            match transport.params(have, at_least, Duration::from_millis(200))? {
+                ParamsPoll::New(version, bytes) => {
+                    q.set_flat_params(&Params::decode(&bytes, q.num_params())?.values)?;
+                    have = Some(version);
+                }
+                ParamsPoll::Unchanged => {}
+                ParamsPoll::Closed => return Ok(k),
+            }
+        }
+        let mut policy = EpsilonGreedy { q: &mut q, epsilon };
+        let unroll = collector.collect(&mut policy, &mut rng, c.unroll_length, actor, have.unwrap_or(0))?;
+        // Initial priorities from the actor's own network (Horgan et al., §3).
+        q_obs.clear();
+        q_obs.extend_from_slice(q.q_values(&unroll.obs, rows)?);
+        let q_succ = q.q_values(&successor_observations(&unroll), rows)?;
+        let message = pack_transitions(&unroll, gamma, c.n_steps, epsilon, &q_obs, q_succ, n_actions);
+        if !transport.send(message.encode())? {
+            return Ok(k + 1);
+        }
+    }
+    Ok(0)
+}
+
+/// Training figures of one gradient step.
+#[derive(Clone, Copy, Debug, Default)]
+struct StepStats {
+    loss: f64,
+    grad_norm: f64,
+    q_taken: f64,
+}
+
+/// Buffers of one gradient step, reused.
+#[derive(Debug, Default)]
+struct Scratch {
+    select: Vec<f32>,
+    next_values: Vec<f32>,
+    targets: Vec<f32>,
+    grad_q: Vec<f32>,
+    td: Vec<f32>,
+    actions: Vec<usize>,
+}
+
+/// The Ape-X learner: central prioritized replay, online and target Q-networks.
+pub struct Apex {
+    config: ApexConfig,
+    seed: u64,
+    env_id: String,
+    env_fn: EnvFn,
+    obs_dim: usize,
+    n_actions: usize,
+    q: QNetwork,
+    q_target: QNetwork,
+    replay: PrioritizedReplayBuffer,
+    rng: DeepRng,
+    batch: Batch,
+    scratch: Scratch,
+    step: u64,
+    updates: u64,
+    rounds: u64,
+    received: u64,
+    dropped: u64,
+    remote: Option<Box<dyn LearnerTransport>>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct ApexExtra {
+    seed: u64,
+    updates: u64,
+    rounds: u64,
+}
+
+impl Apex {
+    /// A learner for environments made by `env_fn`; the actors use the same factory.
+    pub fn from_factory(config: ApexConfig, env_fn: &EnvFn, seed: u64) -> Result<Self> {
+        config.validate().map_err(HarnessError::InvalidConfig)?;
+        let probe = env_fn()?;
+        let (obs_dim, n_actions) = spaces(probe.as_ref())?;
+        let seeds = SeedSequence::new(seed);
+        let spec = config.q_spec(obs_dim, n_actions);
+        let mut q = QNetwork::new(&spec, config.batch_size, &mut seeds.rng("q-init"))?;
+        q.enable_training(AdamConfig { lr: config.learning_rate, ..AdamConfig::default() })?;
+        let mut q_target = QNetwork::new(&spec, config.batch_size, &mut seeds.rng("q-init"))?;
+        q_target.copy_from(&q)?;
+        let per = PrioritizedConfig {
+            alpha: config.prioritized_alpha,
+            beta: config.prioritized_beta0,
+            epsilon: config.prioritized_eps,
+        };
+        let replay = PrioritizedReplayBuffer::with_discounts(config.buffer_size, obs_dim, 1, per)?;
+        Ok(Self {
+            env_id: probe.spec().id.clone(),
+            env_fn: Arc::clone(env_fn),
+            seed,
+            obs_dim,
+            n_actions,
+            q,
+            q_target,
+            replay,
+            rng: seeds.rng("replay"),
+            batch: Batch::new(),
+            scratch: Default::default(),
+            step: 0,
+            updates: 0,
+            rounds: 0,
+            received: 0,
+            dropped: 0,
+            remote: None,
+            config,
+        })
+    }
+
+    /// Connects to `broker` as the run's learner and learns from actors that join there
+    /// (`deeprl actor`) instead of in-process ones; `fresh`: a new run.
+    pub fn connect_broker(mut self, broker: &BrokerSettings, fresh: bool) -> Result<Self> {
+        let spec = RunSpec { algo: "apex".into(), env_id: self.env_id.clone(), config: config_to_toml(&self.config)? };
+        self.remote = Some(Box::new(RedisLearner::connect(broker, &spec, fresh)?));
+        Ok(self)
+    }
+
+    /// The online network's parameters as a [`Params`] message of the current round.
+    pub fn params_message(&self) -> Result<Vec<u8>> {
+        let mut values = Vec::new();
+        self.q.flat_params(&mut values)?;
+        Ok(Params { version: self.rounds, values }.encode())
+    }
+
+    /// Gradient steps so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Transitions in the central replay.
+    pub fn replay_len(&self) -> usize {
+        self.replay.len()
+    }
+
+    /// One gradient step of double Q-learning on a prioritized mini-batch (notes §7.3–7.4, 7.6).
+    fn gradient_step(&mut self) -> Result<StepStats> {
+        let (c, n) = (&self.config, self.n_actions);
+        let b = c.batch_size;
+        self.replay.sample_into(b, &mut self.rng, &mut self.batch)?;
+        let Scratch { select, next_values, targets, grad_q, td, actions } = &mut self.scratch;
+        select.clear();
+        select.extend_from_slice(self.q.q_values(&self.batch.next_obs, b)?);
+        let eval = self.q_target.q_values(&self.batch.next_obs, b)?;
+        next_values.resize(b, 0.0);
+        // The online network selects, the target evaluates (double DQN, notes §7.3).
+        greedy_next_values(select, eval, n, next_values);
+        targets.resize(b, 0.0);
+        td_targets(&self.batch, c.gamma as f32, next_values, targets);
+        actions.clear();
+        actions.extend(self.batch.actions.iter().map(|&a| a as usize));
+        grad_q.resize(b * n, 0.0);
+        td.resize(b, 0.0);
+        let q = self.q.forward_train(&self.batch.obs, b)?;
+        let q_taken = actions.iter().enumerate().map(|(i, &a)| f64::from(q[i * n + a])).sum::<f64>() / b as f64;
+        let (weights, delta) = (&self.batch.weights, c.huber_delta as f32);
+        let loss = q_loss_and_gradient(q, actions, targets, weights, QLoss::Huber, delta, grad_q, td);
+        check_finite(&format!("Ape-X's TD loss (update {})", self.updates), loss, self.step)?;
+        let clip = (c.max_grad_norm > 0.0).then_some(c.max_grad_norm);
+        let grad_norm = self.q.train_step(grad_q, clip)?;
+        self.replay.update_priorities(&self.batch.indices, td)?;
+        self.updates += 1;
+        if self.updates.is_multiple_of(c.target_update_interval) {
+            self.q_target.copy_from(&self.q)?;
+        }
+        Ok(StepStats { loss, grad_norm, q_taken })
+    }
+
+    /// Stores a message's transitions with the actor's priorities.
+    fn store(&mut self, t: &Transitions) -> Result<()> {
+        let d = self.obs_dim;
+        for i in 0..t.len() {
+            let action = [t.actions[i] as f32];
+            let transition = Transition {
+                obs: &t.obs[i * d..(i + 1) * d],
+                action: &action,
+                reward: t.returns[i],
+                next_obs: &t.next_obs[i * d..(i + 1) * d],
+                terminated: t.terminated[i],
+                truncated: false,
+            };
+            self.replay.add_with_priority(&transition, t.discounts[i], t.priorities[i])?;
+        }
+        Ok(())
+    }
+
+    fn learn_from(
+        &mut self,
+        transport: &mut dyn LearnerTransport,
+        total_steps: u64,
+        ctx: &mut TrainContext,
+    ) -> Result<()> {
+        let per_round = self.config.n_actors as u64;
+        transport.publish(self.rounds, self.params_message()?)?;
+        let mut stats = StepStats::default();
+        while self.step < total_steps && !ctx.should_stop() {
+            for delivery in transport.receive(1, Duration::from_millis(500))? {
+                let message = match Transitions::decode(&delivery.bytes, self.obs_dim, self.n_actions) {
+                    Ok(m) => m,
+                    Err(e) => {
+                        self.dropped += 1;
+                        if self.dropped == 1 {
+                            ctx.println(&format!("apex: dropped a message ({e}); later ones are only counted"));
+                        }
+                        transport.acknowledge(&[delivery.id])?;
+                        continue;
+                    }
+                };
+                self.store(&message)?;
+                // In the replay now: the broker may forget it.
+                transport.acknowledge(&[delivery.id])?;
+                let start = self.step;
+                self.step += message.frames;
+                for e in &message.episodes {
+                    let at = start + (e.row as u64 + 1) * message.num_envs as u64;
+                    ctx.record_episode(at, e.episode_return, e.length)?;
+                }
+                if self.replay.len() >= self.config.learning_starts {
+                    let beta = self.config.prioritized_beta0
+                        + (1.0 - self.config.prioritized_beta0) * (self.step as f64 / total_steps.max(1) as f64);
+                    self.replay.set_beta(beta.min(1.0))?;
+                    for _ in 0..self.config.updates_per_message {
+                        stats = self.gradient_step()?;
+                    }
+                }
+                self.received += 1;
+                if self.received.is_multiple_of(per_round) {
+                    self.rounds += 1;
+                    transport.publish(self.rounds, self.params_message()?)?;
+                }
+                if self.received.is_multiple_of(20) && self.updates > 0 {
+                    let step = self.step;
+                    let lag = self.rounds.saturating_sub(message.params_version) as f64;
+                    for (key, value) in [
+                        ("train/loss", stats.loss),
+                        ("train/grad_norm", stats.grad_norm),
+                        ("train/q_taken", stats.q_taken),
+                        ("train/replay", self.replay.len() as f64),
+                        ("train/policy_lag", lag),
+                        ("train/dropped_messages", self.dropped as f64),
+                    ] {
+                        ctx.log(step, key, value)?;
+                    }
+                }
+                let step = self.step;
+                if ctx.on_step(self, step)?.is_break() {
+                    return Ok(());
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn named_tensors(&self) -> Result<Vec<(String, Tensor)>> {
+        let mut out = self.q.tensors("q", true)?;
+        out.extend(self.q_target.tensors("q_target", false)?);
+        Ok(out)
+    }
+
+    /// Loads a learner saved by [`Agent::save`] (its replay starts empty again).
+    pub fn load_from_factory(dir: &Path, env_fn: &EnvFn) -> Result<Self> {
+        let meta = read_meta(dir, "apex")?;
+        let config: ApexConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let extra: ApexExtra = serde_json::from_value(meta.extra.clone())
+            .map_err(|e| HarnessError::parse(dir, format!("Ape-X checkpoint state: {e}")))?;
+        let mut agent = Self::from_factory(config, env_fn, extra.seed)?;
+        if agent.env_id != meta.env_id {
+            return Err(HarnessError::InvalidArgument(format!(
+                "the checkpoint was trained on {}, not {}",
+                meta.env_id, agent.env_id
+            )));
+        }
+        let mut template = ParamStore::cpu();
+        for (name, t) in agent.named_tensors()? {
+            template.insert(&name, &t).map_err(|e| HarnessError::algorithm("preparing the Ape-X template", e))?;
+        }
+        load_checkpoint(dir, &template).map_err(|e| HarnessError::algorithm("loading the Ape-X weights", e))?;
+        let map = template.tensors().into_iter().collect();
+        agent.q.load_tensors("q", &map)?;
+        agent.q_target.load_tensors("q_target", &map)?;
+        agent.step = meta.step;
+        agent.updates = extra.updates;
+        agent.rounds = extra.rounds;
+        Ok(agent)
+    }
+}
+
+impl Agent for Apex {
+    fn algo_name(&self) -> &'static str {
+        "apex"
+    }
+
+    fn act(&mut self, obs: &[f32], _deterministic: bool) -> Result<Action> {
+        if obs.len() != self.obs_dim {
+            return Err(HarnessError::InvalidArgument(format!(
+                "Ape-X act: observation of {} values, the Q-network takes {}",
+                obs.len(),
+                self.obs_dim
+            )));
+        }
+        // Greedy in Q: the learner's policy (the actors' ε is for exploration only).
+        Ok(Action::Discrete(argmax(self.q.q_values(obs, 1)?)))
+    }
+
+    fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
+        if let Some(mut transport) = self.remote.take() {
+            let result = self.learn_from(transport.as_mut(), total_steps, ctx);
+            let closed = if result.is_ok() { transport.close() } else { Ok(()) };
+            self.remote = Some(transport);
+            return result.and(closed);
+        }
+        let c = self.config.clone();
+        let (mut learner, actors) = in_process(c.n_actors, c.policy_lag + 1);
+        let (first, env_fn, seed) = (self.rounds, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.rounds)));
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = actors
+                .into_iter()
+                .enumerate()
+                .map(|(i, mut end)| {
+                    let (c, env_fn) = (&c, &env_fn);
+                    scope.spawn(move || run_apex_actor(c, env_fn, i as u64, seed, Some(first), &mut end, None))
+                })
+                .collect();
+            let result = self.learn_from(&mut learner, total_steps, ctx);
+            learner.close()?;
+            for (i, h) in handles.into_iter().enumerate() {
+                match h.join() {
+                    Ok(Ok(_)) => {}
+                    Ok(Err(e)) => return Err(HarnessError::Transport(format!("Ape-X actor {i} failed: {e}"))),
+                    Err(_) => return Err(HarnessError::Transport(format!("Ape-X actor {i} panicked"))),
+                }
+            }
+            result
+        })
+    }
+
+    fn save_resume_state(&self, _out: &mut SnapshotWriter) -> Result<()> {
+        Err(HarnessError::InvalidArgument(
+            "Ape-X's actors hold the environments in their threads and its replay is refilled by them; a resume \
+             restarts from the learner's networks, optimiser and frame count"
+                .into(),
+        ))
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        let mut store = ParamStore::cpu();
+        for (name, t) in self.named_tensors()? {
+            store.insert(&name, &t).map_err(|e| HarnessError::algorithm("collecting the Ape-X weights", e))?;
+        }
+        let mut meta = CheckpointMeta::new("apex", &self.env_id, self.step, &config_to_toml(&self.config)?);
+        let extra = ApexExtra { seed: self.seed, updates: self.updates, rounds: self.rounds };
+        meta.extra = serde_json::to_value(extra)
+            .map_err(|e| HarnessError::InvalidArgument(format!("serialising Ape-X state: {e}")))?;
+        save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the Ape-X checkpoint", e))
+    }
+}

@@ -244,6 +244,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 },
                 train("a2c", "CartPole-v1", Some(frames), None, returns(475.0)),
                 train("a3c", "CartPole-v1", Some(frames), None, returns(475.0)),
+                train("apex", "CartPole-v1", Some(250_000), None, returns(475.0)),
             ]
         }
         "mujoco" => {

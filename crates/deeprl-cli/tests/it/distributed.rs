@@ -221,6 +221,26 @@ fn a3c_learns_cart_pole_from_the_gradients_of_two_worker_processes() {
 }
 
 #[test]
+fn apex_learns_cart_pole_from_the_prioritized_transitions_of_two_actor_processes() {
+    let server = RedisServer::start("apex");
+    let runs = temp("apex-redis-learn");
+    let url = server.url();
+    let learner = learner_of("apex", "apex", &runs, &url, &["--steps", "250000", "--eval-every", "25000"]);
+    let actors: Vec<Child> = (0..2).map(|i| actor("apex", i, &url)).collect();
+    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the Ape-X learner");
+    assert!(ok, "Ape-X learner failed\nstdout: {out}\nstderr: {err}");
+    for (i, a) in actors.into_iter().enumerate() {
+        let (ok, out, err) = finish(a, Duration::from_secs(30), "an Ape-X actor");
+        assert!(ok && out.contains("sent"), "actor {i} did not stop cleanly: {out} {err}");
+        // Each actor takes its rung of the ε ladder from the learner's spec.
+        let epsilon = if i == 0 { "ε = 0.4000" } else { "ε = 0.0007" };
+        assert!(err.contains("Ape-X run") && err.contains(epsilon), "actor {i}: {err}");
+    }
+    let (best, _) = metrics_of(&run_dir_of(&out));
+    assert!(best >= 475.0, "Ape-X over Redis reached only {best} on CartPole-v1 in 250k frames");
+}
+
+#[test]
 fn killed_actors_and_a_killed_learner_are_replaced_and_training_goes_on() {
     let server = RedisServer::start("faults");
     let runs = temp("impala-redis-faults");

@@ -8,14 +8,24 @@
 //!   `XAUTOCLAIM`. Actors wait while the stream holds `max_len` entries (backpressure), so
 //!   the server's memory stays bounded;
 //! - `params`, `params_version`: the newest parameters message and its version, written
-//!   together (`MULTI`); actors poll the version and fetch the parameters when it changed;
+//!   together (`MULTI`); an actor's send fetches the parameters in the same round trip when
+//!   the version changed (a server-side script compares it with the actor's);
 //! - `spec`: what the learner trains (algorithm, env, config), for stateless actors;
 //! - `state`: `running` or `done`; actors stop at `done`.
+//!
+//! Round trips are what a loaded two-core machine pays for (each needs the server and the
+//! waiting thread scheduled): the learner reads the stream in a thread of its own, so the
+//! read overlaps its update, and publishes and acknowledges without waiting for the replies
+//! (read later, when they are long back); an actor's send, backpressure check, version poll
+//! and parameter fetch are one round trip.
 //!
 //! Connection losses (a Redis restart) are retried with exponential backoff for
 //! `retry_for`, said once per outage; a server error (wrong password, ...) fails at once.
 //! The URL's password is never printed: logs and errors show it as `***`.
 
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
 use std::time::{Duration, Instant};
 
 use redis::{Client, Connection, ConnectionAddr, IntoConnectionInfo, RedisResult, Value};
@@ -121,7 +131,14 @@ struct Link {
     settings: BrokerSettings,
     client: Client,
     conn: Option<Connection>,
+    /// Replies of posted requests not read yet.
+    owed: usize,
 }
+
+/// Messages a learner's stream reader asks for at once.
+const READ_AHEAD: usize = 4;
+/// Replies of posted requests left unread before the next post reads them.
+const OWED_LIMIT: usize = 32;
 
 fn is_connection_error(e: &redis::RedisError) -> bool {
     e.is_io_error() || e.is_connection_refusal() || e.is_connection_dropped() || e.is_timeout()
@@ -129,9 +146,48 @@ fn is_connection_error(e: &redis::RedisError) -> bool {
 
 impl Link {
     fn open(settings: &BrokerSettings) -> Result<Self> {
-        let client =
-            Client::open(settings.url.as_str()).map_err(|e| transport_err(format!("{}: {e}", settings.redacted)))?;
-        Ok(Self { settings: settings.clone(), client, conn: None })
+        let bad_url = |e: redis::RedisError| transport_err(format!("{}: {e}", settings.redacted));
+        let info = settings.url.as_str().into_connection_info().map_err(bad_url)?;
+        // Small request/reply exchanges: Nagle's delay would stall each round trip.
+        let tcp = redis::io::tcp::TcpSettings::default().set_nodelay(true);
+        let client = Client::open(info.set_tcp_settings(tcp)).map_err(bad_url)?;
+        Ok(Self { settings: settings.clone(), client, conn: None, owed: 0 })
+    }
+
+    /// Sends `pipe` without waiting for its replies (they are read before the next request);
+    /// if the connection is down, sends it the waiting way, retrying with backoff.
+    fn post(&mut self, what: &str, pipe: &redis::Pipeline) -> Result<()> {
+        if let Some(conn) = self.conn.as_mut() {
+            // Replies owed for a while came back long ago: reading them then costs no wait and
+            // keeps what is owed bounded.
+            let drained = if self.owed >= OWED_LIMIT { Self::drain(conn, &mut self.owed) } else { Ok(()) };
+            let sent = drained.and_then(|()| conn.send_packed_command(&pipe.get_packed_pipeline()));
+            match sent {
+                Ok(()) => {
+                    // A transaction is answered by MULTI, a QUEUED per command and EXEC.
+                    self.owed += pipe.len() + 2 * usize::from(pipe.is_transaction());
+                    return Ok(());
+                }
+                Err(_) => {
+                    self.conn = None;
+                    self.owed = 0;
+                }
+            }
+        }
+        self.run(what, |c| pipe.exec(c))
+    }
+
+    /// Reads the replies of posted requests; a server error in one (say, the run's keys lost
+    /// in a restart) is handled by the next request, which sees it too.
+    fn drain(conn: &mut Connection, owed: &mut usize) -> RedisResult<()> {
+        while *owed > 0 {
+            match conn.recv_response() {
+                Ok(_) => *owed -= 1,
+                Err(e) if is_connection_error(&e) => return Err(e),
+                Err(_) => *owed -= 1,
+            }
+        }
+        Ok(())
     }
 
     /// Runs `f` on a live connection, reconnecting with backoff while the server is away.
@@ -151,7 +207,7 @@ impl Link {
                 }
             }
             let Some(conn) = self.conn.as_mut() else { continue };
-            match f(conn) {
+            match Self::drain(conn, &mut self.owed).and_then(|()| f(conn)) {
                 Ok(v) => {
                     if said {
                         eprintln!("redis {}: reconnected", self.settings.redacted);
@@ -160,6 +216,7 @@ impl Link {
                 }
                 Err(e) if is_connection_error(&e) => {
                     self.conn = None;
+                    self.owed = 0;
                     self.wait(what, &e, started, &mut delay, &mut said)?;
                 }
                 Err(e) => return Err(transport_err(format!("{}: {what}: {e}", self.settings.redacted))),
@@ -209,10 +266,85 @@ pub struct RedisLearner {
     consumer: String,
     spec_json: String,
     claimed: Vec<Delivery>,
-    /// Ids used by the last update, acknowledged (and deleted) with the next read.
-    to_acknowledge: Vec<String>,
     /// The newest parameters published, republished after a server restart lost them.
     last_params: Option<(u64, Vec<u8>)>,
+    /// Entries read ahead of the learner's asks; pending in the group (unacknowledged), so a
+    /// successor gets them if this learner dies.
+    read_ahead: VecDeque<Delivery>,
+    /// The reader thread's reports, and its stop flag.
+    reader: Option<(Receiver<Read>, Arc<AtomicBool>)>,
+}
+
+/// What the reader thread hands the learner.
+enum Read {
+    Entries(Vec<Delivery>),
+    /// The server lost the group (it restarted empty): the learner sets the run up again.
+    LostGroup,
+    Failed(HarnessError),
+}
+
+/// Reads the run's stream in a thread of its own, so the round trip overlaps the learner's
+/// update instead of adding to it; at most `ahead` reads wait in the channel.
+fn spawn_reader(settings: &BrokerSettings, consumer: String, count: usize) -> (Receiver<Read>, Arc<AtomicBool>) {
+    let (tx, rx) = sync_channel::<Read>(2);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (settings, flag) = (settings.clone(), Arc::clone(&stop));
+    std::thread::spawn(move || {
+        let stream = settings.key("experience");
+        let mut link = match Link::open(&settings) {
+            Ok(l) => l,
+            Err(e) => return drop(tx.send(Read::Failed(e))),
+        };
+        while !flag.load(Ordering::Relaxed) {
+            let mut lost_group = false;
+            let reply = link.run("reading experience", |c| {
+                let read = redis::cmd("XREADGROUP")
+                    .arg("GROUP")
+                    .arg("learners")
+                    .arg(&consumer)
+                    .arg("COUNT")
+                    .arg(count)
+                    .arg("BLOCK")
+                    .arg(100)
+                    .arg("STREAMS")
+                    .arg(&stream)
+                    .arg(">")
+                    .query::<Value>(c);
+                match read {
+                    Err(e) if is_no_group(&e) => {
+                        lost_group = true;
+                        Ok(Value::Nil)
+                    }
+                    other => other,
+                }
+            });
+            let report = match reply {
+                Err(e) => Read::Failed(e),
+                Ok(_) if lost_group => Read::LostGroup,
+                // [[stream, [entries...]]] or nil on timeout.
+                Ok(Value::Array(streams)) => Read::Entries(
+                    streams
+                        .iter()
+                        .filter_map(|s| match s {
+                            Value::Array(kv) => kv.get(1).map(entries),
+                            _ => None,
+                        })
+                        .flatten()
+                        .collect(),
+                ),
+                Ok(_) => continue,
+            };
+            let (stop_after, wait) = (matches!(report, Read::Failed(_)), matches!(report, Read::LostGroup));
+            if tx.send(report).is_err() || stop_after {
+                return;
+            }
+            if wait {
+                // Until the learner has created the group again.
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    });
+    (rx, stop)
 }
 
 fn bytes_of(v: &Value) -> Option<Vec<u8>> {
@@ -260,8 +392,15 @@ impl RedisLearner {
         let link = Link::open(settings)?;
         let spec_json = serde_json::to_string(spec).map_err(|e| transport_err(format!("run spec: {e}")))?;
         let consumer = format!("learner-{}-{}", std::process::id(), mix_time());
-        let mut learner =
-            Self { link, consumer, spec_json, claimed: Vec::new(), to_acknowledge: Vec::new(), last_params: None };
+        let mut learner = Self {
+            link,
+            consumer,
+            spec_json,
+            claimed: Vec::new(),
+            last_params: None,
+            read_ahead: VecDeque::new(),
+            reader: None,
+        };
         if fresh {
             let stream = settings.key("experience");
             learner.link.run("clearing the previous run's experience", |c| redis::cmd("DEL").arg(&stream).exec(c))?;
@@ -272,6 +411,7 @@ impl RedisLearner {
             eprintln!("redis {}: took over {} unacknowledged unrolls", settings.redacted, claimed.len());
         }
         learner.claimed = claimed;
+        learner.reader = Some(spawn_reader(settings, learner.consumer.clone(), READ_AHEAD));
         Ok(learner)
     }
 
@@ -339,76 +479,70 @@ impl LearnerTransport for RedisLearner {
             let n = max.min(self.claimed.len());
             return Ok(self.claimed.drain(..n).collect());
         }
-        let stream = self.link.settings.key("experience");
-        let consumer = self.consumer.clone();
-        let block = timeout.as_millis().max(1) as u64;
-        let mut lost_group = false;
-        let acks = std::mem::take(&mut self.to_acknowledge);
-        let reply: Value = self.link.run("reading experience", |c| {
-            let mut pipe = redis::pipe();
-            if !acks.is_empty() {
-                // The last update's entries: used, so acknowledged and deleted, in the same
-                // round trip as the next read.
-                pipe.cmd("XACK").arg(&stream).arg("learners").arg(&acks).ignore();
-                pipe.cmd("XDEL").arg(&stream).arg(&acks).ignore();
-            }
-            pipe.cmd("XREADGROUP")
-                .arg("GROUP")
-                .arg("learners")
-                .arg(&consumer)
-                .arg("COUNT")
-                .arg(max.max(1))
-                .arg("BLOCK")
-                .arg(block)
-                .arg("STREAMS")
-                .arg(&stream)
-                .arg(">");
-            match pipe.query::<(Value,)>(c) {
-                Ok((v,)) => Ok(v),
-                Err(e) if is_no_group(&e) => {
-                    lost_group = true;
-                    Ok(Value::Nil)
+        let max = max.max(1);
+        let deadline = Instant::now() + timeout;
+        loop {
+            let Some((reader, _)) = &self.reader else {
+                return Err(transport_err("the learner's transport is closed"));
+            };
+            // Everything read so far, then (if still nothing) wait for the next read.
+            let next = if self.read_ahead.is_empty() {
+                match reader.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+                    Ok(read) => Some(read),
+                    Err(RecvTimeoutError::Timeout) => return Ok(Vec::new()),
+                    Err(RecvTimeoutError::Disconnected) => {
+                        return Err(transport_err("the stream reader stopped"));
+                    }
                 }
-                Err(e) => Err(e),
+            } else {
+                reader.try_recv().ok()
+            };
+            match next {
+                Some(Read::Entries(e)) => self.read_ahead.extend(e),
+                Some(Read::LostGroup) => {
+                    eprintln!(
+                        "redis {}: the server lost the run's keys (restarted empty); setting them up again",
+                        self.link.settings.redacted
+                    );
+                    self.setup()?;
+                }
+                Some(Read::Failed(e)) => return Err(e),
+                None => {
+                    let n = max.min(self.read_ahead.len());
+                    return Ok(self.read_ahead.drain(..n).collect());
+                }
             }
-        })?;
-        if lost_group {
-            eprintln!(
-                "redis {}: the server lost the run's keys (restarted empty); setting them up again",
-                self.link.settings.redacted
-            );
-            self.setup()?;
-            return Ok(Vec::new());
         }
-        // [[stream, [entries...]]] or nil on timeout.
-        let Value::Array(streams) = &reply else { return Ok(Vec::new()) };
-        Ok(streams
-            .iter()
-            .filter_map(|s| match s {
-                Value::Array(kv) => kv.get(1).map(entries),
-                _ => None,
-            })
-            .flatten()
-            .collect())
     }
 
     fn acknowledge(&mut self, ids: &[String]) -> Result<()> {
-        // Sent with the next read (one round trip for both); a learner killed before then
-        // leaves them pending, and its successor uses them again rather than losing them.
-        self.to_acknowledge.extend_from_slice(ids);
-        Ok(())
+        if ids.is_empty() {
+            return Ok(());
+        }
+        // Used: acknowledged and deleted without waiting for the reply (read before the next
+        // request). A learner killed first leaves them pending, and its successor uses them
+        // again rather than losing them.
+        let stream = self.link.settings.key("experience");
+        let mut pipe = redis::pipe();
+        pipe.cmd("XACK").arg(&stream).arg("learners").arg(ids).cmd("XDEL").arg(&stream).arg(ids);
+        self.link.post("acknowledging experience", &pipe)
     }
 
     fn publish(&mut self, version: u64, bytes: Vec<u8>) -> Result<()> {
         let (params, version_key) = (self.link.settings.key("params"), self.link.settings.key("params_version"));
-        self.link.run("publishing parameters", |c| {
-            redis::pipe().atomic().set(&params, bytes.as_slice()).set(&version_key, version).exec(c)
-        })?;
+        let mut pipe = redis::pipe();
+        pipe.atomic().set(&params, bytes.as_slice()).set(&version_key, version);
+        // Not waiting for the reply: the learner goes on to its next update at once.
+        self.link.post("publishing parameters", &pipe)?;
         self.last_params = Some((version, bytes));
         Ok(())
     }
 
     fn close(&mut self) -> Result<()> {
+        if let Some((_, stop)) = self.reader.take() {
+            // It ends at its next read (within 100 ms) or when it finds the channel gone.
+            stop.store(true, Ordering::Relaxed);
+        }
         let (state, stream) = (self.link.settings.key("state"), self.link.settings.key("experience"));
         // Done: actors stop, and what they sent after the last update is not needed.
         self.link
@@ -426,8 +560,20 @@ pub struct RedisActor {
     /// The parameters' version and the run's state as the last send saw them (one round
     /// trip per unroll carries the send, the backpressure check and the version poll).
     seen_version: Option<u64>,
+    /// Parameters the last send fetched because they were newer than the actor's.
+    fetched: Option<(u64, Arc<Vec<u8>>)>,
+    /// The version the actor last took.
+    have: Option<u64>,
     done: bool,
 }
+
+/// Returns `{version, parameters}` when the published version differs from `ARGV[1]`, else
+/// nothing: an actor's send fetches new parameters in the same round trip, and only then.
+const FETCH_IF_NEWER: &str = r"
+local v = redis.call('GET', KEYS[1])
+if v and v ~= ARGV[1] then return {v, redis.call('GET', KEYS[2])} end
+return false
+";
 
 impl RedisActor {
     /// Connects and waits up to `wait` for a learner to publish its run spec.
@@ -441,7 +587,7 @@ impl RedisActor {
             if let Some(json) = spec {
                 let spec: RunSpec = serde_json::from_str(&json)
                     .map_err(|e| HarnessError::Message(format!("run spec at {key}: {e}")))?;
-                return Ok((Self { link, seen_version: None, done: false }, spec));
+                return Ok((Self { link, seen_version: None, fetched: None, have: None, done: false }, spec));
             }
             if started.elapsed() > wait {
                 return Err(transport_err(format!(
@@ -468,7 +614,8 @@ impl ActorTransport for RedisActor {
         let s = &self.link.settings;
         let (stream, state, version_key) = (s.key("experience"), s.key("state"), s.key("params_version"));
         let (max_len, cap) = (s.max_len, 2 * s.max_len);
-        let (_, len, run_state, version): (Value, usize, Option<String>, Option<u64>) =
+        let (params_key, have) = (s.key("params"), self.have.map_or(String::new(), |h| h.to_string()));
+        let (_, len, run_state, version, fetched): (Value, usize, Option<String>, Option<u64>, Value) =
             self.link.run("sending an unroll", |c| {
                 redis::pipe()
                     .cmd("XADD")
@@ -483,18 +630,33 @@ impl ActorTransport for RedisActor {
                     .arg(&stream)
                     .get(&state)
                     .get(&version_key)
+                    .cmd("EVAL")
+                    .arg(FETCH_IF_NEWER)
+                    .arg(2)
+                    .arg(&version_key)
+                    .arg(&params_key)
+                    .arg(&have)
                     .query(c)
             })?;
+        if let Value::Array(pair) = &fetched
+            && let [v, p] = pair.as_slice()
+            && let (Some(v), Some(p)) = (bytes_of(v), bytes_of(p))
+            && let Some(v) = std::str::from_utf8(&v).ok().and_then(|v| v.parse::<u64>().ok())
+        {
+            self.fetched = Some((v, Arc::new(p)));
+        }
         self.seen_version = version;
         if run_state.as_deref() == Some("done") {
             self.done = true;
             return Ok(true);
         }
-        let mut len = len;
+        let (mut len, mut pause) = (len, Duration::from_micros(500));
         while len >= max_len {
             // The learner is behind (or restarting): wait before the next unroll rather than
-            // grow the stream; the actor's next unroll is then fresher too.
-            std::thread::sleep(Duration::from_millis(1));
+            // grow the stream; the actor's next unroll is then fresher too. The pause doubles
+            // (to 16 ms) so a waiting actor leaves the cores to the learner and the server.
+            std::thread::sleep(pause);
+            pause = (pause * 2).min(Duration::from_millis(16));
             let (l, run_state): (usize, Option<String>) = self.link.run("checking the experience stream", |c| {
                 redis::pipe().cmd("XLEN").arg(&stream).get(&state).query(c)
             })?;
@@ -515,6 +677,13 @@ impl ActorTransport for RedisActor {
         );
         let deadline = Instant::now() + timeout;
         let mut fresh = false;
+        if let Some((v, bytes)) = self.fetched.take()
+            && v >= at_least
+            && have.is_none_or(|h| v > h)
+        {
+            self.have = Some(v);
+            return Ok(ParamsPoll::New(v, bytes));
+        }
         loop {
             if self.done {
                 return Ok(ParamsPoll::Closed);
@@ -526,6 +695,7 @@ impl ActorTransport for RedisActor {
                 let bytes: Option<Vec<u8>> =
                     self.link.run("fetching the parameters", |c| redis::cmd("GET").arg(&params_key).query(c))?;
                 if let Some(bytes) = bytes {
+                    self.have = Some(v);
                     return Ok(ParamsPoll::New(v, Arc::new(bytes)));
                 }
             }

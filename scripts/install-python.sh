@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Builds the Python package into a virtual environment inside the project (.venv/): creates
 # the venv if it is missing, installs maturin and the test dependencies (numpy, gymnasium,
-# pytest) from PyPI, then `maturin develop --release` compiles deeprl-py against the
+# pytest, and ray for the `deeprl.distributed` launcher's test) from PyPI, then `maturin develop --release` compiles deeprl-py against the
 # workspace's target/ and installs `import deeprl` into the venv. Safe to run again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,8 +11,8 @@ if [ ! -x .venv/bin/python ]; then
     echo "install-python: creating .venv with $("$PYTHON" --version)"
     "$PYTHON" -m venv .venv
 fi
-echo "install-python: maturin, numpy, gymnasium, pytest into .venv"
-.venv/bin/python -m pip install --quiet --disable-pip-version-check "maturin>=1.7,<2" "numpy>=1.21" "gymnasium>=1.0" pytest
+echo "install-python: maturin, numpy, gymnasium, pytest, ray into .venv"
+.venv/bin/python -m pip install --quiet --disable-pip-version-check "maturin>=1.7,<2" "numpy>=1.21" "gymnasium>=1.0" pytest "ray>=2.9"
 echo "install-python: building deeprl-py (release) into .venv"
 (cd crates/deeprl-py && VIRTUAL_ENV="$PWD/../../.venv" ../../.venv/bin/maturin develop --release --quiet)
 .venv/bin/python -c "import deeprl; print('install-python: deeprl', len(deeprl.env_ids()), 'environments,', len(deeprl.algorithms()), 'algorithms')"

@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use deeprl_algos::common::EnvFn;
+use deeprl_algos::distributed::{BrokerSettings, run_remote_actor};
 use deeprl_algos::harness::{Agent, CheckpointKind, ProgressMode, evaluate_agent};
 use deeprl_algos::registry::{TrainRequest, eval_seed, load_agent, train_request};
 use deeprl_core::{Action, BoxSpace, Env, EnvSpec, Space};
@@ -228,7 +229,8 @@ fn algorithms() -> Vec<&'static str> {
 /// directory under `runs_dir`), with the GIL released; returns what it produced.
 #[pyfunction]
 #[pyo3(signature = (algo, env, steps=None, seed=0, overrides=Vec::new(), env_options=None, runs_dir="runs".into(),
-    eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None))]
+    eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None,
+    redis=None, run="deeprl".into(), max_len=16))]
 #[allow(clippy::too_many_arguments)]
 fn train<'py>(
     py: Python<'py>,
@@ -245,8 +247,15 @@ fn train<'py>(
     use_zoo: bool,
     progress: bool,
     env_factory: Option<Py<PyAny>>,
+    redis: Option<String>,
+    run: String,
+    max_len: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let mut request = TrainRequest::new(algo, env);
+    if let Some(url) = redis {
+        // A learner over Redis (`deeprl learner`): actors join with `actor(...)`.
+        request.broker = Some(broker_settings(&url, &run, max_len)?);
+    }
     if let Some(factory) = env_factory {
         let (env_fn, id) = python_env_fn(py, factory)?;
         request.env_fn = Some(env_fn);
@@ -272,6 +281,37 @@ fn train<'py>(
     d.set_item("eval_std", outcome.eval.std)?;
     d.set_item("eval_returns", outcome.eval.returns.clone())?;
     Ok(d)
+}
+
+fn broker_settings(url: &str, run: &str, max_len: usize) -> PyResult<BrokerSettings> {
+    let mut settings = BrokerSettings::new(url, run).map_err(err)?;
+    if max_len == 0 {
+        return Err(PyValueError::new_err("max_len must be at least 1"));
+    }
+    settings.max_len = max_len;
+    Ok(settings)
+}
+
+/// Runs an actor (`deeprl actor`) for the learner of `run` on the Redis server at `redis`,
+/// with the GIL released, until the learner finishes or `max_messages` are sent; returns the
+/// number sent. Waits up to `wait_s` seconds for the learner to publish its run.
+#[pyfunction]
+#[pyo3(signature = (redis, run="deeprl", actor_id=0, seed=0, max_messages=None, wait_s=30.0))]
+fn actor(
+    py: Python<'_>,
+    redis: &str,
+    run: &str,
+    actor_id: u64,
+    seed: u64,
+    max_messages: Option<u64>,
+    wait_s: f64,
+) -> PyResult<u64> {
+    if !(wait_s.is_finite() && wait_s >= 0.0) {
+        return Err(PyValueError::new_err(format!("wait_s must be >= 0 seconds, got {wait_s}")));
+    }
+    let settings = broker_settings(redis, run, 16)?;
+    let wait = std::time::Duration::from_secs_f64(wait_s);
+    py.detach(|| run_remote_actor(&settings, actor_id, seed, max_messages, wait)).map_err(err)
 }
 
 /// A trained agent loaded from a run directory or a checkpoint folder.
@@ -370,5 +410,6 @@ fn _deeprl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(env_ids, m)?)?;
     m.add_function(wrap_pyfunction!(algorithms, m)?)?;
     m.add_function(wrap_pyfunction!(train, m)?)?;
+    m.add_function(wrap_pyfunction!(actor, m)?)?;
     Ok(())
 }

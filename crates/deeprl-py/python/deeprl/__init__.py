@@ -23,7 +23,7 @@ from gymnasium import spaces
 
 from . import _deeprl
 
-__all__ = ["DeeprlEnv", "Agent", "make", "train", "load", "env_ids", "algorithms", "register_envs"]
+__all__ = ["DeeprlEnv", "Agent", "make", "train", "actor", "load", "env_ids", "algorithms", "register_envs"]
 
 env_ids = _deeprl.env_ids
 algorithms = _deeprl.algorithms
@@ -234,6 +234,9 @@ def train(
     checkpoint_every: int = 0,
     use_zoo: bool = True,
     progress: bool = False,
+    redis: Optional[str] = None,
+    run: str = "deeprl",
+    max_len: int = 16,
 ) -> dict:
     """Trains `algo` as `deeprl train` does (the zoo preset for the env unless
     `use_zoo=False`, then `config` over it) and returns `{"run_dir", "steps", "episodes",
@@ -242,15 +245,27 @@ def train(
     `env` is a registered deeprl id (stepped in Rust), or a Python environment the learner
     steps through the interpreter: `"gym:ID"` (or an id only Gymnasium knows), a
     `gymnasium.Env` (deep-copied for each copy the learner makes) or a callable returning
-    one. A space the algorithm cannot handle is a `ValueError`."""
+    one. A space the algorithm cannot handle is a `ValueError`.
+
+    With `redis="redis://:PASSWORD@HOST:PORT"` this process is the learner of run `run` on that
+    server (`deeprl learner`; impala, a3c and apex): actors join with `deeprl.actor(...)`,
+    `deeprl actor`, or `deeprl.distributed.launch` on a Ray cluster."""
     factory = _python_env_factory(env)
     env_name = env if factory is None else "python"
     overrides = [f"{k}={_config_text(v)}" for k, v in (config or {}).items()]
     options = {k: _option_text(v) for k, v in (env_options or {}).items()}
     return _deeprl.train(
         algo, env_name, steps, seed, overrides, options, runs_dir, eval_every, eval_episodes, checkpoint_every,
-        use_zoo, progress, factory,
+        use_zoo, progress, factory, redis, run, max_len,
     )
+
+
+def actor(redis: str, run: str = "deeprl", actor_id: int = 0, seed: int = 0,
+          max_messages: Optional[int] = None, wait_s: float = 30.0) -> int:
+    """Works for the learner of run `run` on the Redis server `redis` (as `deeprl actor`),
+    building envs and networks from the learner's published spec, until the learner finishes
+    or `max_messages` are sent; returns the number sent."""
+    return _deeprl.actor(redis, run, actor_id, seed, max_messages, wait_s)
 
 
 class Agent:

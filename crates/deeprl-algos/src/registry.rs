@@ -166,7 +166,7 @@ static ALGORITHMS: &[AlgoEntry] = &[
         description: "IMPALA: actors on a stale policy, V-trace off-policy correction; in-process or over Redis (notes §16)",
         train: |req| {
             let attach = |agent: Impala, fresh: bool| match &req.broker {
-                Some(broker) => agent.connect_broker(broker, fresh),
+                Some(broker) => agent.connect_broker(broker, fresh, &broker_env_options(req)?),
                 None => Ok(agent),
             };
             train_with::<ImpalaConfig, Impala>(
@@ -183,7 +183,7 @@ static ALGORITHMS: &[AlgoEntry] = &[
         description: "A3C: worker threads send gradients of n-step actor-critic losses to one learner (notes §16)",
         train: |req| {
             let attach = |agent: A3c, fresh: bool| match &req.broker {
-                Some(broker) => agent.connect_broker(broker, fresh),
+                Some(broker) => agent.connect_broker(broker, fresh, &broker_env_options(req)?),
                 None => Ok(agent),
             };
             train_with::<A3cConfig, A3c>(
@@ -200,7 +200,7 @@ static ALGORITHMS: &[AlgoEntry] = &[
         description: "Ape-X DQN: ε-ladder actors send prioritized n-step transitions to a central replay (notes §16)",
         train: |req| {
             let attach = |agent: Apex, fresh: bool| match &req.broker {
-                Some(broker) => agent.connect_broker(broker, fresh),
+                Some(broker) => agent.connect_broker(broker, fresh, &broker_env_options(req)?),
                 None => Ok(agent),
             };
             train_with::<ApexConfig, Apex>(
@@ -413,6 +413,18 @@ impl TrainInfo {
     }
 }
 
+/// The environment options a learner publishes for its remote actors: the run's, on resume.
+fn broker_env_options(request: &TrainRequest) -> Result<Vec<(String, String)>> {
+    Ok(match &request.resume {
+        Some(dir) => TrainInfo::read(dir)?.env_options,
+        None => option_pairs(&request.env_options),
+    })
+}
+
+fn option_pairs(options: &EnvOptions) -> Vec<(String, String)> {
+    options.keys().map(|k| (k.to_string(), options.get(k).unwrap_or_default().to_string())).collect()
+}
+
 /// Trains with the entry of `request.algo` (or, on resume, of the run's algorithm).
 pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
     if request.steps == Some(0) {
@@ -422,6 +434,13 @@ pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
         Some(dir) => TrainInfo::read(dir)?.algo,
         None => request.algo.clone(),
     };
+    if request.broker.is_some() && request.env_fn.is_some() {
+        return Err(HarnessError::InvalidArgument(
+            "remote actors make their environments from the registry by id: a learner over a broker needs a \
+             registered environment, not a custom env_fn"
+                .into(),
+        ));
+    }
     if request.broker.is_some() && !["impala", "a3c", "apex"].contains(&name.as_str()) {
         return Err(HarnessError::InvalidArgument(format!(
             "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala, a3c and apex learn \
@@ -500,11 +519,7 @@ where
             let info = TrainInfo {
                 algo: algo.to_string(),
                 env_id: request.env_id.clone(),
-                env_options: request
-                    .env_options
-                    .keys()
-                    .map(|k| (k.to_string(), request.env_options.get(k).unwrap_or_default().to_string()))
-                    .collect(),
+                env_options: option_pairs(&request.env_options),
                 seed: request.seed,
                 total_steps,
                 eval_every: request.eval_every,

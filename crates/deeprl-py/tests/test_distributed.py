@@ -1,7 +1,7 @@
 """Distributed RL from Python: a learner and actors over a real Redis server this test starts
 (loopback, a free port, a password), first as plain threads through `deeprl.train(redis=...)`
-and `deeprl.actor`, then as Ray tasks on a local `ray.init()` cluster with
-`deeprl.distributed.launch`."""
+and `deeprl.actor` (A3C), then as Ray tasks on a local `ray.init()` cluster with
+`deeprl.distributed.launch` (Ape-X)."""
 
 import csv
 import secrets
@@ -11,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 
 import deeprl
@@ -74,6 +75,9 @@ def test_bad_broker_arguments_are_value_errors():
         deeprl.train("ppo", env="CartPole-v1", steps=1000, redis="redis://127.0.0.1:1")
     with pytest.raises(ValueError, match="max_len"):
         deeprl.train("impala", env="CartPole-v1", redis="redis://127.0.0.1:1", max_len=0)
+    # Remote actors make the env by its registered id: a Python env cannot be shared with them.
+    with pytest.raises(ValueError, match="registered environment"):
+        deeprl.train("impala", env=lambda: gym.make("CartPole-v1"), steps=1000, redis="redis://127.0.0.1:1")
 
 
 def test_ray_launches_the_learner_and_actors_on_a_local_cluster(redis_url, tmp_path):
@@ -87,8 +91,8 @@ def test_ray_launches_the_learner_and_actors_on_a_local_cluster(redis_url, tmp_p
     try:
         with pytest.raises(ValueError, match="need 5 CPUs"):
             deeprl.distributed.launch("impala", env="CartPole-v1", redis=redis_url, actors=4)
-        result = deeprl.distributed.launch("impala", env="CartPole-v1", redis=redis_url, actors=2, run="ray",
-                                           steps=400_000, eval_every=25_000, runs_dir=str(tmp_path))
+        result = deeprl.distributed.launch("apex", env="CartPole-v1", redis=redis_url, actors=2, run="ray",
+                                           steps=250_000, eval_every=25_000, runs_dir=str(tmp_path))
     finally:
         ray.shutdown()
     assert len(result["actor_messages"]) == 2 and all(n > 0 for n in result["actor_messages"])

@@ -271,8 +271,16 @@ impl A3c {
 
     /// Connects to `broker` as the run's learner and learns from the gradients of workers
     /// that join there (`deeprl actor`) instead of in-process ones; `fresh`: a new run.
-    pub fn connect_broker(mut self, broker: &BrokerSettings, fresh: bool) -> Result<Self> {
-        let spec = RunSpec { algo: "a3c".into(), env_id: self.env_id.clone(), config: config_to_toml(&self.config)? };
+    /// `env_options` are the options its environments were made with, for the actors.
+    pub fn connect_broker(
+        mut self,
+        broker: &BrokerSettings,
+        fresh: bool,
+        env_options: &[(String, String)],
+    ) -> Result<Self> {
+        let config = config_to_toml(&self.config)?;
+        let spec =
+            RunSpec { algo: "a3c".into(), env_id: self.env_id.clone(), config, env_options: env_options.to_vec() };
         self.remote = Some(Box::new(RedisLearner::connect(broker, &spec, fresh)?));
         Ok(self)
     }

@@ -258,6 +258,9 @@ pub struct RunSpec {
     pub env_id: String,
     /// The learner's config as TOML.
     pub config: String,
+    /// Options the environment is made with (`--option k=v`), so actors build the same one.
+    #[serde(default)]
+    pub env_options: Vec<(String, String)>,
 }
 
 /// The learner's end over Redis.

@@ -263,9 +263,16 @@ impl Impala {
     /// learns from its actors instead of in-process ones.
     /// `fresh`: a new run (not a resume), which drops experience an earlier run of the same
     /// name left behind.
-    pub fn connect_broker(self, broker: &BrokerSettings, fresh: bool) -> Result<Self> {
+    /// `env_options` are the options its environments were made with, for the actors.
+    pub fn connect_broker(
+        self,
+        broker: &BrokerSettings,
+        fresh: bool,
+        env_options: &[(String, String)],
+    ) -> Result<Self> {
+        let config = config_to_toml(&self.config)?;
         let spec =
-            RunSpec { algo: "impala".into(), env_id: self.env_id.clone(), config: config_to_toml(&self.config)? };
+            RunSpec { algo: "impala".into(), env_id: self.env_id.clone(), config, env_options: env_options.to_vec() };
         let learner = RedisLearner::connect(broker, &spec, fresh)?;
         Ok(self.with_transport(Box::new(learner)))
     }

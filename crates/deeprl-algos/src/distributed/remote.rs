@@ -5,6 +5,8 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use deeprl_envs::registry::EnvOptions;
+
 use crate::common::EnvFn;
 use crate::distributed::a3c::{A3cConfig, run_worker};
 use crate::distributed::actor::run_actor;
@@ -26,7 +28,12 @@ pub fn run_remote_actor(
 ) -> Result<u64> {
     let (mut transport, spec) = RedisActor::connect(broker, wait)?;
     let env_id = spec.env_id.clone();
-    let env_fn: EnvFn = Arc::new(move || deeprl_envs::registry::make(&env_id));
+    let options = EnvOptions::from_pairs(&spec.env_options)?;
+    let env_fn: EnvFn = Arc::new(move || deeprl_envs::registry::make_with_options(&env_id, &options));
+    let options_text: Vec<String> = spec.env_options.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    if !options_text.is_empty() {
+        eprintln!("actor {actor}: environment options {}", options_text.join(" "));
+    }
     let source = "the learner's config";
     match spec.algo.as_str() {
         "impala" => {

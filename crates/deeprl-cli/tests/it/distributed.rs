@@ -312,6 +312,39 @@ fn a_redis_restart_is_retried_with_backoff_on_both_sides() {
 }
 
 #[test]
+fn actors_make_the_environment_with_the_learners_options() {
+    let server = RedisServer::start("options");
+    let runs = temp("impala-redis-options");
+    let url = server.url();
+    let dir = runs.to_str().expect("utf-8 temp path");
+    let args = [
+        "learner",
+        "impala",
+        "--env",
+        "Pendulum-v1",
+        "--option",
+        "g=9.5",
+        "--run",
+        "options",
+        "--runs-dir",
+        dir,
+        "--quiet",
+        "--steps",
+        "4096",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+    ];
+    let learner = deeprl_cmd(&args, &url).spawn().expect("deeprl learner starts");
+    let actor = actor("options", 0, &url);
+    let (ok, out, err) = finish(learner, Duration::from_secs(120), "the learner");
+    assert!(ok, "learner failed\nstdout: {out}\nstderr: {err}");
+    let (ok, _, err) = finish(actor, Duration::from_secs(30), "the actor");
+    assert!(ok && err.contains("environment options g=9.5"), "the actor did not take the learner's options: {err}");
+}
+
+#[test]
 fn a_learner_refuses_a_remote_server_without_a_password_before_connecting() {
     let runs = temp("impala-redis-refuse");
     let dir = runs.to_str().expect("utf-8");

@@ -31,7 +31,7 @@ use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_momen
 use crate::common::rollout::{EpisodeEnd, NormalizationState, RolloutBuffer, RolloutCollector, flat_to_action};
 use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::{Gradients, Params, UnrollEpisode};
-use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, in_process};
+use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, with_in_process_actors};
 use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
@@ -393,28 +393,14 @@ impl Agent for A3c {
             return result.and(closed);
         }
         let c = self.config.clone();
-        let (mut learner, workers) = in_process(c.n_workers, c.policy_lag + 1);
         let (first, env_fn, seed) = (self.updates, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.updates)));
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = workers
-                .into_iter()
-                .enumerate()
-                .map(|(i, mut end)| {
-                    let (c, env_fn) = (&c, &env_fn);
-                    scope.spawn(move || run_worker(c, env_fn, i as u64, seed, Some(first), &mut end, None))
-                })
-                .collect();
-            let result = self.learn_from(&mut learner, total_steps, ctx);
-            learner.close()?;
-            for (i, h) in handles.into_iter().enumerate() {
-                match h.join() {
-                    Ok(Ok(_)) => {}
-                    Ok(Err(e)) => return Err(HarnessError::Transport(format!("A3C worker {i} failed: {e}"))),
-                    Err(_) => return Err(HarnessError::Transport(format!("A3C worker {i} panicked"))),
-                }
-            }
-            result
-        })
+        with_in_process_actors(
+            c.n_workers,
+            c.policy_lag + 1,
+            "A3C worker",
+            |i, end| run_worker(&c, &env_fn, i, seed, Some(first), end, None),
+            |learner| self.learn_from(learner, total_steps, ctx),
+        )
     }
 
     fn save_resume_state(&self, _out: &mut SnapshotWriter) -> Result<()> {

@@ -33,7 +33,7 @@ use crate::common::rollout::RolloutPolicy;
 use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::Params;
 use crate::distributed::transitions::{Transitions, pack_transitions, successor_observations};
-use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, in_process};
+use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, with_in_process_actors};
 use crate::distributed::unroll::UnrollCollector;
 use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::error::check_finite;
@@ -593,28 +593,14 @@ impl Agent for Apex {
             return result.and(closed);
         }
         let c = self.config.clone();
-        let (mut learner, actors) = in_process(c.n_actors, c.policy_lag + 1);
         let (first, env_fn, seed) = (self.rounds, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.rounds)));
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = actors
-                .into_iter()
-                .enumerate()
-                .map(|(i, mut end)| {
-                    let (c, env_fn) = (&c, &env_fn);
-                    scope.spawn(move || run_apex_actor(c, env_fn, i as u64, seed, Some(first), &mut end, None))
-                })
-                .collect();
-            let result = self.learn_from(&mut learner, total_steps, ctx);
-            learner.close()?;
-            for (i, h) in handles.into_iter().enumerate() {
-                match h.join() {
-                    Ok(Ok(_)) => {}
-                    Ok(Err(e)) => return Err(HarnessError::Transport(format!("Ape-X actor {i} failed: {e}"))),
-                    Err(_) => return Err(HarnessError::Transport(format!("Ape-X actor {i} panicked"))),
-                }
-            }
-            result
-        })
+        with_in_process_actors(
+            c.n_actors,
+            c.policy_lag + 1,
+            "Ape-X actor",
+            |i, end| run_apex_actor(&c, &env_fn, i, seed, Some(first), end, None),
+            |learner| self.learn_from(learner, total_steps, ctx),
+        )
     }
 
     fn save_resume_state(&self, _out: &mut SnapshotWriter) -> Result<()> {

@@ -34,7 +34,7 @@ use crate::common::schedule::{ScheduleKind, check_schedule};
 use crate::distributed::actor::{ActorSetup, run_actor};
 use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::{Params, Unroll};
-use crate::distributed::transport::{LearnerTransport, in_process};
+use crate::distributed::transport::{LearnerTransport, with_in_process_actors};
 use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
@@ -525,28 +525,14 @@ impl Agent for Impala {
         }
         let c = self.config.clone();
         let per_update = c.batch_unrolls / c.n_actors.max(1);
-        let (mut learner, actors) = in_process(c.n_actors, per_update * (c.policy_lag + 1));
         let (first, env_fn, seed) = (self.updates, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.updates)));
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = actors
-                .into_iter()
-                .enumerate()
-                .map(|(i, mut end)| {
-                    let setup = c.actor_setup(Arc::clone(&env_fn), i as u64, seed, Some((first, per_update)));
-                    scope.spawn(move || run_actor(&setup, &mut end, None))
-                })
-                .collect();
-            let result = self.learn_from(&mut learner, total_steps, ctx);
-            learner.close()?;
-            for (i, h) in handles.into_iter().enumerate() {
-                match h.join() {
-                    Ok(Ok(_)) => {}
-                    Ok(Err(e)) => return Err(HarnessError::Transport(format!("in-process actor {i} failed: {e}"))),
-                    Err(_) => return Err(HarnessError::Transport(format!("in-process actor {i} panicked"))),
-                }
-            }
-            result
-        })
+        with_in_process_actors(
+            c.n_actors,
+            per_update * (c.policy_lag + 1),
+            "in-process actor",
+            |i, end| run_actor(&c.actor_setup(Arc::clone(&env_fn), i, seed, Some((first, per_update))), end, None),
+            |learner| self.learn_from(learner, total_steps, ctx),
+        )
     }
 
     fn save_resume_state(&self, _out: &mut SnapshotWriter) -> Result<()> {

@@ -89,6 +89,26 @@ pub struct UnrollEpisode {
     pub length: usize,
 }
 
+/// Writes a list of finished episodes into a message payload.
+pub(super) fn write_episodes(w: &mut SnapshotWriter, episodes: &[UnrollEpisode]) {
+    w.usize(episodes.len());
+    for e in episodes {
+        w.usize(e.row);
+        w.f64(e.episode_return);
+        w.usize(e.length);
+    }
+}
+
+/// Reads what [`write_episodes`] wrote.
+pub(super) fn read_episodes(r: &mut SnapshotReader<'_>) -> deeprl_core::Result<Vec<UnrollEpisode>> {
+    let count = r.usize()?;
+    let mut episodes = Vec::with_capacity(count.min(1 << 16));
+    for _ in 0..count {
+        episodes.push(UnrollEpisode { row: r.usize()?, episode_return: r.f64()?, length: r.usize()? });
+    }
+    Ok(episodes)
+}
+
 /// `n_steps` steps of `num_envs` environments collected by one actor with one version of the
 /// parameters, time-major (`[T][N]`), as V-trace and n-step learners need them.
 #[derive(Clone, Debug, PartialEq)]
@@ -152,12 +172,7 @@ impl Unroll {
         w.bools(&self.truncated);
         w.usizes(&self.final_index);
         w.f32s(&self.final_obs);
-        w.usize(self.episodes.len());
-        for e in &self.episodes {
-            w.usize(e.row);
-            w.f64(e.episode_return);
-            w.usize(e.length);
-        }
+        write_episodes(&mut w, &self.episodes);
         frame(MessageKind::Unroll, w.into_bytes())
     }
 
@@ -180,11 +195,7 @@ impl Unroll {
         let (terminated, truncated) = (r.bools()?, r.bools()?);
         let final_index = r.usizes()?;
         let final_obs = r.f32s()?;
-        let count = r.usize()?;
-        let mut episodes = Vec::with_capacity(count.min(1 << 16));
-        for _ in 0..count {
-            episodes.push(UnrollEpisode { row: r.usize()?, episode_return: r.f64()?, length: r.usize()? });
-        }
+        let episodes = read_episodes(r)?;
         r.finish()?;
         Ok(Self {
             actor,
@@ -343,12 +354,7 @@ impl Gradients {
         }
         w.f32s(&self.values);
         w.f64s(&self.losses);
-        w.usize(self.episodes.len());
-        for e in &self.episodes {
-            w.usize(e.row);
-            w.f64(e.episode_return);
-            w.usize(e.length);
-        }
+        write_episodes(&mut w, &self.episodes);
         frame(MessageKind::Gradients, w.into_bytes())
     }
 
@@ -360,11 +366,7 @@ impl Gradients {
             r.section("gradients")?;
             let (worker, sequence, params_version, frames) = (r.u64()?, r.u64()?, r.u64()?, r.u64()?);
             let (values, losses) = (r.f32s()?, r.f64s()?);
-            let count = r.usize()?;
-            let mut episodes = Vec::with_capacity(count.min(1 << 16));
-            for _ in 0..count {
-                episodes.push(UnrollEpisode { row: r.usize()?, episode_return: r.f64()?, length: r.usize()? });
-            }
+            let episodes = read_episodes(r)?;
             r.finish()?;
             Ok(Self { worker, sequence, params_version, frames, values, losses, episodes })
         };

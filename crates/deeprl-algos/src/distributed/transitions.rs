@@ -4,7 +4,9 @@
 
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 
-use crate::distributed::message::{MessageKind, Unroll, UnrollEpisode, bad, frame, unframe};
+use crate::distributed::message::{
+    MessageKind, Unroll, UnrollEpisode, bad, frame, read_episodes, unframe, write_episodes,
+};
 use crate::harness::Result;
 
 /// A batch of n-step transitions from one actor, with the priorities it computed.
@@ -70,12 +72,7 @@ impl Transitions {
         w.bools(&self.terminated);
         w.f32s(&self.next_obs);
         w.f32s(&self.priorities);
-        w.usize(self.episodes.len());
-        for e in &self.episodes {
-            w.usize(e.row);
-            w.f64(e.episode_return);
-            w.usize(e.length);
-        }
+        write_episodes(&mut w, &self.episodes);
         frame(MessageKind::Transitions, w.into_bytes())
     }
 
@@ -91,11 +88,7 @@ impl Transitions {
             let (num_envs, obs_dim, epsilon) = (r.usize()?, r.usize()?, r.f64()?);
             let (obs, actions, returns, discounts) = (r.f32s()?, r.usizes()?, r.f32s()?, r.f32s()?);
             let (terminated, next_obs, priorities) = (r.bools()?, r.f32s()?, r.f32s()?);
-            let count = r.usize()?;
-            let mut episodes = Vec::with_capacity(count.min(1 << 16));
-            for _ in 0..count {
-                episodes.push(UnrollEpisode { row: r.usize()?, episode_return: r.f64()?, length: r.usize()? });
-            }
+            let episodes = read_episodes(r)?;
             r.finish()?;
             Ok(Self {
                 actor,

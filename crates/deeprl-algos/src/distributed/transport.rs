@@ -98,6 +98,37 @@ pub fn in_process(n_actors: usize, queue: usize) -> (InProcessLearner, Vec<InPro
     (InProcessLearner { experience, params, next_actor: 0, next_id: 0, pending: VecDeque::new() }, actors)
 }
 
+/// Runs `learn` against `n_actors` actor threads of this process, actor `i` running
+/// `actor(i, its end)`: closes the channels when `learn` returns, joins the actors and reports
+/// the first that failed (`who` names them in the error, e.g. "Ape-X actor").
+pub fn with_in_process_actors<A>(
+    n_actors: usize,
+    queue: usize,
+    who: &str,
+    actor: A,
+    learn: impl FnOnce(&mut InProcessLearner) -> Result<()>,
+) -> Result<()>
+where
+    A: Fn(u64, &mut InProcessActor) -> Result<u64> + Sync,
+{
+    let (mut learner, actors) = in_process(n_actors, queue);
+    std::thread::scope(|scope| {
+        let actor = &actor;
+        let handles: Vec<_> =
+            actors.into_iter().enumerate().map(|(i, mut end)| scope.spawn(move || actor(i as u64, &mut end))).collect();
+        let result = learn(&mut learner);
+        learner.close()?;
+        for (i, h) in handles.into_iter().enumerate() {
+            match h.join() {
+                Ok(Ok(_)) => {}
+                Ok(Err(e)) => return Err(HarnessError::Transport(format!("{who} {i} failed: {e}"))),
+                Err(_) => return Err(HarnessError::Transport(format!("{who} {i} panicked"))),
+            }
+        }
+        result
+    })
+}
+
 impl LearnerTransport for InProcessLearner {
     fn receive(&mut self, max: usize, timeout: Duration) -> Result<Vec<Delivery>> {
         let mut out: Vec<Delivery> = Vec::with_capacity(max);

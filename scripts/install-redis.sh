@@ -4,8 +4,20 @@
 # redis-server, redis-tools and the two libraries they link (liblzf1, libjemalloc2) with
 # `apt-get download` (no root needed) and unpacks them with `dpkg -x`. A redis-server already
 # on PATH (7.0 or newer) is used instead. Safe to run again. Prints the binary it settled on.
+# The TLS test also needs the `openssl` tool for its certificates: if it is not on PATH, it
+# is unpacked the same way into .deps/openssl/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+if ! command -v openssl >/dev/null 2>&1 && [ ! -x .deps/openssl/bin/openssl ] && command -v apt-get >/dev/null 2>&1; then
+    echo "install-redis: downloading Debian's openssl (the TLS test makes its certificates with it) into .deps/openssl"
+    owork=$(mktemp -d)
+    (cd "$owork" && apt-get download openssl >apt.log 2>&1) || { [ "$(id -u)" = 0 ] && apt-get update -qq >/dev/null 2>&1; (cd "$owork" && apt-get download openssl >apt.log 2>&1); } || { cat "$owork/apt.log" >&2; exit 1; }
+    rm -rf .deps/openssl && mkdir -p .deps/openssl/bin
+    dpkg -x "$owork"/openssl_*.deb .deps/openssl/root
+    ln -sf ../root/usr/bin/openssl .deps/openssl/bin/openssl
+    rm -rf "$owork"
+fi
 
 DEST=.deps/redis
 if [ -x "$DEST/bin/redis-server" ] && "$DEST/bin/redis-server" --version >/dev/null 2>&1; then

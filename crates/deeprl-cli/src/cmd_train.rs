@@ -105,6 +105,10 @@ pub struct BrokerArgs {
     /// busy, fewer keeps the actors' policy fresher.
     #[arg(long, default_value_t = 16)]
     max_len: usize,
+    /// PEM file of the CA a rediss:// (TLS) server's certificate is signed by, for a private
+    /// CA (default: $DEEPRL_REDIS_CA, else the public web roots).
+    #[arg(long, value_name = "FILE")]
+    redis_ca: Option<std::path::PathBuf>,
 }
 
 impl BrokerArgs {
@@ -120,6 +124,10 @@ impl BrokerArgs {
         }
         let mut settings = BrokerSettings::new(&url, &self.run)?;
         settings.max_len = self.max_len;
+        settings.ca_file = self.redis_ca.clone().or_else(|| std::env::var_os("DEEPRL_REDIS_CA").map(Into::into));
+        if settings.ca_file.is_some() && !url.starts_with("rediss://") {
+            bail!("--redis-ca is for a rediss:// (TLS) URL");
+        }
         Ok(settings)
     }
 }

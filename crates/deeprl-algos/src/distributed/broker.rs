@@ -44,6 +44,9 @@ pub struct BrokerSettings {
     pub run: String,
     /// Unconsumed entries the experience stream may hold before actors wait.
     pub max_len: usize,
+    /// PEM certificate(s) a `rediss://` server's certificate must chain to (a private CA);
+    /// `None`: the public web roots.
+    pub ca_file: Option<std::path::PathBuf>,
     /// How long a lost connection is retried before giving up.
     pub retry_for: Duration,
 }
@@ -113,6 +116,7 @@ impl BrokerSettings {
             run: run.to_string(),
             max_len: 16,
             retry_for: Duration::from_secs(60),
+            ca_file: None,
         })
     }
 
@@ -141,7 +145,27 @@ const READ_AHEAD: usize = 4;
 const OWED_LIMIT: usize = 32;
 
 fn is_connection_error(e: &redis::RedisError) -> bool {
+    // A server certificate the client does not trust will not fix itself: fail at once.
+    if e.to_string().to_ascii_lowercase().contains("certificate") {
+        return false;
+    }
     e.is_io_error() || e.is_connection_refusal() || e.is_connection_dropped() || e.is_timeout()
+}
+
+/// A client that trusts the CA certificates in `path` (PEM).
+#[cfg(feature = "redis-tls")]
+fn tls_client(info: redis::ConnectionInfo, path: &std::path::Path, redacted: &str) -> Result<Client> {
+    let pem = std::fs::read(path).map_err(|e| HarnessError::io(path, e))?;
+    if !pem.starts_with(b"-----BEGIN") {
+        return Err(transport_err(format!("{}: not a PEM certificate file", path.display())));
+    }
+    let certs = redis::TlsCertificates { client_tls: None, root_cert: Some(pem) };
+    Client::build_with_tls(info, certs).map_err(|e| transport_err(format!("{redacted}: CA {}: {e}", path.display())))
+}
+
+#[cfg(not(feature = "redis-tls"))]
+fn tls_client(_info: redis::ConnectionInfo, _path: &std::path::Path, redacted: &str) -> Result<Client> {
+    Err(transport_err(format!("{redacted}: a CA file is for rediss:// (TLS), which needs the `redis-tls` feature")))
 }
 
 impl Link {
@@ -150,7 +174,11 @@ impl Link {
         let info = settings.url.as_str().into_connection_info().map_err(bad_url)?;
         // Small request/reply exchanges: Nagle's delay would stall each round trip.
         let tcp = redis::io::tcp::TcpSettings::default().set_nodelay(true);
-        let client = Client::open(info.set_tcp_settings(tcp)).map_err(bad_url)?;
+        let info = info.set_tcp_settings(tcp);
+        let client = match &settings.ca_file {
+            Some(path) => tls_client(info, path, &settings.redacted)?,
+            None => Client::open(info).map_err(bad_url)?,
+        };
         Ok(Self { settings: settings.clone(), client, conn: None, owed: 0 })
     }
 

@@ -363,3 +363,127 @@ fn a_learner_refuses_a_remote_server_without_a_password_before_connecting() {
         .expect("runs");
     assert!(String::from_utf8_lossy(&out.stderr).contains("only impala"), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[cfg(feature = "redis-tls")]
+fn openssl() -> PathBuf {
+    // scripts/install-redis.sh unpacks one here when the machine has none.
+    let local = workspace_root().join(".deps/openssl/bin/openssl");
+    if local.exists() { local } else { PathBuf::from("openssl") }
+}
+
+/// A certificate authority and a server certificate for 127.0.0.1, made with `openssl`.
+#[cfg(feature = "redis-tls")]
+fn tls_files(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+    let run = |args: &[&str]| {
+        let out = Command::new(openssl()).args(args).current_dir(dir).output().expect("openssl runs");
+        assert!(out.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    run(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.crt",
+        "-days",
+        "2",
+        "-subj",
+        "/CN=deeprl test CA",
+        "-addext",
+        "basicConstraints=critical,CA:TRUE",
+        "-addext",
+        "keyUsage=critical,keyCertSign",
+    ]);
+    let ext = "subjectAltName=IP:127.0.0.1\nbasicConstraints=CA:FALSE\nextendedKeyUsage=serverAuth\n";
+    std::fs::write(dir.join("san.ext"), ext).expect("write");
+    run(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "server.key",
+        "-out",
+        "server.csr",
+        "-subj",
+        "/CN=127.0.0.1",
+    ]);
+    run(&[
+        "x509",
+        "-req",
+        "-in",
+        "server.csr",
+        "-CA",
+        "ca.crt",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "server.crt",
+        "-days",
+        "2",
+        "-extfile",
+        "san.ext",
+    ]);
+    (dir.join("ca.crt"), dir.join("server.crt"), dir.join("server.key"))
+}
+
+#[cfg(feature = "redis-tls")]
+#[test]
+fn learner_and_actor_talk_over_tls_with_a_private_ca_and_refuse_an_unknown_one() {
+    let dir = temp("redis-tls");
+    let version = Command::new(openssl()).arg("version").output();
+    assert!(
+        version.is_ok_and(|o| o.status.success()),
+        "openssl makes the test's certificates: run `bash scripts/install-redis.sh` first"
+    );
+    let (ca, cert, key) = tls_files(&dir);
+    let port = TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("a free port").port();
+    let password = format!("tls-{port}");
+    let mut server = Command::new(redis_tool("redis-server"))
+        .args(["--port", "0", "--tls-port", &port.to_string(), "--bind", "127.0.0.1", "--requirepass", &password])
+        .args(["--tls-auth-clients", "no", "--save", "", "--appendonly", "no", "--dir"])
+        .arg(&dir)
+        .arg("--tls-cert-file")
+        .arg(&cert)
+        .arg("--tls-key-file")
+        .arg(&key)
+        .arg("--tls-ca-cert-file")
+        .arg(&ca)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("redis-server starts");
+    let started = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(started.elapsed() < Duration::from_secs(10), "the TLS server did not listen within 10 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let url = format!("rediss://:{password}@127.0.0.1:{port}");
+    let runs = temp("impala-redis-tls");
+    let ca_arg = ca.to_str().expect("utf-8");
+    let extra = ["--steps", "8192", "--eval-every", "0", "--eval-episodes", "1", "--redis-ca", ca_arg];
+    let learner = learner("tls", &runs, &url, &extra);
+    let actor = deeprl_cmd(&["actor", "--run", "tls", "--wait", "30", "--redis-ca", ca_arg], &url)
+        .spawn()
+        .expect("deeprl actor starts");
+    let (ok, out, err) = finish(learner, Duration::from_secs(120), "the TLS learner");
+    assert!(ok, "learner over TLS failed\nstdout: {out}\nstderr: {err}");
+    let (ok, _, err) = finish(actor, Duration::from_secs(30), "the TLS actor");
+    assert!(ok, "actor over TLS failed: {err}");
+    // Without the CA the server's certificate is not trusted: an error that says so at once (no
+    // retrying), no panic.
+    let refused = Instant::now();
+    let out = deeprl_cmd(&["actor", "--run", "tls", "--wait", "5"], &url).output().expect("runs");
+    assert!(refused.elapsed() < Duration::from_secs(20), "an untrusted certificate was retried");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    assert!(err.to_lowercase().contains("certificate"), "the refusal does not name the certificate: {err}");
+    assert!(!err.contains(&password), "the password was printed: {err}");
+    let _ = server.kill();
+    let _ = server.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}

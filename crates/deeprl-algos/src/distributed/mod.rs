@@ -7,13 +7,14 @@
 //! - [`unroll`]: an actor's experience collection;
 //! - [`impala`]: IMPALA's learner with V-trace; [`actor`]: its actors' loop;
 //! - [`a3c`]: A3C, workers sending gradients;
-//! - [`apex`]: Ape-X, ε-greedy actors feeding a central prioritized replay with their
-//!   [`transitions`] and initial priorities;
+//! - [`apex`]: Ape-X's learner, a central prioritized replay fed by the ε-greedy actors of
+//!   [`apex_actor`] with their [`transitions`] and initial priorities;
 //! - [`remote`]: a `deeprl actor` process, for either.
 
 pub mod a3c;
 pub mod actor;
 pub mod apex;
+pub mod apex_actor;
 pub mod broker;
 pub mod impala;
 pub mod message;

@@ -5,18 +5,18 @@
 //! - [`transport`]: the learner/actor traits and the in-process backend (channels);
 //! - [`broker`]: the Redis backend (streams with a consumer group, versioned parameters);
 //! - [`unroll`]: an actor's experience collection;
-//! - [`impala`]: IMPALA's learner with V-trace; [`actor`]: its actors' loop;
+//! - [`impala`]: IMPALA's learner with V-trace; [`impala_actor`]: its config and actors' loop;
 //! - [`a3c`]: A3C, workers sending gradients;
 //! - [`apex`]: Ape-X's learner, a central prioritized replay fed by the ε-greedy actors of
 //!   [`apex_actor`] with their [`transitions`] and initial priorities;
 //! - [`remote`]: a `deeprl actor` process, for either.
 
 pub mod a3c;
-pub mod actor;
 pub mod apex;
 pub mod apex_actor;
 pub mod broker;
 pub mod impala;
+pub mod impala_actor;
 pub mod message;
 pub mod remote;
 pub mod transitions;
@@ -24,8 +24,8 @@ pub mod transport;
 pub mod unroll;
 
 pub use a3c::{A3c, A3cConfig};
-pub use actor::{ActorSetup, run_actor};
 pub use apex::{Apex, ApexConfig};
 pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
 pub use impala::{Impala, ImpalaConfig, UpdateStats};
+pub use impala_actor::{ActorSetup, run_actor};
 pub use remote::run_remote_actor;

@@ -9,10 +9,10 @@ use deeprl_envs::registry::EnvOptions;
 
 use crate::common::EnvFn;
 use crate::distributed::a3c::{A3cConfig, run_worker};
-use crate::distributed::actor::run_actor;
 use crate::distributed::apex::{ApexConfig, run_apex_actor};
 use crate::distributed::broker::{BrokerSettings, RedisActor};
 use crate::distributed::impala::ImpalaConfig;
+use crate::distributed::impala_actor::run_actor;
 use crate::harness::config::ConfigBuilder;
 use crate::harness::{HarnessError, Result};
 

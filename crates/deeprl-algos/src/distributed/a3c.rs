@@ -31,7 +31,7 @@ use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_momen
 use crate::common::rollout::{EpisodeEnd, NormalizationState, RolloutBuffer, RolloutCollector, flat_to_action};
 use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::{Gradients, Params, UnrollEpisode};
-use crate::distributed::transport::{ActorTransport, LearnerTransport, ParamsPoll, with_in_process_actors};
+use crate::distributed::transport::{ActorTransport, LearnerTransport, refresh_params, with_in_process_actors};
 use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
@@ -161,22 +161,8 @@ pub fn run_worker(
         }
         // Worker i's k-th gradient is update k·n + i: computed `policy_lag` updates before it.
         let at_least = lockstep.map_or(0, |first| first + (k * n + worker).saturating_sub(c.policy_lag as u64));
-        if lockstep.is_none()
-            && have.is_some()
-            && let ParamsPoll::New(version, bytes) = transport.params(have, 0, Duration::ZERO)?
-        {
-            net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
-            have = Some(version);
-        }
-        while have.is_none_or(|h| h < at_least) {
-            match transport.params(have, at_least, Duration::from_millis(200))? {
-                ParamsPoll::New(version, bytes) => {
-                    net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
-                    have = Some(version);
-                }
-                ParamsPoll::Unchanged => {}
-                ParamsPoll::Closed => return Ok(k),
-            }
+        if !refresh_params(transport, &mut have, at_least, lockstep.is_none(), n_params, |p| net.set_flat_params(p))? {
+            return Ok(k);
         }
         episodes.clear();
         collector.collect(&mut net, &mut rng, &mut buffer, &mut episodes)?;

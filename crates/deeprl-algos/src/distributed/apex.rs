@@ -17,16 +17,17 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
+use deeprl_core::Action;
 use deeprl_core::buffers::{Batch, PrioritizedConfig, PrioritizedReplayBuffer, Transition};
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::snapshot::SnapshotWriter;
-use deeprl_core::{Action, Space};
 use deeprl_nn::candle_core::Tensor;
 use deeprl_nn::{AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
 use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::common::checkpoint::read_meta;
+use crate::distributed::apex_actor::discrete_actions;
 pub use crate::distributed::apex_actor::{ApexConfig, run_apex_actor};
 use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::Params;
@@ -37,17 +38,6 @@ use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::q_loss::{QLoss, greedy_next_values, q_loss_and_gradient, td_targets};
 use crate::nets::qnet::{QNetwork, argmax};
-
-/// The observation and action sizes Ape-X needs: flat observations, discrete actions.
-fn spaces(probe: &dyn deeprl_core::Env) -> Result<(usize, usize)> {
-    match probe.action_space() {
-        Space::Discrete(n) => Ok((probe.observation_space().flat_dim(), *n)),
-        other => Err(HarnessError::InvalidArgument(format!(
-            "Ape-X needs discrete actions; {} has {other:?} (use sac or td3 for continuous ones)",
-            probe.spec().id
-        ))),
-    }
-}
 
 /// Training figures of one gradient step.
 #[derive(Clone, Copy, Debug, Default)]
@@ -102,7 +92,8 @@ impl Apex {
     pub fn from_factory(config: ApexConfig, env_fn: &EnvFn, seed: u64) -> Result<Self> {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let probe = env_fn()?;
-        let (obs_dim, n_actions) = spaces(probe.as_ref())?;
+        let n_actions = discrete_actions(probe.action_space(), &probe.spec().id)?;
+        let obs_dim = probe.observation_space().flat_dim();
         let seeds = SeedSequence::new(seed);
         let spec = config.q_spec(obs_dim, n_actions);
         let mut q = QNetwork::new(&spec, config.batch_size, &mut seeds.rng("q-init"))?;

@@ -3,8 +3,6 @@
 //! unroll as n-step transitions with initial priorities ([`super::transitions`]). The learner
 //! is [`super::apex`].
 
-use std::time::Duration;
-
 use deeprl_core::Space;
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
@@ -14,9 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::common::rollout::RolloutPolicy;
-use crate::distributed::message::Params;
 use crate::distributed::transitions::{pack_transitions, successor_observations};
-use crate::distributed::transport::{ActorTransport, ParamsPoll};
+use crate::distributed::transport::{ActorTransport, refresh_params};
 use crate::distributed::unroll::UnrollCollector;
 use crate::harness::{AlgoConfig, HarnessError, Result};
 use crate::nets::qnet::{EncoderKind, QNetSpec, QNetwork, argmax};
@@ -164,6 +161,16 @@ impl ApexConfig {
     }
 }
 
+/// The number of actions of `space`, which Ape-X needs discrete (`env` names it in the error).
+pub(super) fn discrete_actions(space: &Space, env: &str) -> Result<usize> {
+    match space {
+        Space::Discrete(n) => Ok(*n),
+        other => Err(HarnessError::InvalidArgument(format!(
+            "Ape-X needs discrete actions; {env} has {other:?} (use sac or td3 for continuous ones)"
+        ))),
+    }
+}
+
 /// ε-greedy acting with an actor's Q-network; the log-probability is that of the ε-greedy
 /// distribution, the value `max_a Q`.
 struct EpsilonGreedy<'a> {
@@ -218,10 +225,8 @@ pub fn run_apex_actor(
     let c = config;
     let seeds = SeedSequence::new(seed).child(&format!("apex-actor-{actor}"));
     let venv = SyncVecEnv::from_fn(c.n_envs, |_| env_fn())?;
-    let (obs_dim, n_actions) = match venv.action_space() {
-        Space::Discrete(n) => (venv.obs_dim(), *n),
-        other => return Err(HarnessError::InvalidArgument(format!("Ape-X needs discrete actions, got {other:?}"))),
-    };
+    let n_actions = discrete_actions(venv.action_space(), "the actor's environment")?;
+    let obs_dim = venv.obs_dim();
     let rows = c.n_envs * c.unroll_length;
     let mut q = QNetwork::new(&c.q_spec(obs_dim, n_actions), rows, &mut seeds.rng("unused-init"))?;
     let mut collector = UnrollCollector::new(Box::new(venv), mix64(seeds.component_seed("envs")))?;
@@ -233,22 +238,10 @@ pub fn run_apex_actor(
             return Ok(k);
         }
         let at_least = lockstep.map_or(0, |first| first + k.saturating_sub(c.policy_lag as u64));
-        if lockstep.is_none()
-            && have.is_some()
-            && let ParamsPoll::New(version, bytes) = transport.params(have, 0, Duration::ZERO)?
+        let n_params = q.num_params();
+        if !refresh_params(transport, &mut have, at_least, lockstep.is_none(), n_params, |p| Ok(q.set_flat_params(p)?))?
         {
-            q.set_flat_params(&Params::decode(&bytes, q.num_params())?.values)?;
-            have = Some(version);
-        }
-        while have.is_none_or(|h| h < at_least) {
-            match transport.params(have, at_least, Duration::from_millis(200))? {
-                ParamsPoll::New(version, bytes) => {
-                    q.set_flat_params(&Params::decode(&bytes, q.num_params())?.values)?;
-                    have = Some(version);
-                }
-                ParamsPoll::Unchanged => {}
-                ParamsPoll::Closed => return Ok(k),
-            }
+            return Ok(k);
         }
         let mut policy = EpsilonGreedy { q: &mut q, epsilon };
         let unroll = collector.collect(&mut policy, &mut rng, c.unroll_length, actor, have.unwrap_or(0))?;

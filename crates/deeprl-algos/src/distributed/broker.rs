@@ -306,6 +306,13 @@ pub struct RedisLearner {
     reader: Option<(Receiver<Read>, Arc<AtomicBool>)>,
 }
 
+/// The parameters and their version, written together (`MULTI`).
+fn params_pipe(settings: &BrokerSettings, version: u64, bytes: &[u8]) -> redis::Pipeline {
+    let mut pipe = redis::pipe();
+    pipe.atomic().set(settings.key("params"), bytes).set(settings.key("params_version"), version);
+    pipe
+}
+
 /// What the reader thread hands the learner.
 enum Read {
     Entries(Vec<Delivery>),
@@ -314,8 +321,9 @@ enum Read {
     Failed(HarnessError),
 }
 
-/// Reads the run's stream in a thread of its own, so the round trip overlaps the learner's
-/// update instead of adding to it; at most `ahead` reads wait in the channel.
+/// Reads the run's stream in a thread of its own, `count` entries at a time, so the round trip
+/// overlaps the learner's update instead of adding to it; at most two reads wait in the
+/// channel.
 fn spawn_reader(settings: &BrokerSettings, consumer: String, count: usize) -> (Receiver<Read>, Arc<AtomicBool>) {
     let (tx, rx) = sync_channel::<Read>(2);
     let stop = Arc::new(AtomicBool::new(false));
@@ -451,7 +459,6 @@ impl RedisLearner {
     fn setup(&mut self) -> Result<()> {
         let s = &self.link.settings;
         let (stream, spec_key, state) = (s.key("experience"), s.key("spec"), s.key("state"));
-        let (params_key, version_key) = (s.key("params"), s.key("params_version"));
         let spec_json = self.spec_json.clone();
         self.link.run("publishing the run spec", |c| {
             redis::pipe().atomic().set(&spec_key, &spec_json).set(&state, "running").exec(c)
@@ -463,9 +470,8 @@ impl RedisLearner {
             }
         })?;
         if let Some((version, bytes)) = &self.last_params {
-            self.link.run("publishing parameters", |c| {
-                redis::pipe().atomic().set(&params_key, bytes.as_slice()).set(&version_key, *version).exec(c)
-            })?;
+            let pipe = params_pipe(&self.link.settings, *version, bytes);
+            self.link.run("publishing parameters", |c| pipe.exec(c))?;
         }
         Ok(())
     }
@@ -560,9 +566,7 @@ impl LearnerTransport for RedisLearner {
     }
 
     fn publish(&mut self, version: u64, bytes: Vec<u8>) -> Result<()> {
-        let (params, version_key) = (self.link.settings.key("params"), self.link.settings.key("params_version"));
-        let mut pipe = redis::pipe();
-        pipe.atomic().set(&params, bytes.as_slice()).set(&version_key, version);
+        let pipe = params_pipe(&self.link.settings, version, &bytes);
         // Not waiting for the reply: the learner goes on to its next update at once.
         self.link.post("publishing parameters", &pipe)?;
         self.last_params = Some((version, bytes));
@@ -598,12 +602,14 @@ pub struct RedisActor {
     done: bool,
 }
 
-/// Returns `{version, parameters}` when the published version differs from `ARGV[1]`, else
-/// nothing: an actor's send fetches new parameters in the same round trip, and only then.
-const FETCH_IF_NEWER: &str = r"
+/// Returns `{version}`, or `{version, parameters}` when the published version differs from
+/// `ARGV[1]` (nothing before the first publication): an actor's send polls the version and
+/// fetches new parameters in the same round trip, the parameters only when they changed.
+const POLL_PARAMS: &str = r"
 local v = redis.call('GET', KEYS[1])
-if v and v ~= ARGV[1] then return {v, redis.call('GET', KEYS[2])} end
-return false
+if not v then return {} end
+if v ~= ARGV[1] then return {v, redis.call('GET', KEYS[2])} end
+return {v}
 ";
 
 impl RedisActor {
@@ -646,7 +652,7 @@ impl ActorTransport for RedisActor {
         let (stream, state, version_key) = (s.key("experience"), s.key("state"), s.key("params_version"));
         let (max_len, cap) = (s.max_len, 2 * s.max_len);
         let (params_key, have) = (s.key("params"), self.have.map_or(String::new(), |h| h.to_string()));
-        let (_, len, run_state, version, fetched): (Value, usize, Option<String>, Option<u64>, Value) =
+        let (_, len, run_state, polled): (Value, usize, Option<String>, Value) =
             self.link.run("sending an unroll", |c| {
                 redis::pipe()
                     .cmd("XADD")
@@ -660,20 +666,23 @@ impl ActorTransport for RedisActor {
                     .cmd("XLEN")
                     .arg(&stream)
                     .get(&state)
-                    .get(&version_key)
                     .cmd("EVAL")
-                    .arg(FETCH_IF_NEWER)
+                    .arg(POLL_PARAMS)
                     .arg(2)
                     .arg(&version_key)
                     .arg(&params_key)
                     .arg(&have)
                     .query(c)
             })?;
-        if let Value::Array(pair) = &fetched
-            && let [v, p] = pair.as_slice()
-            && let (Some(v), Some(p)) = (bytes_of(v), bytes_of(p))
-            && let Some(v) = std::str::from_utf8(&v).ok().and_then(|v| v.parse::<u64>().ok())
-        {
+        let polled = match &polled {
+            Value::Array(items) => items.as_slice(),
+            _ => &[],
+        };
+        let version = polled
+            .first()
+            .and_then(bytes_of)
+            .and_then(|v| std::str::from_utf8(&v).ok().and_then(|v| v.parse::<u64>().ok()));
+        if let (Some(v), Some(p)) = (version, polled.get(1).and_then(bytes_of)) {
             self.fetched = Some((v, Arc::new(p)));
         }
         self.seen_version = version;

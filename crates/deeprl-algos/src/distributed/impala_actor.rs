@@ -2,8 +2,6 @@
 //! unroll with them, send it; the same loop in an in-process thread and in a `deeprl actor`
 //! process. The learner is [`super::impala`].
 
-use std::time::Duration;
-
 use deeprl_core::seeding::{SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_nn::Activation;
@@ -11,8 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::common::schedule::{ScheduleKind, check_schedule};
-use crate::distributed::message::Params;
-use crate::distributed::transport::{ActorTransport, ParamsPoll};
+use crate::distributed::transport::{ActorTransport, refresh_params};
 use crate::distributed::unroll::UnrollCollector;
 use crate::harness::{AlgoConfig, Result};
 use crate::nets::actor_critic::{ActorCritic, NetSpec, PolicyHead};
@@ -190,21 +187,9 @@ pub fn run_actor(setup: &ActorSetup, transport: &mut dyn ActorTransport, max_unr
             Some((first, per_update)) => first + (sent / per_update.max(1) as u64).saturating_sub(c.policy_lag as u64),
             None => 0,
         };
-        while have.is_none_or(|h| h < at_least) {
-            match transport.params(have, at_least, Duration::from_millis(200))? {
-                ParamsPoll::New(version, bytes) => {
-                    net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
-                    have = Some(version);
-                }
-                ParamsPoll::Unchanged => {}
-                ParamsPoll::Closed => return Ok(sent),
-            }
-        }
-        if setup.lockstep.is_none()
-            && let ParamsPoll::New(version, bytes) = transport.params(have, 0, Duration::ZERO)?
-        {
-            net.set_flat_params(&Params::decode(&bytes, n_params)?.values)?;
-            have = Some(version);
+        let newest = setup.lockstep.is_none();
+        if !refresh_params(transport, &mut have, at_least, newest, n_params, |p| net.set_flat_params(p))? {
+            return Ok(sent);
         }
         let version = have.unwrap_or(0);
         let unroll = collector.collect(&mut net, &mut rng, c.unroll_length, setup.actor, version)?;

@@ -11,6 +11,7 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, SyncSender, channel, sync_channel};
 use std::time::Duration;
 
+use crate::distributed::message::Params;
 use crate::harness::{HarnessError, Result};
 
 /// A message as the learner receives it, with the id to acknowledge it by.
@@ -57,6 +58,38 @@ pub trait ActorTransport: Send {
     /// actor asking for `at_least` gets exactly that version, so in-process runs are
     /// reproducible); a broker hands out the newest.
     fn params(&mut self, have: Option<u64>, at_least: u64, timeout: Duration) -> Result<ParamsPoll>;
+}
+
+/// Brings an actor's parameters up to date before its next message: with `newest` (a remote
+/// actor) takes the newest published version; then waits until it has at least `at_least`
+/// (in-process lockstep: exactly that version). `set` receives each new flat parameter
+/// vector of `n_params` values. `Ok(false)`: the learner is gone for good.
+pub fn refresh_params(
+    transport: &mut dyn ActorTransport,
+    have: &mut Option<u64>,
+    at_least: u64,
+    newest: bool,
+    n_params: usize,
+    mut set: impl FnMut(&[f32]) -> Result<()>,
+) -> Result<bool> {
+    if newest
+        && have.is_some()
+        && let ParamsPoll::New(version, bytes) = transport.params(*have, 0, Duration::ZERO)?
+    {
+        set(&Params::decode(&bytes, n_params)?.values)?;
+        *have = Some(version);
+    }
+    while have.is_none_or(|h| h < at_least) {
+        match transport.params(*have, at_least, Duration::from_millis(200))? {
+            ParamsPoll::New(version, bytes) => {
+                set(&Params::decode(&bytes, n_params)?.values)?;
+                *have = Some(version);
+            }
+            ParamsPoll::Unchanged => {}
+            ParamsPoll::Closed => return Ok(false),
+        }
+    }
+    Ok(true)
 }
 
 /// A parameters message with its version, shared by every actor it is sent to.

@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
-use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, BrokerSettings, Impala, ImpalaConfig};
+use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, BrokerSettings, Impala, ImpalaConfig, R2d2, R2d2Config};
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
 use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
@@ -211,6 +211,23 @@ static ALGORITHMS: &[AlgoEntry] = &[
             )
         },
         load: |dir, env| Ok(Box::new(Apex::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "r2d2",
+        description: "R2D2: recurrent Q on stored sequences with burn-in and value rescaling, Ape-X actors (notes §16)",
+        train: |req| {
+            let attach = |agent: R2d2, fresh: bool| match &req.broker {
+                Some(broker) => agent.connect_broker(broker, fresh, &broker_env_options(req)?),
+                None => Ok(agent),
+            };
+            train_with::<R2d2Config, R2d2>(
+                req,
+                "r2d2",
+                |config, env_fn, seed| attach(R2d2::from_factory(config, env_fn, seed)?, true),
+                |dir, env_fn| attach(R2d2::load_from_factory(dir, env_fn)?, false),
+            )
+        },
+        load: |dir, env| Ok(Box::new(R2d2::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "trpo",
@@ -441,9 +458,9 @@ pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
                 .into(),
         ));
     }
-    if request.broker.is_some() && !["impala", "a3c", "apex"].contains(&name.as_str()) {
+    if request.broker.is_some() && !["impala", "a3c", "apex", "r2d2"].contains(&name.as_str()) {
         return Err(HarnessError::InvalidArgument(format!(
-            "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala, a3c and apex learn \
+            "`{name}` trains in one process (`deeprl train {name}`); over a broker only impala, a3c, apex and r2d2 learn \
              (`deeprl learner impala`)"
         )));
     }

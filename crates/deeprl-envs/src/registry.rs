@@ -11,6 +11,7 @@
 //! file: id, one-line description, accepted options and a builder that turns
 //! [`EnvOptions`] into the environment (ending in [`finish`] to apply the time limit).
 
+use deeprl_core::wrappers::TransformObservation;
 use deeprl_core::{CoreError, Env, Result, Space};
 use serde::Serialize;
 
@@ -185,6 +186,21 @@ static REGISTRY: &[EnvEntry] = &[
         description: "CartPole with a 200-step limit",
         options: CARTPOLE_OPTIONS,
         build: |o, t| Ok(finish(CartPole::v0().with_sutton_barto_reward(o.bool_or("sutton_barto_reward", false)?), t)),
+    },
+    EnvEntry {
+        id: "CartPoleNoVel-v1",
+        description: "CartPole-v1 with both velocities hidden (always 0): a memory task (R2D2, recurrent policies)",
+        options: &[],
+        build: |_, t| {
+            // The velocities must be inferred from successive positions: a feed-forward policy
+            // sees an aliased state.
+            let env =
+                TransformObservation::with_space(CartPole::no_velocity(), CartPole::masked_velocity_space(), |o| {
+                    o[1] = 0.0;
+                    o[3] = 0.0;
+                })?;
+            Ok(finish(env, t))
+        },
     },
     EnvEntry {
         id: "Acrobot-v1",

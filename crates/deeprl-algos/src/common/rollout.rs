@@ -43,6 +43,11 @@ pub trait RolloutPolicy {
 
     /// The state values of `n` observations `obs [n × obs_dim]` into `values [n]`.
     fn values(&mut self, obs: &[f32], n: usize, values: &mut [f32]) -> Result<()>;
+
+    /// Told after each step of the distributed actors' collector which environments' episodes
+    /// ended (`ended [n]`), so a recurrent policy can reset their state; stateless policies
+    /// ignore it.
+    fn episodes_ended(&mut self, _ended: &[bool]) {}
 }
 
 /// Running observation normalisation `clip((obs − mean) / √(var + 1e-8), ±clip)`.

@@ -30,6 +30,8 @@ pub enum MessageKind {
     Gradients = 3,
     /// An Ape-X actor's prioritized transitions ([`super::transitions::Transitions`]).
     Transitions = 4,
+    /// An R2D2 actor's prioritized sequences ([`super::sequences::Sequences`]).
+    Sequences = 5,
 }
 
 pub(super) fn bad(what: impl Into<String>) -> HarnessError {

@@ -9,7 +9,9 @@
 //! - [`a3c`]: A3C, workers sending gradients;
 //! - [`apex`]: Ape-X's learner, a central prioritized replay fed by the ε-greedy actors of
 //!   [`apex_actor`] with their [`transitions`] and initial priorities;
-//! - [`remote`]: a `deeprl actor` process, for either.
+//! - [`r2d2`]: R2D2's learner, a recurrent Q-network trained on stored [`sequences`] (burn-in,
+//!   stored state, value rescaling) that the actors of [`r2d2_actor`] cut from their streams;
+//! - [`remote`]: a `deeprl actor` process, for any of them.
 
 pub mod a3c;
 pub mod apex;
@@ -18,7 +20,10 @@ pub mod broker;
 pub mod impala;
 pub mod impala_actor;
 pub mod message;
+pub mod r2d2;
+pub mod r2d2_actor;
 pub mod remote;
+pub mod sequences;
 pub mod transitions;
 pub mod transport;
 pub mod unroll;
@@ -28,4 +33,5 @@ pub use apex::{Apex, ApexConfig};
 pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
 pub use impala::{Impala, ImpalaConfig, UpdateStats};
 pub use impala_actor::{ActorSetup, run_actor};
+pub use r2d2::{R2d2, R2d2Config};
 pub use remote::run_remote_actor;

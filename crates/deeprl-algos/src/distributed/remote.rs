@@ -1,6 +1,7 @@
 //! A remote actor (`deeprl actor`): joins a run on a broker and works for its learner, as
 //! the learner's published spec says (an IMPALA actor sending unrolls, or an A3C worker
-//! sending gradients, or an Ape-X actor sending prioritized transitions).
+//! sending gradients, an Ape-X actor sending prioritized transitions, or an R2D2 actor
+//! sending prioritized sequences).
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -13,6 +14,7 @@ use crate::distributed::apex::{ApexConfig, run_apex_actor};
 use crate::distributed::broker::{BrokerSettings, RedisActor};
 use crate::distributed::impala::ImpalaConfig;
 use crate::distributed::impala_actor::run_actor;
+use crate::distributed::r2d2::{R2d2Config, run_r2d2_actor};
 use crate::harness::config::ConfigBuilder;
 use crate::harness::{HarnessError, Result};
 
@@ -64,8 +66,21 @@ pub fn run_remote_actor(
             );
             run_apex_actor(&config, &env_fn, actor, seed, None, &mut transport, max_messages)
         }
+        "r2d2" => {
+            let config: R2d2Config = ConfigBuilder::new()?.toml_str(&spec.config, source)?.build()?;
+            eprintln!(
+                "actor {actor}: R2D2 run `{}` on {}, {} envs × {} steps a message, sequences of {}, ε = {:.4}",
+                broker.run,
+                spec.env_id,
+                config.n_envs,
+                config.unroll_length,
+                config.sequence_length(),
+                config.actor_epsilon(actor)
+            );
+            run_r2d2_actor(&config, &env_fn, actor, seed, None, &mut transport, max_messages)
+        }
         other => Err(HarnessError::InvalidArgument(format!(
-            "run `{}` trains `{other}`, which has no remote actors (impala, a3c and apex do)",
+            "run `{}` trains `{other}`, which has no remote actors (impala, a3c, apex and r2d2 do)",
             broker.run
         ))),
     }

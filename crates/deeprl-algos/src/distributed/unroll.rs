@@ -18,6 +18,7 @@ pub struct UnrollCollector {
     flat_actions: Vec<f32>,
     env_actions: Vec<Action>,
     values: Vec<f32>,
+    ended: Vec<bool>,
     obs_dim: usize,
     act_dim: usize,
     sequence: u64,
@@ -34,6 +35,7 @@ impl UnrollCollector {
             flat_actions: vec![0.0; n * act_dim],
             env_actions: Vec::with_capacity(n),
             values: vec![0.0; n],
+            ended: Vec::with_capacity(n),
             obs_dim,
             act_dim,
             sequence: 0,
@@ -90,6 +92,9 @@ impl UnrollCollector {
             actions_from_flat(self.venv.action_space(), &self.flat_actions, &mut self.env_actions)?;
             let batch = self.venv.step(&self.env_actions)?;
             self.obs.copy_from_slice(batch.obs());
+            self.ended.clear();
+            self.ended.extend((0..n).map(|i| batch.terminated()[i] || batch.truncated()[i]));
+            policy.episodes_ended(&self.ended);
             for i in 0..n {
                 let (term, trunc) = (batch.terminated()[i], batch.truncated()[i]);
                 u.rewards.push(batch.rewards()[i] as f32);

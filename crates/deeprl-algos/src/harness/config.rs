@@ -365,6 +365,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("impala", include_str!("../../../../zoo/impala.toml")),
     ("a3c", include_str!("../../../../zoo/a3c.toml")),
     ("apex", include_str!("../../../../zoo/apex.toml")),
+    ("r2d2", include_str!("../../../../zoo/r2d2.toml")),
 ];
 
 /// Parses a zoo file: one table per environment id. `source` names the file in errors.

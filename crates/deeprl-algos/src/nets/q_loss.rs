@@ -94,3 +94,19 @@ pub fn q_loss_and_gradient(
     }
     total / batch.max(1) as f64
 }
+
+/// R2D2's invertible value rescaling `h(x) = sign(x)(√(|x| + 1) − 1) + εx` (Kapturowski et al.,
+/// 2019, after Pohlen et al., 2018): targets become `h(R + γ^k h⁻¹(Q'))`, so one learning rate
+/// fits returns of very different scales.
+pub fn value_rescale(x: f32, epsilon: f32) -> f32 {
+    let x = f64::from(x);
+    (x.signum() * ((x.abs() + 1.0).sqrt() - 1.0) + f64::from(epsilon) * x) as f32
+}
+
+/// The inverse of [`value_rescale`]: `h⁻¹(x) = sign(x)·(((√(1 + 4ε(|x| + 1 + ε)) − 1) / 2ε)² − 1)`,
+/// and `sign(x)·((|x| + 1)² − 1)` for `ε = 0`.
+pub fn value_rescale_inv(x: f32, epsilon: f32) -> f32 {
+    let (x, e) = (f64::from(x), f64::from(epsilon));
+    let root = if e > 0.0 { ((1.0 + 4.0 * e * (x.abs() + 1.0 + e)).sqrt() - 1.0) / (2.0 * e) } else { x.abs() + 1.0 };
+    (x.signum() * (root * root - 1.0)) as f32
+}

@@ -63,11 +63,12 @@ const CASES: &[Case] = &[
     case("impala", "CartPole-v1", 4096, &[]),
     case("a3c", "CartPole-v1", 4096, &[]),
     case("apex", "CartPole-v1", 4096, &[]),
+    case("r2d2", "CartPoleNoVel-v1", 4096, &[]),
 ];
 
-/// Algorithms whose resume restarts the environments (the actors and workers of IMPALA, A3C
-/// and Ape-X own them): resumed, but not compared bit for bit.
-const APPROXIMATE_RESUME: &[&str] = &["impala", "a3c", "apex"];
+/// Algorithms whose resume restarts the environments (the actors and workers of IMPALA, A3C,
+/// Ape-X and R2D2 own them): resumed, but not compared bit for bit.
+const APPROXIMATE_RESUME: &[&str] = &["impala", "a3c", "apex", "r2d2"];
 
 /// Algorithms that read demonstrations, and the config key naming the file.
 fn demo_key(algo: &str) -> Option<&'static str> {

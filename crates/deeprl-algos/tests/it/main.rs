@@ -27,6 +27,7 @@ mod planning;
 mod ppo;
 mod ppo_acrobot;
 mod ppo_hopper;
+mod r2d2;
 mod reinforce;
 mod sac;
 mod soft_q;

@@ -1,5 +1,6 @@
-//! Replay buffers (notes §7.1): a uniform ring buffer, an n-step buffer (§7.4) and a
-//! prioritized buffer (Schaul et al., 2016) over a sum-tree.
+//! Replay buffers (notes §7.1): a uniform ring buffer, an n-step buffer (§7.4), a
+//! prioritized buffer (Schaul et al., 2016) over a sum-tree, and a prioritized buffer of
+//! fixed-length sequences (R2D2's replay).
 //!
 //! Storage is preallocated and columnar: observations, next observations, actions
 //! (the flat f32 encoding of [`crate::Action`], a discrete action as its index), rewards
@@ -11,12 +12,16 @@
 //! size, sampling allocates nothing. Every random choice draws from the caller's RNG.
 
 mod nstep;
+mod priorities;
 mod prioritized;
+mod sequence;
 mod sum_tree;
 mod uniform;
 
 pub use nstep::{NStepConfig, NStepReplayBuffer};
-pub use prioritized::{PrioritizedConfig, PrioritizedReplayBuffer};
+pub use priorities::PrioritizedConfig;
+pub use prioritized::PrioritizedReplayBuffer;
+pub use sequence::SequenceReplayBuffer;
 pub use sum_tree::{MinTree, SumTree};
 pub use uniform::ReplayBuffer;
 

@@ -1,10 +1,11 @@
 //! Replay buffers: ring wrap-around, n-step targets on a hand trajectory, sum-tree
-//! queries, and prioritized sampling against its defining probabilities.
+//! queries, and prioritized sampling (transitions and sequences) against its defining
+//! probabilities.
 
 use deeprl_core::CoreError;
 use deeprl_core::buffers::{
-    Batch, MinTree, NStepConfig, NStepReplayBuffer, PrioritizedConfig, PrioritizedReplayBuffer, ReplayBuffer, SumTree,
-    Transition, TransitionBatch,
+    Batch, MinTree, NStepConfig, NStepReplayBuffer, PrioritizedConfig, PrioritizedReplayBuffer, ReplayBuffer,
+    SequenceReplayBuffer, SumTree, Transition, TransitionBatch,
 };
 use deeprl_core::seeding::rng_from_seed;
 use rand::RngExt;
@@ -503,4 +504,52 @@ fn transitions_with_their_own_priority_and_discount_are_sampled_by_that_priority
     // A buffer without stored discounts refuses.
     let mut plain = PrioritizedReplayBuffer::new(4, 1, 1, config).unwrap();
     assert!(plain.add_with_priority(&step(&[1.0], &[1.0], 0.0, false, false), 0.5, 0.1).is_err());
+}
+
+#[test]
+fn sequence_replay_samples_by_priority_and_overwrites_the_oldest() {
+    let (alpha, epsilon, beta) = (0.6, 0.01, 0.5);
+    let config = PrioritizedConfig { alpha, beta, epsilon };
+    let mut replay = SequenceReplayBuffer::new(8, 3, config).unwrap();
+    for (i, &td) in TD_ERRORS.iter().enumerate() {
+        let v = i as f32;
+        assert_eq!(replay.add(&[v, v + 0.5, -v], td).unwrap(), i);
+    }
+    assert_eq!(replay.len(), 8);
+    assert_eq!(replay.record(3).unwrap(), [3.0, 3.5, -3.0]);
+    let expected = probabilities(alpha, epsilon);
+    let (mut indices, mut weights) = (Vec::new(), Vec::new());
+    let mut counts = [0usize; 8];
+    let mut rng = rng_from_seed(7);
+    let (batches, batch_size) = (200, 100);
+    let max_weight = (0..8).map(|i| (8.0 * expected[i]).powf(-beta)).fold(0.0, f64::max);
+    for _ in 0..batches {
+        replay.sample_into(batch_size, &mut rng, &mut indices, &mut weights).unwrap();
+        assert_eq!((indices.len(), weights.len()), (batch_size, batch_size));
+        for (&i, &w) in indices.iter().zip(&weights) {
+            counts[i] += 1;
+            assert!((f64::from(w) - (8.0 * expected[i]).powf(-beta) / max_weight).abs() < 1e-5);
+        }
+    }
+    let draws = (batches * batch_size) as f64;
+    let chi_square: f64 =
+        counts.iter().zip(&expected).map(|(&o, &p)| (o as f64 - draws * p).powi(2) / (draws * p)).sum();
+    assert!(chi_square < 24.322, "χ² = {chi_square}, counts {counts:?}");
+
+    // Full: the next record replaces slot 0, with its own priority.
+    assert_eq!(replay.add(&[9.0, 9.5, -9.0], 0.0).unwrap(), 0);
+    assert_eq!(replay.record(0).unwrap(), [9.0, 9.5, -9.0]);
+    assert!((replay.priority(0).unwrap() - epsilon.powf(alpha)).abs() < 1e-12);
+    replay.update_priorities(&[0], &[3.0]).unwrap();
+    assert!((replay.priority(0).unwrap() - 3.01f64.powf(alpha)).abs() < 1e-9);
+
+    // Bad input changes nothing.
+    assert!(matches!(replay.add(&[1.0, 2.0], 1.0), Err(CoreError::Shape(_))));
+    assert!(matches!(replay.add(&[1.0, f32::NAN, 0.0], 1.0), Err(CoreError::InvalidArgument(_))));
+    assert!(matches!(replay.add(&[1.0, 2.0, 0.0], f32::INFINITY), Err(CoreError::InvalidArgument(_))));
+    assert!(replay.update_priorities(&[8], &[1.0]).is_err());
+    assert!(replay.update_priorities(&[1], &[f32::NAN]).is_err());
+    assert_eq!(replay.record(1).unwrap(), [1.0, 1.5, -1.0]);
+    assert!(SequenceReplayBuffer::new(0, 3, config).is_err());
+    assert!(SequenceReplayBuffer::new(4, 3, PrioritizedConfig { alpha: 2.0, ..config }).is_err());
 }

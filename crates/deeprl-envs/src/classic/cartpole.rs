@@ -78,6 +78,23 @@ impl CartPole {
         })
     }
 
+    /// The dynamics of `CartPole-v1` under the id `CartPoleNoVel-v1` (500 steps, threshold 475),
+    /// for the registry's velocity-masked task ([`Self::masked_velocity_space`]).
+    pub fn no_velocity() -> Self {
+        Self::with_spec(EnvSpec {
+            id: "CartPoleNoVel-v1".into(),
+            max_episode_steps: Some(500),
+            reward_threshold: Some(475.0),
+        })
+    }
+
+    /// The observation space of `CartPoleNoVel-v1`: position and angle as in `CartPole-v1`,
+    /// both velocities always 0.
+    pub fn masked_velocity_space() -> Space {
+        let high = [(Self::X_THRESHOLD * 2.0) as f32, 0.0, (Self::THETA_THRESHOLD * 2.0) as f32, 0.0];
+        Space::Box(BoxSpace::new(high.iter().map(|h| -h).collect(), high.to_vec()))
+    }
+
     fn with_spec(spec: EnvSpec) -> Self {
         let high =
             [(Self::X_THRESHOLD * 2.0) as f32, f32::INFINITY, (Self::THETA_THRESHOLD * 2.0) as f32, f32::INFINITY];

@@ -245,6 +245,9 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 train("a2c", "CartPole-v1", Some(frames), None, returns(475.0)),
                 train("a3c", "CartPole-v1", Some(frames), None, returns(475.0)),
                 train("apex", "CartPole-v1", Some(250_000), None, returns(475.0)),
+                // The memory task: R2D2 against a feed-forward DQN (its defaults; no preset there).
+                train("r2d2", "CartPoleNoVel-v1", Some(150_000), None, returns(400.0)),
+                train("dqn", "CartPoleNoVel-v1", Some(150_000), None, returns(400.0)),
             ]
         }
         "mujoco" => {

@@ -71,7 +71,7 @@ def test_a_python_learner_learns_from_python_actors_over_redis(redis_url, tmp_pa
 def test_bad_broker_arguments_are_value_errors():
     with pytest.raises(ValueError, match="password"):
         deeprl.train("impala", env="CartPole-v1", steps=1000, redis="redis://learner.invalid:6379")
-    with pytest.raises(ValueError, match="only impala, a3c and apex"):
+    with pytest.raises(ValueError, match="only impala, a3c, apex and r2d2"):
         deeprl.train("ppo", env="CartPole-v1", steps=1000, redis="redis://127.0.0.1:1")
     with pytest.raises(ValueError, match="max_len"):
         deeprl.train("impala", env="CartPole-v1", redis="redis://127.0.0.1:1", max_len=0)

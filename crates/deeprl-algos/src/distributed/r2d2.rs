@@ -38,13 +38,10 @@ use crate::distributed::sequences::{Sequences, sequence_priority, sequence_targe
 use crate::distributed::transport::{LearnerTransport, with_in_process_actors};
 use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::error::check_finite;
+use crate::harness::error::with_context as nn;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::qnet::argmax;
 use crate::nets::recurrent_q::RecurrentQNet;
-
-fn nn<T, E: std::error::Error + Send + Sync + 'static>(what: &str, r: std::result::Result<T, E>) -> Result<T> {
-    r.map_err(|e| HarnessError::algorithm(what, e))
-}
 
 /// Training figures of one gradient step.
 #[derive(Clone, Copy, Debug, Default)]

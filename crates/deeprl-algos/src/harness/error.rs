@@ -126,6 +126,14 @@ impl HarnessError {
     }
 }
 
+/// `r` with its error wrapped as [`HarnessError::Algorithm`], naming what was being done.
+pub fn with_context<T, E: std::error::Error + Send + Sync + 'static>(
+    what: &str,
+    r: std::result::Result<T, E>,
+) -> Result<T> {
+    r.map_err(|e| HarnessError::algorithm(what, e))
+}
+
 /// The divergence guard of every gradient learner: `Err(Diverged)` unless `value` is finite.
 pub fn check_finite(what: &str, value: f64, step: u64) -> Result<()> {
     if value.is_finite() { Ok(()) } else { Err(HarnessError::Diverged { step, what: format!("{what} = {value}") }) }

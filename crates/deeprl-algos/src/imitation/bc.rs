@@ -43,13 +43,9 @@ use crate::common::EnvFn;
 use crate::common::demonstrations::{Demonstrations, space_from_json, space_to_json};
 use crate::common::expert::ExpertLogProb;
 use crate::harness::config::{ConfigBuilder, config_to_toml};
+use crate::harness::error::with_context as nn;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::policy::{PolicyNet, PolicySnapshot};
-
-/// Wraps a network-layer error with what was being done.
-fn nn<T, E: std::error::Error + Send + Sync + 'static>(what: &str, r: std::result::Result<T, E>) -> Result<T> {
-    r.map_err(|e| HarnessError::algorithm(what, e))
-}
 
 /// The likelihood model behaviour cloning fits.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -33,9 +33,11 @@
 pub mod bc;
 pub mod cue_memory;
 pub mod dagger;
+pub mod discriminator;
 pub mod gail;
 pub mod gcl;
 pub mod imitation_reward;
+pub mod policy_learner;
 pub mod tightrope;
 
 pub use crate::common::demonstrations::{

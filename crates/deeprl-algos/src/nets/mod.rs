@@ -2,22 +2,29 @@
 //!
 //! - [`actor_critic`]: [`ActorCritic`], the policy and value MLPs of the on-policy family (PPO,
 //!   A2C, TRPO/NPG, online actor-critic, GAIL, GCL) on the fused fast path;
+//! - [`natural_gradient`]: Fisher-vector products, conjugate gradient and the trust-region
+//!   step of TRPO/NPG on an [`ActorCritic`]'s policy;
 //! - [`critic`]: the off-policy pieces (Q-network construction and input layout, Bellman
 //!   targets, clipped double Q, losses and their gradients, the input gradient through a
 //!   critic, Polyak averaging, twin critics side by side);
 //! - [`qnet`]: [`QNetwork`], `Q(s, ·)` for discrete actions (MLP or CNN, optional dueling
 //!   head), and [`q_loss`], the TD targets and losses on it (DQN, soft Q, FQI, Ape-X);
 //! - [`recurrent_q`]: [`RecurrentQNet`], a GRU and an MLP head `Q(h_t, ·)` on candle (R2D2);
+//! - [`squashed_gaussian`]: SAC's tanh-squashed Gaussian (and gSDE) sample, log-probability
+//!   and gradients on host arrays;
 //! - [`policy`]: [`PolicyNet`] (MLP + categorical or diagonal-Gaussian head) and [`ValueNet`] on
 //!   candle, with their host snapshots for allocation-free rollouts (REINFORCE, behaviour
 //!   cloning).
 
 pub mod actor_critic;
+pub mod actor_critic_loss;
 pub mod critic;
+pub mod natural_gradient;
 pub mod policy;
 pub mod q_loss;
 pub mod qnet;
 pub mod recurrent_q;
+pub mod squashed_gaussian;
 
 pub use actor_critic::{ActorCritic, NetSpec, PolicyHead};
 pub use policy::{PolicyNet, PolicySnapshot, ValueNet, ValueSnapshot};

@@ -26,12 +26,8 @@ use deeprl_nn::fast::{FastMlp, Workspace};
 use deeprl_nn::{ActionDistribution, Activation, Categorical, DiagGaussian, Mlp, MlpConfig, MlpInit, ParamStore};
 use rand::RngExt;
 
+use crate::harness::error::with_context as nn;
 use crate::harness::{HarnessError, Result};
-
-/// Wraps a network-layer error with what was being done.
-fn nn<T>(what: &str, r: std::result::Result<T, impl std::error::Error + Send + Sync + 'static>) -> Result<T> {
-    r.map_err(|e| HarnessError::algorithm(what, e))
-}
 
 /// The distribution family a [`PolicyNet`] outputs.
 #[derive(Clone, Debug)]

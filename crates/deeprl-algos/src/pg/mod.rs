@@ -2,6 +2,7 @@
 
 pub mod a2c;
 pub mod online_ac;
+pub mod policy_gradient;
 pub mod ppo;
 pub mod reinforce;
 pub mod trpo;

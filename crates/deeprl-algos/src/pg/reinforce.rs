@@ -35,6 +35,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::error::with_context as nn;
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::policy::{PolicyNet, PolicySnapshot, ValueNet};
 
@@ -222,68 +223,11 @@ struct EnvTrace {
     bootstrap_at: Vec<(usize, Vec<f32>)>,
 }
 
-/// Discounted rewards-to-go over steps split into episodes by `ends`: G_t = r_t + γ·G_{t+1}
-/// inside an episode and G_t = r_t + γ·bootstrap_t at its last step (eq. 19 with eq. 46).
-pub fn rewards_to_go(rewards: &[f32], ends: &[bool], bootstrap: &[f32], gamma: f32, out: &mut [f32]) {
-    let mut next = 0.0f32;
-    for t in (0..rewards.len()).rev() {
-        let tail = if ends[t] { bootstrap[t] } else { next };
-        next = rewards[t] + gamma * tail;
-        out[t] = next;
-    }
-}
-
-/// Sets every step's weight to the return of its whole episode, i.e. the reward-to-go of the
-/// episode's first step (the plain estimator, eq. 16).
-pub fn episode_returns(returns_to_go: &[f32], ends: &[bool], out: &mut [f32]) {
-    let mut start = 0;
-    for t in 0..returns_to_go.len() {
-        if ends[t] || t + 1 == returns_to_go.len() {
-            let total = returns_to_go[start];
-            out[start..=t].fill(total);
-            start = t + 1;
-        }
-    }
-}
-
-/// Per-decision importance weights for off-policy epochs (§4.4, eq. 26): within each episode,
-/// w_t = min(Π_{t'≤t} π_θ(a_t'|s_t') / π_old(a_t'|s_t'), `clip`), from the log-probabilities of
-/// the current and the behaviour policy; the product restarts after every episode end.
-pub fn per_decision_weights(log_new: &[f32], log_old: &[f32], ends: &[bool], clip: f64, out: &mut [f32]) {
-    let log_clip = clip.ln();
-    let mut log_w = 0.0f64;
-    for t in 0..out.len() {
-        log_w += f64::from(log_new[t]) - f64::from(log_old[t]);
-        out[t] = log_w.min(log_clip).exp() as f32;
-        if ends[t] {
-            log_w = 0.0;
-        }
-    }
-}
-
-/// The weighted-likelihood pseudo-loss (eq. 27, negated for descent):
-/// L = −(1/B) Σ_t c_t log π(a_t|s_t), whose gradient is −(1/B) Σ_t c_t ∇ log π(a_t|s_t).
-/// `coefficients` are the advantages (times importance weights in off-policy epochs).
-pub fn pseudo_loss(log_probs: &Tensor, coefficients: &[f32]) -> Result<Tensor> {
-    let b = coefficients.len();
-    if log_probs.dims() != [b] {
-        return Err(HarnessError::InvalidArgument(format!(
-            "pseudo_loss: log-probabilities of shape {:?} for {b} coefficients",
-            log_probs.dims()
-        )));
-    }
-    let c = nn("pseudo-loss", Tensor::from_slice(coefficients, b, log_probs.device()))?;
-    let weighted = nn("pseudo-loss", log_probs * &c)?;
-    nn("pseudo-loss", weighted.mean_all().and_then(|m| m.neg()))
-}
+pub use crate::pg::policy_gradient::{episode_returns, per_decision_weights, pseudo_loss, rewards_to_go};
 
 /// A 1-D tensor from the network layer, copied to the host.
 fn to_host(what: &str, t: deeprl_nn::Result<Tensor>) -> Result<Vec<f32>> {
     nn(what, nn(what, t)?.to_vec1())
-}
-
-fn nn<T>(what: &str, r: std::result::Result<T, impl std::error::Error + Send + Sync + 'static>) -> Result<T> {
-    r.map_err(|e| HarnessError::algorithm(what, e))
 }
 
 /// Mirrors the parameters of `store` in a flat vector updated by a flat Adam (whose moments a

@@ -16,6 +16,8 @@
 //! command).
 
 pub mod collocation;
+pub mod collocation_mpc;
+pub mod collocation_settings;
 pub mod dynamics;
 pub mod ilqr;
 pub mod linalg;
@@ -30,7 +32,8 @@ use std::time::Instant;
 use deeprl_core::seeding::SeedSequence;
 use deeprl_core::{Action, CoreError, Env, Result, Space};
 
-pub use collocation::{Collocation, CollocationMpc, CollocationOptions, CollocationSummary};
+pub use collocation::{Collocation, CollocationOptions, CollocationSummary};
+pub use collocation_mpc::CollocationMpc;
 pub use dynamics::{
     CostDerivatives, DifferentiableDynamics, DynamicsModel, FiniteDifference, SimulatorModel, Transition,
 };

@@ -22,15 +22,13 @@ use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use deeprl_core::buffers::{
-    Batch, NStepConfig, NStepReplayBuffer, PrioritizedConfig, PrioritizedReplayBuffer, ReplayBuffer, Transition,
-};
+use deeprl_core::buffers::{Batch, Transition};
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
-use deeprl_core::{Action, Env, Space};
+use deeprl_core::{Action, Env};
 use deeprl_nn::candle_core::{Device, Tensor};
 use deeprl_nn::checkpoint::tensors_from_safetensors;
-use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
+use deeprl_nn::{AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
@@ -41,191 +39,7 @@ use crate::nets::q_loss::td_target_rows;
 pub use crate::nets::q_loss::{QLoss, greedy_next_values, huber, huber_grad, q_loss_and_gradient, td_targets};
 use crate::nets::qnet::{EncoderKind, FlushSubnormals, QNetSpec, QNetwork, argmax};
 
-/// How the bootstrap action of the target is chosen and evaluated (notes §7.3).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DoubleQ {
-    /// `y = r + γ max_a' Q_φ'(s', a')`: the target network selects and evaluates.
-    #[default]
-    None,
-    /// `y = r + γ Q_φ'(s', argmax_a' Q_φ(s', a'))`: the online network selects, the target
-    /// network evaluates (double DQN).
-    Target,
-    /// Two networks A and B trained in turn, `Q_A ← r + γ Q_B'(s', argmax Q_A(s', ·))` and the
-    /// mirror update for B; actions are greedy in `Q_A + Q_B`. `Q_B'` is B's target copy,
-    /// updated like DQN's target: evaluating with the live B, as the notes write it, diverged
-    /// (Q-values growing without bound) at RL-Zoo step sizes on CartPole.
-    TwoNetwork,
-}
-
-/// How exploratory actions are drawn (notes §6.4).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Exploration {
-    /// Uniform with probability ε, else greedy.
-    #[default]
-    EpsilonGreedy,
-    /// `π(a|s) ∝ exp(Q(s, a) / T)`, the temperature T annealed like ε.
-    Boltzmann,
-}
-
-/// DQN hyperparameters; defaults are Stable-Baselines3's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DqnConfig {
-    /// Adam learning rate (at the start of training).
-    pub learning_rate: f64,
-    /// If set, the learning rate falls linearly from `learning_rate` to this value over the
-    /// budget, set once per training phase (RL-Zoo's `lin_` schedules); unset: constant.
-    pub learning_rate_end: Option<f64>,
-    /// Replay buffer capacity (transitions).
-    pub buffer_size: usize,
-    /// Environment steps of uniform random actions before learning starts.
-    pub learning_starts: u64,
-    /// Mini-batch size.
-    pub batch_size: usize,
-    /// Target update coefficient: `θ' ← (1 − τ)θ' + τθ` (1: hard copy).
-    pub tau: f64,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Environment steps between training phases.
-    pub train_freq: u64,
-    /// Gradient steps per training phase (−1: as many as environment steps collected).
-    pub gradient_steps: i64,
-    /// Environment steps between target-network updates.
-    pub target_update_interval: u64,
-    /// Fraction of the budget over which ε (or the temperature) falls to its final value.
-    pub exploration_fraction: f64,
-    /// Initial ε.
-    pub exploration_initial_eps: f64,
-    /// Final ε.
-    pub exploration_final_eps: f64,
-    /// Exploration rule.
-    pub exploration: Exploration,
-    /// Initial Boltzmann temperature.
-    pub boltzmann_initial_temperature: f64,
-    /// Final Boltzmann temperature.
-    pub boltzmann_final_temperature: f64,
-    /// Clip the global gradient norm to this (0 disables).
-    pub max_grad_norm: f64,
-    /// Regression loss.
-    pub loss: QLoss,
-    /// Huber threshold.
-    pub huber_delta: f64,
-    /// Double Q-learning variant.
-    pub double_q: DoubleQ,
-    /// Steps summed in the return before bootstrapping (1: one-step Q-learning).
-    pub n_steps: usize,
-    /// Prioritized experience replay.
-    pub prioritized_replay: bool,
-    /// Priority exponent α.
-    pub prioritized_alpha: f64,
-    /// Initial importance-sampling exponent β, annealed linearly to 1 over the budget.
-    pub prioritized_beta0: f64,
-    /// ε added to |δ| in priorities.
-    pub prioritized_eps: f64,
-    /// Dueling head `Q = V + A − mean A`.
-    pub dueling: bool,
-    /// Hidden widths of the MLP.
-    pub hidden_sizes: Vec<usize>,
-    /// Hidden activation of the MLP.
-    pub activation: Activation,
-    /// Observation encoder (`auto`: MLP for vectors, CNN for `[C, H, W]` images).
-    pub encoder: EncoderKind,
-}
-
-impl Default for DqnConfig {
-    fn default() -> Self {
-        Self {
-            learning_rate: 1e-4,
-            learning_rate_end: None,
-            buffer_size: 1_000_000,
-            learning_starts: 100,
-            batch_size: 32,
-            tau: 1.0,
-            gamma: 0.99,
-            train_freq: 4,
-            gradient_steps: 1,
-            target_update_interval: 10_000,
-            exploration_fraction: 0.1,
-            exploration_initial_eps: 1.0,
-            exploration_final_eps: 0.05,
-            exploration: Exploration::EpsilonGreedy,
-            boltzmann_initial_temperature: 1.0,
-            boltzmann_final_temperature: 0.01,
-            max_grad_norm: 10.0,
-            loss: QLoss::Huber,
-            huber_delta: 1.0,
-            double_q: DoubleQ::None,
-            n_steps: 1,
-            prioritized_replay: false,
-            prioritized_alpha: 0.6,
-            prioritized_beta0: 0.4,
-            prioritized_eps: 1e-6,
-            dueling: false,
-            hidden_sizes: vec![64, 64],
-            activation: Activation::Relu,
-            encoder: EncoderKind::Auto,
-        }
-    }
-}
-
-impl AlgoConfig for DqnConfig {
-    fn validate(&self) -> std::result::Result<(), String> {
-        let unit = |name: &str, v: f64| {
-            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("{name} must lie in [0, 1], got {v}")) }
-        };
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
-        }
-        if let Some(end) = self.learning_rate_end
-            && !(end.is_finite() && end >= 0.0)
-        {
-            return Err(format!("learning_rate_end must be finite and >= 0, got {end}"));
-        }
-        for (name, v) in [("buffer_size", self.buffer_size), ("batch_size", self.batch_size), ("n_steps", self.n_steps)]
-        {
-            if v == 0 {
-                return Err(format!("{name} must be at least 1"));
-            }
-        }
-        if self.train_freq == 0 || self.target_update_interval == 0 {
-            return Err("train_freq and target_update_interval must be at least 1".into());
-        }
-        if self.gradient_steps == 0 || self.gradient_steps < -1 {
-            return Err(format!("gradient_steps must be >= 1 or -1, got {}", self.gradient_steps));
-        }
-        unit("gamma", self.gamma)?;
-        unit("exploration_fraction", self.exploration_fraction)?;
-        unit("exploration_initial_eps", self.exploration_initial_eps)?;
-        unit("exploration_final_eps", self.exploration_final_eps)?;
-        unit("prioritized_alpha", self.prioritized_alpha)?;
-        unit("prioritized_beta0", self.prioritized_beta0)?;
-        if !(self.tau > 0.0 && self.tau <= 1.0) {
-            return Err(format!("tau must lie in (0, 1], got {}", self.tau));
-        }
-        for (name, v) in [
-            ("boltzmann_initial_temperature", self.boltzmann_initial_temperature),
-            ("boltzmann_final_temperature", self.boltzmann_final_temperature),
-            ("huber_delta", self.huber_delta),
-            ("prioritized_eps", self.prioritized_eps),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be finite and > 0, got {v}"));
-            }
-        }
-        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
-            return Err(format!("max_grad_norm must be finite and >= 0 (0 disables), got {}", self.max_grad_norm));
-        }
-        if self.hidden_sizes.contains(&0) {
-            return Err(format!("hidden_sizes must be positive, got {:?}", self.hidden_sizes));
-        }
-        if self.dueling && self.hidden_sizes.is_empty() && self.encoder == EncoderKind::Mlp {
-            return Err("dueling needs at least one hidden layer (hidden_sizes) to share".into());
-        }
-        Ok(())
-    }
-}
+pub use crate::value::dqn_config::{DoubleQ, DqnConfig, Exploration};
 
 // ---------------------------------------------------------------------------------------------
 // The update rule: the loss helpers live in `nets::q_loss`, shared with Ape-X.
@@ -306,134 +120,7 @@ const GROUP_ROWS: usize = 4096;
 /// Rows per target-network forward pass over a group (rounded down to whole mini-batches).
 const TARGET_CHUNK_ROWS: usize = 512;
 
-/// The three replay buffers behind one interface.
-#[derive(Debug)]
-enum Replay {
-    Uniform(ReplayBuffer),
-    NStep(NStepReplayBuffer),
-    Prioritized(PrioritizedReplayBuffer),
-}
-
-impl Replay {
-    fn new(config: &DqnConfig, obs_dim: usize) -> Result<Self> {
-        let capacity = config.buffer_size;
-        let n_step = NStepConfig { n: config.n_steps, gamma: config.gamma as f32, num_envs: 1 };
-        Ok(if config.prioritized_replay {
-            let per = PrioritizedConfig {
-                alpha: config.prioritized_alpha,
-                beta: config.prioritized_beta0,
-                epsilon: config.prioritized_eps,
-            };
-            if config.n_steps > 1 {
-                Replay::Prioritized(PrioritizedReplayBuffer::with_n_step(capacity, obs_dim, 1, per, n_step)?)
-            } else {
-                Replay::Prioritized(PrioritizedReplayBuffer::new(capacity, obs_dim, 1, per)?)
-            }
-        } else if config.n_steps > 1 {
-            Replay::NStep(NStepReplayBuffer::new(capacity, obs_dim, 1, n_step)?)
-        } else {
-            Replay::Uniform(ReplayBuffer::new(capacity, obs_dim, 1)?)
-        })
-    }
-
-    fn add(&mut self, t: &Transition<'_>) -> Result<()> {
-        match self {
-            Replay::Uniform(b) => b.add(t).map(|_| ()),
-            Replay::NStep(b) => b.add(0, t),
-            Replay::Prioritized(b) => b.add(0, t),
-        }
-        .map_err(HarnessError::from)
-    }
-
-    fn storage(&self) -> &ReplayBuffer {
-        match self {
-            Replay::Uniform(b) => b,
-            Replay::NStep(b) => b.storage(),
-            Replay::Prioritized(b) => b.storage(),
-        }
-    }
-
-    fn len(&self) -> usize {
-        match self {
-            Replay::Uniform(b) => b.len(),
-            Replay::NStep(b) => b.len(),
-            Replay::Prioritized(b) => b.len(),
-        }
-    }
-
-    fn sample_into(&self, batch_size: usize, rng: &mut DeepRng, batch: &mut Batch) -> Result<()> {
-        match self {
-            Replay::Uniform(b) => b.sample_into(batch_size, rng, batch),
-            Replay::NStep(b) => b.sample_into(batch_size, rng, batch),
-            Replay::Prioritized(b) => b.sample_into(batch_size, rng, batch),
-        }
-        .map_err(HarnessError::from)
-    }
-}
-
-/// How environment observations become network inputs: a copy for boxes, one-hot for
-/// discrete observations (tabular environments).
-#[derive(Clone, Debug, PartialEq)]
-enum ObsEncoding {
-    Flat { shape: Vec<usize> },
-    OneHot { n: usize },
-}
-
-impl ObsEncoding {
-    fn for_space(space: &Space, env_id: &str) -> Result<Self> {
-        match space {
-            Space::Box(b) => Ok(ObsEncoding::Flat { shape: b.shape.clone() }),
-            Space::Discrete(n) => Ok(ObsEncoding::OneHot { n: *n }),
-            other => Err(HarnessError::InvalidArgument(format!(
-                "DQN on {env_id}: observation space {other} is not supported (a Box or Discrete space is)"
-            ))),
-        }
-    }
-
-    fn shape(&self) -> Vec<usize> {
-        match self {
-            ObsEncoding::Flat { shape } => shape.clone(),
-            ObsEncoding::OneHot { n } => vec![*n],
-        }
-    }
-
-    fn dim(&self) -> usize {
-        self.shape().iter().product()
-    }
-
-    fn raw_dim(&self) -> usize {
-        match self {
-            ObsEncoding::Flat { shape } => shape.iter().product(),
-            ObsEncoding::OneHot { .. } => 1,
-        }
-    }
-
-    fn encode(&self, raw: &[f32], out: &mut [f32]) -> Result<()> {
-        match self {
-            ObsEncoding::Flat { .. } => {
-                if raw.len() != out.len() {
-                    return Err(HarnessError::InvalidArgument(format!(
-                        "DQN: observation of {} values, the network takes {}",
-                        raw.len(),
-                        out.len()
-                    )));
-                }
-                out.copy_from_slice(raw);
-            }
-            ObsEncoding::OneHot { n } => {
-                let index = raw.first().copied().unwrap_or(-1.0);
-                if raw.len() != 1 || !(index >= 0.0 && (index as usize) < *n && index.fract() == 0.0) {
-                    return Err(HarnessError::InvalidArgument(format!(
-                        "DQN: discrete observation {raw:?} is not an index in 0..{n}"
-                    )));
-                }
-                out.fill(0.0);
-                out[index as usize] = 1.0;
-            }
-        }
-        Ok(())
-    }
-}
+use crate::value::dqn_replay::{ObsEncoding, Replay};
 
 /// Buffers of one gradient step, allocated once.
 #[derive(Debug, Default)]
@@ -1146,7 +833,7 @@ pub fn checkpoint_tensors(dir: &Path) -> Result<BTreeMap<String, Tensor>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use deeprl_core::buffers::NStepReplayBuffer;
+    use deeprl_core::buffers::{NStepConfig, NStepReplayBuffer};
 
     #[test]
     fn huber_matches_hand_values_and_its_gradient_matches_finite_differences() {

@@ -10,6 +10,8 @@
 
 pub mod cem_q;
 pub mod dqn;
+pub mod dqn_config;
+mod dqn_replay;
 pub mod fqi;
 pub mod naf;
 pub use crate::nets::qnet;

@@ -1,6 +1,7 @@
-//! IMPALA across processes over a real Redis server (installed into `.deps/redis/` by
-//! `scripts/install-redis.sh`): each test starts its own server on a free loopback port with a
-//! password, runs `deeprl learner` and `deeprl actor` processes against it and stops it.
+//! IMPALA, A3C, Ape-X and R2D2 across processes over a real Redis server (installed into
+//! `.deps/redis/` by `scripts/install-redis.sh`): each test starts its own server on a free
+//! loopback port with a password, runs `deeprl learner` and `deeprl actor` processes against
+//! it and stops it.
 
 use std::io::Read;
 use std::net::TcpListener;
@@ -108,8 +109,12 @@ fn learner(run: &str, runs_dir: &Path, url: &str, extra: &[&str]) -> Child {
 }
 
 fn learner_of(algo: &str, run: &str, runs_dir: &Path, url: &str, extra: &[&str]) -> Child {
+    learner_on(algo, "CartPole-v1", run, runs_dir, url, extra)
+}
+
+fn learner_on(algo: &str, env: &str, run: &str, runs_dir: &Path, url: &str, extra: &[&str]) -> Child {
     let dir = runs_dir.to_str().expect("utf-8 temp path");
-    let mut args = vec!["learner", algo, "--env", "CartPole-v1", "--run", run, "--runs-dir", dir, "--quiet"];
+    let mut args = vec!["learner", algo, "--env", env, "--run", run, "--runs-dir", dir, "--quiet"];
     args.extend_from_slice(extra);
     deeprl_cmd(&args, url).spawn().expect("deeprl learner starts")
 }
@@ -238,6 +243,27 @@ fn apex_learns_cart_pole_from_the_prioritized_transitions_of_two_actor_processes
     }
     let (best, _) = metrics_of(&run_dir_of(&out));
     assert!(best >= 475.0, "Ape-X over Redis reached only {best} on CartPole-v1 in 250k frames");
+}
+
+#[test]
+fn r2d2_learns_the_memory_task_from_the_sequences_of_two_actor_processes() {
+    let server = RedisServer::start("r2d2");
+    let runs = temp("r2d2-redis-learn");
+    let url = server.url();
+    let extra = ["--steps", "60000", "--eval-every", "20000", "--eval-episodes", "20"];
+    let learner = learner_on("r2d2", "CartPoleNoVel-v1", "r2d2", &runs, &url, &extra);
+    let actors: Vec<Child> = (0..2).map(|i| actor("r2d2", i, &url)).collect();
+    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the R2D2 learner");
+    assert!(ok, "R2D2 learner failed\nstdout: {out}\nstderr: {err}");
+    for (i, a) in actors.into_iter().enumerate() {
+        let (ok, out, err) = finish(a, Duration::from_secs(30), "an R2D2 actor");
+        assert!(ok && out.contains("sent"), "actor {i} did not stop cleanly: {out} {err}");
+        assert!(err.contains("R2D2 run") && err.contains("sequences of 24"), "actor {i}: {err}");
+    }
+    // In-process the same budget reaches 194; a feed-forward DQN stays below 50 (algos tests).
+    let (best, dropped) = metrics_of(&run_dir_of(&out));
+    assert!(best >= 120.0, "R2D2 over Redis reached only {best} on CartPoleNoVel-v1 in 60k frames");
+    assert_eq!(dropped, 0.0, "the learner dropped well-formed sequences");
 }
 
 #[test]

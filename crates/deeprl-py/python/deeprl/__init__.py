@@ -248,7 +248,7 @@ def train(
     one. A space the algorithm cannot handle is a `ValueError`.
 
     With `redis="redis://:PASSWORD@HOST:PORT"` this process is the learner of run `run` on that
-    server (`deeprl learner`; impala, a3c and apex): actors join with `deeprl.actor(...)`,
+    server (`deeprl learner`; impala, a3c, apex and r2d2): actors join with `deeprl.actor(...)`,
     `deeprl actor`, or `deeprl.distributed.launch` on a Ray cluster."""
     factory = _python_env_factory(env)
     env_name = env if factory is None else "python"

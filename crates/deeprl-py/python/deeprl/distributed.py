@@ -20,7 +20,7 @@ from . import train as _train
 
 __all__ = ["launch"]
 
-DISTRIBUTED_ALGORITHMS = ("impala", "a3c", "apex")
+DISTRIBUTED_ALGORITHMS = ("impala", "a3c", "apex", "r2d2")
 
 
 def _ray() -> Any:

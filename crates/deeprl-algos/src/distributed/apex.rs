@@ -15,7 +15,6 @@
 
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Duration;
 
 use deeprl_core::Action;
 use deeprl_core::buffers::{Batch, PrioritizedConfig, PrioritizedReplayBuffer, Transition};
@@ -31,6 +30,7 @@ use crate::distributed::apex_actor::discrete_actions;
 pub use crate::distributed::apex_actor::{ApexConfig, run_apex_actor};
 use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::Params;
+use crate::distributed::replay_learner::{LoopSettings, Progress, ReplayLearner, StepStats, Stored, learn_from_replay};
 use crate::distributed::transitions::Transitions;
 use crate::distributed::transport::{LearnerTransport, with_in_process_actors};
 use crate::harness::config::{ConfigBuilder, config_to_toml};
@@ -38,14 +38,6 @@ use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::q_loss::{QLoss, greedy_next_values, q_loss_and_gradient, td_targets};
 use crate::nets::qnet::{QNetwork, argmax};
-
-/// Training figures of one gradient step.
-#[derive(Clone, Copy, Debug, Default)]
-struct StepStats {
-    loss: f64,
-    grad_norm: f64,
-    q_taken: f64,
-}
 
 /// Buffers of one gradient step, reused.
 #[derive(Debug, Default)]
@@ -72,11 +64,7 @@ pub struct Apex {
     rng: DeepRng,
     batch: Batch,
     scratch: Scratch,
-    step: u64,
-    updates: u64,
-    rounds: u64,
-    received: u64,
-    dropped: u64,
+    progress: Progress,
     remote: Option<Box<dyn LearnerTransport>>,
 }
 
@@ -118,11 +106,7 @@ impl Apex {
             rng: seeds.rng("replay"),
             batch: Batch::new(),
             scratch: Default::default(),
-            step: 0,
-            updates: 0,
-            rounds: 0,
-            received: 0,
-            dropped: 0,
+            progress: Progress::default(),
             remote: None,
             config,
         })
@@ -148,12 +132,12 @@ impl Apex {
     pub fn params_message(&self) -> Result<Vec<u8>> {
         let mut values = Vec::new();
         self.q.flat_params(&mut values)?;
-        Ok(Params { version: self.rounds, values }.encode())
+        Ok(Params { version: self.progress.rounds, values }.encode())
     }
 
     /// Gradient steps so far.
     pub fn updates(&self) -> u64 {
-        self.updates
+        self.progress.updates
     }
 
     /// Transitions in the central replay.
@@ -183,100 +167,15 @@ impl Apex {
         let q_taken = actions.iter().enumerate().map(|(i, &a)| f64::from(q[i * n + a])).sum::<f64>() / b as f64;
         let (weights, delta) = (&self.batch.weights, c.huber_delta as f32);
         let loss = q_loss_and_gradient(q, actions, targets, weights, QLoss::Huber, delta, grad_q, td);
-        check_finite(&format!("Ape-X's TD loss (update {})", self.updates), loss, self.step)?;
+        check_finite(&format!("Ape-X's TD loss (update {})", self.progress.updates), loss, self.progress.step)?;
         let clip = (c.max_grad_norm > 0.0).then_some(c.max_grad_norm);
         let grad_norm = self.q.train_step(grad_q, clip)?;
         self.replay.update_priorities(&self.batch.indices, td)?;
-        self.updates += 1;
-        if self.updates.is_multiple_of(c.target_update_interval) {
+        self.progress.updates += 1;
+        if self.progress.updates.is_multiple_of(c.target_update_interval) {
             self.q_target.copy_from(&self.q)?;
         }
         Ok(StepStats { loss, grad_norm, q_taken })
-    }
-
-    /// Stores a message's transitions with the actor's priorities.
-    fn store(&mut self, t: &Transitions) -> Result<()> {
-        let d = self.obs_dim;
-        for i in 0..t.len() {
-            let action = [t.actions[i] as f32];
-            let transition = Transition {
-                obs: &t.obs[i * d..(i + 1) * d],
-                action: &action,
-                reward: t.returns[i],
-                next_obs: &t.next_obs[i * d..(i + 1) * d],
-                terminated: t.terminated[i],
-                truncated: false,
-            };
-            self.replay.add_with_priority(&transition, t.discounts[i], t.priorities[i])?;
-        }
-        Ok(())
-    }
-
-    fn learn_from(
-        &mut self,
-        transport: &mut dyn LearnerTransport,
-        total_steps: u64,
-        ctx: &mut TrainContext,
-    ) -> Result<()> {
-        let per_round = self.config.n_actors as u64;
-        transport.publish(self.rounds, self.params_message()?)?;
-        let mut stats = StepStats::default();
-        while self.step < total_steps && !ctx.should_stop() {
-            for delivery in transport.receive(1, Duration::from_millis(500))? {
-                let message = match Transitions::decode(&delivery.bytes, self.obs_dim, self.n_actions) {
-                    Ok(m) => m,
-                    Err(e) => {
-                        self.dropped += 1;
-                        if self.dropped == 1 {
-                            ctx.println(&format!("apex: dropped a message ({e}); later ones are only counted"));
-                        }
-                        transport.acknowledge(&[delivery.id])?;
-                        continue;
-                    }
-                };
-                self.store(&message)?;
-                // In the replay now: the broker may forget it.
-                transport.acknowledge(&[delivery.id])?;
-                let start = self.step;
-                self.step += message.frames;
-                for e in &message.episodes {
-                    let at = start + (e.row as u64 + 1) * message.num_envs as u64;
-                    ctx.record_episode(at, e.episode_return, e.length)?;
-                }
-                if self.replay.len() >= self.config.learning_starts {
-                    let beta = self.config.prioritized_beta0
-                        + (1.0 - self.config.prioritized_beta0) * (self.step as f64 / total_steps.max(1) as f64);
-                    self.replay.set_beta(beta.min(1.0))?;
-                    for _ in 0..self.config.updates_per_message {
-                        stats = self.gradient_step()?;
-                    }
-                }
-                self.received += 1;
-                if self.received.is_multiple_of(per_round) {
-                    self.rounds += 1;
-                    transport.publish(self.rounds, self.params_message()?)?;
-                }
-                if self.received.is_multiple_of(20) && self.updates > 0 {
-                    let step = self.step;
-                    let lag = self.rounds.saturating_sub(message.params_version) as f64;
-                    for (key, value) in [
-                        ("train/loss", stats.loss),
-                        ("train/grad_norm", stats.grad_norm),
-                        ("train/q_taken", stats.q_taken),
-                        ("train/replay", self.replay.len() as f64),
-                        ("train/policy_lag", lag),
-                        ("train/dropped_messages", self.dropped as f64),
-                    ] {
-                        ctx.log(step, key, value)?;
-                    }
-                }
-                let step = self.step;
-                if ctx.on_step(self, step)?.is_break() {
-                    return Ok(());
-                }
-            }
-        }
-        Ok(())
     }
 
     fn named_tensors(&self) -> Result<Vec<(String, Tensor)>> {
@@ -306,9 +205,9 @@ impl Apex {
         let map = template.tensors().into_iter().collect();
         agent.q.load_tensors("q", &map)?;
         agent.q_target.load_tensors("q_target", &map)?;
-        agent.step = meta.step;
-        agent.updates = extra.updates;
-        agent.rounds = extra.rounds;
+        agent.progress.step = meta.step;
+        agent.progress.updates = extra.updates;
+        agent.progress.rounds = extra.rounds;
         Ok(agent)
     }
 }
@@ -332,19 +231,20 @@ impl Agent for Apex {
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
         if let Some(mut transport) = self.remote.take() {
-            let result = self.learn_from(transport.as_mut(), total_steps, ctx);
+            let result = learn_from_replay(self, transport.as_mut(), total_steps, ctx);
             let closed = if result.is_ok() { transport.close() } else { Ok(()) };
             self.remote = Some(transport);
             return result.and(closed);
         }
         let c = self.config.clone();
-        let (first, env_fn, seed) = (self.rounds, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.rounds)));
+        let rounds = self.progress.rounds;
+        let (first, env_fn, seed) = (rounds, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(rounds)));
         with_in_process_actors(
             c.n_actors,
             c.policy_lag + 1,
             "Ape-X actor",
             |i, end| run_apex_actor(&c, &env_fn, i, seed, Some(first), end, None),
-            |learner| self.learn_from(learner, total_steps, ctx),
+            |learner| learn_from_replay(self, learner, total_steps, ctx),
         )
     }
 
@@ -361,10 +261,70 @@ impl Agent for Apex {
         for (name, t) in self.named_tensors()? {
             store.insert(&name, &t).map_err(|e| HarnessError::algorithm("collecting the Ape-X weights", e))?;
         }
-        let mut meta = CheckpointMeta::new("apex", &self.env_id, self.step, &config_to_toml(&self.config)?);
-        let extra = ApexExtra { seed: self.seed, updates: self.updates, rounds: self.rounds };
+        let p = self.progress;
+        let mut meta = CheckpointMeta::new("apex", &self.env_id, p.step, &config_to_toml(&self.config)?);
+        let extra = ApexExtra { seed: self.seed, updates: p.updates, rounds: p.rounds };
         meta.extra = serde_json::to_value(extra)
             .map_err(|e| HarnessError::InvalidArgument(format!("serialising Ape-X state: {e}")))?;
         save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the Ape-X checkpoint", e))
+    }
+}
+
+impl ReplayLearner for Apex {
+    type Message = Transitions;
+
+    fn name(&self) -> &'static str {
+        "apex"
+    }
+
+    fn progress(&mut self) -> &mut Progress {
+        &mut self.progress
+    }
+
+    fn loop_settings(&self) -> LoopSettings {
+        let c = &self.config;
+        LoopSettings { n_actors: c.n_actors, updates_per_message: c.updates_per_message, beta0: c.prioritized_beta0 }
+    }
+
+    fn decode(&self, bytes: &[u8]) -> Result<Transitions> {
+        Transitions::decode(bytes, self.obs_dim, self.n_actions)
+    }
+
+    /// Stores a message's transitions with the actor's priorities.
+    fn store(&mut self, t: Transitions) -> Result<Stored> {
+        let d = self.obs_dim;
+        for i in 0..t.len() {
+            let action = [t.actions[i] as f32];
+            let transition = Transition {
+                obs: &t.obs[i * d..(i + 1) * d],
+                action: &action,
+                reward: t.returns[i],
+                next_obs: &t.next_obs[i * d..(i + 1) * d],
+                terminated: t.terminated[i],
+                truncated: false,
+            };
+            self.replay.add_with_priority(&transition, t.discounts[i], t.priorities[i])?;
+        }
+        Ok(Stored { frames: t.frames, num_envs: t.num_envs, params_version: t.params_version, episodes: t.episodes })
+    }
+
+    fn ready(&self) -> bool {
+        self.replay.len() >= self.config.learning_starts
+    }
+
+    fn set_beta(&mut self, beta: f64) -> Result<()> {
+        Ok(self.replay.set_beta(beta)?)
+    }
+
+    fn gradient_step(&mut self) -> Result<StepStats> {
+        Apex::gradient_step(self)
+    }
+
+    fn params_message(&self) -> Result<Vec<u8>> {
+        Apex::params_message(self)
+    }
+
+    fn replay_metric(&self) -> (&'static str, f64) {
+        ("train/replay", self.replay.len() as f64)
     }
 }

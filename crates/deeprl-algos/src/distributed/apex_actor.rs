@@ -143,10 +143,7 @@ impl AlgoConfig for ApexConfig {
 impl ApexConfig {
     /// Actor `i`'s exploration rate: `ε^(1 + α·i/(N−1))` (Horgan et al., §4.1); `ε` for one actor.
     pub fn actor_epsilon(&self, actor: u64) -> f64 {
-        let n = self.n_actors.max(1) as f64;
-        let i = (actor as f64).min(n - 1.0);
-        let exponent = if n > 1.0 { 1.0 + self.epsilon_alpha * i / (n - 1.0) } else { 1.0 };
-        self.epsilon.powf(exponent)
+        epsilon_ladder(self.epsilon, self.epsilon_alpha, self.n_actors, actor)
     }
 
     pub(super) fn q_spec(&self, obs_dim: usize, n_actions: usize) -> QNetSpec {
@@ -159,6 +156,15 @@ impl ApexConfig {
             encoder: EncoderKind::Mlp,
         }
     }
+}
+
+/// Rung `actor` of the ladder `ε^(1 + α·i/(N−1))` over `n_actors` actors (Horgan et al., §4.1;
+/// R2D2's actors use it too); `ε` for one actor, the last rung for any actor beyond `N − 1`.
+pub fn epsilon_ladder(epsilon: f64, alpha: f64, n_actors: usize, actor: u64) -> f64 {
+    let n = n_actors.max(1) as f64;
+    let i = (actor as f64).min(n - 1.0);
+    let exponent = if n > 1.0 { 1.0 + alpha * i / (n - 1.0) } else { 1.0 };
+    epsilon.powf(exponent)
 }
 
 /// The number of actions of `space`, which Ape-X needs discrete (`env` names it in the error).

@@ -11,6 +11,8 @@
 //!   [`apex_actor`] with their [`transitions`] and initial priorities;
 //! - [`r2d2`]: R2D2's learner, a recurrent Q-network trained on stored [`sequences`] (burn-in,
 //!   stored state, value rescaling) that the actors of [`r2d2_actor`] cut from their streams;
+//! - [`replay_learner`]: the learner loop Ape-X and R2D2 share (store, acknowledge, train,
+//!   publish);
 //! - [`remote`]: a `deeprl actor` process, for any of them.
 
 pub mod a3c;
@@ -23,6 +25,7 @@ pub mod message;
 pub mod r2d2;
 pub mod r2d2_actor;
 pub mod remote;
+pub mod replay_learner;
 pub mod sequences;
 pub mod transitions;
 pub mod transport;

@@ -15,7 +15,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
-use std::time::Duration;
 
 use deeprl_core::Action;
 use deeprl_core::buffers::{PrioritizedConfig, SequenceReplayBuffer};
@@ -34,6 +33,7 @@ use crate::distributed::apex_actor::discrete_actions;
 use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
 use crate::distributed::message::Params;
 pub use crate::distributed::r2d2_actor::{R2d2Config, run_r2d2_actor};
+use crate::distributed::replay_learner::{LoopSettings, Progress, ReplayLearner, StepStats, Stored, learn_from_replay};
 use crate::distributed::sequences::{Sequences, sequence_priority, sequence_targets};
 use crate::distributed::transport::{LearnerTransport, with_in_process_actors};
 use crate::harness::config::{ConfigBuilder, config_to_toml};
@@ -42,14 +42,6 @@ use crate::harness::error::with_context as nn;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::qnet::argmax;
 use crate::nets::recurrent_q::RecurrentQNet;
-
-/// Training figures of one gradient step.
-#[derive(Clone, Copy, Debug, Default)]
-struct StepStats {
-    loss: f64,
-    grad_norm: f64,
-    q_taken: f64,
-}
 
 /// Where each field of a sequence lives in a replay record.
 #[derive(Clone, Copy, Debug)]
@@ -93,11 +85,7 @@ pub struct R2d2 {
     record: Vec<f32>,
     /// The greedy policy's GRU state while acting ([`Agent::act`]).
     acting_state: Vec<f32>,
-    step: u64,
-    updates: u64,
-    rounds: u64,
-    received: u64,
-    dropped: u64,
+    progress: Progress,
     remote: Option<Box<dyn LearnerTransport>>,
 }
 
@@ -142,11 +130,7 @@ impl R2d2 {
             rng: seeds.rng("replay"),
             record: Vec::new(),
             acting_state: vec![0.0; config.hidden_dim],
-            step: 0,
-            updates: 0,
-            rounds: 0,
-            received: 0,
-            dropped: 0,
+            progress: Progress::default(),
             remote: None,
             config,
         })
@@ -171,12 +155,12 @@ impl R2d2 {
     pub fn params_message(&self) -> Result<Vec<u8>> {
         let mut values = Vec::new();
         nn("reading the parameters", self.q.flat_params(&mut values))?;
-        Ok(Params { version: self.rounds, values }.encode())
+        Ok(Params { version: self.progress.rounds, values }.encode())
     }
 
     /// Gradient steps so far.
     pub fn updates(&self) -> u64 {
-        self.updates
+        self.progress.updates
     }
 
     /// Sequences in the replay.
@@ -264,7 +248,7 @@ impl R2d2 {
         };
         let loss = nn("the R2D2 loss", loss_of())?;
         let loss_value = f64::from(nn("reading the loss", loss.to_scalar::<f32>())?);
-        check_finite(&format!("R2D2's TD loss (update {})", self.updates), loss_value, self.step)?;
+        check_finite(&format!("R2D2's TD loss (update {})", self.progress.updates), loss_value, self.progress.step)?;
         let mut grads = nn("backpropagating the R2D2 loss", loss.backward())?;
         let norm = if c.max_grad_norm > 0.0 {
             nn("clipping gradients", clip_grad_norm(&mut grads, self.q.store(), c.max_grad_norm))?
@@ -273,95 +257,11 @@ impl R2d2 {
         };
         nn("the Adam step", self.optimizer.step(&grads))?;
         self.replay.update_priorities(&indices, &priorities)?;
-        self.updates += 1;
-        if self.updates.is_multiple_of(c.target_update_interval) {
+        self.progress.updates += 1;
+        if self.progress.updates.is_multiple_of(c.target_update_interval) {
             nn("updating the target network", self.q_target.copy_from(&self.q))?;
         }
         Ok(StepStats { loss: loss_value, grad_norm: norm, q_taken: q_sum / (b * t_len) as f64 })
-    }
-
-    /// Stores a message's sequences with the actor's priorities.
-    fn store(&mut self, s: &Sequences) -> Result<()> {
-        let (ly, l) = (self.layout, self.layout.length);
-        for k in 0..s.len() {
-            self.record.clear();
-            self.record.extend_from_slice(&s.obs[k * (l + 1) * ly.obs_dim..(k + 1) * (l + 1) * ly.obs_dim]);
-            self.record.extend_from_slice(&s.states[k * ly.hidden_dim..(k + 1) * ly.hidden_dim]);
-            self.record.extend(s.actions[k * l..(k + 1) * l].iter().map(|&a| a as f32));
-            self.record.extend_from_slice(&s.rewards[k * l..(k + 1) * l]);
-            for flags in [&s.terminated, &s.truncated] {
-                self.record.extend(flags[k * l..(k + 1) * l].iter().map(|&f| f32::from(u8::from(f))));
-            }
-            self.replay.add(&self.record, s.priorities[k])?;
-        }
-        Ok(())
-    }
-
-    fn learn_from(
-        &mut self,
-        transport: &mut dyn LearnerTransport,
-        total_steps: u64,
-        ctx: &mut TrainContext,
-    ) -> Result<()> {
-        let per_round = self.config.n_actors as u64;
-        let (d, hd, l) = (self.layout.obs_dim, self.layout.hidden_dim, self.layout.length);
-        transport.publish(self.rounds, self.params_message()?)?;
-        let mut stats = StepStats::default();
-        while self.step < total_steps && !ctx.should_stop() {
-            for delivery in transport.receive(1, Duration::from_millis(500))? {
-                let message = match Sequences::decode(&delivery.bytes, d, hd, l, self.n_actions) {
-                    Ok(m) => m,
-                    Err(e) => {
-                        self.dropped += 1;
-                        if self.dropped == 1 {
-                            ctx.println(&format!("r2d2: dropped a message ({e}); later ones are only counted"));
-                        }
-                        transport.acknowledge(&[delivery.id])?;
-                        continue;
-                    }
-                };
-                self.store(&message)?;
-                // In the replay now: the broker may forget it.
-                transport.acknowledge(&[delivery.id])?;
-                let start = self.step;
-                self.step += message.frames;
-                for e in &message.episodes {
-                    let at = start + (e.row as u64 + 1) * message.num_envs as u64;
-                    ctx.record_episode(at, e.episode_return, e.length)?;
-                }
-                if self.replay.len() >= self.config.learning_starts.max(1) {
-                    let beta = self.config.prioritized_beta0
-                        + (1.0 - self.config.prioritized_beta0) * (self.step as f64 / total_steps.max(1) as f64);
-                    self.replay.set_beta(beta.min(1.0))?;
-                    for _ in 0..self.config.updates_per_message {
-                        stats = self.gradient_step()?;
-                    }
-                }
-                self.received += 1;
-                if self.received.is_multiple_of(per_round) {
-                    self.rounds += 1;
-                    transport.publish(self.rounds, self.params_message()?)?;
-                }
-                if self.received.is_multiple_of(20) && self.updates > 0 {
-                    let lag = self.rounds.saturating_sub(message.params_version) as f64;
-                    for (key, value) in [
-                        ("train/loss", stats.loss),
-                        ("train/grad_norm", stats.grad_norm),
-                        ("train/q_taken", stats.q_taken),
-                        ("train/replay_sequences", self.replay.len() as f64),
-                        ("train/policy_lag", lag),
-                        ("train/dropped_messages", self.dropped as f64),
-                    ] {
-                        ctx.log(self.step, key, value)?;
-                    }
-                }
-                let step = self.step;
-                if ctx.on_step(self, step)?.is_break() {
-                    return Ok(());
-                }
-            }
-        }
-        Ok(())
     }
 
     fn named_tensors(&self) -> Vec<(String, Tensor)> {
@@ -392,9 +292,9 @@ impl R2d2 {
         let map: BTreeMap<String, Tensor> = template.tensors().into_iter().collect();
         nn("loading the online network", agent.q.load_tensors("q", &map))?;
         nn("loading the target network", agent.q_target.load_tensors("q_target", &map))?;
-        agent.step = meta.step;
-        agent.updates = extra.updates;
-        agent.rounds = extra.rounds;
+        agent.progress.step = meta.step;
+        agent.progress.updates = extra.updates;
+        agent.progress.rounds = extra.rounds;
         Ok(agent)
     }
 }
@@ -423,19 +323,20 @@ impl Agent for R2d2 {
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
         if let Some(mut transport) = self.remote.take() {
-            let result = self.learn_from(transport.as_mut(), total_steps, ctx);
+            let result = learn_from_replay(self, transport.as_mut(), total_steps, ctx);
             let closed = if result.is_ok() { transport.close() } else { Ok(()) };
             self.remote = Some(transport);
             return result.and(closed);
         }
         let c = self.config.clone();
-        let (first, env_fn, seed) = (self.rounds, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(self.rounds)));
+        let rounds = self.progress.rounds;
+        let (first, env_fn, seed) = (rounds, Arc::clone(&self.env_fn), mix64(self.seed ^ mix64(rounds)));
         with_in_process_actors(
             c.n_actors,
             c.policy_lag + 1,
             "R2D2 actor",
             |i, end| run_r2d2_actor(&c, &env_fn, i, seed, Some(first), end, None),
-            |learner| self.learn_from(learner, total_steps, ctx),
+            |learner| learn_from_replay(self, learner, total_steps, ctx),
         )
     }
 
@@ -452,10 +353,70 @@ impl Agent for R2d2 {
         for (name, t) in self.named_tensors() {
             store.insert(&name, &t).map_err(|e| HarnessError::algorithm("collecting the R2D2 weights", e))?;
         }
-        let mut meta = CheckpointMeta::new("r2d2", &self.env_id, self.step, &config_to_toml(&self.config)?);
-        let extra = R2d2Extra { seed: self.seed, updates: self.updates, rounds: self.rounds };
+        let p = self.progress;
+        let mut meta = CheckpointMeta::new("r2d2", &self.env_id, p.step, &config_to_toml(&self.config)?);
+        let extra = R2d2Extra { seed: self.seed, updates: p.updates, rounds: p.rounds };
         meta.extra = serde_json::to_value(extra)
             .map_err(|e| HarnessError::InvalidArgument(format!("serialising R2D2 state: {e}")))?;
         save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the R2D2 checkpoint", e))
+    }
+}
+
+impl ReplayLearner for R2d2 {
+    type Message = Sequences;
+
+    fn name(&self) -> &'static str {
+        "r2d2"
+    }
+
+    fn progress(&mut self) -> &mut Progress {
+        &mut self.progress
+    }
+
+    fn loop_settings(&self) -> LoopSettings {
+        let c = &self.config;
+        LoopSettings { n_actors: c.n_actors, updates_per_message: c.updates_per_message, beta0: c.prioritized_beta0 }
+    }
+
+    fn decode(&self, bytes: &[u8]) -> Result<Sequences> {
+        let ly = self.layout;
+        Sequences::decode(bytes, ly.obs_dim, ly.hidden_dim, ly.length, self.n_actions)
+    }
+
+    /// Stores a message's sequences with the actor's priorities.
+    fn store(&mut self, s: Sequences) -> Result<Stored> {
+        let (ly, l) = (self.layout, self.layout.length);
+        for k in 0..s.len() {
+            self.record.clear();
+            self.record.extend_from_slice(&s.obs[k * (l + 1) * ly.obs_dim..(k + 1) * (l + 1) * ly.obs_dim]);
+            self.record.extend_from_slice(&s.states[k * ly.hidden_dim..(k + 1) * ly.hidden_dim]);
+            self.record.extend(s.actions[k * l..(k + 1) * l].iter().map(|&a| a as f32));
+            self.record.extend_from_slice(&s.rewards[k * l..(k + 1) * l]);
+            for flags in [&s.terminated, &s.truncated] {
+                self.record.extend(flags[k * l..(k + 1) * l].iter().map(|&f| f32::from(u8::from(f))));
+            }
+            self.replay.add(&self.record, s.priorities[k])?;
+        }
+        Ok(Stored { frames: s.frames, num_envs: s.num_envs, params_version: s.params_version, episodes: s.episodes })
+    }
+
+    fn ready(&self) -> bool {
+        self.replay.len() >= self.config.learning_starts.max(1)
+    }
+
+    fn set_beta(&mut self, beta: f64) -> Result<()> {
+        Ok(self.replay.set_beta(beta)?)
+    }
+
+    fn gradient_step(&mut self) -> Result<StepStats> {
+        R2d2::gradient_step(self)
+    }
+
+    fn params_message(&self) -> Result<Vec<u8>> {
+        R2d2::params_message(self)
+    }
+
+    fn replay_metric(&self) -> (&'static str, f64) {
+        ("train/replay_sequences", self.replay.len() as f64)
     }
 }

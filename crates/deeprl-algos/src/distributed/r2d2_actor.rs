@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::common::rollout::RolloutPolicy;
-use crate::distributed::apex_actor::discrete_actions;
+use crate::distributed::apex_actor::{discrete_actions, epsilon_ladder};
 use crate::distributed::message::Unroll;
 use crate::distributed::sequences::{Sequences, TargetSettings, sequence_priority, sequence_targets};
 use crate::distributed::transport::{ActorTransport, refresh_params};
@@ -184,10 +184,7 @@ impl R2d2Config {
 
     /// Actor `i`'s exploration rate: `ε^(1 + α·i/(N−1))`; `ε` for one actor.
     pub fn actor_epsilon(&self, actor: u64) -> f64 {
-        let n = self.n_actors.max(1) as f64;
-        let i = (actor as f64).min(n - 1.0);
-        let exponent = if n > 1.0 { 1.0 + self.epsilon_alpha * i / (n - 1.0) } else { 1.0 };
-        self.epsilon.powf(exponent)
+        epsilon_ladder(self.epsilon, self.epsilon_alpha, self.n_actors, actor)
     }
 
     pub(super) fn q_spec(&self, obs_dim: usize, n_actions: usize) -> RecurrentQSpec {

@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 use crate::common::EnvFn;
 use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments};
 use crate::common::rollout::{EpisodeEnd, NormalizationState, RolloutBuffer, RolloutCollector, flat_to_action};
-use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
+use crate::distributed::broker::{BrokerSettings, connect_learner};
 use crate::distributed::message::{Gradients, Params, UnrollEpisode};
 use crate::distributed::transport::{ActorTransport, LearnerTransport, refresh_params, with_in_process_actors};
 use crate::harness::config::config_to_toml;
@@ -264,10 +264,7 @@ impl A3c {
         fresh: bool,
         env_options: &[(String, String)],
     ) -> Result<Self> {
-        let config = config_to_toml(&self.config)?;
-        let spec =
-            RunSpec { algo: "a3c".into(), env_id: self.env_id.clone(), config, env_options: env_options.to_vec() };
-        self.remote = Some(Box::new(RedisLearner::connect(broker, &spec, fresh)?));
+        self.remote = Some(connect_learner(broker, "a3c", &self.env_id, &self.config, env_options, fresh)?);
         Ok(self)
     }
 

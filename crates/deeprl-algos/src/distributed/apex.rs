@@ -28,7 +28,7 @@ use crate::common::EnvFn;
 use crate::common::checkpoint::read_meta;
 use crate::distributed::apex_actor::discrete_actions;
 pub use crate::distributed::apex_actor::{ApexConfig, run_apex_actor};
-use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
+use crate::distributed::broker::{BrokerSettings, connect_learner};
 use crate::distributed::message::Params;
 use crate::distributed::replay_learner::{LoopSettings, Progress, ReplayLearner, StepStats, Stored, learn_from_replay};
 use crate::distributed::transitions::Transitions;
@@ -121,10 +121,7 @@ impl Apex {
         fresh: bool,
         env_options: &[(String, String)],
     ) -> Result<Self> {
-        let config = config_to_toml(&self.config)?;
-        let spec =
-            RunSpec { algo: "apex".into(), env_id: self.env_id.clone(), config, env_options: env_options.to_vec() };
-        self.remote = Some(Box::new(RedisLearner::connect(broker, &spec, fresh)?));
+        self.remote = Some(connect_learner(broker, "apex", &self.env_id, &self.config, env_options, fresh)?);
         Ok(self)
     }
 

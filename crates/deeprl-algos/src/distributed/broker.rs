@@ -758,6 +758,21 @@ impl ActorTransport for RedisActor {
     }
 }
 
+/// Connects as the learner of a run of `algo` on `env_id` with `config` (serialised for the
+/// actors) and the environment options `env_options`; `fresh`: a new run.
+pub fn connect_learner<C: serde::Serialize>(
+    broker: &BrokerSettings,
+    algo: &str,
+    env_id: &str,
+    config: &C,
+    env_options: &[(String, String)],
+    fresh: bool,
+) -> Result<Box<dyn crate::distributed::transport::LearnerTransport>> {
+    let config = crate::harness::config::config_to_toml(config)?;
+    let spec = RunSpec { algo: algo.into(), env_id: env_id.into(), config, env_options: env_options.to_vec() };
+    Ok(Box::new(RedisLearner::connect(broker, &spec, fresh)?))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

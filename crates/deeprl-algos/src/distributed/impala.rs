@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use crate::common::EnvFn;
 use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments};
 use crate::common::rollout::{NormalizationState, RolloutPolicy, flat_to_action};
-use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
+use crate::distributed::broker::{BrokerSettings, connect_learner};
 pub use crate::distributed::impala_actor::ImpalaConfig;
 use crate::distributed::impala_actor::run_actor;
 use crate::distributed::message::{Params, Unroll};
@@ -136,11 +136,8 @@ impl Impala {
         fresh: bool,
         env_options: &[(String, String)],
     ) -> Result<Self> {
-        let config = config_to_toml(&self.config)?;
-        let spec =
-            RunSpec { algo: "impala".into(), env_id: self.env_id.clone(), config, env_options: env_options.to_vec() };
-        let learner = RedisLearner::connect(broker, &spec, fresh)?;
-        Ok(self.with_transport(Box::new(learner)))
+        let learner = connect_learner(broker, "impala", &self.env_id, &self.config, env_options, fresh)?;
+        Ok(self.with_transport(learner))
     }
 
     /// The config.

@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use crate::common::EnvFn;
 use crate::common::checkpoint::read_meta;
 use crate::distributed::apex_actor::discrete_actions;
-use crate::distributed::broker::{BrokerSettings, RedisLearner, RunSpec};
+use crate::distributed::broker::{BrokerSettings, connect_learner};
 use crate::distributed::message::Params;
 pub use crate::distributed::r2d2_actor::{R2d2Config, run_r2d2_actor};
 use crate::distributed::replay_learner::{LoopSettings, Progress, ReplayLearner, StepStats, Stored, learn_from_replay};
@@ -144,10 +144,7 @@ impl R2d2 {
         fresh: bool,
         env_options: &[(String, String)],
     ) -> Result<Self> {
-        let config = config_to_toml(&self.config)?;
-        let spec =
-            RunSpec { algo: "r2d2".into(), env_id: self.env_id.clone(), config, env_options: env_options.to_vec() };
-        self.remote = Some(Box::new(RedisLearner::connect(broker, &spec, fresh)?));
+        self.remote = Some(connect_learner(broker, "r2d2", &self.env_id, &self.config, env_options, fresh)?);
         Ok(self)
     }
 

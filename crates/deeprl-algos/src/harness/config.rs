@@ -361,6 +361,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("online_ac", include_str!("../../../../zoo/online_ac.toml")),
     ("bc", include_str!("../../../../zoo/bc.toml")),
     ("gail", include_str!("../../../../zoo/gail.toml")),
+    ("gcl", include_str!("../../../../zoo/gcl.toml")),
     ("pets", include_str!("../../../../zoo/pets.toml")),
     ("impala", include_str!("../../../../zoo/impala.toml")),
     ("a3c", include_str!("../../../../zoo/a3c.toml")),

@@ -3,6 +3,7 @@
 //! trajectory space, save/load through the registry, and imitating a scripted CartPole-v1 expert.
 
 use deeprl_algos::harness::callbacks::{TrainContext, TrainOptions, train};
+use deeprl_algos::harness::config::{load_config, zoo_preset};
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::harness::{Agent, CheckpointKind, HarnessError, ProgressMode, Result};
 use deeprl_algos::imitation::gcl::{Gcl, GclConfig, importance_weighted_gradient, self_normalized_weights};
@@ -175,8 +176,12 @@ fn save_and_load_restore_policy_reward_and_step() -> Result<()> {
 fn gcl_imitates_the_cartpole_expert() -> Result<()> {
     one_thread();
     let demos = expert_demos(10)?;
-    let mut agent = Gcl::with_demonstrations(GclConfig::default(), deeprl_envs::make("CartPole-v1")?, &demos, 1)?;
-    let mut ctx = TrainContext::in_memory(quiet(100_000));
+    // The zoo preset (`deeprl train gcl --env CartPole-v1`): the defaults and a 100k budget.
+    let preset = zoo_preset("gcl", "CartPole-v1")?;
+    let config: GclConfig = load_config(preset.as_ref(), None, &[])?;
+    assert_eq!(config, GclConfig { total_steps: 100_000, ..GclConfig::default() });
+    let mut agent = Gcl::with_demonstrations(config.clone(), deeprl_envs::make("CartPole-v1")?, &demos, 1)?;
+    let mut ctx = TrainContext::in_memory(quiet(config.total_steps));
     let start = std::time::Instant::now();
     train(&mut agent, &mut ctx)?;
     eprintln!("GCL CartPole 100k: {:.2} s", start.elapsed().as_secs_f64());

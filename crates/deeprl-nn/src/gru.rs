@@ -91,14 +91,12 @@ impl GruEncoder {
         let hd = self.hidden_dim;
         let run = || -> candle_core::Result<Tensor> {
             let gh = h.matmul(&self.weight_hh.t()?)?.broadcast_add(&self.bias_hh)?;
-            let i_r = gi.narrow(D::Minus1, 0, hd)?;
-            let i_z = gi.narrow(D::Minus1, hd, hd)?;
+            // Both gates in one add and one sigmoid (elementwise, so the same values as two).
+            let rz = (gi.narrow(D::Minus1, 0, 2 * hd)? + gh.narrow(D::Minus1, 0, 2 * hd)?)?;
+            let rz = candle_nn::ops::sigmoid(&rz)?;
+            let (r, z) = (rz.narrow(D::Minus1, 0, hd)?, rz.narrow(D::Minus1, hd, hd)?);
             let i_n = gi.narrow(D::Minus1, 2 * hd, hd)?;
-            let h_r = gh.narrow(D::Minus1, 0, hd)?;
-            let h_z = gh.narrow(D::Minus1, hd, hd)?;
             let h_n = gh.narrow(D::Minus1, 2 * hd, hd)?;
-            let r = candle_nn::ops::sigmoid(&(i_r + h_r)?)?;
-            let z = candle_nn::ops::sigmoid(&(i_z + h_z)?)?;
             let n = (i_n + (r * h_n)?)?.tanh()?;
             // h' = n + z (h − n)  ==  (1 − z) n + z h
             &n + (z * (h - &n)?)?

@@ -177,6 +177,34 @@ pub(super) fn discrete_actions(space: &Space, env: &str) -> Result<usize> {
     }
 }
 
+/// ε-greedy actions from `n` rows of Q-values `q [n][A]` (Ape-X's and R2D2's actors): each
+/// row's action, the log-probability of the ε-greedy distribution and the value `max_a Q`.
+pub(super) fn epsilon_greedy_rows(
+    q: &[f32],
+    n: usize,
+    epsilon: f64,
+    rng: &mut DeepRng,
+    actions: &mut [f32],
+    log_probs: &mut [f32],
+    values: &mut [f32],
+) {
+    let a = q.len() / n.max(1);
+    for (i, row) in q.chunks_exact(a).enumerate() {
+        let greedy = argmax(row);
+        let action = if rng.random::<f64>() < epsilon { rng.random_range(0..a) } else { greedy };
+        let p = epsilon / a as f64 + if action == greedy { 1.0 - epsilon } else { 0.0 };
+        actions[i] = action as f32;
+        log_probs[i] = p.ln() as f32;
+        values[i] = row[greedy];
+    }
+}
+
+/// `max_a Q` of each of `n` rows of Q-values into `values [n]`.
+pub(super) fn greedy_values(q: &[f32], n: usize, values: &mut [f32]) {
+    let a = q.len() / n.max(1);
+    q.chunks_exact(a).zip(values.iter_mut()).for_each(|(row, v)| *v = row[argmax(row)]);
+}
+
 /// ε-greedy acting with an actor's Q-network; the log-probability is that of the ε-greedy
 /// distribution, the value `max_a Q`.
 struct EpsilonGreedy<'a> {
@@ -195,22 +223,12 @@ impl RolloutPolicy for EpsilonGreedy<'_> {
         values: &mut [f32],
     ) -> Result<()> {
         let q = self.q.q_values(obs, n)?;
-        let a = q.len() / n.max(1);
-        for (i, row) in q.chunks_exact(a).enumerate() {
-            let greedy = argmax(row);
-            let action = if rng.random::<f64>() < self.epsilon { rng.random_range(0..a) } else { greedy };
-            let p = self.epsilon / a as f64 + if action == greedy { 1.0 - self.epsilon } else { 0.0 };
-            actions[i] = action as f32;
-            log_probs[i] = p.ln() as f32;
-            values[i] = row[greedy];
-        }
+        epsilon_greedy_rows(q, n, self.epsilon, rng, actions, log_probs, values);
         Ok(())
     }
 
     fn values(&mut self, obs: &[f32], n: usize, values: &mut [f32]) -> Result<()> {
-        let q = self.q.q_values(obs, n)?;
-        let a = q.len() / n.max(1);
-        q.chunks_exact(a).zip(values.iter_mut()).for_each(|(row, v)| *v = row[argmax(row)]);
+        greedy_values(self.q.q_values(obs, n)?, n, values);
         Ok(())
     }
 }

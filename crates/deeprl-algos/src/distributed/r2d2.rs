@@ -192,9 +192,9 @@ impl R2d2 {
         }
         let dev = Device::Cpu;
         let forward = || -> deeprl_nn::Result<(Tensor, Tensor)> {
-            let obs = Tensor::from_vec(obs.clone(), (l + 1, b, d), &dev)?;
-            let starts = Tensor::from_vec(starts.clone(), (l + 1, b), &dev)?;
-            let h0 = Tensor::from_vec(h0.clone(), (b, hd), &dev)?;
+            let obs = Tensor::from_slice(&obs, (l + 1, b, d), &dev)?;
+            let starts = Tensor::from_slice(&starts, (l + 1, b), &dev)?;
+            let h0 = Tensor::from_slice(&h0, (b, hd), &dev)?;
             // Burn-in: warm the online state up from the stored one, without a gradient.
             let h_burn = if burn > 0 {
                 let s = self.q.states(&obs.narrow(0, 0, burn)?, &h0, &starts.narrow(0, 0, burn)?)?;
@@ -237,10 +237,10 @@ impl R2d2 {
             priorities.push(sequence_priority(&errors, &valid, c.priority_eta as f32));
         }
         let loss_of = || -> deeprl_nn::Result<Tensor> {
-            let idx = Tensor::from_vec(actions.clone(), (t_len, b, 1), &dev)?;
+            let idx = Tensor::from_slice(&actions, (t_len, b, 1), &dev)?;
             let q_taken = q_online.narrow(0, 0, t_len)?.gather(&idx, D::Minus1)?.squeeze(D::Minus1)?;
-            let y = Tensor::from_vec(targets.clone(), (t_len, b), &dev)?;
-            let w = Tensor::from_vec(mask.clone(), (t_len, b), &dev)?;
+            let y = Tensor::from_slice(&targets, (t_len, b), &dev)?;
+            let w = Tensor::from_slice(&mask, (t_len, b), &dev)?;
             Ok((((q_taken - y)?.sqr()? * w)?.sum_all()? * 0.5)?)
         };
         let loss = nn("the R2D2 loss", loss_of())?;

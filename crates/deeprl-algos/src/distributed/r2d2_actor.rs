@@ -8,18 +8,16 @@
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_nn::Activation;
-use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::common::rollout::RolloutPolicy;
-use crate::distributed::apex_actor::{discrete_actions, epsilon_ladder};
+use crate::distributed::apex_actor::{discrete_actions, epsilon_greedy_rows, epsilon_ladder, greedy_values};
 use crate::distributed::message::Unroll;
 use crate::distributed::sequences::{Sequences, TargetSettings, sequence_priority, sequence_targets};
 use crate::distributed::transport::{ActorTransport, refresh_params};
 use crate::distributed::unroll::UnrollCollector;
 use crate::harness::{AlgoConfig, Result};
-use crate::nets::qnet::argmax;
 use crate::nets::recurrent_q::{RecurrentQNet, RecurrentQSpec};
 
 /// R2D2's hyperparameters (defaults solve CartPoleNoVel-v1, CartPole without velocities).
@@ -232,24 +230,14 @@ impl RolloutPolicy for RecurrentEpsilonGreedy<'_> {
     ) -> Result<()> {
         self.states_before.extend_from_slice(self.state);
         let q = self.q.step(obs, n, self.state)?;
-        let a = q.len() / n.max(1);
-        for (i, row) in q.chunks_exact(a).enumerate() {
-            let greedy = argmax(row);
-            let action = if rng.random::<f64>() < self.epsilon { rng.random_range(0..a) } else { greedy };
-            let p = self.epsilon / a as f64 + if action == greedy { 1.0 - self.epsilon } else { 0.0 };
-            actions[i] = action as f32;
-            log_probs[i] = p.ln() as f32;
-            values[i] = row[greedy];
-        }
+        epsilon_greedy_rows(&q, n, self.epsilon, rng, actions, log_probs, values);
         self.q_values.extend_from_slice(&q);
         Ok(())
     }
 
     fn values(&mut self, obs: &[f32], n: usize, values: &mut [f32]) -> Result<()> {
         let mut state = self.state.clone();
-        let q = self.q.step(obs, n, &mut state)?;
-        let a = q.len() / n.max(1);
-        q.chunks_exact(a).zip(values.iter_mut()).for_each(|(row, v)| *v = row[argmax(row)]);
+        greedy_values(&self.q.step(obs, n, &mut state)?, n, values);
         Ok(())
     }
 

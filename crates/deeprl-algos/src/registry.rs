@@ -47,6 +47,7 @@ use crate::pg::online_ac::{OnlineAc, OnlineAcConfig};
 use crate::pg::ppo::{Ppo, PpoConfig};
 use crate::pg::reinforce::{Reinforce, ReinforceConfig};
 use crate::pg::trpo::{Trpo, TrpoConfig};
+use crate::value::boot_dqn::{BootDqn, BootDqnConfig};
 use crate::value::cem_q::{CemQ, CemQConfig};
 use crate::value::dqn::{Dqn, DqnConfig};
 use crate::value::naf::{Naf, NafConfig};
@@ -99,6 +100,14 @@ static ALGORITHMS: &[AlgoEntry] = &[
         description: "DQN: replay, target network, double Q, n-step, prioritized replay, dueling (notes §7)",
         train: |req| train_with::<DqnConfig, Dqn>(req, "dqn", Dqn::from_factory, Dqn::load_from_factory),
         load: |dir, env| Ok(Box::new(Dqn::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "boot_dqn",
+        description: "Bootstrapped DQN with randomised priors: an ensemble, a member per episode (notes §17.2.5)",
+        train: |req| {
+            train_with::<BootDqnConfig, BootDqn>(req, "boot_dqn", BootDqn::from_factory, BootDqn::load_from_factory)
+        },
+        load: |dir, env| Ok(Box::new(BootDqn::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "soft_q",

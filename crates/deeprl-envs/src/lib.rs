@@ -6,6 +6,7 @@
 //! - [`classic`]: CartPole-v1, Acrobot-v1, MountainCar-v0, MountainCarContinuous-v0,
 //!   Pendulum-v1, exactly as Gymnasium 1.4.0;
 //! - [`toy_text`]: FrozenLake-v1, CliffWalking-v1, Taxi-v4, with their transition tables;
+//! - [`deep_sea`]: bsuite's DeepSea-N deep-exploration chain;
 //! - [`gridworld`]: a configurable tabular MDP for inverse RL and exploration;
 //! - [`bandit`]: Bernoulli and Gaussian k-armed bandits;
 //! - [`linear_gaussian`]: a linear-Gaussian system with quadratic cost (for LQR);
@@ -13,6 +14,7 @@
 
 pub mod bandit;
 pub mod classic;
+pub mod deep_sea;
 pub mod golden;
 pub mod gridworld;
 pub mod linear_gaussian;

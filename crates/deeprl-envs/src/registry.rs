@@ -263,6 +263,12 @@ static REGISTRY: &[EnvEntry] = &[
         build: crate::gridworld::build_gridworld,
     },
     EnvEntry {
+        id: "DeepSea-v0",
+        description: "bsuite's deep-exploration chain: N x N grid, +1 only for moving right N times in a row",
+        options: crate::deep_sea::DEEP_SEA_OPTIONS,
+        build: crate::deep_sea::build_deep_sea,
+    },
+    EnvEntry {
         id: "BernoulliBandit-v0",
         description: "a k-armed bandit paying 0 or 1 with a random probability per arm",
         options: crate::bandit::BANDIT_OPTIONS,

@@ -352,6 +352,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("naf", include_str!("../../../../zoo/naf.toml")),
     ("cem_q", include_str!("../../../../zoo/cem_q.toml")),
     ("soft_q", include_str!("../../../../zoo/soft_q.toml")),
+    ("boot_dqn", include_str!("../../../../zoo/boot_dqn.toml")),
     ("ddpg", include_str!("../../../../zoo/ddpg.toml")),
     ("td3", include_str!("../../../../zoo/td3.toml")),
     ("sac", include_str!("../../../../zoo/sac.toml")),

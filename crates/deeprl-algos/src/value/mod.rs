@@ -3,11 +3,13 @@
 //!
 //! - [`qnet`]: the Q-network (re-exported from `nets`, where Ape-X shares it);
 //! - [`dqn`]: DQN with target network, double Q-learning, n-step returns, prioritized replay;
+//! - [`boot_dqn`]: bootstrapped DQN with randomised prior functions, posterior sampling (§17.2.5);
 //! - [`soft_q`]: soft Q-learning, the maximum-entropy backup with a Boltzmann policy (notes §13);
 //! - [`naf`]: normalized advantage functions, Q with a closed-form argmax over continuous actions (§7.5);
 //! - [`cem_q`]: continuous-action Q-learning with the max over actions by sampling or CEM (§7.5);
 //! - [`fqi`]: fitted Q-iteration and fitted value iteration with a neural function.
 
+pub mod boot_dqn;
 pub mod cem_q;
 pub mod dqn;
 pub mod dqn_config;

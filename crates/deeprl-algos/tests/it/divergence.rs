@@ -64,6 +64,7 @@ fn every_family_stops_with_a_named_divergence_error() {
         ("online_ac", "CartPole-v1", 300, &[]),
         ("dqn", "CartPole-v1", 1500, &["learning_starts=200"]),
         ("soft_q", "CartPole-v1", 1500, &["learning_starts=200"]),
+        ("boot_dqn", "CartPole-v1", 400, &["learning_starts=200", "n_heads=2"]),
         ("naf", "Pendulum-v1", 600, &["learning_starts=200"]),
         ("cem_q", "Pendulum-v1", 400, &["learning_starts=200"]),
         ("ddpg", "Pendulum-v1", 600, &["learning_starts=200"]),

@@ -5,6 +5,7 @@ mod a2c;
 mod apex;
 mod bad_bytes;
 mod behaviour;
+mod boot_dqn;
 mod cem_q;
 mod common;
 mod ddpg;

@@ -1,0 +1,149 @@
+//! Bootstrapped DQN with randomised priors: the ensemble targets and the masked loss against
+//! hand-computed values, determinism and checkpoints, and deep exploration on DeepSea-10 where
+//! ε-greedy DQN never finds the treasure.
+
+use crate::common;
+
+use common::{one_thread, quiet};
+use deeprl_algos::harness::Agent;
+use deeprl_algos::harness::evaluate::evaluate_agent;
+use deeprl_algos::value::boot_dqn::{BootDqn, BootDqnConfig, RowLayout, ensemble_targets, masked_loss_and_grad};
+use deeprl_algos::value::dqn::{Dqn, DqnConfig};
+use deeprl_core::Env;
+use deeprl_core::buffers::Batch;
+
+fn deep_sea(size: usize) -> Box<dyn Env> {
+    deeprl_envs::registry::make_with("DeepSea-v0", &[("size", &size.to_string())]).unwrap()
+}
+
+/// Two transitions, two members, two actions: rows `[a, m0, m1, p(s) 2×2, p(s') 2×2]`.
+fn toy_batch() -> (Batch, RowLayout) {
+    let layout = RowLayout { heads: 2, n_actions: 2 };
+    let mut batch = Batch::new();
+    (batch.obs_dim, batch.action_dim) = (1, layout.width());
+    batch.obs.extend([0.0, 1.0]);
+    batch.next_obs.extend([1.0, 0.0]);
+    #[rustfmt::skip]
+    batch.actions.extend([
+        1.0, 1.0, 0.0, 0.1, 0.2, 0.3, 0.4, 0.5, -0.5, 1.0, 0.0,
+        0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 2.0, 0.0, 0.0,
+    ]);
+    batch.rewards.extend([1.0, 0.5]);
+    batch.terminated.extend([0.0, 1.0]);
+    batch.truncated.extend([0.0, 0.0]);
+    batch.weights.extend([1.0, 1.0]);
+    (batch, layout)
+}
+
+#[test]
+fn ensemble_targets_add_the_prior_before_the_max_and_stop_at_termination() {
+    let (batch, layout) = toy_batch();
+    // The target network's outputs for the two members (shared torso: both heads in one row).
+    let next_f = [0.2f32, 0.1, -1.0, 0.0, 9.0, 9.0, 9.0, 9.0];
+    let mut y = [0.0f32; 4];
+    ensemble_targets(&batch, layout, 0, &next_f, 2.0, 0.9, &mut y);
+    // Row 0, member 0: max(0.2 + 2·0.5, 0.1 + 2·(−0.5)) = 1.2 → 1 + 0.9·1.2.
+    assert!((y[0] - (1.0 + 0.9 * 1.2)).abs() < 1e-6, "{y:?}");
+    // Row 0, member 1: max(−1 + 2·1, 0 + 0) = 1 → 1 + 0.9.
+    assert!((y[1] - 1.9).abs() < 1e-6, "{y:?}");
+    // Row 1 terminated: the reward alone, whatever the target network says.
+    assert_eq!(&y[2..], &[0.5, 0.5]);
+    // One member per network: member 1's network sees only its own head.
+    let mut y1 = [0.0f32; 2];
+    ensemble_targets(&batch, layout, 1, &[-1.0, 0.0, 9.0, 9.0], 2.0, 0.9, &mut y1);
+    assert!((y1[0] - 1.9).abs() < 1e-6 && y1[1] == 0.5, "{y1:?}");
+}
+
+#[test]
+fn the_masked_loss_counts_only_each_members_resample_and_its_gradient_is_exact() {
+    let (batch, layout) = toy_batch();
+    let f = [0.0f32, 0.3, 0.5, 0.5, 0.7, 0.1, 0.2, 0.2];
+    let y = [1.0f32, 2.0, 0.5, 0.5];
+    let mut grad = [0.0f32; 8];
+    let loss = masked_loss_and_grad(&batch, layout, 0, &f, &y, 2.0, &mut grad);
+    // Row 0 took action 1, mask (1, 0): only member 0 counts. Q_0 = 0.3 + 2·0.2 = 0.7, δ = −0.3.
+    // Row 1 took action 0, mask (1, 1): Q_0 = 0.7 + 0 = 0.7, δ = 0.2; Q_1 = 0.2 + 0 = 0.2, δ = −0.3.
+    // L = (0.09 + 0.04 + 0.09) / (B·K = 4).
+    assert!((loss - 0.22 / 4.0).abs() < 1e-6, "{loss}");
+    let want = [0.0, 2.0 * -0.3 / 4.0, 0.0, 0.0, 2.0 * 0.2 / 4.0, 0.0, 2.0 * -0.3 / 4.0, 0.0];
+    for (g, w) in grad.iter().zip(want) {
+        assert!((g - w).abs() < 1e-6, "{grad:?} vs {want:?}");
+    }
+    // Finite differences of L in each output agree with the gradient.
+    for i in 0..8 {
+        let (mut up, mut down) = (f, f);
+        up[i] += 1e-3;
+        down[i] -= 1e-3;
+        let mut scratch = [0.0f32; 8];
+        let fd = (masked_loss_and_grad(&batch, layout, 0, &up, &y, 2.0, &mut scratch)
+            - masked_loss_and_grad(&batch, layout, 0, &down, &y, 2.0, &mut scratch))
+            / 2e-3;
+        assert!((fd - f64::from(grad[i])).abs() < 1e-3, "output {i}: {fd} vs {}", grad[i]);
+    }
+}
+
+#[test]
+fn bad_configs_and_spaces_are_refused_naming_the_key() {
+    let err = BootDqn::new(BootDqnConfig { n_heads: 0, ..BootDqnConfig::default() }, deep_sea(5), 0).unwrap_err();
+    assert!(err.to_string().contains("n_heads"), "{err}");
+    let err = BootDqn::new(BootDqnConfig { mask_prob: 0.0, ..BootDqnConfig::default() }, deep_sea(5), 0).unwrap_err();
+    assert!(err.to_string().contains("mask_prob"), "{err}");
+    let err = BootDqn::new(BootDqnConfig::default(), deeprl_envs::make("Pendulum-v1").unwrap(), 0).unwrap_err();
+    assert!(err.to_string().contains("discrete"), "{err}");
+}
+
+#[test]
+fn same_seed_gives_identical_runs_and_checkpoints_round_trip() {
+    one_thread();
+    let config = BootDqnConfig { n_heads: 4, learning_starts: 50, ..BootDqnConfig::default() };
+    let run = || {
+        let mut agent = BootDqn::new(config.clone(), deep_sea(6), 3).unwrap();
+        agent.learn(600, &mut quiet(600)).unwrap();
+        agent
+    };
+    let (mut a, mut b) = (run(), run());
+    let mut obs = vec![0.0f32; 36];
+    obs[7] = 1.0;
+    assert!(a.updates() > 500);
+    let q = a.member_q_values(&obs).unwrap();
+    assert_eq!(q, b.member_q_values(&obs).unwrap());
+    // The members disagree (priors and bootstrap), which is what makes sampling one explore.
+    assert!(q.chunks(2).any(|m| m != &q[..2]), "{q:?}");
+    let dir = std::env::temp_dir().join(format!("deeprl-boot-dqn-ckpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    a.save(&dir).unwrap();
+    let mut loaded = BootDqn::load(&dir, deep_sea(6)).unwrap();
+    assert_eq!((loaded.steps(), loaded.updates(), loaded.active_head()), (600, a.updates(), a.active_head()));
+    assert_eq!(loaded.member_q_values(&obs).unwrap(), q);
+    assert_eq!(loaded.act(&obs, true).unwrap(), a.act(&obs, true).unwrap());
+    let err = BootDqn::load(&dir, deeprl_envs::make("CartPole-v1").unwrap()).unwrap_err();
+    assert!(err.to_string().contains("DeepSea-v0") || err.to_string().contains("shape"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bootstrapped_dqn_with_priors_solves_deep_sea_where_epsilon_greedy_dqn_never_finds_the_treasure() {
+    one_thread();
+    // 300 episodes of DeepSea-10. Seed 0 with the defaults (bsuite's agent) first reaches the
+    // treasure in episode 67 and, by bsuite's measure, has solved the task by episode 102
+    // (fewer than 90 % of episodes so far missed it); the last 100 episodes all reach it.
+    let steps = 3000;
+    let mut agent = BootDqn::new(BootDqnConfig::default(), deep_sea(10), 0).unwrap();
+    let mut ctx = quiet(steps);
+    agent.learn(steps, &mut ctx).unwrap();
+    let recent = ctx.episodes().mean_return().unwrap();
+    let report = evaluate_agent(deep_sea(10).as_mut(), &mut agent, 5, 10_001).unwrap();
+    eprintln!("boot_dqn DeepSea-10 {steps} steps: recent return {recent:.3}, eval {:.3}", report.mean);
+    assert!(recent > 0.8, "mean return of the last episodes {recent}: the treasure is not found reliably");
+    assert!(report.mean > 0.9, "greedy return {} (optimal 0.99)", report.mean);
+
+    // DQN with SB3's schedule (ε from 1 to 0.05 over the first 10 %) on the same budget: the
+    // treasure needs 10 right moves in a row, about 2^-10 per episode under dithering.
+    let mut dqn = Dqn::new(DqnConfig::default(), deep_sea(10), 0).unwrap();
+    let mut ctx = quiet(steps);
+    dqn.learn(steps, &mut ctx).unwrap();
+    let recent = ctx.episodes().mean_return().unwrap();
+    let report = evaluate_agent(deep_sea(10).as_mut(), &mut dqn, 5, 10_001).unwrap();
+    assert!(recent < 0.1 && report.mean < 0.5, "ε-greedy DQN: recent {recent}, eval {}", report.mean);
+}

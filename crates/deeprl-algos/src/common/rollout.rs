@@ -369,6 +369,12 @@ impl RolloutCollector {
         })
     }
 
+    /// The (normalised) observation each environment holds now, `[N × obs_dim]`: the successor
+    /// of the last collected row.
+    pub fn current_obs(&self) -> &[f32] {
+        &self.obs
+    }
+
     /// Number of environments.
     pub fn num_envs(&self) -> usize {
         self.venv.num_envs()

@@ -4,5 +4,6 @@ pub mod a2c;
 pub mod online_ac;
 pub mod policy_gradient;
 pub mod ppo;
+pub mod ppo_config;
 pub mod reinforce;
 pub mod trpo;

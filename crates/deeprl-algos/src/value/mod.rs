@@ -10,6 +10,7 @@
 //! - [`fqi`]: fitted Q-iteration and fitted value iteration with a neural function.
 
 pub mod boot_dqn;
+pub mod boot_dqn_config;
 pub mod cem_q;
 pub mod dqn;
 pub mod dqn_config;

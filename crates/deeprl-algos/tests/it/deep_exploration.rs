@@ -1,6 +1,7 @@
-//! Bootstrapped DQN with randomised priors: the ensemble targets and the masked loss against
-//! hand-computed values, determinism and checkpoints, and deep exploration on DeepSea-10 where
-//! ε-greedy DQN never finds the treasure.
+//! Deep exploration on DeepSea (notes §17.2): bootstrapped DQN with randomised priors (the ensemble
+//! targets and the masked loss against hand-computed values, determinism and checkpoints) and RND
+//! (novelty falling where it was trained, the reward normaliser), each solving DeepSea-10 where
+//! ε-greedy DQN or plain PPO never does.
 
 use crate::common;
 
@@ -146,4 +147,78 @@ fn bootstrapped_dqn_with_priors_solves_deep_sea_where_epsilon_greedy_dqn_never_f
     let recent = ctx.episodes().mean_return().unwrap();
     let report = evaluate_agent(deep_sea(10).as_mut(), &mut dqn, 5, 10_001).unwrap();
     assert!(recent < 0.1 && report.mean < 0.5, "ε-greedy DQN: recent {recent}, eval {}", report.mean);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Random network distillation, the other bonus on DeepSea (notes §17.2).
+
+#[test]
+fn rnd_novelty_falls_on_the_states_it_was_trained_on_and_stays_high_elsewhere() {
+    use deeprl_algos::nets::rnd::{BonusSettings, ExplorationBonus, Rnd};
+    let settings = BonusSettings {
+        kind: ExplorationBonus::Rnd,
+        intrinsic_coef: 1.0,
+        extrinsic_coef: 2.0,
+        gamma: 0.99,
+        output_dim: 16,
+        hidden: &[32, 32],
+        learning_rate: 1e-3,
+    };
+    let mut rng = deeprl_core::seeding::SeedSequence::new(0).rng("test");
+    let mut rnd = Rnd::new(25, &settings, 64, 1, &mut rng).unwrap();
+    // One-hot states of a 5x5 grid: the first 10 are visited, the other 15 never.
+    let one_hot = |cells: std::ops::Range<usize>| -> Vec<f32> {
+        cells.flat_map(|c| (0..25).map(move |i| f32::from(u8::from(i == c)))).collect()
+    };
+    let (seen, unseen) = (one_hot(0..10), one_hot(10..25));
+    let mut all = seen.clone();
+    all.extend(&unseen);
+    rnd.observe(&all);
+    let mean = |rnd: &mut Rnd, x: &[f32]| {
+        let mut out = vec![0.0; x.len() / 25];
+        rnd.bonus(x, &mut out).unwrap();
+        out.iter().sum::<f32>() / out.len() as f32
+    };
+    let (seen_before, unseen_before) = (mean(&mut rnd, &seen), mean(&mut rnd, &unseen));
+    for _ in 0..300 {
+        rnd.train(&seen).unwrap();
+    }
+    let (seen_after, unseen_after) = (mean(&mut rnd, &seen), mean(&mut rnd, &unseen));
+    assert!(seen_after < 0.05 * seen_before, "visited states: {seen_before} → {seen_after}");
+    assert!(unseen_after > 5.0 * seen_after, "novel {unseen_after} vs visited {seen_after} (before: {unseen_before})");
+
+    // The reward normaliser divides by the std of the discounted sums: constant bonuses of 2 at
+    // γ = 0.99 give sums 2, 3.98, 5.94, ...; dividing by their std leaves a positive constant.
+    let mut rewards = vec![2.0f32; 50];
+    rnd.normalize_rewards(&mut rewards);
+    let sums: Vec<f64> = (1..=50).map(|t| 2.0 * (1.0 - 0.99f64.powi(t)) / 0.01).collect();
+    let mean_s = sums.iter().sum::<f64>() / 50.0;
+    let std = (sums.iter().map(|s| (s - mean_s).powi(2)).sum::<f64>() / 50.0).sqrt();
+    assert!((f64::from(rewards[0]) - 2.0 / std).abs() < 0.02 * 2.0 / std, "{} vs {}", rewards[0], 2.0 / std);
+    assert!(rewards.iter().all(|&r| r == rewards[0]));
+}
+
+#[test]
+fn ppo_with_rnd_solves_deep_sea_10_and_plain_ppo_does_not() {
+    use deeprl_algos::nets::rnd::ExplorationBonus;
+    use deeprl_algos::pg::ppo::{Ppo, PpoConfig};
+    one_thread();
+    // Seed 0, 100k steps (about 10,000 episodes, 6 s here): with RND the greedy policy takes the
+    // treasure path (0.99); without a bonus PPO settles on the free left moves (0).
+    let steps = 100_000;
+    let run = |bonus| {
+        let config = PpoConfig { exploration_bonus: bonus, ..PpoConfig::default() };
+        let mut agent = Ppo::new(config, deep_sea(10), 0).unwrap();
+        let mut ctx = quiet(steps);
+        agent.learn(steps, &mut ctx).unwrap();
+        evaluate_agent(deep_sea(10).as_mut(), &mut agent, 5, 10_001).unwrap().mean
+    };
+    let with_rnd = run(ExplorationBonus::Rnd);
+    let without = run(ExplorationBonus::None);
+    eprintln!("PPO DeepSea-10 {steps} steps: with RND {with_rnd:.3}, without {without:.3}");
+    assert!(with_rnd > 0.9, "PPO + RND greedy return {with_rnd}");
+    assert!(without < 0.5, "plain PPO greedy return {without}");
+    let bad = PpoConfig { exploration_bonus: ExplorationBonus::Rnd, intrinsic_gamma: 1.0, ..PpoConfig::default() };
+    let Err(err) = Ppo::new(bad, deep_sea(5), 0) else { panic!("intrinsic_gamma = 1 was accepted") };
+    assert!(err.to_string().contains("intrinsic_gamma"), "{err}");
 }

@@ -1,0 +1,410 @@
+//! Exploration bonuses for deep learners (notes §17.2): random network distillation (Burda et
+//! al., 2019) and the intrinsic return it feeds an on-policy learner.
+//!
+//! **RND.** A fixed, randomly initialised target network `g` and a predictor `ĝ` trained to
+//! match it on the states the agent visits; the bonus of a state is the prediction error
+//! `‖ĝ(s) − g(s)‖² / d`, large on states unlike any seen before and shrinking as they are
+//! revisited: a learned novelty measure that plays the part of `1/√N(s)` in count bonuses
+//! (§17.2.2–17.2.4) on states that never repeat exactly. Inputs are whitened by running
+//! statistics and clipped to ±5; the bonuses are divided by the running standard deviation of
+//! their discounted sum, so their scale does not drift as the predictor learns (as the paper).
+//!
+//! **The intrinsic return** ([`IntrinsicCritic`]). As in the RND paper the intrinsic reward is
+//! treated as non-episodic (novelty does not end with an episode: the bonus of a step is that of
+//! the state the environment holds next, the first state of the next episode after a reset) and
+//! gets its own value function `V_I` and discount; its GAE advantages are added to the
+//! extrinsic ones, `A = c_E A_E + c_I A_I`, before the policy step. The extrinsic value function
+//! still fits the extrinsic return alone.
+
+use deeprl_core::returns::{Rollout, gae_into};
+use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
+use deeprl_core::wrappers::RunningMeanStd;
+use deeprl_nn::fast::{self, FastMlp, Workspace};
+use deeprl_nn::{Activation, AdamConfig, MlpConfig, ParamStore};
+use serde::{Deserialize, Serialize};
+
+use crate::harness::{HarnessError, Result};
+use crate::nets::actor_critic::shuffle;
+use crate::nets::critic;
+
+/// Which exploration bonus a learner adds to its rewards (config key `exploration_bonus`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExplorationBonus {
+    /// No bonus.
+    #[default]
+    None,
+    /// Random network distillation.
+    Rnd,
+}
+
+/// The bonus keys of a learner's config (a view, checked in one place).
+#[derive(Clone, Copy, Debug)]
+pub struct BonusSettings<'a> {
+    /// Which bonus.
+    pub kind: ExplorationBonus,
+    /// Weight `c_I` of the intrinsic advantages.
+    pub intrinsic_coef: f64,
+    /// Weight `c_E` of the extrinsic advantages (with a bonus only).
+    pub extrinsic_coef: f64,
+    /// Discount of the intrinsic return.
+    pub gamma: f64,
+    /// Output width of the target and predictor networks.
+    pub output_dim: usize,
+    /// Hidden widths of the target, predictor and intrinsic value networks.
+    pub hidden: &'a [usize],
+    /// Adam learning rate of the predictor and the intrinsic value network.
+    pub learning_rate: f64,
+}
+
+impl BonusSettings<'_> {
+    /// Checks the keys, naming them.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.kind == ExplorationBonus::None {
+            return Ok(());
+        }
+        for (name, v) in [("intrinsic_coef", self.intrinsic_coef), ("extrinsic_coef", self.extrinsic_coef)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} must be finite and >= 0, got {v}"));
+            }
+        }
+        if !(0.0..1.0).contains(&self.gamma) {
+            return Err(format!("intrinsic_gamma must lie in [0, 1), got {}", self.gamma));
+        }
+        if self.output_dim == 0 || self.hidden.contains(&0) {
+            return Err(format!(
+                "rnd_output_dim and rnd_hidden_sizes must be positive, got {} and {:?}",
+                self.output_dim, self.hidden
+            ));
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(format!("rnd_learning_rate must be finite and > 0, got {}", self.learning_rate));
+        }
+        Ok(())
+    }
+}
+
+/// Bound of the whitened RND inputs (the paper's).
+const OBS_CLIP: f32 = 5.0;
+
+/// Random network distillation: the novelty bonus of states (see the module docs).
+pub struct Rnd {
+    target: FastMlp,
+    predictor: FastMlp,
+    adam: fast::Adam,
+    obs_stats: RunningMeanStd,
+    return_stats: RunningMeanStd,
+    /// Discounted sum of each environment's bonuses so far (the reward normaliser's filter).
+    filter: Vec<f64>,
+    gamma: f64,
+    target_ws: Workspace,
+    predictor_ws: Workspace,
+    grads: Vec<f32>,
+    grad_out: Vec<f32>,
+    whitened: Vec<f32>,
+    max_batch: usize,
+}
+
+impl Rnd {
+    /// Networks for `obs_dim`-value states, processed `max_batch` rows at a time, with a
+    /// reward filter for `n_envs` streams.
+    pub fn new(
+        obs_dim: usize,
+        s: &BonusSettings<'_>,
+        max_batch: usize,
+        n_envs: usize,
+        rng: &mut DeepRng,
+    ) -> Result<Self> {
+        let config = critic::relu_mlp(obs_dim, s.hidden, s.output_dim, Activation::Identity);
+        let target = critic::build_net(&config, "RND target", rng)?;
+        let predictor = critic::build_net(&config, "RND predictor", rng)?;
+        let adam = fast::Adam::new(predictor.num_params(), AdamConfig { lr: s.learning_rate, ..AdamConfig::default() })
+            .map_err(|e| HarnessError::algorithm("creating the RND optimiser", e))?;
+        Ok(Self {
+            target_ws: critic::workspace(&target, max_batch, "RND target")?,
+            predictor_ws: critic::workspace(&predictor, max_batch, "RND predictor")?,
+            grads: predictor.zero_grads(),
+            grad_out: vec![0.0; max_batch * s.output_dim],
+            whitened: vec![0.0; max_batch * obs_dim],
+            obs_stats: RunningMeanStd::new(obs_dim),
+            return_stats: RunningMeanStd::new(1),
+            filter: vec![0.0; n_envs],
+            gamma: s.gamma,
+            target,
+            predictor,
+            adam,
+            max_batch,
+        })
+    }
+
+    /// Merges `rows` states into the whitening statistics.
+    pub fn observe(&mut self, obs: &[f32]) {
+        self.obs_stats.update_batch(obs);
+    }
+
+    fn whiten(&mut self, obs: &[f32]) -> usize {
+        let rows = obs.len() / self.obs_stats.dim();
+        let w = &mut self.whitened[..obs.len()];
+        w.copy_from_slice(obs);
+        for row in w.chunks_exact_mut(self.obs_stats.dim()) {
+            self.obs_stats.normalize(row, 1e-8, Some(OBS_CLIP));
+        }
+        rows
+    }
+
+    /// Raw bonuses `‖ĝ(s) − g(s)‖² / d` of the states in `obs`, into `out` (one per row).
+    pub fn bonus(&mut self, obs: &[f32], out: &mut [f32]) -> Result<()> {
+        let d = self.obs_stats.dim();
+        for (chunk, out) in obs.chunks(self.max_batch * d).zip(out.chunks_mut(self.max_batch)) {
+            let rows = self.whiten(chunk);
+            let x = &self.whitened[..chunk.len()];
+            let t = critic::forward(&self.target, x, rows, &mut self.target_ws, "RND target")?;
+            let p = critic::forward(&self.predictor, x, rows, &mut self.predictor_ws, "RND predictor")?;
+            let k = self.target.output_dim();
+            for ((o, t), p) in out.iter_mut().zip(t.chunks_exact(k)).zip(p.chunks_exact(k)) {
+                *o = t.iter().zip(p).map(|(t, p)| (p - t) * (p - t)).sum::<f32>() / k as f32;
+            }
+        }
+        Ok(())
+    }
+
+    /// Divides a rollout's bonuses `[T][n_envs]` by the running std of their discounted sums.
+    pub fn normalize_rewards(&mut self, rewards: &mut [f32]) {
+        for row in rewards.chunks_exact(self.filter.len()) {
+            for (f, &r) in self.filter.iter_mut().zip(row) {
+                *f = *f * self.gamma + f64::from(r);
+                self.return_stats.update_scalar(*f);
+            }
+        }
+        let std = self.return_stats.var[0].sqrt().max(1e-8);
+        for r in rewards.iter_mut() {
+            *r = (f64::from(*r) / std) as f32;
+        }
+    }
+
+    /// One Adam step of the predictor towards the target on the states in `obs` (at most
+    /// `max_batch` rows); returns the distillation loss.
+    pub fn train(&mut self, obs: &[f32]) -> Result<f64> {
+        let rows = self.whiten(obs);
+        let x = &self.whitened[..obs.len()];
+        let k = self.target.output_dim();
+        let t = critic::forward(&self.target, x, rows, &mut self.target_ws, "RND target")?;
+        let p = critic::forward(&self.predictor, x, rows, &mut self.predictor_ws, "RND predictor")?;
+        let scale = 1.0 / (rows * k) as f32;
+        let mut loss = 0.0f64;
+        for ((g, t), p) in self.grad_out[..rows * k].iter_mut().zip(t).zip(p) {
+            loss += f64::from((p - t) * (p - t) * scale);
+            *g = 2.0 * (p - t) * scale;
+        }
+        critic::backward(&self.predictor, &mut self.predictor_ws, &self.grad_out[..rows * k], &mut self.grads, "RND")?;
+        critic::adam_step(&mut self.adam, &mut self.predictor, &self.grads, "RND predictor")?;
+        Ok(loss)
+    }
+}
+
+/// The intrinsic return of an on-policy learner: RND bonuses, their value function `V_I` and
+/// GAE advantages (see the module docs).
+pub struct IntrinsicCritic {
+    rnd: Rnd,
+    value: FastMlp,
+    adam: fast::Adam,
+    ws: Workspace,
+    grads: Vec<f32>,
+    gamma: f32,
+    coefs: (f32, f32),
+    next_obs: Vec<f32>,
+    rewards: Vec<f32>,
+    values: Vec<f32>,
+    last_values: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    never: Vec<bool>,
+    indices: Vec<usize>,
+    mb_obs: Vec<f32>,
+    mb_grad: Vec<f32>,
+}
+
+/// What [`IntrinsicCritic`] logs for one rollout.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct IntrinsicStats {
+    /// Mean normalised bonus.
+    pub reward: f64,
+    /// Mean distillation loss over the fit.
+    pub rnd_loss: f64,
+    /// Mean squared error of `V_I` over the fit.
+    pub value_loss: f64,
+}
+
+impl IntrinsicCritic {
+    /// For rollouts of `n_steps` × `n_envs` states of `obs_dim` values, fitted in minibatches
+    /// of `batch_size`.
+    pub fn new(
+        obs_dim: usize,
+        s: &BonusSettings<'_>,
+        (n_steps, n_envs, batch_size): (usize, usize, usize),
+        rng: &mut DeepRng,
+    ) -> Result<Self> {
+        let len = n_steps * n_envs;
+        let rnd = Rnd::new(obs_dim, s, batch_size.max(n_envs), n_envs, rng)?;
+        let value = critic::build_net(&MlpConfig::new(obs_dim, s.hidden, 1).activation(Activation::Relu), "V_I", rng)?;
+        let adam = fast::Adam::new(value.num_params(), AdamConfig { lr: s.learning_rate, ..AdamConfig::default() })
+            .map_err(|e| HarnessError::algorithm("creating the intrinsic value optimiser", e))?;
+        Ok(Self {
+            ws: critic::workspace(&value, len.max(batch_size), "V_I")?,
+            grads: value.zero_grads(),
+            gamma: s.gamma as f32,
+            coefs: (s.extrinsic_coef as f32, s.intrinsic_coef as f32),
+            next_obs: vec![0.0; len * obs_dim],
+            rewards: vec![0.0; len],
+            values: vec![0.0; len],
+            last_values: vec![0.0; n_envs],
+            advantages: vec![0.0; len],
+            returns: vec![0.0; len],
+            never: vec![false; len],
+            indices: (0..len).collect(),
+            mb_obs: vec![0.0; batch_size * obs_dim],
+            mb_grad: vec![0.0; batch_size],
+            rnd,
+            value,
+            adam,
+        })
+    }
+
+    /// Turns a rollout's extrinsic advantages `[T][N]` into `c_E A_E + c_I A_I`: bonuses of each
+    /// step's successor state (`obs` rows 1.. then `last_obs`), normalised, and their
+    /// non-episodic GAE(λ) under `V_I`. Returns the mean normalised bonus.
+    pub fn add_advantages(
+        &mut self,
+        obs: &[f32],
+        last_obs: &[f32],
+        lambda: f32,
+        advantages: &mut [f32],
+    ) -> Result<f64> {
+        let n = self.last_values.len();
+        let d = last_obs.len() / n;
+        let len = self.rewards.len();
+        self.next_obs[..(len - n) * d].copy_from_slice(&obs[n * d..]);
+        self.next_obs[(len - n) * d..].copy_from_slice(last_obs);
+        self.rnd.observe(&self.next_obs);
+        let next_obs = std::mem::take(&mut self.next_obs);
+        self.rnd.bonus(&next_obs, &mut self.rewards)?;
+        self.next_obs = next_obs;
+        self.rnd.normalize_rewards(&mut self.rewards);
+        self.values.copy_from_slice(critic::forward(&self.value, obs, len, &mut self.ws, "V_I")?);
+        self.last_values.copy_from_slice(critic::forward(&self.value, last_obs, n, &mut self.ws, "V_I")?);
+        let rollout = Rollout {
+            num_envs: n,
+            rewards: &self.rewards,
+            values: &self.values,
+            terminated: &self.never,
+            truncated: &self.never,
+            final_values: &[],
+            last_values: &self.last_values,
+        };
+        // Notes eq. 51–52 on the intrinsic rewards, never cut at episode ends.
+        gae_into(&rollout, self.gamma, lambda, &mut self.advantages, &mut self.returns)?;
+        let (c_e, c_i) = self.coefs;
+        for (a, ai) in advantages.iter_mut().zip(&self.advantages) {
+            *a = c_e * *a + c_i * ai;
+        }
+        Ok(self.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / len as f64)
+    }
+
+    /// `epochs` passes of minibatches over the rollout's states `obs`: `V_I` regressed on the
+    /// intrinsic returns and the RND predictor distilled on the successor states.
+    pub fn fit(&mut self, obs: &[f32], epochs: usize, rng: &mut DeepRng, stats: &mut IntrinsicStats) -> Result<()> {
+        let d = obs.len() / self.rewards.len();
+        let b = self.mb_grad.len();
+        let (mut rnd_sum, mut v_sum, mut batches) = (0.0, 0.0, 0usize);
+        for _ in 0..epochs {
+            shuffle(&mut self.indices, rng);
+            for chunk in self.indices.chunks(b) {
+                let m = chunk.len();
+                for (j, &i) in chunk.iter().enumerate() {
+                    self.mb_obs[j * d..(j + 1) * d].copy_from_slice(&obs[i * d..(i + 1) * d]);
+                }
+                let v = critic::forward(&self.value, &self.mb_obs[..m * d], m, &mut self.ws, "V_I")?;
+                let mut loss = 0.0f64;
+                for ((g, &v), &i) in self.mb_grad.iter_mut().zip(v).zip(chunk) {
+                    let err = v - self.returns[i];
+                    loss += f64::from(err * err) / m as f64;
+                    *g = 2.0 * err / m as f32;
+                }
+                critic::backward(&self.value, &mut self.ws, &self.mb_grad[..m], &mut self.grads, "V_I")?;
+                critic::adam_step(&mut self.adam, &mut self.value, &self.grads, "V_I")?;
+                for (j, &i) in chunk.iter().enumerate() {
+                    self.mb_obs[j * d..(j + 1) * d].copy_from_slice(&self.next_obs[i * d..(i + 1) * d]);
+                }
+                rnd_sum += self.rnd.train(&self.mb_obs[..m * d])?;
+                v_sum += loss;
+                batches += 1;
+            }
+        }
+        stats.rnd_loss = rnd_sum / batches.max(1) as f64;
+        stats.value_loss = v_sum / batches.max(1) as f64;
+        Ok(())
+    }
+
+    /// Adds the networks and Adam moments to a checkpoint's store under `rnd.*`.
+    pub fn insert_into(&self, store: &mut ParamStore) -> Result<()> {
+        let nn = |e| HarnessError::algorithm("saving the RND networks", e);
+        for (name, net) in
+            [("rnd.target", &self.rnd.target), ("rnd.predictor", &self.rnd.predictor), ("rnd.value", &self.value)]
+        {
+            for (key, t) in net.to_tensors(name).map_err(nn)? {
+                store.insert(&key, &t).map_err(nn)?;
+            }
+        }
+        for (name, adam) in [("rnd.predictor_adam", &self.rnd.adam), ("rnd.value_adam", &self.adam)] {
+            let (m, v) = adam.moments();
+            for (suffix, x) in [("m", m), ("v", v)] {
+                store
+                    .insert_f64(&format!("{name}.{suffix}"), &[x.len()], x.iter().map(|&x| f64::from(x)).collect())
+                    .map_err(nn)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Restores what [`insert_into`](Self::insert_into) saved, with `adam_steps` steps taken.
+    pub fn restore_from(&mut self, store: &ParamStore, adam_steps: u64) -> Result<()> {
+        let nn = |e| HarnessError::algorithm("restoring the RND networks", e);
+        self.rnd.target.load_from_store(store, "rnd.target").map_err(nn)?;
+        self.rnd.predictor.load_from_store(store, "rnd.predictor").map_err(nn)?;
+        self.value.load_from_store(store, "rnd.value").map_err(nn)?;
+        for (name, adam) in [("rnd.predictor_adam", &mut self.rnd.adam), ("rnd.value_adam", &mut self.adam)] {
+            let read = |key: String| store.require(&key).and_then(|v| Ok(v.as_tensor().to_vec1::<f32>()?)).map_err(nn);
+            let (m, v) = (read(format!("{name}.m"))?, read(format!("{name}.v"))?);
+            adam.restore(&m, &v, adam_steps).map_err(nn)?;
+        }
+        Ok(())
+    }
+
+    /// Adam steps of the intrinsic networks (one per minibatch, both optimisers alike).
+    pub fn adam_steps(&self) -> u64 {
+        self.adam.steps()
+    }
+
+    /// Writes the running statistics (exact resume).
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+        out.section("IntrinsicCritic");
+        self.rnd.obs_stats.save_snapshot(out);
+        self.rnd.return_stats.save_snapshot(out);
+        out.f64s(&self.rnd.filter);
+        // Each epoch shuffles the previous permutation, so it carries over between rollouts.
+        out.usizes(&self.indices);
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("IntrinsicCritic")?;
+        self.rnd.obs_stats.load_snapshot(input)?;
+        self.rnd.return_stats.load_snapshot(input)?;
+        input.f64s_into(&mut self.rnd.filter, "the RND reward filter")?;
+        let indices = input.usizes()?;
+        input.check_len(indices.len(), self.indices.len(), "intrinsic minibatch permutation")?;
+        self.indices = indices;
+        Ok(())
+    }
+}

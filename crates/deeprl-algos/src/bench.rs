@@ -11,7 +11,7 @@
 //!   [`VEC_ENVS`] environments stepped by a `ThreadedVecEnv` on [`VEC_WORKERS`] threads.
 //!
 //! Suites: `envs` (classic-control throughput), `pg` (policy gradients), `value` (Q-learning,
-//! DDPG/TD3/SAC), `mujoco` (MuJoCo throughput; its learning rows take hours and are marked
+//! DDPG/TD3/SAC), `exploration` (DeepSea: bootstrapped DQN and RND against dithering), `mujoco` (MuJoCo throughput; its learning rows take hours and are marked
 //! `long`), `all`.
 
 use std::path::{Path, PathBuf};
@@ -27,7 +27,7 @@ use crate::harness::{HarnessError, ProgressMode, Result};
 use crate::registry::{TrainRequest, train_request};
 
 /// The benchmark suites, in the order `all` runs them.
-pub const SUITES: &[&str] = &["envs", "pg", "value", "model-based", "distributed", "mujoco"];
+pub const SUITES: &[&str] = &["envs", "pg", "value", "model-based", "distributed", "exploration", "mujoco"];
 
 /// Environments in the vector of a throughput row's multi-threaded figure.
 pub const VEC_ENVS: usize = 8;
@@ -70,6 +70,8 @@ pub enum JobKind {
         steps: Option<u64>,
         /// Extra `key=value` config overrides.
         overrides: Vec<&'static str>,
+        /// Environment options (`key=value`, as `deeprl train --option`).
+        env_options: Vec<&'static str>,
     },
     /// IMPALA's learner in this thread with `actors` actor threads, talking over a Redis server
     /// this process starts (loopback, a free port, a password): the transport's cost next to
@@ -110,7 +112,14 @@ impl BenchJob {
                 let actors = overrides.iter().find_map(|o| o.strip_prefix("n_actors=")).unwrap_or("2");
                 format!("impala, {actors} actor threads/{}", self.env_id)
             }
-            JobKind::Train { algo, .. } => format!("{algo}/{}", self.env_id),
+            JobKind::Train { algo, overrides, env_options, .. } => {
+                let mut name = format!("{algo}/{}", self.env_id);
+                for option in env_options.iter().chain(overrides) {
+                    name.push(' ');
+                    name.push_str(option);
+                }
+                name
+            }
             JobKind::OverRedis { actors, .. } => format!("impala over Redis, {actors} actor threads/{}", self.env_id),
             JobKind::Throughput { .. } => format!("steps/{}", self.env_id),
         }
@@ -140,7 +149,13 @@ fn train(
     anchor: Option<Anchor>,
     target: Target,
 ) -> BenchJob {
-    BenchJob { env_id, kind: JobKind::Train { algo, steps, overrides: Vec::new() }, anchor, target, long: false }
+    BenchJob {
+        env_id,
+        kind: JobKind::Train { algo, steps, overrides: Vec::new(), env_options: Vec::new() },
+        anchor,
+        target,
+        long: false,
+    }
 }
 
 fn returns(min_return: f64) -> Target {
@@ -157,7 +172,7 @@ fn throughput(env_id: &'static str, anchor: Option<Anchor>, min_steps_per_s: Opt
     }
 }
 
-/// The rows of `suite` (`envs`, `pg`, `value`, `mujoco` or `all`); an unknown name is an
+/// The rows of `suite` (one of [`SUITES`] or `all`); an unknown name is an
 /// error that suggests the closest.
 pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
     let jobs = match name {
@@ -227,7 +242,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             let frames = 300_000;
             let impala = |overrides: Vec<&'static str>| BenchJob {
                 env_id: "CartPole-v1",
-                kind: JobKind::Train { algo: "impala", steps: Some(frames), overrides },
+                kind: JobKind::Train { algo: "impala", steps: Some(frames), overrides, env_options: Vec::new() },
                 anchor: None,
                 target: returns(475.0),
                 long: false,
@@ -248,6 +263,29 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 // The memory task: R2D2 against a feed-forward DQN (its defaults; no preset there).
                 train("r2d2", "CartPoleNoVel-v1", Some(150_000), None, returns(400.0)),
                 train("dqn", "CartPoleNoVel-v1", Some(150_000), None, returns(400.0)),
+            ]
+        }
+        "exploration" => {
+            // DeepSea (bsuite): +1 only for N right moves in a row. Each method against the
+            // dithering baseline of its family, on the same budget; target: the greedy policy
+            // takes the treasure path (optimal return 0.99).
+            let deep_sea =
+                |algo: &'static str, size: &'static str, steps: u64, overrides: Vec<&'static str>| BenchJob {
+                    env_id: "DeepSea-v0",
+                    kind: JobKind::Train { algo, steps: Some(steps), overrides, env_options: vec![size] },
+                    anchor: None,
+                    target: returns(0.9),
+                    long: false,
+                };
+            vec![
+                deep_sea("boot_dqn", "size=10", 3_000, vec![]),
+                deep_sea("dqn", "size=10", 3_000, vec![]),
+                // Size 14 for PPO: on size 10 its dithering finds the treasure by luck on one
+                // seed of three.
+                deep_sea("ppo", "size=14", 200_000, vec![]),
+                deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=none"]),
+                deep_sea("boot_dqn", "size=20", 20_000, vec![]),
+                deep_sea("ppo", "size=20", 400_000, vec![]),
             ]
         }
         "mujoco" => {
@@ -389,9 +427,11 @@ pub fn median(values: &[f64]) -> Option<f64> {
 pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&SeedResult)) -> Result<BenchResult> {
     match &job.kind {
         JobKind::Train { .. } | JobKind::OverRedis { .. } => {
-            let (algo, steps, overrides, redis_actors) = match &job.kind {
-                JobKind::Train { algo, steps, overrides } => (*algo, *steps, overrides.clone(), None),
-                JobKind::OverRedis { steps, actors } => ("impala", Some(*steps), Vec::new(), Some(*actors)),
+            let (algo, steps, overrides, env_options, redis_actors) = match &job.kind {
+                JobKind::Train { algo, steps, overrides, env_options } => {
+                    (*algo, *steps, overrides.clone(), env_options.clone(), None)
+                }
+                JobKind::OverRedis { steps, actors } => ("impala", Some(*steps), Vec::new(), Vec::new(), Some(*actors)),
                 JobKind::Throughput { .. } => unreachable!("matched above"),
             };
             let steps = &steps;
@@ -400,6 +440,8 @@ pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&
                 let mut request = TrainRequest::new(algo, job.env_id);
                 request.steps = options.steps.or(*steps);
                 request.overrides = overrides.iter().map(|s| s.to_string()).collect();
+                let pairs: Vec<(&str, &str)> = env_options.iter().filter_map(|o| o.split_once('=')).collect();
+                request.env_options = deeprl_envs::registry::EnvOptions::from_pairs(&pairs)?;
                 request.seed = seed;
                 request.runs_dir = options.runs_dir.clone();
                 request.progress = ProgressMode::Silent;

@@ -10,7 +10,7 @@ use deeprl_algos::bench::{BenchOptions, BenchResult, markdown_table, run_job, su
 /// Arguments of `deeprl bench`.
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Suite: envs, pg, value, model-based, distributed, mujoco or all.
+    /// Suite: envs, pg, value, model-based, distributed, exploration, mujoco or all.
     suite: String,
     /// Run only the rows whose name (`algo/Env-v0` or `steps/Env-v0`) contains this text.
     #[arg(long, value_name = "TEXT")]

@@ -6,8 +6,12 @@
 //! `‖ĝ(s) − g(s)‖² / d`, large on states unlike any seen before and shrinking as they are
 //! revisited: a learned novelty measure that plays the part of `1/√N(s)` in count bonuses
 //! (§17.2.2–17.2.4) on states that never repeat exactly. Inputs are whitened by running
-//! statistics and clipped to ±5; the bonuses are divided by the running standard deviation of
-//! their discounted sum, so their scale does not drift as the predictor learns (as the paper).
+//! statistics and clipped to ±5, as the paper. The bonuses of each rollout are divided by their
+//! own standard deviation, so what drives the policy is which states are novel *now*. The
+//! paper divides by an all-time running std of their discounted sums instead; on states the
+//! predictor can learn exactly (one-hot cells) the bonuses of visited states fall by five
+//! orders of magnitude, the all-time scale then shrinks every later bonus to nothing, and PPO
+//! stopped exploring: DeepSea-14, seeds 0–2, 200k steps, 0 of 3 solved that way, 3 of 3 this way.
 //!
 //! **The intrinsic return** ([`IntrinsicCritic`]). As in the RND paper the intrinsic reward is
 //! treated as non-episodic (novelty does not end with an episode: the bonus of a step is that of
@@ -94,10 +98,6 @@ pub struct Rnd {
     predictor: FastMlp,
     adam: fast::Adam,
     obs_stats: RunningMeanStd,
-    return_stats: RunningMeanStd,
-    /// Discounted sum of each environment's bonuses so far (the reward normaliser's filter).
-    filter: Vec<f64>,
-    gamma: f64,
     target_ws: Workspace,
     predictor_ws: Workspace,
     grads: Vec<f32>,
@@ -107,15 +107,8 @@ pub struct Rnd {
 }
 
 impl Rnd {
-    /// Networks for `obs_dim`-value states, processed `max_batch` rows at a time, with a
-    /// reward filter for `n_envs` streams.
-    pub fn new(
-        obs_dim: usize,
-        s: &BonusSettings<'_>,
-        max_batch: usize,
-        n_envs: usize,
-        rng: &mut DeepRng,
-    ) -> Result<Self> {
+    /// Networks for `obs_dim`-value states, processed `max_batch` rows at a time.
+    pub fn new(obs_dim: usize, s: &BonusSettings<'_>, max_batch: usize, rng: &mut DeepRng) -> Result<Self> {
         let config = critic::relu_mlp(obs_dim, s.hidden, s.output_dim, Activation::Identity);
         let target = critic::build_net(&config, "RND target", rng)?;
         let predictor = critic::build_net(&config, "RND predictor", rng)?;
@@ -128,9 +121,6 @@ impl Rnd {
             grad_out: vec![0.0; max_batch * s.output_dim],
             whitened: vec![0.0; max_batch * obs_dim],
             obs_stats: RunningMeanStd::new(obs_dim),
-            return_stats: RunningMeanStd::new(1),
-            filter: vec![0.0; n_envs],
-            gamma: s.gamma,
             target,
             predictor,
             adam,
@@ -169,17 +159,17 @@ impl Rnd {
         Ok(())
     }
 
-    /// Divides a rollout's bonuses `[T][n_envs]` by the running std of their discounted sums.
-    pub fn normalize_rewards(&mut self, rewards: &mut [f32]) {
-        for row in rewards.chunks_exact(self.filter.len()) {
-            for (f, &r) in self.filter.iter_mut().zip(row) {
-                *f = *f * self.gamma + f64::from(r);
-                self.return_stats.update_scalar(*f);
+    /// Divides a rollout's bonuses by their standard deviation (see the module docs); all
+    /// equal (or one) leaves them as they are.
+    pub fn normalize_rewards(rewards: &mut [f32]) {
+        let n = rewards.len().max(1) as f64;
+        let mean = rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / n;
+        let var = rewards.iter().map(|&r| (f64::from(r) - mean).powi(2)).sum::<f64>() / n;
+        if var > 0.0 {
+            let std = var.sqrt();
+            for r in rewards.iter_mut() {
+                *r = (f64::from(*r) / std) as f32;
             }
-        }
-        let std = self.return_stats.var[0].sqrt().max(1e-8);
-        for r in rewards.iter_mut() {
-            *r = (f64::from(*r) / std) as f32;
         }
     }
 
@@ -246,7 +236,7 @@ impl IntrinsicCritic {
         rng: &mut DeepRng,
     ) -> Result<Self> {
         let len = n_steps * n_envs;
-        let rnd = Rnd::new(obs_dim, s, batch_size.max(n_envs), n_envs, rng)?;
+        let rnd = Rnd::new(obs_dim, s, batch_size.max(n_envs), rng)?;
         let value = critic::build_net(&MlpConfig::new(obs_dim, s.hidden, 1).activation(Activation::Relu), "V_I", rng)?;
         let adam = fast::Adam::new(value.num_params(), AdamConfig { lr: s.learning_rate, ..AdamConfig::default() })
             .map_err(|e| HarnessError::algorithm("creating the intrinsic value optimiser", e))?;
@@ -290,7 +280,7 @@ impl IntrinsicCritic {
         let next_obs = std::mem::take(&mut self.next_obs);
         self.rnd.bonus(&next_obs, &mut self.rewards)?;
         self.next_obs = next_obs;
-        self.rnd.normalize_rewards(&mut self.rewards);
+        Rnd::normalize_rewards(&mut self.rewards);
         self.values.copy_from_slice(critic::forward(&self.value, obs, len, &mut self.ws, "V_I")?);
         self.last_values.copy_from_slice(critic::forward(&self.value, last_obs, n, &mut self.ws, "V_I")?);
         let rollout = Rollout {
@@ -390,8 +380,6 @@ impl IntrinsicCritic {
     pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
         out.section("IntrinsicCritic");
         self.rnd.obs_stats.save_snapshot(out);
-        self.rnd.return_stats.save_snapshot(out);
-        out.f64s(&self.rnd.filter);
         // Each epoch shuffles the previous permutation, so it carries over between rollouts.
         out.usizes(&self.indices);
     }
@@ -400,8 +388,6 @@ impl IntrinsicCritic {
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         input.section("IntrinsicCritic")?;
         self.rnd.obs_stats.load_snapshot(input)?;
-        self.rnd.return_stats.load_snapshot(input)?;
-        input.f64s_into(&mut self.rnd.filter, "the RND reward filter")?;
         let indices = input.usizes()?;
         input.check_len(indices.len(), self.indices.len(), "intrinsic minibatch permutation")?;
         self.indices = indices;

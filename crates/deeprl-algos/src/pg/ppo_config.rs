@@ -106,7 +106,7 @@ pub struct PpoConfig {
     pub bc_batch_size: usize,
     /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"` or `"rnd"`.
     pub exploration_bonus: ExplorationBonus,
-    /// Weight of the intrinsic advantages (with a bonus).
+    /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per rollout).
     pub intrinsic_coef: f64,
     /// Weight of the extrinsic advantages (with a bonus; the RND paper's 2).
     pub extrinsic_coef: f64,
@@ -162,7 +162,7 @@ impl Default for PpoConfig {
             bc_coef_decay: 1.0,
             bc_batch_size: 0,
             exploration_bonus: ExplorationBonus::None,
-            intrinsic_coef: 1.0,
+            intrinsic_coef: 0.1,
             extrinsic_coef: 2.0,
             intrinsic_gamma: 0.99,
             rnd_output_dim: 64,

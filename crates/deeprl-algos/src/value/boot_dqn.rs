@@ -29,7 +29,6 @@ use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig, MlpConfig};
 use rand::RngExt;
-use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::common::checkpoint::{RngState, WeightSet, extra_field, load_single_env, save_single_env};

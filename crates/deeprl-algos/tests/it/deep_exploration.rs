@@ -165,7 +165,7 @@ fn rnd_novelty_falls_on_the_states_it_was_trained_on_and_stays_high_elsewhere() 
         learning_rate: 1e-3,
     };
     let mut rng = deeprl_core::seeding::SeedSequence::new(0).rng("test");
-    let mut rnd = Rnd::new(25, &settings, 64, 1, &mut rng).unwrap();
+    let mut rnd = Rnd::new(25, &settings, 64, &mut rng).unwrap();
     // One-hot states of a 5x5 grid: the first 10 are visited, the other 15 never.
     let one_hot = |cells: std::ops::Range<usize>| -> Vec<f32> {
         cells.flat_map(|c| (0..25).map(move |i| f32::from(u8::from(i == c)))).collect()
@@ -187,35 +187,38 @@ fn rnd_novelty_falls_on_the_states_it_was_trained_on_and_stays_high_elsewhere() 
     assert!(seen_after < 0.05 * seen_before, "visited states: {seen_before} → {seen_after}");
     assert!(unseen_after > 5.0 * seen_after, "novel {unseen_after} vs visited {seen_after} (before: {unseen_before})");
 
-    // The reward normaliser divides by the std of the discounted sums: constant bonuses of 2 at
-    // γ = 0.99 give sums 2, 3.98, 5.94, ...; dividing by their std leaves a positive constant.
-    let mut rewards = vec![2.0f32; 50];
-    rnd.normalize_rewards(&mut rewards);
-    let sums: Vec<f64> = (1..=50).map(|t| 2.0 * (1.0 - 0.99f64.powi(t)) / 0.01).collect();
-    let mean_s = sums.iter().sum::<f64>() / 50.0;
-    let std = (sums.iter().map(|s| (s - mean_s).powi(2)).sum::<f64>() / 50.0).sqrt();
-    assert!((f64::from(rewards[0]) - 2.0 / std).abs() < 0.02 * 2.0 / std, "{} vs {}", rewards[0], 2.0 / std);
-    assert!(rewards.iter().all(|&r| r == rewards[0]));
+    // The rollout's bonuses are divided by their standard deviation: {1, 3} has std 1.
+    let mut rewards = vec![1.0f32, 3.0, 1.0, 3.0];
+    Rnd::normalize_rewards(&mut rewards);
+    assert_eq!(rewards, [1.0, 3.0, 1.0, 3.0]);
+    let mut rewards = vec![0.5f32, 1.5];
+    Rnd::normalize_rewards(&mut rewards);
+    assert_eq!(rewards, [1.0, 3.0]);
+    let mut constant = vec![2.0f32; 3];
+    Rnd::normalize_rewards(&mut constant);
+    assert_eq!(constant, [2.0; 3], "no spread: left as it is");
 }
 
 #[test]
-fn ppo_with_rnd_solves_deep_sea_10_and_plain_ppo_does_not() {
+fn ppo_with_rnd_solves_deep_sea_14_and_plain_ppo_does_not() {
     use deeprl_algos::nets::rnd::ExplorationBonus;
     use deeprl_algos::pg::ppo::{Ppo, PpoConfig};
     one_thread();
-    // Seed 0, 100k steps (about 10,000 episodes, 6 s here): with RND the greedy policy takes the
-    // treasure path (0.99); without a bonus PPO settles on the free left moves (0).
-    let steps = 100_000;
+    // DeepSea-14, seed 0, 200k steps (about 14,000 episodes, 12 s here): with RND the greedy
+    // policy takes the treasure path (0.99; seeds 1 and 2 too); without a bonus PPO settles on
+    // the free left moves (0 on seeds 0-2). On DeepSea-10 plain PPO's dithering finds the
+    // treasure by luck on one seed of three, so the test uses 14.
+    let steps = 200_000;
     let run = |bonus| {
         let config = PpoConfig { exploration_bonus: bonus, ..PpoConfig::default() };
-        let mut agent = Ppo::new(config, deep_sea(10), 0).unwrap();
+        let mut agent = Ppo::new(config, deep_sea(14), 0).unwrap();
         let mut ctx = quiet(steps);
         agent.learn(steps, &mut ctx).unwrap();
-        evaluate_agent(deep_sea(10).as_mut(), &mut agent, 5, 10_001).unwrap().mean
+        evaluate_agent(deep_sea(14).as_mut(), &mut agent, 5, 10_001).unwrap().mean
     };
     let with_rnd = run(ExplorationBonus::Rnd);
     let without = run(ExplorationBonus::None);
-    eprintln!("PPO DeepSea-10 {steps} steps: with RND {with_rnd:.3}, without {without:.3}");
+    eprintln!("PPO DeepSea-14 {steps} steps: with RND {with_rnd:.3}, without {without:.3}");
     assert!(with_rnd > 0.9, "PPO + RND greedy return {with_rnd}");
     assert!(without < 0.5, "plain PPO greedy return {without}");
     let bad = PpoConfig { exploration_bonus: ExplorationBonus::Rnd, intrinsic_gamma: 1.0, ..PpoConfig::default() };

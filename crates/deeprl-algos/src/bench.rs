@@ -286,6 +286,19 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("boot_dqn", "size=20", 20_000, vec![]),
                 deep_sea("ppo", "size=20", 400_000, vec![]),
+                train("ppo", "MountainCarSparse-v0", Some(300_000), None, returns(0.9)),
+                BenchJob {
+                    env_id: "MountainCarSparse-v0",
+                    kind: JobKind::Train {
+                        algo: "ppo",
+                        steps: Some(300_000),
+                        overrides: vec!["exploration_bonus=none"],
+                        env_options: Vec::new(),
+                    },
+                    anchor: None,
+                    target: returns(0.9),
+                    long: false,
+                },
             ]
         }
         "mujoco" => {
@@ -421,6 +434,11 @@ pub fn median(values: &[f64]) -> Option<f64> {
     sorted.sort_by(f64::total_cmp);
     let mid = sorted.len() / 2;
     Some(if sorted.len() % 2 == 1 { sorted[mid] } else { 0.5 * (sorted[mid - 1] + sorted[mid]) })
+}
+
+/// A return with one decimal, or two below 10 in magnitude (DeepSea's 0.99 is not 1.0).
+fn fmt_return(value: f64) -> String {
+    if value.abs() < 10.0 { format!("{value:.2}") } else { format!("{value:.1}") }
 }
 
 /// Runs one row; `on_seed` hears about each finished seed (for progress output).
@@ -696,7 +714,7 @@ pub fn markdown_table(results: &[BenchResult]) -> String {
              |---|---|---|---|---|---|---|---|---|---|---|\n",
         );
         for r in train {
-            let per_seed: Vec<String> = r.seeds.iter().map(|s| format!("{:.1}", s.eval_return)).collect();
+            let per_seed: Vec<String> = r.seeds.iter().map(|s| fmt_return(s.eval_return)).collect();
             let anchor = r.job.anchor.as_ref().map(|a| {
                 let mut parts = Vec::new();
                 if let Some(s) = a.seconds {
@@ -709,13 +727,13 @@ pub fn markdown_table(results: &[BenchResult]) -> String {
             });
             let mut target = Vec::new();
             if let Some(t) = r.job.target.min_return {
-                target.push(format!("≥ {t:.0}"));
+                target.push(format!("≥ {}", fmt_return(t).trim_end_matches(".0")));
             }
             if let Some(t) = r.job.target.max_seconds {
                 target.push(format!("≤ {t} s"));
             }
             out.push_str(&format!(
-                "| {} | {} | {} | {:.2} | {} | {:.1} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} |\n",
                 r.job.name(),
                 r.seeds.first().map(|s| s.steps).unwrap_or(0),
                 r.seeds.len(),
@@ -724,7 +742,7 @@ pub fn markdown_table(results: &[BenchResult]) -> String {
                     (Some(s), Some(t)) if t > 0.0 => format!("{:.0}", s.steps as f64 / t),
                     _ => "—".into(),
                 },
-                r.median_return.unwrap_or(f64::NAN),
+                fmt_return(r.median_return.unwrap_or(f64::NAN)),
                 per_seed.join(" / "),
                 anchor.unwrap_or_else(|| "—".into()),
                 r.speedup().map(|s| format!("{s:.1}x")).unwrap_or_else(|| "—".into()),

@@ -215,6 +215,12 @@ static REGISTRY: &[EnvEntry] = &[
         build: |o, t| Ok(finish(MountainCar::new().with_goal_velocity(o.f64_or("goal_velocity", 0.0)?), t)),
     },
     EnvEntry {
+        id: "MountainCarSparse-v0",
+        description: "MountainCar-v0 rewarded only at the flag (1, else 0): a hard-exploration task",
+        options: GOAL_VELOCITY,
+        build: |o, t| Ok(finish(MountainCar::sparse().with_goal_velocity(o.f64_or("goal_velocity", 0.0)?), t)),
+    },
+    EnvEntry {
         id: "MountainCarContinuous-v0",
         description: "the mountain car with a continuous force, an energy penalty and +100 at the flag",
         options: GOAL_VELOCITY,

@@ -21,6 +21,8 @@ pub struct MountainCar {
     observation_space: Space,
     action_space: Space,
     goal_velocity: f64,
+    /// Reward 1 at the flag and 0 elsewhere instead of −1 per step.
+    sparse_reward: bool,
     state: [f64; 2],
     ready: bool,
     rng: DeepRng,
@@ -56,10 +58,22 @@ impl MountainCar {
             )),
             action_space: Space::Discrete(3),
             goal_velocity: 0.0,
+            sparse_reward: false,
             state: [0.0; 2],
             ready: false,
             rng: default_rng(),
         }
+    }
+
+    /// `MountainCarSparse-v0`: the same car and 200-step limit, rewarded only for reaching the
+    /// flag (1 on that step, 0 on every other): a hard-exploration task (notes §17.2), since
+    /// nothing tells a dithering agent it got closer.
+    pub fn sparse() -> Self {
+        let mut env = Self::new();
+        env.spec =
+            EnvSpec { id: "MountainCarSparse-v0".into(), max_episode_steps: Some(200), reward_threshold: Some(0.9) };
+        env.sparse_reward = true;
+        env
     }
 
     /// Gymnasium's `goal_velocity` option: the velocity the car needs at the flag.
@@ -164,7 +178,11 @@ impl Env for MountainCar {
         self.state = Self::dynamics(self.state, a);
         let terminated = self.is_terminal(&self.state);
         self.write_obs(obs);
-        Ok(StepOutcome { reward: -1.0, terminated, truncated: false })
+        let reward = match (self.sparse_reward, terminated) {
+            (false, _) => -1.0,
+            (true, reached) => f64::from(u8::from(reached)),
+        };
+        Ok(StepOutcome { reward, terminated, truncated: false })
     }
 
     fn render(&self) -> Option<RgbFrame> {
@@ -214,5 +232,23 @@ mod tests {
     fn velocity_is_clipped() {
         let [_, v] = MountainCar::dynamics([-0.5, 0.07], 2);
         assert_eq!(v, MountainCar::MAX_SPEED);
+    }
+
+    #[test]
+    fn the_sparse_car_pays_one_at_the_flag_and_nothing_before() {
+        let mut env = MountainCar::sparse();
+        let mut obs = [0.0f32; 2];
+        env.reset_into(Some(0), &mut obs).unwrap();
+        let out = env.step_into(&Action::Discrete(2), &mut obs).unwrap();
+        assert_eq!((out.reward, out.terminated), (0.0, false));
+        // Just short of the flag, moving right: the step that reaches it pays 1.
+        env.set_state(&[0.499, 0.02], &mut obs).unwrap();
+        let out = env.step_into(&Action::Discrete(2), &mut obs).unwrap();
+        assert_eq!((out.reward, out.terminated), (1.0, true));
+        assert_eq!(env.spec().id, "MountainCarSparse-v0");
+        // The dense car's dynamics and reward are untouched.
+        let mut dense = MountainCar::new();
+        dense.set_state(&[0.499, 0.02], &mut obs).unwrap();
+        assert_eq!(dense.step_into(&Action::Discrete(2), &mut obs).unwrap().reward, -1.0);
     }
 }

@@ -277,6 +277,18 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                     target: returns(0.9),
                     long: false,
                 };
+            let sparse_car = |bonus: &'static str| BenchJob {
+                env_id: "MountainCarSparse-v0",
+                kind: JobKind::Train {
+                    algo: "ppo",
+                    steps: Some(300_000),
+                    overrides: vec![bonus],
+                    env_options: Vec::new(),
+                },
+                anchor: None,
+                target: returns(0.9),
+                long: false,
+            };
             vec![
                 deep_sea("boot_dqn", "size=10", 3_000, vec![]),
                 deep_sea("dqn", "size=10", 3_000, vec![]),
@@ -284,21 +296,12 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 // seed of three.
                 deep_sea("ppo", "size=14", 200_000, vec![]),
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=none"]),
+                deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=counts"]),
                 deep_sea("boot_dqn", "size=20", 20_000, vec![]),
                 deep_sea("ppo", "size=20", 400_000, vec![]),
                 train("ppo", "MountainCarSparse-v0", Some(300_000), None, returns(0.9)),
-                BenchJob {
-                    env_id: "MountainCarSparse-v0",
-                    kind: JobKind::Train {
-                        algo: "ppo",
-                        steps: Some(300_000),
-                        overrides: vec!["exploration_bonus=none"],
-                        env_options: Vec::new(),
-                    },
-                    anchor: None,
-                    target: returns(0.9),
-                    long: false,
-                },
+                sparse_car("exploration_bonus=counts"),
+                sparse_car("exploration_bonus=none"),
             ]
         }
         "mujoco" => {

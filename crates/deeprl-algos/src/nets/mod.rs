@@ -10,8 +10,8 @@
 //! - [`qnet`]: [`QNetwork`], `Q(s, ·)` for discrete actions (MLP or CNN, optional dueling
 //!   head), and [`q_loss`], the TD targets and losses on it (DQN, soft Q, FQI, Ape-X);
 //! - [`recurrent_q`]: [`RecurrentQNet`], a GRU and an MLP head `Q(h_t, ·)` on candle (R2D2);
-//! - [`rnd`]: exploration bonuses (random network distillation) and the intrinsic return and
-//!   value function they give an on-policy learner (notes §17.2);
+//! - [`bonus`]: exploration bonuses (random network distillation, SimHash counts) and the
+//!   intrinsic return and value function they give an on-policy learner (notes §17.2);
 //! - [`squashed_gaussian`]: SAC's tanh-squashed Gaussian (and gSDE) sample, log-probability
 //!   and gradients on host arrays;
 //! - [`policy`]: [`PolicyNet`] (MLP + categorical or diagonal-Gaussian head) and [`ValueNet`] on
@@ -20,13 +20,13 @@
 
 pub mod actor_critic;
 pub mod actor_critic_loss;
+pub mod bonus;
 pub mod critic;
 pub mod natural_gradient;
 pub mod policy;
 pub mod q_loss;
 pub mod qnet;
 pub mod recurrent_q;
-pub mod rnd;
 pub mod squashed_gaussian;
 
 pub use actor_critic::{ActorCritic, NetSpec, PolicyHead};

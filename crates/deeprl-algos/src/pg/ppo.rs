@@ -37,7 +37,7 @@ use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective,
     read_actor_critic_checkpoint, shuffle,
 };
-use crate::nets::rnd::{ExplorationBonus, IntrinsicCritic, IntrinsicStats};
+use crate::nets::bonus::{ExplorationBonus, IntrinsicCritic, IntrinsicStats};
 
 pub use crate::pg::ppo_config::{PpoConfig, PpoObjective};
 
@@ -169,8 +169,8 @@ impl Ppo {
         let b = config.batch_size;
         let intrinsic = match config.exploration_bonus {
             ExplorationBonus::None => None,
-            ExplorationBonus::Rnd => Some(IntrinsicCritic::new(
-                d,
+            _ => Some(IntrinsicCritic::new(
+                collector.vec_env().observation_space(),
                 &config.bonus_settings(),
                 (config.n_steps, n, b),
                 &mut seeds.rng("rnd-init"),
@@ -649,7 +649,7 @@ impl Agent for Ppo {
         // Each epoch shuffles the previous permutation, so it carries over between updates.
         out.usizes(&self.indices);
         if let Some(intrinsic) = &self.intrinsic {
-            intrinsic.save_snapshot(out);
+            intrinsic.save_snapshot(out)?;
             out.rng(&self.intrinsic_rng);
         }
         Ok(())

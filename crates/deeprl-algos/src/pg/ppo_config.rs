@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::schedule::{ScheduleKind, check_schedule};
 use crate::harness::AlgoConfig;
-use crate::nets::rnd::{BonusSettings, ExplorationBonus};
+use crate::nets::bonus::{BonusSettings, ExplorationBonus};
 
 /// PPO's policy objective.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -104,7 +104,8 @@ pub struct PpoConfig {
     pub bc_coef_decay: f64,
     /// Demonstration minibatch size for pre-training and the imitation loss (0: `batch_size`).
     pub bc_batch_size: usize,
-    /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"` or `"rnd"`.
+    /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"` or
+    /// `"counts"` (SimHash visit counts).
     pub exploration_bonus: ExplorationBonus,
     /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per rollout).
     pub intrinsic_coef: f64,
@@ -118,6 +119,8 @@ pub struct PpoConfig {
     pub rnd_hidden_sizes: Vec<usize>,
     /// Adam learning rate of RND's predictor and the intrinsic value network.
     pub rnd_learning_rate: f64,
+    /// Bits of the SimHash code the `"counts"` bonus counts.
+    pub count_bits: usize,
 }
 
 impl Default for PpoConfig {
@@ -168,6 +171,7 @@ impl Default for PpoConfig {
             rnd_output_dim: 64,
             rnd_hidden_sizes: vec![64, 64],
             rnd_learning_rate: 1e-3,
+            count_bits: 16,
         }
     }
 }
@@ -203,6 +207,7 @@ impl PpoConfig {
             output_dim: self.rnd_output_dim,
             hidden: &self.rnd_hidden_sizes,
             learning_rate: self.rnd_learning_rate,
+            count_bits: self.count_bits,
         }
     }
 

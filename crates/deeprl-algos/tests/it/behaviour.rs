@@ -55,6 +55,7 @@ const CASES: &[Case] = &[
     case("ppo", "CartPole-v1", 2048, &[]),
     case("ppo", "Pendulum-v1", 2048, &["n_steps=256"]),
     case("ppo", "DeepSea-v0", 4096, &["n_steps=128"]),
+    case("ppo", "MountainCarSparse-v0", 4096, &["n_steps=128", "exploration_bonus=counts"]),
     case("a2c", "CartPole-v1", 2000, &[]),
     case("trpo", "CartPole-v1", 3000, &[]),
     case("trpo", "Pendulum-v1", 3000, &[]),

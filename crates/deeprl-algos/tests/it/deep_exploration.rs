@@ -154,7 +154,7 @@ fn bootstrapped_dqn_with_priors_solves_deep_sea_where_epsilon_greedy_dqn_never_f
 
 #[test]
 fn rnd_novelty_falls_on_the_states_it_was_trained_on_and_stays_high_elsewhere() {
-    use deeprl_algos::nets::rnd::{BonusSettings, ExplorationBonus, Rnd};
+    use deeprl_algos::nets::bonus::{BonusSettings, ExplorationBonus, Rnd};
     let settings = BonusSettings {
         kind: ExplorationBonus::Rnd,
         intrinsic_coef: 1.0,
@@ -163,6 +163,7 @@ fn rnd_novelty_falls_on_the_states_it_was_trained_on_and_stays_high_elsewhere() 
         output_dim: 16,
         hidden: &[32, 32],
         learning_rate: 1e-3,
+        count_bits: 16,
     };
     let mut rng = deeprl_core::seeding::SeedSequence::new(0).rng("test");
     let mut rnd = Rnd::new(25, &settings, 64, &mut rng).unwrap();
@@ -201,7 +202,7 @@ fn rnd_novelty_falls_on_the_states_it_was_trained_on_and_stays_high_elsewhere() 
 
 #[test]
 fn ppo_with_rnd_solves_deep_sea_14_and_plain_ppo_does_not() {
-    use deeprl_algos::nets::rnd::ExplorationBonus;
+    use deeprl_algos::nets::bonus::ExplorationBonus;
     use deeprl_algos::pg::ppo::{Ppo, PpoConfig};
     one_thread();
     // DeepSea-14, seed 0, 200k steps (about 14,000 episodes, 12 s here): with RND the greedy
@@ -227,8 +228,8 @@ fn ppo_with_rnd_solves_deep_sea_14_and_plain_ppo_does_not() {
 }
 
 #[test]
-fn ppo_with_rnd_reaches_the_sparse_mountain_car_flag_where_plain_ppo_never_does() {
-    use deeprl_algos::nets::rnd::ExplorationBonus;
+fn ppo_with_rnd_or_counts_reaches_the_sparse_mountain_car_flag_where_plain_ppo_never_does() {
+    use deeprl_algos::nets::bonus::ExplorationBonus;
     use deeprl_algos::pg::ppo::{Ppo, PpoConfig};
     one_thread();
     // Seed 1, 300k steps (about 1,900 episodes, 11 s here): with RND the car first reaches the
@@ -243,8 +244,13 @@ fn ppo_with_rnd_reaches_the_sparse_mountain_car_flag_where_plain_ppo_never_does(
         evaluate_agent(env.as_mut(), &mut agent, 5, 10_001).unwrap().mean
     };
     let with_rnd = run(ExplorationBonus::Rnd);
+    let with_counts = run(ExplorationBonus::Counts);
     let without = run(ExplorationBonus::None);
-    eprintln!("PPO MountainCarSparse {steps} steps: with RND {with_rnd:.2}, without {without:.2}");
+    eprintln!(
+        "PPO MountainCarSparse {steps} steps: with RND {with_rnd:.2}, counts {with_counts:.2}, without {without:.2}"
+    );
     assert!(with_rnd > 0.9, "PPO + RND greedy return {with_rnd}");
+    // SimHash counts of 16 bits: the flag in episode 1176 on this seed (seed 2 too, not seed 0).
+    assert!(with_counts > 0.9, "PPO + counts greedy return {with_counts}");
     assert!(without < 0.5, "plain PPO greedy return {without}");
 }

@@ -1,5 +1,12 @@
 //! Exploration bonuses for deep learners (notes §17.2): random network distillation (Burda et
-//! al., 2019) and the intrinsic return it feeds an on-policy learner.
+//! al., 2019), visit counts of SimHash codes (Tang et al., 2017; §17.2.3), and the intrinsic
+//! return either feeds an on-policy learner.
+//!
+//! **Counts.** `B(N(φ(s')))` with `φ` deeprl-core's SimHash of the observation (a box of at
+//! most 16 coordinates mapped to `[-1, 1]` with a constant input, so the hyperplanes cut it into
+//! cells; wider observations hashed as they are; exact counts for discrete observations) and
+//! MBIE-EB's `B(N) = 1/√N`, counted on arrival. The hash reads
+//! the observations the learner stores, so with `normalize_obs` it hashes normalised ones.
 //!
 //! **RND.** A fixed, randomly initialised target network `g` and a predictor `ĝ` trained to
 //! match it on the states the agent visits; the bonus of a state is the prediction error
@@ -20,10 +27,11 @@
 //! extrinsic ones, `A = c_E A_E + c_I A_I`, before the policy step. The extrinsic value function
 //! still fits the extrinsic return alone.
 
+use deeprl_core::Space;
 use deeprl_core::returns::{Rollout, gae_into};
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
-use deeprl_core::wrappers::RunningMeanStd;
+use deeprl_core::wrappers::{BonusFunction, CountBasedBonus, RunningMeanStd, SimHash, StateKey, VisitCounts};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig, MlpConfig, ParamStore};
 use serde::{Deserialize, Serialize};
@@ -41,6 +49,8 @@ pub enum ExplorationBonus {
     None,
     /// Random network distillation.
     Rnd,
+    /// SimHash visit counts, `1/√N(φ(s'))`.
+    Counts,
 }
 
 /// The bonus keys of a learner's config (a view, checked in one place).
@@ -60,6 +70,8 @@ pub struct BonusSettings<'a> {
     pub hidden: &'a [usize],
     /// Adam learning rate of the predictor and the intrinsic value network.
     pub learning_rate: f64,
+    /// Bits of the SimHash code the counts use (1 to 64).
+    pub count_bits: usize,
 }
 
 impl BonusSettings<'_> {
@@ -85,9 +97,15 @@ impl BonusSettings<'_> {
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(format!("rnd_learning_rate must be finite and > 0, got {}", self.learning_rate));
         }
+        if !(1..=64).contains(&self.count_bits) {
+            return Err(format!("count_bits must lie in 1..=64, got {}", self.count_bits));
+        }
         Ok(())
     }
 }
+
+/// Observation widths above which the counts hash the raw observation (see [`IntrinsicCritic::new`]).
+const HASH_RAW_ABOVE: usize = 16;
 
 /// Bound of the whitened RND inputs (the paper's).
 const OBS_CLIP: f32 = 5.0;
@@ -193,10 +211,16 @@ impl Rnd {
     }
 }
 
-/// The intrinsic return of an on-policy learner: RND bonuses, their value function `V_I` and
-/// GAE advantages (see the module docs).
+/// Where the bonuses come from.
+enum Novelty {
+    Rnd(Box<Rnd>),
+    Counts(CountBasedBonus),
+}
+
+/// The intrinsic return of an on-policy learner: RND or count bonuses, their value function
+/// `V_I` and GAE advantages (see the module docs).
 pub struct IntrinsicCritic {
-    rnd: Rnd,
+    novelty: Novelty,
     value: FastMlp,
     adam: fast::Adam,
     ws: Workspace,
@@ -227,16 +251,35 @@ pub struct IntrinsicStats {
 }
 
 impl IntrinsicCritic {
-    /// For rollouts of `n_steps` × `n_envs` states of `obs_dim` values, fitted in minibatches
-    /// of `batch_size`.
+    /// For rollouts of `n_steps` × `n_envs` states of `obs_space`, fitted in minibatches of
+    /// `batch_size`; `s.kind` must name a bonus.
     pub fn new(
-        obs_dim: usize,
+        obs_space: &Space,
         s: &BonusSettings<'_>,
         (n_steps, n_envs, batch_size): (usize, usize, usize),
         rng: &mut DeepRng,
     ) -> Result<Self> {
-        let len = n_steps * n_envs;
-        let rnd = Rnd::new(obs_dim, s, batch_size.max(n_envs), rng)?;
+        let (len, obs_dim) = (n_steps * n_envs, obs_space.flat_dim());
+        let novelty = match s.kind {
+            ExplorationBonus::Rnd => Novelty::Rnd(Box::new(Rnd::new(obs_dim, s, batch_size.max(n_envs), rng)?)),
+            ExplorationBonus::Counts => {
+                let seed = rand::RngExt::random(rng);
+                let key = match obs_space {
+                    // Many coordinates (one-hot grids, images): hash the observation itself, as
+                    // Tang et al. do. Mapping such a box onto [-1, 1] first would put every
+                    // one-hot cell at nearly the same angle (all coordinates −1 but one), so
+                    // all cells would share a code.
+                    Space::Box(b) if b.dim() > HASH_RAW_ABOVE => {
+                        StateKey::SimHash(SimHash::new(b.dim(), s.count_bits, seed)?)
+                    }
+                    _ => StateKey::for_space(obs_space, s.count_bits, seed)?,
+                };
+                Novelty::Counts(CountBasedBonus::new(key, BonusFunction::MbieEb, 1.0)?)
+            }
+            ExplorationBonus::None => {
+                return Err(HarnessError::InvalidArgument("an intrinsic critic needs a bonus".into()));
+            }
+        };
         let value = critic::build_net(&MlpConfig::new(obs_dim, s.hidden, 1).activation(Activation::Relu), "V_I", rng)?;
         let adam = fast::Adam::new(value.num_params(), AdamConfig { lr: s.learning_rate, ..AdamConfig::default() })
             .map_err(|e| HarnessError::algorithm("creating the intrinsic value optimiser", e))?;
@@ -255,7 +298,7 @@ impl IntrinsicCritic {
             indices: (0..len).collect(),
             mb_obs: vec![0.0; batch_size * obs_dim],
             mb_grad: vec![0.0; batch_size],
-            rnd,
+            novelty,
             value,
             adam,
         })
@@ -276,10 +319,18 @@ impl IntrinsicCritic {
         let len = self.rewards.len();
         self.next_obs[..(len - n) * d].copy_from_slice(&obs[n * d..]);
         self.next_obs[(len - n) * d..].copy_from_slice(last_obs);
-        self.rnd.observe(&self.next_obs);
-        let next_obs = std::mem::take(&mut self.next_obs);
-        self.rnd.bonus(&next_obs, &mut self.rewards)?;
-        self.next_obs = next_obs;
+        match &mut self.novelty {
+            Novelty::Rnd(rnd) => {
+                rnd.observe(&self.next_obs);
+                rnd.bonus(&self.next_obs, &mut self.rewards)?;
+            }
+            // Counted on arrival, in time order (notes §17.2.3).
+            Novelty::Counts(counts) => {
+                for (r, s) in self.rewards.iter_mut().zip(self.next_obs.chunks_exact(d)) {
+                    *r = counts.visit(counts.key(s)?) as f32;
+                }
+            }
+        }
         Rnd::normalize_rewards(&mut self.rewards);
         self.values.copy_from_slice(critic::forward(&self.value, obs, len, &mut self.ws, "V_I")?);
         self.last_values.copy_from_slice(critic::forward(&self.value, last_obs, n, &mut self.ws, "V_I")?);
@@ -326,7 +377,9 @@ impl IntrinsicCritic {
                 for (j, &i) in chunk.iter().enumerate() {
                     self.mb_obs[j * d..(j + 1) * d].copy_from_slice(&self.next_obs[i * d..(i + 1) * d]);
                 }
-                rnd_sum += self.rnd.train(&self.mb_obs[..m * d])?;
+                if let Novelty::Rnd(rnd) = &mut self.novelty {
+                    rnd_sum += rnd.train(&self.mb_obs[..m * d])?;
+                }
                 v_sum += loss;
                 batches += 1;
             }
@@ -336,17 +389,27 @@ impl IntrinsicCritic {
         Ok(())
     }
 
-    /// Adds the networks and Adam moments to a checkpoint's store under `rnd.*`.
+    /// The networks and Adam optimisers to checkpoint, by name.
+    fn parts(&self) -> (Vec<(&'static str, &FastMlp)>, Vec<(&'static str, &fast::Adam)>) {
+        let (mut nets, mut adams) = (vec![("rnd.value", &self.value)], vec![("rnd.value_adam", &self.adam)]);
+        if let Novelty::Rnd(rnd) = &self.novelty {
+            nets.extend([("rnd.target", &rnd.target), ("rnd.predictor", &rnd.predictor)]);
+            adams.push(("rnd.predictor_adam", &rnd.adam));
+        }
+        (nets, adams)
+    }
+
+    /// Adds the networks and Adam moments to a checkpoint's store under `rnd.*` (the counts
+    /// travel in the resume state).
     pub fn insert_into(&self, store: &mut ParamStore) -> Result<()> {
-        let nn = |e| HarnessError::algorithm("saving the RND networks", e);
-        for (name, net) in
-            [("rnd.target", &self.rnd.target), ("rnd.predictor", &self.rnd.predictor), ("rnd.value", &self.value)]
-        {
+        let nn = |e| HarnessError::algorithm("saving the exploration-bonus networks", e);
+        let (nets, adams) = self.parts();
+        for (name, net) in nets {
             for (key, t) in net.to_tensors(name).map_err(nn)? {
                 store.insert(&key, &t).map_err(nn)?;
             }
         }
-        for (name, adam) in [("rnd.predictor_adam", &self.rnd.adam), ("rnd.value_adam", &self.adam)] {
+        for (name, adam) in adams {
             let (m, v) = adam.moments();
             for (suffix, x) in [("m", m), ("v", v)] {
                 store
@@ -359,14 +422,16 @@ impl IntrinsicCritic {
 
     /// Restores what [`insert_into`](Self::insert_into) saved, with `adam_steps` steps taken.
     pub fn restore_from(&mut self, store: &ParamStore, adam_steps: u64) -> Result<()> {
-        let nn = |e| HarnessError::algorithm("restoring the RND networks", e);
-        self.rnd.target.load_from_store(store, "rnd.target").map_err(nn)?;
-        self.rnd.predictor.load_from_store(store, "rnd.predictor").map_err(nn)?;
+        let nn = |e| HarnessError::algorithm("restoring the exploration-bonus networks", e);
+        let read = |key: String| store.require(&key).and_then(|v| Ok(v.as_tensor().to_vec1::<f32>()?)).map_err(nn);
         self.value.load_from_store(store, "rnd.value").map_err(nn)?;
-        for (name, adam) in [("rnd.predictor_adam", &mut self.rnd.adam), ("rnd.value_adam", &mut self.adam)] {
-            let read = |key: String| store.require(&key).and_then(|v| Ok(v.as_tensor().to_vec1::<f32>()?)).map_err(nn);
-            let (m, v) = (read(format!("{name}.m"))?, read(format!("{name}.v"))?);
-            adam.restore(&m, &v, adam_steps).map_err(nn)?;
+        let (m, v) = (read("rnd.value_adam.m".into())?, read("rnd.value_adam.v".into())?);
+        self.adam.restore(&m, &v, adam_steps).map_err(nn)?;
+        if let Novelty::Rnd(rnd) = &mut self.novelty {
+            rnd.target.load_from_store(store, "rnd.target").map_err(nn)?;
+            rnd.predictor.load_from_store(store, "rnd.predictor").map_err(nn)?;
+            let (m, v) = (read("rnd.predictor_adam.m".into())?, read("rnd.predictor_adam.v".into())?);
+            rnd.adam.restore(&m, &v, adam_steps).map_err(nn)?;
         }
         Ok(())
     }
@@ -376,18 +441,33 @@ impl IntrinsicCritic {
         self.adam.steps()
     }
 
-    /// Writes the running statistics (exact resume).
-    pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
+    /// Writes the running statistics or the counts (exact resume).
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
         out.section("IntrinsicCritic");
-        self.rnd.obs_stats.save_snapshot(out);
+        match &self.novelty {
+            Novelty::Rnd(rnd) => rnd.obs_stats.save_snapshot(out),
+            Novelty::Counts(counts) => out.str(
+                &serde_json::to_string(counts.counts())
+                    .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
+            ),
+        }
         // Each epoch shuffles the previous permutation, so it carries over between rollouts.
         out.usizes(&self.indices);
+        Ok(())
     }
 
     /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         input.section("IntrinsicCritic")?;
-        self.rnd.obs_stats.load_snapshot(input)?;
+        match &mut self.novelty {
+            Novelty::Rnd(rnd) => rnd.obs_stats.load_snapshot(input)?,
+            Novelty::Counts(counts) => {
+                let text = input.string()?;
+                let saved: VisitCounts = serde_json::from_str(&text)
+                    .map_err(|e| HarnessError::InvalidArgument(format!("the resume state's visit counts: {e}")))?;
+                counts.set_counts(saved);
+            }
+        }
         let indices = input.usizes()?;
         input.check_len(indices.len(), self.indices.len(), "intrinsic minibatch permutation")?;
         self.indices = indices;

@@ -211,6 +211,9 @@ impl Rnd {
     }
 }
 
+/// A checkpointed part and its name.
+type Named<'a, T> = (&'static str, &'a T);
+
 /// Where the bonuses come from.
 enum Novelty {
     Rnd(Box<Rnd>),
@@ -390,7 +393,7 @@ impl IntrinsicCritic {
     }
 
     /// The networks and Adam optimisers to checkpoint, by name.
-    fn parts(&self) -> (Vec<(&'static str, &FastMlp)>, Vec<(&'static str, &fast::Adam)>) {
+    fn parts(&self) -> (Vec<Named<'_, FastMlp>>, Vec<Named<'_, fast::Adam>>) {
         let (mut nets, mut adams) = (vec![("rnd.value", &self.value)], vec![("rnd.value_adam", &self.adam)]);
         if let Novelty::Rnd(rnd) = &self.novelty {
             nets.extend([("rnd.target", &rnd.target), ("rnd.predictor", &rnd.predictor)]);

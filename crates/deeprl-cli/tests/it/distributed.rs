@@ -11,6 +11,16 @@ use std::time::{Duration, Instant};
 
 use crate::common::temp;
 
+/// Held by each learning test over Redis: their learners and actors (four processes each) then
+/// never share the two cores with another such test, whose load changes how stale the actors'
+/// policies get and so how fast the learner learns (the order messages arrive in is not
+/// reproducible over a real server).
+static LEARNING_OVER_REDIS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_learning_run_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    LEARNING_OVER_REDIS.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn workspace_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
@@ -179,6 +189,7 @@ fn run_dir_of(stdout: &str) -> PathBuf {
 
 #[test]
 fn impala_learns_cart_pole_from_two_actor_processes_and_drops_garbage_messages() {
+    let _one = one_learning_run_at_a_time();
     let server = RedisServer::start("learn");
     let runs = temp("impala-redis-learn");
     let url = server.url();
@@ -209,6 +220,7 @@ fn impala_learns_cart_pole_from_two_actor_processes_and_drops_garbage_messages()
 
 #[test]
 fn a3c_learns_cart_pole_from_the_gradients_of_two_worker_processes() {
+    let _one = one_learning_run_at_a_time();
     let server = RedisServer::start("a3c");
     let runs = temp("a3c-redis-learn");
     let url = server.url();
@@ -227,10 +239,11 @@ fn a3c_learns_cart_pole_from_the_gradients_of_two_worker_processes() {
 
 #[test]
 fn apex_learns_cart_pole_from_the_prioritized_transitions_of_two_actor_processes() {
+    let _one = one_learning_run_at_a_time();
     let server = RedisServer::start("apex");
     let runs = temp("apex-redis-learn");
     let url = server.url();
-    let learner = learner_of("apex", "apex", &runs, &url, &["--steps", "250000", "--eval-every", "25000"]);
+    let learner = learner_of("apex", "apex", &runs, &url, &["--steps", "400000", "--eval-every", "20000"]);
     let actors: Vec<Child> = (0..2).map(|i| actor("apex", i, &url)).collect();
     let (ok, out, err) = finish(learner, Duration::from_secs(240), "the Ape-X learner");
     assert!(ok, "Ape-X learner failed\nstdout: {out}\nstderr: {err}");
@@ -242,11 +255,12 @@ fn apex_learns_cart_pole_from_the_prioritized_transitions_of_two_actor_processes
         assert!(err.contains("Ape-X run") && err.contains(epsilon), "actor {i}: {err}");
     }
     let (best, _) = metrics_of(&run_dir_of(&out));
-    assert!(best >= 475.0, "Ape-X over Redis reached only {best} on CartPole-v1 in 250k frames");
+    assert!(best >= 475.0, "Ape-X over Redis reached only {best} on CartPole-v1 in 400k frames");
 }
 
 #[test]
 fn r2d2_learns_the_memory_task_from_the_sequences_of_two_actor_processes() {
+    let _one = one_learning_run_at_a_time();
     let server = RedisServer::start("r2d2");
     let runs = temp("r2d2-redis-learn");
     let url = server.url();

@@ -89,6 +89,23 @@ def test_ppo_trained_from_python_solves_cart_pole_and_loads_back(tmp_path):
         agent.predict(np.zeros((2, 3), dtype=np.float32))
 
 
+def test_bootstrapped_dqn_explores_deep_sea_from_python_with_env_options(tmp_path):
+    # Seed 0 solves DeepSea-10 by episode 102 of 300 (as `deeprl train boot_dqn`).
+    run = deeprl.train("boot_dqn", env="DeepSea-v0", steps=3000, env_options={"size": 10}, runs_dir=str(tmp_path))
+    assert run["eval_mean"] > 0.9, run
+    agent = deeprl.load(run["run_dir"])
+    assert agent.algo == "boot_dqn"
+    env = gym.make("deeprl/DeepSea-v0", size=10)
+    obs, _ = env.reset(seed=2)
+    total = 0.0
+    for _ in range(10):
+        obs, reward, terminated, truncated, _ = env.step(int(agent.predict(obs)[0]))
+        total += reward
+        if terminated or truncated:
+            break
+    assert abs(total - 0.99) < 1e-6, total
+
+
 def test_ppo_trains_on_gymnasiums_own_cart_pole(tmp_path):
     # Gymnasium's CartPole-v1, stepped in Python by the Rust learner.
     run = deeprl.train("ppo", env="gym:CartPole-v1", seed=1, runs_dir=str(tmp_path), eval_episodes=5)

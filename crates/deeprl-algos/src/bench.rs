@@ -149,13 +149,19 @@ fn train(
     anchor: Option<Anchor>,
     target: Target,
 ) -> BenchJob {
-    BenchJob {
-        env_id,
-        kind: JobKind::Train { algo, steps, overrides: Vec::new(), env_options: Vec::new() },
-        anchor,
-        target,
-        long: false,
-    }
+    BenchJob { anchor, ..train_with(algo, env_id, steps, Vec::new(), Vec::new(), target) }
+}
+
+/// A training row with config overrides and env options (`key=value`), and no reference.
+fn train_with(
+    algo: &'static str,
+    env_id: &'static str,
+    steps: Option<u64>,
+    overrides: Vec<&'static str>,
+    env_options: Vec<&'static str>,
+    target: Target,
+) -> BenchJob {
+    BenchJob { env_id, kind: JobKind::Train { algo, steps, overrides, env_options }, anchor: None, target, long: false }
 }
 
 fn returns(min_return: f64) -> Target {
@@ -240,13 +246,8 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
         "model-based" => vec![train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0))],
         "distributed" => {
             let frames = 300_000;
-            let impala = |overrides: Vec<&'static str>| BenchJob {
-                env_id: "CartPole-v1",
-                kind: JobKind::Train { algo: "impala", steps: Some(frames), overrides, env_options: Vec::new() },
-                anchor: None,
-                target: returns(475.0),
-                long: false,
-            };
+            let impala =
+                |overrides| train_with("impala", "CartPole-v1", Some(frames), overrides, vec![], returns(475.0));
             vec![
                 impala(vec!["n_actors=2", "batch_unrolls=2"]),
                 impala(vec!["n_actors=1", "batch_unrolls=2"]),
@@ -269,26 +270,11 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             // DeepSea (bsuite): +1 only for N right moves in a row. Each method against the
             // dithering baseline of its family, on the same budget; target: the greedy policy
             // takes the treasure path (optimal return 0.99).
-            let deep_sea =
-                |algo: &'static str, size: &'static str, steps: u64, overrides: Vec<&'static str>| BenchJob {
-                    env_id: "DeepSea-v0",
-                    kind: JobKind::Train { algo, steps: Some(steps), overrides, env_options: vec![size] },
-                    anchor: None,
-                    target: returns(0.9),
-                    long: false,
-                };
-            let sparse_car = |bonus: &'static str| BenchJob {
-                env_id: "MountainCarSparse-v0",
-                kind: JobKind::Train {
-                    algo: "ppo",
-                    steps: Some(300_000),
-                    overrides: vec![bonus],
-                    env_options: Vec::new(),
-                },
-                anchor: None,
-                target: returns(0.9),
-                long: false,
+            let deep_sea = |algo, size, steps, overrides| {
+                train_with(algo, "DeepSea-v0", Some(steps), overrides, vec![size], returns(0.9))
             };
+            let sparse_car =
+                |bonus| train_with("ppo", "MountainCarSparse-v0", Some(300_000), vec![bonus], vec![], returns(0.9));
             vec![
                 deep_sea("boot_dqn", "size=10", 3_000, vec![]),
                 deep_sea("dqn", "size=10", 3_000, vec![]),

@@ -25,6 +25,7 @@ use deeprl_core::space::BoxSpace;
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, Space, StepOutcome};
 use rand::{RngExt, SeedableRng};
 
+use crate::classic::check_obs_len;
 use crate::linear_gaussian::standard_normal;
 use crate::options::{EnvOption, EnvOptions, finish};
 
@@ -144,17 +145,6 @@ impl DeepSea {
             obs[self.row * self.size + self.column] = 1.0;
         }
     }
-
-    fn check_obs(&self, obs: &[f32]) -> Result<()> {
-        let want = self.size * self.size;
-        if obs.len() != want {
-            return Err(CoreError::Shape(format!(
-                "DeepSea-v0: observation buffer has {} values, the observation has {want}",
-                obs.len()
-            )));
-        }
-        Ok(())
-    }
 }
 
 impl Env for DeepSea {
@@ -171,7 +161,7 @@ impl Env for DeepSea {
     }
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
-        self.check_obs(obs)?;
+        check_obs_len(&self.spec.id, obs, self.size * self.size)?;
         if let Some(seed) = seed {
             self.rng = DeepRng::seed_from_u64(seed);
         }
@@ -182,7 +172,7 @@ impl Env for DeepSea {
 
     fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome> {
         check_action(&self.spec.id, &self.action_space, action)?;
-        self.check_obs(obs)?;
+        check_obs_len(&self.spec.id, obs, self.size * self.size)?;
         let Action::Discrete(a) = *action else { unreachable!("check_action admits only Discrete(0 | 1)") };
         if !self.ready || self.row >= self.size {
             return Err(CoreError::NeedsReset {
@@ -239,7 +229,7 @@ impl Env for DeepSea {
 
     fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
         deeprl_core::env::check_state(&self.spec.id, state, 2)?;
-        self.check_obs(obs)?;
+        check_obs_len(&self.spec.id, obs, self.size * self.size)?;
         let cell = |v: f64, what: &str| -> Result<usize> {
             if v.fract() == 0.0 && (0.0..=self.size as f64).contains(&v) {
                 Ok(v as usize)

@@ -2,10 +2,8 @@
 //! al., 2019), visit counts of SimHash codes (Tang et al., 2017; §17.2.3), and the intrinsic
 //! return either feeds an on-policy learner.
 //!
-//! **Counts.** `B(N(φ(s')))` with `φ` deeprl-core's SimHash of the observation (a box of at
-//! most 16 coordinates mapped to `[-1, 1]` with a constant input, so the hyperplanes cut it into
-//! cells; wider observations hashed as they are; exact counts for discrete observations) and
-//! MBIE-EB's `B(N) = 1/√N`, counted on arrival. The hash reads
+//! **Counts.** `B(N(φ(s')))` with `φ` deeprl-core's `StateKey::for_space` (a SimHash code;
+//! exact counts for discrete observations) and MBIE-EB's `B(N) = 1/√N`, counted on arrival. The hash reads
 //! the observations the learner stores, so with `normalize_obs` it hashes normalised ones.
 //!
 //! **RND.** A fixed, randomly initialised target network `g` and a predictor `ĝ` trained to
@@ -31,7 +29,7 @@ use deeprl_core::Space;
 use deeprl_core::returns::{Rollout, gae_into};
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
-use deeprl_core::wrappers::{BonusFunction, CountBasedBonus, RunningMeanStd, SimHash, StateKey, VisitCounts};
+use deeprl_core::wrappers::{BonusFunction, CountBasedBonus, RunningMeanStd, StateKey, VisitCounts};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig, MlpConfig, ParamStore};
 use serde::{Deserialize, Serialize};
@@ -103,9 +101,6 @@ impl BonusSettings<'_> {
         Ok(())
     }
 }
-
-/// Observation widths above which the counts hash the raw observation (see [`IntrinsicCritic::new`]).
-const HASH_RAW_ABOVE: usize = 16;
 
 /// Bound of the whitened RND inputs (the paper's).
 const OBS_CLIP: f32 = 5.0;
@@ -266,17 +261,7 @@ impl IntrinsicCritic {
         let novelty = match s.kind {
             ExplorationBonus::Rnd => Novelty::Rnd(Box::new(Rnd::new(obs_dim, s, batch_size.max(n_envs), rng)?)),
             ExplorationBonus::Counts => {
-                let seed = rand::RngExt::random(rng);
-                let key = match obs_space {
-                    // Many coordinates (one-hot grids, images): hash the observation itself, as
-                    // Tang et al. do. Mapping such a box onto [-1, 1] first would put every
-                    // one-hot cell at nearly the same angle (all coordinates −1 but one), so
-                    // all cells would share a code.
-                    Space::Box(b) if b.dim() > HASH_RAW_ABOVE => {
-                        StateKey::SimHash(SimHash::new(b.dim(), s.count_bits, seed)?)
-                    }
-                    _ => StateKey::for_space(obs_space, s.count_bits, seed)?,
-                };
+                let key = StateKey::for_space(obs_space, s.count_bits, rand::RngExt::random(rng))?;
                 Novelty::Counts(CountBasedBonus::new(key, BonusFunction::MbieEb, 1.0)?)
             }
             ExplorationBonus::None => {

@@ -196,6 +196,14 @@ impl Step<'_> {
     }
 }
 
+/// The priors of all members at one observation into `out` (`[K × A]`).
+fn priors_into(members: &[Member], ws: &mut Workspace, obs: &[f32], out: &mut [f32]) -> Result<()> {
+    for (m, out) in members.iter().zip(out.chunks_exact_mut(out.len() / members.len())) {
+        out.copy_from_slice(critic::forward(&m.prior, obs, 1, ws, "prior")?);
+    }
+    Ok(())
+}
+
 /// A bootstrapped-DQN agent on one environment with discrete actions.
 pub struct BootDqn {
     config: BootDqnConfig,
@@ -348,7 +356,7 @@ impl BootDqn {
     pub fn member_q_values(&mut self, obs: &[f32]) -> Result<Vec<f32>> {
         self.check_obs(obs)?;
         let mut priors = vec![0.0; self.obs_prior.len()];
-        self.priors_into(obs, &mut priors)?;
+        priors_into(&self.members, &mut self.act_ws, obs, &mut priors)?;
         let (a, hp, beta) = (self.layout.n_actions, self.heads_per_net, self.config.prior_scale as f32);
         let mut q = Vec::with_capacity(priors.len());
         for m in &self.members {
@@ -371,15 +379,6 @@ impl BootDqn {
             self.obs_dim,
             self.env_id
         )))
-    }
-
-    /// The priors of all members at one observation, `[K × A]`.
-    fn priors_into(&mut self, obs: &[f32], out: &mut [f32]) -> Result<()> {
-        let width = self.heads_per_net * self.layout.n_actions;
-        for (m, out) in self.members.iter().zip(out.chunks_exact_mut(width)) {
-            out.copy_from_slice(critic::forward(&m.prior, obs, 1, &mut self.act_ws, "prior")?);
-        }
-        Ok(())
     }
 
     /// The greedy action of member `k` at the current observation.
@@ -434,10 +433,7 @@ impl BootDqn {
     /// Resets the env if the last episode ended, drawing the member for the new one.
     fn start_env_episode(&mut self) -> Result<()> {
         self.env.reset_into(self.next_reset_seed.take(), &mut self.obs)?;
-        let mut prior = std::mem::take(&mut self.obs_prior);
-        let obs = self.obs.clone();
-        self.priors_into(&obs, &mut prior)?;
-        self.obs_prior = prior;
+        priors_into(&self.members, &mut self.act_ws, &self.obs, &mut self.obs_prior)?;
         // One member for the whole episode: Thompson sampling (notes §17.2.5).
         self.active = self.explore_rng.random_range(0..self.config.n_heads);
         (self.needs_reset, self.episode) = (false, (0.0, 0));
@@ -448,24 +444,22 @@ impl BootDqn {
     fn env_step(&mut self, action: usize, ctx: &mut TrainContext) -> Result<()> {
         let outcome = self.env.step_into(&Action::Discrete(action), &mut self.next_obs)?;
         let (k, a) = (self.layout.heads, self.layout.n_actions);
-        let mut row = std::mem::take(&mut self.row);
+        let row = &mut self.row;
         row[0] = action as f32;
         for m in &mut row[1..1 + k] {
             *m = f32::from(u8::from(self.mask_rng.random::<f64>() < self.config.mask_prob));
         }
         row[1 + k..1 + k + k * a].copy_from_slice(&self.obs_prior);
-        let next_obs = std::mem::take(&mut self.next_obs);
-        self.priors_into(&next_obs, &mut row[1 + k + k * a..])?;
+        priors_into(&self.members, &mut self.act_ws, &self.next_obs, &mut row[1 + k + k * a..])?;
         self.buffer.add(&Transition {
             obs: &self.obs,
-            action: &row,
+            action: row,
             reward: outcome.reward as f32,
-            next_obs: &next_obs,
+            next_obs: &self.next_obs,
             terminated: outcome.terminated,
             truncated: outcome.truncated,
         })?;
         self.obs_prior.copy_from_slice(&row[1 + k + k * a..]);
-        (self.row, self.next_obs) = (row, next_obs);
         std::mem::swap(&mut self.obs, &mut self.next_obs);
         self.episode = (self.episode.0 + outcome.reward, self.episode.1 + 1);
         if outcome.done() {
@@ -486,18 +480,18 @@ impl BootDqn {
 
     /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
+        let saved_env = crate::common::checkpoint::read_meta(dir, "boot_dqn")?.env_id;
+        if saved_env != env.spec().id {
+            return Err(HarnessError::InvalidArgument(format!(
+                "{} holds a boot_dqn agent for {saved_env}, not {}",
+                dir.display(),
+                env.spec().id
+            )));
+        }
         let (config, seed): (BootDqnConfig, u64) = checkpoint_config(dir, "boot_dqn")?;
         let mut agent = Self::new(config, env, seed)?;
         let weights = agent.weight_set()?;
         let meta = crate::common::checkpoint::load_weights(dir, &weights, "boot_dqn")?;
-        if meta.env_id != agent.env_id {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a boot_dqn agent for {}, not {}",
-                dir.display(),
-                meta.env_id,
-                agent.env_id
-            )));
-        }
         let e = &meta.extra;
         let adam_steps = extra_field(e, "adam_steps")?;
         for (j, m) in agent.members.iter_mut().enumerate() {

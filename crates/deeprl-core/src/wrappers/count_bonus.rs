@@ -189,14 +189,21 @@ pub enum StateKey {
 }
 
 impl StateKey {
-    /// Exact counts for a `Discrete` observation space, otherwise a `bits`-bit SimHash
-    /// ([`SimHash::for_box`] when every bound is finite).
+    /// Boxes wider than this are hashed as they are by [`StateKey::for_space`].
+    pub const HASH_RAW_ABOVE: usize = 16;
+
+    /// Exact counts for a `Discrete` observation space, otherwise a `bits`-bit SimHash:
+    /// [`SimHash::for_box`] when every bound is finite and the box has at most
+    /// [`HASH_RAW_ABOVE`](Self::HASH_RAW_ABOVE) coordinates, else [`SimHash::new`] on the
+    /// observation itself, as Tang et al. do for wide observations. Mapping a wide box onto
+    /// `[-1, 1]` first puts every one-hot vector at nearly the same angle (all coordinates −1
+    /// but one), so all of them would share a code.
     pub fn for_space(space: &Space, bits: usize, seed: u64) -> Result<Self> {
         match space {
             Space::Discrete(_) | Space::MultiDiscrete(_) | Space::MultiBinary(_) => Ok(Self::Exact),
             Space::Box(b) => {
                 let finite = b.low.iter().chain(&b.high).all(|v| v.is_finite());
-                Ok(Self::SimHash(if finite {
+                Ok(Self::SimHash(if finite && b.low.len() <= Self::HASH_RAW_ABOVE {
                     SimHash::for_box(&b.low, &b.high, bits, seed)?
                 } else {
                     SimHash::new(b.low.len(), bits, seed)?

@@ -338,6 +338,10 @@ pub struct TrainRequest {
     /// Learn from actors over this broker instead of starting them in-process (IMPALA:
     /// `deeprl learner`); never written to the run directory (the URL may hold a password).
     pub broker: Option<BrokerSettings>,
+    /// Count the training environments' states over observation coordinates 0 and 1 and write
+    /// `visitation.png` and `visitation.json` into the run directory at the end (a Box
+    /// observation with finite bounds on both; counts cover this process's steps).
+    pub record_visits: bool,
 }
 
 impl TrainRequest {
@@ -363,6 +367,7 @@ impl TrainRequest {
             use_zoo: true,
             resume_state: true,
             broker: None,
+            record_visits: false,
         }
     }
 
@@ -488,27 +493,25 @@ where
     C: AlgoConfig,
     A: Agent + 'static,
 {
+    let visits = match request.record_visits {
+        true => {
+            let env_fn =
+                request.resume.as_ref().map_or_else(|| Ok(request.env_factory()), |dir| resume_env_fn(request, dir))?;
+            Some(visit_recorder(&env_fn)?)
+        }
+        false => None,
+    };
     let (run, info, mut agent, resumed, env_fn) = match &request.resume {
         Some(dir) => {
             let run = RunDir::open(dir)?;
             let mut info = TrainInfo::read(dir)?;
-            let env_fn = match (&request.env_fn, info.custom_env) {
-                (Some(f), _) => f.clone(),
-                (None, false) => registry_env_fn(&info.env_id, &info.options()?),
-                (None, true) => {
-                    return Err(HarnessError::InvalidArgument(format!(
-                        "{}: the run used a custom environment `{}`; resume it from code with TrainRequest::env_fn",
-                        dir.display(),
-                        info.env_id
-                    )));
-                }
-            };
+            let env_fn = resume_env_fn(request, dir)?;
             // Validates config.toml as it stands (the agent itself restores from its checkpoint).
             let _: C = read_config(&run.config_path())?;
             let latest = run
                 .latest_checkpoint()?
                 .ok_or_else(|| HarnessError::parse(run.checkpoints_dir(), "no complete checkpoint to resume from"))?;
-            let mut agent = load(&latest.path, &env_fn)?;
+            let mut agent = load(&latest.path, visits.as_ref().map_or(&env_fn, |v| &v.1))?;
             let how = match load_resume_state(&mut agent, &latest.path)? {
                 ResumeKind::Exact(bytes) => {
                     format!("exact: environments and buffers restored, {}", deeprl_core::resources::human_bytes(bytes))
@@ -539,7 +542,7 @@ where
             let config: C = load_config(preset.as_ref(), request.config_file.as_deref(), &request.overrides)?;
             let total_steps = request.steps.or_else(|| config_total_steps(&config)).unwrap_or(DEFAULT_TOTAL_STEPS);
             let env_fn = request.env_factory();
-            let agent = new(config_clone(&config)?, &env_fn, request.seed)?;
+            let agent = new(config_clone(&config)?, visits.as_ref().map_or(&env_fn, |v| &v.1), request.seed)?;
             let run = RunDir::create(&request.runs_dir, algo, &request.env_id, request.seed)?;
             run.write_config(&config)?;
             let info = TrainInfo {
@@ -584,7 +587,58 @@ where
     let mut eval_env = env_fn()?;
     let eval = evaluate_agent(eval_env.as_mut(), &mut agent, info.eval_episodes, eval_seed)?;
     eval.write_json(&run_path.join(crate::harness::run_dir::EVAL_FILE))?;
+    if let Some((grid, _)) = visits {
+        let grid = grid.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
+        write_visitation(&grid, &format!("{} on {}", info.algo, info.env_id), &run_path)?;
+    }
     Ok(TrainOutcome { run_dir: run_path, summary, eval })
+}
+
+/// The environment factory of the run in `dir`: the request's own, or the registry's with the
+/// recorded options (a custom environment must come with the request).
+fn resume_env_fn(request: &TrainRequest, dir: &Path) -> Result<EnvFn> {
+    let info = TrainInfo::read(dir)?;
+    match (&request.env_fn, info.custom_env) {
+        (Some(f), _) => Ok(f.clone()),
+        (None, false) => Ok(registry_env_fn(&info.env_id, &info.options()?)),
+        (None, true) => Err(HarnessError::InvalidArgument(format!(
+            "{}: the run used a custom environment `{}`; resume it from code with TrainRequest::env_fn",
+            dir.display(),
+            info.env_id
+        ))),
+    }
+}
+
+/// Cells of the visitation map along each axis.
+const VISIT_CELLS: usize = 64;
+
+/// A shared visit grid over observation coordinates 0 and 1 of `env_fn`'s environments, and a
+/// factory whose environments record into it.
+fn visit_recorder(env_fn: &EnvFn) -> Result<(deeprl_core::wrappers::SharedVisits, EnvFn)> {
+    use deeprl_core::wrappers::{RecordVisits, VisitGrid};
+    let space = env_fn()?.observation_space().clone();
+    let grid = VisitGrid::for_space(&space, (0, 1), VISIT_CELLS, VISIT_CELLS)
+        .map_err(|e| HarnessError::InvalidArgument(format!("--visits: {e}")))?;
+    let grid = std::sync::Arc::new(std::sync::Mutex::new(grid));
+    let (inner, shared) = (env_fn.clone(), grid.clone());
+    let recording: EnvFn =
+        std::sync::Arc::new(move || Ok(Box::new(RecordVisits::new(inner()?, shared.clone())) as Box<dyn Env>));
+    Ok((grid, recording))
+}
+
+/// Writes `visitation.png` (the heatmap) and `visitation.json` (bounds and counts) into `dir`.
+fn write_visitation(grid: &deeprl_core::wrappers::VisitGrid, title: &str, dir: &Path) -> Result<()> {
+    crate::harness::plot::plot_visitation(grid, title, &dir.join("visitation.png"))?;
+    let json = serde_json::json!({
+        "axes": [grid.axes.0, grid.axes.1],
+        "bounds": grid.bounds,
+        "width": grid.width,
+        "height": grid.height,
+        "total": grid.total(),
+        "covered_cells": grid.covered(),
+        "counts": grid.counts,
+    });
+    write_json_atomic(&dir.join("visitation.json"), &json)
 }
 
 /// A copy of a config through its TOML form (configs need not be `Clone`).

@@ -69,6 +69,10 @@ pub struct TrainArgs {
     /// they get smaller, and a later --resume restarts the environments (approximate).
     #[arg(long, conflicts_with = "resume")]
     no_resume_state: bool,
+    /// Count the states training visits over observation coordinates 0 and 1 and write
+    /// visitation.png (a heatmap) and visitation.json into the run directory
+    #[arg(long)]
+    visits: bool,
     /// Continue this run directory from its latest checkpoint.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["algo", "env", "config", "sets", "seed", "options"])]
     resume: Option<PathBuf>,
@@ -203,6 +207,7 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
     request.checkpoint_every = args.checkpoint_every;
     request.use_zoo = !args.no_zoo;
     request.resume_state = !args.no_resume_state;
+    request.record_visits = args.visits;
     request.broker = broker;
     let outcome = train_request(&request)?;
     let s = &outcome.summary;

@@ -7,6 +7,7 @@
 //!   Pendulum-v1, exactly as Gymnasium 1.4.0;
 //! - [`toy_text`]: FrozenLake-v1, CliffWalking-v1, Taxi-v4, with their transition tables;
 //! - [`deep_sea`]: bsuite's DeepSea-N deep-exploration chain;
+//! - [`point_maze`]: a 2-D point maze with continuous moves and a sparse goal reward;
 //! - [`gridworld`]: a configurable tabular MDP for inverse RL and exploration;
 //! - [`bandit`]: Bernoulli and Gaussian k-armed bandits;
 //! - [`linear_gaussian`]: a linear-Gaussian system with quadratic cost (for LQR);
@@ -21,6 +22,7 @@ pub mod linear_gaussian;
 #[cfg(feature = "mujoco")]
 pub mod mujoco;
 pub mod options;
+pub mod point_maze;
 pub mod registry;
 pub mod toy_text;
 

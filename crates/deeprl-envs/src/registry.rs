@@ -275,6 +275,12 @@ static REGISTRY: &[EnvEntry] = &[
         build: crate::deep_sea::build_deep_sea,
     },
     EnvEntry {
+        id: "PointMaze-v0",
+        description: "a point mass in a 2-D maze, continuous moves, +1 only on reaching the goal",
+        options: crate::point_maze::POINT_MAZE_OPTIONS,
+        build: crate::point_maze::build_point_maze,
+    },
+    EnvEntry {
         id: "BernoulliBandit-v0",
         description: "a k-armed bandit paying 0 or 1 with a random probability per arm",
         options: crate::bandit::BANDIT_OPTIONS,

@@ -3,7 +3,7 @@
 //! - [`ddpg`]: a deterministic actor trained through a learned Q (notes §7.5);
 //! - [`td3`]: DDPG with clipped double Q, target policy smoothing and delayed actor updates;
 //! - [`sac`]: soft actor-critic, a tanh-squashed Gaussian policy maximising Q − α log π with
-//!   automatic temperature tuning (notes §13.7–13.8);
+//!   automatic temperature tuning (notes §13.7–13.8), its config in [`sac_config`];
 //! - [`noise`]: Gaussian and Ornstein–Uhlenbeck exploration noise for DDPG and TD3;
 //!
 //! What they share lives below them: [`crate::nets::critic`] (action scaling, targets, losses and
@@ -15,6 +15,7 @@
 pub mod ddpg;
 pub mod noise;
 pub mod sac;
+pub mod sac_config;
 pub mod td3;
 
 pub use ddpg::{Ddpg, DdpgConfig};

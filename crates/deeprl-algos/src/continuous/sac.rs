@@ -21,7 +21,6 @@ use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
-use serde::{Deserialize, Serialize};
 
 use crate::common::checkpoint::WeightSet;
 use crate::harness::Agent;
@@ -31,153 +30,14 @@ use crate::harness::error::{HarnessError, Result};
 use crate::nets::critic;
 use crate::nets::critic::InputGradScratch;
 use crate::off_policy;
-use crate::off_policy::collect::{LossMeans, TrainFreqUnit, TrainSchedule};
-use crate::off_policy::{OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
+use crate::off_policy::collect::LossMeans;
+use crate::off_policy::{OffPolicyAgent, OffPolicyCore, Phase, PhaseTimes, Stopwatch};
 
+pub use crate::continuous::sac_config::SacConfig;
 pub use crate::nets::squashed_gaussian::{
     LOG_STD_MAX, LOG_STD_MIN, SDE_CLIP_MEAN, SdeSample, SquashedSample, actor_output_grad, bc_loss_and_grad,
     sde_actor_grads, sde_sample, squashed_gaussian_sample, temperature_loss_and_grad,
 };
-
-/// SAC's hyperparameters (SB3's names and defaults where SB3 has them).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SacConfig {
-    /// Step budget when the command line gives none (RL-Zoo's `n_timesteps`).
-    pub total_steps: u64,
-    /// Adam learning rate of the actor, the critics and the temperature.
-    pub learning_rate: f64,
-    /// Replay buffer capacity (transitions).
-    pub buffer_size: usize,
-    /// Steps of uniform random actions before training starts.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Polyak coefficient of the target critics: θ' ← (1 − τ) θ' + τ θ.
-    pub tau: f64,
-    /// Discount factor.
-    pub gamma: f64,
-    /// Train every this many steps (or episodes, see `train_freq_unit`).
-    pub train_freq: u64,
-    /// What `train_freq` counts: `"step"` or `"episode"`.
-    pub train_freq_unit: TrainFreqUnit,
-    /// Gradient steps per training round; −1: as many as environment steps since the last one.
-    pub gradient_steps: i64,
-    /// Gradient steps between target-critic updates.
-    pub target_update_interval: u64,
-    /// Initial temperature α (the fixed α when `auto_ent_coef` is false).
-    pub ent_coef_init: f64,
-    /// Tune α towards the target entropy.
-    pub auto_ent_coef: bool,
-    /// Target entropy per action dimension: H̄ = this × |A| (−1: SB3's `"auto"`, −|A|).
-    pub target_entropy_per_dim: f64,
-    /// Hidden widths of the actor (the mean and log σ heads share them).
-    pub actor_hidden: Vec<usize>,
-    /// Hidden widths of each critic.
-    pub critic_hidden: Vec<usize>,
-    /// Explore with gSDE (generalized state-dependent exploration, SB3's `use_sde`): noise
-    /// h(s) W from the actor's last hidden features h and a matrix W ~ N(0, exp(L)²) resampled
-    /// every `sde_sample_freq` steps, instead of the state-dependent Gaussian head.
-    pub use_sde: bool,
-    /// Initial value of every entry of gSDE's log-std matrix L (SB3's `log_std_init`).
-    pub log_std_init: f64,
-    /// Steps between resamplings of gSDE's exploration matrix; −1: once per training round
-    /// (SB3 resamples at the start of each rollout).
-    pub sde_sample_freq: i64,
-    /// A demonstration file (the format of [`crate::common::demonstrations`]) whose transitions
-    /// are kept permanently in a buffer of their own and mixed into every minibatch (notes
-    /// §17.4); none by default.
-    pub demo_path: Option<String>,
-    /// Share of each minibatch drawn from the demonstrations (with `demo_path`).
-    pub demo_ratio: f64,
-    /// Weight of the auxiliary behaviour-cloning loss −log π(a_demo | s_demo) on the
-    /// demonstration rows, added to the actor loss (0: none).
-    pub bc_coef: f64,
-}
-
-impl Default for SacConfig {
-    fn default() -> Self {
-        Self {
-            total_steps: 100_000,
-            learning_rate: 3e-4,
-            buffer_size: 1_000_000,
-            learning_starts: 100,
-            batch_size: 256,
-            tau: 0.005,
-            gamma: 0.99,
-            train_freq: 1,
-            train_freq_unit: TrainFreqUnit::Step,
-            gradient_steps: 1,
-            target_update_interval: 1,
-            ent_coef_init: 1.0,
-            auto_ent_coef: true,
-            target_entropy_per_dim: -1.0,
-            actor_hidden: vec![256, 256],
-            critic_hidden: vec![256, 256],
-            use_sde: false,
-            log_std_init: -3.0,
-            sde_sample_freq: -1,
-            demo_path: None,
-            demo_ratio: 0.25,
-            bc_coef: 0.0,
-        }
-    }
-}
-
-impl SacConfig {
-    /// The keys every off-policy agent shares.
-    fn settings(&self) -> OffPolicySettings<'_> {
-        OffPolicySettings {
-            learning_rate: self.learning_rate,
-            buffer_size: self.buffer_size,
-            batch_size: self.batch_size,
-            learning_starts: self.learning_starts,
-            tau: self.tau,
-            gamma: self.gamma,
-            schedule: TrainSchedule {
-                every: self.train_freq,
-                unit: self.train_freq_unit,
-                gradient_steps: self.gradient_steps,
-            },
-            actor_hidden: &self.actor_hidden,
-            critic_hidden: &self.critic_hidden,
-        }
-    }
-}
-
-impl AlgoConfig for SacConfig {
-    fn validate(&self) -> std::result::Result<(), String> {
-        self.settings().validate()?;
-        if self.target_update_interval == 0 {
-            return Err("target_update_interval must be at least 1".into());
-        }
-        if !(self.ent_coef_init.is_finite() && self.ent_coef_init > 0.0) {
-            return Err(format!("ent_coef_init must be positive, got {}", self.ent_coef_init));
-        }
-        if !self.target_entropy_per_dim.is_finite() {
-            return Err(format!("target_entropy_per_dim must be finite, got {}", self.target_entropy_per_dim));
-        }
-        if self.use_sde && self.actor_hidden.is_empty() {
-            return Err("use_sde needs at least one actor hidden layer (its features drive the noise)".into());
-        }
-        if !self.log_std_init.is_finite() {
-            return Err(format!("log_std_init must be finite, got {}", self.log_std_init));
-        }
-        if self.sde_sample_freq == 0 || self.sde_sample_freq < -1 {
-            return Err(format!("sde_sample_freq must be -1 or at least 1, got {}", self.sde_sample_freq));
-        }
-        if !(0.0..1.0).contains(&self.demo_ratio) {
-            return Err(format!("demo_ratio must lie in [0, 1), got {}", self.demo_ratio));
-        }
-        if !(self.bc_coef.is_finite() && self.bc_coef >= 0.0) {
-            return Err(format!("bc_coef must be finite and >= 0, got {}", self.bc_coef));
-        }
-        if self.bc_coef > 0.0 && self.use_sde {
-            return Err("bc_coef with use_sde is not supported (the BC loss uses the Gaussian head)".into());
-        }
-        Ok(())
-    }
-}
 
 /// gSDE's parameters and buffers.
 struct SdeState {
@@ -276,7 +136,11 @@ impl Sac {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let config_toml = config_to_toml(&config)?;
         let seeds = SeedSequence::new(seed);
-        let core = OffPolicyCore::new("sac", env, &seeds, &config.settings())?;
+        let core = OffPolicyCore::new("sac", env, &seeds, &config.settings())?.with_bonus(
+            &config.bonus_settings(),
+            config.intrinsic_anneal_steps,
+            &seeds,
+        )?;
         let collector = &core.collector;
         let demos = match &config.demo_path {
             Some(path) => Some(crate::off_policy::collect::DemoBuffer::load(
@@ -454,6 +318,7 @@ impl Sac {
             weights.load_adam("sde_log_std", &mut sde.adam, step_of(4))?;
         }
         agent.core.restore(&meta)?;
+        agent.core.load_bonus_weights(&weights, &meta)?;
         Ok(agent)
     }
 
@@ -469,7 +334,7 @@ impl Sac {
         if let Some(sde) = &self.sde {
             w = w.vector("sde_log_std", &sde.log_std)?.adam("sde_log_std", &sde.adam)?;
         }
-        Ok(w)
+        self.core.bonus_weights(w)
     }
 
     /// The unit-box action for `obs` into `scratch.unit_action`: tanh(μ) if `deterministic`,

@@ -2,11 +2,14 @@
 //!
 //! - [`bandit`]: the bandit strategies of §17.1 — ε-greedy, UCB (optimism), Thompson
 //!   sampling (posterior sampling) and information-directed sampling — and their regret;
+//! - [`information`]: entropy and mutual-information estimators, and empowerment exactly
+//!   (Blahut–Arimoto) and by its variational bound (§19.1);
 //! - count-based bonuses for RL (§17.2–17.3) are an environment wrapper of `deeprl-core`,
 //!   [`CountBonus`], re-exported here with its [`SimHash`] state hashing and the
 //!   [`pseudo_count`] of a density model, so any algorithm can train on `r + β B(N(s'))`.
 
 pub mod bandit;
+pub mod information;
 mod special;
 
 use thiserror::Error;

@@ -4,7 +4,8 @@
 //! - [`plot_learning_curve`]: one run's episode returns, their running mean and the
 //!   evaluation returns against environment steps;
 //! - [`plot_runs`]: several runs overlaid, grouped by (algorithm, env): the mean over seeds on a
-//!   common step grid (linear interpolation), with the min–max range across seeds shaded.
+//!   common step grid (linear interpolation), with the min–max range across seeds shaded;
+//! - [`plot_visitation`]: a state-visitation heatmap over two observation coordinates.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -91,11 +92,20 @@ fn render_png(
     out: &Path,
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
 ) -> Result<()> {
+    render_png_sized(out, PLOT_SIZE, draw)
+}
+
+/// [`render_png`] at `size` pixels.
+fn render_png_sized(
+    out: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
     ensure_font()?;
     let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "plot".into());
     let tmp: PathBuf = out.with_file_name(format!(".{stem}.tmp{}.png", std::process::id()));
     {
-        let root = BitMapBackend::new(&tmp, PLOT_SIZE).into_drawing_area();
+        let root = BitMapBackend::new(&tmp, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| plot_err(out, e))?;
         draw(&root)?;
         root.present().map_err(|e| plot_err(out, e))?;
@@ -349,6 +359,52 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
             .border_style(BLACK)
             .label_font(("sans-serif", 15))
             .draw()
+            .map_err(|e| plot_err(out, e))?;
+        Ok(())
+    })
+}
+
+/// A state-visitation heatmap (notes §17): the cells of `grid` shaded by `log(1 + visits)`
+/// from dark (never) to yellow (most), the vertical axis drawn downwards as image rows are, so
+/// a maze looks as `render` draws it. Writes `out` (PNG) atomically.
+pub fn plot_visitation(grid: &deeprl_core::wrappers::VisitGrid, title: &str, out: &Path) -> Result<()> {
+    let [(x_lo, x_hi), (y_lo, y_hi)] = grid.bounds.map(|(l, h)| (f64::from(l), f64::from(h)));
+    let (cw, ch) = ((x_hi - x_lo) / grid.width as f64, (y_hi - y_lo) / grid.height as f64);
+    let top = grid.counts.iter().copied().max().unwrap_or(0).max(1) as f64;
+    // Dark blue → teal → yellow, by log(1 + count) / log(1 + max).
+    let shade = |count: u64| {
+        let t = ((count as f64).ln_1p() / top.ln_1p()).clamp(0.0, 1.0);
+        let stops = [(20.0, 20.0, 50.0), (30.0, 140.0, 140.0), (250.0, 230.0, 60.0)];
+        let (a, b, u) = if t < 0.5 { (stops[0], stops[1], t * 2.0) } else { (stops[1], stops[2], t * 2.0 - 1.0) };
+        let mix = |p: f64, q: f64| (p + (q - p) * u).round() as u8;
+        if count == 0 { RGBColor(0, 0, 0) } else { RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2)) }
+    };
+    let caption = format!("{title}: {} visits, {} of {} cells", grid.total(), grid.covered(), grid.counts.len());
+    render_png_sized(out, (760, 720), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(caption, ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+            .map_err(|e| plot_err(out, e))?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc(format!("observation[{}]", grid.axes.0))
+            .y_desc(format!("observation[{}] (downwards)", grid.axes.1))
+            .y_label_formatter(&|y| format!("{:.1}", y_hi + y_lo - *y))
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 18))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        let cells = (0..grid.height).flat_map(|row| (0..grid.width).map(move |col| (row, col)));
+        chart
+            .draw_series(cells.map(|(row, col)| {
+                let x = x_lo + col as f64 * cw;
+                let y = y_hi - (row + 1) as f64 * ch;
+                Rectangle::new([(x, y), (x + cw, y + ch)], shade(grid.counts[row * grid.width + col]).filled())
+            }))
             .map_err(|e| plot_err(out, e))?;
         Ok(())
     })

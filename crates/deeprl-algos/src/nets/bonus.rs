@@ -172,6 +172,26 @@ impl Rnd {
         Ok(())
     }
 
+    /// The target network, the predictor and its Adam (for checkpoints).
+    pub fn parts(&self) -> (&FastMlp, &FastMlp, &fast::Adam) {
+        (&self.target, &self.predictor, &self.adam)
+    }
+
+    /// [`parts`](Self::parts), mutably (restoring a checkpoint).
+    pub fn parts_mut(&mut self) -> (&mut FastMlp, &mut FastMlp, &mut fast::Adam) {
+        (&mut self.target, &mut self.predictor, &mut self.adam)
+    }
+
+    /// Writes the whitening statistics (exact resume).
+    pub fn save_stats(&self, out: &mut SnapshotWriter) {
+        self.obs_stats.save_snapshot(out);
+    }
+
+    /// Reads what [`save_stats`](Self::save_stats) wrote.
+    pub fn load_stats(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        Ok(self.obs_stats.load_snapshot(input)?)
+    }
+
     /// Divides a rollout's bonuses by their standard deviation (see the module docs); all
     /// equal (or one) leaves them as they are.
     pub fn normalize_rewards(rewards: &mut [f32]) {
@@ -381,8 +401,9 @@ impl IntrinsicCritic {
     fn parts(&self) -> (Vec<Named<'_, FastMlp>>, Vec<Named<'_, fast::Adam>>) {
         let (mut nets, mut adams) = (vec![("rnd.value", &self.value)], vec![("rnd.value_adam", &self.adam)]);
         if let Novelty::Rnd(rnd) = &self.novelty {
-            nets.extend([("rnd.target", &rnd.target), ("rnd.predictor", &rnd.predictor)]);
-            adams.push(("rnd.predictor_adam", &rnd.adam));
+            let (target, predictor, adam) = rnd.parts();
+            nets.extend([("rnd.target", target), ("rnd.predictor", predictor)]);
+            adams.push(("rnd.predictor_adam", adam));
         }
         (nets, adams)
     }
@@ -433,7 +454,7 @@ impl IntrinsicCritic {
     pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
         out.section("IntrinsicCritic");
         match &self.novelty {
-            Novelty::Rnd(rnd) => rnd.obs_stats.save_snapshot(out),
+            Novelty::Rnd(rnd) => rnd.save_stats(out),
             Novelty::Counts(counts) => out.str(
                 &serde_json::to_string(counts.counts())
                     .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
@@ -448,7 +469,7 @@ impl IntrinsicCritic {
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         input.section("IntrinsicCritic")?;
         match &mut self.novelty {
-            Novelty::Rnd(rnd) => rnd.obs_stats.load_snapshot(input)?,
+            Novelty::Rnd(rnd) => rnd.load_stats(input)?,
             Novelty::Counts(counts) => {
                 let text = input.string()?;
                 let saved: VisitCounts = serde_json::from_str(&text)

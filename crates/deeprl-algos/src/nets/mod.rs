@@ -12,6 +12,7 @@
 //! - [`recurrent_q`]: [`RecurrentQNet`], a GRU and an MLP head `Q(h_t, ·)` on candle (R2D2);
 //! - [`bonus`]: exploration bonuses (random network distillation, SimHash counts) and the
 //!   intrinsic return and value function they give an on-policy learner (notes §17.2);
+//! - [`replay_bonus`]: the same bonuses added to the sampled rewards of a replay learner;
 //! - [`squashed_gaussian`]: SAC's tanh-squashed Gaussian (and gSDE) sample, log-probability
 //!   and gradients on host arrays;
 //! - [`policy`]: [`PolicyNet`] (MLP + categorical or diagonal-Gaussian head) and [`ValueNet`] on
@@ -27,6 +28,7 @@ pub mod policy;
 pub mod q_loss;
 pub mod qnet;
 pub mod recurrent_q;
+pub mod replay_bonus;
 pub mod squashed_gaussian;
 
 pub use actor_critic::{ActorCritic, NetSpec, PolicyHead};

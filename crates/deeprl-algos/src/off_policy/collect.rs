@@ -140,6 +140,12 @@ impl Collector {
         Ok(&self.obs)
     }
 
+    /// The state the last [`step`](Self::step) arrived at (its episode's final observation if
+    /// it ended the episode).
+    pub fn arrived(&self) -> &[f32] {
+        &self.obs
+    }
+
     /// Takes `unit_action` (in (−1, 1)^A, clipped), stores the transition (with the real final
     /// observation, and `terminated`/`truncated` kept apart), records a finished episode in
     /// `ctx` at `step` (the step count after this one), and returns whether the episode ended.
@@ -321,12 +327,17 @@ pub struct LossMeans {
 impl LossMeans {
     /// Adds one value of `key`.
     pub fn add(&mut self, key: &'static str, value: f64) {
+        self.add_sum(key, value, 1);
+    }
+
+    /// Adds `n` values of `key` that sum to `sum`.
+    pub fn add_sum(&mut self, key: &'static str, sum: f64, n: u64) {
         let e = match self.sums.get_mut(key) {
             Some(e) => e,
             None => self.sums.entry(Cow::Borrowed(key)).or_insert((0.0, 0)),
         };
-        e.0 += value;
-        e.1 += 1;
+        e.0 += sum;
+        e.1 += n;
     }
 
     /// Writes the sums not yet logged (a resumed run logs the same means).

@@ -31,7 +31,9 @@ use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, ConfigBuilder};
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::bonus::BonusSettings;
 use crate::nets::critic;
+use crate::nets::replay_bonus::ReplayBonus;
 use crate::off_policy::collect::{Collector, LossMeans, ScheduleState, TrainSchedule};
 
 /// The hyperparameters every replay-buffer actor-critic here has (a view of its config).
@@ -187,6 +189,10 @@ pub struct OffPolicyCore {
     pub(crate) phases: PhaseTimes,
     /// Loss sums since they were last logged.
     pub(crate) losses: LossMeans,
+    /// The exploration bonus added to sampled rewards (`exploration_bonus`), if any.
+    pub(crate) bonus: Option<ReplayBonus>,
+    /// Environment steps over which the bonus weight falls linearly to 0 (0: constant).
+    pub(crate) bonus_anneal_steps: u64,
 }
 
 impl OffPolicyCore {
@@ -220,7 +226,42 @@ impl OffPolicyCore {
             update_seconds: 0.0,
             phases: PhaseTimes::default(),
             losses: LossMeans::default(),
+            bonus: None,
+            bonus_anneal_steps: 0,
         })
+    }
+
+    /// Adds the exploration bonus `settings` names (notes §17.2; none for `"none"`), its weight
+    /// falling linearly to 0 over `anneal_steps` environment steps (0: constant), its networks
+    /// drawn from the seed stream `"exploration-bonus"`.
+    pub(crate) fn with_bonus(
+        mut self,
+        settings: &BonusSettings<'_>,
+        anneal_steps: u64,
+        seeds: &SeedSequence,
+    ) -> Result<Self> {
+        self.bonus_anneal_steps = anneal_steps;
+        let space = self.collector.env().observation_space().clone();
+        let mut rng = seeds.rng("exploration-bonus");
+        self.bonus = ReplayBonus::new(&space, settings, self.batch_size, &mut rng)?;
+        Ok(self)
+    }
+
+    /// Adds the bonus's networks to a checkpoint's weights (nothing without one).
+    pub(crate) fn bonus_weights(&self, w: WeightSet) -> Result<WeightSet> {
+        match &self.bonus {
+            Some(bonus) => bonus.weights(w),
+            None => Ok(w),
+        }
+    }
+
+    /// Restores the bonus's networks from loaded `weights` (after [`restore`](Self::restore)).
+    pub(crate) fn load_bonus_weights(&mut self, weights: &WeightSet, meta: &deeprl_nn::CheckpointMeta) -> Result<()> {
+        if let Some(bonus) = &mut self.bonus {
+            let steps = crate::common::checkpoint::extra_field(&meta.extra, "bonus_adam_steps")?;
+            bonus.load_weights(weights, steps)?;
+        }
+        Ok(())
     }
 
     /// An error unless `obs` has the observation width.
@@ -246,6 +287,14 @@ impl OffPolicyCore {
     /// Draws the minibatch of a gradient step into `batch`.
     pub(crate) fn sample(&mut self, rows: usize) -> Result<()> {
         self.buffer.sample_into(rows, &mut self.update_rng, &mut self.batch)?;
+        if let Some(bonus) = &mut self.bonus {
+            // Linear decay of the bonus weight to 0 at `intrinsic_anneal_steps` (0: constant).
+            let weight = match self.bonus_anneal_steps {
+                0 => 1.0,
+                t => (1.0 - self.step as f64 / t as f64).max(0.0) as f32,
+            };
+            bonus.add_to(&self.batch.next_obs, &mut self.batch.rewards, weight)?;
+        }
         Ok(())
     }
 
@@ -257,6 +306,9 @@ impl OffPolicyCore {
         extra.insert("schedule".into(), serde_json::json!(self.schedule_state));
         extra.insert("explore_rng".into(), serde_json::json!(RngState::capture(&self.explore_rng)));
         extra.insert("update_rng".into(), serde_json::json!(RngState::capture(&self.update_rng)));
+        if let Some(bonus) = &self.bonus {
+            extra.insert("bonus_adam_steps".into(), bonus.adam_steps().into());
+        }
         extra
     }
 
@@ -302,6 +354,9 @@ impl OffPolicyCore {
         self.collector.save_snapshot(out)?;
         self.buffer.save_snapshot(out);
         self.losses.save_snapshot(out);
+        if let Some(bonus) = &self.bonus {
+            bonus.save_snapshot(out)?;
+        }
         Ok(())
     }
 
@@ -309,7 +364,11 @@ impl OffPolicyCore {
     pub(crate) fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         self.collector.load_snapshot(input)?;
         self.buffer.load_snapshot(input)?;
-        self.losses.load_snapshot(input)
+        self.losses.load_snapshot(input)?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.load_snapshot(input)?;
+        }
+        Ok(())
     }
 }
 
@@ -394,6 +453,9 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
         core.step += 1;
         let step = core.step;
         let ended = core.collector.step(&core.unit_action, &mut core.buffer, ctx, step)?;
+        if let Some(bonus) = &mut core.bonus {
+            bonus.observe(core.collector.arrived())?;
+        }
         let n = core.schedule.on_env_step(&mut core.schedule_state, ended);
         agent.after_env_step(ended);
         let core = agent.core();
@@ -413,6 +475,12 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
             }
             let core = agent.core();
             core.losses = losses;
+            if let Some(bonus) = &mut core.bonus {
+                let (sums, n) = bonus.take_stats();
+                for (key, sum) in sums.into_iter().filter(|_| n > 0) {
+                    core.losses.add_sum(key, sum, n);
+                }
+            }
             core.update_seconds += started.elapsed().as_secs_f64();
             if step.is_multiple_of(1000) || ended {
                 core.losses.flush(ctx, step)?;

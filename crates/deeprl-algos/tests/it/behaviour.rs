@@ -39,6 +39,7 @@ const CASES: &[Case] = &[
     case("ddpg", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("td3", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("sac", "Pendulum-v1", 1000, &["learning_starts=400"]),
+    case("sac", "PointMaze-v0", 1000, &["learning_starts=400", "exploration_bonus=rnd", "intrinsic_anneal_steps=2000"]),
     case(
         "pets",
         "Pendulum-v1",

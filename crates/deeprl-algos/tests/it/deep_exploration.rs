@@ -254,3 +254,39 @@ fn ppo_with_rnd_or_counts_reaches_the_sparse_mountain_car_flag_where_plain_ppo_n
     assert!(with_counts > 0.9, "PPO + counts greedy return {with_counts}");
     assert!(without < 0.5, "plain PPO greedy return {without}");
 }
+
+/// Cells of the 64 × 64 visitation map SAC covers in `steps` on the U maze, with `bonus`.
+fn sac_maze_coverage(bonus: &str, steps: u64, runs: &std::path::Path) -> (usize, u64) {
+    use deeprl_algos::harness::ProgressMode;
+    use deeprl_algos::registry::{TrainRequest, train_request};
+    let mut request = TrainRequest::new("sac", "PointMaze-v0");
+    (request.steps, request.runs_dir, request.progress) = (Some(steps), runs.to_path_buf(), ProgressMode::Silent);
+    (request.eval_every, request.checkpoint_every, request.eval_episodes) = (0, 0, 1);
+    request.record_visits = true;
+    request.overrides = ["actor_hidden=[64, 64]", "critic_hidden=[64, 64]", "intrinsic_coef=1"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([format!("exploration_bonus={bonus}")])
+        .collect();
+    let run = train_request(&request).unwrap().run_dir;
+    assert!(run.join("visitation.png").exists(), "no heatmap in {}", run.display());
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("visitation.json")).unwrap()).unwrap();
+    (json["covered_cells"].as_u64().unwrap() as usize, json["total"].as_u64().unwrap())
+}
+
+#[test]
+fn sac_with_rnd_covers_more_of_the_point_maze_than_plain_sac_and_writes_its_heatmap() {
+    one_thread();
+    let runs = std::env::temp_dir().join(format!("deeprl-maze-coverage-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&runs);
+    let steps = 10_000;
+    let (with_rnd, visits) = sac_maze_coverage("rnd", steps, &runs);
+    let (without, _) = sac_maze_coverage("none", steps, &runs);
+    eprintln!("SAC on the U maze, {steps} steps: {with_rnd} cells with RND, {without} without (of 4096)");
+    // Every step and reset is counted: 10k steps, at least 100 episodes (more if some reach the goal).
+    assert!((steps + 100..steps + 200).contains(&visits), "{visits} visits");
+    // 946 and 812 cells here (20k steps: 1041 and 839).
+    assert!(with_rnd as f64 > 1.1 * without as f64, "RND {with_rnd} cells, plain SAC {without}");
+    std::fs::remove_dir_all(&runs).unwrap();
+}

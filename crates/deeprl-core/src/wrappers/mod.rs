@@ -12,6 +12,7 @@ mod count_bonus;
 mod normalize;
 mod observation;
 mod record_stats;
+mod record_visits;
 mod time_limit;
 mod transform;
 
@@ -20,6 +21,7 @@ pub use count_bonus::{BonusFunction, CountBasedBonus, CountBonus, SimHash, State
 pub use normalize::{NormalizeObservation, NormalizeReward, RunningMeanStd};
 pub use observation::{FlattenObservation, FramePadding, FrameStack, OneHot};
 pub use record_stats::{EpisodeStats, RecordEpisodeStatistics};
+pub use record_visits::{RecordVisits, SharedVisits, VisitGrid};
 pub use time_limit::TimeLimit;
 pub use transform::{ObservationFn, RewardFn, TransformObservation, TransformReward};
 

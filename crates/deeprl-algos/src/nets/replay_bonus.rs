@@ -1,0 +1,209 @@
+//! Exploration bonuses for replay learners (notes §17.2): the bonus of each sampled
+//! transition's successor state is added to its reward, `r̃ = r + c_I · b(s')`, before the
+//! Bellman target (notes eq. for the bonus-augmented reward `r⁺ = r + B(N(s))`, §17.2.2).
+//!
+//! - **Counts**: `b(s') = 1/√N(φ(s'))` (MBIE-EB) with `φ` deeprl-core's `StateKey::for_space`,
+//!   counted when the environment arrives at the state and read with the counts as they are
+//!   when the transition is replayed, so a state's bonus keeps falling after it was stored.
+//! - **RND**: the prediction error of [`Rnd`](crate::nets::bonus::Rnd) on the sampled
+//!   successors, whose predictor takes one step on each minibatch; the errors are divided by
+//!   the square root of a running mean of their squares (decay 0.99 per minibatch), which keeps
+//!   the bonus of a novel state large next to familiar ones without the all-time scale that
+//!   starved PPO (see [`crate::nets::bonus`]).
+//!
+//! The bonus is episodic here (cut by the transition's own `terminated` flag, as the reward
+//! is): a replay learner has one critic, and the sum goes into it.
+
+use deeprl_core::Space;
+use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
+use deeprl_core::wrappers::{BonusFunction, CountBasedBonus, StateKey, VisitCounts};
+
+use crate::common::checkpoint::WeightSet;
+use crate::harness::{HarnessError, Result};
+use crate::nets::bonus::{BonusSettings, ExplorationBonus, Rnd};
+
+/// Decay of the running mean square that scales RND's bonuses, per minibatch.
+const SCALE_DECAY: f64 = 0.99;
+
+enum Source {
+    Rnd(Box<Rnd>),
+    Counts(CountBasedBonus),
+}
+
+/// The exploration bonus of a replay learner (see the module docs).
+pub struct ReplayBonus {
+    source: Source,
+    coef: f32,
+    bonuses: Vec<f32>,
+    /// Running mean square of RND's raw bonuses (an exponential average; 0 before the first
+    /// minibatch).
+    scale_sq: f64,
+    /// Sums of the mean bonus and the distillation loss over the minibatches since
+    /// [`take_stats`](Self::take_stats), and their number.
+    pending: (f64, f64, u64),
+}
+
+impl ReplayBonus {
+    /// The bonus `s` names for states of `obs_space`, in minibatches of up to `batch_size` rows;
+    /// `None` when `s.kind` is `None`.
+    pub fn new(obs_space: &Space, s: &BonusSettings<'_>, batch_size: usize, rng: &mut DeepRng) -> Result<Option<Self>> {
+        s.validate().map_err(HarnessError::InvalidConfig)?;
+        let source = match s.kind {
+            ExplorationBonus::None => return Ok(None),
+            ExplorationBonus::Rnd => Source::Rnd(Box::new(Rnd::new(obs_space.flat_dim(), s, batch_size, rng)?)),
+            ExplorationBonus::Counts => {
+                let key = StateKey::for_space(obs_space, s.count_bits, rand::RngExt::random(rng))?;
+                Source::Counts(CountBasedBonus::new(key, BonusFunction::MbieEb, 1.0)?)
+            }
+        };
+        Ok(Some(Self {
+            source,
+            coef: s.intrinsic_coef as f32,
+            bonuses: vec![0.0; batch_size],
+            scale_sq: 0.0,
+            pending: (0.0, 0.0, 0),
+        }))
+    }
+
+    /// Records the arrival at `next_obs` (one state): a visit for counts, the whitening
+    /// statistics for RND.
+    pub fn observe(&mut self, next_obs: &[f32]) -> Result<()> {
+        match &mut self.source {
+            Source::Counts(counts) => {
+                let key = counts.key(next_obs)?;
+                counts.visit(key);
+            }
+            Source::Rnd(rnd) => rnd.observe(next_obs),
+        }
+        Ok(())
+    }
+
+    /// Adds `c_I · weight · b(s')` to `rewards` for the successor states `next_obs` (one row
+    /// per reward; `weight` is the learner's schedule); RND's predictor then takes a step on them.
+    pub fn add_to(&mut self, next_obs: &[f32], rewards: &mut [f32], weight: f32) -> Result<()> {
+        let rows = rewards.len();
+        if rows == 0 {
+            return Ok(());
+        }
+        if self.bonuses.len() < rows {
+            return Err(HarnessError::InvalidArgument(format!(
+                "exploration bonus: a minibatch of {rows} rows, built for {}",
+                self.bonuses.len()
+            )));
+        }
+        let d = next_obs.len() / rows;
+        let b = &mut self.bonuses[..rows];
+        let mut rnd_loss = 0.0;
+        match &mut self.source {
+            Source::Counts(counts) => {
+                for (b, s) in b.iter_mut().zip(next_obs.chunks_exact(d)) {
+                    let n = counts.counts().count(counts.key(s)?).max(1);
+                    *b = BonusFunction::MbieEb.value(n as f64, 0.0) as f32;
+                }
+            }
+            Source::Rnd(rnd) => {
+                rnd.bonus(next_obs, b)?;
+                let batch_sq = b.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / rows as f64;
+                // The first minibatch sets the scale; later ones move it by 1 − decay.
+                self.scale_sq = if self.scale_sq > 0.0 {
+                    SCALE_DECAY * self.scale_sq + (1.0 - SCALE_DECAY) * batch_sq
+                } else {
+                    batch_sq
+                };
+                let scale = self.scale_sq.sqrt().max(1e-8) as f32;
+                for x in b.iter_mut() {
+                    *x /= scale;
+                }
+                rnd_loss = rnd.train(next_obs)?;
+            }
+        }
+        let mut sum = 0.0f64;
+        for (r, &x) in rewards.iter_mut().zip(b.iter()) {
+            let bonus = self.coef * weight * x;
+            *r += bonus;
+            sum += f64::from(bonus);
+        }
+        self.pending.0 += sum / rows as f64;
+        self.pending.1 += rnd_loss;
+        self.pending.2 += 1;
+        Ok(())
+    }
+
+    /// The sums since the last call, by metric name, and the number of minibatches they
+    /// cover: `train/intrinsic_reward` (the mean bonus added, after `c_I`) and, for RND,
+    /// `train/rnd_loss`.
+    pub fn take_stats(&mut self) -> (Vec<(&'static str, f64)>, u64) {
+        let (reward, rnd_loss, n) = std::mem::take(&mut self.pending);
+        let mut sums = vec![("train/intrinsic_reward", reward)];
+        if matches!(self.source, Source::Rnd(_)) {
+            sums.push(("train/rnd_loss", rnd_loss));
+        }
+        (sums, n)
+    }
+
+    /// Adds RND's networks and its predictor's Adam moments to `w` as `bonus.*` (counts have
+    /// none; they travel in the resume state).
+    pub fn weights(&self, w: WeightSet) -> Result<WeightSet> {
+        match &self.source {
+            Source::Rnd(rnd) => {
+                let (target, predictor, adam) = rnd.parts();
+                w.net("bonus.target", target)?.net("bonus.predictor", predictor)?.adam("bonus.predictor", adam)
+            }
+            Source::Counts(_) => Ok(w),
+        }
+    }
+
+    /// Restores what [`weights`](Self::weights) saved, with `adam_steps` predictor steps.
+    pub fn load_weights(&mut self, w: &WeightSet, adam_steps: u64) -> Result<()> {
+        if let Source::Rnd(rnd) = &mut self.source {
+            let (target, predictor, adam) = rnd.parts_mut();
+            w.load_net("bonus.target", target)?;
+            w.load_net("bonus.predictor", predictor)?;
+            w.load_adam("bonus.predictor", adam, adam_steps)?;
+        }
+        Ok(())
+    }
+
+    /// Adam steps of RND's predictor (0 for counts).
+    pub fn adam_steps(&self) -> u64 {
+        match &self.source {
+            Source::Rnd(rnd) => rnd.parts().2.steps(),
+            Source::Counts(_) => 0,
+        }
+    }
+
+    /// Writes the counts, or RND's whitening statistics and bonus scale (exact resume).
+    pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section("ReplayBonus");
+        match &self.source {
+            Source::Rnd(rnd) => {
+                rnd.save_stats(out);
+                out.f64(self.scale_sq);
+            }
+            Source::Counts(counts) => out.str(
+                &serde_json::to_string(counts.counts())
+                    .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
+            ),
+        }
+        Ok(())
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("ReplayBonus")?;
+        match &mut self.source {
+            Source::Rnd(rnd) => {
+                rnd.load_stats(input)?;
+                self.scale_sq = input.f64()?;
+            }
+            Source::Counts(counts) => {
+                let text = input.string()?;
+                let saved: VisitCounts = serde_json::from_str(&text)
+                    .map_err(|e| HarnessError::InvalidArgument(format!("the resume state's visit counts: {e}")))?;
+                counts.set_counts(saved);
+            }
+        }
+        Ok(())
+    }
+}

@@ -11,8 +11,10 @@ use crate::cmd_env::parse_options;
 /// Arguments of `deeprl tabular`.
 #[derive(Args)]
 pub struct TabularArgs {
-    /// Algorithm: policy-iteration, value-iteration, soft-value-iteration, q-learning, sarsa, dyna-q
-    /// or maxent-irl (a reward learned from `episodes` demonstrations of the optimal policy).
+    /// Algorithm: policy-iteration, value-iteration, soft-value-iteration, q-learning, sarsa, dyna-q,
+    /// maxent-irl (a reward learned from `episodes` demonstrations of the optimal policy), or
+    /// empowerment (each state's n-step empowerment, `--set horizon=N`: exact by Blahut–Arimoto and
+    /// by the variational bound learned from samples).
     algorithm: String,
     /// A tabular environment: FrozenLake-v1, CliffWalking-v1, Taxi-v4, GridWorld-v0, the bandits.
     #[arg(long)]
@@ -31,6 +33,9 @@ pub struct TabularArgs {
 
 pub fn tabular(args: &TabularArgs) -> Result<ExitCode> {
     let env_options = parse_options(&args.options)?;
+    if args.algorithm == "empowerment" {
+        return empowerment(args, &env_options);
+    }
     let mut options = TabularOptions::default();
     for pair in &args.set {
         let (key, value) = pair.split_once('=').with_context(|| format!("--set {pair}: expected KEY=VALUE"))?;
@@ -45,6 +50,44 @@ pub fn tabular(args: &TabularArgs) -> Result<ExitCode> {
         if policy.len() <= 100 {
             println!("greedy policy (action per state): {}", policy.join(" "));
         }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `deeprl tabular empowerment`: every state's `horizon`-step empowerment (notes §19.1), exact
+/// and by the variational bound.
+fn empowerment(args: &TabularArgs, env_options: &deeprl_envs::options::EnvOptions) -> Result<ExitCode> {
+    use deeprl_algos::exploration::information::{channel_capacity, sequence_channel, variational_empowerment};
+    use rand::SeedableRng;
+    let (mut horizon, mut seed) = (1usize, 0u64);
+    for pair in &args.set {
+        let (key, value) = pair.split_once('=').with_context(|| format!("--set {pair}: expected KEY=VALUE"))?;
+        let parsed = value.parse().with_context(|| format!("--set {key}={value}: expected a whole number"))?;
+        match key {
+            "horizon" => horizon = parsed as usize,
+            "seed" => seed = parsed,
+            _ => anyhow::bail!("--set {key}: empowerment takes horizon and seed"),
+        }
+    }
+    let env = deeprl_envs::registry::make_with_options(&args.env, env_options)?;
+    let mdp =
+        env.mdp().with_context(|| format!("{} has no transition table (a tabular environment is needed)", args.env))?;
+    let mut rng = deeprl_core::seeding::DeepRng::seed_from_u64(seed);
+    let mut rows = Vec::with_capacity(mdp.n_states);
+    for state in 0..mdp.n_states {
+        let channel = sequence_channel(mdp, state, horizon)?;
+        let (exact, _) = channel_capacity(&channel, 1e-9)?;
+        let bound = variational_empowerment(&channel, (2000, 64, 4000), 0.5, &mut rng)?;
+        rows.push(serde_json::json!({"state": state, "empowerment": exact, "variational_bound": bound.bound}));
+        if !args.json {
+            println!(
+                "state {state:>4}: empowerment {exact:.4} nats, variational bound {:.4} ± {:.4}",
+                bound.bound, bound.std_error
+            );
+        }
+    }
+    if args.json {
+        println!("{}", serde_json::json!({"env": args.env, "horizon": horizon, "states": rows}));
     }
     Ok(ExitCode::SUCCESS)
 }

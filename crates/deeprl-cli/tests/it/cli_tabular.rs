@@ -41,3 +41,30 @@ fn tabular_errors_name_what_is_wrong() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("not tabular"));
 }
+
+#[test]
+fn empowerment_of_the_deterministic_lake_corner_is_log_three() {
+    let out = deeprl(&[
+        "tabular",
+        "empowerment",
+        "--env",
+        "FrozenLake-v1",
+        "--option",
+        "is_slippery=false",
+        "--set",
+        "horizon=1",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let corner = &report["states"][0];
+    // From the top-left cell left and up stay, right and down move: three distinct outcomes.
+    let exact = corner["empowerment"].as_f64().unwrap();
+    assert!((exact - 3f64.ln()).abs() < 1e-6, "{corner}");
+    let bound = corner["variational_bound"].as_f64().unwrap();
+    assert!(bound < exact + 0.05 && bound > exact - 0.1, "{corner}");
+    let out = deeprl(&["tabular", "empowerment", "--env", "FrozenLake-v1", "--set", "steps=3"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("horizon and seed"));
+    let out = deeprl(&["tabular", "empowerment", "--env", "CartPole-v1"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no transition table"));
+}

@@ -493,25 +493,24 @@ where
     C: AlgoConfig,
     A: Agent + 'static,
 {
-    let visits = match request.record_visits {
-        true => {
-            let env_fn =
-                request.resume.as_ref().map_or_else(|| Ok(request.env_factory()), |dir| resume_env_fn(request, dir))?;
-            Some(visit_recorder(&env_fn)?)
-        }
-        false => None,
+    // The run's own record when resuming: it names the environment to rebuild.
+    let resumed_info = request.resume.as_deref().map(TrainInfo::read).transpose()?;
+    let env_fn = match (&request.resume, &resumed_info) {
+        (Some(dir), Some(info)) => resume_env_fn(request, info, dir)?,
+        _ => request.env_factory(),
     };
-    let (run, info, mut agent, resumed, env_fn) = match &request.resume {
-        Some(dir) => {
+    // The agent's environments record their visits (`--visits`); evaluation's do not.
+    let visits = if request.record_visits { Some(visit_recorder(&env_fn)?) } else { None };
+    let agent_env_fn = visits.as_ref().map_or(&env_fn, |v| &v.1);
+    let (run, info, mut agent, resumed) = match (&request.resume, resumed_info) {
+        (Some(dir), Some(mut info)) => {
             let run = RunDir::open(dir)?;
-            let mut info = TrainInfo::read(dir)?;
-            let env_fn = resume_env_fn(request, dir)?;
             // Validates config.toml as it stands (the agent itself restores from its checkpoint).
             let _: C = read_config(&run.config_path())?;
             let latest = run
                 .latest_checkpoint()?
                 .ok_or_else(|| HarnessError::parse(run.checkpoints_dir(), "no complete checkpoint to resume from"))?;
-            let mut agent = load(&latest.path, visits.as_ref().map_or(&env_fn, |v| &v.1))?;
+            let mut agent = load(&latest.path, agent_env_fn)?;
             let how = match load_resume_state(&mut agent, &latest.path)? {
                 ResumeKind::Exact(bytes) => {
                     format!("exact: environments and buffers restored, {}", deeprl_core::resources::human_bytes(bytes))
@@ -532,17 +531,16 @@ where
                 info.total_steps = steps;
             }
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
-            (run, info, agent, Some(latest.meta), env_fn)
+            (run, info, agent, Some(latest.meta))
         }
-        None => {
+        _ => {
             let preset = if request.use_zoo { zoo_preset(algo, &request.env_id)? } else { None };
             if preset.is_some() && request.progress != ProgressMode::Silent {
                 eprintln!("using zoo preset for {}", request.env_id);
             }
             let config: C = load_config(preset.as_ref(), request.config_file.as_deref(), &request.overrides)?;
             let total_steps = request.steps.or_else(|| config_total_steps(&config)).unwrap_or(DEFAULT_TOTAL_STEPS);
-            let env_fn = request.env_factory();
-            let agent = new(config_clone(&config)?, visits.as_ref().map_or(&env_fn, |v| &v.1), request.seed)?;
+            let agent = new(config_clone(&config)?, agent_env_fn, request.seed)?;
             let run = RunDir::create(&request.runs_dir, algo, &request.env_id, request.seed)?;
             run.write_config(&config)?;
             let info = TrainInfo {
@@ -559,7 +557,7 @@ where
                 resume_state: request.resume_state,
             };
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
-            (run, info, agent, None, env_fn)
+            (run, info, agent, None)
         }
     };
     let run_path = run.path().to_path_buf();
@@ -594,10 +592,9 @@ where
     Ok(TrainOutcome { run_dir: run_path, summary, eval })
 }
 
-/// The environment factory of the run in `dir`: the request's own, or the registry's with the
-/// recorded options (a custom environment must come with the request).
-fn resume_env_fn(request: &TrainRequest, dir: &Path) -> Result<EnvFn> {
-    let info = TrainInfo::read(dir)?;
+/// The environment factory of the run in `dir` (recorded in `info`): the request's own, or the
+/// registry's with the recorded options (a custom environment must come with the request).
+fn resume_env_fn(request: &TrainRequest, info: &TrainInfo, dir: &Path) -> Result<EnvFn> {
     match (&request.env_fn, info.custom_env) {
         (Some(f), _) => Ok(f.clone()),
         (None, false) => Ok(registry_env_fn(&info.env_id, &info.options()?)),

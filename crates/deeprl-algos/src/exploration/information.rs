@@ -267,24 +267,34 @@ pub fn variational_empowerment(
         let a = draw(omega, rng);
         (a, draw(&channel[a], rng))
     };
+    let mut q_grad = vec![vec![0.0; m]; width];
     for _ in 0..steps {
         let omega = softmax(&source_logits);
         let pairs: Vec<(usize, usize)> = (0..batch).map(|_| sample(&omega, rng)).collect();
-        let scores: Vec<f64> = pairs.iter().map(|&(a, s)| softmax(&q_logits[s])[a].ln() - omega[a].ln()).collect();
+        // Both gradients at this step's parameters: q(·|s') once per pair.
+        let q: Vec<Vec<f64>> = pairs.iter().map(|&(_, s)| softmax(&q_logits[s])).collect();
+        let scores: Vec<f64> = pairs.iter().zip(&q).map(|(&(a, _), q)| q[a].ln() - omega[a].ln()).collect();
         let baseline = scores.iter().sum::<f64>() / batch as f64;
         let mut source_grad = vec![0.0; m];
-        for (&(a, s), score) in pairs.iter().zip(&scores) {
+        for ((&(a, s), score), q) in pairs.iter().zip(&scores).zip(&q) {
             // ∇ log ω(a) = e_a − ω for softmax logits; the −log ω term's own gradient has mean 0.
             for (g, (b, w)) in source_grad.iter_mut().zip(omega.iter().enumerate()) {
                 *g += (f64::from(u8::from(a == b)) - w) * (score - baseline) / batch as f64;
             }
-            let q = softmax(&q_logits[s]);
-            for (l, (b, qb)) in q_logits[s].iter_mut().zip(q.iter().enumerate()) {
-                *l += learning_rate * (f64::from(u8::from(a == b)) - qb) / batch as f64 * m as f64;
+            for (g, (b, qb)) in q_grad[s].iter_mut().zip(q.iter().enumerate()) {
+                *g += (f64::from(u8::from(a == b)) - qb) / batch as f64;
             }
         }
         for (l, g) in source_logits.iter_mut().zip(&source_grad) {
             *l += learning_rate * g;
+        }
+        // Each row of q sees only the pairs that landed on its s', about batch/|S'| of them:
+        // scaled by the |A| inputs so a row's step does not shrink with the table's size.
+        for (logits, grad) in q_logits.iter_mut().zip(q_grad.iter_mut()) {
+            for (l, g) in logits.iter_mut().zip(grad.iter_mut()) {
+                *l += learning_rate * m as f64 * *g;
+                *g = 0.0;
+            }
         }
     }
     let omega = softmax(&source_logits);

@@ -229,10 +229,57 @@ impl Rnd {
 /// A checkpointed part and its name.
 type Named<'a, T> = (&'static str, &'a T);
 
-/// Where the bonuses come from.
-enum Novelty {
+/// Where the bonuses come from: RND's prediction error or SimHash visit counts (the on-policy
+/// [`IntrinsicCritic`] and the replay learners' `ReplayBonus` share it).
+pub(crate) enum Novelty {
     Rnd(Box<Rnd>),
     Counts(CountBasedBonus),
+}
+
+impl Novelty {
+    /// The source `s.kind` names for states of `obs_space` (RND processing `max_batch` rows at a
+    /// time); `None` for no bonus.
+    pub(crate) fn new(
+        obs_space: &Space,
+        s: &BonusSettings<'_>,
+        max_batch: usize,
+        rng: &mut DeepRng,
+    ) -> Result<Option<Self>> {
+        Ok(Some(match s.kind {
+            ExplorationBonus::None => return Ok(None),
+            ExplorationBonus::Rnd => Self::Rnd(Box::new(Rnd::new(obs_space.flat_dim(), s, max_batch, rng)?)),
+            ExplorationBonus::Counts => {
+                let key = StateKey::for_space(obs_space, s.count_bits, rand::RngExt::random(rng))?;
+                Self::Counts(CountBasedBonus::new(key, BonusFunction::MbieEb, 1.0)?)
+            }
+        }))
+    }
+
+    /// Writes RND's whitening statistics or the visit counts (exact resume).
+    pub(crate) fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        match self {
+            Self::Rnd(rnd) => rnd.save_stats(out),
+            Self::Counts(counts) => out.str(
+                &serde_json::to_string(counts.counts())
+                    .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
+            ),
+        }
+        Ok(())
+    }
+
+    /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
+    pub(crate) fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        match self {
+            Self::Rnd(rnd) => rnd.load_stats(input),
+            Self::Counts(counts) => {
+                let text = input.string()?;
+                let saved: VisitCounts = serde_json::from_str(&text)
+                    .map_err(|e| HarnessError::InvalidArgument(format!("the resume state's visit counts: {e}")))?;
+                counts.set_counts(saved);
+                Ok(())
+            }
+        }
+    }
 }
 
 /// The intrinsic return of an on-policy learner: RND or count bonuses, their value function
@@ -270,28 +317,19 @@ pub struct IntrinsicStats {
 
 impl IntrinsicCritic {
     /// For rollouts of `n_steps` × `n_envs` states of `obs_space`, fitted in minibatches of
-    /// `batch_size`; `s.kind` must name a bonus.
+    /// `batch_size`; `None` when `s.kind` names no bonus.
     pub fn new(
         obs_space: &Space,
         s: &BonusSettings<'_>,
         (n_steps, n_envs, batch_size): (usize, usize, usize),
         rng: &mut DeepRng,
-    ) -> Result<Self> {
+    ) -> Result<Option<Self>> {
         let (len, obs_dim) = (n_steps * n_envs, obs_space.flat_dim());
-        let novelty = match s.kind {
-            ExplorationBonus::Rnd => Novelty::Rnd(Box::new(Rnd::new(obs_dim, s, batch_size.max(n_envs), rng)?)),
-            ExplorationBonus::Counts => {
-                let key = StateKey::for_space(obs_space, s.count_bits, rand::RngExt::random(rng))?;
-                Novelty::Counts(CountBasedBonus::new(key, BonusFunction::MbieEb, 1.0)?)
-            }
-            ExplorationBonus::None => {
-                return Err(HarnessError::InvalidArgument("an intrinsic critic needs a bonus".into()));
-            }
-        };
+        let Some(novelty) = Novelty::new(obs_space, s, batch_size.max(n_envs), rng)? else { return Ok(None) };
         let value = critic::build_net(&MlpConfig::new(obs_dim, s.hidden, 1).activation(Activation::Relu), "V_I", rng)?;
         let adam = fast::Adam::new(value.num_params(), AdamConfig { lr: s.learning_rate, ..AdamConfig::default() })
             .map_err(|e| HarnessError::algorithm("creating the intrinsic value optimiser", e))?;
-        Ok(Self {
+        Ok(Some(Self {
             ws: critic::workspace(&value, len.max(batch_size), "V_I")?,
             grads: value.zero_grads(),
             gamma: s.gamma as f32,
@@ -309,7 +347,7 @@ impl IntrinsicCritic {
             novelty,
             value,
             adam,
-        })
+        }))
     }
 
     /// Turns a rollout's extrinsic advantages `[T][N]` into `c_E A_E + c_I A_I`: bonuses of each
@@ -453,13 +491,7 @@ impl IntrinsicCritic {
     /// Writes the running statistics or the counts (exact resume).
     pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
         out.section("IntrinsicCritic");
-        match &self.novelty {
-            Novelty::Rnd(rnd) => rnd.save_stats(out),
-            Novelty::Counts(counts) => out.str(
-                &serde_json::to_string(counts.counts())
-                    .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
-            ),
-        }
+        self.novelty.save_snapshot(out)?;
         // Each epoch shuffles the previous permutation, so it carries over between rollouts.
         out.usizes(&self.indices);
         Ok(())
@@ -468,15 +500,7 @@ impl IntrinsicCritic {
     /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         input.section("IntrinsicCritic")?;
-        match &mut self.novelty {
-            Novelty::Rnd(rnd) => rnd.load_stats(input)?,
-            Novelty::Counts(counts) => {
-                let text = input.string()?;
-                let saved: VisitCounts = serde_json::from_str(&text)
-                    .map_err(|e| HarnessError::InvalidArgument(format!("the resume state's visit counts: {e}")))?;
-                counts.set_counts(saved);
-            }
-        }
+        self.novelty.load_snapshot(input)?;
         let indices = input.usizes()?;
         input.check_len(indices.len(), self.indices.len(), "intrinsic minibatch permutation")?;
         self.indices = indices;

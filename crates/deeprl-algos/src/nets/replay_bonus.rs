@@ -17,23 +17,29 @@
 use deeprl_core::Space;
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
-use deeprl_core::wrappers::{BonusFunction, CountBasedBonus, StateKey, VisitCounts};
+use deeprl_core::wrappers::BonusFunction;
 
 use crate::common::checkpoint::WeightSet;
 use crate::harness::{HarnessError, Result};
-use crate::nets::bonus::{BonusSettings, ExplorationBonus, Rnd};
+use crate::nets::bonus::{BonusSettings, Novelty};
 
 /// Decay of the running mean square that scales RND's bonuses, per minibatch.
 const SCALE_DECAY: f64 = 0.99;
 
-enum Source {
-    Rnd(Box<Rnd>),
-    Counts(CountBasedBonus),
+/// Per-minibatch sums of what [`ReplayBonus`] logs, over `batches` minibatches.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BonusSums {
+    /// Sum of the mean bonus added to the rewards (after `c_I`): `train/intrinsic_reward`.
+    pub reward: f64,
+    /// Sum of RND's distillation losses (RND only): `train/rnd_loss`.
+    pub rnd_loss: Option<f64>,
+    /// Minibatches summed.
+    pub batches: u64,
 }
 
 /// The exploration bonus of a replay learner (see the module docs).
 pub struct ReplayBonus {
-    source: Source,
+    source: Novelty,
     coef: f32,
     bonuses: Vec<f32>,
     /// Running mean square of RND's raw bonuses (an exponential average; 0 before the first
@@ -49,14 +55,7 @@ impl ReplayBonus {
     /// `None` when `s.kind` is `None`.
     pub fn new(obs_space: &Space, s: &BonusSettings<'_>, batch_size: usize, rng: &mut DeepRng) -> Result<Option<Self>> {
         s.validate().map_err(HarnessError::InvalidConfig)?;
-        let source = match s.kind {
-            ExplorationBonus::None => return Ok(None),
-            ExplorationBonus::Rnd => Source::Rnd(Box::new(Rnd::new(obs_space.flat_dim(), s, batch_size, rng)?)),
-            ExplorationBonus::Counts => {
-                let key = StateKey::for_space(obs_space, s.count_bits, rand::RngExt::random(rng))?;
-                Source::Counts(CountBasedBonus::new(key, BonusFunction::MbieEb, 1.0)?)
-            }
-        };
+        let Some(source) = Novelty::new(obs_space, s, batch_size, rng)? else { return Ok(None) };
         Ok(Some(Self {
             source,
             coef: s.intrinsic_coef as f32,
@@ -70,11 +69,11 @@ impl ReplayBonus {
     /// statistics for RND.
     pub fn observe(&mut self, next_obs: &[f32]) -> Result<()> {
         match &mut self.source {
-            Source::Counts(counts) => {
+            Novelty::Counts(counts) => {
                 let key = counts.key(next_obs)?;
                 counts.visit(key);
             }
-            Source::Rnd(rnd) => rnd.observe(next_obs),
+            Novelty::Rnd(rnd) => rnd.observe(next_obs),
         }
         Ok(())
     }
@@ -96,13 +95,13 @@ impl ReplayBonus {
         let b = &mut self.bonuses[..rows];
         let mut rnd_loss = 0.0;
         match &mut self.source {
-            Source::Counts(counts) => {
+            Novelty::Counts(counts) => {
                 for (b, s) in b.iter_mut().zip(next_obs.chunks_exact(d)) {
                     let n = counts.counts().count(counts.key(s)?).max(1);
                     *b = BonusFunction::MbieEb.value(n as f64, 0.0) as f32;
                 }
             }
-            Source::Rnd(rnd) => {
+            Novelty::Rnd(rnd) => {
                 rnd.bonus(next_obs, b)?;
                 let batch_sq = b.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / rows as f64;
                 // The first minibatch sets the scale; later ones move it by 1 − decay.
@@ -130,33 +129,28 @@ impl ReplayBonus {
         Ok(())
     }
 
-    /// The sums since the last call, by metric name, and the number of minibatches they
-    /// cover: `train/intrinsic_reward` (the mean bonus added, after `c_I`) and, for RND,
-    /// `train/rnd_loss`.
-    pub fn take_stats(&mut self) -> (Vec<(&'static str, f64)>, u64) {
-        let (reward, rnd_loss, n) = std::mem::take(&mut self.pending);
-        let mut sums = vec![("train/intrinsic_reward", reward)];
-        if matches!(self.source, Source::Rnd(_)) {
-            sums.push(("train/rnd_loss", rnd_loss));
-        }
-        (sums, n)
+    /// The sums since the last call and the number of minibatches they cover (see
+    /// [`BonusSums`]).
+    pub fn take_stats(&mut self) -> BonusSums {
+        let (reward, rnd_loss, batches) = std::mem::take(&mut self.pending);
+        BonusSums { reward, rnd_loss: matches!(self.source, Novelty::Rnd(_)).then_some(rnd_loss), batches }
     }
 
     /// Adds RND's networks and its predictor's Adam moments to `w` as `bonus.*` (counts have
     /// none; they travel in the resume state).
     pub fn weights(&self, w: WeightSet) -> Result<WeightSet> {
         match &self.source {
-            Source::Rnd(rnd) => {
+            Novelty::Rnd(rnd) => {
                 let (target, predictor, adam) = rnd.parts();
                 w.net("bonus.target", target)?.net("bonus.predictor", predictor)?.adam("bonus.predictor", adam)
             }
-            Source::Counts(_) => Ok(w),
+            Novelty::Counts(_) => Ok(w),
         }
     }
 
     /// Restores what [`weights`](Self::weights) saved, with `adam_steps` predictor steps.
     pub fn load_weights(&mut self, w: &WeightSet, adam_steps: u64) -> Result<()> {
-        if let Source::Rnd(rnd) = &mut self.source {
+        if let Novelty::Rnd(rnd) = &mut self.source {
             let (target, predictor, adam) = rnd.parts_mut();
             w.load_net("bonus.target", target)?;
             w.load_net("bonus.predictor", predictor)?;
@@ -168,42 +162,24 @@ impl ReplayBonus {
     /// Adam steps of RND's predictor (0 for counts).
     pub fn adam_steps(&self) -> u64 {
         match &self.source {
-            Source::Rnd(rnd) => rnd.parts().2.steps(),
-            Source::Counts(_) => 0,
+            Novelty::Rnd(rnd) => rnd.parts().2.steps(),
+            Novelty::Counts(_) => 0,
         }
     }
 
-    /// Writes the counts, or RND's whitening statistics and bonus scale (exact resume).
+    /// Writes the counts, or RND's whitening statistics, and the bonus scale (exact resume).
     pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
         out.section("ReplayBonus");
-        match &self.source {
-            Source::Rnd(rnd) => {
-                rnd.save_stats(out);
-                out.f64(self.scale_sq);
-            }
-            Source::Counts(counts) => out.str(
-                &serde_json::to_string(counts.counts())
-                    .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
-            ),
-        }
+        self.source.save_snapshot(out)?;
+        out.f64(self.scale_sq);
         Ok(())
     }
 
     /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         input.section("ReplayBonus")?;
-        match &mut self.source {
-            Source::Rnd(rnd) => {
-                rnd.load_stats(input)?;
-                self.scale_sq = input.f64()?;
-            }
-            Source::Counts(counts) => {
-                let text = input.string()?;
-                let saved: VisitCounts = serde_json::from_str(&text)
-                    .map_err(|e| HarnessError::InvalidArgument(format!("the resume state's visit counts: {e}")))?;
-                counts.set_counts(saved);
-            }
-        }
+        self.source.load_snapshot(input)?;
+        self.scale_sq = input.f64()?;
         Ok(())
     }
 }

@@ -475,10 +475,10 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
             }
             let core = agent.core();
             core.losses = losses;
-            if let Some(bonus) = &mut core.bonus {
-                let (sums, n) = bonus.take_stats();
-                for (key, sum) in sums.into_iter().filter(|_| n > 0) {
-                    core.losses.add_sum(key, sum, n);
+            if let Some(sums) = core.bonus.as_mut().map(ReplayBonus::take_stats).filter(|s| s.batches > 0) {
+                core.losses.add_sum("train/intrinsic_reward", sums.reward, sums.batches);
+                if let Some(loss) = sums.rnd_loss {
+                    core.losses.add_sum("train/rnd_loss", loss, sums.batches);
                 }
             }
             core.update_seconds += started.elapsed().as_secs_f64();

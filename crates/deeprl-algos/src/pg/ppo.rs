@@ -37,7 +37,7 @@ use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective,
     read_actor_critic_checkpoint, shuffle,
 };
-use crate::nets::bonus::{ExplorationBonus, IntrinsicCritic, IntrinsicStats};
+use crate::nets::bonus::{IntrinsicCritic, IntrinsicStats};
 
 pub use crate::pg::ppo_config::{PpoConfig, PpoObjective};
 
@@ -167,15 +167,12 @@ impl Ppo {
         let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
         let buffer = RolloutBuffer::new(config.n_steps, n, d, head.act_dim());
         let b = config.batch_size;
-        let intrinsic = match config.exploration_bonus {
-            ExplorationBonus::None => None,
-            _ => Some(IntrinsicCritic::new(
-                collector.vec_env().observation_space(),
-                &config.bonus_settings(),
-                (config.n_steps, n, b),
-                &mut seeds.rng("rnd-init"),
-            )?),
-        };
+        let intrinsic = IntrinsicCritic::new(
+            collector.vec_env().observation_space(),
+            &config.bonus_settings(),
+            (config.n_steps, n, b),
+            &mut seeds.rng("rnd-init"),
+        )?;
         let mut agent = Self {
             intrinsic,
             intrinsic_rng: seeds.rng("intrinsic-minibatch"),

@@ -5,7 +5,7 @@
 //! - **Counts**: `b(s') = 1/√N(φ(s'))` (MBIE-EB) with `φ` deeprl-core's `StateKey::for_space`,
 //!   counted when the environment arrives at the state and read with the counts as they are
 //!   when the transition is replayed, so a state's bonus keeps falling after it was stored.
-//! - **RND**: the prediction error of [`Rnd`] on the sampled
+//! - **RND**: the prediction error of [`Rnd`](crate::nets::bonus::Rnd) on the sampled
 //!   successors, whose predictor takes one step on each minibatch; the errors are divided by
 //!   the square root of a running mean of their squares (decay 0.99 per minibatch), which keeps
 //!   the bonus of a novel state large next to familiar ones without the all-time scale that

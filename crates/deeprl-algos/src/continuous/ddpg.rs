@@ -14,11 +14,13 @@ use deeprl_core::{Action, Env};
 use serde::{Deserialize, Serialize};
 
 use super::noise::NoiseType;
-use super::td3::{Td3, Td3Config, validate_common};
+use super::td3::{Td3, Td3Config};
+use super::td3_config::validate_common;
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::Result;
+use crate::nets::bonus::ExplorationBonus;
 use crate::off_policy;
 use crate::off_policy::collect::TrainFreqUnit;
 
@@ -56,6 +58,21 @@ pub struct DdpgConfig {
     pub actor_hidden: Vec<usize>,
     /// Hidden widths of the critic.
     pub critic_hidden: Vec<usize>,
+    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
+    /// `"counts"`; see [`crate::nets::replay_bonus`].
+    pub exploration_bonus: ExplorationBonus,
+    /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
+    pub intrinsic_coef: f64,
+    /// Environment steps over which `intrinsic_coef` falls linearly to 0 (0: constant).
+    pub intrinsic_anneal_steps: u64,
+    /// Output width of RND's target and predictor networks.
+    pub rnd_output_dim: usize,
+    /// Hidden widths of RND's networks.
+    pub rnd_hidden_sizes: Vec<usize>,
+    /// Adam learning rate of RND's predictor.
+    pub rnd_learning_rate: f64,
+    /// Bits of the SimHash code the `"counts"` bonus counts.
+    pub count_bits: usize,
 }
 
 impl Default for DdpgConfig {
@@ -76,6 +93,13 @@ impl Default for DdpgConfig {
             noise_type: t.noise_type,
             actor_hidden: t.actor_hidden,
             critic_hidden: t.critic_hidden,
+            exploration_bonus: t.exploration_bonus,
+            intrinsic_coef: t.intrinsic_coef,
+            intrinsic_anneal_steps: t.intrinsic_anneal_steps,
+            rnd_output_dim: t.rnd_output_dim,
+            rnd_hidden_sizes: t.rnd_hidden_sizes,
+            rnd_learning_rate: t.rnd_learning_rate,
+            count_bits: t.count_bits,
         }
     }
 }
@@ -102,6 +126,13 @@ impl DdpgConfig {
             n_critics: 1,
             actor_hidden: self.actor_hidden.clone(),
             critic_hidden: self.critic_hidden.clone(),
+            exploration_bonus: self.exploration_bonus,
+            intrinsic_coef: self.intrinsic_coef,
+            intrinsic_anneal_steps: self.intrinsic_anneal_steps,
+            rnd_output_dim: self.rnd_output_dim,
+            rnd_hidden_sizes: self.rnd_hidden_sizes.clone(),
+            rnd_learning_rate: self.rnd_learning_rate,
+            count_bits: self.count_bits,
         }
     }
 }

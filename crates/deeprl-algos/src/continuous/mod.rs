@@ -1,7 +1,8 @@
 //! Continuous-action Q-learning and maximum-entropy RL (notes §7.5, §13): DDPG, TD3 and SAC.
 //!
 //! - [`ddpg`]: a deterministic actor trained through a learned Q (notes §7.5);
-//! - [`td3`]: DDPG with clipped double Q, target policy smoothing and delayed actor updates;
+//! - [`td3`]: DDPG with clipped double Q, target policy smoothing and delayed actor updates, its
+//!   config in [`td3_config`];
 //! - [`sac`]: soft actor-critic, a tanh-squashed Gaussian policy maximising Q − α log π with
 //!   automatic temperature tuning (notes §13.7–13.8), its config in [`sac_config`];
 //! - [`noise`]: Gaussian and Ornstein–Uhlenbeck exploration noise for DDPG and TD3;
@@ -17,6 +18,7 @@ pub mod noise;
 pub mod sac;
 pub mod sac_config;
 pub mod td3;
+pub mod td3_config;
 
 pub use ddpg::{Ddpg, DdpgConfig};
 pub use sac::{Sac, SacConfig};

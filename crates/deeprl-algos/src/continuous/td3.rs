@@ -24,9 +24,9 @@ use deeprl_core::seeding::SeedSequence;
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig};
-use serde::{Deserialize, Serialize};
 
 use super::noise::{NoiseType, OU_DT, OU_THETA, OrnsteinUhlenbeck};
+pub use super::td3_config::Td3Config;
 use crate::common::checkpoint::WeightSet;
 use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
@@ -35,126 +35,8 @@ use crate::harness::error::{HarnessError, Result};
 use crate::nets::critic;
 use crate::nets::critic::InputGradScratch;
 use crate::off_policy;
-use crate::off_policy::collect::{LossMeans, TrainFreqUnit, TrainSchedule};
-use crate::off_policy::{OffPolicyAgent, OffPolicyCore, OffPolicySettings, Phase, PhaseTimes, Stopwatch};
-
-/// TD3's hyperparameters (SB3's names and defaults where SB3 has them).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Td3Config {
-    /// Step budget when the command line gives none (RL-Zoo's `n_timesteps`).
-    pub total_steps: u64,
-    /// Adam learning rate of the actor and the critics.
-    pub learning_rate: f64,
-    /// Replay buffer capacity (transitions).
-    pub buffer_size: usize,
-    /// Steps of uniform random actions before training starts.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Polyak coefficient of the target networks: θ' ← (1 − τ) θ' + τ θ.
-    pub tau: f64,
-    /// Discount factor.
-    pub gamma: f64,
-    /// Train every this many steps (or episodes, see `train_freq_unit`).
-    pub train_freq: u64,
-    /// What `train_freq` counts: `"step"` or `"episode"`.
-    pub train_freq_unit: TrainFreqUnit,
-    /// Gradient steps per training round; −1: as many as environment steps since the last one.
-    pub gradient_steps: i64,
-    /// Critic updates per actor (and target) update.
-    pub policy_delay: u64,
-    /// Standard deviation of the target policy smoothing noise (unit-box actions).
-    pub target_policy_noise: f64,
-    /// The smoothing noise is clipped to ±this.
-    pub target_noise_clip: f64,
-    /// Scale σ of the exploration noise added to μ(s) (unit-box actions): the standard
-    /// deviation of the Gaussian, or the Ornstein–Uhlenbeck process's σ.
-    pub exploration_noise: f64,
-    /// `"normal"` (independent Gaussian draws) or `"ornstein_uhlenbeck"` (temporally
-    /// correlated, θ = 0.15, dt = 0.01, reset at each episode's start; RL-Zoo's `noise_type`).
-    pub noise_type: NoiseType,
-    /// Number of critics: 2 (clipped double Q) or 1 (DDPG's single critic).
-    pub n_critics: usize,
-    /// Hidden widths of the actor.
-    pub actor_hidden: Vec<usize>,
-    /// Hidden widths of each critic.
-    pub critic_hidden: Vec<usize>,
-}
-
-impl Default for Td3Config {
-    fn default() -> Self {
-        Self {
-            total_steps: 100_000,
-            learning_rate: 1e-3,
-            buffer_size: 1_000_000,
-            learning_starts: 100,
-            batch_size: 256,
-            tau: 0.005,
-            gamma: 0.99,
-            train_freq: 1,
-            train_freq_unit: TrainFreqUnit::Step,
-            gradient_steps: 1,
-            policy_delay: 2,
-            target_policy_noise: 0.2,
-            target_noise_clip: 0.5,
-            exploration_noise: 0.1,
-            noise_type: NoiseType::Normal,
-            n_critics: 2,
-            actor_hidden: vec![400, 300],
-            critic_hidden: vec![400, 300],
-        }
-    }
-}
-
-impl Td3Config {
-    /// The keys every off-policy agent shares.
-    fn settings(&self) -> OffPolicySettings<'_> {
-        OffPolicySettings {
-            learning_rate: self.learning_rate,
-            buffer_size: self.buffer_size,
-            batch_size: self.batch_size,
-            learning_starts: self.learning_starts,
-            tau: self.tau,
-            gamma: self.gamma,
-            schedule: TrainSchedule {
-                every: self.train_freq,
-                unit: self.train_freq_unit,
-                gradient_steps: self.gradient_steps,
-            },
-            actor_hidden: &self.actor_hidden,
-            critic_hidden: &self.critic_hidden,
-        }
-    }
-}
-
-impl AlgoConfig for Td3Config {
-    fn validate(&self) -> std::result::Result<(), String> {
-        validate_common(self)?;
-        if !(1..=2).contains(&self.n_critics) {
-            return Err(format!("n_critics must be 1 or 2, got {}", self.n_critics));
-        }
-        if self.policy_delay == 0 {
-            return Err("policy_delay must be at least 1".into());
-        }
-        for (key, v) in
-            [("target_policy_noise", self.target_policy_noise), ("target_noise_clip", self.target_noise_clip)]
-        {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{key} must be finite and >= 0, got {v}"));
-            }
-        }
-        Ok(())
-    }
-}
-
-/// The checks TD3 and DDPG share.
-pub(crate) fn validate_common(c: &Td3Config) -> std::result::Result<(), String> {
-    if !(c.exploration_noise.is_finite() && c.exploration_noise >= 0.0) {
-        return Err(format!("exploration_noise must be finite and >= 0, got {}", c.exploration_noise));
-    }
-    c.settings().validate()
-}
+use crate::off_policy::collect::LossMeans;
+use crate::off_policy::{OffPolicyAgent, OffPolicyCore, Phase, PhaseTimes, Stopwatch};
 
 /// Fewest rows a minibatch needs to be split between the two cores (16 per core: below that
 /// the hand-off costs more than the second core saves, as for DQN's `FastQ`).
@@ -465,7 +347,11 @@ impl Td3 {
     ) -> Result<Self> {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let seeds = SeedSequence::new(seed);
-        let core = OffPolicyCore::new(algo, env, &seeds, &config.settings())?;
+        let core = OffPolicyCore::new(algo, env, &seeds, &config.settings())?.with_bonus(
+            &config.bonus_settings(),
+            config.intrinsic_anneal_steps,
+            &seeds,
+        )?;
         let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
         let mut init_rng = seeds.rng("actor-critic-init");
         let actor_cfg = critic::relu_mlp(obs_dim, &config.actor_hidden, act_dim, Activation::Tanh);
@@ -557,7 +443,7 @@ impl Td3 {
                 .net(&format!("critic{i}_target"), t)?
                 .adam(&format!("critic{i}"), a)?;
         }
-        Ok(w)
+        self.core.bonus_weights(w)
     }
 
     /// Restores weights, optimiser state, counters and generators from checkpoint `dir`
@@ -580,7 +466,8 @@ impl Td3 {
             let steps = critic_steps.get(i).copied().unwrap_or(0);
             weights.load_adam(&format!("critic{i}"), &mut self.critic_adams[i], steps)?;
         }
-        self.core.restore(&meta)
+        self.core.restore(&meta)?;
+        self.core.load_bonus_weights(&weights, &meta)
     }
 
     /// The deterministic action μ(s) in the unit box, into the core's `unit_action`.

@@ -38,6 +38,7 @@ const CASES: &[Case] = &[
     case("cem_q", "Pendulum-v1", 700, &["learning_starts=400"]),
     case("ddpg", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("td3", "Pendulum-v1", 1000, &["learning_starts=400"]),
+    case("td3", "PointMaze-v0", 1000, &["learning_starts=400", "exploration_bonus=counts", "intrinsic_coef=1"]),
     case("sac", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("sac", "PointMaze-v0", 1000, &["learning_starts=400", "exploration_bonus=rnd", "intrinsic_anneal_steps=2000"]),
     case(

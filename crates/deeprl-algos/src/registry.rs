@@ -33,7 +33,8 @@ use crate::continuous::{Ddpg, DdpgConfig, Sac, SacConfig, Td3, Td3Config};
 use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, BrokerSettings, Impala, ImpalaConfig, R2d2, R2d2Config};
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
-use crate::harness::run_dir::{CHECKPOINT_META_FILE, CheckpointKind, CheckpointMeta, RunDir, write_json_atomic};
+use crate::harness::run_dir::{CheckpointKind, ResolvedCheckpoint, RunDir, resolve_checkpoint, write_json_atomic};
+pub use crate::harness::run_dir::{TRAIN_INFO_FILE, pick_checkpoint};
 use crate::harness::{
     Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, ResumeKind, TrainContext,
     TrainOptions, TrainSummary, load_config, load_resume_state, train,
@@ -52,6 +53,12 @@ use crate::value::cem_q::{CemQ, CemQConfig};
 use crate::value::dqn::{Dqn, DqnConfig};
 use crate::value::naf::{Naf, NafConfig};
 
+pub mod transfer;
+use deeprl_core::wrappers::{ParameterRange, SharedParameterLog};
+use transfer::{
+    TransferPlan, TransferRecord, TransferSource, initialise_from, parse_ranges, randomized_env_fn, write_parameter_log,
+};
+
 /// Step budget when neither the request nor the config gives one.
 pub const DEFAULT_TOTAL_STEPS: u64 = 100_000;
 /// Seed of run 0's evaluation episodes (far from training resets, which start at the run seed).
@@ -68,8 +75,6 @@ pub const EVAL_SEED_STRIDE: u64 = 10_000;
 pub fn eval_seed(run_seed: u64) -> u64 {
     EVAL_SEED_OFFSET.wrapping_add(run_seed.wrapping_mul(EVAL_SEED_STRIDE))
 }
-/// File in a run directory recording how it was trained (env options, budget, evaluation).
-pub const TRAIN_INFO_FILE: &str = "train.json";
 
 /// One trainable algorithm.
 pub struct AlgoEntry {
@@ -342,6 +347,15 @@ pub struct TrainRequest {
     /// `visitation.png` and `visitation.json` into the run directory at the end (a Box
     /// observation with finite bounds on both; counts cover this process's steps).
     pub record_visits: bool,
+    /// Start from this run's (or checkpoint folder's) weights, where they fit: forward transfer
+    /// (notes §15.1, see [`transfer`]). Its config is the default config.
+    pub init_from: Option<PathBuf>,
+    /// With `init_from`: layers (`pi.2`) or tensors to leave freshly initialised.
+    pub reinit: Vec<String>,
+    /// Domain randomisation (notes §15.1c): physical parameters drawn anew each episode, for
+    /// training and evaluation (recorded in `train.json`; each training episode's draw in
+    /// `randomization.csv`).
+    pub randomize: Vec<ParameterRange>,
 }
 
 impl TrainRequest {
@@ -368,6 +382,9 @@ impl TrainRequest {
             resume_state: true,
             broker: None,
             record_visits: false,
+            init_from: None,
+            reinit: Vec::new(),
+            randomize: Vec::new(),
         }
     }
 
@@ -396,6 +413,8 @@ pub struct TrainOutcome {
     pub summary: TrainSummary,
     /// The final evaluation (also in `eval.json`).
     pub eval: EvalReport,
+    /// What `init_from` transferred, and the source's 0-shot score (also in `transfer.json`).
+    pub transfer: Option<TransferRecord>,
 }
 
 /// What `train.json` records: enough to resume, evaluate or render the run.
@@ -424,6 +443,9 @@ pub struct TrainInfo {
     /// Whether checkpoints hold the exact-resume state (runs from before it existed: yes).
     #[serde(default = "default_true")]
     pub resume_state: bool,
+    /// Domain-randomised parameters, `NAME=LOW:HIGH` (none: the nominal environment).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub randomize: Vec<String>,
 }
 
 fn default_true() -> bool {
@@ -441,6 +463,11 @@ impl TrainInfo {
     /// The environment options.
     pub fn options(&self) -> Result<EnvOptions> {
         Ok(EnvOptions::from_pairs(&self.env_options)?)
+    }
+
+    /// The domain-randomised parameters.
+    pub fn ranges(&self) -> Result<Vec<ParameterRange>> {
+        parse_ranges(&self.randomize)
     }
 }
 
@@ -495,13 +522,27 @@ where
 {
     // The run's own record when resuming: it names the environment to rebuild.
     let resumed_info = request.resume.as_deref().map(TrainInfo::read).transpose()?;
-    let env_fn = match (&request.resume, &resumed_info) {
-        (Some(dir), Some(info)) => resume_env_fn(request, info, dir)?,
-        _ => request.env_factory(),
+    let (nominal_env_fn, ranges) = match (&request.resume, &resumed_info) {
+        (Some(dir), Some(info)) => (resume_env_fn(request, info, dir)?, info.ranges()?),
+        _ => (request.env_factory(), request.randomize.clone()),
     };
-    // The agent's environments record their visits (`--visits`); evaluation's do not.
-    let visits = if request.record_visits { Some(visit_recorder(&env_fn)?) } else { None };
-    let agent_env_fn = visits.as_ref().map_or(&env_fn, |v| &v.1);
+    // Evaluation draws from the same parameter ranges as training; the training episodes' draws
+    // are logged, and their visits counted (`--visits`).
+    let env_fn = randomized_env_fn(&nominal_env_fn, &ranges, None);
+    let parameter_log = (!ranges.is_empty()).then(SharedParameterLog::default);
+    let train_env_fn = randomized_env_fn(&nominal_env_fn, &ranges, parameter_log.clone());
+    drop(env_fn()?); // an unknown parameter or a refused value is an error before anything starts
+    let visits = if request.record_visits { Some(visit_recorder(&train_env_fn)?) } else { None };
+    let agent_env_fn = visits.as_ref().map_or(&train_env_fn, |v| &v.1);
+    if request.init_from.is_some() && (request.resume.is_some() || request.broker.is_some()) {
+        return Err(HarnessError::InvalidArgument(
+            "--init-from starts a new run in one process: not with --resume or a broker".into(),
+        ));
+    }
+    if !request.reinit.is_empty() && request.init_from.is_none() {
+        return Err(HarnessError::InvalidArgument("--reinit names layers to leave fresh with --init-from".into()));
+    }
+    let mut transfer = None;
     let (run, info, mut agent, resumed) = match (&request.resume, resumed_info) {
         (Some(dir), Some(mut info)) => {
             let run = RunDir::open(dir)?;
@@ -534,15 +575,48 @@ where
             (run, info, agent, Some(latest.meta))
         }
         _ => {
-            let preset = if request.use_zoo { zoo_preset(algo, &request.env_id)? } else { None };
-            if preset.is_some() && request.progress != ProgressMode::Silent {
+            let source = request.init_from.as_deref().map(|p| TransferSource::open(p, algo)).transpose()?;
+            let preset = match &source {
+                Some(source) => Some(source.config.clone()),
+                None if request.use_zoo => zoo_preset(algo, &request.env_id)?,
+                None => None,
+            };
+            if preset.is_some() && source.is_none() && request.progress != ProgressMode::Silent {
                 eprintln!("using zoo preset for {}", request.env_id);
             }
             let config: C = load_config(preset.as_ref(), request.config_file.as_deref(), &request.overrides)?;
             let total_steps = request.steps.or_else(|| config_total_steps(&config)).unwrap_or(DEFAULT_TOTAL_STEPS);
-            let agent = new(config_clone(&config)?, agent_env_fn, request.seed)?;
+            let mut agent = new(config_clone(&config)?, agent_env_fn, request.seed)?;
+            if let Some(source) = &source {
+                if let Some(note) = &source.note
+                    && request.progress != ProgressMode::Silent
+                {
+                    eprintln!("--init-from: {note}");
+                }
+                let plan = TransferPlan {
+                    source,
+                    reinit: &request.reinit,
+                    env_fn: agent_env_fn,
+                    eval_env_fn: &env_fn,
+                    episodes: request.eval_episodes.max(1),
+                    seed: eval_seed(request.seed),
+                    scratch: request.runs_dir.join(format!(".init-from-{}", std::process::id())),
+                };
+                let load_source = |dir: &Path, env_fn: &EnvFn| {
+                    load_agent(dir, CheckpointKind::Best, Some(env_fn.clone())).map(|loaded| loaded.agent)
+                };
+                let (transferred, record) = initialise_from(&plan, agent, load, load_source)?;
+                if request.progress != ProgressMode::Silent {
+                    eprintln!("{}", record.summary());
+                }
+                agent = transferred;
+                transfer = Some(record);
+            }
             let run = RunDir::create(&request.runs_dir, algo, &request.env_id, request.seed)?;
             run.write_config(&config)?;
+            if let Some(record) = &transfer {
+                record.write(run.path())?;
+            }
             let info = TrainInfo {
                 algo: algo.to_string(),
                 env_id: request.env_id.clone(),
@@ -555,6 +629,7 @@ where
                 keep_checkpoints: request.keep_checkpoints,
                 custom_env: request.env_fn.is_some(),
                 resume_state: request.resume_state,
+                randomize: request.randomize.iter().map(ToString::to_string).collect(),
             };
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
             (run, info, agent, None)
@@ -585,11 +660,14 @@ where
     let mut eval_env = env_fn()?;
     let eval = evaluate_agent(eval_env.as_mut(), &mut agent, info.eval_episodes, eval_seed)?;
     eval.write_json(&run_path.join(crate::harness::run_dir::EVAL_FILE))?;
+    if let Some(log) = &parameter_log {
+        write_parameter_log(&run_path, &ranges, log)?;
+    }
     if let Some((grid, _)) = visits {
         let grid = grid.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
         write_visitation(&grid, &format!("{} on {}", info.algo, info.env_id), &run_path)?;
     }
-    Ok(TrainOutcome { run_dir: run_path, summary, eval })
+    Ok(TrainOutcome { run_dir: run_path, summary, eval, transfer })
 }
 
 /// The environment factory of the run in `dir` (recorded in `info`): the request's own, or the
@@ -668,68 +746,22 @@ pub struct LoadedAgent {
     pub notes: Vec<String>,
 }
 
-/// The folder of `run`'s `kind` checkpoint, or, when it is missing or incomplete (a run killed
-/// before it finished), of the next best: `best` falls back to `final`, and both to the newest
-/// complete checkpoint; the second value says which was taken instead.
-pub fn pick_checkpoint(run: &RunDir, kind: CheckpointKind) -> Result<(PathBuf, Option<String>)> {
-    let complete = |k: CheckpointKind| {
-        let p = run.checkpoint_path(k);
-        p.join(CHECKPOINT_META_FILE).is_file().then_some(p)
-    };
-    if let Some(p) = complete(kind) {
-        return Ok((p, None));
-    }
-    let asked = kind.dir_name();
-    if kind == CheckpointKind::Best
-        && let Some(p) = complete(CheckpointKind::Final)
-    {
-        return Ok((p, Some(format!("no complete `{asked}` checkpoint; using `final`"))));
-    }
-    match run.latest_checkpoint()? {
-        Some(latest) => {
-            let why = format!(
-                "no complete `{asked}` checkpoint (was the run killed?); using the newest complete one, {} (step {})",
-                latest.meta.kind.dir_name(),
-                latest.meta.step
-            );
-            Ok((latest.path, Some(why)))
-        }
-        None => Err(HarnessError::parse(
-            run.checkpoints_dir(),
-            format!(
-                "no complete checkpoint in this run (no `{asked}`, and no periodic or final checkpoint has a checkpoint.json)"
-            ),
-        )),
-    }
-}
-
 /// Loads an agent from a run directory (its `kind` checkpoint; `best` falls back to `final`)
 /// or from a checkpoint folder. The environment comes from the run's `train.json` (or, for
 /// a bare checkpoint, the env id its metadata records) unless `env_fn` is given.
 pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> Result<LoadedAgent> {
-    let mut notes = Vec::new();
-    let (checkpoint, run_dir) = if path.join(CHECKPOINT_META_FILE).is_file() {
-        let run = path.parent().and_then(Path::parent).filter(|r| r.join(TRAIN_INFO_FILE).is_file());
-        (path.to_path_buf(), run.map(Path::to_path_buf))
-    } else {
-        let run = RunDir::open(path)?;
-        let (ckpt, fallback) = pick_checkpoint(&run, kind)?;
-        if let Some(why) = fallback {
-            notes.push(why);
-        }
-        (ckpt, Some(path.to_path_buf()))
-    };
-    let meta_path = checkpoint.join(CHECKPOINT_META_FILE);
-    let text = std::fs::read_to_string(&meta_path).map_err(|e| HarnessError::io(&meta_path, e))?;
-    let meta: CheckpointMeta =
-        serde_json::from_str(&text).map_err(|e| HarnessError::parse(&meta_path, e.to_string()))?;
+    let ResolvedCheckpoint { checkpoint, run_dir, meta, note } = resolve_checkpoint(path, kind)?;
+    let notes: Vec<String> = note.into_iter().collect();
     let info = match &run_dir {
         Some(r) => Some(TrainInfo::read(r)?),
         None => None,
     };
+    let other_env = env_fn.is_some();
     let env_fn = match (env_fn, &info) {
         (Some(f), _) => f,
-        (None, Some(info)) if !info.custom_env => registry_env_fn(&info.env_id, &info.options()?),
+        (None, Some(info)) if !info.custom_env => {
+            randomized_env_fn(&registry_env_fn(&info.env_id, &info.options()?), &info.ranges()?, None)
+        }
         (None, Some(info)) => {
             return Err(HarnessError::InvalidArgument(format!(
                 "the run used a custom environment `{}`; load it from code with an environment factory",
@@ -755,6 +787,18 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
             nn_meta.env_id,
             info.env_id
         )));
+    }
+    // On another environment (direct transfer) the spaces must be the run's own.
+    if other_env && let Some(info) = info.as_ref().filter(|i| !i.custom_env) {
+        let own = registry_env_fn(&info.env_id, &info.options()?)()?;
+        if let Some(why) = transfer::space_mismatch(own.as_ref(), env_fn()?.as_ref()) {
+            return Err(HarnessError::InvalidArgument(format!(
+                "{}: {why}; a policy acts on another environment only with the same spaces (to adapt it, \
+                 fine-tune: deeprl train {} --env ID --init-from RUN)",
+                checkpoint.display(),
+                meta.algo
+            )));
+        }
     }
     let entry = find(&meta.algo)?;
     let agent = (entry.load)(&checkpoint, &env_fn)?;

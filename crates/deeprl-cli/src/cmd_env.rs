@@ -70,6 +70,10 @@ pub fn envs(args: &EnvsArgs) -> Result<ExitCode> {
             let opts: Vec<String> = info.options.iter().map(ToString::to_string).collect();
             println!("{:<28} options: {}", "", opts.join(", "));
         }
+        if !info.parameters.is_empty() {
+            let params: Vec<String> = info.parameters.iter().map(|(n, v)| format!("{n}={v}")).collect();
+            println!("{:<28} parameters (--randomize): {}", "", params.join(", "));
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

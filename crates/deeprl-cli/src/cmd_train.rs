@@ -12,7 +12,10 @@ use deeprl_algos::harness::evaluate::{EvalReport, evaluate_agent};
 use deeprl_algos::harness::plot::plot_runs;
 use deeprl_algos::harness::run_dir::{CheckpointKind, EVAL_FILE};
 use deeprl_algos::harness::{ProgressMode, interrupt};
-use deeprl_algos::registry::{TrainRequest, algorithms, eval_seed, load_agent, train_request};
+use deeprl_algos::registry::transfer::{parse_ranges, randomized_env_fn};
+use deeprl_algos::registry::{
+    TrainInfo, TrainRequest, algorithms, eval_seed, load_agent, registry_env_fn, train_request,
+};
 
 use crate::cmd_env::parse_options;
 use crate::gif_writer::write_gif;
@@ -76,6 +79,20 @@ pub struct TrainArgs {
     /// Continue this run directory from its latest checkpoint.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["algo", "env", "config", "sets", "seed", "options"])]
     resume: Option<PathBuf>,
+    /// Forward transfer: score RUN's policy on --env as it is (0-shot), then fine-tune a new run
+    /// that starts from every layer of RUN that fits (its best checkpoint; its config is the
+    /// default config). Written to transfer.json.
+    #[arg(long, value_name = "RUN", conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
+    /// With --init-from: a layer (e.g. pi.2, the policy head) or tensor to leave freshly
+    /// initialised. Repeatable, or comma-separated.
+    #[arg(long, value_name = "LAYER", value_delimiter = ',', requires = "init_from")]
+    reinit: Vec<String>,
+    /// Domain randomisation: draw this physical parameter anew each episode, uniformly in
+    /// [LOW, HIGH] (NAME=VALUE fixes it), e.g. --randomize length=0.25:1.0. Repeatable; `deeprl
+    /// env ID` lists an env's parameters. Evaluation draws from the same ranges.
+    #[arg(long, value_name = "NAME=LOW:HIGH", conflicts_with = "resume")]
+    randomize: Vec<String>,
     /// Threads for the neural-network layer.
     #[arg(long, default_value_t = 1)]
     threads: usize,
@@ -208,6 +225,9 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
     request.use_zoo = !args.no_zoo;
     request.resume_state = !args.no_resume_state;
     request.record_visits = args.visits;
+    request.init_from = args.init_from.clone();
+    request.reinit = args.reinit.clone();
+    request.randomize = parse_ranges(&args.randomize)?;
     request.broker = broker;
     let outcome = train_request(&request)?;
     let s = &outcome.summary;
@@ -280,6 +300,17 @@ pub struct EvalArgs {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
+    /// Evaluate on this environment instead of the run's own (direct transfer, notes §15.1);
+    /// its spaces must fit the agent's networks. The run's eval.json is left as it is.
+    #[arg(long)]
+    env: Option<String>,
+    /// With --env: an option of that environment, e.g. --option g=12. Repeatable.
+    #[arg(long = "option", short = 'o', value_name = "KEY=VALUE", requires = "env")]
+    options: Vec<String>,
+    /// Physical parameters for the evaluation episodes instead of the run's (NAME=VALUE, or
+    /// NAME=LOW:HIGH drawn each episode), e.g. --randomize length=1.5. Repeatable.
+    #[arg(long, value_name = "NAME=LOW:HIGH")]
+    randomize: Vec<String>,
     /// Threads for the neural-network layer.
     #[arg(long, default_value_t = 1)]
     threads: usize,
@@ -291,18 +322,42 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let mut loaded = load_agent(&args.run, args.checkpoint.kind(), None)?;
+    let other_env = if args.env.is_some() || !args.randomize.is_empty() {
+        let info = TrainInfo::read(&run_dir_of(&args.run)).ok();
+        let (id, options) = match (&args.env, &info) {
+            (Some(id), _) => (id.clone(), parse_options(&args.options)?),
+            (None, Some(info)) => (info.env_id.clone(), info.options()?),
+            (None, None) => bail!("--randomize: {} has no train.json naming its env; give --env", args.run.display()),
+        };
+        Some(randomized_env_fn(&registry_env_fn(&id, &options), &parse_ranges(&args.randomize)?, None))
+    } else {
+        None
+    };
+    let transfer = other_env.is_some();
+    let mut loaded = load_agent(&args.run, args.checkpoint.kind(), other_env).with_context(|| match &args.env {
+        Some(id) => format!("loading {} to act on {id}", args.run.display()),
+        None => format!("loading {}", args.run.display()),
+    })?;
     for note in &loaded.notes {
         eprintln!("note: {note}");
     }
     let seed = args.seed.unwrap_or_else(|| eval_seed(loaded.info.as_ref().map_or(0, |i| i.seed)));
     let mut env = (loaded.env_fn)()?;
     let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), args.episodes, seed)?;
-    if let Some(run) = &loaded.run_dir {
+    // eval.json is the run's score on its own environment; a transfer score is only printed.
+    if let Some(run) = loaded.run_dir.as_ref().filter(|_| !transfer) {
         report.write_json(&run.join(EVAL_FILE))?;
     }
     print_report(&report, &loaded.checkpoint, args.json)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The run directory of `path`: itself, or the run a checkpoint folder sits in.
+fn run_dir_of(path: &std::path::Path) -> PathBuf {
+    match path.parent().and_then(std::path::Path::parent) {
+        Some(run) if !path.join(deeprl_algos::registry::TRAIN_INFO_FILE).is_file() => run.to_path_buf(),
+        _ => path.to_path_buf(),
+    }
 }
 
 fn print_report(report: &EvalReport, checkpoint: &std::path::Path, json: bool) -> Result<()> {

@@ -162,6 +162,18 @@ pub trait Env: Send {
         })
     }
 
+    /// The physical parameters domain randomisation may vary (notes §15.1c), with their current
+    /// values: CartPole's `length` and `masspole`, Pendulum's `m`, ... Empty where there are none.
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
+
+    /// Sets the physical parameter `name` (one of [`parameters`](Env::parameters)); it takes
+    /// effect from the next step. Errors name the valid parameters and the valid values.
+    fn set_parameter(&mut self, name: &str, _value: f64) -> Result<()> {
+        Err(CoreError::Unsupported { env: self.spec().id.clone(), what: format!("the physical parameter `{name}`") })
+    }
+
     /// A boxed copy of the environment (simulator state included), if it can be copied.
     /// Built-in environments all can; planners use this to look ahead.
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
@@ -224,6 +236,12 @@ impl Env for Box<dyn Env> {
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         (**self).load_snapshot(input)
     }
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        (**self).parameters()
+    }
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<()> {
+        (**self).set_parameter(name, value)
+    }
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
         (**self).boxed_clone()
     }
@@ -265,6 +283,24 @@ pub fn check_state(env_id: &str, state: &[f64], expected_len: usize) -> Result<(
             env: env_id.to_string(),
             reason: format!("value {} at index {i} is not finite", state[i]),
         });
+    }
+    Ok(())
+}
+
+/// Checks a [`Env::set_parameter`] request against the environment's `parameters` (their names)
+/// and the rule that physical constants are finite and positive.
+pub fn check_parameter(env_id: &str, parameters: &[(&'static str, f64)], name: &str, value: f64) -> Result<()> {
+    if !parameters.iter().any(|(n, _)| *n == name) {
+        let names: Vec<&str> = parameters.iter().map(|(n, _)| *n).collect();
+        return Err(CoreError::InvalidArgument(format!(
+            "{env_id} has no physical parameter `{name}` (it has: {})",
+            names.join(", ")
+        )));
+    }
+    if !(value.is_finite() && value > 0.0) {
+        return Err(CoreError::InvalidArgument(format!(
+            "{env_id}: parameter `{name}` = {value}: physical constants must be finite and positive"
+        )));
     }
     Ok(())
 }

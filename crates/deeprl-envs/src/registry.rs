@@ -35,6 +35,8 @@ pub struct EnvInfo {
     pub reward_threshold: Option<f64>,
     /// Options [`make_with`] accepts.
     pub options: Vec<EnvOption>,
+    /// Physical parameters domain randomisation may vary, with their defaults.
+    pub parameters: Vec<(String, f64)>,
 }
 
 /// Builds an environment from its options; `time_limit` says whether to wrap it in a
@@ -121,6 +123,7 @@ pub fn list_envs() -> Vec<EnvInfo> {
                 max_episode_steps: env.spec().max_episode_steps,
                 reward_threshold: env.spec().reward_threshold,
                 options: e.options.to_vec(),
+                parameters: env.parameters().into_iter().map(|(n, v)| (n.to_string(), v)).collect(),
             })
         })
         .collect()

@@ -273,17 +273,26 @@ pub fn load_params_from_safetensors(params: &ParamStore, bytes: &[u8], source: &
 
 /// Saves `params` and `meta` into checkpoint directory `dir` (created if needed).
 pub fn save_checkpoint(dir: &Path, params: &ParamStore, meta: &CheckpointMeta) -> Result<()> {
+    save_checkpoint_bytes(dir, &params_to_safetensors(params)?, meta)
+}
+
+/// Saves named tensors (any supported dtype, kept as they are) and `meta` into checkpoint
+/// directory `dir`: what [`read_checkpoint_tensors`] read, edited (weight transfer).
+pub fn save_checkpoint_tensors(dir: &Path, tensors: &[(String, Tensor)], meta: &CheckpointMeta) -> Result<()> {
+    save_checkpoint_bytes(dir, &tensors_to_safetensors(tensors, None)?, meta)
+}
+
+fn save_checkpoint_bytes(dir: &Path, bytes: &[u8], meta: &CheckpointMeta) -> Result<()> {
     fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
-    let bytes = params_to_safetensors(params)?;
     let weights_path = dir.join(WEIGHTS_FILE);
-    write_atomic(&weights_path, &bytes)?;
+    write_atomic(&weights_path, bytes)?;
     let file = MetaFile {
         format: FORMAT_VERSION,
         meta: meta.clone(),
         weights: WeightsInfo {
             file: WEIGHTS_FILE.to_string(),
             bytes: bytes.len() as u64,
-            fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
+            fnv1a64: format!("{:016x}", fnv1a64(bytes)),
         },
     };
     let json = serde_json::to_vec_pretty(&file)
@@ -311,6 +320,21 @@ pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta> {
 /// and dtypes) and returns its metadata. Errors name the file and, for tensor mismatches, the
 /// tensor and both shapes; on error `params` is unchanged.
 pub fn load_checkpoint(dir: &Path, params: &ParamStore) -> Result<CheckpointMeta> {
+    let (meta, bytes, weights_path) = read_checked_weights(dir)?;
+    load_params_from_safetensors(params, &bytes, &weights_path)?;
+    Ok(meta)
+}
+
+/// Every tensor of the checkpoint in `dir` by name, with its metadata, after the same size and
+/// hash checks as [`load_checkpoint`] (for tools that edit checkpoints: weight transfer).
+pub fn read_checkpoint_tensors(dir: &Path) -> Result<(CheckpointMeta, BTreeMap<String, Tensor>)> {
+    let (meta, bytes, weights_path) = read_checked_weights(dir)?;
+    let tensors = tensors_from_safetensors(&bytes, &weights_path, &candle_core::Device::Cpu)?;
+    Ok((meta, tensors))
+}
+
+/// The metadata, the weights file's bytes (size and hash checked against the metadata) and its path.
+fn read_checked_weights(dir: &Path) -> Result<(CheckpointMeta, Vec<u8>, PathBuf)> {
     let meta = read_meta_file(dir)?;
     let weights_path = dir.join(&meta.weights.file);
     let bytes = fs::read(&weights_path).map_err(|e| checkpoint_err(&weights_path, format!("cannot read: {e}")))?;
@@ -327,6 +351,5 @@ pub fn load_checkpoint(dir: &Path, params: &ParamStore) -> Result<CheckpointMeta
             format!("content hash {hash} differs from {} recorded in {META_FILE} (corrupt)", meta.weights.fnv1a64),
         ));
     }
-    load_params_from_safetensors(params, &bytes, &weights_path)?;
-    Ok(meta.meta)
+    Ok((meta.meta, bytes, weights_path))
 }

@@ -38,7 +38,10 @@ pub mod mlp;
 pub mod optim;
 pub mod params;
 
-pub use checkpoint::{CheckpointMeta, load_checkpoint, read_checkpoint_meta, save_checkpoint};
+pub use checkpoint::{
+    CheckpointMeta, load_checkpoint, read_checkpoint_meta, read_checkpoint_tensors, save_checkpoint,
+    save_checkpoint_tensors,
+};
 pub use cnn::{CnnConfig, CnnEncoder, ConvSpec};
 pub use distributions::{
     ActionDistribution, Bernoulli, Categorical, DiagGaussian, Distribution, GaussianMixture, TanhGaussian,

@@ -230,7 +230,7 @@ fn algorithms() -> Vec<&'static str> {
 #[pyfunction]
 #[pyo3(signature = (algo, env, steps=None, seed=0, overrides=Vec::new(), env_options=None, runs_dir="runs".into(),
     eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None,
-    redis=None, run="deeprl".into(), max_len=16))]
+    redis=None, run="deeprl".into(), max_len=16, init_from=None, reinit=Vec::new(), randomize=Vec::new()))]
 #[allow(clippy::too_many_arguments)]
 fn train<'py>(
     py: Python<'py>,
@@ -250,8 +250,14 @@ fn train<'py>(
     redis: Option<String>,
     run: String,
     max_len: usize,
+    init_from: Option<PathBuf>,
+    reinit: Vec<String>,
+    randomize: Vec<String>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let mut request = TrainRequest::new(algo, env);
+    request.init_from = init_from;
+    request.reinit = reinit;
+    request.randomize = deeprl_algos::registry::transfer::parse_ranges(&randomize).map_err(err)?;
     if let Some(url) = redis {
         // A learner over Redis (`deeprl learner`): actors join with `actor(...)`.
         request.broker = Some(broker_settings(&url, &run, max_len)?);
@@ -280,6 +286,10 @@ fn train<'py>(
     d.set_item("eval_mean", outcome.eval.mean)?;
     d.set_item("eval_std", outcome.eval.std)?;
     d.set_item("eval_returns", outcome.eval.returns.clone())?;
+    if let Some(record) = &outcome.transfer {
+        d.set_item("zero_shot_mean", record.zero_shot.as_ref().map(|r| r.mean))?;
+        d.set_item("transferred", record.weights.copied.clone())?;
+    }
     Ok(d)
 }
 

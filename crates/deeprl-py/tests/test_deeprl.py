@@ -89,6 +89,19 @@ def test_ppo_trained_from_python_solves_cart_pole_and_loads_back(tmp_path):
         agent.predict(np.zeros((2, 3), dtype=np.float32))
 
 
+def test_transfer_from_python_scores_zero_shot_and_randomises_parameters(tmp_path):
+    source = deeprl.train("ppo", env="CartPole-v1", steps=4000, runs_dir=str(tmp_path), eval_episodes=2)
+    tuned = deeprl.train("ppo", env="CartPole-v1", steps=2000, runs_dir=str(tmp_path), eval_episodes=2,
+                         init_from=source["run_dir"], reinit=["pi.2"], randomize={"length": (0.4, 0.6)})
+    assert tuned["zero_shot_mean"] is not None and len(tuned["transferred"]) == 10, tuned
+    with open(f"{tuned['run_dir']}/randomization.csv") as f:
+        assert f.readline().strip() == "episode,length"
+    with pytest.raises(ValueError, match="no physical parameter `mass`"):
+        deeprl.train("ppo", env="CartPole-v1", steps=1000, runs_dir=str(tmp_path), randomize={"mass": 2})
+    with pytest.raises(ValueError, match="give \\(low, high\\)"):
+        deeprl.train("ppo", env="CartPole-v1", steps=1000, runs_dir=str(tmp_path), randomize={"length": (1, 2, 3)})
+
+
 def test_bootstrapped_dqn_explores_deep_sea_from_python_with_env_options(tmp_path):
     # Seed 0 solves DeepSea-10 by episode 102 of 300 (as `deeprl train boot_dqn`).
     run = deeprl.train("boot_dqn", env="DeepSea-v0", steps=3000, env_options={"size": 10}, runs_dir=str(tmp_path))

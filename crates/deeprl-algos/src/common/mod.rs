@@ -6,13 +6,15 @@
 //!   named weight and optimiser vectors, metadata), written and read by one code path;
 //! - [`demonstrations`] and [`expert`]: the demonstration format and the experts that label it
 //!   (imitation learning, demonstrations in PPO's and SAC's replay);
-//! - [`schedule`]: learning-rate schedules named in configs.
+//! - [`schedule`]: learning-rate schedules named in configs;
+//! - [`transfer`]: forward transfer of weights between checkpoints (`--init-from`, §15.1).
 
 pub mod checkpoint;
 pub mod demonstrations;
 pub mod expert;
 pub mod rollout;
 pub mod schedule;
+pub mod transfer;
 
 /// Makes one environment of a run; algorithms call it once per vector-env slot (and the harness
 /// once more for evaluation).

@@ -42,6 +42,8 @@ pub const RUN_INFO_FILE: &str = "run.json";
 pub const CHECKPOINTS_DIR: &str = "checkpoints";
 /// File that marks a checkpoint folder complete and describes it.
 pub const CHECKPOINT_META_FILE: &str = "checkpoint.json";
+/// File in a run directory recording how it was trained (env options, budget, evaluation).
+pub const TRAIN_INFO_FILE: &str = "train.json";
 
 /// Which checkpoint: periodic, best evaluation so far, or end of training.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -396,4 +398,69 @@ pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<()> {
         .map_err(|e| HarnessError::InvalidArgument(format!("{}: cannot serialise: {e}", path.display())))?;
     text.push('\n');
     write_atomic(path, text.as_bytes())
+}
+/// The folder of `run`'s `kind` checkpoint, or, when it is missing or incomplete (a run killed
+/// before it finished), of the next best: `best` falls back to `final`, and both to the newest
+/// complete checkpoint; the second value says which was taken instead.
+pub fn pick_checkpoint(run: &RunDir, kind: CheckpointKind) -> Result<(PathBuf, Option<String>)> {
+    let complete = |k: CheckpointKind| {
+        let p = run.checkpoint_path(k);
+        p.join(CHECKPOINT_META_FILE).is_file().then_some(p)
+    };
+    if let Some(p) = complete(kind) {
+        return Ok((p, None));
+    }
+    let asked = kind.dir_name();
+    if kind == CheckpointKind::Best
+        && let Some(p) = complete(CheckpointKind::Final)
+    {
+        return Ok((p, Some(format!("no complete `{asked}` checkpoint; using `final`"))));
+    }
+    match run.latest_checkpoint()? {
+        Some(latest) => {
+            let why = format!(
+                "no complete `{asked}` checkpoint (was the run killed?); using the newest complete one, {} (step {})",
+                latest.meta.kind.dir_name(),
+                latest.meta.step
+            );
+            Ok((latest.path, Some(why)))
+        }
+        None => Err(HarnessError::parse(
+            run.checkpoints_dir(),
+            format!(
+                "no complete checkpoint in this run (no `{asked}`, and no periodic or final checkpoint has a checkpoint.json)"
+            ),
+        )),
+    }
+}
+
+/// A checkpoint chosen by [`resolve_checkpoint`].
+#[derive(Clone, Debug)]
+pub struct ResolvedCheckpoint {
+    /// The checkpoint folder.
+    pub checkpoint: PathBuf,
+    /// The run directory it sits in, when it sits in one.
+    pub run_dir: Option<PathBuf>,
+    /// Its `checkpoint.json`.
+    pub meta: CheckpointMeta,
+    /// Which checkpoint was taken instead of the one asked for, when it was.
+    pub note: Option<String>,
+}
+
+/// The checkpoint that `path` names: a checkpoint folder itself, or the `kind` checkpoint of a
+/// run directory (with [`pick_checkpoint`]'s fallbacks).
+pub fn resolve_checkpoint(path: &Path, kind: CheckpointKind) -> Result<ResolvedCheckpoint> {
+    let (checkpoint, run_dir, note) = if path.join(CHECKPOINT_META_FILE).is_file() {
+        let run = path.parent().and_then(Path::parent).filter(|r| r.join(TRAIN_INFO_FILE).is_file());
+        (path.to_path_buf(), run.map(Path::to_path_buf), None)
+    } else {
+        let run = RunDir::open(path)?;
+        let (checkpoint, note) = pick_checkpoint(&run, kind)?;
+        (checkpoint, Some(path.to_path_buf()), note)
+    };
+    let meta_path = checkpoint.join(CHECKPOINT_META_FILE);
+    let text = fs::read_to_string(&meta_path).map_err(|e| HarnessError::io(&meta_path, e))?;
+    let meta: CheckpointMeta =
+        serde_json::from_str(&text).map_err(|e| HarnessError::parse(&meta_path, e.to_string()))?;
+    Ok(ResolvedCheckpoint { checkpoint, run_dir, meta, note })
 }

@@ -7,6 +7,7 @@ mod cli_env;
 mod cli_plan;
 mod cli_tabular;
 mod cli_train;
+mod cli_transfer;
 mod common;
 mod distributed;
 mod kill;

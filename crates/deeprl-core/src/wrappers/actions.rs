@@ -71,7 +71,8 @@ impl<E: Env> Env for ClipAction<E> {
         last_episode,
         mdp,
         tabular_state,
-        snapshot
+        snapshot,
+        parameters
     );
 
     fn action_space(&self) -> &Space {
@@ -195,7 +196,8 @@ impl<E: Env> Env for RescaleAction<E> {
         last_episode,
         mdp,
         tabular_state,
-        snapshot
+        snapshot,
+        parameters
     );
 
     fn action_space(&self) -> &Space {

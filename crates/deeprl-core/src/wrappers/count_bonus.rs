@@ -362,7 +362,17 @@ impl<E: Env> CountBonus<E> {
 }
 
 impl<E: Env> Env for CountBonus<E> {
-    forward_env!(spec, observation_space, action_space, render, state, elapsed_steps, last_episode, tabular_state);
+    forward_env!(
+        spec,
+        observation_space,
+        action_space,
+        render,
+        state,
+        elapsed_steps,
+        last_episode,
+        tabular_state,
+        parameters
+    );
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         self.inner.reset_into(seed, obs)?;

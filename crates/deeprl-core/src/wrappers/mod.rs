@@ -9,6 +9,7 @@
 
 mod actions;
 mod count_bonus;
+mod domain_randomization;
 mod normalize;
 mod observation;
 mod record_stats;
@@ -18,6 +19,7 @@ mod transform;
 
 pub use actions::{ClipAction, RescaleAction};
 pub use count_bonus::{BonusFunction, CountBasedBonus, CountBonus, SimHash, StateKey, VisitCounts, pseudo_count};
+pub use domain_randomization::{DomainRandomization, ParameterRange, SharedParameterLog};
 pub use normalize::{NormalizeObservation, NormalizeReward, RunningMeanStd};
 pub use observation::{FlattenObservation, FramePadding, FrameStack, OneHot};
 pub use record_stats::{EpisodeStats, RecordEpisodeStatistics};
@@ -63,6 +65,12 @@ macro_rules! forward_env {
         }
         fn load_snapshot(&mut self, input: &mut $crate::snapshot::SnapshotReader<'_>) -> $crate::error::Result<()> {
             self.inner.load_snapshot(input)
+        }
+    };
+    (@parameters) => {
+        fn parameters(&self) -> Vec<(&'static str, f64)> { self.inner.parameters() }
+        fn set_parameter(&mut self, name: &str, value: f64) -> $crate::error::Result<()> {
+            self.inner.set_parameter(name, value)
         }
     };
     (@tabular_state) => {

@@ -259,7 +259,7 @@ impl<E: Env> NormalizeObservation<E> {
 }
 
 impl<E: Env> Env for NormalizeObservation<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state);
+    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, parameters);
 
     fn observation_space(&self) -> &Space {
         &self.observation_space
@@ -425,7 +425,8 @@ impl<E: Env> Env for NormalizeReward<E> {
         elapsed_steps,
         last_episode,
         mdp,
-        tabular_state
+        tabular_state,
+        parameters
     );
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {

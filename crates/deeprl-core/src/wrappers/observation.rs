@@ -158,7 +158,7 @@ impl<E: Env> FrameStack<E> {
 }
 
 impl<E: Env> Env for FrameStack<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state);
+    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, parameters);
 
     fn observation_space(&self) -> &Space {
         &self.observation_space
@@ -278,7 +278,18 @@ impl<E: Env> FlattenObservation<E> {
 }
 
 impl<E: Env> Env for FlattenObservation<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, snapshot);
+    forward_env!(
+        spec,
+        action_space,
+        render,
+        state,
+        elapsed_steps,
+        last_episode,
+        mdp,
+        tabular_state,
+        snapshot,
+        parameters
+    );
 
     fn observation_space(&self) -> &Space {
         &self.observation_space
@@ -367,7 +378,18 @@ impl<E: Env> OneHot<E> {
 }
 
 impl<E: Env> Env for OneHot<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, snapshot);
+    forward_env!(
+        spec,
+        action_space,
+        render,
+        state,
+        elapsed_steps,
+        last_episode,
+        mdp,
+        tabular_state,
+        snapshot,
+        parameters
+    );
 
     fn observation_space(&self) -> &Space {
         &self.observation_space

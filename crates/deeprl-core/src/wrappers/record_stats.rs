@@ -100,7 +100,18 @@ impl<E: Env> RecordEpisodeStatistics<E> {
 }
 
 impl<E: Env> Env for RecordEpisodeStatistics<E> {
-    forward_env!(spec, observation_space, action_space, render, state, set_state, elapsed_steps, mdp, tabular_state);
+    forward_env!(
+        spec,
+        observation_space,
+        action_space,
+        render,
+        state,
+        set_state,
+        elapsed_steps,
+        mdp,
+        tabular_state,
+        parameters
+    );
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         self.inner.reset_into(seed, obs)?;

@@ -110,7 +110,8 @@ impl<E: Env> Env for RecordVisits<E> {
         last_episode,
         mdp,
         snapshot,
-        tabular_state
+        tabular_state,
+        parameters
     );
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {

@@ -48,7 +48,17 @@ impl<E: Env> TimeLimit<E> {
 }
 
 impl<E: Env> Env for TimeLimit<E> {
-    forward_env!(observation_space, action_space, render, state, set_state, last_episode, mdp, tabular_state);
+    forward_env!(
+        observation_space,
+        action_space,
+        render,
+        state,
+        set_state,
+        last_episode,
+        mdp,
+        tabular_state,
+        parameters
+    );
 
     fn spec(&self) -> &EnvSpec {
         &self.spec

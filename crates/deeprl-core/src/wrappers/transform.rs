@@ -74,7 +74,18 @@ impl<E: fmt::Debug> fmt::Debug for TransformObservation<E> {
 }
 
 impl<E: Env> Env for TransformObservation<E> {
-    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, snapshot);
+    forward_env!(
+        spec,
+        action_space,
+        render,
+        state,
+        elapsed_steps,
+        last_episode,
+        mdp,
+        tabular_state,
+        snapshot,
+        parameters
+    );
 
     fn observation_space(&self) -> &Space {
         &self.observation_space
@@ -155,7 +166,8 @@ impl<E: Env> Env for TransformReward<E> {
         last_episode,
         mdp,
         tabular_state,
-        snapshot
+        snapshot,
+        parameters
     );
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {

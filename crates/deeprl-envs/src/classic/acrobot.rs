@@ -4,7 +4,7 @@
 
 use std::f64::consts::PI;
 
-use deeprl_core::env::check_state;
+use deeprl_core::env::{check_parameter, check_state};
 use deeprl_core::render::RgbFrame;
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
@@ -25,6 +25,7 @@ pub struct Acrobot {
     spec: EnvSpec,
     observation_space: Space,
     action_space: Space,
+    link_masses: [f64; 2],
     state: [f64; 4],
     ready: bool,
     rng: DeepRng,
@@ -69,6 +70,7 @@ impl Acrobot {
             spec: EnvSpec { id: "Acrobot-v1".into(), max_episode_steps: Some(500), reward_threshold: Some(-100.0) },
             observation_space: Space::Box(BoxSpace::new(high.iter().map(|h| -h).collect(), high.to_vec())),
             action_space: Space::Discrete(3),
+            link_masses: [Self::LINK_MASS_1, Self::LINK_MASS_2],
             state: [0.0; 4],
             ready: false,
             rng: default_rng(),
@@ -79,7 +81,12 @@ impl Acrobot {
     /// equations of motion, consistent with Sutton & Barto and the Java implementation).
     #[inline]
     pub fn derivatives(s: [f64; 4], torque: f64) -> [f64; 4] {
-        let (m1, m2) = (Self::LINK_MASS_1, Self::LINK_MASS_2);
+        Self::derivatives_with([Self::LINK_MASS_1, Self::LINK_MASS_2], s, torque)
+    }
+
+    /// [`derivatives`](Self::derivatives) with link masses `[m1, m2]` (domain randomisation).
+    #[inline]
+    pub fn derivatives_with([m1, m2]: [f64; 2], s: [f64; 4], torque: f64) -> [f64; 4] {
         let (l1, lc1, lc2) = (Self::LINK_LENGTH_1, Self::LINK_COM_POS_1, Self::LINK_COM_POS_2);
         let (i1, i2) = (Self::LINK_MOI, Self::LINK_MOI);
         let g = Self::GRAVITY;
@@ -103,13 +110,19 @@ impl Acrobot {
     /// ±[`MAX_VEL_2`](Self::MAX_VEL_2).
     #[inline]
     pub fn dynamics(state: [f64; 4], action: usize) -> [f64; 4] {
+        Self::dynamics_with([Self::LINK_MASS_1, Self::LINK_MASS_2], state, action)
+    }
+
+    /// [`dynamics`](Self::dynamics) with link masses `masses` (domain randomisation).
+    #[inline]
+    pub fn dynamics_with(masses: [f64; 2], state: [f64; 4], action: usize) -> [f64; 4] {
         let torque = Self::AVAIL_TORQUE[action.min(2)];
         let (dt, dt2) = (Self::DT, Self::DT / 2.0);
         let add = |y: &[f64; 4], h: f64, k: &[f64; 4]| std::array::from_fn::<f64, 4, _>(|i| y[i] + h * k[i]);
-        let k1 = Self::derivatives(state, torque);
-        let k2 = Self::derivatives(add(&state, dt2, &k1), torque);
-        let k3 = Self::derivatives(add(&state, dt2, &k2), torque);
-        let k4 = Self::derivatives(add(&state, dt, &k3), torque);
+        let k1 = Self::derivatives_with(masses, state, torque);
+        let k2 = Self::derivatives_with(masses, add(&state, dt2, &k1), torque);
+        let k3 = Self::derivatives_with(masses, add(&state, dt2, &k2), torque);
+        let k4 = Self::derivatives_with(masses, add(&state, dt, &k3), torque);
         let mut ns: [f64; 4] =
             std::array::from_fn(|i| state[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
         ns[0] = wrap(ns[0], -PI, PI);
@@ -182,7 +195,7 @@ impl Env for Acrobot {
         if !self.ready {
             return Err(needs_reset(&self.spec.id));
         }
-        self.state = Self::dynamics(self.state, a);
+        self.state = Self::dynamics_with(self.link_masses, self.state, a);
         let terminated = Self::is_terminal(&self.state);
         self.write_obs(obs);
         Ok(StepOutcome { reward: if terminated { 0.0 } else { -1.0 }, terminated, truncated: false })
@@ -232,6 +245,16 @@ impl Env for Acrobot {
 
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         load_physics(input, &self.spec.id, &mut self.state, &mut self.ready, &mut self.rng)?;
+        Ok(())
+    }
+
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![("link_mass_1", self.link_masses[0]), ("link_mass_2", self.link_masses[1])]
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<()> {
+        check_parameter(&self.spec.id, &self.parameters(), name, value)?;
+        self.link_masses[usize::from(name == "link_mass_2")] = value;
         Ok(())
     }
 

@@ -1,7 +1,7 @@
 //! CartPole: balance a pole on a cart pushed left or right (Barto, Sutton & Anderson 1983),
 //! as Gymnasium 1.4.0's `CartPoleEnv` with its default Euler integrator.
 
-use deeprl_core::env::check_state;
+use deeprl_core::env::{check_parameter, check_state};
 use deeprl_core::render::RgbFrame;
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
@@ -26,10 +26,64 @@ pub struct CartPole {
     observation_space: Space,
     action_space: Space,
     sutton_barto_reward: bool,
+    physics: CartPolePhysics,
     state: [f64; 4],
     ready: bool,
     steps_beyond_terminated: Option<usize>,
     rng: DeepRng,
+}
+
+/// CartPole's physical constants, the ones domain randomisation may vary (Gymnasium's attribute
+/// names). The defaults are Gymnasium's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CartPolePhysics {
+    /// Gravity (m/s²).
+    pub gravity: f64,
+    /// Mass of the cart (kg).
+    pub masscart: f64,
+    /// Mass of the pole (kg).
+    pub masspole: f64,
+    /// Half the pole's length (m).
+    pub length: f64,
+    /// Magnitude of the push (N).
+    pub force_mag: f64,
+}
+
+impl Default for CartPolePhysics {
+    fn default() -> Self {
+        Self {
+            gravity: CartPole::GRAVITY,
+            masscart: CartPole::MASS_CART,
+            masspole: CartPole::MASS_POLE,
+            length: CartPole::LENGTH,
+            force_mag: CartPole::FORCE_MAG,
+        }
+    }
+}
+
+impl CartPolePhysics {
+    /// The parameters by name, for [`Env::parameters`].
+    fn named(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("gravity", self.gravity),
+            ("masscart", self.masscart),
+            ("masspole", self.masspole),
+            ("length", self.length),
+            ("force_mag", self.force_mag),
+        ]
+    }
+
+    /// The parameter `name`, for [`Env::set_parameter`].
+    fn slot(&mut self, name: &str) -> Option<&mut f64> {
+        Some(match name {
+            "gravity" => &mut self.gravity,
+            "masscart" => &mut self.masscart,
+            "masspole" => &mut self.masspole,
+            "length" => &mut self.length,
+            "force_mag" => &mut self.force_mag,
+            _ => return None,
+        })
+    }
 }
 
 impl Default for CartPole {
@@ -103,6 +157,7 @@ impl CartPole {
             observation_space: Space::Box(BoxSpace::new(high.iter().map(|h| -h).collect(), high.to_vec())),
             action_space: Space::Discrete(2),
             sutton_barto_reward: false,
+            physics: CartPolePhysics::default(),
             state: [0.0; 4],
             ready: false,
             steps_beyond_terminated: None,
@@ -121,13 +176,21 @@ impl CartPole {
     /// pushes right, any other value pushes left (as Gymnasium's `force_mag if action == 1`).
     #[inline]
     pub fn dynamics(state: [f64; 4], action: usize) -> [f64; 4] {
+        Self::dynamics_with(&CartPolePhysics::default(), state, action)
+    }
+
+    /// [`dynamics`](Self::dynamics) with physical constants `p` (domain randomisation). With the
+    /// defaults the derived masses come out as the constants do, so the bits are the same.
+    #[inline]
+    pub fn dynamics_with(p: &CartPolePhysics, state: [f64; 4], action: usize) -> [f64; 4] {
         let [x, x_dot, theta, theta_dot] = state;
-        let force = if action == 1 { Self::FORCE_MAG } else { -Self::FORCE_MAG };
+        let (total_mass, polemass_length) = (p.masspole + p.masscart, p.masspole * p.length);
+        let force = if action == 1 { p.force_mag } else { -p.force_mag };
         let (sintheta, costheta) = theta.sin_cos();
-        let temp = (force + Self::POLEMASS_LENGTH * (theta_dot * theta_dot) * sintheta) / Self::TOTAL_MASS;
-        let thetaacc = (Self::GRAVITY * sintheta - costheta * temp)
-            / (Self::LENGTH * (4.0 / 3.0 - Self::MASS_POLE * (costheta * costheta) / Self::TOTAL_MASS));
-        let xacc = temp - Self::POLEMASS_LENGTH * thetaacc * costheta / Self::TOTAL_MASS;
+        let temp = (force + polemass_length * (theta_dot * theta_dot) * sintheta) / total_mass;
+        let thetaacc = (p.gravity * sintheta - costheta * temp)
+            / (p.length * (4.0 / 3.0 - p.masspole * (costheta * costheta) / total_mass));
+        let xacc = temp - polemass_length * thetaacc * costheta / total_mass;
         [
             x + Self::TAU * x_dot,
             x_dot + Self::TAU * xacc,
@@ -192,7 +255,7 @@ impl Env for CartPole {
         if !self.ready {
             return Err(needs_reset(&self.spec.id));
         }
-        self.state = Self::dynamics(self.state, a);
+        self.state = Self::dynamics_with(&self.physics, self.state, a);
         let terminated = Self::is_terminal(&self.state);
         let reward = if !terminated {
             if self.sutton_barto_reward { 0.0 } else { 1.0 }
@@ -216,7 +279,7 @@ impl Env for CartPole {
         const H: usize = 400;
         let scale = W as f64 / (Self::X_THRESHOLD * 2.0);
         let pole_width = 10.0;
-        let pole_len = scale * (2.0 * Self::LENGTH);
+        let pole_len = scale * (2.0 * self.physics.length);
         let (cart_w, cart_h) = (50.0, 30.0);
         let axle_offset = cart_h / 4.0;
         let cart_x = self.state[0] * scale + W as f64 / 2.0;
@@ -260,6 +323,18 @@ impl Env for CartPole {
         Ok(())
     }
 
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        self.physics.named()
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<()> {
+        check_parameter(&self.spec.id, &self.physics.named(), name, value)?;
+        if let Some(slot) = self.physics.slot(name) {
+            *slot = value;
+        }
+        Ok(())
+    }
+
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
         Some(Box::new(self.clone()))
     }
@@ -268,6 +343,31 @@ impl Env for CartPole {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_light_pole_on_a_gentle_push_falls_as_a_uniform_rod_of_its_length() {
+        // m_p, F -> 0: θ̈ = g sin θ / (l · 4/3) = 3 g sin θ / (4 l), the rod pendulum.
+        let mut env = CartPole::new();
+        let mut obs = [0.0f32; 4];
+        env.reset_into(Some(0), &mut obs).unwrap();
+        for (name, value) in [("masspole", 1e-9), ("force_mag", 1e-9), ("length", 2.0), ("gravity", 12.0)] {
+            env.set_parameter(name, value).unwrap();
+        }
+        let theta = 0.1;
+        env.set_state(&[0.0, 0.0, theta, 0.0], &mut obs).unwrap();
+        env.step_into(&Action::Discrete(1), &mut obs).unwrap();
+        let expected = 0.02 * 3.0 * 12.0 * theta.sin() / (4.0 * 2.0);
+        assert!((f64::from(obs[3]) - expected).abs() < 1e-7, "{} vs {expected}", obs[3]);
+        let named = env.parameters();
+        assert_eq!(named[3], ("length", 2.0));
+        assert!(env.set_parameter("mass", 1.0).unwrap_err().to_string().contains("it has: gravity"));
+        assert!(env.set_parameter("length", f64::NAN).is_err());
+        // The defaults are the constants, to the bit.
+        assert_eq!(
+            CartPole::dynamics_with(&CartPolePhysics::default(), [0.1, 0.2, 0.03, -0.4], 0),
+            CartPole::dynamics([0.1, 0.2, 0.03, -0.4], 0)
+        );
+    }
 
     #[test]
     fn dynamics_from_rest_matches_hand_derivation() {

@@ -3,7 +3,7 @@
 
 use std::f64::consts::PI;
 
-use deeprl_core::env::check_state;
+use deeprl_core::env::{check_parameter, check_state};
 use deeprl_core::render::RgbFrame;
 use deeprl_core::seeding::DeepRng;
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
@@ -25,6 +25,8 @@ pub struct Pendulum {
     observation_space: Space,
     action_space: Space,
     gravity: f64,
+    mass: f64,
+    length: f64,
     state: [f64; 2],
     last_u: Option<f64>,
     ready: bool,
@@ -59,6 +61,8 @@ impl Pendulum {
             observation_space: Space::Box(BoxSpace::new(high.iter().map(|h| -h).collect(), high.to_vec())),
             action_space: Space::Box(BoxSpace::uniform(-Self::MAX_TORQUE as f32, Self::MAX_TORQUE as f32, &[1])),
             gravity: Self::DEFAULT_GRAVITY,
+            mass: Self::MASS,
+            length: Self::LENGTH,
             state: [0.0; 2],
             last_u: None,
             ready: false,
@@ -87,9 +91,16 @@ impl Pendulum {
     /// [`dynamics`](Self::dynamics) with gravity `g`.
     #[inline]
     pub fn dynamics_with_gravity(g: f64, state: [f64; 2], u: f64) -> [f64; 2] {
+        Self::dynamics_with(g, Self::MASS, Self::LENGTH, state, u)
+    }
+
+    /// [`dynamics`](Self::dynamics) with gravity `g`, mass `m` and length `l` (domain
+    /// randomisation).
+    #[inline]
+    pub fn dynamics_with(g: f64, m: f64, l: f64, state: [f64; 2], u: f64) -> [f64; 2] {
         let [th, thdot] = state;
         let u = u.clamp(-Self::MAX_TORQUE, Self::MAX_TORQUE);
-        let (m, l, dt) = (Self::MASS, Self::LENGTH, Self::DT);
+        let dt = Self::DT;
         let newthdot = thdot + (3.0 * g / (2.0 * l) * th.sin() + 3.0 / (m * (l * l)) * u) * dt;
         let newthdot = newthdot.clamp(-Self::MAX_SPEED, Self::MAX_SPEED);
         [th + newthdot * dt, newthdot]
@@ -118,7 +129,7 @@ impl Pendulum {
         }
         let u = u.clamp(-Self::MAX_TORQUE, Self::MAX_TORQUE);
         let cost = Self::cost(self.state, u);
-        self.state = Self::dynamics_with_gravity(self.gravity, self.state, u);
+        self.state = Self::dynamics_with(self.gravity, self.mass, self.length, self.state, u);
         self.last_u = Some(u);
         self.write_obs(obs);
         Ok(StepOutcome { reward: -cost, terminated: false, truncated: false })
@@ -230,6 +241,20 @@ impl Env for Pendulum {
     fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         load_physics(input, &self.spec.id, &mut self.state, &mut self.ready, &mut self.rng)?;
         self.last_u = input.opt_u64()?.map(f64::from_bits);
+        Ok(())
+    }
+
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![("g", self.gravity), ("m", self.mass), ("l", self.length)]
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<()> {
+        check_parameter(&self.spec.id, &self.parameters(), name, value)?;
+        match name {
+            "g" => self.gravity = value,
+            "m" => self.mass = value,
+            _ => self.length = value,
+        }
         Ok(())
     }
 

@@ -15,7 +15,7 @@ Runs, metrics and checkpoints are the CLI's (`deeprl eval RUN` reads what `train
 from __future__ import annotations
 
 import copy
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Callable, Mapping, Optional, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -237,6 +237,9 @@ def train(
     redis: Optional[str] = None,
     run: str = "deeprl",
     max_len: int = 16,
+    init_from: Optional[str] = None,
+    reinit: Sequence[str] = (),
+    randomize: Optional[Mapping[str, Any]] = None,
 ) -> dict:
     """Trains `algo` as `deeprl train` does (the zoo preset for the env unless
     `use_zoo=False`, then `config` over it) and returns `{"run_dir", "steps", "episodes",
@@ -249,15 +252,31 @@ def train(
 
     With `redis="redis://:PASSWORD@HOST:PORT"` this process is the learner of run `run` on that
     server (`deeprl learner`; impala, a3c, apex and r2d2): actors join with `deeprl.actor(...)`,
-    `deeprl actor`, or `deeprl.distributed.launch` on a Ray cluster."""
+    `deeprl actor`, or `deeprl.distributed.launch` on a Ray cluster.
+
+    Transfer (`deeprl train --init-from/--randomize`): `init_from=RUN_DIR` scores that run's
+    policy on `env` as it is and fine-tunes from its layers that fit (the result adds
+    `"zero_shot_mean"` and `"transferred"`; `reinit` names layers to keep fresh), and
+    `randomize={"length": (0.25, 2.5)}` draws physical parameters anew each episode (a number
+    fixes one)."""
     factory = _python_env_factory(env)
     env_name = env if factory is None else "python"
     overrides = [f"{k}={_config_text(v)}" for k, v in (config or {}).items()]
     options = {k: _option_text(v) for k, v in (env_options or {}).items()}
+    ranges = [_range_text(k, v) for k, v in (randomize or {}).items()]
     return _deeprl.train(
         algo, env_name, steps, seed, overrides, options, runs_dir, eval_every, eval_episodes, checkpoint_every,
-        use_zoo, progress, factory, redis, run, max_len,
+        use_zoo, progress, factory, redis, run, max_len, init_from, list(reinit), ranges,
     )
+
+
+def _range_text(name: str, value: Any) -> str:
+    """`NAME=LOW:HIGH` from `(low, high)`, or `NAME=VALUE` from a number."""
+    if isinstance(value, (tuple, list)):
+        if len(value) != 2:
+            raise ValueError(f"randomize[{name!r}]: give (low, high) or a number, got {value!r}")
+        return f"{name}={float(value[0])!r}:{float(value[1])!r}"
+    return f"{name}={float(value)!r}"
 
 
 def actor(redis: str, run: str = "deeprl", actor_id: int = 0, seed: int = 0,

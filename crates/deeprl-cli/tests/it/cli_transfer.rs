@@ -1,0 +1,108 @@
+//! Transfer (notes §15.1) end to end: domain randomisation makes a CartPole policy robust to the
+//! pole's length, `eval --randomize/--env` scores a policy elsewhere, and `--init-from` scores
+//! it 0-shot and fine-tunes from its layers.
+
+use std::path::{Path, PathBuf};
+
+use crate::common::{deeprl, stderr, temp};
+
+/// Trains PPO on CartPole-v1 (its zoo preset) with `extra` arguments; returns the run directory.
+fn train(runs: &Path, extra: &[&str]) -> PathBuf {
+    let mut args = vec!["train", "ppo", "--env", "CartPole-v1", "--quiet", "--eval-every", "0"];
+    args.extend_from_slice(&["--runs-dir", runs.to_str().expect("utf-8")]);
+    args.extend_from_slice(extra);
+    let out = deeprl(&args);
+    assert!(out.status.success(), "train {extra:?} failed: {}", stderr(&out));
+    let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+    let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary line");
+    PathBuf::from(done["run_dir"].as_str().expect("run_dir"))
+}
+
+/// The mean return of `run`'s final policy over 10 episodes of CartPole-v1 with `args`.
+fn eval(run: &Path, args: &[&str]) -> f64 {
+    let mut all = vec!["eval", run.to_str().expect("utf-8"), "--json", "--episodes", "10"];
+    all.extend_from_slice(args);
+    let out = deeprl(&all);
+    assert!(out.status.success(), "eval {args:?} failed: {}", stderr(&out));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("a JSON report");
+    report["mean"].as_f64().expect("mean")
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("readable")).expect("JSON")
+}
+
+#[test]
+fn randomised_pole_lengths_make_a_robust_policy_and_init_from_fine_tunes_the_nominal_one() {
+    let runs = temp("transfer");
+    let nominal = train(&runs, &["--steps", "100000"]);
+    let robust = train(&runs, &["--steps", "200000", "--randomize", "length=0.25:2.5"]);
+    // The nominal policy balances its own pole and drops a longer one; the randomised one
+    // balances both (seed 0: 500 / 18 / 20 against 498 / 492 / 494).
+    assert!(eval(&nominal, &[]) >= 475.0);
+    for length in ["length=1.5", "length=2"] {
+        let (n, r) = (eval(&nominal, &["--randomize", length]), eval(&robust, &["--randomize", length]));
+        assert!(n < 100.0 && r > 400.0, "{length}: nominal {n}, randomised {r}");
+    }
+    // The run records its ranges (evaluation rebuilds them) and every training episode's draw.
+    assert_eq!(json(&robust.join("train.json"))["randomize"][0], "length=0.25:2.5");
+    let log = std::fs::read_to_string(robust.join("randomization.csv")).expect("randomization.csv");
+    let lengths: Vec<f64> = log.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().parse().unwrap()).collect();
+    assert!(lengths.len() > 500 && lengths.iter().all(|l| (0.25..2.5).contains(l)), "{} rows", lengths.len());
+    assert!(!nominal.join("randomization.csv").exists());
+
+    // Fine-tuning the nominal policy on the long pole: 0-shot it fails, 10k steps later it beats
+    // a run from scratch with the same budget (seed 0: 350 against 122).
+    let budget = ["--steps", "10000", "--randomize", "length=1.5"];
+    let from = nominal.to_str().expect("utf-8");
+    let tuned = train(&runs, &[&budget[..], &["--init-from", from]].concat());
+    let scratch = train(&runs, &budget);
+    let record = json(&tuned.join("transfer.json"));
+    assert_eq!(record["weights"]["copied"].as_array().map(Vec::len), Some(12), "{record}");
+    let zero_shot = record["zero_shot"]["mean"].as_f64().expect("a 0-shot score");
+    let (tuned_score, scratch_score) = (
+        json(&tuned.join("eval.json"))["mean"].as_f64().unwrap(),
+        json(&scratch.join("eval.json"))["mean"].as_f64().unwrap(),
+    );
+    assert!(
+        zero_shot < 100.0 && tuned_score > scratch_score + 100.0,
+        "0-shot {zero_shot}, tuned {tuned_score}, scratch {scratch_score}"
+    );
+}
+
+#[test]
+fn transfer_across_spaces_keeps_the_fitting_layers_and_refusals_say_why() {
+    let runs = temp("transfer-spaces");
+    let source = train(&runs, &["--steps", "2000"]);
+    let from = source.to_str().expect("utf-8");
+    // Acting directly on Acrobot (6 observations, 3 actions) is refused naming both spaces.
+    let out = deeprl(&["eval", from, "--env", "Acrobot-v1"]);
+    let err = stderr(&out);
+    assert!(!out.status.success() && err.contains("Discrete(2)") && err.contains("Discrete(3)"), "{err}");
+    // Fine-tuning there keeps the hidden layers; the first layers and the policy head start fresh.
+    let mut args = vec!["train", "ppo", "--env", "Acrobot-v1", "--steps", "2000", "--quiet", "--eval-every", "0"];
+    args.extend_from_slice(&["--eval-episodes", "1", "--init-from", from, "--runs-dir", runs.to_str().unwrap()]);
+    let out = deeprl(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let run =
+        std::fs::read_dir(&runs).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().contains("Acrobot"));
+    let record = json(&run.expect("an Acrobot run").join("transfer.json"));
+    let fresh: Vec<&str> =
+        record["weights"]["fresh"].as_array().unwrap().iter().map(|f| f[0].as_str().unwrap()).collect();
+    assert_eq!(fresh, ["pi.0.weight", "pi.2.bias", "pi.2.weight", "vf.0.weight"]);
+    assert!(record["zero_shot"].is_null() && record["zero_shot_skipped"].as_str().unwrap().contains("Acrobot-v1"));
+    // Another algorithm's run, an unknown layer and an unknown parameter change nothing on disk.
+    let before = std::fs::read_dir(&runs).unwrap().count();
+    for (bad, says) in [
+        (vec!["train", "dqn", "--env", "CartPole-v1", "--init-from", from], "a ppo run"),
+        (vec!["train", "ppo", "--env", "CartPole-v1", "--init-from", from, "--reinit", "pi.9"], "its layers: pi.0"),
+        (vec!["train", "ppo", "--env", "CartPole-v1", "--randomize", "mass=1:2"], "it has: gravity"),
+        (vec!["train", "ppo", "--env", "CartPole-v1", "--randomize", "length=2:1"], "NAME=LOW:HIGH"),
+    ] {
+        let mut args = bad.clone();
+        args.extend_from_slice(&["--quiet", "--runs-dir", runs.to_str().unwrap()]);
+        let out = deeprl(&args);
+        assert!(!out.status.success() && stderr(&out).contains(says), "{bad:?}: {}", stderr(&out));
+    }
+    assert_eq!(std::fs::read_dir(&runs).unwrap().count(), before, "a refused run leaves nothing behind");
+}

@@ -5,12 +5,14 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use deeprl_algos::bench::robustness::{self, RobustnessSetup};
 use deeprl_algos::bench::{BenchOptions, BenchResult, markdown_table, run_job, suite, write_json};
 
 /// Arguments of `deeprl bench`.
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Suite: envs, pg, value, model-based, distributed, exploration, mujoco or all.
+    /// Suite: envs, pg, value, model-based, distributed, exploration, mujoco or all; or
+    /// robustness (domain randomisation against nominal training, a table and a plot).
     suite: String,
     /// Run only the rows whose name (`algo/Env-v0` or `steps/Env-v0`) contains this text.
     #[arg(long, value_name = "TEXT")]
@@ -43,6 +45,9 @@ pub struct BenchArgs {
     /// Exit non-zero when a row misses its target.
     #[arg(long)]
     strict: bool,
+    /// robustness: where to write the plot (default: robustness.png in --runs-dir).
+    #[arg(long, value_name = "FILE.png")]
+    plot: Option<PathBuf>,
 }
 
 /// `deeprl bench`.
@@ -51,6 +56,9 @@ pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
     unsafe { deeprl_nn::set_num_threads(args.threads) }.context("--threads")?;
     if args.eval_episodes == 0 {
         bail!("--eval-episodes must be at least 1");
+    }
+    if args.suite == "robustness" {
+        return robustness(args);
     }
     let mut jobs = suite(&args.suite)?;
     let skipped_long = jobs.iter().filter(|j| j.long && !args.long).count();
@@ -97,6 +105,32 @@ pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
         if args.strict {
             return Ok(ExitCode::FAILURE);
         }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `deeprl bench robustness`: PPO on CartPole-v1 trained on the nominal pole and with its length
+/// randomised, both scored across the range.
+fn robustness(args: &BenchArgs) -> Result<ExitCode> {
+    let mut setup = RobustnessSetup::default();
+    if let Some(steps) = args.steps {
+        setup.steps = steps;
+    }
+    eprintln!(
+        "robustness: {} on {}, {} steps per policy, nominal against {}, {} seeds",
+        setup.algo, setup.env_id, setup.steps, setup.range, args.seeds
+    );
+    let report = robustness::run(&setup, args.seeds.max(1), args.eval_episodes, &args.runs_dir)?;
+    println!("{}", report.markdown());
+    println!(
+        "training time: nominal {:.1} s, randomised {:.1} s (all seeds)",
+        report.train_seconds.0, report.train_seconds.1
+    );
+    let plot = args.plot.clone().unwrap_or_else(|| args.runs_dir.join("robustness.png"));
+    report.plot(&plot)?;
+    println!("wrote {}", plot.display());
+    if let Some(path) = &args.json {
+        deeprl_algos::harness::run_dir::write_json_atomic(path, &report)?;
     }
     Ok(ExitCode::SUCCESS)
 }

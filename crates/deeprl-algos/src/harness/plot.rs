@@ -364,6 +364,51 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
     })
 }
 
+/// Named `(x, y)` series as lines with point markers, labelled axes and a legend: results
+/// against a swept setting (returns across a physical parameter, errors across adaptation
+/// steps). Writes `out` (PNG) atomically; errors without a finite point.
+pub fn plot_lines(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&str, &str), out: &Path) -> Result<()> {
+    let points = || series.iter().flat_map(|(_, s)| s.iter().copied()).filter(|p| p.0.is_finite() && p.1.is_finite());
+    let (y_lo, y_hi) = y_range(points().map(|p| p.1)).ok_or_else(|| plot_err(out, "no finite points"))?;
+    let (x_lo, x_hi) = y_range(points().map(|p| p.0)).ok_or_else(|| plot_err(out, "no finite points"))?;
+    render_png(out, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(72)
+            .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+            .map_err(|e| plot_err(out, e))?;
+        chart
+            .configure_mesh()
+            .x_desc(axes.0)
+            .y_desc(axes.1)
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 18))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        for (i, (name, line)) in series.iter().enumerate() {
+            let color = palette(i);
+            let style = color.stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(line.iter().copied(), style))
+                .map_err(|e| plot_err(out, e))?
+                .label(name.as_str())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], style));
+            chart.draw_series(line.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(|e| plot_err(out, e))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        Ok(())
+    })
+}
+
 /// A state-visitation heatmap (notes §17): the cells of `grid` shaded by `log(1 + visits)`
 /// from dark (never) to yellow (most), the vertical axis drawn downwards as image rows are, so
 /// a maze looks as `render` draws it. Writes `out` (PNG) atomically.

@@ -30,7 +30,8 @@
 //! - the families: [`pg`] (REINFORCE, A2C, PPO, TRPO/NPG, online actor-critic), [`value`]
 //!   (DQN and its relatives, soft Q, NAF, CEM-Q, fitted Q/value iteration), [`continuous`]
 //!   (DDPG, TD3, SAC), [`imitation`] (BC, DAgger, GAIL, GCL), [`model_based`] (PETS),
-//!   [`distributed`] (IMPALA with V-trace over in-process channels or Redis);
+//!   [`distributed`] (IMPALA with V-trace over in-process channels or Redis), [`meta`] (MAML,
+//!   first-order MAML, Reptile);
 //! - [`registry`]: the table of trainable algorithms, training and loading by name;
 //!   [`bench`](mod@bench): the benchmark suites.
 
@@ -41,6 +42,7 @@ pub mod distributed;
 pub mod exploration;
 pub mod harness;
 pub mod imitation;
+pub mod meta;
 pub mod model_based;
 pub mod nets;
 pub mod off_policy;

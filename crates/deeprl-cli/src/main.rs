@@ -3,6 +3,7 @@
 mod cmd_bandit;
 mod cmd_bench;
 mod cmd_env;
+mod cmd_meta;
 mod cmd_plan;
 mod cmd_record;
 mod cmd_tabular;
@@ -49,6 +50,8 @@ enum Command {
     Tabular(cmd_tabular::TabularArgs),
     /// Compare bandit exploration strategies (ε-greedy, UCB, Thompson, IDS) by their regret.
     Bandit(cmd_bandit::BanditArgs),
+    /// Meta-learn an initialisation that adapts in a few gradient steps (MAML, first-order MAML, Reptile).
+    Meta(cmd_meta::MetaArgs),
     /// Run a benchmark suite (envs, pg, value, model-based, distributed, mujoco, all) against the Python references.
     Bench(cmd_bench::BenchArgs),
 }
@@ -78,6 +81,7 @@ fn main() -> ExitCode {
         Command::Tabular(args) => cmd_tabular::tabular(&args),
         Command::Bandit(args) => cmd_bandit::bandit(&args),
         Command::Bench(args) => cmd_bench::bench(&args),
+        Command::Meta(args) => cmd_meta::meta(&args),
     };
     match result {
         Ok(code) => code,

@@ -7,7 +7,8 @@
 //! - [`mlp`], [`cnn`], [`gru`]: the [`Mlp`], the Nature-DQN / small-grid [`CnnEncoder`], the [`GruEncoder`];
 //! - [`distributions`]: Categorical, DiagGaussian, TanhGaussian, GaussianMixture, Bernoulli;
 //! - [`optim`]: Adam, SGD, RMSprop, LR [`Schedule`]s, gradient clipping, target updates, flattening;
-//! - [`checkpoint`]: safetensors weights plus a `meta.json`, written atomically and validated on load.
+//! - [`checkpoint`]: safetensors weights plus a `meta.json`, written atomically and validated on load;
+//! - [`hvp`]: an MLP with exact Hessian-vector products of its squared error (second-order MAML).
 //!
 //! Every function takes `&Tensor` and returns [`Result`] with [`NnError`].
 //!
@@ -33,6 +34,7 @@ pub mod distributions;
 pub mod error;
 pub mod fast;
 pub mod gru;
+pub mod hvp;
 pub mod init;
 pub mod mlp;
 pub mod optim;
@@ -48,6 +50,7 @@ pub use distributions::{
 };
 pub use error::{NnError, Result};
 pub use gru::GruEncoder;
+pub use hvp::{HvpActivation, HvpMlp};
 pub use init::Init;
 pub use mlp::{Activation, Linear, Mlp, MlpConfig, MlpInit};
 pub use optim::{

@@ -193,7 +193,7 @@ fn algos_layer(module: &str) -> usize {
         "common" => 1,
         "nets" | "planning" | "tabular" | "exploration" => 2,
         "off_policy" => 3,
-        "pg" | "value" | "continuous" | "imitation" | "model_based" | "distributed" => 4,
+        "pg" | "value" | "continuous" | "imitation" | "model_based" | "distributed" | "meta" => 4,
         "registry" => 5,
         "bench" => 6,
         other => panic!("deeprl-algos: top-level module `{other}` has no layer; add it to algos_layer"),

@@ -106,3 +106,42 @@ fn transfer_across_spaces_keeps_the_fitting_layers_and_refusals_say_why() {
     }
     assert_eq!(std::fs::read_dir(&runs).unwrap().count(), before, "a refused run leaves nothing behind");
 }
+
+#[test]
+fn meta_sinusoid_reports_adaptation_curves_and_refuses_bad_settings() {
+    let dir = temp("meta");
+    let (plot, out_json) = (dir.join("curves.png"), dir.join("meta.json"));
+    let out = deeprl(&[
+        "meta",
+        "sinusoid",
+        "--method",
+        "all",
+        "--iterations",
+        "20",
+        "--set",
+        "eval_tasks=4",
+        "--quiet",
+        "--plot",
+        plot.to_str().unwrap(),
+        "--json",
+        out_json.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for method in ["Maml:", "FirstOrder:", "Reptile:", "Pretrained:"] {
+        assert!(text.contains(method), "{text}");
+    }
+    assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
+    let runs = json(&out_json);
+    assert_eq!(runs.as_array().map(Vec::len), Some(4));
+    assert_eq!(runs[0]["outcome"]["curve"]["mse"].as_array().map(Vec::len), Some(11), "steps 0 through 10");
+    for (args, says) in [
+        (vec!["meta", "sinusoid", "--method", "maml2"], "maml, first_order, reptile"),
+        (vec!["meta", "sinusoid", "--set", "shots=0"], "shots must be at least 1"),
+        (vec!["meta", "sinusoid", "--set", "shot=3"], "shots"),
+        (vec!["meta", "circles"], "the families are: sinusoid"),
+    ] {
+        let out = deeprl(&args);
+        assert!(!out.status.success() && stderr(&out).contains(says), "{args:?}: {}", stderr(&out));
+    }
+}

@@ -7,6 +7,7 @@
 //!   Pendulum-v1, exactly as Gymnasium 1.4.0;
 //! - [`toy_text`]: FrozenLake-v1, CliffWalking-v1, Taxi-v4, with their transition tables;
 //! - [`deep_sea`]: bsuite's DeepSea-N deep-exploration chain;
+//! - [`navigation`]: the 2-D point-robot goal tasks of MAML and PEARL (a goal per task);
 //! - [`point_maze`]: a 2-D point maze with continuous moves and a sparse goal reward;
 //! - [`gridworld`]: a configurable tabular MDP for inverse RL and exploration;
 //! - [`bandit`]: Bernoulli and Gaussian k-armed bandits;
@@ -21,6 +22,7 @@ pub mod gridworld;
 pub mod linear_gaussian;
 #[cfg(feature = "mujoco")]
 pub mod mujoco;
+pub mod navigation;
 pub mod options;
 pub mod point_maze;
 pub mod registry;

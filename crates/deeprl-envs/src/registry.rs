@@ -278,6 +278,12 @@ static REGISTRY: &[EnvEntry] = &[
         build: crate::deep_sea::build_deep_sea,
     },
     EnvEntry {
+        id: "Navigation2D-v0",
+        description: "MAML's 2-D navigation: walk from the origin to a goal in the unit square, reward -distance",
+        options: crate::navigation::NAVIGATION_OPTIONS,
+        build: crate::navigation::build_navigation,
+    },
+    EnvEntry {
         id: "PointMaze-v0",
         description: "a point mass in a 2-D maze, continuous moves, +1 only on reaching the goal",
         options: crate::point_maze::POINT_MAZE_OPTIONS,

@@ -210,6 +210,7 @@ impl HvpMlp {
         params: &[f32],
         x: &[f32],
         y: &[f32],
+        weights: Option<&[f32]>,
         rows: usize,
         v: Option<&[f32]>,
         grad: &mut [f64],
@@ -219,10 +220,14 @@ impl HvpMlp {
         let tape = self.forward_tape(params, v, x, rows);
         // δ_L = ∂L/∂z_L = 2(f − y)/N and R{δ_L} = 2 R{f}/N (the output layer is linear).
         let scale = 2.0 / rows as f64;
+        let n_out = self.output_dim();
+        // Row r's weight w_r (1 without weights): L = (1/N) Σ w_r ‖f_r − y_r‖².
+        let weight = |k: usize| weights.map_or(1.0, |w| f64::from(w[k / n_out]));
         let residual: Vec<f64> = tape.a[layers].iter().zip(y).map(|(&f, &t)| f - f64::from(t)).collect();
-        let loss = residual.iter().map(|d| d * d).sum::<f64>() / rows as f64;
-        let mut delta: Vec<f64> = residual.iter().map(|d| d * scale).collect();
-        let mut rdelta: Vec<f64> = tape.rz[layers - 1].iter().map(|&r| r * scale).collect();
+        let loss = residual.iter().enumerate().map(|(k, d)| weight(k) * d * d).sum::<f64>() / rows as f64;
+        let mut delta: Vec<f64> = residual.iter().enumerate().map(|(k, d)| weight(k) * d * scale).collect();
+        let mut rdelta: Vec<f64> =
+            tape.rz[layers - 1].iter().enumerate().map(|(k, &r)| weight(k) * r * scale).collect();
         for l in (0..layers).rev() {
             let (li, lo) = (self.sizes[l], self.sizes[l + 1]);
             let (w, b) = self.offsets(l);
@@ -278,7 +283,7 @@ impl HvpMlp {
         self.check(params, x, rows, "HvpMlp::mse_grad")?;
         self.check_targets(y, rows, grad.len(), "HvpMlp::mse_grad")?;
         let mut g = vec![0.0; params.len()];
-        let loss = self.mse_pass(params, x, y, rows, None, &mut g, &mut []);
+        let loss = self.mse_pass(params, x, y, None, rows, None, &mut g, &mut []);
         grad.iter_mut().zip(&g).for_each(|(o, &v)| *o = v as f32);
         Ok(loss)
     }
@@ -307,7 +312,39 @@ impl HvpMlp {
             )));
         }
         let (mut g, mut h) = (vec![0.0; params.len()], vec![0.0; params.len()]);
-        let loss = self.mse_pass(params, x, y, rows, Some(v), &mut g, &mut h);
+        let loss = self.mse_pass(params, x, y, None, rows, Some(v), &mut g, &mut h);
+        grad.iter_mut().zip(&g).for_each(|(o, &v)| *o = v as f32);
+        hv.iter_mut().zip(&h).for_each(|(o, &v)| *o = v as f32);
+        Ok(loss)
+    }
+
+    /// The weighted squared error `L = (1/N) Σ w_r ‖f(x_r) − y_r‖²` (weights may be negative: a
+    /// Gaussian policy's policy-gradient surrogate `−mean(A log π)` is this with `w = A/(2σ²)`
+    /// and `y` the actions taken), its gradient into `grad` and, with `v`, `∇²L v` into `hv`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn weighted_grad_hvp(
+        &self,
+        params: &[f32],
+        x: &[f32],
+        y: &[f32],
+        weights: &[f32],
+        rows: usize,
+        v: Option<&[f32]>,
+        grad: &mut [f32],
+        hv: &mut [f32],
+    ) -> crate::Result<f64> {
+        self.check(params, x, rows, "HvpMlp::weighted_grad_hvp")?;
+        self.check_targets(y, rows, grad.len(), "HvpMlp::weighted_grad_hvp")?;
+        let bad_v = v.is_some_and(|v| v.len() != params.len() || hv.len() != params.len());
+        if weights.len() != rows || bad_v {
+            return Err(crate::NnError::InvalidArgument(format!(
+                "HvpMlp::weighted_grad_hvp: {} weights for {rows} rows, or a direction or product not of {} values",
+                weights.len(),
+                params.len()
+            )));
+        }
+        let (mut g, mut h) = (vec![0.0; params.len()], vec![0.0; if v.is_some() { params.len() } else { 0 }]);
+        let loss = self.mse_pass(params, x, y, Some(weights), rows, v, &mut g, &mut h);
         grad.iter_mut().zip(&g).for_each(|(o, &v)| *o = v as f32);
         hv.iter_mut().zip(&h).for_each(|(o, &v)| *o = v as f32);
         Ok(loss)
@@ -353,7 +390,7 @@ mod tests {
             assert_eq!(net.mse_grad(&params, &x, &y, 7, &mut g_only).unwrap(), loss);
             assert_eq!(g_only, g);
             // dL/dθ_k ≈ (L(θ + ε e_k) − L(θ − ε e_k)) / 2ε, in f64 through the private pass.
-            let loss_at = |p: &[f32]| net.mse_pass(p, &x, &y, 7, None, &mut vec![0.0; n], &mut []);
+            let loss_at = |p: &[f32]| net.mse_pass(p, &x, &y, None, 7, None, &mut vec![0.0; n], &mut []);
             let eps = 1e-3f32;
             for k in (0..n).step_by(7) {
                 let (mut up, mut down) = (params.clone(), params.clone());
@@ -369,7 +406,7 @@ mod tests {
             // H v ≈ (∇L(θ + ε v) − ∇L(θ − ε v)) / 2ε (ReLU's kinks are away from these points).
             let grad_at = |p: &[f32]| {
                 let mut out = vec![0.0; n];
-                net.mse_pass(p, &x, &y, 7, None, &mut out, &mut []);
+                net.mse_pass(p, &x, &y, None, 7, None, &mut out, &mut []);
                 out
             };
             let up: Vec<f32> = params.iter().zip(&v).map(|(p, d)| p + eps * d).collect();
@@ -401,6 +438,14 @@ mod tests {
         let mut out = vec![0.0; 3];
         net.forward(&params, &x, 3, &mut out).unwrap();
         assert_eq!(out, vec![-0.5, 0.0, 0.5]);
+        // Weights (2, 0, −1): L = (2·0.25 + 0 − 0.25)/3, H e_w = (2/3)(2·1 − 9, 2·1 − 3).
+        let (mut g, mut hv) = (vec![0.0; 2], vec![0.0; 2]);
+        let loss =
+            net.weighted_grad_hvp(&params, &x, &y, &[2.0, 0.0, -1.0], 3, Some(&[1.0, 0.0]), &mut g, &mut hv).unwrap();
+        assert!((loss - 0.25 / 3.0).abs() < 1e-12, "{loss}");
+        assert!((f64::from(hv[0]) + 14.0 / 3.0).abs() < 1e-5 && (f64::from(hv[1]) + 2.0 / 3.0).abs() < 1e-6, "{hv:?}");
+        let gw = 2.0 / 3.0 * (2.0 * -0.5 * 1.0 - 0.5 * 3.0 * -1.0);
+        assert!((f64::from(g[0]) - gw).abs() < 1e-6, "{g:?}");
     }
 
     #[test]

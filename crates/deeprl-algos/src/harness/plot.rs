@@ -366,9 +366,11 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
 
 /// Named `(x, y)` series as lines with point markers, labelled axes and a legend: results
 /// against a swept setting (returns across a physical parameter, errors across adaptation
-/// steps). Writes `out` (PNG) atomically; errors without a finite point.
+/// steps). A series stops at its first non-finite point. Writes `out` (PNG) atomically; errors
+/// without a finite point.
 pub fn plot_lines(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&str, &str), out: &Path) -> Result<()> {
-    let points = || series.iter().flat_map(|(_, s)| s.iter().copied()).filter(|p| p.0.is_finite() && p.1.is_finite());
+    let finite = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let points = || series.iter().flat_map(|(_, s)| s.iter().copied().take_while(finite));
     let (y_lo, y_hi) = y_range(points().map(|p| p.1)).ok_or_else(|| plot_err(out, "no finite points"))?;
     let (x_lo, x_hi) = y_range(points().map(|p| p.0)).ok_or_else(|| plot_err(out, "no finite points"))?;
     render_png(out, |root| {
@@ -390,6 +392,9 @@ pub fn plot_lines(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&str
         for (i, (name, line)) in series.iter().enumerate() {
             let color = palette(i);
             let style = color.stroke_width(2);
+            // A diverged value (inf, NaN) ends the line rather than wrecking the axes.
+            let line: Vec<(f64, f64)> =
+                line.iter().copied().take_while(|p| p.0.is_finite() && p.1.is_finite()).collect();
             chart
                 .draw_series(LineSeries::new(line.iter().copied(), style))
                 .map_err(|e| plot_err(out, e))?

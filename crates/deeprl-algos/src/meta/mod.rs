@@ -3,7 +3,9 @@
 //!
 //! - [`sinusoid`]: regression task families (the sinusoids of the MAML paper);
 //! - [`maml`]: MAML with the exact second-order meta-gradient, first-order MAML, Reptile and
-//!   the joint-training baseline, with adaptation curves (`deeprl meta sinusoid`).
+//!   the joint-training baseline, with adaptation curves (`deeprl meta sinusoid`);
+//! - [`maml_rl`]: MAML for policy gradients on the 2-D navigation goals (`deeprl meta navigation`).
 
 pub mod maml;
+pub mod maml_rl;
 pub mod sinusoid;

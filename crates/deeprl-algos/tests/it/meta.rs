@@ -20,3 +20,19 @@ fn maml_adapts_to_a_new_sinusoid_in_one_step_where_joint_training_does_not() {
     assert!(maml[1] < 0.5 * pretrained[1], "MAML {maml:?} against pretrained {pretrained:?}");
     assert!(maml[3] < maml[1], "more steps keep improving: {maml:?}");
 }
+
+#[test]
+fn maml_rl_walks_to_a_new_goal_after_one_policy_gradient_step() {
+    // Seed 0, 40 meta-updates of 10 goals: MAML goes from about −44 to −19 after one step on 20
+    // episodes of a new goal; multi-task training with the same budget to about −31 (it needs
+    // three steps to reach −19).
+    use deeprl_algos::meta::maml_rl::{MamlRlConfig, meta_train_navigation};
+    let run = |method| {
+        let config = MamlRlConfig { method, iterations: 40, eval_tasks: 20, eval_steps: 1, ..MamlRlConfig::default() };
+        meta_train_navigation(&config, 0, &mut |_, _| {}).expect("meta-training runs").curve.returns
+    };
+    let maml = run(MetaMethod::Maml);
+    let pretrained = run(MetaMethod::Pretrained);
+    assert!(maml[1] > maml[0] + 15.0 && maml[1] > -25.0, "MAML before/after one step: {maml:?}");
+    assert!(maml[1] > pretrained[1] + 5.0, "MAML {maml:?} against multi-task training {pretrained:?}");
+}

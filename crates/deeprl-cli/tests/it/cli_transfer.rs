@@ -135,11 +135,31 @@ fn meta_sinusoid_reports_adaptation_curves_and_refuses_bad_settings() {
     let runs = json(&out_json);
     assert_eq!(runs.as_array().map(Vec::len), Some(4));
     assert_eq!(runs[0]["outcome"]["curve"]["mse"].as_array().map(Vec::len), Some(11), "steps 0 through 10");
+    let out = deeprl(&[
+        "meta",
+        "navigation",
+        "--iterations",
+        "2",
+        "--set",
+        "eval_tasks=2",
+        "--set",
+        "episodes=2",
+        "--set",
+        "meta_batch=2",
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).contains("Maml: return before"),
+        "{}",
+        stderr(&out)
+    );
     for (args, says) in [
         (vec!["meta", "sinusoid", "--method", "maml2"], "maml, first_order, reptile"),
         (vec!["meta", "sinusoid", "--set", "shots=0"], "shots must be at least 1"),
         (vec!["meta", "sinusoid", "--set", "shot=3"], "shots"),
-        (vec!["meta", "circles"], "the families are: sinusoid"),
+        (vec!["meta", "circles"], "the families are: sinusoid, navigation"),
+        (vec!["meta", "navigation", "--method", "reptile"], "maml, first_order, pretrained"),
+        (vec!["meta", "navigation", "--set", "episodes=1"], "episodes must be at least 2"),
     ] {
         let out = deeprl(&args);
         assert!(!out.status.success() && stderr(&out).contains(says), "{args:?}: {}", stderr(&out));

@@ -1,0 +1,192 @@
+//! `Navigation2D-v0`: the 2-D navigation tasks of MAML's RL experiments (Finn et al. 2017, §5.3)
+//! and of PEARL's point robot: a point starts at the origin and must walk to a goal in the unit
+//! square `[−0.5, 0.5]²`; each goal is one task of the family (notes §15, §18).
+//!
+//! The observation is the position; an action is a velocity, clipped to `[−0.1, 0.1]` on each
+//! axis and added to the position; the reward is the negative distance to the goal; an episode
+//! ends on arriving within 0.01 of the goal (on both axes) or after 100 steps.
+
+use deeprl_core::env::{check_action, check_state};
+use deeprl_core::render::{Rgb, RgbFrame};
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
+use deeprl_core::space::BoxSpace;
+use deeprl_core::{Action, CoreError, Env, EnvSpec, Result, Space, StepOutcome};
+
+use crate::classic::check_obs_len;
+use crate::options::{EnvOption, EnvOptions, finish};
+
+/// The options of `Navigation2D-v0`.
+pub const NAVIGATION_OPTIONS: &[EnvOption] = &[
+    EnvOption::new("goal_x", "0.25", "the goal's x, in [-0.5, 0.5]"),
+    EnvOption::new("goal_y", "0.25", "the goal's y, in [-0.5, 0.5]"),
+];
+
+/// Largest velocity along each axis.
+pub const MAX_VELOCITY: f64 = 0.1;
+/// Distance on both axes within which the goal counts as reached.
+pub const ARRIVAL: f64 = 0.01;
+
+/// The registry's builder for `Navigation2D-v0`.
+pub fn build_navigation(options: &EnvOptions, time_limit: bool) -> Result<Box<dyn Env>> {
+    let env = Navigation2D::new((options.f64_or("goal_x", 0.25)?, options.f64_or("goal_y", 0.25)?))?;
+    Ok(finish(env, time_limit))
+}
+
+/// The point and its goal; see the module documentation.
+#[derive(Clone, Debug)]
+pub struct Navigation2D {
+    spec: EnvSpec,
+    observation_space: Space,
+    action_space: Space,
+    goal: (f64, f64),
+    pos: (f64, f64),
+    ready: bool,
+}
+
+impl Navigation2D {
+    /// A task with goal `goal` (each coordinate in `[−0.5, 0.5]`).
+    pub fn new(goal: (f64, f64)) -> Result<Self> {
+        let inside = |v: f64| v.is_finite() && (-0.5..=0.5).contains(&v);
+        if !(inside(goal.0) && inside(goal.1)) {
+            return Err(CoreError::InvalidArgument(format!(
+                "Navigation2D-v0: goal ({}, {}) outside [-0.5, 0.5]²",
+                goal.0, goal.1
+            )));
+        }
+        Ok(Self {
+            spec: EnvSpec { id: "Navigation2D-v0".into(), max_episode_steps: Some(100), reward_threshold: None },
+            observation_space: Space::Box(BoxSpace::uniform(f32::NEG_INFINITY, f32::INFINITY, &[2])),
+            action_space: Space::Box(BoxSpace::uniform(-MAX_VELOCITY as f32, MAX_VELOCITY as f32, &[2])),
+            goal,
+            pos: (0.0, 0.0),
+            ready: false,
+        })
+    }
+
+    /// The goal.
+    pub fn goal(&self) -> (f64, f64) {
+        self.goal
+    }
+
+    fn write_obs(&self, obs: &mut [f32]) {
+        obs[0] = self.pos.0 as f32;
+        obs[1] = self.pos.1 as f32;
+    }
+}
+
+impl Env for Navigation2D {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn reset_into(&mut self, _seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
+        check_obs_len(&self.spec.id, obs, 2)?;
+        self.pos = (0.0, 0.0);
+        self.ready = true;
+        self.write_obs(obs);
+        Ok(())
+    }
+
+    fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome> {
+        check_obs_len(&self.spec.id, obs, 2)?;
+        let Action::Continuous(a) = action else {
+            return Err(check_action(&self.spec.id, &self.action_space, action)
+                .err()
+                .unwrap_or_else(|| CoreError::InvalidArgument("Navigation2D-v0: a continuous action".into())));
+        };
+        if a.len() != 2 || a.iter().any(|v| !v.is_finite()) {
+            check_action(&self.spec.id, &self.action_space, action)?;
+        }
+        if !self.ready {
+            return Err(CoreError::NeedsReset {
+                env: self.spec.id.clone(),
+                reason: "step before reset or after arriving; call reset".into(),
+            });
+        }
+        // Out-of-range velocities are clipped, as the MAML point environment does.
+        self.pos.0 += f64::from(a[0]).clamp(-MAX_VELOCITY, MAX_VELOCITY);
+        self.pos.1 += f64::from(a[1]).clamp(-MAX_VELOCITY, MAX_VELOCITY);
+        let (dx, dy) = (self.pos.0 - self.goal.0, self.pos.1 - self.goal.1);
+        let arrived = dx.abs() < ARRIVAL && dy.abs() < ARRIVAL;
+        self.ready = !arrived;
+        self.write_obs(obs);
+        Ok(StepOutcome { reward: -(dx * dx + dy * dy).sqrt(), terminated: arrived, truncated: false })
+    }
+
+    fn render(&self) -> Option<RgbFrame> {
+        const FLOOR: Rgb = [240, 240, 235];
+        const GOAL: Rgb = [240, 190, 40];
+        const AGENT: Rgb = [200, 40, 40];
+        let (size, scale) = (256usize, 128.0);
+        let to_px = |v: f64| (v + 1.0) * scale;
+        let mut frame = RgbFrame::new(size, size, FLOOR);
+        frame.fill_circle(to_px(self.goal.0), to_px(-self.goal.1), 6.0, GOAL);
+        frame.fill_circle(to_px(self.pos.0), to_px(-self.pos.1), 4.0, AGENT);
+        Some(frame)
+    }
+
+    fn state(&self) -> Option<Vec<f64>> {
+        Some(vec![self.pos.0, self.pos.1])
+    }
+
+    fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
+        check_state(&self.spec.id, state, 2)?;
+        check_obs_len(&self.spec.id, obs, 2)?;
+        self.pos = (state[0], state[1]);
+        self.ready = true;
+        self.write_obs(obs);
+        Ok(())
+    }
+
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section("Navigation2D-v0");
+        out.f64s(&[self.pos.0, self.pos.1]);
+        out.bool(self.ready);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section("Navigation2D-v0")?;
+        let pos = input.f64s()?;
+        input.check_len(pos.len(), 2, "the position")?;
+        self.pos = (pos[0], pos[1]);
+        self.ready = input.bool()?;
+        Ok(())
+    }
+
+    fn boxed_clone(&self) -> Option<Box<dyn Env>> {
+        Some(Box::new(self.clone()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_point_walks_clipped_steps_pays_minus_the_distance_and_stops_at_the_goal() {
+        let mut env = Navigation2D::new((0.2, -0.1)).unwrap();
+        let mut obs = [9.0f32; 2];
+        env.reset_into(None, &mut obs).unwrap();
+        assert_eq!(obs, [0.0, 0.0]);
+        // A velocity of (0.5, -0.05) is clipped to (0.1, -0.05).
+        let o = env.step_into(&Action::Continuous(vec![0.5, -0.05]), &mut obs).unwrap();
+        assert_eq!(obs, [0.1, -0.05]);
+        assert!((o.reward + (0.01f64 + 0.0025).sqrt()).abs() < 1e-7 && !o.terminated, "{o:?}");
+        let o = env.step_into(&Action::Continuous(vec![0.1, -0.05]), &mut obs).unwrap();
+        assert!(o.terminated && o.reward.abs() < 1e-7, "arrived: {o:?}");
+        assert!(env.step_into(&Action::Continuous(vec![0.0, 0.0]), &mut obs).is_err(), "needs a reset");
+        assert!(Navigation2D::new((0.7, 0.0)).is_err());
+        assert!(env.step_into(&Action::Discrete(1), &mut obs).is_err());
+        env.reset_into(None, &mut obs).unwrap();
+        assert!(env.step_into(&Action::Continuous(vec![f32::NAN, 0.0]), &mut obs).is_err());
+    }
+}

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 use deeprl_algos::harness::load_config;
 use deeprl_algos::harness::plot::plot_lines;
@@ -43,10 +43,15 @@ pub struct MetaArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Threads: 2 computes the meta-batch's tasks on both cores (the same results as 1).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
 }
 
 /// `deeprl meta`.
 pub fn meta(args: &MetaArgs) -> Result<ExitCode> {
+    // SAFETY: called at the start of the command, before this process starts any thread.
+    unsafe { deeprl_nn::set_num_threads(args.threads) }.context("--threads")?;
     if args.family == "navigation" {
         return navigation(args);
     }

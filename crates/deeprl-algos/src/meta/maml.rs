@@ -161,6 +161,20 @@ pub struct MetaOutcome {
     pub seconds: f64,
 }
 
+/// One task's training and test points: `((x, y), (x_query, y_query))`.
+type TaskData = ((Vec<f32>, Vec<f32>), (Vec<f32>, Vec<f32>));
+
+/// `f` over `items` in order, the first half on this thread and the second on the other core
+/// when `deeprl_nn::fast` runs two threads.
+pub(crate) fn split_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> Result<R> + Sync) -> Result<Vec<R>> {
+    let (first, second) = items.split_at(items.len() / 2);
+    let run = |part: &[T]| part.iter().map(&f).collect::<Result<Vec<R>>>();
+    let (mut a, b) = deeprl_nn::fast::parallel::join(|| run(first), || run(second));
+    let mut out = std::mem::take(a.as_mut().map_err(|e| HarnessError::InvalidArgument(e.to_string()))?);
+    out.extend(b?);
+    Ok(out)
+}
+
 fn nn<T>(r: deeprl_nn::Result<T>) -> Result<T> {
     r.map_err(|e| HarnessError::algorithm("a meta-learning step", e))
 }
@@ -254,18 +268,26 @@ pub fn meta_train<F: RegressionTasks>(
     let adam_config = AdamConfig { lr: config.meta_lr, ..AdamConfig::default() };
     let mut adam =
         Adam::new(params.len(), adam_config).map_err(|e| HarnessError::algorithm("the meta-optimiser", e))?;
-    let (mut meta_grad, mut task_grad) = (vec![0.0f32; params.len()], vec![0.0f32; params.len()]);
+    let mut meta_grad = vec![0.0f32; params.len()];
     let report_every = (config.iterations / 100).max(1);
     let (mut loss_sum, mut training_loss) = (0.0, Vec::new());
     let start = Instant::now();
     for iteration in 1..=config.iterations {
         meta_grad.iter_mut().for_each(|g| *g = 0.0);
-        for _ in 0..config.meta_batch {
-            let task = family.sample_task(&mut task_rng);
-            let (x, y) = task.sample(&mut task_rng, config.shots);
-            let (xq, yq) = task.sample(&mut task_rng, config.query_points);
-            loss_sum += task_meta_gradient(&net, config, &params, (&x, &y), (&xq, &yq), &mut task_grad)?;
-            meta_grad.iter_mut().zip(&task_grad).for_each(|(m, g)| *m += g / config.meta_batch as f32);
+        let data: Vec<TaskData> = (0..config.meta_batch)
+            .map(|_| {
+                let task = family.sample_task(&mut task_rng);
+                (task.sample(&mut task_rng, config.shots), task.sample(&mut task_rng, config.query_points))
+            })
+            .collect();
+        // The tasks' gradients on both cores (with --threads 2), summed in task order: the same bits either way.
+        let one = |d: &TaskData| {
+            let mut g = vec![0.0f32; params.len()];
+            task_meta_gradient(&net, config, &params, (&d.0.0, &d.0.1), (&d.1.0, &d.1.1), &mut g).map(|loss| (g, loss))
+        };
+        for (g, loss) in split_map(&data, one)? {
+            loss_sum += loss;
+            meta_grad.iter_mut().zip(&g).for_each(|(m, g)| *m += g / config.meta_batch as f32);
         }
         adam.step(&mut params, &meta_grad).map_err(|e| HarnessError::algorithm("the meta-optimiser step", e))?;
         if iteration % report_every == 0 {

@@ -32,7 +32,7 @@ use deeprl_nn::{AdamConfig, HvpActivation, HvpMlp};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use super::maml::MetaMethod;
+use super::maml::{MetaMethod, split_map};
 use crate::harness::{AlgoConfig, HarnessError, Result};
 
 /// Settings of [`meta_train_navigation`].
@@ -260,6 +260,36 @@ pub fn evaluate_navigation(
     Ok(ReturnCurve { returns })
 }
 
+/// One goal's meta-gradient (see the module docs) and the return it is measured by: after the
+/// inner step (before it, for the multi-task baseline).
+fn task_meta_gradient(
+    net: &HvpMlp,
+    config: &MamlRlConfig,
+    params: &[f32],
+    goal: (f64, f64),
+    seed: u64,
+) -> Result<(Vec<f32>, f64)> {
+    use rand::SeedableRng;
+    let mut rng = DeepRng::seed_from_u64(seed);
+    let n = params.len();
+    let (mut g_tr, mut v, mut hv, mut scratch) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+    let train = sample(net, params, config, goal, &mut rng)?;
+    surrogate(net, params, &train, None, &mut g_tr, &mut [])?;
+    if config.method == MetaMethod::Pretrained {
+        return Ok((g_tr, train.mean_return));
+    }
+    let adapted: Vec<f32> =
+        params.iter().zip(&g_tr).map(|(p, g)| p - (config.inner_lr * f64::from(*g)) as f32).collect();
+    let test = sample(net, &adapted, config, goal, &mut rng)?;
+    surrogate(net, &adapted, &test, None, &mut v, &mut [])?;
+    if config.method == MetaMethod::Maml {
+        // (I − α ∇²L_tr(θ)) v, the chain rule through the inner step.
+        surrogate(net, params, &train, Some(&v), &mut scratch, &mut hv)?;
+        v.iter_mut().zip(&hv).for_each(|(v, h)| *v -= (config.inner_lr * f64::from(*h)) as f32);
+    }
+    Ok((v, test.mean_return))
+}
+
 /// Meta-trains the mean network on random goals and evaluates it on fresh ones;
 /// `progress(iteration, return)` is called every 1% of the iterations.
 pub fn meta_train_navigation(
@@ -282,34 +312,19 @@ pub fn meta_train_navigation(
     let adam_config = AdamConfig { lr: config.meta_lr, ..AdamConfig::default() };
     let mut adam =
         Adam::new(params.len(), adam_config).map_err(|e| HarnessError::algorithm("the meta-optimiser", e))?;
-    let n = params.len();
-    let (mut meta_grad, mut g_tr, mut v, mut hv, mut scratch) =
-        (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+    let mut meta_grad = vec![0.0f32; params.len()];
     let report_every = (config.iterations / 100).max(1);
     let (mut return_sum, mut training_returns) = (0.0, Vec::new());
     let start = Instant::now();
     for iteration in 1..=config.iterations {
         meta_grad.iter_mut().for_each(|g| *g = 0.0);
-        for _ in 0..config.meta_batch {
-            let g = goal(&mut rng);
-            let train = sample(&net, &params, config, g, &mut rng)?;
-            surrogate(&net, &params, &train, None, &mut g_tr, &mut [])?;
-            if config.method == MetaMethod::Pretrained {
-                return_sum += train.mean_return;
-                meta_grad.iter_mut().zip(&g_tr).for_each(|(m, g)| *m += g / config.meta_batch as f32);
-                continue;
-            }
-            let adapted: Vec<f32> =
-                params.iter().zip(&g_tr).map(|(p, g)| p - (config.inner_lr * f64::from(*g)) as f32).collect();
-            let test = sample(&net, &adapted, config, g, &mut rng)?;
-            return_sum += test.mean_return;
-            surrogate(&net, &adapted, &test, None, &mut v, &mut [])?;
-            if config.method == MetaMethod::Maml {
-                // (I − α ∇²L_tr(θ)) v, the chain rule through the inner step.
-                surrogate(&net, &params, &train, Some(&v), &mut scratch, &mut hv)?;
-                v.iter_mut().zip(&hv).for_each(|(v, h)| *v -= (config.inner_lr * f64::from(*h)) as f32);
-            }
-            meta_grad.iter_mut().zip(&v).for_each(|(m, g)| *m += g / config.meta_batch as f32);
+        // Each task samples with a generator of its own, so the tasks can run on both cores
+        // (--threads 2) and be summed in task order: the same bits either way.
+        let tasks: Vec<((f64, f64), u64)> = (0..config.meta_batch).map(|_| (goal(&mut rng), rng.random())).collect();
+        let one = |&(g, seed): &((f64, f64), u64)| task_meta_gradient(&net, config, &params, g, seed);
+        for (g, ret) in split_map(&tasks, one)? {
+            return_sum += ret;
+            meta_grad.iter_mut().zip(&g).for_each(|(m, g)| *m += g / config.meta_batch as f32);
         }
         adam.step(&mut params, &meta_grad).map_err(|e| HarnessError::algorithm("the meta-optimiser step", e))?;
         if iteration % report_every == 0 {

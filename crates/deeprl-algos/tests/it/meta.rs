@@ -23,8 +23,8 @@ fn maml_adapts_to_a_new_sinusoid_in_one_step_where_joint_training_does_not() {
 
 #[test]
 fn maml_rl_walks_to_a_new_goal_after_one_policy_gradient_step() {
-    // Seed 0, 40 meta-updates of 10 goals: MAML goes from about −44 to −19 after one step on 20
-    // episodes of a new goal; multi-task training with the same budget to about −31 (it needs
+    // Seed 0, 40 meta-updates of 10 goals: MAML goes from about −44 to −18 after one step on 20
+    // episodes of a new goal; multi-task training with the same budget to about −29 (it needs
     // three steps to reach −19).
     use deeprl_algos::meta::maml_rl::{MamlRlConfig, meta_train_navigation};
     let run = |method| {

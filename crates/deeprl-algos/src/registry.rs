@@ -356,6 +356,9 @@ pub struct TrainRequest {
     /// training and evaluation (recorded in `train.json`; each training episode's draw in
     /// `randomization.csv`).
     pub randomize: Vec<ParameterRange>,
+    /// With `randomize`: append the drawn parameters to every observation, so the policy is told
+    /// its task (a contextual policy, notes §15.2).
+    pub randomize_context: bool,
 }
 
 impl TrainRequest {
@@ -385,6 +388,7 @@ impl TrainRequest {
             init_from: None,
             reinit: Vec::new(),
             randomize: Vec::new(),
+            randomize_context: false,
         }
     }
 
@@ -446,6 +450,9 @@ pub struct TrainInfo {
     /// Domain-randomised parameters, `NAME=LOW:HIGH` (none: the nominal environment).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub randomize: Vec<String>,
+    /// Whether the randomised parameters are appended to the observations.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub randomize_context: bool,
 }
 
 fn default_true() -> bool {
@@ -522,15 +529,18 @@ where
 {
     // The run's own record when resuming: it names the environment to rebuild.
     let resumed_info = request.resume.as_deref().map(TrainInfo::read).transpose()?;
-    let (nominal_env_fn, ranges) = match (&request.resume, &resumed_info) {
-        (Some(dir), Some(info)) => (resume_env_fn(request, info, dir)?, info.ranges()?),
-        _ => (request.env_factory(), request.randomize.clone()),
+    let (nominal_env_fn, ranges, context) = match (&request.resume, &resumed_info) {
+        (Some(dir), Some(info)) => (resume_env_fn(request, info, dir)?, info.ranges()?, info.randomize_context),
+        _ => (request.env_factory(), request.randomize.clone(), request.randomize_context),
     };
+    if context && ranges.is_empty() {
+        return Err(HarnessError::InvalidArgument("--context appends randomised parameters: give --randomize".into()));
+    }
     // Evaluation draws from the same parameter ranges as training; the training episodes' draws
     // are logged, and their visits counted (`--visits`).
-    let env_fn = randomized_env_fn(&nominal_env_fn, &ranges, None);
+    let env_fn = randomized_env_fn(&nominal_env_fn, &ranges, context, None);
     let parameter_log = (!ranges.is_empty()).then(SharedParameterLog::default);
-    let train_env_fn = randomized_env_fn(&nominal_env_fn, &ranges, parameter_log.clone());
+    let train_env_fn = randomized_env_fn(&nominal_env_fn, &ranges, context, parameter_log.clone());
     drop(env_fn()?); // an unknown parameter or a refused value is an error before anything starts
     let visits = if request.record_visits { Some(visit_recorder(&train_env_fn)?) } else { None };
     let agent_env_fn = visits.as_ref().map_or(&train_env_fn, |v| &v.1);
@@ -630,6 +640,7 @@ where
                 custom_env: request.env_fn.is_some(),
                 resume_state: request.resume_state,
                 randomize: request.randomize.iter().map(ToString::to_string).collect(),
+                randomize_context: request.randomize_context,
             };
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
             (run, info, agent, None)
@@ -760,7 +771,8 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
     let env_fn = match (env_fn, &info) {
         (Some(f), _) => f,
         (None, Some(info)) if !info.custom_env => {
-            randomized_env_fn(&registry_env_fn(&info.env_id, &info.options()?), &info.ranges()?, None)
+            let nominal = registry_env_fn(&info.env_id, &info.options()?);
+            randomized_env_fn(&nominal, &info.ranges()?, info.randomize_context, None)
         }
         (None, Some(info)) => {
             return Err(HarnessError::InvalidArgument(format!(
@@ -790,7 +802,8 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
     }
     // On another environment (direct transfer) the spaces must be the run's own.
     if other_env && let Some(info) = info.as_ref().filter(|i| !i.custom_env) {
-        let own = registry_env_fn(&info.env_id, &info.options()?)()?;
+        let nominal = registry_env_fn(&info.env_id, &info.options()?);
+        let own = randomized_env_fn(&nominal, &info.ranges()?, info.randomize_context, None)()?;
         if let Some(why) = transfer::space_mismatch(own.as_ref(), env_fn()?.as_ref()) {
             return Err(HarnessError::InvalidArgument(format!(
                 "{}: {why}; a policy acts on another environment only with the same spaces (to adapt it, \

@@ -93,6 +93,10 @@ pub struct TrainArgs {
     /// env ID` lists an env's parameters. Evaluation draws from the same ranges.
     #[arg(long, value_name = "NAME=LOW:HIGH", conflicts_with = "resume")]
     randomize: Vec<String>,
+    /// With --randomize: append the drawn parameters to every observation, so the policy knows
+    /// its task (a contextual, multi-task policy: e.g. Navigation2D-v0's goal_x and goal_y).
+    #[arg(long, requires = "randomize")]
+    context: bool,
     /// Threads for the neural-network layer.
     #[arg(long, default_value_t = 1)]
     threads: usize,
@@ -228,6 +232,7 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
     request.init_from = args.init_from.clone();
     request.reinit = args.reinit.clone();
     request.randomize = parse_ranges(&args.randomize)?;
+    request.randomize_context = args.context;
     request.broker = broker;
     let outcome = train_request(&request)?;
     let s = &outcome.summary;
@@ -324,12 +329,17 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
     }
     let other_env = if args.env.is_some() || !args.randomize.is_empty() {
         let info = TrainInfo::read(&run_dir_of(&args.run)).ok();
+        let context = info.as_ref().is_some_and(|i| i.randomize_context);
         let (id, options) = match (&args.env, &info) {
             (Some(id), _) => (id.clone(), parse_options(&args.options)?),
             (None, Some(info)) => (info.env_id.clone(), info.options()?),
             (None, None) => bail!("--randomize: {} has no train.json naming its env; give --env", args.run.display()),
         };
-        Some(randomized_env_fn(&registry_env_fn(&id, &options), &parse_ranges(&args.randomize)?, None))
+        let ranges = match (&args.randomize[..], &info) {
+            ([], Some(info)) => info.ranges()?,
+            (specs, _) => parse_ranges(specs)?,
+        };
+        Some(randomized_env_fn(&registry_env_fn(&id, &options), &ranges, context, None))
     } else {
         None
     };

@@ -162,6 +162,30 @@ impl Env for Navigation2D {
         Ok(())
     }
 
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![("goal_x", self.goal.0), ("goal_y", self.goal.1)]
+    }
+
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<()> {
+        // The goal is a task, not a physical constant: any value in the unit square.
+        let slot = match name {
+            "goal_x" => &mut self.goal.0,
+            "goal_y" => &mut self.goal.1,
+            _ => {
+                return Err(CoreError::InvalidArgument(format!(
+                    "Navigation2D-v0 has no parameter `{name}` (it has: goal_x, goal_y)"
+                )));
+            }
+        };
+        if !(value.is_finite() && (-0.5..=0.5).contains(&value)) {
+            return Err(CoreError::InvalidArgument(format!(
+                "Navigation2D-v0: {name} = {value} is outside [-0.5, 0.5]"
+            )));
+        }
+        *slot = value;
+        Ok(())
+    }
+
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
         Some(Box::new(self.clone()))
     }

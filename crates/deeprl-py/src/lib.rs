@@ -230,7 +230,7 @@ fn algorithms() -> Vec<&'static str> {
 #[pyfunction]
 #[pyo3(signature = (algo, env, steps=None, seed=0, overrides=Vec::new(), env_options=None, runs_dir="runs".into(),
     eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None,
-    redis=None, run="deeprl".into(), max_len=16, init_from=None, reinit=Vec::new(), randomize=Vec::new()))]
+    redis=None, run="deeprl".into(), max_len=16, init_from=None, reinit=Vec::new(), randomize=Vec::new(), context=false))]
 #[allow(clippy::too_many_arguments)]
 fn train<'py>(
     py: Python<'py>,
@@ -253,11 +253,13 @@ fn train<'py>(
     init_from: Option<PathBuf>,
     reinit: Vec<String>,
     randomize: Vec<String>,
+    context: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let mut request = TrainRequest::new(algo, env);
     request.init_from = init_from;
     request.reinit = reinit;
     request.randomize = deeprl_algos::registry::transfer::parse_ranges(&randomize).map_err(err)?;
+    request.randomize_context = context;
     if let Some(url) = redis {
         // A learner over Redis (`deeprl learner`): actors join with `actor(...)`.
         request.broker = Some(broker_settings(&url, &run, max_len)?);

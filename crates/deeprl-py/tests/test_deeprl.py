@@ -96,6 +96,9 @@ def test_transfer_from_python_scores_zero_shot_and_randomises_parameters(tmp_pat
     assert tuned["zero_shot_mean"] is not None and len(tuned["transferred"]) == 10, tuned
     with open(f"{tuned['run_dir']}/randomization.csv") as f:
         assert f.readline().strip() == "episode,length"
+    told = deeprl.train("ppo", env="Navigation2D-v0", steps=2000, runs_dir=str(tmp_path), eval_episodes=2,
+                        randomize={"goal_x": (-0.5, 0.5), "goal_y": 0.2}, context=True)
+    assert deeprl.load(told["run_dir"]).predict(np.zeros(4, dtype=np.float32)).shape == (2,)
     with pytest.raises(ValueError, match="no physical parameter `mass`"):
         deeprl.train("ppo", env="CartPole-v1", steps=1000, runs_dir=str(tmp_path), randomize={"mass": 2})
     with pytest.raises(ValueError, match="give \\(low, high\\)"):

@@ -84,7 +84,8 @@ pub fn run(setup: &RobustnessSetup, seeds: u64, episodes: usize, runs_dir: &Path
             seconds[k] += start.elapsed().as_secs_f64();
             for (i, &value) in setup.grid.iter().enumerate() {
                 let fixed = ParameterRange { name: range.name.clone(), low: value, high: value };
-                let env_fn = randomized_env_fn(&registry_env_fn(&setup.env_id, &Default::default()), &[fixed], None);
+                let env_fn =
+                    randomized_env_fn(&registry_env_fn(&setup.env_id, &Default::default()), &[fixed], false, None);
                 let mut loaded = load_agent(&run, CheckpointKind::Final, Some(env_fn.clone()))?;
                 let mut env = env_fn()?;
                 let report = evaluate_agent(env.as_mut(), loaded.agent.as_mut(), episodes, eval_seed(seed))?;

@@ -173,14 +173,21 @@ impl TransferRecord {
 pub const RANDOMIZATION_FILE: &str = "randomization.csv";
 
 /// `env_fn`'s environments with `ranges` resampled every episode (`env_fn` itself without
-/// ranges), each episode's draw appended to `log` when given.
-pub fn randomized_env_fn(env_fn: &EnvFn, ranges: &[ParameterRange], log: Option<SharedParameterLog>) -> EnvFn {
+/// ranges), with the draw appended to each observation when `context` (a contextual policy,
+/// notes §15.2) and to `log` when given.
+pub fn randomized_env_fn(
+    env_fn: &EnvFn,
+    ranges: &[ParameterRange],
+    context: bool,
+    log: Option<SharedParameterLog>,
+) -> EnvFn {
     if ranges.is_empty() {
         return env_fn.clone();
     }
     let (inner, ranges) = (env_fn.clone(), ranges.to_vec());
     std::sync::Arc::new(move || {
         let env = DomainRandomization::new(inner()?, ranges.clone())?;
+        let env = if context { env.with_context()? } else { env };
         Ok(Box::new(match &log {
             Some(log) => env.with_log(log.clone()),
             None => env,

@@ -165,3 +165,31 @@ fn meta_sinusoid_reports_adaptation_curves_and_refuses_bad_settings() {
         assert!(!out.status.success() && stderr(&out).contains(says), "{args:?}: {}", stderr(&out));
     }
 }
+
+#[test]
+fn a_contextual_policy_told_its_goal_solves_every_navigation_task_where_a_blind_one_cannot() {
+    // Notes §15.2: one policy for a family of goals. Seed 0, PPO, 200k steps: −7.9 told the
+    // goal (`--context` appends goal_x, goal_y to the observation) against −38.2 without it.
+    let runs = temp("context");
+    let train = |extra: &[&str]| {
+        let mut args =
+            vec!["train", "ppo", "--env", "Navigation2D-v0", "--steps", "200000", "--quiet", "--eval-every", "0"];
+        args.extend_from_slice(&["--eval-episodes", "40", "--runs-dir", runs.to_str().unwrap()]);
+        args.extend_from_slice(&["--randomize", "goal_x=-0.5:0.5", "--randomize", "goal_y=-0.5:0.5"]);
+        args.extend_from_slice(extra);
+        let out = deeprl(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+        let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary");
+        (PathBuf::from(done["run_dir"].as_str().unwrap()), done["eval_mean_return"].as_f64().unwrap())
+    };
+    let (told, told_score) = train(&["--context"]);
+    let (_, blind_score) = train(&[]);
+    assert!(told_score > -12.0 && blind_score < -25.0, "told {told_score}, blind {blind_score}");
+    // Evaluation rebuilds the context from train.json; a fixed goal scores like the family.
+    assert_eq!(json(&told.join("train.json"))["randomize_context"], true);
+    let fixed = eval(&told, &["--randomize", "goal_x=0.4", "--randomize", "goal_y=-0.3"]);
+    assert!(fixed > -15.0, "a fixed goal: {fixed}");
+    let out = deeprl(&["train", "ppo", "--env", "Navigation2D-v0", "--randomize", "goal_x=0:0.9", "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("outside [-0.5, 0.5]"), "{}", stderr(&out));
+}

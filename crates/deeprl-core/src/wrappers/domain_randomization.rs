@@ -11,6 +11,7 @@ use crate::env::{Action, Env, StepOutcome};
 use crate::error::{CoreError, Result};
 use crate::seeding::{DeepRng, rng_from_seed};
 use crate::snapshot::{SnapshotReader, SnapshotWriter};
+use crate::space::{BoxSpace, Space};
 use crate::wrappers::forward_env;
 
 /// A physical parameter and the interval it is drawn from uniformly (`low == high` fixes it).
@@ -74,6 +75,8 @@ pub struct DomainRandomization<E> {
     rng: DeepRng,
     current: Vec<f64>,
     log: Option<SharedParameterLog>,
+    /// With [`with_context`](Self::with_context): the inner space with the parameters appended.
+    context_space: Option<Space>,
 }
 
 /// Mixed into the reset seed for the wrapper's generator.
@@ -89,7 +92,39 @@ impl<E: Env> DomainRandomization<E> {
             env.set_parameter(&r.name, r.low)?;
             current.push(r.low);
         }
-        Ok(Self { inner: env, ranges, rng: rng_from_seed(SEED_MIX), current, log: None })
+        Ok(Self { inner: env, ranges, rng: rng_from_seed(SEED_MIX), current, log: None, context_space: None })
+    }
+
+    /// Appends the episode's parameters to every observation (notes §15.2: a contextual policy
+    /// that is told its task); errors unless the inner observation space is a flat Box.
+    pub fn with_context(mut self) -> Result<Self> {
+        let Space::Box(b) = self.inner.observation_space() else {
+            return Err(CoreError::InvalidArgument(format!(
+                "{}: the task context is appended to a Box observation, not {}",
+                self.inner.spec().id,
+                self.inner.observation_space()
+            )));
+        };
+        let mut low = b.low.clone();
+        let mut high = b.high.clone();
+        low.extend(self.ranges.iter().map(|r| r.low as f32));
+        high.extend(self.ranges.iter().map(|r| r.high as f32));
+        self.context_space = Some(Space::Box(BoxSpace::new(low, high)));
+        Ok(self)
+    }
+
+    /// Writes the context after the inner observation, when there is one.
+    fn write_context(&self, obs: &mut [f32]) {
+        if self.context_space.is_some() {
+            let start = obs.len() - self.current.len();
+            obs[start..].iter_mut().zip(&self.current).for_each(|(o, &v)| *o = v as f32);
+        }
+    }
+
+    /// The inner environment's part of `obs`.
+    fn inner_part<'a>(&self, obs: &'a mut [f32]) -> &'a mut [f32] {
+        let n = if self.context_space.is_some() { obs.len().saturating_sub(self.current.len()) } else { obs.len() };
+        &mut obs[..n]
     }
 
     /// Also appends every episode's parameters to `log`.
@@ -112,19 +147,17 @@ impl<E: Env> DomainRandomization<E> {
 }
 
 impl<E: Env> Env for DomainRandomization<E> {
-    forward_env!(
-        spec,
-        observation_space,
-        action_space,
-        render,
-        state,
-        set_state,
-        elapsed_steps,
-        last_episode,
-        mdp,
-        tabular_state,
-        parameters
-    );
+    forward_env!(spec, action_space, render, state, elapsed_steps, last_episode, mdp, tabular_state, parameters);
+
+    fn observation_space(&self) -> &Space {
+        self.context_space.as_ref().unwrap_or_else(|| self.inner.observation_space())
+    }
+
+    fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
+        self.inner.set_state(state, self.inner_part(obs))?;
+        self.write_context(obs);
+        Ok(())
+    }
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         if let Some(seed) = seed {
@@ -137,11 +170,15 @@ impl<E: Env> Env for DomainRandomization<E> {
         if let Some(log) = &self.log {
             log.lock().unwrap_or_else(PoisonError::into_inner).push(self.current.clone());
         }
-        self.inner.reset_into(seed, obs)
+        self.inner.reset_into(seed, self.inner_part(obs))?;
+        self.write_context(obs);
+        Ok(())
     }
 
     fn step_into(&mut self, action: &Action, obs: &mut [f32]) -> Result<StepOutcome> {
-        self.inner.step_into(action, obs)
+        let outcome = self.inner.step_into(action, self.inner_part(obs))?;
+        self.write_context(obs);
+        Ok(outcome)
     }
 
     fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
@@ -170,6 +207,7 @@ impl<E: Env> Env for DomainRandomization<E> {
             rng: self.rng.clone(),
             current: self.current.clone(),
             log: self.log.clone(),
+            context_space: self.context_space.clone(),
         }))
     }
 }
@@ -284,6 +322,18 @@ mod tests {
         env.reset_into(None, &mut a).unwrap();
         restored.reset_into(None, &mut b).unwrap();
         assert_eq!(a, b, "same next draw");
+    }
+
+    #[test]
+    fn the_context_option_appends_the_episodes_parameters_to_each_observation() {
+        let mut env = DomainRandomization::new(Spring::new(), range("k=2:4")).unwrap().with_context().unwrap();
+        let Space::Box(b) = env.observation_space().clone() else { panic!("a Box") };
+        assert_eq!((b.low, b.high), (vec![0.0, 0.0, 2.0], vec![100.0, 1e6, 4.0]));
+        let mut obs = [0.0f32; 3];
+        env.reset_into(Some(1), &mut obs).unwrap();
+        assert_eq!(obs[2], obs[0], "the context is the drawn k, which Spring also observes");
+        env.step_into(&Action::Discrete(0), &mut obs).unwrap();
+        assert_eq!((obs[1], obs[2]), (obs[0], obs[0]), "one step adds k; the context stays");
     }
 
     #[test]

@@ -240,6 +240,7 @@ def train(
     init_from: Optional[str] = None,
     reinit: Sequence[str] = (),
     randomize: Optional[Mapping[str, Any]] = None,
+    context: bool = False,
 ) -> dict:
     """Trains `algo` as `deeprl train` does (the zoo preset for the env unless
     `use_zoo=False`, then `config` over it) and returns `{"run_dir", "steps", "episodes",
@@ -258,7 +259,8 @@ def train(
     policy on `env` as it is and fine-tunes from its layers that fit (the result adds
     `"zero_shot_mean"` and `"transferred"`; `reinit` names layers to keep fresh), and
     `randomize={"length": (0.25, 2.5)}` draws physical parameters anew each episode (a number
-    fixes one)."""
+    fixes one); `context=True` appends the drawn values to the observations (a policy told its
+    task, e.g. `env="Navigation2D-v0", randomize={"goal_x": (-0.5, 0.5), "goal_y": (-0.5, 0.5)}`)."""
     factory = _python_env_factory(env)
     env_name = env if factory is None else "python"
     overrides = [f"{k}={_config_text(v)}" for k, v in (config or {}).items()]
@@ -266,7 +268,7 @@ def train(
     ranges = [_range_text(k, v) for k, v in (randomize or {}).items()]
     return _deeprl.train(
         algo, env_name, steps, seed, overrides, options, runs_dir, eval_every, eval_episodes, checkpoint_every,
-        use_zoo, progress, factory, redis, run, max_len, init_from, list(reinit), ranges,
+        use_zoo, progress, factory, redis, run, max_len, init_from, list(reinit), ranges, context,
     )
 
 

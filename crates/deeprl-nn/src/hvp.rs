@@ -444,7 +444,7 @@ mod tests {
             net.weighted_grad_hvp(&params, &x, &y, &[2.0, 0.0, -1.0], 3, Some(&[1.0, 0.0]), &mut g, &mut hv).unwrap();
         assert!((loss - 0.25 / 3.0).abs() < 1e-12, "{loss}");
         assert!((f64::from(hv[0]) + 14.0 / 3.0).abs() < 1e-5 && (f64::from(hv[1]) + 2.0 / 3.0).abs() < 1e-6, "{hv:?}");
-        let gw = 2.0 / 3.0 * (2.0 * -0.5 * 1.0 - 0.5 * 3.0 * -1.0);
+        let gw = 2.0 / 3.0 * (-1.0 + 1.5); // Σ w r x = 2·(−0.5)·1 + (−1)·(−0.5)·3
         assert!((f64::from(g[0]) - gw).abs() < 1e-6, "{g:?}");
     }
 

@@ -110,6 +110,9 @@ impl AlgoConfig for MamlRlConfig {
     }
 }
 
+/// One step of an episode: observation, action, reward.
+type Transition = ([f32; 2], [f32; 2], f64);
+
 /// A batch of episodes on one goal, as the surrogate's regression data.
 struct Batch {
     obs: Vec<f32>,
@@ -128,8 +131,8 @@ fn sample(net: &HvpMlp, params: &[f32], config: &MamlRlConfig, goal: (f64, f64),
     for (env, o) in envs.iter_mut().zip(obs.chunks_mut(2)) {
         env.reset_into(None, o)?;
     }
-    // Per episode: (observation, action, reward) for each step taken.
-    let mut steps: Vec<Vec<([f32; 2], [f32; 2], f64)>> = vec![Vec::with_capacity(horizon); n];
+    // Per episode, each step taken.
+    let mut steps: Vec<Vec<Transition>> = vec![Vec::with_capacity(horizon); n];
     let mut alive = vec![true; n];
     let mut mean = vec![0.0f32; 2 * n];
     for _ in 0..horizon {

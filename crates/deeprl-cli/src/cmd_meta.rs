@@ -52,70 +52,24 @@ pub struct MetaArgs {
 pub fn meta(args: &MetaArgs) -> Result<ExitCode> {
     // SAFETY: called at the start of the command, before this process starts any thread.
     unsafe { deeprl_nn::set_num_threads(args.threads) }.context("--threads")?;
-    if args.family == "navigation" {
-        return navigation(args);
+    match args.family.as_str() {
+        "sinusoid" => sinusoid(args),
+        "navigation" => navigation(args),
+        other => bail!("unknown task family `{other}`: the families are: sinusoid, navigation"),
     }
-    if args.family != "sinusoid" {
-        bail!("unknown task family `{}`: the families are: sinusoid, navigation", args.family);
+}
+
+/// The methods `--method` names among `known` (`all`: every one of them).
+fn methods(arg: &str, known: &[MetaMethod]) -> Result<Vec<MetaMethod>> {
+    let names: Vec<String> =
+        known.iter().map(|m| serde_json::to_string(m).unwrap_or_default().replace('"', "")).collect();
+    if arg == "all" {
+        return Ok(known.to_vec());
     }
-    let mut config: MamlConfig = load_config(None, args.config.as_deref(), &args.sets)?;
-    if let Some(n) = args.iterations {
-        config.iterations = n;
+    match known.iter().zip(&names).find(|(_, n)| n.as_str() == arg) {
+        Some((m, _)) => Ok(vec![*m]),
+        None => bail!("--method {arg}: {} or all", names.join(", ")),
     }
-    let methods = match args.method.as_str() {
-        "all" => vec![MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Reptile, MetaMethod::Pretrained],
-        one => vec![
-            serde_json::from_value(serde_json::Value::String(one.into()))
-                .map_err(|_| anyhow::anyhow!("--method {one}: maml, first_order, reptile, pretrained or all"))?,
-        ],
-    };
-    let mut outcomes: Vec<(MetaMethod, MetaOutcome)> = Vec::new();
-    for method in methods {
-        let run = MamlConfig { method, ..config.clone() };
-        let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(run.iterations as u64) };
-        bar.set_style(
-            ProgressStyle::with_template("{msg:>12} [{bar:30}] {pos}/{len} meta-updates, {elapsed} ({eta} left)")?
-                .progress_chars("=> "),
-        );
-        bar.set_message(format!("{method:?}"));
-        let outcome = meta_train(&run, &SinusoidTasks, args.seed, &mut |i, loss| {
-            bar.set_position(i as u64);
-            bar.set_message(format!("loss {loss:.3}"));
-        })?;
-        bar.finish_and_clear();
-        let c = &outcome.curve;
-        let one = c.mse.get(1).copied().unwrap_or(f64::NAN);
-        let ci = c.ci95.get(1).copied().unwrap_or(f64::NAN);
-        println!(
-            "{method:?}: MSE before adaptation {:.3}, after 1 step {one:.3} ± {ci:.3}, after {} steps {:.3} ({:.1} s, {} tasks, K = {})",
-            c.mse[0], run.eval_steps, c.mse[run.eval_steps], outcome.seconds, run.eval_tasks, run.shots
-        );
-        outcomes.push((method, outcome));
-    }
-    if let Some(path) = &args.plot {
-        // A curve that diverges (an initialisation tuned for one step can blow up after several)
-        // is cut where it leaves twice the error of no adaptation, so the others stay readable.
-        let ceiling = 2.0 * outcomes.iter().map(|(_, o)| o.curve.mse[0]).fold(0.0, f64::max);
-        let series: Vec<(String, Vec<(f64, f64)>)> = outcomes
-            .iter()
-            .map(|(m, o)| {
-                let line =
-                    o.curve.mse.iter().enumerate().map(|(s, &v)| (s as f64, if v <= ceiling { v } else { f64::NAN }));
-                (format!("{m:?}"), line.collect())
-            })
-            .collect();
-        let title = format!("{}-shot sinusoid regression: test MSE while adapting", config.shots);
-        plot_lines(&series, &title, ("gradient steps on the K points", "mean squared error"), path)?;
-        println!("wrote {}", path.display());
-    }
-    if let Some(path) = &args.json {
-        let value: Vec<_> = outcomes
-            .iter()
-            .map(|(m, o)| serde_json::json!({"method": m, "config": MamlConfig { method: *m, ..config.clone() }, "outcome": o}))
-            .collect();
-        write_json_atomic(path, &value)?;
-    }
-    Ok(ExitCode::SUCCESS)
 }
 
 fn progress_bar(quiet: bool, len: usize, name: String) -> Result<ProgressBar> {
@@ -128,23 +82,75 @@ fn progress_bar(quiet: bool, len: usize, name: String) -> Result<ProgressBar> {
     Ok(bar)
 }
 
+/// Writes `--plot` (each method's curve against adaptation steps) and `--json` (each method's
+/// config and outcome).
+fn write_outputs(
+    args: &MetaArgs,
+    curves: &[(MetaMethod, Vec<f64>)],
+    labels: (&str, (&str, &str)),
+    records: Vec<serde_json::Value>,
+) -> Result<()> {
+    if let Some(path) = &args.plot {
+        let series: Vec<(String, Vec<(f64, f64)>)> = curves
+            .iter()
+            .map(|(m, c)| (format!("{m:?}"), c.iter().enumerate().map(|(s, &v)| (s as f64, v)).collect()))
+            .collect();
+        plot_lines(&series, labels.0, labels.1, path)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.json {
+        write_json_atomic(path, &records)?;
+    }
+    Ok(())
+}
+
+/// `deeprl meta sinusoid`: MAML and its relatives on the sinusoid regression tasks.
+fn sinusoid(args: &MetaArgs) -> Result<ExitCode> {
+    let mut config: MamlConfig = load_config(None, args.config.as_deref(), &args.sets)?;
+    if let Some(n) = args.iterations {
+        config.iterations = n;
+    }
+    let known = [MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Reptile, MetaMethod::Pretrained];
+    let (mut curves, mut records) = (Vec::new(), Vec::new());
+    for method in methods(&args.method, &known)? {
+        let run = MamlConfig { method, ..config.clone() };
+        let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"))?;
+        let outcome: MetaOutcome = meta_train(&run, &SinusoidTasks, args.seed, &mut |i, loss| {
+            bar.set_position(i as u64);
+            bar.set_message(format!("loss {loss:.3}"));
+        })?;
+        bar.finish_and_clear();
+        let c = &outcome.curve;
+        let one = c.mse.get(1).copied().unwrap_or(f64::NAN);
+        let ci = c.ci95.get(1).copied().unwrap_or(f64::NAN);
+        println!(
+            "{method:?}: MSE before adaptation {:.3}, after 1 step {one:.3} ± {ci:.3}, after {} steps {:.3} ({:.1} s, {} tasks, K = {})",
+            c.mse[0], run.eval_steps, c.mse[run.eval_steps], outcome.seconds, run.eval_tasks, run.shots
+        );
+        curves.push((method, c.mse.clone()));
+        records.push(serde_json::json!({"method": method, "config": run, "outcome": outcome}));
+    }
+    // A curve that diverges (an initialisation tuned for one step can blow up after several)
+    // is cut where it leaves twice the error of no adaptation, so the others stay readable.
+    let ceiling = 2.0 * curves.iter().map(|(_, c)| c[0]).fold(0.0, f64::max);
+    for (_, c) in &mut curves {
+        c.iter_mut().filter(|v| !(**v <= ceiling)).for_each(|v| *v = f64::NAN);
+    }
+    let title = format!("{}-shot sinusoid regression: test MSE while adapting", config.shots);
+    write_outputs(args, &curves, (&title, ("gradient steps on the K points", "mean squared error")), records)?;
+    Ok(ExitCode::SUCCESS)
+}
+
 /// `deeprl meta navigation`: MAML-RL on the 2-D navigation goals.
 fn navigation(args: &MetaArgs) -> Result<ExitCode> {
-    use deeprl_algos::meta::maml_rl::{MamlRlConfig, MetaRlOutcome, meta_train_navigation};
+    use deeprl_algos::meta::maml_rl::{MamlRlConfig, meta_train_navigation};
     let mut config: MamlRlConfig = load_config(None, args.config.as_deref(), &args.sets)?;
     if let Some(n) = args.iterations {
         config.iterations = n;
     }
-    let methods = match args.method.as_str() {
-        "all" => vec![MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Pretrained],
-        "reptile" => bail!("--method reptile: for navigation, maml, first_order, pretrained or all"),
-        one => vec![
-            serde_json::from_value(serde_json::Value::String(one.into()))
-                .map_err(|_| anyhow::anyhow!("--method {one}: maml, first_order, pretrained or all"))?,
-        ],
-    };
-    let mut outcomes: Vec<(MetaMethod, MetaRlOutcome)> = Vec::new();
-    for method in methods {
+    let known = [MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Pretrained];
+    let (mut curves, mut records) = (Vec::new(), Vec::new());
+    for method in methods(&args.method, &known)? {
         let run = MamlRlConfig { method, ..config.clone() };
         let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"))?;
         let outcome = meta_train_navigation(&run, args.seed, &mut |i, ret| {
@@ -163,27 +169,10 @@ fn navigation(args: &MetaArgs) -> Result<ExitCode> {
             outcome.seconds,
             run.eval_tasks
         );
-        outcomes.push((method, outcome));
+        curves.push((method, r.clone()));
+        records.push(serde_json::json!({"method": method, "config": run, "outcome": outcome}));
     }
-    if let Some(path) = &args.plot {
-        let series: Vec<(String, Vec<(f64, f64)>)> = outcomes
-            .iter()
-            .map(|(m, o)| (format!("{m:?}"), o.curve.returns.iter().enumerate().map(|(s, &v)| (s as f64, v)).collect()))
-            .collect();
-        plot_lines(
-            &series,
-            "2-D navigation: return while adapting to a new goal",
-            ("policy-gradient steps", "return"),
-            path,
-        )?;
-        println!("wrote {}", path.display());
-    }
-    if let Some(path) = &args.json {
-        let value: Vec<_> = outcomes
-            .iter()
-            .map(|(m, o)| serde_json::json!({"method": m, "config": MamlRlConfig { method: *m, ..config.clone() }, "outcome": o}))
-            .collect();
-        write_json_atomic(path, &value)?;
-    }
+    let labels = ("2-D navigation: return while adapting to a new goal", ("policy-gradient steps", "return"));
+    write_outputs(args, &curves, labels, records)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -134,7 +134,7 @@ fn sinusoid(args: &MetaArgs) -> Result<ExitCode> {
     // is cut where it leaves twice the error of no adaptation, so the others stay readable.
     let ceiling = 2.0 * curves.iter().map(|(_, c)| c[0]).fold(0.0, f64::max);
     for (_, c) in &mut curves {
-        c.iter_mut().filter(|v| !(**v <= ceiling)).for_each(|v| *v = f64::NAN);
+        c.iter_mut().filter(|v| v.is_nan() || **v > ceiling).for_each(|v| *v = f64::NAN);
     }
     let title = format!("{}-shot sinusoid regression: test MSE while adapting", config.shots);
     write_outputs(args, &curves, (&title, ("gradient steps on the K points", "mean squared error")), records)?;

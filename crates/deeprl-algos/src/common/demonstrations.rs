@@ -354,6 +354,24 @@ impl Demonstrations {
         Ok(data)
     }
 
+    /// Every file of a comma-separated list, each checked as [`load_for_spaces`](Self::load_for_spaces)
+    /// does, pooled in order into one dataset: several experts' demonstrations distilled into one
+    /// student (notes §15.2, policy distillation).
+    pub fn load_list_for_spaces(
+        paths: &str,
+        env_id: &str,
+        observation_space: &Space,
+        action_space: &Space,
+    ) -> Result<Self> {
+        let mut files = paths.split(',').map(str::trim).filter(|p| !p.is_empty());
+        let first = files.next().ok_or_else(|| HarnessError::InvalidArgument("no demonstrations file named".into()))?;
+        let mut data = Self::load_for_spaces(Path::new(first), env_id, observation_space, action_space)?;
+        for path in files {
+            data.extend(&Self::load_for_spaces(Path::new(path), env_id, observation_space, action_space)?)?;
+        }
+        Ok(data)
+    }
+
     /// [`load`](Self::load), then [`check_spaces`](Self::check_spaces); also rejects an empty
     /// dataset. The error names the file and each mismatch.
     pub fn load_for_spaces(path: &Path, env_id: &str, observation_space: &Space, action_space: &Space) -> Result<Self> {

@@ -97,7 +97,8 @@ pub struct BcConfig {
     pub max_grad_norm: f64,
     /// Adam's L2 penalty.
     pub weight_decay: f64,
-    /// Demonstrations file that [`Agent::learn`] trains on (empty: set one with [`Bc::set_dataset`]).
+    /// Demonstrations file that [`Agent::learn`] trains on (empty: set one with [`Bc::set_dataset`]);
+    /// a comma-separated list pools several experts' files (policy distillation, notes §15.2).
     pub dataset: String,
     /// `"mlp"` (the current observation) or `"gru"` (the episode so far; not with `mixture`).
     pub policy: BcPolicy,
@@ -310,7 +311,8 @@ impl Bc {
         let mut agent = Self::new(config, env.observation_space(), env.action_space(), seed)?;
         agent.env_id = env.spec().id.clone();
         if !path.is_empty() {
-            agent.set_dataset(Demonstrations::load_for_env(Path::new(&path), env)?)?;
+            let spaces = (env.observation_space(), env.action_space());
+            agent.set_dataset(Demonstrations::load_list_for_spaces(&path, &env.spec().id, spaces.0, spaces.1)?)?;
         }
         Ok(agent)
     }
@@ -721,9 +723,8 @@ impl Agent for Bc {
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
         // A checkpoint keeps the file's name, not its contents: a resumed run reads it again.
         if self.dataset.is_none() && !self.config.dataset.is_empty() {
-            let path = Path::new(&self.config.dataset);
-            let data =
-                Demonstrations::load_for_spaces(path, &self.env_id, &self.observation_space, &self.action_space)?;
+            let (paths, spaces) = (&self.config.dataset, (&self.observation_space, &self.action_space));
+            let data = Demonstrations::load_list_for_spaces(paths, &self.env_id, spaces.0, spaces.1)?;
             self.set_dataset(data)?;
         }
         let data = self.dataset.take().ok_or_else(|| {

@@ -193,3 +193,48 @@ fn a_contextual_policy_told_its_goal_solves_every_navigation_task_where_a_blind_
     let out = deeprl(&["train", "ppo", "--env", "Navigation2D-v0", "--randomize", "goal_x=0:0.9", "--quiet"]);
     assert!(!out.status.success() && stderr(&out).contains("outside [-0.5, 0.5]"), "{}", stderr(&out));
 }
+
+#[test]
+fn two_experts_distil_into_one_student_that_keeps_nine_tenths_of_each() {
+    // Notes §15.2 (policy distillation): a PPO expert on the nominal pole (it drops a pole of
+    // length 2 within 18 steps) and one trained on length 2 only; BC on both experts' pooled
+    // demonstrations (`dataset = "a,b"`). Seed 0, 20 evaluation episodes: the student scores
+    // 493.6 and 489.6 against the experts' 500 and 500.
+    let runs = temp("distil");
+    let nominal = train(&runs, &["--steps", "100000"]);
+    let long = train(&runs, &["--steps", "150000", "--randomize", "length=2"]);
+    let demos: Vec<String> = [(&nominal, "a"), (&long, "b")]
+        .iter()
+        .map(|(run, name)| {
+            let out = runs.join(format!("{name}.safetensors"));
+            let rec = deeprl(&["record", run.to_str().unwrap(), "--episodes", "10", "--out", out.to_str().unwrap()]);
+            assert!(rec.status.success(), "{}", stderr(&rec));
+            out.display().to_string()
+        })
+        .collect();
+    let dataset = format!("dataset={}", demos.join(","));
+    let mut args = vec!["train", "bc", "--env", "CartPole-v1", "--set", &dataset, "--steps", "20000", "--quiet"];
+    args.extend_from_slice(&["--eval-every", "0", "--runs-dir", runs.to_str().unwrap()]);
+    let out = deeprl(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+    let student = PathBuf::from(serde_json::from_str::<serde_json::Value>(&line).unwrap()["run_dir"].as_str().unwrap());
+    for (expert, length) in [(&nominal, "length=0.5"), (&long, "length=2")] {
+        let (e, s) = (eval(expert, &["--randomize", length]), eval(&student, &["--randomize", length]));
+        assert!(s >= 0.9 * e, "{length}: student {s}, expert {e}");
+    }
+    assert!(eval(&nominal, &["--randomize", "length=2"]) < 100.0, "the nominal expert alone fails the long pole");
+    let missing = format!("dataset={},{}", demos[0], runs.join("missing.safetensors").display());
+    let out = deeprl(&[
+        "train",
+        "bc",
+        "--env",
+        "CartPole-v1",
+        "--set",
+        &missing,
+        "--quiet",
+        "--runs-dir",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success() && stderr(&out).contains("missing.safetensors"), "{}", stderr(&out));
+}

@@ -54,6 +54,8 @@ pub struct ActorCritic {
     probs: Vec<f32>,
     /// Workspaces and buffers of the imitation term (empty until [`ActorCritic::enable_bc`]).
     bc: BcScratch,
+    /// Gradient ranges `(net, start, end)` held at zero: frozen layers ([`ActorCritic::freeze`]).
+    frozen: Vec<(usize, usize, usize)>,
 }
 
 /// Scratch of the imitation term's forward and backward passes through the policy, separate
@@ -135,6 +137,7 @@ impl ActorCritic {
             d_trunk: [vec![0.0; rows * trunk_width], vec![0.0; rows * trunk_width]],
             probs: vec![0.0; head.out_dim()],
             bc: BcScratch::default(),
+            frozen: Vec::new(),
         })
     }
 
@@ -207,6 +210,7 @@ impl ActorCritic {
         for (g, extra) in self.log_std_grad.iter_mut().zip(&bc.d_log_std) {
             *g += extra;
         }
+        self.zero_frozen();
         Ok(nll)
     }
 
@@ -279,7 +283,56 @@ impl ActorCritic {
             self.nets[0].backward(&mut pi_ws[0], d_head, &mut pi_g[0], None).map_err(nn)?;
             self.nets[1].backward(&mut vf_ws[0], d_value, &mut vf_g[0], None).map_err(nn)?;
         }
+        self.zero_frozen();
         Ok(())
+    }
+
+    /// Freezes the layers `names` (`pi.0`, `vf.1`, `trunk.0`, ... as the checkpoint names them,
+    /// or a whole network `pi`): their gradients are zeroed after every backward pass, so Adam
+    /// (whose moments then stay 0) never moves them — fine-tuning only the rest (notes §15.1).
+    /// Errors list the layers there are.
+    pub fn freeze(&mut self, names: &[String]) -> Result<()> {
+        let prefixes = self.prefixes();
+        let mut ranges = Vec::new();
+        for name in names {
+            let (net, layer) = match name.split_once('.') {
+                Some((net, layer)) => (net, Some(layer)),
+                None => (name.as_str(), None),
+            };
+            let k = prefixes.iter().position(|p| *p == net);
+            let found = k.and_then(|k| {
+                let layers = self.nets[k].layers();
+                match layer {
+                    None => Some(vec![(k, 0, self.nets[k].num_params())]),
+                    Some(l) => {
+                        l.parse::<usize>().ok().and_then(|i| layers.get(i)).map(|l| vec![(k, l.weight_offset, l.end())])
+                    }
+                }
+            });
+            match found {
+                Some(r) => ranges.extend(r),
+                None => {
+                    let all: Vec<String> = prefixes
+                        .iter()
+                        .zip(&self.nets)
+                        .flat_map(|(p, n)| (0..n.layers().len()).map(move |i| format!("{p}.{i}")))
+                        .collect();
+                    return Err(HarnessError::Config(format!(
+                        "frozen_layers: no layer `{name}` (the layers: {}; or a whole network: {})",
+                        all.join(", "),
+                        prefixes.join(", ")
+                    )));
+                }
+            }
+        }
+        self.frozen = ranges;
+        Ok(())
+    }
+
+    fn zero_frozen(&mut self) {
+        for &(k, start, end) in &self.frozen {
+            self.grads[k][start..end].fill(0.0);
+        }
     }
 
     /// Forward, loss gradients and backward on one minibatch (`obs [B × obs_dim]`, B at most

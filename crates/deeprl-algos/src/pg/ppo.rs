@@ -153,7 +153,8 @@ impl Ppo {
             log_std_init: config.log_std_init,
             shared: config.shared_trunk,
         };
-        let net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, config.batch_size)?;
+        let mut net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, config.batch_size)?;
+        net.freeze(&config.frozen_layers)?;
         let adam = AdamConfig { lr: config.learning_rate, eps: config.adam_eps, ..AdamConfig::default() };
         let optimizers = net
             .param_sizes()

@@ -62,6 +62,9 @@ pub struct PpoConfig {
     pub vf_coef: f64,
     /// Global gradient-norm clip.
     pub max_grad_norm: f64,
+    /// Layers that training leaves as they are (`["pi.0", "vf.0"]`, or a whole network `"pi"`):
+    /// fine-tuning only the rest of a transferred policy (`--init-from`, notes §15.1).
+    pub frozen_layers: Vec<String>,
     /// Stop an update's epochs once the approximate KL exceeds 1.5 × this; 0 disables.
     pub target_kl: f64,
     /// `"clip"` (eq. 58) or `"kl_penalty"` (§8.4.1, dual gradient descent on the penalty).
@@ -145,6 +148,7 @@ impl Default for PpoConfig {
             ent_coef: 0.0,
             vf_coef: 0.5,
             max_grad_norm: 0.5,
+            frozen_layers: Vec::new(),
             target_kl: 0.0,
             objective: PpoObjective::Clip,
             kl_target: 0.01,

@@ -91,6 +91,27 @@ fn transfer_across_spaces_keeps_the_fitting_layers_and_refusals_say_why() {
         record["weights"]["fresh"].as_array().unwrap().iter().map(|f| f[0].as_str().unwrap()).collect();
     assert_eq!(fresh, ["pi.0.weight", "pi.2.bias", "pi.2.weight", "vf.0.weight"]);
     assert!(record["zero_shot"].is_null() && record["zero_shot_skipped"].as_str().unwrap().contains("Acrobot-v1"));
+    // Frozen layers come over and stay as they came; the others train.
+    let frozen_runs = runs.join("frozen");
+    let mut args = vec!["train", "ppo", "--env", "Acrobot-v1", "--steps", "4000", "--quiet", "--eval-every", "0"];
+    args.extend_from_slice(&["--eval-episodes", "1", "--init-from", from, "--runs-dir", frozen_runs.to_str().unwrap()]);
+    args.extend_from_slice(&["--set", r#"frozen_layers=["pi.1", "vf"]"#]);
+    let out = deeprl(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let tuned = std::fs::read_dir(&frozen_runs).unwrap().next().unwrap().unwrap().path();
+    let weights = |dir: PathBuf| deeprl_nn::read_checkpoint_tensors(&dir).expect("a checkpoint").1;
+    let (before, after) = (weights(source.join("checkpoints/final")), weights(tuned.join("checkpoints/final")));
+    let same = |name: &str| {
+        let values = |t: &deeprl_nn::candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        values(&before[name]) == values(&after[name])
+    };
+    assert!(
+        same("pi.1.weight") && same("pi.1.bias") && same("vf.1.weight") && same("vf.2.bias"),
+        "frozen layers moved"
+    );
+    assert!(!same("pi.0.bias"), "an unfrozen layer trains");
+    let out = deeprl(&["train", "ppo", "--env", "CartPole-v1", "--set", r#"frozen_layers=["pi.7"]"#, "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("the layers: pi.0, pi.1, pi.2"), "{}", stderr(&out));
     // Another algorithm's run, an unknown layer and an unknown parameter change nothing on disk.
     let before = std::fs::read_dir(&runs).unwrap().count();
     for (bad, says) in [

@@ -508,5 +508,9 @@ pub fn zoo(args: &ZooArgs) -> Result<ExitCode> {
         deeprl_algos::planning::PLANNER_PRESETS.iter().map(|p| format!("{} on {}", p.planner, p.env_id)).collect();
     println!("planners (deeprl plan PLANNER --env ID): {}", deeprl_algos::planning::PLANNERS.join(", "));
     println!("{:<12} presets: {}", "", presets.join(", "));
+    println!(
+        "meta-learners (deeprl meta FAMILY --method M): maml, first_order, reptile, pretrained on sinusoid; \
+         maml, first_order, pretrained on navigation (Navigation2D-v0 goals)"
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -183,4 +183,9 @@ fn zoo_lists_reinforce_with_its_cartpole_preset() {
     let reinforce =
         list.as_array().and_then(|a| a.iter().find(|e| e["algo"] == "reinforce")).expect("reinforce listed");
     assert!(reinforce["presets"].as_array().is_some_and(|p| p.iter().any(|e| e == "CartPole-v1")));
+    // The table also names the methods with commands of their own.
+    let text = stdout(&deeprl(&["zoo"]));
+    for line in ["tabular methods", "planners", "meta-learners (deeprl meta FAMILY"] {
+        assert!(text.contains(line), "{line} missing from:\n{text}");
+    }
 }

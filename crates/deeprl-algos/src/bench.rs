@@ -29,6 +29,7 @@ use crate::registry::{TrainRequest, train_request};
 /// The benchmark suites, in the order `all` runs them.
 pub const SUITES: &[&str] = &["envs", "pg", "value", "model-based", "distributed", "exploration", "mujoco"];
 
+pub mod meta;
 pub mod robustness;
 
 /// Environments in the vector of a throughput row's multi-threaded figure.

@@ -12,7 +12,9 @@ use deeprl_algos::bench::{BenchOptions, BenchResult, markdown_table, run_job, su
 #[derive(Args)]
 pub struct BenchArgs {
     /// Suite: envs, pg, value, model-based, distributed, exploration, mujoco or all; or
-    /// robustness (domain randomisation against nominal training, a table and a plot).
+    /// robustness (domain randomisation against nominal training, a table and a plot), or meta
+    /// (MAML, first-order MAML and multi-task training on Navigation2D-v0 goals over seeds;
+    /// --steps sets the meta-updates, --eval-episodes the evaluation goals).
     suite: String,
     /// Run only the rows whose name (`algo/Env-v0` or `steps/Env-v0`) contains this text.
     #[arg(long, value_name = "TEXT")]
@@ -45,7 +47,7 @@ pub struct BenchArgs {
     /// Exit non-zero when a row misses its target.
     #[arg(long)]
     strict: bool,
-    /// robustness: where to write the plot (default: robustness.png in --runs-dir).
+    /// robustness, meta: where to write the plot (default: robustness.png or meta.png in --runs-dir).
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
 }
@@ -59,6 +61,9 @@ pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
     }
     if args.suite == "robustness" {
         return robustness(args);
+    }
+    if args.suite == "meta" {
+        return meta(args);
     }
     let mut jobs = suite(&args.suite)?;
     let skipped_long = jobs.iter().filter(|j| j.long && !args.long).count();
@@ -131,6 +136,38 @@ fn robustness(args: &BenchArgs) -> Result<ExitCode> {
     println!("wrote {}", plot.display());
     if let Some(path) = &args.json {
         deeprl_algos::harness::run_dir::write_json_atomic(path, &report)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `deeprl bench meta`: the meta-RL methods on Navigation2D-v0 goals over seeds.
+fn meta(args: &BenchArgs) -> Result<ExitCode> {
+    use deeprl_algos::bench::meta;
+    use deeprl_algos::meta::maml::MetaMethod;
+    use deeprl_algos::meta::maml_rl::MamlRlConfig;
+    let mut config = MamlRlConfig::default();
+    if let Some(steps) = args.steps {
+        config.iterations = usize::try_from(steps).context("--steps")?;
+    }
+    config.eval_tasks = args.eval_episodes;
+    let methods = [MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Pretrained];
+    eprintln!(
+        "meta: Navigation2D-v0, {} meta-updates of {} goals, {} evaluation goals, {} seeds, {} threads",
+        config.iterations, config.meta_batch, config.eval_tasks, args.seeds, args.threads
+    );
+    let rows = meta::run(&config, &methods, args.seeds.max(1), &mut |method, seed, returns, seconds| {
+        let shown: Vec<String> = returns.iter().map(|r| format!("{r:.1}")).collect();
+        eprintln!("    {method:?} seed {seed}: {} ({seconds:.1} s)", shown.join(" → "));
+    })?;
+    println!("{}", meta::markdown(&rows, config.eval_steps));
+    let plot = args.plot.clone().unwrap_or_else(|| args.runs_dir.join("meta.png"));
+    if let Some(dir) = plot.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+    }
+    meta::plot(&rows, &plot)?;
+    println!("wrote {}", plot.display());
+    if let Some(path) = &args.json {
+        deeprl_algos::harness::run_dir::write_json_atomic(path, &rows)?;
     }
     Ok(ExitCode::SUCCESS)
 }

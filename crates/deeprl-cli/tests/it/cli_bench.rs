@@ -72,3 +72,32 @@ fn a_filter_matching_nothing_is_an_error() {
     assert!(!out.status.success());
     assert!(text(&out.stderr).contains("no row of suite `pg` matches"), "{}", text(&out.stderr));
 }
+
+#[test]
+fn the_meta_suite_tables_every_method_over_seeds_with_a_plot() {
+    let dir = temp("meta");
+    let (json, plot) = (dir.join("meta.json"), dir.join("meta.png"));
+    let out = deeprl(&[
+        "bench",
+        "meta",
+        "--seeds",
+        "2",
+        "--steps",
+        "2",
+        "--eval-episodes",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let table = text(&out.stdout);
+    for row in ["| Maml (2 seeds) |", "| FirstOrder (2 seeds) |", "| Pretrained (2 seeds) |"] {
+        assert!(table.contains(row), "{row} missing:\n{table}");
+    }
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(rows.as_array().map(Vec::len), Some(3));
+    assert_eq!(rows[0]["returns"].as_array().map(Vec::len), Some(2), "one curve per seed");
+    assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
+}

@@ -1,0 +1,97 @@
+//! `deeprl bench meta`: the meta-RL methods on the same task family over seeds (notes §18):
+//! returns on fresh Navigation2D-v0 goals before and after adaptation, and wall time.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::harness::Result;
+use crate::harness::plot::plot_lines;
+use crate::meta::maml::MetaMethod;
+use crate::meta::maml_rl::{MamlRlConfig, meta_train_navigation};
+
+/// One method's results over the seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct MetaBenchRow {
+    /// The method.
+    pub method: MetaMethod,
+    /// `returns[seed][s]`: the mean return on the evaluation goals after `s` adaptation steps.
+    pub returns: Vec<Vec<f64>>,
+    /// Meta-training seconds per seed.
+    pub seconds: Vec<f64>,
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (m, (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt())
+}
+
+impl MetaBenchRow {
+    /// Mean and population sd over seeds of the return after `steps` adaptation steps.
+    pub fn after(&self, steps: usize) -> (f64, f64) {
+        mean_sd(&self.returns.iter().filter_map(|r| r.get(steps).copied()).collect::<Vec<_>>())
+    }
+}
+
+/// Hears each finished `(method, seed, returns after 0, 1, … steps, seconds)`.
+pub type OnSeed<'a> = dyn FnMut(MetaMethod, u64, &[f64], f64) + 'a;
+
+/// Meta-trains every method of `methods` with `config` for `seeds` seeds (0, 1, …); `on_seed`
+/// hears each finished `(method, seed, returns, seconds)`.
+pub fn run(
+    config: &MamlRlConfig,
+    methods: &[MetaMethod],
+    seeds: u64,
+    on_seed: &mut OnSeed<'_>,
+) -> Result<Vec<MetaBenchRow>> {
+    let mut rows = Vec::new();
+    for &method in methods {
+        let run = MamlRlConfig { method, ..config.clone() };
+        let mut row = MetaBenchRow { method, returns: Vec::new(), seconds: Vec::new() };
+        for seed in 0..seeds {
+            let outcome = meta_train_navigation(&run, seed, &mut |_, _| {})?;
+            on_seed(method, seed, &outcome.curve.returns, outcome.seconds);
+            row.returns.push(outcome.curve.returns);
+            row.seconds.push(outcome.seconds);
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// The markdown table: returns before, after one and after the last adaptation step (mean ± sd
+/// over seeds), and meta-training time per seed.
+pub fn markdown(rows: &[MetaBenchRow], eval_steps: usize) -> String {
+    let mut out = format!(
+        "| method | before adaptation | after 1 step | after {eval_steps} steps | meta-training per seed |\n|---|---|---|---|---|\n"
+    );
+    for row in rows {
+        let cell = |(m, sd): (f64, f64)| format!("{m:.1} ± {sd:.1}");
+        let (secs, _) = mean_sd(&row.seconds);
+        out.push_str(&format!(
+            "| {:?} ({} seeds) | {} | {} | {} | {secs:.1} s |\n",
+            row.method,
+            row.returns.len(),
+            cell(row.after(0)),
+            cell(row.after(1)),
+            cell(row.after(eval_steps))
+        ));
+    }
+    out
+}
+
+/// Each method's mean return against adaptation steps, as a PNG.
+pub fn plot(rows: &[MetaBenchRow], out: &Path) -> Result<()> {
+    let steps = rows.iter().flat_map(|r| r.returns.iter().map(Vec::len)).max().unwrap_or(0);
+    let series: Vec<(String, Vec<(f64, f64)>)> = rows
+        .iter()
+        .map(|r| (format!("{:?}", r.method), (0..steps).map(|s| (s as f64, r.after(s).0)).collect()))
+        .collect();
+    plot_lines(
+        &series,
+        "Navigation2D-v0: mean return on new goals while adapting",
+        ("policy-gradient steps", "return"),
+        out,
+    )
+}

@@ -54,10 +54,12 @@ use crate::value::dqn::{Dqn, DqnConfig};
 use crate::value::naf::{Naf, NafConfig};
 
 pub mod transfer;
+mod visits;
 use deeprl_core::wrappers::{ParameterRange, SharedParameterLog};
 use transfer::{
     TransferPlan, TransferRecord, TransferSource, initialise_from, parse_ranges, randomized_env_fn, write_parameter_log,
 };
+use visits::{visit_recorder, write_visitation};
 
 /// Step budget when neither the request nor the config gives one.
 pub const DEFAULT_TOTAL_STEPS: u64 = 100_000;
@@ -476,6 +478,13 @@ impl TrainInfo {
     pub fn ranges(&self) -> Result<Vec<ParameterRange>> {
         parse_ranges(&self.randomize)
     }
+
+    /// The run's own environments as evaluation makes them: the registry's env with the recorded
+    /// options, ranges and context (not for a custom env).
+    pub fn env_fn(&self) -> Result<EnvFn> {
+        let nominal = registry_env_fn(&self.env_id, &self.options()?);
+        Ok(randomized_env_fn(&nominal, &self.ranges()?, self.randomize_context, None))
+    }
 }
 
 /// The environment options a learner publishes for its remote actors: the run's, on resume.
@@ -695,38 +704,6 @@ fn resume_env_fn(request: &TrainRequest, info: &TrainInfo, dir: &Path) -> Result
     }
 }
 
-/// Cells of the visitation map along each axis.
-const VISIT_CELLS: usize = 64;
-
-/// A shared visit grid over observation coordinates 0 and 1 of `env_fn`'s environments, and a
-/// factory whose environments record into it.
-fn visit_recorder(env_fn: &EnvFn) -> Result<(deeprl_core::wrappers::SharedVisits, EnvFn)> {
-    use deeprl_core::wrappers::{RecordVisits, VisitGrid};
-    let space = env_fn()?.observation_space().clone();
-    let grid = VisitGrid::for_space(&space, (0, 1), VISIT_CELLS, VISIT_CELLS)
-        .map_err(|e| HarnessError::InvalidArgument(format!("--visits: {e}")))?;
-    let grid = std::sync::Arc::new(std::sync::Mutex::new(grid));
-    let (inner, shared) = (env_fn.clone(), grid.clone());
-    let recording: EnvFn =
-        std::sync::Arc::new(move || Ok(Box::new(RecordVisits::new(inner()?, shared.clone())) as Box<dyn Env>));
-    Ok((grid, recording))
-}
-
-/// Writes `visitation.png` (the heatmap) and `visitation.json` (bounds and counts) into `dir`.
-fn write_visitation(grid: &deeprl_core::wrappers::VisitGrid, title: &str, dir: &Path) -> Result<()> {
-    crate::harness::plot::plot_visitation(grid, title, &dir.join("visitation.png"))?;
-    let json = serde_json::json!({
-        "axes": [grid.axes.0, grid.axes.1],
-        "bounds": grid.bounds,
-        "width": grid.width,
-        "height": grid.height,
-        "total": grid.total(),
-        "covered_cells": grid.covered(),
-        "counts": grid.counts,
-    });
-    write_json_atomic(&dir.join("visitation.json"), &json)
-}
-
 /// A copy of a config through its TOML form (configs need not be `Clone`).
 fn config_clone<C: AlgoConfig>(config: &C) -> Result<C> {
     let table = toml::Table::try_from(config)
@@ -770,10 +747,7 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
     let other_env = env_fn.is_some();
     let env_fn = match (env_fn, &info) {
         (Some(f), _) => f,
-        (None, Some(info)) if !info.custom_env => {
-            let nominal = registry_env_fn(&info.env_id, &info.options()?);
-            randomized_env_fn(&nominal, &info.ranges()?, info.randomize_context, None)
-        }
+        (None, Some(info)) if !info.custom_env => info.env_fn()?,
         (None, Some(info)) => {
             return Err(HarnessError::InvalidArgument(format!(
                 "the run used a custom environment `{}`; load it from code with an environment factory",
@@ -802,8 +776,7 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
     }
     // On another environment (direct transfer) the spaces must be the run's own.
     if other_env && let Some(info) = info.as_ref().filter(|i| !i.custom_env) {
-        let nominal = registry_env_fn(&info.env_id, &info.options()?);
-        let own = randomized_env_fn(&nominal, &info.ranges()?, info.randomize_context, None)()?;
+        let own = info.env_fn()?()?;
         if let Some(why) = transfer::space_mismatch(own.as_ref(), env_fn()?.as_ref()) {
             return Err(HarnessError::InvalidArgument(format!(
                 "{}: {why}; a policy acts on another environment only with the same spaces (to adapt it, \

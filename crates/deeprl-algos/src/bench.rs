@@ -246,7 +246,12 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             train("naf", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
             train("cem_q", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
         ],
-        "model-based" => vec![train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0))],
+        "model-based" => vec![
+            train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0)),
+            // MBPO against SAC (its defaults) at the same number of real steps.
+            train("mbpo", "Pendulum-v1", Some(5_000), None, returns(-200.0)),
+            train("sac", "Pendulum-v1", Some(5_000), None, Target::default()),
+        ],
         "distributed" => {
             let frames = 300_000;
             let impala =

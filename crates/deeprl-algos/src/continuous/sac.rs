@@ -133,10 +133,15 @@ pub struct Sac {
 impl Sac {
     /// A SAC agent for `env` (a bounded `Box` action space), seeded by `seed`.
     pub fn new(config: SacConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
+        Self::named("sac", config, env, seed)
+    }
+
+    /// [`Sac::new`] for a learner built on SAC (MBPO): its checkpoints and errors say `algo`.
+    pub(crate) fn named(algo: &'static str, config: SacConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let config_toml = config_to_toml(&config)?;
         let seeds = SeedSequence::new(seed);
-        let core = OffPolicyCore::new("sac", env, &seeds, &config.settings())?.with_bonus(
+        let core = OffPolicyCore::new(algo, env, &seeds, &config.settings())?.with_bonus(
             &config.bonus_settings(),
             config.intrinsic_anneal_steps,
             &seeds,
@@ -292,6 +297,19 @@ impl Sac {
         let mut agent = Self::new(config, env, seed)?;
         let weights = agent.weight_set()?;
         let meta = crate::common::checkpoint::load_weights(dir, &weights, "sac")?;
+        agent.restore_weights(&weights, &meta, dir)?;
+        Ok(agent)
+    }
+
+    /// Restores the networks, optimisers, temperature and counters from a loaded checkpoint
+    /// (`weights` laid out by [`weight_set`](Self::weight_set); `dir` names it in errors).
+    pub(crate) fn restore_weights(
+        &mut self,
+        weights: &WeightSet,
+        meta: &deeprl_nn::CheckpointMeta,
+        dir: &Path,
+    ) -> Result<()> {
+        let agent = self;
         let extra = &meta.extra;
         weights.load_net("actor", &mut agent.actor)?;
         let steps: Vec<u64> = crate::common::checkpoint::extra_field(extra, "adam_steps")?;
@@ -317,12 +335,34 @@ impl Sac {
             }
             weights.load_adam("sde_log_std", &mut sde.adam, step_of(4))?;
         }
-        agent.core.restore(&meta)?;
-        agent.core.load_bonus_weights(&weights, &meta)?;
-        Ok(agent)
+        agent.core.restore(meta)?;
+        agent.core.load_bonus_weights(weights, meta)
     }
 
-    fn weight_set(&self) -> Result<WeightSet> {
+    /// The policy network (a tanh-Gaussian head: means, then log standard deviations).
+    pub(crate) fn actor(&self) -> &FastMlp {
+        &self.actor
+    }
+
+    /// The shared off-policy state.
+    pub(crate) fn off_policy_core(&self) -> &OffPolicyCore {
+        &self.core
+    }
+
+    /// The checkpoint metadata of the networks' optimisers (`adam_steps`).
+    pub(crate) fn checkpoint_own(&self) -> serde_json::Map<String, serde_json::Value> {
+        let adam_steps = vec![
+            self.actor_adam.steps(),
+            self.critic_adams[0].steps(),
+            self.critic_adams[1].steps(),
+            self.alpha_adam.steps(),
+            self.sde.as_ref().map_or(0, |sde| sde.adam.steps()),
+        ];
+        serde_json::Map::from_iter([("adam_steps".to_string(), adam_steps.into())])
+    }
+
+    /// The tensors of a checkpoint: networks, targets, optimisers, temperature (and gSDE, bonus).
+    pub(crate) fn weight_set(&self) -> Result<WeightSet> {
         let mut w = WeightSet::new().net("actor", &self.actor)?.adam("actor", &self.actor_adam)?;
         for i in 0..2 {
             w = w
@@ -403,14 +443,33 @@ impl OffPolicyAgent for Sac {
         }
     }
 
-    fn on_training_round(&mut self) {
+    fn on_training_round(&mut self) -> Result<()> {
         // SB3 draws a new exploration matrix at the start of each rollout.
         self.resample_explore |= self.config.sde_sample_freq < 0;
+        Ok(())
     }
 
-    /// One SAC gradient step: temperature, critics, actor, then (every
-    /// `target_update_interval`) the target critics.
+    /// One SAC gradient step on a minibatch of the replay buffer (and the demonstrations).
     fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()> {
+        let mut clock = Stopwatch::start();
+        let b = self.config.batch_size;
+        // The last `n_demo` rows come from the demonstrations (notes §17.4).
+        let n_demo =
+            if self.demos.is_some() { crate::off_policy::collect::demo_rows(b, self.config.demo_ratio) } else { 0 };
+        self.core.sample(b - n_demo)?;
+        if let Some(d) = self.demos.as_mut() {
+            d.append_sample(n_demo, &mut self.core.update_rng, &mut self.core.batch)?;
+        }
+        clock.lap(&mut self.core.phases, Phase::Sample);
+        self.update_on_batch(n_demo, losses)
+    }
+}
+
+impl Sac {
+    /// The SAC update on the minibatch in `core.batch` (`batch_size` rows, the last `n_demo`
+    /// of them demonstrations): temperature, critics, actor, then (every
+    /// `target_update_interval`) the target critics. MBPO calls it on model rollouts.
+    pub(crate) fn update_on_batch(&mut self, n_demo: usize, losses: &mut LossMeans) -> Result<()> {
         let Self {
             config,
             core,
@@ -428,20 +487,18 @@ impl OffPolicyAgent for Sac {
             critic_target_ws,
             target_entropy,
             sde,
-            demos,
             ..
         } = self;
         let (b, od, ad) = (config.batch_size, core.obs_dim, core.act_dim);
         let last_hidden = config.actor_hidden.len().saturating_sub(1);
         let mut clock = Stopwatch::start();
-        // The last `n_demo` rows come from the demonstrations (notes §17.4).
-        let n_demo = if demos.is_some() { crate::off_policy::collect::demo_rows(b, config.demo_ratio) } else { 0 };
-        core.sample(b - n_demo)?;
         let OffPolicyCore { batch, update_rng, phases, step, n_updates, .. } = core;
-        if let Some(d) = demos.as_mut() {
-            d.append_sample(n_demo, update_rng, batch)?;
+        if batch.len() != b {
+            return Err(HarnessError::InvalidArgument(format!(
+                "sac update: a minibatch of {} rows, batch_size is {b}",
+                batch.len()
+            )));
         }
-        clock.lap(phases, Phase::Sample);
 
         // a ~ π(·|s), reparameterised, with log π(a|s) (gSDE: one fresh W for the whole step).
         critic::forward(actor, &batch.obs, b, actor_ws, "actor")?;
@@ -613,16 +670,7 @@ impl Agent for Sac {
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        let adam_steps = vec![
-            self.actor_adam.steps(),
-            self.critic_adams[0].steps(),
-            self.critic_adams[1].steps(),
-            self.alpha_adam.steps(),
-            self.sde.as_ref().map_or(0, |sde| sde.adam.steps()),
-        ];
-        let mut own = serde_json::Map::new();
-        own.insert("adam_steps".into(), adam_steps.into());
-        self.core.save(dir, &self.weight_set()?, &self.config_toml, own)
+        self.core.save(dir, &self.weight_set()?, &self.config_toml, self.checkpoint_own())
     }
 
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {

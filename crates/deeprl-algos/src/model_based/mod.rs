@@ -1,11 +1,12 @@
 //! Model-based RL with learned models (notes §10–11).
 //!
-//! - [`ensemble`]: a probabilistic ensemble of dynamics-and-reward networks (§10.3) and the
-//!   particle model that puts it behind the planners' [`DynamicsModel`](crate::planning::DynamicsModel);
+//! - [`particles`]: the particle model that puts the learned probabilistic ensemble
+//!   ([`crate::nets::ensemble`], §10.3) behind the planners' [`DynamicsModel`](crate::planning::DynamicsModel);
 //! - [`pets`]: PETS, MPC with the cross-entropy method through the learned ensemble (§10.2–10.3).
 
-pub mod ensemble;
+pub mod particles;
 pub mod pets;
 
-pub use ensemble::{EnsembleSettings, FitReport, ModelData, ParticleModel, ProbabilisticEnsemble};
+pub use crate::nets::ensemble::{EnsembleSettings, FitReport, ModelData, ProbabilisticEnsemble};
+pub use particles::ParticleModel;
 pub use pets::{Pets, PetsConfig};

@@ -27,12 +27,13 @@ use deeprl_nn::Activation;
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use super::ensemble::{EnsembleSettings, ModelData, ParticleModel, ProbabilisticEnsemble};
+use super::particles::ParticleModel;
 use crate::common::EnvFn;
 use crate::common::checkpoint::{RngState, WeightSet};
 use crate::common::checkpoint::{load_single_env, save_single_env};
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
+use crate::nets::ensemble::{EnsembleSettings, ModelData, ProbabilisticEnsemble};
 use crate::off_policy::collect::LossMeans;
 use crate::planning::{Cem, CemOptions, Mpc};
 

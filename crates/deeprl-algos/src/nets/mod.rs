@@ -9,6 +9,8 @@
 //!   critic, Polyak averaging, twin critics side by side);
 //! - [`qnet`]: [`QNetwork`], `Q(s, ·)` for discrete actions (MLP or CNN, optional dueling
 //!   head), and [`q_loss`], the TD targets and losses on it (DQN, soft Q, FQI, Ape-X);
+//! - [`ensemble`]: [`ProbabilisticEnsemble`](ensemble::ProbabilisticEnsemble), the learned
+//!   dynamics-and-reward model with uncertainty (notes §10.3) of PETS and MBPO;
 //! - [`recurrent_q`]: [`RecurrentQNet`], a GRU and an MLP head `Q(h_t, ·)` on candle (R2D2);
 //! - [`bonus`]: exploration bonuses (random network distillation, SimHash counts) and the
 //!   intrinsic return and value function they give an on-policy learner (notes §17.2);
@@ -23,6 +25,7 @@ pub mod actor_critic;
 pub mod actor_critic_loss;
 pub mod bonus;
 pub mod critic;
+pub mod ensemble;
 pub mod natural_gradient;
 pub mod policy;
 pub mod q_loss;

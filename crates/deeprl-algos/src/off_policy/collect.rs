@@ -299,15 +299,7 @@ impl DemoBuffer {
             return Ok(());
         }
         self.buffer.sample_into(rows, rng, &mut self.batch)?;
-        let d = &self.batch;
-        batch.obs.extend_from_slice(&d.obs);
-        batch.actions.extend_from_slice(&d.actions);
-        batch.rewards.extend_from_slice(&d.rewards);
-        batch.next_obs.extend_from_slice(&d.next_obs);
-        batch.terminated.extend_from_slice(&d.terminated);
-        batch.truncated.extend_from_slice(&d.truncated);
-        batch.weights.extend_from_slice(&d.weights);
-        batch.indices.extend_from_slice(&d.indices);
+        batch.extend_from(&self.batch);
         Ok(())
     }
 }

@@ -429,8 +429,11 @@ pub(crate) trait OffPolicyAgent: Agent + Sized {
     /// Called after each environment step, with whether it ended the episode.
     fn after_env_step(&mut self, _episode_ended: bool) {}
 
-    /// Called at the start of each training round, before its gradient steps.
-    fn on_training_round(&mut self) {}
+    /// Called at the start of each training round, before its gradient steps (MBPO refits its
+    /// model and branches rollouts here).
+    fn on_training_round(&mut self) -> Result<()> {
+        Ok(())
+    }
 
     /// One gradient step; adds its losses to `losses`.
     fn gradient_step(&mut self, losses: &mut LossMeans) -> Result<()>;
@@ -460,7 +463,7 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
         agent.after_env_step(ended);
         let core = agent.core();
         if n > 0 && step > core.learning_starts && core.buffer.len() >= core.batch_size {
-            agent.on_training_round();
+            agent.on_training_round()?;
             let started = Instant::now();
             // The sums live in the core between rounds, so a checkpoint keeps the unlogged ones.
             let mut losses = std::mem::take(&mut agent.core().losses);

@@ -20,6 +20,7 @@ mod harness;
 mod imitation;
 mod imitation_ppo;
 mod layering;
+mod mbpo;
 mod meta;
 mod mujoco_learning;
 mod naf;

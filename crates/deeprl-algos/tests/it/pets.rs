@@ -10,10 +10,8 @@ use std::time::Instant;
 use common::{check_rejects_discrete_actions, one_thread, quiet};
 use deeprl_algos::harness::Agent;
 use deeprl_algos::harness::evaluate::evaluate_agent;
-use deeprl_algos::model_based::ensemble::{
-    bernoulli_bce_and_grad, bounded_logvar, bounded_variance, gaussian_nll_and_grad,
-};
 use deeprl_algos::model_based::{EnsembleSettings, ModelData, ParticleModel, Pets, PetsConfig, ProbabilisticEnsemble};
+use deeprl_algos::nets::ensemble::{bernoulli_bce_and_grad, bounded_logvar, bounded_variance, gaussian_nll_and_grad};
 use deeprl_algos::planning::DynamicsModel;
 use deeprl_core::seeding::SeedSequence;
 use deeprl_core::{Action, BoxSpace, Space};

@@ -131,6 +131,19 @@ impl Batch {
         self.rewards.is_empty()
     }
 
+    /// Appends the rows of `other` (same widths) after these: a minibatch drawn from two sources.
+    pub fn extend_from(&mut self, other: &Batch) {
+        self.obs.extend_from_slice(&other.obs);
+        self.actions.extend_from_slice(&other.actions);
+        self.rewards.extend_from_slice(&other.rewards);
+        self.next_obs.extend_from_slice(&other.next_obs);
+        self.terminated.extend_from_slice(&other.terminated);
+        self.truncated.extend_from_slice(&other.truncated);
+        self.discounts.extend_from_slice(&other.discounts);
+        self.weights.extend_from_slice(&other.weights);
+        self.indices.extend_from_slice(&other.indices);
+    }
+
     /// Clears every column and reserves room for `batch_size` rows.
     pub(crate) fn reset(&mut self, obs_dim: usize, action_dim: usize, batch_size: usize) {
         self.obs_dim = obs_dim;

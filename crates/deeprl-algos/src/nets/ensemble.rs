@@ -13,17 +13,11 @@
 //! - Diversity (§10.3, "bootstrap ensembles"): each member starts from its own initialisation
 //!   and draws its own mini-batches with replacement.
 //!
-//! [`ParticleModel`] puts the ensemble behind the planners' [`DynamicsModel`] trait: a plan's
-//! state holds `P` particles, particle `p` is propagated by member `p mod K` for the whole
-//! horizon, sampling each next state from that member's Gaussian, and a step's reward is the
-//! particles' mean (§10.3's "sample θ, sample s_{t+1}, average the reward over samples";
-//! PETS's TS∞ trajectory sampling). Each particle also carries the probability that its
-//! episode is still running, multiplied by `1 − p(terminated)` at every step, and earns its
-//! reward weighted by it: the expected return under the model's termination predictions, so
-//! plans that keep a pole up (or a hopper healthy) score higher than plans that end the episode.
+//! The model-based learners use it two ways: PETS plans through it (`model_based::particles`),
+//! MBPO rolls the policy out in it to fill a replay buffer (`continuous::mbpo`).
 
+use deeprl_core::buffers::ReplayBuffer;
 use deeprl_core::seeding::DeepRng;
-use deeprl_core::{CoreError, Space};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig, MlpConfig};
 use rand::RngExt;
@@ -31,7 +25,6 @@ use rand::RngExt;
 use crate::common::checkpoint::WeightSet;
 use crate::harness::{HarnessError, Result};
 use crate::nets::critic;
-use crate::planning::dynamics::{DynamicsModel, Transition};
 
 /// Transitions `(s, a, r, s')` the model learns from, in flat row-major columns.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -50,6 +43,27 @@ impl ModelData {
     /// An empty set of transitions with `obs_dim`-value states and `act_dim`-value actions.
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
         Self { obs_dim, act_dim, ..Self::default() }
+    }
+
+    /// Replaces the transitions with those of a replay buffer (actions as the buffer stores
+    /// them: the off-policy learners' unit box), keeping the allocations.
+    pub fn fill_from_replay(&mut self, buffer: &ReplayBuffer) -> Result<()> {
+        if buffer.obs_dim() != self.obs_dim || buffer.action_dim() != self.act_dim {
+            return Err(HarnessError::InvalidArgument(format!(
+                "model data of {}-value states and {}-value actions from a buffer of {} and {}",
+                self.obs_dim,
+                self.act_dim,
+                buffer.obs_dim(),
+                buffer.action_dim()
+            )));
+        }
+        for column in [&mut self.obs, &mut self.actions, &mut self.rewards, &mut self.next_obs, &mut self.terminated] {
+            column.clear();
+        }
+        for t in (0..buffer.len()).filter_map(|i| buffer.get(i)) {
+            self.push(t.obs, t.action, t.reward, t.next_obs, t.terminated)?;
+        }
+        Ok(())
     }
 
     /// Number of transitions.
@@ -556,6 +570,11 @@ impl ProbabilisticEnsemble {
         Ok(())
     }
 
+    /// Whether the fitted data ever terminated (else the termination head predicts 0).
+    pub fn terminations_seen(&self) -> bool {
+        self.terminations_seen
+    }
+
     /// Tells the ensemble whether its data ever terminated (after loading weights without a fit).
     pub fn set_terminations_seen(&mut self, seen: bool) {
         self.terminations_seen = seen;
@@ -564,172 +583,5 @@ impl ProbabilisticEnsemble {
     /// Adam steps member 0 has taken (all members take the same number).
     pub fn adam_steps(&self) -> u64 {
         self.adams.first().map_or(0, fast::Adam::steps)
-    }
-}
-
-/// Below this probability of still running, a particle counts as ended.
-const MIN_RUNNING: f64 = 1e-3;
-
-/// The ensemble as a planning model over `particles` copies of the state (see the module
-/// docs): the model state is `particles × (obs_dim + 1)` values, each particle's observation
-/// followed by the probability that its episode is still running; the action is that of the env.
-pub struct ParticleModel<'a> {
-    ensemble: &'a mut ProbabilisticEnsemble,
-    action_space: &'a Space,
-    particles: usize,
-    /// Draws the next-state noise; `None` propagates the means.
-    rng: Option<&'a mut DeepRng>,
-    inputs: Vec<f32>,
-    mean: Vec<f32>,
-    std: Vec<f32>,
-    /// N(0, 1) draws for one member's rows.
-    noise: Vec<f32>,
-    /// Predicted termination probabilities of one member's rows.
-    p_done: Vec<f32>,
-    /// Particles of each plan row still likely to be running after the step.
-    alive: Vec<usize>,
-    /// Where row `r` of a member's batch comes from: (plan row, particle).
-    origin: Vec<(usize, usize)>,
-}
-
-impl<'a> ParticleModel<'a> {
-    /// The planning model; `particles` must be a multiple of the ensemble's size.
-    pub fn new(
-        ensemble: &'a mut ProbabilisticEnsemble,
-        action_space: &'a Space,
-        particles: usize,
-        rng: Option<&'a mut DeepRng>,
-    ) -> Result<Self> {
-        if particles == 0 || !particles.is_multiple_of(ensemble.len()) {
-            return Err(HarnessError::InvalidConfig(format!(
-                "particles ({particles}) must be a positive multiple of the ensemble size ({})",
-                ensemble.len()
-            )));
-        }
-        if action_space.flat_dim() != ensemble.act_dim {
-            return Err(HarnessError::InvalidArgument(format!(
-                "the model takes {}-value actions, the action space {action_space} has {}",
-                ensemble.act_dim,
-                action_space.flat_dim()
-            )));
-        }
-        Ok(Self {
-            ensemble,
-            action_space,
-            particles,
-            rng,
-            inputs: Vec::new(),
-            mean: Vec::new(),
-            std: Vec::new(),
-            noise: Vec::new(),
-            p_done: Vec::new(),
-            alive: Vec::new(),
-            origin: Vec::new(),
-        })
-    }
-
-    /// The plan start state of an observation: `particles` copies of it.
-    pub fn start_state(&self, obs: &[f32]) -> Vec<f64> {
-        obs.iter().map(|&v| f64::from(v)).chain([1.0]).collect::<Vec<_>>().repeat(self.particles)
-    }
-}
-
-impl DynamicsModel for ParticleModel<'_> {
-    fn state_dim(&self) -> usize {
-        self.particles * (self.ensemble.obs_dim + 1)
-    }
-
-    fn action_space(&self) -> &Space {
-        self.action_space
-    }
-
-    fn step(&mut self, state: &[f64], action: &[f64], next_state: &mut [f64]) -> deeprl_core::Result<Transition> {
-        let mut t = [Transition::default()];
-        self.step_batch(state, action, next_state, &mut t)?;
-        Ok(t[0])
-    }
-
-    fn step_batch(
-        &mut self,
-        states: &[f64],
-        actions: &[f64],
-        next_states: &mut [f64],
-        transitions: &mut [Transition],
-    ) -> deeprl_core::Result<()> {
-        let (d, m, p) = (self.ensemble.obs_dim, self.ensemble.act_dim, self.particles);
-        let w = d + 1;
-        let n = transitions.len();
-        if states.len() != n * p * w || next_states.len() != n * p * w || actions.len() != n * m {
-            return Err(CoreError::Shape(format!(
-                "particle model step of {n} rows: states {} and next states {} (want {}), actions {} (want {})",
-                states.len(),
-                next_states.len(),
-                n * p * w,
-                actions.len(),
-                n * m
-            )));
-        }
-        let members = self.ensemble.len();
-        let rows = n * p / members;
-        let out_dim = d + 1;
-        self.inputs.resize(rows * (d + m), 0.0);
-        self.mean.resize(rows * out_dim, 0.0);
-        self.std.resize(rows * out_dim, 0.0);
-        self.p_done.resize(rows, 0.0);
-        self.alive.clear();
-        self.alive.resize(n, 0);
-        transitions.iter_mut().for_each(|t| *t = Transition::default());
-        for k in 0..members {
-            // Member k carries particles k, k + K, k + 2K, … of every plan row (TS∞).
-            self.origin.clear();
-            for i in 0..n {
-                for particle in (k..p).step_by(members) {
-                    self.origin.push((i, particle));
-                }
-            }
-            for (r, &(i, particle)) in self.origin.iter().enumerate() {
-                let row = &mut self.inputs[r * (d + m)..(r + 1) * (d + m)];
-                let s = &states[(i * p + particle) * w..(i * p + particle) * w + d];
-                for (dst, &v) in row[..d].iter_mut().zip(s) {
-                    *dst = v as f32;
-                }
-                for (dst, &v) in row[d..].iter_mut().zip(&actions[i * m..(i + 1) * m]) {
-                    *dst = v as f32;
-                }
-            }
-            self.ensemble
-                .predict(k, &self.inputs, rows, &mut self.mean, &mut self.std, &mut self.p_done)
-                .map_err(|e| CoreError::InvalidArgument(format!("dynamics model: {e}")))?;
-            // The sampled change: μ + σ ε, or μ alone when propagating means.
-            self.noise.resize(rows * out_dim, 0.0);
-            match self.rng.as_deref_mut() {
-                Some(rng) => critic::fill_standard_normal(rng, &mut self.noise),
-                None => self.noise.iter_mut().for_each(|e| *e = 0.0),
-            }
-            for (r, &(i, particle)) in self.origin.iter().enumerate() {
-                let base = (i * p + particle) * w;
-                let running = states[base + d];
-                if running < MIN_RUNNING {
-                    // Ended (almost surely): the particle stays where it is and earns nothing.
-                    next_states[base..base + w].copy_from_slice(&states[base..base + w]);
-                    continue;
-                }
-                let span = r * out_dim..(r + 1) * out_dim;
-                let (mu, sd, eps) = (&self.mean[span.clone()], &self.std[span.clone()], &self.noise[span]);
-                let change = |j: usize| f64::from(mu[j] + sd[j] * eps[j]);
-                for j in 0..d {
-                    next_states[base + j] = states[base + j] + change(j);
-                }
-                // E[r · 1{running}]: this step's reward counts if the episode is running before it.
-                transitions[i].reward += running * change(d) / p as f64;
-                let still = running * (1.0 - f64::from(self.p_done[r]));
-                next_states[base + d] = still;
-                self.alive[i] += usize::from(still >= MIN_RUNNING);
-            }
-        }
-        for (t, &alive) in transitions.iter_mut().zip(&self.alive) {
-            t.done = alive == 0;
-        }
-        Ok(())
     }
 }

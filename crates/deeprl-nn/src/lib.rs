@@ -8,7 +8,9 @@
 //! - [`distributions`]: Categorical, DiagGaussian, TanhGaussian, GaussianMixture, Bernoulli;
 //! - [`optim`]: Adam, SGD, RMSprop, LR [`Schedule`]s, gradient clipping, target updates, flattening;
 //! - [`checkpoint`]: safetensors weights plus a `meta.json`, written atomically and validated on load;
-//! - [`hvp`]: an MLP with exact Hessian-vector products of its squared error (second-order MAML).
+//! - [`hvp`]: an MLP with exact Hessian-vector products of its squared error (second-order MAML);
+//! - [`vae`]: variational autoencoders and their conditional form (ELBO, reparameterisation,
+//!   analytic KL; notes §12) on the fused MLPs.
 //!
 //! Every function takes `&Tensor` and returns [`Result`] with [`NnError`].
 //!
@@ -39,6 +41,7 @@ pub mod init;
 pub mod mlp;
 pub mod optim;
 pub mod params;
+pub mod vae;
 
 pub use checkpoint::{
     CheckpointMeta, load_checkpoint, read_checkpoint_meta, read_checkpoint_tensors, save_checkpoint,
@@ -58,6 +61,7 @@ pub use optim::{
     hard_update, polyak_update, unflatten_into,
 };
 pub use params::ParamStore;
+pub use vae::{Decoder, ElboTerms, Vae, VaeConfig};
 
 /// Re-export of candle's core crate, so users need no direct dependency.
 pub use candle_core;

@@ -4,3 +4,4 @@ mod checkpoint;
 mod distributions;
 mod networks;
 mod optim;
+mod vae;

@@ -167,6 +167,21 @@ fn train_with(
     BenchJob { env_id, kind: JobKind::Train { algo, steps, overrides, env_options }, anchor: None, target, long: false }
 }
 
+/// Model-based RL version 0.5 (notes §10.1) as PETS overrides: 1,000 random steps, one fit,
+/// open-loop plans, one deterministic model.
+const LADDER_V05: &[&str] = &[
+    "ensemble_size=1",
+    "particles=1",
+    "sample_next_states=false",
+    "initial_random_steps=1000",
+    "refit=false",
+    "replan_every=25",
+];
+/// Version 1.0: as 0.5 but refitting on the aggregated data (200 random steps, as PETS).
+const LADDER_V10: &[&str] = &["ensemble_size=1", "particles=1", "sample_next_states=false", "replan_every=25"];
+/// Version 1.5: as 1.0 but replanning every step (MPC).
+const LADDER_V15: &[&str] = &["ensemble_size=1", "particles=1", "sample_next_states=false"];
+
 fn returns(min_return: f64) -> Target {
     Target { min_return: Some(min_return), ..Target::default() }
 }
@@ -247,6 +262,12 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             train("cem_q", "Pendulum-v1", Some(15_000), None, returns(-250.0)),
         ],
         "model-based" => vec![
+            // §10.1's ladder on one learned-model code path (one deterministic network unless
+            // PETS): v0.5 fits once on random data and executes plans open loop, v1.0 refits
+            // and replans after each executed plan, v1.5 replans every step (MPC).
+            train_with("pets", "Pendulum-v1", Some(2_000), LADDER_V05.to_vec(), vec![], Target::default()),
+            train_with("pets", "Pendulum-v1", Some(2_000), LADDER_V10.to_vec(), vec![], Target::default()),
+            train_with("pets", "Pendulum-v1", Some(2_000), LADDER_V15.to_vec(), vec![], Target::default()),
             train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0)),
             // MBPO against SAC (its defaults) at the same number of real steps.
             train("mbpo", "Pendulum-v1", Some(5_000), None, returns(-200.0)),

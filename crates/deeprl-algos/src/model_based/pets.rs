@@ -12,6 +12,12 @@
 //! 4. execute only the first action, append the transition to `D` (§10.2.2, MPC);
 //! 5. refit the model every `train_freq` steps (steps 2–4 repeat).
 //!
+//! The same agent walks §10.1's ladder: `refit = false` with `replan_every = horizon` is
+//! version 0.5 (fit once on random data, execute plans open loop), `refit = true` with
+//! `replan_every = horizon` version 1.0 (iterate: plan, execute open loop, aggregate, refit),
+//! `replan_every = 1` version 1.5 (MPC), and with an ensemble and sampled particles it is PETS.
+//! `deeprl bench model-based` runs them side by side.
+//!
 //! The reward and termination are learned with the dynamics (the model predicts `[s' − s, r]`
 //! and the probability that the step ends the episode), so any environment with `Box`
 //! observations and bounded `Box` actions can be used, survival bonuses included (a plan that
@@ -82,6 +88,12 @@ pub struct PetsConfig {
     pub cem_smoothing: f64,
     /// CEM's initial standard deviation, as a fraction of each action's half range.
     pub cem_initial_std: f64,
+    /// Steps between re-plans: 1 is MPC (§10.2.2, version 1.5); `horizon` executes each plan
+    /// open loop (§10.1's versions 0.5 and 1.0).
+    pub replan_every: usize,
+    /// Refit the model every `train_freq` steps on all data so far (version 1.0 onwards);
+    /// false fits once, on the random data only (version 0.5).
+    pub refit: bool,
 }
 
 impl Default for PetsConfig {
@@ -107,6 +119,8 @@ impl Default for PetsConfig {
             cem_iterations: 5,
             cem_smoothing: 0.9,
             cem_initial_std: 0.5,
+            replan_every: 1,
+            refit: true,
         }
     }
 }
@@ -153,6 +167,9 @@ impl AlgoConfig for PetsConfig {
         if self.hidden_sizes.contains(&0) {
             return Err(format!("hidden_sizes must be positive, got {:?}", self.hidden_sizes));
         }
+        if self.replan_every == 0 || self.replan_every > self.horizon {
+            return Err(format!("replan_every must lie in 1..=horizon ({}), got {}", self.horizon, self.replan_every));
+        }
         Ok(())
     }
 }
@@ -182,7 +199,9 @@ impl PetsConfig {
             min_std: 0.0,
             seed,
         };
-        Ok(Mpc::new(Cem::new(action_space, options).map_err(HarnessError::from)?))
+        Ok(Mpc::new(Cem::new(action_space, options).map_err(HarnessError::from)?)
+            .with_replan_every(self.replan_every)
+            .map_err(HarnessError::from)?)
     }
 }
 
@@ -451,7 +470,8 @@ impl Agent for Pets {
                 self.needs_reset = true;
             }
             let warm = self.step >= self.config.initial_random_steps;
-            if warm && (self.fits == 0 || self.since_fit >= self.config.train_freq) {
+            let refit_due = self.config.refit && self.since_fit >= self.config.train_freq;
+            if warm && (self.fits == 0 || refit_due) {
                 let report = self.ensemble.fit(&self.data, self.config.model_epochs, &mut self.fit_rng, self.step)?;
                 self.fits += 1;
                 self.since_fit = 0;

@@ -52,21 +52,51 @@ pub struct Mpc<O> {
     started: bool,
     action: Vec<f64>,
     last_predicted_return: f64,
+    /// Steps between re-optimisations: 1 is MPC; `H` executes each plan open loop to its end
+    /// (notes §10.1's version 1.0), in between the plan is shifted without re-optimising.
+    replan_every: usize,
+    /// Actions taken from the current plan.
+    since_plan: usize,
 }
 
 impl<O: SequenceOptimizer> Mpc<O> {
     /// Wraps `optimizer`.
     pub fn new(optimizer: O) -> Self {
         let m = optimizer.action_dim();
-        Self { optimizer, started: false, action: vec![0.0; m], last_predicted_return: f64::NAN }
+        Self {
+            optimizer,
+            started: false,
+            action: vec![0.0; m],
+            last_predicted_return: f64::NAN,
+            replan_every: 1,
+            since_plan: 0,
+        }
     }
 
-    /// The first action of a fresh plan from `state`.
+    /// Re-optimises only every `steps` actions (1 ≤ steps ≤ the horizon), executing the plan
+    /// open loop in between.
+    pub fn with_replan_every(mut self, steps: usize) -> Result<Self> {
+        if steps == 0 || steps > self.optimizer.horizon() {
+            return Err(CoreError::InvalidArgument(format!(
+                "replan_every must lie in 1..={} (the horizon), got {steps}",
+                self.optimizer.horizon()
+            )));
+        }
+        self.replan_every = steps;
+        Ok(self)
+    }
+
+    /// The first action of a fresh plan from `state` (or, between re-optimisations, the
+    /// current plan's next action).
     pub fn act<M: DynamicsModel + ?Sized>(&mut self, model: &mut M, state: &[f64]) -> Result<&[f64]> {
         if self.started {
             self.optimizer.shift();
         }
-        self.last_predicted_return = self.optimizer.optimize(model, state)?;
+        if !self.started || self.since_plan >= self.replan_every {
+            self.last_predicted_return = self.optimizer.optimize(model, state)?;
+            self.since_plan = 0;
+        }
+        self.since_plan += 1;
         self.started = true;
         let m = self.action.len();
         self.action.copy_from_slice(&self.optimizer.plan()[..m]);
@@ -78,6 +108,7 @@ impl<O: SequenceOptimizer> Mpc<O> {
     pub fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
         out.section("Mpc");
         out.bool(self.started);
+        out.usize(self.since_plan);
         out.f64s(&self.action);
         out.f64(self.last_predicted_return);
         self.optimizer.save_snapshot(out)
@@ -87,6 +118,7 @@ impl<O: SequenceOptimizer> Mpc<O> {
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         input.section("Mpc")?;
         self.started = input.bool()?;
+        self.since_plan = input.usize()?;
         input.f64s_into(&mut self.action, "MPC action")?;
         self.last_predicted_return = input.f64()?;
         self.optimizer.load_snapshot(input)
@@ -94,6 +126,7 @@ impl<O: SequenceOptimizer> Mpc<O> {
 
     pub fn reset(&mut self) {
         self.started = false;
+        self.since_plan = 0;
         self.optimizer.reset();
     }
 

@@ -312,3 +312,31 @@ fn pets_learns_pendulum() {
     // A random policy scores about −1200; the planner with the true model about −150.
     assert!(report.mean >= -300.0, "PETS Pendulum-v1 evaluation {} after {steps} steps", report.mean);
 }
+
+#[test]
+fn ladder_versions_fit_once_or_replan_open_loop() {
+    one_thread();
+    // Version 0.5: one fit on the random data, however long the run.
+    let v05 = PetsConfig { refit: false, replan_every: 8, ..small_config() };
+    let mut agent = Pets::new(v05, pendulum(), 3).unwrap();
+    agent.learn(400, &mut quiet(400)).unwrap();
+    assert_eq!(agent.fits(), 1, "version 0.5 fits once");
+    let err = Pets::new(PetsConfig { replan_every: 9, ..small_config() }, pendulum(), 0).unwrap_err();
+    assert!(err.to_string().contains("replan_every"), "{err}");
+    // Open loop: between re-plans the actions are the plan's, shifted (the model is not
+    // consulted, so a changed model changes nothing until the next re-plan).
+    let mut agent = Pets::new(PetsConfig { replan_every: 8, ..small_config() }, pendulum(), 3).unwrap();
+    agent.learn(300, &mut quiet(300)).unwrap();
+    let obs = [0.6f32, -0.8, 0.3];
+    agent.start_episode();
+    let first: Vec<Action> = (0..8).map(|_| agent.act(&obs, true).unwrap()).collect();
+    agent.start_episode();
+    let again: Vec<Action> = (0..8).map(|_| agent.act(&[-0.6, 0.8, -2.0], true).unwrap()).collect();
+    assert_ne!(first[0], again[0], "a new plan from another state");
+    let mut replanned = Pets::new(PetsConfig { replan_every: 8, ..small_config() }, pendulum(), 3).unwrap();
+    replanned.learn(300, &mut quiet(300)).unwrap();
+    replanned.start_episode();
+    let first_again: Vec<Action> =
+        (0..8).map(|i| replanned.act(if i == 0 { &obs } else { &[-0.6, 0.8, -2.0] }, true).unwrap()).collect();
+    assert_eq!(first, first_again, "steps 2–8 follow the plan made at step 1, whatever the state");
+}

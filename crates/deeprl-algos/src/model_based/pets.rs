@@ -199,9 +199,9 @@ impl PetsConfig {
             min_std: 0.0,
             seed,
         };
-        Ok(Mpc::new(Cem::new(action_space, options).map_err(HarnessError::from)?)
+        Mpc::new(Cem::new(action_space, options).map_err(HarnessError::from)?)
             .with_replan_every(self.replan_every)
-            .map_err(HarnessError::from)?)
+            .map_err(HarnessError::from)
     }
 }
 

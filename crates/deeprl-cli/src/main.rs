@@ -8,6 +8,7 @@ mod cmd_plan;
 mod cmd_record;
 mod cmd_tabular;
 mod cmd_train;
+mod cmd_vae;
 mod gif_writer;
 
 use std::process::ExitCode;
@@ -52,6 +53,9 @@ enum Command {
     Bandit(cmd_bandit::BanditArgs),
     /// Meta-learn an initialisation that adapts in a few gradient steps (MAML, first-order MAML, Reptile).
     Meta(cmd_meta::MetaArgs),
+    /// Train a variational autoencoder of an environment's observations or frames, or a
+    /// conditional VAE of its dynamics (notes §12).
+    Vae(cmd_vae::VaeArgs),
     /// Run a benchmark suite (envs, pg, value, model-based, distributed, mujoco, all) against the Python references.
     Bench(cmd_bench::BenchArgs),
 }
@@ -82,6 +86,7 @@ fn main() -> ExitCode {
         Command::Bandit(args) => cmd_bandit::bandit(&args),
         Command::Bench(args) => cmd_bench::bench(&args),
         Command::Meta(args) => cmd_meta::meta(&args),
+        Command::Vae(args) => cmd_vae::vae(&args),
     };
     match result {
         Ok(code) => code,

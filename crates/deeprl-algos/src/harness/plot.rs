@@ -414,6 +414,78 @@ pub fn plot_lines(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&str
     })
 }
 
+/// Named point clouds `(x, y)` with labelled axes and a legend (data against a generative
+/// model's reconstructions and samples). Non-finite points are left out. Writes `out` (PNG)
+/// atomically; errors without a finite point.
+pub fn plot_scatter(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&str, &str), out: &Path) -> Result<()> {
+    let finite = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let points = || series.iter().flat_map(|(_, s)| s.iter().filter(finite));
+    let (y_lo, y_hi) = y_range(points().map(|p| p.1)).ok_or_else(|| plot_err(out, "no finite points"))?;
+    let (x_lo, x_hi) = y_range(points().map(|p| p.0)).ok_or_else(|| plot_err(out, "no finite points"))?;
+    render_png(out, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 24))
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(72)
+            .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+            .map_err(|e| plot_err(out, e))?;
+        chart
+            .configure_mesh()
+            .x_desc(axes.0)
+            .y_desc(axes.1)
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 18))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        for (i, (name, cloud)) in series.iter().enumerate() {
+            let color = palette(i);
+            chart
+                .draw_series(cloud.iter().filter(finite).map(|&p| Circle::new(p, 2, color.mix(0.6).filled())))
+                .map_err(|e| plot_err(out, e))?
+                .label(name.as_str())
+                .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| plot_err(out, e))?;
+        Ok(())
+    })
+}
+
+/// Rows of grey `size × size` frames (values in `[0, 1]`, `size²` per frame, row-major), each
+/// pixel drawn 4 × 4 with a 1-pixel gap between frames: data above reconstructions above
+/// samples. Writes `out` (PNG) atomically.
+pub fn plot_grey_frames(rows: &[&[f32]], size: usize, out: &Path) -> Result<()> {
+    const SCALE: usize = 4;
+    let cell = size.max(1) + 2;
+    let n = rows.iter().map(|r| r.len() / (size * size).max(1)).max().unwrap_or(0);
+    if n == 0 {
+        return Err(plot_err(out, "no frames"));
+    }
+    let dims = ((n * cell * SCALE) as u32, (rows.len() * cell * SCALE) as u32);
+    render_png_sized(out, dims, |root| {
+        for (row, frames) in rows.iter().enumerate() {
+            for (k, frame) in frames.chunks_exact(size * size).enumerate() {
+                for (i, &v) in frame.iter().enumerate() {
+                    let grey = (v.clamp(0.0, 1.0) * 255.0) as u8;
+                    let (x0, y0) = ((k * cell + 1 + i % size) * SCALE, (row * cell + 1 + i / size) * SCALE);
+                    for d in 0..SCALE * SCALE {
+                        let (x, y) = ((x0 + d % SCALE) as i32, (y0 + d / SCALE) as i32);
+                        root.draw_pixel((x, y), &RGBColor(grey, grey, grey)).map_err(|e| plot_err(out, e))?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    })
+}
+
 /// A state-visitation heatmap (notes §17): the cells of `grid` shaded by `log(1 + visits)`
 /// from dark (never) to yellow (most), the vertical axis drawn downwards as image rows are, so
 /// a maze looks as `render` draws it. Writes `out` (PNG) atomically.

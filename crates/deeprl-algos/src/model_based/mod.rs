@@ -2,8 +2,11 @@
 //!
 //! - [`particles`]: the particle model that puts the learned probabilistic ensemble
 //!   ([`crate::nets::ensemble`], §10.3) behind the planners' [`DynamicsModel`](crate::planning::DynamicsModel);
+//! - [`generative`]: `deeprl vae`, a VAE of an environment's observations or frames, or a
+//!   conditional VAE of its dynamics `p(s'|s, a)` (§12, on [`deeprl_nn::vae`]);
 //! - [`pets`]: PETS, MPC with the cross-entropy method through the learned ensemble (§10.2–10.3).
 
+pub mod generative;
 pub mod particles;
 pub mod pets;
 

@@ -8,6 +8,7 @@ mod cli_plan;
 mod cli_tabular;
 mod cli_train;
 mod cli_transfer;
+mod cli_vae;
 mod common;
 mod distributed;
 mod kill;

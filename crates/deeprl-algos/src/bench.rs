@@ -269,6 +269,8 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             train_with("pets", "Pendulum-v1", Some(2_000), LADDER_V10.to_vec(), vec![], Target::default()),
             train_with("pets", "Pendulum-v1", Some(2_000), LADDER_V15.to_vec(), vec![], Target::default()),
             train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0)),
+            // Version 2.0: the policy learned by backpropagation through the model (§11.2).
+            train("model_backprop", "Pendulum-v1", Some(3_000), None, returns(-300.0)),
             // MBPO against SAC (its defaults) at the same number of real steps.
             train("mbpo", "Pendulum-v1", Some(5_000), None, returns(-200.0)),
             train("sac", "Pendulum-v1", Some(5_000), None, Target::default()),

@@ -2,14 +2,18 @@
 //!
 //! - [`particles`]: the particle model that puts the learned probabilistic ensemble
 //!   ([`crate::nets::ensemble`], §10.3) behind the planners' [`DynamicsModel`](crate::planning::DynamicsModel);
+//! - [`backprop`]: model-based RL version 2.0, a policy trained by backpropagating the return
+//!   through the learned model (§11.2);
 //! - [`generative`]: `deeprl vae`, a VAE of an environment's observations or frames, or a
 //!   conditional VAE of its dynamics `p(s'|s, a)` (§12, on [`deeprl_nn::vae`]);
 //! - [`pets`]: PETS, MPC with the cross-entropy method through the learned ensemble (§10.2–10.3).
 
+pub mod backprop;
 pub mod generative;
 pub mod particles;
 pub mod pets;
 
 pub use crate::nets::ensemble::{EnsembleSettings, FitReport, ModelData, ProbabilisticEnsemble};
+pub use backprop::{ModelBackprop, ModelBackpropConfig};
 pub use particles::ParticleModel;
 pub use pets::{Pets, PetsConfig};

@@ -66,6 +66,11 @@ impl ModelData {
         Ok(())
     }
 
+    /// The state of transition `i` (panics past the end, like indexing).
+    pub fn observation(&self, i: usize) -> &[f32] {
+        &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+
     /// Number of transitions.
     pub fn len(&self) -> usize {
         self.rewards.len()
@@ -170,6 +175,14 @@ impl ModelData {
             .vector(&format!("{prefix}.next_obs"), &vec![0.0; len * d])?
             .vector(&format!("{prefix}.terminated"), &vec![0.0; len])
     }
+}
+
+/// The workspace of one differentiable model step ([`ProbabilisticEnsemble::mean_forward`]).
+pub struct MeanStep {
+    ws: Workspace,
+    x: Vec<f32>,
+    grad_out: Vec<f32>,
+    grads: Vec<f32>,
 }
 
 /// Settings of a [`ProbabilisticEnsemble`].
@@ -529,6 +542,79 @@ impl ProbabilisticEnsemble {
                 sd[j] = bounded_variance(o[out_dim + j], min, max).sqrt() * self.target_std[j];
             }
             *done = if self.terminations_seen { 1.0 / (1.0 + (-o[2 * out_dim]).exp()) } else { 0.0 };
+        }
+        Ok(())
+    }
+
+    /// A workspace for [`mean_forward`](Self::mean_forward) on up to `rows` rows.
+    pub fn mean_workspace(&self, rows: usize) -> Result<MeanStep> {
+        let net = self.members.first().ok_or_else(|| HarnessError::InvalidArgument("an empty ensemble".into()))?;
+        Ok(MeanStep {
+            ws: critic::workspace(net, rows, "model")?,
+            x: Vec::new(),
+            grad_out: Vec::new(),
+            grads: Vec::new(),
+        })
+    }
+
+    /// Member `k`'s mean `[Δs, r]` for `rows` raw inputs `[s, a]` into `mean` (raw units),
+    /// keeping what [`mean_input_gradient`](Self::mean_input_gradient) needs in `step`: the
+    /// differentiable model of backpropagation through a learned model (notes §11.2).
+    pub fn mean_forward(
+        &self,
+        k: usize,
+        inputs: &[f32],
+        rows: usize,
+        step: &mut MeanStep,
+        mean: &mut [f32],
+    ) -> Result<()> {
+        let (in_dim, out_dim) = (self.obs_dim + self.act_dim, self.obs_dim + 1);
+        let net = self.members.get(k).ok_or_else(|| HarnessError::InvalidArgument(format!("no member {k}")))?;
+        if inputs.len() != rows * in_dim || mean.len() != rows * out_dim {
+            return Err(HarnessError::InvalidArgument(format!(
+                "model mean step: {} inputs and {} outputs for {rows} rows of {in_dim} -> {out_dim}",
+                inputs.len(),
+                mean.len()
+            )));
+        }
+        step.x.clear();
+        for row in inputs.chunks_exact(in_dim) {
+            step.x.extend(row.iter().enumerate().map(|(j, &v)| (v - self.input_mean[j]) / self.input_std[j]));
+        }
+        let out = critic::forward(net, &step.x, rows, &mut step.ws, "model")?;
+        for (o, m) in out.chunks_exact(2 * out_dim + 1).zip(mean.chunks_exact_mut(out_dim)) {
+            for j in 0..out_dim {
+                m[j] = o[j] * self.target_std[j] + self.target_mean[j];
+            }
+        }
+        Ok(())
+    }
+
+    /// `∂J/∂[s, a]` (raw units, `rows × (obs_dim + act_dim)`) of the last
+    /// [`mean_forward`](Self::mean_forward) of member `k` in `step`, given `∂J/∂[Δs, r]`.
+    pub fn mean_input_gradient(
+        &self,
+        k: usize,
+        step: &mut MeanStep,
+        grad_mean: &[f32],
+        grad_input: &mut [f32],
+    ) -> Result<()> {
+        let (in_dim, out_dim) = (self.obs_dim + self.act_dim, self.obs_dim + 1);
+        let net = self.members.get(k).ok_or_else(|| HarnessError::InvalidArgument(format!("no member {k}")))?;
+        let rows = grad_mean.len() / out_dim;
+        step.grad_out.clear();
+        for g in grad_mean.chunks_exact(out_dim) {
+            // Through the de-standardisation of the mean; the variance and termination heads get none.
+            step.grad_out.extend(g.iter().zip(&self.target_std).map(|(&g, &s)| g * s));
+            step.grad_out.extend(std::iter::repeat_n(0.0, out_dim + 1));
+        }
+        step.grads.resize(net.num_params(), 0.0);
+        net.backward(&mut step.ws, &step.grad_out, &mut step.grads, Some(&mut grad_input[..rows * in_dim]))
+            .map_err(|e| HarnessError::algorithm("model input gradient", e))?;
+        for row in grad_input.chunks_exact_mut(in_dim) {
+            for (g, &s) in row.iter_mut().zip(&self.input_std) {
+                *g /= s;
+            }
         }
         Ok(())
     }

@@ -7,7 +7,7 @@ use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, Impala, ImpalaConfig,
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
 use crate::imitation::{Bc, BcConfig};
-use crate::model_based::{Pets, PetsConfig};
+use crate::model_based::{ModelBackprop, ModelBackpropConfig, Pets, PetsConfig};
 use crate::pg::a2c::{A2c, A2cConfig};
 use crate::pg::online_ac::{OnlineAc, OnlineAcConfig};
 use crate::pg::ppo::{Ppo, PpoConfig};
@@ -87,6 +87,19 @@ pub(super) static ALGORITHMS: &[AlgoEntry] = &[
         description: "PETS: MPC with CEM through a learned probabilistic ensemble of dynamics models (notes §10.3)",
         train: |req| train_with::<PetsConfig, Pets>(req, "pets", Pets::from_factory, Pets::load_from_factory),
         load: |dir, env| Ok(Box::new(Pets::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "model_backprop",
+        description: "Model-based RL v2.0: a policy trained by backpropagating the return through a learned model (notes §11.2)",
+        train: |req| {
+            train_with::<ModelBackpropConfig, ModelBackprop>(
+                req,
+                "model_backprop",
+                ModelBackprop::from_factory,
+                ModelBackprop::load_from_factory,
+            )
+        },
+        load: |dir, env| Ok(Box::new(ModelBackprop::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "mbpo",

@@ -70,6 +70,12 @@ const CASES: &[Case] = &[
             "ensemble_size=3",
         ],
     ),
+    case(
+        "model_backprop",
+        "Pendulum-v1",
+        500,
+        &["initial_random_steps=200", "train_freq=100", "policy_updates=5", "horizon=5", "batch_size=16"],
+    ),
     case("ppo", "CartPole-v1", 2048, &[]),
     case("ppo", "Pendulum-v1", 2048, &["n_steps=256"]),
     case("ppo", "DeepSea-v0", 4096, &["n_steps=128"]),

@@ -22,6 +22,7 @@ mod imitation_ppo;
 mod layering;
 mod mbpo;
 mod meta;
+mod model_backprop;
 mod mujoco_learning;
 mod naf;
 mod online_ac;

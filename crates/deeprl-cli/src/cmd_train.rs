@@ -459,17 +459,25 @@ pub fn render(args: &RenderArgs) -> Result<ExitCode> {
 /// Arguments of `deeprl plot`.
 #[derive(Args)]
 pub struct PlotArgs {
-    /// Run directories; runs of the same algorithm and env are averaged over seeds.
+    /// Run directories; runs of the same algorithm, env and config are averaged over seeds
+    /// (configs that differ are separate curves, labelled by the keys that differ).
     #[arg(required = true)]
     runs: Vec<PathBuf>,
     /// The PNG to write.
     #[arg(long, default_value = "curves.png", value_name = "FILE")]
     out: PathBuf,
+    /// The metric to plot, e.g. rollout/episode_return (default: evaluation returns when every
+    /// run has two, else the running mean of training returns).
+    #[arg(long, value_name = "KEY")]
+    metric: Option<String>,
 }
 
 /// `deeprl plot`.
 pub fn plot(args: &PlotArgs) -> Result<ExitCode> {
-    plot_runs(&args.runs, &args.out)?;
+    match &args.metric {
+        Some(key) => deeprl_algos::harness::plot::plot_runs_metric(&args.runs, key, &args.out)?,
+        None => plot_runs(&args.runs, &args.out)?,
+    }
     println!("wrote {}", args.out.display());
     Ok(ExitCode::SUCCESS)
 }

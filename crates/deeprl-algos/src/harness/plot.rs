@@ -294,12 +294,30 @@ pub fn plot_runs(run_dirs: &[PathBuf], out: &Path) -> Result<()> {
     plot_runs_metric(run_dirs, key, out)
 }
 
-/// As [`plot_runs`] for a chosen metric key.
+/// A run's resolved config (`config.toml`) without its step budget, or an empty table.
+fn run_config(run: &RunDir) -> toml::Table {
+    let mut table: toml::Table =
+        std::fs::read_to_string(run.config_path()).ok().and_then(|t| t.parse().ok()).unwrap_or_default();
+    table.remove("total_steps");
+    table
+}
+
+/// Keys whose values differ between `configs` (runs of one algorithm on one env), as `k=v`.
+fn differing_keys(configs: &[&toml::Table]) -> Vec<Vec<String>> {
+    let keys: std::collections::BTreeSet<&String> = configs.iter().flat_map(|c| c.keys()).collect();
+    let differing: Vec<&String> =
+        keys.into_iter().filter(|k| configs.iter().any(|c| c.get(*k) != configs[0].get(*k))).collect();
+    configs.iter().map(|c| differing.iter().filter_map(|k| c.get(*k).map(|v| format!("{k}={v}"))).collect()).collect()
+}
+
+/// As [`plot_runs`] for a chosen metric key. Runs of one algorithm and env with different
+/// configs are separate curves, labelled by the keys where their configs differ.
 pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<()> {
-    let mut groups: BTreeMap<(String, String), Vec<Curve>> = BTreeMap::new();
+    let mut by_config: BTreeMap<(String, String, String), (toml::Table, Vec<Curve>)> = BTreeMap::new();
     for dir in run_dirs {
         let run = RunDir::open(dir)?;
         let info = run.info()?;
+        let config = run_config(&run);
         let rows = read_metrics(&run.metrics_path())?;
         let mut curve: Vec<(f64, f64)> =
             series(&rows, key).into_iter().filter(|p| p.1.is_finite()).map(|(x, y)| (x as f64, y)).collect();
@@ -307,7 +325,22 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
             return Err(plot_err(out, format!("{} has no `{key}` values", dir.display())));
         }
         curve.sort_by(|a, b| a.0.total_cmp(&b.0));
-        groups.entry((info.algo, info.env_id)).or_default().push(curve);
+        let entry =
+            by_config.entry((info.algo, info.env_id, config.to_string())).or_insert_with(|| (config, Vec::new()));
+        entry.1.push(curve);
+    }
+    // Label each config group by what sets it apart from the others of its algorithm and env.
+    let mut groups: BTreeMap<(String, String), Vec<Curve>> = BTreeMap::new();
+    let pairs: std::collections::BTreeSet<(String, String)> =
+        by_config.keys().map(|(a, e, _)| (a.clone(), e.clone())).collect();
+    for (algo, env) in pairs {
+        let members: Vec<&(toml::Table, Vec<Curve>)> =
+            by_config.iter().filter(|((a, e, _), _)| *a == algo && *e == env).map(|(_, v)| v).collect();
+        let labels = differing_keys(&members.iter().map(|(c, _)| c).collect::<Vec<_>>());
+        for ((_, curves), label) in members.iter().zip(labels) {
+            let name = if label.is_empty() { algo.clone() } else { format!("{algo} [{}]", label.join(", ")) };
+            groups.insert((name, env.clone()), curves.clone());
+        }
     }
     let aggregates: Vec<((String, String), usize, AggregateCurve)> = groups
         .into_iter()
@@ -316,7 +349,10 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
     let (y_lo, y_hi) = y_range(aggregates.iter().flat_map(|(_, _, a)| a.min.iter().chain(&a.max).copied()))
         .ok_or_else(|| plot_err(out, format!("no finite `{key}` values")))?;
     let x_hi = aggregates.iter().flat_map(|(_, _, a)| a.steps.iter().copied()).fold(1.0, f64::max);
-    render_png(out, |root| {
+    // Wide enough for the longest legend label (config differences can be long).
+    let longest = aggregates.iter().map(|((a, e), _, _)| a.len() + e.len() + 16).max().unwrap_or(0);
+    let width = PLOT_SIZE.0.max(8 * longest as u32 + 320);
+    render_png_sized(out, (width, PLOT_SIZE.1), |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(format!("{key}: mean over seeds, min-max shaded"), ("sans-serif", 26))
             .margin(16)
@@ -357,7 +393,7 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
             .position(SeriesLabelPosition::LowerRight)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
-            .label_font(("sans-serif", 15))
+            .label_font(("sans-serif", 13))
             .draw()
             .map_err(|e| plot_err(out, e))?;
         Ok(())

@@ -567,3 +567,22 @@ pub fn plot_visitation(grid: &deeprl_core::wrappers::VisitGrid, title: &str, out
         Ok(())
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::differing_keys;
+
+    #[test]
+    fn config_groups_are_labelled_by_the_keys_that_differ() {
+        let parse = |s: &str| -> toml::Table { s.parse().unwrap() };
+        let (a, b, c) =
+            (parse("lr = 1.0\nrefit = true"), parse("lr = 1.0\nrefit = false"), parse("lr = 2.0\nrefit = true"));
+        let labels = differing_keys(&[&a, &b, &c]);
+        assert_eq!(
+            labels,
+            vec![vec!["lr=1.0", "refit=true"], vec!["lr=1.0", "refit=false"], vec!["lr=2.0", "refit=true"]]
+        );
+        // One config alone (or identical ones): no label.
+        assert_eq!(differing_keys(&[&a, &a]), vec![Vec::<String>::new(), Vec::new()]);
+    }
+}

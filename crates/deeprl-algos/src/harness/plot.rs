@@ -405,57 +405,46 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
 /// steps). A series stops at its first non-finite point. Writes `out` (PNG) atomically; errors
 /// without a finite point.
 pub fn plot_lines(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&str, &str), out: &Path) -> Result<()> {
-    let finite = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite();
-    let points = || series.iter().flat_map(|(_, s)| s.iter().copied().take_while(finite));
-    let (y_lo, y_hi) = y_range(points().map(|p| p.1)).ok_or_else(|| plot_err(out, "no finite points"))?;
-    let (x_lo, x_hi) = y_range(points().map(|p| p.0)).ok_or_else(|| plot_err(out, "no finite points"))?;
-    render_png(out, |root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 24))
-            .margin(16)
-            .x_label_area_size(48)
-            .y_label_area_size(72)
-            .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
-            .map_err(|e| plot_err(out, e))?;
-        chart
-            .configure_mesh()
-            .x_desc(axes.0)
-            .y_desc(axes.1)
-            .label_style(("sans-serif", 15))
-            .axis_desc_style(("sans-serif", 18))
-            .draw()
-            .map_err(|e| plot_err(out, e))?;
-        for (i, (name, line)) in series.iter().enumerate() {
-            let color = palette(i);
-            let style = color.stroke_width(2);
-            // A diverged value (inf, NaN) ends the line rather than wrecking the axes.
-            let line: Vec<(f64, f64)> =
-                line.iter().copied().take_while(|p| p.0.is_finite() && p.1.is_finite()).collect();
-            chart
-                .draw_series(LineSeries::new(line.iter().copied(), style))
-                .map_err(|e| plot_err(out, e))?
-                .label(name.as_str())
-                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], style));
-            chart.draw_series(line.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(|e| plot_err(out, e))?;
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()
-            .map_err(|e| plot_err(out, e))?;
-        Ok(())
-    })
+    plot_xy(series, title, axes, out, XyStyle::Lines)
 }
 
 /// Named point clouds `(x, y)` with labelled axes and a legend (data against a generative
 /// model's reconstructions and samples). Non-finite points are left out. Writes `out` (PNG)
 /// atomically; errors without a finite point.
 pub fn plot_scatter(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&str, &str), out: &Path) -> Result<()> {
-    let finite = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
-    let points = || series.iter().flat_map(|(_, s)| s.iter().filter(finite));
+    plot_xy(series, title, axes, out, XyStyle::Points)
+}
+
+/// How [`plot_xy`] draws each series.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum XyStyle {
+    /// Lines with point markers, each ending at its first non-finite point.
+    Lines,
+    /// Small translucent points, non-finite ones left out.
+    Points,
+}
+
+/// [`plot_lines`] and [`plot_scatter`].
+fn plot_xy(
+    series: &[(String, Vec<(f64, f64)>)],
+    title: &str,
+    axes: (&str, &str),
+    out: &Path,
+    style: XyStyle,
+) -> Result<()> {
+    let finite = |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    // A diverged value (inf, NaN) ends a line rather than wrecking the axes.
+    let clean: Vec<(&str, Vec<(f64, f64)>)> = series
+        .iter()
+        .map(|(name, s)| {
+            let kept = match style {
+                XyStyle::Lines => s.iter().copied().take_while(finite).collect(),
+                XyStyle::Points => s.iter().copied().filter(finite).collect(),
+            };
+            (name.as_str(), kept)
+        })
+        .collect();
+    let points = || clean.iter().flat_map(|(_, s)| s.iter().copied());
     let (y_lo, y_hi) = y_range(points().map(|p| p.1)).ok_or_else(|| plot_err(out, "no finite points"))?;
     let (x_lo, x_hi) = y_range(points().map(|p| p.0)).ok_or_else(|| plot_err(out, "no finite points"))?;
     render_png(out, |root| {
@@ -474,17 +463,34 @@ pub fn plot_scatter(series: &[(String, Vec<(f64, f64)>)], title: &str, axes: (&s
             .axis_desc_style(("sans-serif", 18))
             .draw()
             .map_err(|e| plot_err(out, e))?;
-        for (i, (name, cloud)) in series.iter().enumerate() {
+        for (i, (name, pts)) in clean.iter().enumerate() {
             let color = palette(i);
-            chart
-                .draw_series(cloud.iter().filter(finite).map(|&p| Circle::new(p, 2, color.mix(0.6).filled())))
-                .map_err(|e| plot_err(out, e))?
-                .label(name.as_str())
-                .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
+            match style {
+                XyStyle::Lines => {
+                    let line = color.stroke_width(2);
+                    chart
+                        .draw_series(LineSeries::new(pts.iter().copied(), line))
+                        .map_err(|e| plot_err(out, e))?
+                        .label(*name)
+                        .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], line));
+                    chart
+                        .draw_series(pts.iter().map(|&p| Circle::new(p, 4, color.filled())))
+                        .map_err(|e| plot_err(out, e))?;
+                }
+                XyStyle::Points => {
+                    chart
+                        .draw_series(pts.iter().map(|&p| Circle::new(p, 2, color.mix(0.6).filled())))
+                        .map_err(|e| plot_err(out, e))?
+                        .label(*name)
+                        .legend(move |(x, y)| Circle::new((x + 10, y), 4, color.filled()));
+                }
+            }
         }
+        let position =
+            if style == XyStyle::Lines { SeriesLabelPosition::LowerLeft } else { SeriesLabelPosition::UpperRight };
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
+            .position(position)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font(("sans-serif", 15))

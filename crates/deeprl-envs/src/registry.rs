@@ -93,18 +93,43 @@ pub fn make_unwrapped_with_options(id: &str, options: &EnvOptions) -> Result<Box
     build(id, options, false)
 }
 
+/// Options every environment takes on top of its own: `pixels=N` replaces the observations by
+/// grey `N × N` renders in `[0, 1]` (learning from images, notes §10.4; the env must render)
+/// and `frame_stack=K` stacks the last `K` observations (`[K, N, N]` for pixels).
+pub const WRAPPER_OPTIONS: &[&str] = &["pixels", "frame_stack"];
+
 fn build(id: &str, options: &EnvOptions, time_limit: bool) -> Result<Box<dyn Env>> {
     let entry = entry(id)?;
-    if let Some(key) = options.keys().find(|k| !entry.options.iter().any(|o| o.key == *k)) {
+    let own = |k: &str| entry.options.iter().any(|o| o.key == k);
+    if let Some(key) = options.keys().find(|k| !own(k) && !WRAPPER_OPTIONS.contains(k)) {
         let valid = if entry.options.is_empty() {
-            format!("{id} takes no options")
+            format!("{id} takes no options of its own")
         } else {
             let list: Vec<String> = entry.options.iter().map(ToString::to_string).collect();
             format!("valid options: {}", list.join(", "))
         };
-        return Err(CoreError::InvalidArgument(format!("{id}: unknown option `{key}`; {valid}")));
+        return Err(CoreError::InvalidArgument(format!(
+            "{id}: unknown option `{key}`; {valid} (every env also takes {})",
+            WRAPPER_OPTIONS.join(", ")
+        )));
     }
-    (entry.build)(options, time_limit)
+    let pairs: Vec<(&str, &str)> =
+        options.keys().filter(|k| own(k)).filter_map(|k| options.get(k).map(|v| (k, v))).collect();
+    let env = (entry.build)(&EnvOptions::from_pairs(&pairs)?, time_limit)?;
+    wrap(env, options)
+}
+
+/// The wrappers [`WRAPPER_OPTIONS`] ask for, pixels first.
+fn wrap(mut env: Box<dyn Env>, options: &EnvOptions) -> Result<Box<dyn Env>> {
+    if options.get("pixels").is_some() {
+        let size = options.usize_or("pixels", 0)?;
+        env = Box::new(deeprl_core::wrappers::PixelObservation::new(env, size)?);
+    }
+    if options.get("frame_stack").is_some() {
+        let k = options.usize_or("frame_stack", 1)?;
+        env = Box::new(deeprl_core::wrappers::FrameStack::new(env, k)?);
+    }
+    Ok(env)
 }
 
 /// Every registered environment, with its spaces, limits and options.

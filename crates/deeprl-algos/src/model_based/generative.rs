@@ -99,19 +99,7 @@ fn grey_frame(env: &dyn Env, size: usize) -> Result<Vec<f32>> {
         .render()
         .ok_or_else(|| HarnessError::InvalidArgument(format!("{} does not render frames", env.spec().id)))?;
     let mut out = vec![0.0f32; size * size];
-    for (i, o) in out.iter_mut().enumerate() {
-        let (cy, cx) = (i / size, i % size);
-        let (y0, y1) = (cy * frame.height / size, ((cy + 1) * frame.height / size).max(cy * frame.height / size + 1));
-        let (x0, x1) = (cx * frame.width / size, ((cx + 1) * frame.width / size).max(cx * frame.width / size + 1));
-        let mut sum = 0.0f32;
-        for y in y0..y1.min(frame.height) {
-            for x in x0..x1.min(frame.width) {
-                let p = &frame.pixels[(y * frame.width + x) * 3..(y * frame.width + x) * 3 + 3];
-                sum += (f32::from(p[0]) + f32::from(p[1]) + f32::from(p[2])) / (3.0 * 255.0);
-            }
-        }
-        *o = sum / ((y1 - y0) * (x1 - x0)) as f32;
-    }
+    deeprl_core::wrappers::grey_downsample(&frame, size, &mut out);
     Ok(out)
 }
 

@@ -12,6 +12,7 @@ mod count_bonus;
 mod domain_randomization;
 mod normalize;
 mod observation;
+mod pixels;
 mod record_stats;
 mod record_visits;
 mod time_limit;
@@ -22,6 +23,7 @@ pub use count_bonus::{BonusFunction, CountBasedBonus, CountBonus, SimHash, State
 pub use domain_randomization::{DomainRandomization, ParameterRange, SharedParameterLog};
 pub use normalize::{NormalizeObservation, NormalizeReward, RunningMeanStd};
 pub use observation::{FlattenObservation, FramePadding, FrameStack, OneHot};
+pub use pixels::{MAX_PIXEL_SIZE, PixelObservation, grey_downsample};
 pub use record_stats::{EpisodeStats, RecordEpisodeStatistics};
 pub use record_visits::{RecordVisits, SharedVisits, VisitGrid};
 pub use time_limit::TimeLimit;

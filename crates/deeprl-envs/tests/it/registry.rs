@@ -336,3 +336,34 @@ fn renders_have_gymnasium_sizes_and_content() {
     assert!(!centre.is_empty() && centre.iter().all(|x| (270..=330).contains(x)), "{centre:?}");
     assert!(right.iter().all(|x| (395..=455).contains(x)), "{right:?}");
 }
+
+#[test]
+fn every_env_takes_pixels_and_frame_stack() {
+    // Grey 32×32 renders, the last two stacked: a [2, 32, 32] box in [0, 1].
+    let mut env = make_with("CartPole-v1", &[("pixels", "32"), ("frame_stack", "2")]).unwrap();
+    let space = env.observation_space().as_box().unwrap().clone();
+    assert_eq!(space.shape, vec![2, 32, 32]);
+    assert!(space.low.iter().all(|&v| v == 0.0) && space.high.iter().all(|&v| v == 1.0));
+    let obs = env.reset(Some(4)).unwrap();
+    assert_eq!(obs.len(), 2 * 32 * 32);
+    assert_eq!(obs[..1024], obs[1024..], "reset padding repeats the first frame");
+    let (lo, hi) = obs.iter().fold((1.0f32, 0.0f32), |(a, b), &v| (a.min(v), b.max(v)));
+    assert!(lo < 0.6 && hi == 1.0, "a dark cart on a white background: {lo}..{hi}");
+    // The newest frame is the downsampled render of the state reached.
+    let step = env.step(&Action::Discrete(1)).unwrap();
+    let mut want = vec![0.0f32; 1024];
+    deeprl_core::wrappers::grey_downsample(&env.render().unwrap(), 32, &mut want);
+    assert_eq!(step.obs[1024..], want[..]);
+    assert_eq!(step.obs[..1024], obs[..1024], "the older frame moved one slot back");
+    // The pixels of the same seed's unwrapped env, drawn by hand.
+    let mut plain = make("CartPole-v1").unwrap();
+    plain.reset(Some(4)).unwrap();
+    deeprl_core::wrappers::grey_downsample(&plain.render().unwrap(), 32, &mut want);
+    assert_eq!(obs[..1024], want[..]);
+    let msg = make_with("CartPole-v1", &[("pixels", "0")]).err().unwrap().to_string();
+    assert!(msg.contains("pixels must lie in 1..=256"), "{msg}");
+    let msg = make_with("CartPole-v1", &[("frame_stack", "many")]).err().unwrap().to_string();
+    assert!(msg.contains("frame_stack"), "{msg}");
+    let msg = make_with("Acrobot-v1", &[("x", "1")]).err().unwrap().to_string();
+    assert!(msg.contains("every env also takes pixels, frame_stack"), "{msg}");
+}

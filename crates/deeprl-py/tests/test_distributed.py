@@ -60,8 +60,10 @@ def test_a_python_learner_learns_from_python_actors_over_redis(redis_url, tmp_pa
     ]
     for t in threads:
         t.start()
-    result = deeprl.train("a3c", env="CartPole-v1", steps=300_000, redis=redis_url, run="py",
-                          runs_dir=str(tmp_path), eval_every=25_000)
+    # Real threads over a real server: the workers' lag varies, so the budget leaves room (one
+    # CI run peaked at 250.8 by 300k frames).
+    result = deeprl.train("a3c", env="CartPole-v1", steps=500_000, redis=redis_url, run="py",
+                          runs_dir=str(tmp_path), eval_every=20_000)
     for t in threads:
         t.join(timeout=60)
     assert len(sent) == 2 and all(n > 0 for n in sent)

@@ -166,10 +166,9 @@ impl Mbpo {
     pub fn rollout_length(&self, step: u64) -> usize {
         let c = &self.config;
         let (start, end) = (c.rollout_schedule_start, c.rollout_schedule_end);
-        let frac = if step <= start || end <= start {
-            if step > start { 1.0 } else { 0.0 }
-        } else {
-            ((step - start) as f64 / (end - start) as f64).min(1.0)
+        let frac = match end.checked_sub(start) {
+            Some(span) if span > 0 => (step.saturating_sub(start) as f64 / span as f64).min(1.0),
+            _ => f64::from(u8::from(step > start)),
         };
         let (k0, k1) = (c.rollout_length_start as f64, c.rollout_length_end as f64);
         (k0 + frac * (k1 - k0)).round().max(1.0) as usize
@@ -412,8 +411,7 @@ impl Agent for Mbpo {
 
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         self.sac.load_resume_state(input)?;
-        self.model_buffer.load_snapshot(input)?;
-        // The fit's data are the real buffer's, restored above.
-        self.data.fill_from_replay(&self.sac.off_policy_core().buffer)
+        // The model's data need no restoring: every refit refills them from the real buffer.
+        Ok(self.model_buffer.load_snapshot(input)?)
     }
 }

@@ -177,6 +177,14 @@ impl ModelData {
     }
 }
 
+/// `(x − mean) / std` column by column of the row-major `inputs` into `out` (the ensemble's
+/// input standardisation, shared by planning and the differentiable step).
+fn standardise_rows(inputs: &[f32], mean: &[f32], std: &[f32], out: &mut Vec<f32>) {
+    out.clear();
+    let width = mean.len().max(1);
+    out.extend(inputs.iter().enumerate().map(|(i, &x)| (x - mean[i % width]) / std[i % width]));
+}
+
 /// The workspace of one differentiable model step ([`ProbabilisticEnsemble::mean_forward`]).
 pub struct MeanStep {
     ws: Workspace,
@@ -525,12 +533,7 @@ impl ProbabilisticEnsemble {
             self.plan_ws =
                 self.members.iter().map(|m| critic::workspace(m, capacity, "model")).collect::<Result<Vec<_>>>()?;
         }
-        self.plan_x.resize(inputs.len(), 0.0);
-        for (row, src) in self.plan_x.chunks_exact_mut(in_dim).zip(inputs.chunks_exact(in_dim)) {
-            for (j, (v, &x)) in row.iter_mut().zip(src).enumerate() {
-                *v = (x - self.input_mean[j]) / self.input_std[j];
-            }
-        }
+        standardise_rows(inputs, &self.input_mean, &self.input_std, &mut self.plan_x);
         let out = critic::forward(&self.members[k], &self.plan_x, rows, &mut self.plan_ws[k], "model")?;
         let (min, max) = (self.settings.min_logvar, self.settings.max_logvar);
         let rows_out = out.chunks_exact(2 * out_dim + 1);
@@ -577,10 +580,7 @@ impl ProbabilisticEnsemble {
                 mean.len()
             )));
         }
-        step.x.clear();
-        for row in inputs.chunks_exact(in_dim) {
-            step.x.extend(row.iter().enumerate().map(|(j, &v)| (v - self.input_mean[j]) / self.input_std[j]));
-        }
+        standardise_rows(inputs, &self.input_mean, &self.input_std, &mut step.x);
         let out = critic::forward(net, &step.x, rows, &mut step.ws, "model")?;
         for (o, m) in out.chunks_exact(2 * out_dim + 1).zip(mean.chunks_exact_mut(out_dim)) {
             for j in 0..out_dim {

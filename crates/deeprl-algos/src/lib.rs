@@ -25,7 +25,7 @@
 //!   candle policy and value nets);
 //! - [`planning`], [`tabular`], [`exploration`]: planning and optimal control (shooting, CEM,
 //!   MPPI, MCTS, LQR, iLQR, collocation), dynamic programming and tabular TD, bandits and
-//!   count-based bonuses;
+//!   count-based bonuses — the `deeprl-control` crate, which builds without candle, re-exported;
 //! - [`off_policy`]: the replay driver of DDPG, TD3, SAC, NAF and CEM-Q;
 //! - the families: [`pg`] (REINFORCE, A2C, PPO, TRPO/NPG, online actor-critic), [`value`]
 //!   (DQN and its relatives, soft Q, NAF, CEM-Q, fitted Q/value iteration), [`continuous`]
@@ -39,7 +39,6 @@ pub mod bench;
 pub mod common;
 pub mod continuous;
 pub mod distributed;
-pub mod exploration;
 pub mod harness;
 pub mod imitation;
 pub mod meta;
@@ -47,10 +46,12 @@ pub mod model_based;
 pub mod nets;
 pub mod off_policy;
 pub mod pg;
-pub mod planning;
 pub mod registry;
-pub mod tabular;
 pub mod value;
+
+/// Planning and optimal control, tabular methods, bandits and exploration: the candle-free
+/// `deeprl-control` crate, under the paths they had here.
+pub use deeprl_control::{exploration, planning, tabular};
 
 /// What a user of the library needs most: make an environment, train an algorithm by name,
 /// load a run, evaluate, and the types around them.

@@ -29,6 +29,7 @@ use deeprl_envs::registry::{EnvOptions, make_with_options};
 use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
+use crate::common::expert::{CartPoleExpert, ExpertPolicy};
 use crate::distributed::BrokerSettings;
 use crate::harness::config::{closest_key, levenshtein, read_config, zoo_preset};
 use crate::harness::evaluate::{EvalReport, evaluate_agent};
@@ -38,6 +39,7 @@ use crate::harness::{
     Agent, AlgoConfig, CheckpointCallback, EvalCallback, HarnessError, ProgressMode, Result, ResumeKind, TrainContext,
     TrainOptions, TrainSummary, load_config, load_resume_state, train,
 };
+use crate::imitation::DaggerConfig;
 
 mod table;
 pub mod transfer;
@@ -291,6 +293,23 @@ fn broker_env_options(request: &TrainRequest) -> Result<Vec<(String, String)>> {
         Some(dir) => TrainInfo::read(dir)?.env_options,
         None => option_pairs(&request.env_options),
     })
+}
+
+/// DAgger's expert as its config names it: `"scripted"` (CartPole-v1's linear controller) or a
+/// run directory whose best checkpoint acts on the same spaces as `env_fn`'s environment.
+fn dagger_expert(config: &DaggerConfig, env_fn: &EnvFn) -> Result<Box<dyn ExpertPolicy>> {
+    if config.expert == "scripted" {
+        let id = env_fn()?.spec().id.clone();
+        if id != "CartPole-v1" {
+            return Err(HarnessError::InvalidConfig(format!(
+                "expert = \"scripted\" is CartPole-v1's controller, not one for {id}: set expert to a run directory"
+            )));
+        }
+        return Ok(Box::new(CartPoleExpert::new()));
+    }
+    let loaded = load_agent(Path::new(&config.expert), CheckpointKind::Best, Some(env_fn.clone()))
+        .map_err(|e| HarnessError::InvalidConfig(format!("expert = {:?}: {e}", config.expert)))?;
+    Ok(Box::new(loaded.agent))
 }
 
 fn option_pairs(options: &EnvOptions) -> Vec<(String, String)> {

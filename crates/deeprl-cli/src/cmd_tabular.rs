@@ -4,7 +4,9 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use deeprl_algos::harness::config::ConfigBuilder;
 use deeprl_algos::tabular::{TabularOptions, run_tabular_with};
+use deeprl_algos::value::fqi::{FittedMethod, FqiConfig, run_fitted_tabular};
 
 use crate::cmd_env::parse_options;
 
@@ -12,7 +14,9 @@ use crate::cmd_env::parse_options;
 #[derive(Args)]
 pub struct TabularArgs {
     /// Algorithm: policy-iteration, value-iteration, soft-value-iteration, q-learning, sarsa, dyna-q,
-    /// maxent-irl (a reward learned from `episodes` demonstrations of the optimal policy), or
+    /// maxent-irl (a reward learned from `episodes` demonstrations of the optimal policy),
+    /// fitted-q-iteration or fitted-value-iteration (fqi / fvi: a neural Q or V on one-hot states,
+    /// `--set iterations=N --set hidden_sizes=[64]`, scored against value iteration), or
     /// empowerment (each state's n-step empowerment, `--set horizon=N`: exact by Blahut–Arimoto and
     /// by the variational bound learned from samples).
     algorithm: String,
@@ -36,6 +40,9 @@ pub fn tabular(args: &TabularArgs) -> Result<ExitCode> {
     if args.algorithm == "empowerment" {
         return empowerment(args, &env_options);
     }
+    if let Some(method) = FittedMethod::from_name(&args.algorithm) {
+        return fitted(args, method, &env_options);
+    }
     let mut options = TabularOptions::default();
     for pair in &args.set {
         let (key, value) = pair.split_once('=').with_context(|| format!("--set {pair}: expected KEY=VALUE"))?;
@@ -48,6 +55,41 @@ pub fn tabular(args: &TabularArgs) -> Result<ExitCode> {
         print!("{}", report.summary());
         let policy: Vec<String> = report.policy.iter().map(ToString::to_string).collect();
         if policy.len() <= 100 {
+            println!("greedy policy (action per state): {}", policy.join(" "));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `deeprl tabular fitted-q-iteration` / `fitted-value-iteration` (notes §6.3): `--set` takes
+/// the keys of [`FqiConfig`] and `seed`, `samples-per-pair` (outcome draws of a random
+/// transition, FQI) and `eval-episodes`.
+fn fitted(
+    args: &TabularArgs,
+    method: FittedMethod,
+    env_options: &deeprl_envs::options::EnvOptions,
+) -> Result<ExitCode> {
+    let (mut seed, mut samples, mut eval_episodes) = (0u64, 300usize, 10usize);
+    let mut builder = ConfigBuilder::<FqiConfig>::new()?;
+    for pair in &args.set {
+        let (key, value) = pair.split_once('=').with_context(|| format!("--set {pair}: expected KEY=VALUE"))?;
+        let count = || value.trim().parse::<usize>().with_context(|| format!("--set {pair}: expected a whole number"));
+        match key.trim().replace('_', "-").as_str() {
+            "seed" => seed = count()? as u64,
+            "samples-per-pair" => samples = count()?,
+            "eval-episodes" => eval_episodes = count()?,
+            _ => builder = builder.set(pair)?,
+        }
+    }
+    let config = builder.build()?;
+    let mut env = deeprl_envs::registry::make_with_options(&args.env, env_options)?;
+    let report = run_fitted_tabular(method, env.as_mut(), &config, samples, eval_episodes, seed)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", report.summary());
+        if report.policy.len() <= 100 {
+            let policy: Vec<String> = report.policy.iter().map(ToString::to_string).collect();
             println!("greedy policy (action per state): {}", policy.join(" "));
         }
     }

@@ -510,7 +510,9 @@ pub fn zoo(args: &ZooArgs) -> Result<ExitCode> {
         println!("{:<12} presets: {presets}", "");
     }
     // The methods with commands of their own, so the zoo lists everything the library runs.
-    let tabular: Vec<&str> = deeprl_algos::tabular::TabularAlgorithm::ALL.iter().map(|a| a.name()).collect();
+    let mut tabular: Vec<&str> = deeprl_algos::tabular::TabularAlgorithm::ALL.iter().map(|a| a.name()).collect();
+    tabular.extend(deeprl_algos::value::fqi::FittedMethod::ALL.iter().map(|m| m.name()));
+    tabular.push("empowerment");
     println!("\ntabular methods (deeprl tabular METHOD --env ID): {}", tabular.join(", "));
     let presets: Vec<String> =
         deeprl_algos::planning::PLANNER_PRESETS.iter().map(|p| format!("{} on {}", p.planner, p.env_id)).collect();

@@ -83,7 +83,8 @@ pub struct RngState {
     /// bytes; both read).
     #[serde(deserialize_with = "hex_or_bytes")]
     pub seed: String,
-    /// The stream id.
+    /// The stream id (behaviour-cloning checkpoints before 0.2 wrote none: stream 0).
+    #[serde(default)]
     pub stream: u64,
     /// The position in the stream (in 32-bit words), decimal (a `u128`).
     pub word_pos: String,

@@ -41,6 +41,13 @@ impl ExpertPolicy for AgentExpert<'_> {
     }
 }
 
+/// A trained agent the expert owns (DAgger's expert loaded from a run directory).
+impl ExpertPolicy for Box<dyn Agent> {
+    fn label(&mut self, obs: &[f32]) -> Result<Action> {
+        self.act(obs, true)
+    }
+}
+
 /// A closure as an expert (scripted controllers, lookup tables).
 pub struct FnExpert<F> {
     label: F,

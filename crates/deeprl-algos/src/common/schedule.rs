@@ -28,6 +28,12 @@ impl ScheduleKind {
     }
 }
 
+/// SB3's linear schedule: `initial` at `progress = 0`, falling linearly to `final_value` at
+/// `progress = fraction`, then constant (`fraction = 0` jumps straight to `final_value`).
+pub fn linear_schedule(initial: f64, final_value: f64, fraction: f64, progress: f64) -> f64 {
+    if progress >= fraction { final_value } else { initial + progress * (final_value - initial) / fraction }
+}
+
 /// Checks a scheduled hyperparameter's ends: a finite positive start, a finite non-negative end.
 pub(crate) fn check_schedule(name: &str, start: f64, end: f64) -> std::result::Result<(), String> {
     if !(start.is_finite() && start > 0.0 && end.is_finite() && end >= 0.0) {
@@ -54,5 +60,13 @@ mod tests {
         assert!(err.contains("constant") && err.contains("linear") && err.contains("cosine"), "{err}");
         let s = ScheduleKind::Linear.schedule(1.0, 0.0);
         assert_eq!(s.value(0.5), 0.5);
+    }
+
+    #[test]
+    fn linear_schedule_matches_sb3() {
+        assert_eq!(linear_schedule(1.0, 0.04, 0.16, 0.0), 1.0);
+        assert!((linear_schedule(1.0, 0.04, 0.16, 0.08) - 0.52).abs() < 1e-12);
+        assert_eq!(linear_schedule(1.0, 0.04, 0.16, 0.5), 0.04);
+        assert_eq!(linear_schedule(1.0, 0.04, 0.0, 0.0), 0.04);
     }
 }

@@ -363,6 +363,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("trpo", include_str!("../../../../zoo/trpo.toml")),
     ("online_ac", include_str!("../../../../zoo/online_ac.toml")),
     ("bc", include_str!("../../../../zoo/bc.toml")),
+    ("dagger", include_str!("../../../../zoo/dagger.toml")),
     ("gail", include_str!("../../../../zoo/gail.toml")),
     ("gcl", include_str!("../../../../zoo/gcl.toml")),
     ("pets", include_str!("../../../../zoo/pets.toml")),

@@ -32,14 +32,14 @@ use deeprl_core::{Action, Env, Space};
 use deeprl_nn::candle_core::{D, Device, Tensor};
 use deeprl_nn::distributions::Distribution;
 use deeprl_nn::{
-    Activation, Adam, AdamConfig, CheckpointMeta, GaussianMixture, GruEncoder, Mlp, MlpConfig, MlpInit, Optimizer,
-    ParamStore, clip_grad_norm,
+    Adam, AdamConfig, CheckpointMeta, GaussianMixture, GruEncoder, Mlp, MlpConfig, MlpInit, Optimizer, ParamStore,
+    clip_grad_norm,
 };
-use rand::{RngExt, SeedableRng};
-use serde::{Deserialize, Serialize};
+use rand::RngExt;
 use serde_json::json;
 
 use crate::common::EnvFn;
+use crate::common::checkpoint::RngState;
 use crate::common::demonstrations::{Demonstrations, space_from_json, space_to_json};
 use crate::common::expert::ExpertLogProb;
 use crate::harness::config::{ConfigBuilder, config_to_toml};
@@ -47,124 +47,7 @@ use crate::harness::error::with_context as nn;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::policy::{PolicyNet, PolicySnapshot};
 
-/// The likelihood model behaviour cloning fits.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum BcLoss {
-    /// Cross-entropy for `Discrete` actions, Gaussian NLL for `Box` actions.
-    #[default]
-    Auto,
-    /// Categorical cross-entropy (`Discrete` actions).
-    CrossEntropy,
-    /// Negative log-likelihood of a Gaussian with state-independent log-std (`Box` actions).
-    GaussianNll,
-    /// Mean-squared error of the predicted mean (`Box` actions); acting returns the mean.
-    Mse,
-    /// Negative log-likelihood of a state-dependent mixture of Gaussians (`Box` actions).
-    Mixture,
-}
-
-/// The network that reads the observations.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum BcPolicy {
-    /// An MLP on the current observation (a Markovian policy).
-    #[default]
-    Mlp,
-    /// A GRU over the episode's observations, then the MLP head on its hidden state (§2.3.1).
-    Gru,
-}
-
-/// Behaviour-cloning hyperparameters.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BcConfig {
-    /// Widths of the hidden layers.
-    pub hidden_sizes: Vec<usize>,
-    /// Hidden activation.
-    pub activation: Activation,
-    /// Likelihood model.
-    pub loss: BcLoss,
-    /// Number of mixture components (for `loss = "mixture"`).
-    pub mixture_components: usize,
-    /// Adam learning rate.
-    pub learning_rate: f64,
-    /// Minibatch size (drawn uniformly with replacement).
-    pub batch_size: usize,
-    /// Gradient updates per [`Bc::fit_config`] call (and per DAgger iteration).
-    pub gradient_steps: usize,
-    /// Global gradient-norm clip; 0 turns clipping off.
-    pub max_grad_norm: f64,
-    /// Adam's L2 penalty.
-    pub weight_decay: f64,
-    /// Demonstrations file that [`Agent::learn`] trains on (empty: set one with [`Bc::set_dataset`]);
-    /// a comma-separated list pools several experts' files (policy distillation, notes §15.2).
-    pub dataset: String,
-    /// `"mlp"` (the current observation) or `"gru"` (the episode so far; not with `mixture`).
-    pub policy: BcPolicy,
-    /// Hidden width of the GRU (`policy = "gru"`).
-    pub gru_hidden_size: usize,
-    /// Steps per truncated-BPTT chunk (`policy = "gru"`).
-    pub sequence_length: usize,
-    /// Parallel streams of episodes per GRU minibatch (`policy = "gru"`; `batch_size` is unused).
-    pub sequences_per_batch: usize,
-}
-
-impl Default for BcConfig {
-    fn default() -> Self {
-        Self {
-            hidden_sizes: vec![64, 64],
-            activation: Activation::Tanh,
-            loss: BcLoss::Auto,
-            mixture_components: 5,
-            learning_rate: 1e-3,
-            batch_size: 64,
-            gradient_steps: 2000,
-            max_grad_norm: 0.0,
-            weight_decay: 0.0,
-            dataset: String::new(),
-            policy: BcPolicy::Mlp,
-            gru_hidden_size: 64,
-            sequence_length: 32,
-            sequences_per_batch: 16,
-        }
-    }
-}
-
-impl AlgoConfig for BcConfig {
-    fn validate(&self) -> std::result::Result<(), String> {
-        if self.hidden_sizes.contains(&0) {
-            return Err(format!("hidden_sizes {:?}: every width must be positive", self.hidden_sizes));
-        }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(format!("learning_rate {} must be finite and > 0", self.learning_rate));
-        }
-        if self.batch_size == 0 {
-            return Err("batch_size must be at least 1".into());
-        }
-        if self.mixture_components == 0 {
-            return Err("mixture_components must be at least 1".into());
-        }
-        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
-            return Err(format!("max_grad_norm {} must be finite and >= 0", self.max_grad_norm));
-        }
-        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
-            return Err(format!("weight_decay {} must be finite and >= 0", self.weight_decay));
-        }
-        if self.policy == BcPolicy::Gru {
-            if self.loss == BcLoss::Mixture {
-                return Err("policy = \"gru\" does not support loss = \"mixture\"".into());
-            }
-            if self.gru_hidden_size == 0 || self.sequence_length == 0 || self.sequences_per_batch == 0 {
-                return Err(format!(
-                    "gru_hidden_size {}, sequence_length {} and sequences_per_batch {} must be positive",
-                    self.gru_hidden_size, self.sequence_length, self.sequences_per_batch
-                ));
-            }
-        }
-        Ok(())
-    }
-}
+pub use crate::imitation::bc_config::{BcConfig, BcLoss, BcPolicy};
 
 /// Bounds of the mixture's log-stds: keeps the likelihood finite on repeated actions.
 const MIXTURE_LOG_STD_RANGE: (f64, f64) = (-5.0, 2.0);
@@ -641,7 +524,28 @@ impl Bc {
         }
     }
 
-    /// Restores an agent written by [`Agent::save`].
+    /// Writes the checkpoint under `algorithm`'s name with `extra` added to its metadata (how
+    /// DAgger saves its learner with its own state beside it); [`load`](Self::load) reads either.
+    pub fn save_as(
+        &self,
+        dir: &Path,
+        algorithm: &str,
+        extra: serde_json::Map<String, serde_json::Value>,
+    ) -> Result<()> {
+        let mut meta = CheckpointMeta::new(algorithm, &self.env_id, self.updates, &config_to_toml(&self.config)?);
+        let mut fields = json!({
+            "observation_space": space_to_json(&self.observation_space),
+            "action_space": space_to_json(&self.action_space),
+            "rng": { "batch": RngState::capture(&self.batch_rng), "act": RngState::capture(&self.act_rng) },
+        });
+        if let Some(map) = fields.as_object_mut() {
+            map.extend(extra);
+        }
+        meta.extra = fields;
+        nn("saving the BC checkpoint", deeprl_nn::save_checkpoint(dir, &self.store, &meta))
+    }
+
+    /// Restores an agent written by [`Agent::save`] (or [`save_as`](Self::save_as)).
     pub fn load(dir: &Path) -> Result<Self> {
         let meta = nn("reading the BC checkpoint", deeprl_nn::read_checkpoint_meta(dir))?;
         let config: BcConfig = ConfigBuilder::new()?.toml_str(&meta.config, "the checkpoint's config")?.build()?;
@@ -656,23 +560,9 @@ impl Bc {
         agent.updates = meta.step;
         agent.env_id = meta.env_id.clone();
         let rng_state = |key: &str| -> Result<DeepRng> {
-            let state = &extra["rng"][key];
-            let seed: Vec<u8> = state["seed"]
-                .as_array()
-                .map(|v| v.iter().filter_map(|x| x.as_u64().map(|x| x as u8)).collect())
-                .unwrap_or_default();
-            let seed: [u8; 32] = seed.try_into().map_err(|_| {
-                HarnessError::parse(dir.join("meta.json"), format!("extra.rng.{key}.seed: expected 32 bytes"))
-            })?;
-            let word_pos = state["word_pos"].as_str().and_then(|s| s.parse::<u128>().ok()).ok_or_else(|| {
-                HarnessError::parse(
-                    dir.join("meta.json"),
-                    format!("extra.rng.{key}.word_pos: expected a decimal string"),
-                )
-            })?;
-            let mut rng = DeepRng::from_seed(seed);
-            rng.set_word_pos(word_pos);
-            Ok(rng)
+            serde_json::from_value::<RngState>(extra["rng"][key].clone())
+                .map_err(|e| HarnessError::parse(dir.join("meta.json"), format!("extra.rng.{key}: {e}")))?
+                .restore()
         };
         agent.batch_rng = rng_state("batch")?;
         agent.act_rng = rng_state("act")?;
@@ -699,10 +589,6 @@ fn spread_mixture_means(mlp: &Mlp, k: usize, a: usize, action_space: &Space) -> 
     }
     let t = nn("output bias tensor", Tensor::from_vec(values, bias.as_tensor().shape(), bias.device()))?;
     nn("setting the output bias", bias.set(&t))
-}
-
-fn rng_json(rng: &DeepRng) -> serde_json::Value {
-    json!({ "seed": rng.get_seed().to_vec(), "word_pos": rng.get_word_pos().to_string() })
 }
 
 impl Agent for Bc {
@@ -794,13 +680,7 @@ impl Agent for Bc {
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        let mut meta = CheckpointMeta::new("bc", &self.env_id, self.updates, &config_to_toml(&self.config)?);
-        meta.extra = json!({
-            "observation_space": space_to_json(&self.observation_space),
-            "action_space": space_to_json(&self.action_space),
-            "rng": { "batch": rng_json(&self.batch_rng), "act": rng_json(&self.act_rng) },
-        });
-        nn("saving the BC checkpoint", deeprl_nn::save_checkpoint(dir, &self.store, &meta))
+        self.save_as(dir, "bc", serde_json::Map::new())
     }
 }
 

@@ -8,7 +8,8 @@
 //!   expert or an agent;
 //! - [`bc`]: behaviour cloning [`Bc`] (Categorical, Gaussian, MSE or mixture-of-Gaussians policies, on
 //!   an MLP or a GRU over the episode for non-Markovian experts);
-//! - [`dagger`]: DAgger with a budget of expert labels ([`run_dagger`]);
+//! - [`dagger`]: DAgger with a budget of expert labels ([`run_dagger`], and the [`Dagger`] agent
+//!   that `deeprl train dagger` runs);
 //! - [`imitation_reward`]: the reward r = log π*(a|s) as an env wrapper ([`ImitationReward`]);
 //! - [`tightrope`]: an unstable task with a scripted expert, built to show compounding error;
 //! - [`cue_memory`]: a memory task whose expert is non-Markovian, built to show recurrent BC.
@@ -31,6 +32,7 @@
 //! ```
 
 pub mod bc;
+pub mod bc_config;
 pub mod cue_memory;
 pub mod dagger;
 pub mod discriminator;
@@ -46,6 +48,6 @@ pub use crate::common::demonstrations::{
 pub use crate::common::expert::{AgentExpert, CartPoleExpert, CountingExpert, ExpertLogProb, ExpertPolicy, FnExpert};
 pub use bc::{Bc, BcConfig, BcLoss, BcPolicy};
 pub use cue_memory::{CueMemory, CueMemoryExpert};
-pub use dagger::{DaggerConfig, DaggerIteration, DaggerReport, record_expert_labels, run_dagger};
+pub use dagger::{Dagger, DaggerConfig, DaggerIteration, DaggerReport, DaggerRounds, record_expert_labels, run_dagger};
 pub use imitation_reward::ImitationReward;
 pub use tightrope::{Tightrope, TightropeExpert};

@@ -6,4 +6,5 @@ pub mod policy_gradient;
 pub mod ppo;
 pub mod ppo_config;
 pub mod reinforce;
+pub mod reinforce_config;
 pub mod trpo;

@@ -1,12 +1,12 @@
 //! The rows of the algorithm table ([`super::algorithms`]): one per trainable algorithm, in
 //! the order `deeprl zoo` lists them.
 
-use super::{AlgoEntry, broker_env_options, train_with};
+use super::{AlgoEntry, broker_env_options, dagger_expert, train_with};
 use crate::continuous::{Ddpg, DdpgConfig, Mbpo, MbpoConfig, Sac, SacConfig, Td3, Td3Config};
 use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, Impala, ImpalaConfig, R2d2, R2d2Config};
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
-use crate::imitation::{Bc, BcConfig};
+use crate::imitation::{Bc, BcConfig, Dagger, DaggerConfig};
 use crate::model_based::{ModelBackprop, ModelBackpropConfig, Pets, PetsConfig};
 use crate::pg::a2c::{A2c, A2cConfig};
 use crate::pg::online_ac::{OnlineAc, OnlineAcConfig};
@@ -211,6 +211,20 @@ pub(super) static ALGORITHMS: &[AlgoEntry] = &[
         description: "Behaviour cloning on a demonstrations file (`--set dataset=FILE`); steps are gradient updates (notes §2)",
         train: |req| train_with::<BcConfig, Bc>(req, "bc", Bc::from_factory, Bc::load_from_factory),
         load: |dir, env| Ok(Box::new(Bc::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "dagger",
+        description: "DAgger: the expert labels the states the BC learner visits (`--set expert=RUN_DIR`); steps are labels (notes §2.2)",
+        train: |req| {
+            let new = |config: DaggerConfig, env_fn: &_, seed| {
+                let expert = dagger_expert(&config, env_fn)?;
+                Dagger::new(config, env_fn, seed, expert)
+            };
+            let load = |dir: &_, env_fn: &_| Dagger::load(dir, env_fn, |config| dagger_expert(config, env_fn));
+            train_with::<DaggerConfig, Dagger>(req, "dagger", new, load)
+        },
+        // Evaluation needs the learner alone.
+        load: |dir, _env| Ok(Box::new(Bc::load(dir)?)),
     },
     AlgoEntry {
         name: "gail",

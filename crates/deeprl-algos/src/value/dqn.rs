@@ -29,10 +29,12 @@ use deeprl_core::{Action, Env};
 use deeprl_nn::candle_core::{Device, Tensor};
 use deeprl_nn::checkpoint::tensors_from_safetensors;
 use deeprl_nn::{AdamConfig, CheckpointMeta, ParamStore, load_checkpoint, save_checkpoint};
-use rand::{RngExt, SeedableRng};
+use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
+use crate::common::checkpoint::RngState;
+pub use crate::common::schedule::linear_schedule;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::q_loss::td_target_rows;
@@ -43,14 +45,6 @@ pub use crate::value::dqn_config::{DoubleQ, DqnConfig, Exploration};
 
 // ---------------------------------------------------------------------------------------------
 // The update rule: the loss helpers live in `nets::q_loss`, shared with Ape-X.
-
-/// SB3's linear schedule: `initial` at `progress = 0`, falling linearly to `final_value` at
-/// `progress = fraction`, then constant (`fraction = 0` jumps straight to `final_value`).
-pub fn linear_schedule(initial: f64, final_value: f64, fraction: f64, progress: f64) -> f64 {
-    if progress >= fraction { final_value } else { initial + progress * (final_value - initial) / fraction }
-}
-
-// ---------------------------------------------------------------------------------------------
 
 /// The regression step on one mini-batch: `Q(s_i, a_i)` fitted to `y_i` (notes §7.1, 7.6).
 struct FitRows<'a> {
@@ -146,31 +140,6 @@ struct DqnState {
     n_updates: u64,
     schedule_total: u64,
     rng: RngState,
-}
-
-/// A ChaCha8 generator's position, so a resumed run continues the same stream.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct RngState {
-    seed: [u8; 32],
-    stream: u64,
-    word_pos: String,
-}
-
-impl RngState {
-    fn of(rng: &DeepRng) -> Self {
-        Self { seed: rng.get_seed(), stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
-    }
-
-    fn restore(&self) -> Result<DeepRng> {
-        let pos: u128 = self
-            .word_pos
-            .parse()
-            .map_err(|_| HarnessError::Config(format!("DQN checkpoint: bad RNG position {:?}", self.word_pos)))?;
-        let mut rng = DeepRng::from_seed(self.seed);
-        rng.set_stream(self.stream);
-        rng.set_word_pos(pos);
-        Ok(rng)
-    }
 }
 
 /// A DQN agent on one environment (auto-reset through a one-env [`SyncVecEnv`]).
@@ -776,7 +745,7 @@ impl Agent for Dqn {
             step: self.step,
             n_updates: self.n_updates,
             schedule_total: self.schedule_total,
-            rng: RngState::of(&self.rng),
+            rng: RngState::capture(&self.rng),
         };
         let mut meta = CheckpointMeta::new("dqn", &self.env_id, self.step, &config_to_toml(&self.config)?);
         meta.extra = serde_json::to_value(&state)
@@ -965,13 +934,5 @@ mod tests {
                 assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "batch {k}: {a} vs {b}");
             }
         }
-    }
-
-    #[test]
-    fn linear_schedule_matches_sb3() {
-        assert_eq!(linear_schedule(1.0, 0.04, 0.16, 0.0), 1.0);
-        assert!((linear_schedule(1.0, 0.04, 0.16, 0.08) - 0.52).abs() < 1e-12);
-        assert_eq!(linear_schedule(1.0, 0.04, 0.16, 0.5), 0.04);
-        assert_eq!(linear_schedule(1.0, 0.04, 0.0, 0.0), 0.04);
     }
 }

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::dqn::{QLoss, q_loss_and_gradient};
 use crate::harness::config::AlgoConfig;
+use crate::harness::evaluate::DEFAULT_MAX_EPISODE_STEPS;
 use crate::harness::{HarnessError, Result};
 use crate::nets::qnet::{EncoderKind, FlushSubnormals, QNetSpec, QNetwork};
 
@@ -389,4 +390,186 @@ pub fn dataset_from_deterministic_mdp(mdp: &TabularMdp) -> Result<TransitionData
         }
     }
     Ok(data)
+}
+
+/// Which fitted method [`run_fitted_tabular`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FittedMethod {
+    /// Fitted Q-iteration on transitions drawn from the MDP (§6.3.2).
+    FittedQIteration,
+    /// Fitted value iteration on the MDP itself (§6.3.1).
+    FittedValueIteration,
+}
+
+impl FittedMethod {
+    /// Both, in the order `deeprl tabular` lists them.
+    pub const ALL: [FittedMethod; 2] = [FittedMethod::FittedQIteration, FittedMethod::FittedValueIteration];
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            FittedMethod::FittedQIteration => "fitted-q-iteration",
+            FittedMethod::FittedValueIteration => "fitted-value-iteration",
+        }
+    }
+
+    /// The method a command-line name (or `fqi` / `fvi`) means, if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "fitted-q-iteration" | "fqi" => Some(FittedMethod::FittedQIteration),
+            "fitted-value-iteration" | "fvi" => Some(FittedMethod::FittedValueIteration),
+            _ => None,
+        }
+    }
+}
+
+/// What [`run_fitted_tabular`] found, against value iteration's exact answer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FittedReport {
+    /// The method that ran.
+    pub method: FittedMethod,
+    /// Environment id.
+    pub env_id: String,
+    /// The fitted values: `Q(s, a)` row-major (FQI) or `V(s)` (FVI).
+    pub values: Vec<f64>,
+    /// The greedy policy (FVI: greedy with respect to one model step on `V_φ`).
+    pub policy: Vec<usize>,
+    /// `max |fitted − exact|` over the same table (Q* or V*).
+    pub max_error: f64,
+    /// Exact discounted value of the greedy policy from the start distribution.
+    pub greedy_start_value: f64,
+    /// The optimal policy's value from the start distribution.
+    pub optimal_start_value: f64,
+    /// Mean regression loss of each round.
+    pub losses: Vec<f64>,
+    /// Undiscounted returns of greedy evaluation episodes.
+    pub eval_returns: Vec<f64>,
+}
+
+impl FittedReport {
+    /// A few human-readable lines for the terminal.
+    pub fn summary(&self) -> String {
+        let table = if self.method == FittedMethod::FittedQIteration { "Q*" } else { "V*" };
+        let mut out = format!(
+            "{} on {}: {} rounds, max |fitted − {table}| = {:.4}\n",
+            self.method.name(),
+            self.env_id,
+            self.losses.len(),
+            self.max_error
+        );
+        out.push_str(&format!(
+            "greedy policy value from the start distribution: {:.6} (optimal {:.6})\n",
+            self.greedy_start_value, self.optimal_start_value
+        ));
+        if !self.eval_returns.is_empty() {
+            let mean = self.eval_returns.iter().sum::<f64>() / self.eval_returns.len() as f64;
+            out.push_str(&format!("mean greedy return over {} episodes: {mean:.4}\n", self.eval_returns.len()));
+        }
+        out
+    }
+}
+
+/// Every `(s, a)` of `mdp` with one-hot states: one transition per outcome draw,
+/// `samples_per_pair` draws where the outcome is random (one where it is not).
+pub fn dataset_from_mdp(mdp: &TabularMdp, samples_per_pair: usize, rng: &mut DeepRng) -> Result<TransitionDataset> {
+    let n = mdp.n_states;
+    let features = one_hot_features(n);
+    let row = |i: usize| &features[i * n..(i + 1) * n];
+    let mut data = TransitionDataset::new(n, mdp.n_actions)?;
+    for s in 0..n {
+        for a in 0..mdp.n_actions {
+            let outcomes: Vec<_> = mdp.transitions[s][a].iter().filter(|t| t.prob > 0.0).collect();
+            let draws = if outcomes.len() == 1 { 1 } else { samples_per_pair.max(1) };
+            for _ in 0..draws {
+                let mut u = rng.random::<f64>();
+                let t = outcomes.iter().find(|t| {
+                    u -= t.prob;
+                    u < 0.0
+                });
+                let Some(t) = t.or(outcomes.last()) else { continue };
+                data.push(row(s), a, t.reward as f32, row(t.next_state), t.terminated)?;
+            }
+        }
+    }
+    Ok(data)
+}
+
+/// Fitted Q- or value iteration with one-hot features on a tabular environment's MDP (the
+/// `deeprl tabular fitted-q-iteration` command), scored against value iteration and by
+/// `eval_episodes` greedy rollouts.
+pub fn run_fitted_tabular(
+    method: FittedMethod,
+    env: &mut dyn Env,
+    config: &FqiConfig,
+    samples_per_pair: usize,
+    eval_episodes: usize,
+    seed: u64,
+) -> Result<FittedReport> {
+    use deeprl_control::tabular::{StochasticPolicy, dp, greedy_rollouts};
+    let tabular = |e: deeprl_control::tabular::TabularError| HarnessError::InvalidArgument(e.to_string());
+    let env_id = env.spec().id.clone();
+    let mdp = env.mdp().cloned().ok_or_else(|| {
+        HarnessError::InvalidArgument(format!("{env_id} has no transition table (a tabular environment is needed)"))
+    })?;
+    let (n, m) = (mdp.n_states, mdp.n_actions);
+    let exact = dp::value_iteration(&mdp, &dp::DpOptions { gamma: config.gamma, ..dp::DpOptions::default() })
+        .map_err(tabular)?;
+    let features = one_hot_features(n);
+    let (values, policy, max_error, losses) = match method {
+        FittedMethod::FittedQIteration => {
+            let data = dataset_from_mdp(&mdp, samples_per_pair, &mut SeedSequence::new(seed).rng("fqi-dataset"))?;
+            let mut fit = fitted_q_iteration(&data, config, seed)?;
+            let q: Vec<f64> =
+                fit.network.q_values(&features, n).map_err(nn("reading Q"))?.iter().map(|&v| f64::from(v)).collect();
+            let policy: Vec<usize> = q.chunks_exact(m).map(argmax_f64).collect();
+            let error = (0..n * m).map(|i| (q[i] - exact.q.get(i / m, i % m)).abs()).fold(0.0, f64::max);
+            (q, policy, error, fit.losses)
+        }
+        FittedMethod::FittedValueIteration => {
+            let mut fit = fitted_value_iteration(&mdp, &features, n, config, seed)?;
+            let v: Vec<f64> =
+                fit.network.q_values(&features, n).map_err(nn("reading V"))?.iter().map(|&v| f64::from(v)).collect();
+            // π(s) = argmax_a Σ p (r + γ (1 − d) V_φ(s')): one model step on the fitted V.
+            let policy = (0..n)
+                .map(|s| {
+                    let q: Vec<f64> = (0..m)
+                        .map(|a| {
+                            mdp.transitions[s][a]
+                                .iter()
+                                .map(|t| {
+                                    t.prob
+                                        * (t.reward + if t.terminated { 0.0 } else { config.gamma * v[t.next_state] })
+                                })
+                                .sum()
+                        })
+                        .collect();
+                    argmax_f64(&q)
+                })
+                .collect();
+            let error = (0..n).map(|s| (v[s] - exact.v[s]).abs()).fold(0.0, f64::max);
+            (v, policy, error, fit.losses)
+        }
+    };
+    let start_value = |values: &[f64]| values.iter().zip(&mdp.initial).map(|(v, p)| v * p).sum::<f64>();
+    let greedy = StochasticPolicy::from_deterministic(&policy, m).map_err(tabular)?;
+    let greedy_values = dp::evaluate_policy_exact(&mdp, &greedy, config.gamma).map_err(tabular)?;
+    let limit = env.spec().max_episode_steps.unwrap_or(DEFAULT_MAX_EPISODE_STEPS);
+    let eval_returns =
+        greedy_rollouts(env, &policy, eval_episodes, seed, limit).map_err(tabular)?.into_iter().map(|r| r.0).collect();
+    Ok(FittedReport {
+        method,
+        env_id,
+        values,
+        policy,
+        max_error,
+        greedy_start_value: start_value(&greedy_values),
+        optimal_start_value: start_value(&exact.v),
+        losses,
+        eval_returns,
+    })
+}
+
+fn argmax_f64(row: &[f64]) -> usize {
+    (0..row.len()).max_by(|&a, &b| row[a].total_cmp(&row[b]).then(b.cmp(&a))).unwrap_or(0)
 }

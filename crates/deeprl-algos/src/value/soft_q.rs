@@ -33,10 +33,11 @@ use deeprl_nn::{Activation, AdamConfig, MlpConfig};
 use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
-use super::dqn::{QLoss, linear_schedule, q_loss_and_gradient, td_targets};
+use super::dqn::{QLoss, q_loss_and_gradient, td_targets};
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::checkpoint::{load_single_env, save_single_env};
+use crate::common::schedule::linear_schedule;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::critic;

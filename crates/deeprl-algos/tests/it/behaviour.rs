@@ -85,6 +85,7 @@ const CASES: &[Case] = &[
     case("trpo", "Pendulum-v1", 3000, &[]),
     case("online_ac", "CartPole-v1", 1000, &[]),
     case("bc", "CartPole-v1", 200, &[]),
+    case("dagger", "CartPole-v1", 1000, &["initial_labels=250", "labels_per_iteration=250", "bc.gradient_steps=100"]),
     case("gail", "CartPole-v1", 2048, &[]),
     case("gcl", "CartPole-v1", 2048, &[]),
     case("impala", "CartPole-v1", 4096, &[]),

@@ -281,6 +281,26 @@ fn config_validate_runs_after_merging() {
 }
 
 #[test]
+fn every_zoo_file_is_compiled_in_and_names_a_registered_algorithm() {
+    // A preset file the binary does not embed would be silently ignored.
+    let zoo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../zoo");
+    let names: Vec<&str> = deeprl_algos::registry::algorithms().iter().map(|e| e.name).collect();
+    let mut files = 0;
+    for entry in std::fs::read_dir(&zoo).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        let algo = path.file_stem().unwrap().to_string_lossy().into_owned();
+        assert!(names.contains(&algo.as_str()), "zoo/{algo}.toml: no registered algorithm `{algo}`");
+        let envs = deeprl_algos::harness::config::zoo_envs(&algo).unwrap();
+        assert!(!envs.is_empty(), "zoo/{algo}.toml is not in ZOO_FILES (or has no presets)");
+        files += 1;
+    }
+    assert!(files >= 20, "found {files} zoo files in {}", zoo.display());
+}
+
+#[test]
 fn zoo_file_parses_one_table_per_env() {
     let text = r#"
 ["CartPole-v1"]

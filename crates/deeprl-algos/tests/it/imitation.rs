@@ -298,7 +298,7 @@ fn dagger_beats_bc_at_the_same_number_of_expert_labels_on_the_tightrope() -> Res
     let config =
         BcConfig { loss: BcLoss::Mse, hidden_sizes: vec![32, 32], gradient_steps: 1000, ..BcConfig::default() };
     let dagger_config = DaggerConfig {
-        label_budget: budget,
+        total_steps: budget as u64,
         initial_labels: 200,
         labels_per_iteration: 200,
         ..DaggerConfig::default()
@@ -326,6 +326,54 @@ fn dagger_beats_bc_at_the_same_number_of_expert_labels_on_the_tightrope() -> Res
     let (bc, dagger) = (mean(&bc_returns), mean(&dagger_returns));
     assert!(dagger > bc + 60.0, "DAgger {dagger} ({dagger_returns:?}) vs BC {bc} ({bc_returns:?})");
     assert!(dagger >= 190.0, "DAgger {dagger_returns:?}");
+    Ok(())
+}
+
+#[test]
+fn dagger_trains_from_the_registry_with_a_scripted_or_a_run_directory_expert() -> Result<()> {
+    // `deeprl train dagger`: the zoo preset's scripted expert, then a BC run's best checkpoint as
+    // the expert (the path a user takes with a trained agent); steps are expert labels.
+    use deeprl_algos::harness::ProgressMode;
+    use deeprl_algos::registry::{TrainRequest, train_request};
+    one_thread();
+    let preset = deeprl_algos::harness::config::zoo_preset("dagger", "CartPole-v1")?;
+    let config: DaggerConfig = deeprl_algos::harness::config::load_config(preset.as_ref(), None, &[])?;
+    assert_eq!((config.expert.as_str(), config.bc.gradient_steps), ("scripted", 1000), "the zoo preset");
+    let dir = scratch("dagger-registry");
+    let request = |algo: &str, env: &str, overrides: &[String]| {
+        let mut r = TrainRequest::new(algo, env);
+        r.runs_dir = dir.join("runs");
+        r.progress = ProgressMode::Silent;
+        r.eval_every = 0;
+        r.eval_episodes = 10;
+        r.overrides = overrides.to_vec();
+        r
+    };
+    let scripted = train_request(&request("dagger", "CartPole-v1", &[]))?;
+    assert_eq!(scripted.summary.steps, 2000, "the preset's label budget");
+    assert!(scripted.eval.mean >= 475.0, "DAgger with the scripted expert: {:?}", scripted.eval.returns);
+
+    let mut env = cartpole();
+    let demos = record_from_expert(&mut CartPoleExpert::new(), "CartPoleExpert", env.as_mut(), 10, 3)?;
+    let path = dir.join("demos.safetensors");
+    demos.save(&path)?;
+    let bc = train_request(&request("bc", "CartPole-v1", &[format!("dataset={}", path.display())]))?;
+    let expert = format!("expert={}", bc.run_dir.display());
+    let learned = train_request(&request("dagger", "CartPole-v1", &[expert, "total_steps=1500".into()]))?;
+    assert!(learned.eval.mean >= 475.0, "DAgger with a BC run as expert: {:?}", learned.eval.returns);
+
+    // Refusals say what is wrong before anything trains.
+    let err = train_request(&request("dagger", "Pendulum-v1", &[])).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(err.contains("scripted") && err.contains("Pendulum-v1"), "{err}");
+    let missing = format!("expert={}", dir.join("no-such-run").display());
+    let err =
+        train_request(&request("dagger", "CartPole-v1", &[missing])).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(err.contains("no-such-run"), "{err}");
+    let err = train_request(&request("dagger", "CartPole-v1", &["bc.dataset=x.safetensors".into()]))
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("bc.dataset"), "{err}");
     Ok(())
 }
 

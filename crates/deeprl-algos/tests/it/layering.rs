@@ -1,7 +1,7 @@
 //! The layering of the workspace, checked on its source: crates depend only downwards
-//! (core → envs → nn → algos → cli), no file of a crate imports a file that imports it back
+//! (core → envs → nn and control → algos → cli; control holds no candle), no file of a crate imports a file that imports it back
 //! (directly or round a loop), and inside deeprl-algos a module imports only the layers below
-//! it: harness → common → nets → off_policy and the control methods → the families → registry.
+//! it: harness → common → nets → off_policy → the families → registry.
 //! A family (pg, value, continuous, imitation, model_based) never imports another family.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -153,7 +153,8 @@ fn find_cycle(graph: &BTreeMap<Vec<String>, BTreeSet<Vec<String>>>) -> Option<Ve
     None
 }
 
-const CRATES: &[&str] = &["deeprl-core", "deeprl-envs", "deeprl-nn", "deeprl-algos", "deeprl-cli", "deeprl-py"];
+const CRATES: &[&str] =
+    &["deeprl-core", "deeprl-envs", "deeprl-nn", "deeprl-control", "deeprl-algos", "deeprl-cli", "deeprl-py"];
 
 /// Crates of one file, which cannot hold an import cycle.
 const SINGLE_FILE: &[&str] = &["deeprl-py"];
@@ -191,7 +192,7 @@ fn algos_layer(module: &str) -> usize {
     match module {
         "harness" => 0,
         "common" => 1,
-        "nets" | "planning" | "tabular" | "exploration" => 2,
+        "nets" => 2,
         "off_policy" => 3,
         "pg" | "value" | "continuous" | "imitation" | "model_based" | "distributed" | "meta" => 4,
         "registry" => 5,
@@ -231,4 +232,40 @@ fn the_scanner_sees_imports_and_cycles() {
     assert!(find_cycle(&looped).is_some());
     let chain = BTreeMap::from([(a.clone(), BTreeSet::from([b.clone()])), (b, BTreeSet::new())]);
     assert!(find_cycle(&chain).is_none());
+}
+
+/// The packages `name` depends on, directly or not, as `Cargo.lock` records them (the lock lists
+/// every optional dependency, so this over-approximates what a build links).
+fn locked_dependencies(lock: &toml::Table, name: &str) -> BTreeSet<String> {
+    let packages = lock.get("package").and_then(|p| p.as_array()).expect("Cargo.lock lists packages");
+    let deps_of = |pkg: &str| -> Vec<String> {
+        packages
+            .iter()
+            .filter(|p| p.get("name").and_then(|n| n.as_str()) == Some(pkg))
+            .flat_map(|p| p.get("dependencies").and_then(|d| d.as_array()).cloned().unwrap_or_default())
+            .filter_map(|d| d.as_str().and_then(|s| s.split(' ').next()).map(str::to_string))
+            .collect()
+    };
+    let mut seen = BTreeSet::new();
+    let mut todo = vec![name.to_string()];
+    while let Some(pkg) = todo.pop() {
+        for dep in deps_of(&pkg) {
+            if seen.insert(dep.clone()) {
+                todo.push(dep);
+            }
+        }
+    }
+    seen
+}
+
+#[test]
+fn deeprl_control_builds_without_candle() {
+    let lock: toml::Table =
+        std::fs::read_to_string(crates_dir().parent().unwrap().join("Cargo.lock")).unwrap().parse().unwrap();
+    let control = locked_dependencies(&lock, "deeprl-control");
+    assert!(control.contains("deeprl-core") && control.contains("rand"), "the scan found {control:?}");
+    let neural: Vec<&String> = control.iter().filter(|d| d.starts_with("candle") || *d == "deeprl-nn").collect();
+    assert!(neural.is_empty(), "deeprl-control pulls in {neural:?}");
+    // The check can fail: deeprl-algos does link candle.
+    assert!(locked_dependencies(&lock, "deeprl-algos").iter().any(|d| d.starts_with("candle")));
 }

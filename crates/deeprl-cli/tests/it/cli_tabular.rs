@@ -68,3 +68,33 @@ fn empowerment_of_the_deterministic_lake_corner_is_log_three() {
     let out = deeprl(&["tabular", "empowerment", "--env", "CartPole-v1"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("no transition table"));
 }
+
+#[test]
+fn fitted_q_and_value_iteration_find_the_optimal_lake_policy() {
+    // Notes §6.3: the neural fits on one-hot states, scored against value iteration.
+    let fast =
+        ["--set", "gamma=0.9", "--set", "iterations=30", "--set", "learning_rate=3e-3", "--set", "hidden_sizes=[64]"];
+    let env = ["--env", "FrozenLake-v1", "--option", "is_slippery=false"];
+    let fqi = json_report(&deeprl(&[&["tabular", "fqi"], &env[..], &fast[..], &["--json"]].concat()));
+    assert!(fqi["max_error"].as_f64().unwrap() < 0.05, "{fqi}");
+    let (greedy, optimal) = (fqi["greedy_start_value"].as_f64().unwrap(), fqi["optimal_start_value"].as_f64().unwrap());
+    assert!((greedy - optimal).abs() < 1e-9 && optimal > 0.5, "{greedy} vs {optimal}");
+    assert!(fqi["eval_returns"].as_array().unwrap().iter().all(|r| r.as_f64() == Some(1.0)), "{fqi}");
+
+    // The slippery lake: FVI uses the model; FQI regresses on 300 sampled outcomes per pair.
+    let slippery = ["--env", "FrozenLake-v1"];
+    for method in ["fitted-value-iteration", "fqi"] {
+        let report = json_report(&deeprl(&[&["tabular", method], &slippery[..], &fast[..], &["--json"]].concat()));
+        let greedy = report["greedy_start_value"].as_f64().unwrap();
+        let optimal = report["optimal_start_value"].as_f64().unwrap();
+        assert!(greedy > optimal - 0.005 && report["max_error"].as_f64().unwrap() < 0.08, "{method}: {report}");
+    }
+    let text = deeprl(&[&["tabular", "fvi"], &slippery[..], &fast[..]].concat());
+    assert!(text.status.success(), "{}", String::from_utf8_lossy(&text.stderr));
+    assert!(String::from_utf8_lossy(&text.stdout).contains("fitted-value-iteration on FrozenLake-v1"));
+
+    let out = deeprl(&["tabular", "fqi", "--env", "FrozenLake-v1", "--set", "hidden=[8]"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("hidden_sizes"));
+    let out = deeprl(&["tabular", "fqi", "--env", "CartPole-v1"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no transition table"));
+}

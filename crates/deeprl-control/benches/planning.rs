@@ -1,11 +1,11 @@
-//! Time per control step of each planner (run with `cargo bench -p deeprl-algos --bench planning`).
+//! Time per control step of each planner (run with `cargo bench -p deeprl-control --bench planning`).
 
 use std::f64::consts::PI;
 use std::time::Instant;
 
-use deeprl_algos::planning::lqr::{LqrProblem, LqrStage};
-use deeprl_algos::planning::models::{CartPoleSwingUp, PendulumModel};
-use deeprl_algos::planning::{
+use deeprl_control::planning::lqr::{LqrProblem, LqrStage};
+use deeprl_control::planning::models::{CartPoleSwingUp, PendulumModel};
+use deeprl_control::planning::{
     Cem, CemOptions, FiniteDifference, IlqrMpc, IlqrOptions, Mat, Mcts, MctsOptions, Mpc, Mppi, MppiOptions,
     RandomShooting, RandomShootingOptions, SimulatorModel,
 };
@@ -39,7 +39,7 @@ fn main() -> Result<()> {
         let mut mpc = Mpc::new(RandomShooting::new(&space, opts)?);
         time_steps(&format!("random shooting H=25 N=400, Pendulum, {label}"), 200, || {
             let u = if analytic { mpc.act(&mut model, &x)?[0] } else { mpc.act(&mut sim, &x)?[0] };
-            deeprl_algos::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
+            deeprl_control::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
             x = next;
             Ok(())
         })?;
@@ -49,7 +49,7 @@ fn main() -> Result<()> {
         let mut mpc = Mpc::new(Cem::new(&space, opts)?);
         time_steps(&format!("CEM H=25 N=100 I=4, Pendulum, {label}"), 200, || {
             let u = if analytic { mpc.act(&mut model, &x)?[0] } else { mpc.act(&mut sim, &x)?[0] };
-            deeprl_algos::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
+            deeprl_control::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
             x = next;
             Ok(())
         })?;
@@ -59,7 +59,7 @@ fn main() -> Result<()> {
         let mut mpc = Mpc::new(Mppi::new(&space, opts)?);
         time_steps(&format!("MPPI H=25 K=400, Pendulum, {label}"), 200, || {
             let u = if analytic { mpc.act(&mut model, &x)?[0] } else { mpc.act(&mut sim, &x)?[0] };
-            deeprl_algos::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
+            deeprl_control::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
             x = next;
             Ok(())
         })?;
@@ -78,7 +78,7 @@ fn main() -> Result<()> {
     mpc.act(&mut model, &x)?;
     time_steps("iLQR-MPC H=60, 3 it/step, Pendulum, analytic derivatives", 200, || {
         let u = mpc.act(&mut model, &x)?[0];
-        deeprl_algos::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
+        deeprl_control::planning::DynamicsModel::step(&mut plant, &x, &[u], &mut next)?;
         x = next;
         Ok(())
     })?;
@@ -98,7 +98,7 @@ fn main() -> Result<()> {
     mpc.act(&mut fd, &xc)?;
     time_steps("iLQR-MPC H=80, 3 it/step, cart-pole swing-up, FD derivatives", 300, || {
         let u = mpc.act(&mut fd, &xc)?[0];
-        deeprl_algos::planning::DynamicsModel::step(&mut cart, &xc, &[u], &mut nc)?;
+        deeprl_control::planning::DynamicsModel::step(&mut cart, &xc, &[u], &mut nc)?;
         std::mem::swap(&mut xc, &mut nc);
         Ok(())
     })?;

@@ -278,6 +278,11 @@ impl IndexMut<(usize, usize)> for Mat {
     }
 }
 
+/// `a += b` elementwise (shapes must fit).
+pub fn add_assign(a: &mut Mat, b: &Mat) {
+    a.data_mut().iter_mut().zip(b.data()).for_each(|(x, y)| *x += y);
+}
+
 /// `out = a · b` (shapes must fit; `out` is overwritten).
 pub fn matmul_into(a: &Mat, b: &Mat, out: &mut Mat) {
     debug_assert_eq!(a.cols, b.rows);

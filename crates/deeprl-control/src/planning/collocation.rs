@@ -27,9 +27,11 @@ use deeprl_core::seeding::DeepRng;
 use deeprl_core::{CoreError, Result};
 use rand::{RngExt, SeedableRng};
 
+use super::collocation_settings::{barrier_derivatives, barrier_value};
 use super::dynamics::{CostDerivatives, DifferentiableDynamics, DynamicsModel};
 use super::linalg::{
-    Mat, cholesky_in_place, cholesky_solve_in_place, dot, matmul_into, mul_vec_into, t_matmul_into, t_mul_vec_into,
+    Mat, add_assign, cholesky_in_place, cholesky_solve_in_place, dot, matmul_into, mul_vec_into, t_matmul_into,
+    t_mul_vec_into,
 };
 use super::shooting::standard_normal;
 
@@ -784,34 +786,4 @@ impl Collocation {
         }
         max
     }
-}
-
-/// `−ln(u − low) − ln(high − u)` over the finite bounds (`inf` outside them).
-fn barrier_value(u: f64, low: f64, high: f64) -> f64 {
-    let mut v = 0.0;
-    if low.is_finite() {
-        v -= if u > low { (u - low).ln() } else { f64::NEG_INFINITY };
-    }
-    if high.is_finite() {
-        v -= if u < high { (high - u).ln() } else { f64::NEG_INFINITY };
-    }
-    v
-}
-
-/// First and second derivatives of [`barrier_value`] at an interior `u`.
-fn barrier_derivatives(u: f64, low: f64, high: f64) -> (f64, f64) {
-    let (mut g, mut h) = (0.0, 0.0);
-    if low.is_finite() {
-        g -= 1.0 / (u - low);
-        h += 1.0 / ((u - low) * (u - low));
-    }
-    if high.is_finite() {
-        g += 1.0 / (high - u);
-        h += 1.0 / ((high - u) * (high - u));
-    }
-    (g, h)
-}
-
-fn add_assign(a: &mut Mat, b: &Mat) {
-    a.data_mut().iter_mut().zip(b.data()).for_each(|(x, y)| *x += y);
 }

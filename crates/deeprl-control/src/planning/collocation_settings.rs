@@ -1,4 +1,5 @@
-//! [`super::collocation::Collocation`]'s settings and the report of one solve.
+//! [`super::collocation::Collocation`]'s settings, the report of one solve, and the log
+//! barrier that keeps its controls inside their bounds.
 
 /// Settings of [`super::collocation::Collocation`].
 #[derive(Clone, Debug, PartialEq)]
@@ -75,4 +76,30 @@ pub struct CollocationSummary {
     pub converged: bool,
     /// The regulariser at the end.
     pub mu: f64,
+}
+
+/// `−ln(u − low) − ln(high − u)` over the finite bounds (`inf` outside them).
+pub(super) fn barrier_value(u: f64, low: f64, high: f64) -> f64 {
+    let mut v = 0.0;
+    if low.is_finite() {
+        v -= if u > low { (u - low).ln() } else { f64::NEG_INFINITY };
+    }
+    if high.is_finite() {
+        v -= if u < high { (high - u).ln() } else { f64::NEG_INFINITY };
+    }
+    v
+}
+
+/// First and second derivatives of [`barrier_value`] at an interior `u`.
+pub(super) fn barrier_derivatives(u: f64, low: f64, high: f64) -> (f64, f64) {
+    let (mut g, mut h) = (0.0, 0.0);
+    if low.is_finite() {
+        g -= 1.0 / (u - low);
+        h += 1.0 / ((u - low) * (u - low));
+    }
+    if high.is_finite() {
+        g += 1.0 / (high - u);
+        h += 1.0 / ((high - u) * (high - u));
+    }
+    (g, h)
 }

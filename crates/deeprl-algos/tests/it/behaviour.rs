@@ -278,3 +278,34 @@ fn fixed_seed_runs_reproduce_their_fingerprints() {
     assert!(resumes_checked >= CASES.len() - 2 - APPROXIMATE_RESUME.len(), "only {resumes_checked} resumes checked");
     assert!(mismatches.is_empty(), "behaviour changed:\n{}", mismatches.join("\n"));
 }
+
+#[cfg(feature = "mujoco")]
+#[test]
+fn mujoco_runs_resume_bit_for_bit() {
+    // MuJoCo envs snapshot their whole simulator data, so these resume exactly too (compared
+    // with the uninterrupted run of the same build: no committed file, since libmujoco's
+    // floating point is only promised to 1e-13 across machines).
+    // SAFETY: set before this test's first network operation; every test here uses one thread.
+    unsafe { deeprl_nn::set_num_threads(1) }.unwrap();
+    let dir = scratch("mujoco");
+    let cases = [
+        case("ppo", "Hopper-v5", 2048, &["n_steps=256", "n_envs=1", "batch_size=64"]),
+        case(
+            "sac",
+            "HalfCheetah-v5",
+            600,
+            &["learning_starts=200", "batch_size=64", "actor_hidden=[64, 64]", "critic_hidden=[64, 64]"],
+        ),
+    ];
+    for case in &cases {
+        let (got, run) = run_case(case, &dir, &dir.join("runs"));
+        let resumed = resumed_fingerprint(case, &run, &dir).expect("a checkpoint before the end");
+        let line = got.lines().zip(resumed.lines()).position(|(a, b)| a != b);
+        assert!(
+            line.is_none() && got.lines().count() == resumed.lines().count(),
+            "{} on {} resumed: first difference at line {line:?}",
+            case.algo,
+            case.env
+        );
+    }
+}

@@ -65,6 +65,7 @@ use std::sync::{Arc, Mutex};
 use deeprl_core::env::check_state;
 use deeprl_core::render::RgbFrame;
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use deeprl_core::{Action, BoxSpace, CoreError, Env, EnvSpec, Result, Space, StepOutcome};
 pub use mujoco_rs::prelude::{MjData, MjModel};
 use rand::RngExt;
@@ -286,6 +287,62 @@ impl<T: MujocoTask> MujocoEnv<T> {
         self.ready = true;
     }
 
+    /// Writes the whole `mjData` array block and the scalars that go with it: positions,
+    /// velocities, activations, controls, the solver's warm start and the quantities the last
+    /// step derived (body positions, contact forces, ...) that observations and rewards read
+    /// before the next step recomputes them. A fresh data of the same model continues bit for
+    /// bit from it.
+    fn save_data(&self, out: &mut SnapshotWriter) {
+        let d = self.data.ffi();
+        // As little-endian words, the last one zero-padded.
+        let words: Vec<u64> = data_bytes(d)
+            .chunks(8)
+            .map(|c| {
+                let mut w = [0u8; 8];
+                w[..c.len()].copy_from_slice(c);
+                u64::from_le_bytes(w)
+            })
+            .collect();
+        out.usize(data_bytes(d).len());
+        out.u64s(&words);
+        out.f64(d.time);
+        out.f64s(&d.energy);
+        let counts = [d.ntree_awake, d.nbody_awake, d.nparent_awake, d.nv_awake];
+        out.u64s(&counts.map(|c| c as u64));
+        out.bools(&[d.flg_energypos, d.flg_energyvel, d.flg_subtreevel, d.flg_rnepost]);
+    }
+
+    /// Restores what [`save_data`](Self::save_data) wrote.
+    fn load_data(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        let len = input.usize()?;
+        input.check_len(len, data_bytes(self.data.ffi()).len(), "MuJoCo data bytes")?;
+        let words = input.u64s()?;
+        input.check_len(words.len(), len.div_ceil(8), "MuJoCo data words")?;
+        let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).take(len).collect();
+        let time = input.f64()?;
+        let energy = input.f64s()?;
+        input.check_len(energy.len(), 2, "MuJoCo energy terms")?;
+        let counts = input.u64s()?;
+        input.check_len(counts.len(), 4, "MuJoCo awake counts")?;
+        let flags = input.bools()?;
+        input.check_len(flags.len(), 4, "MuJoCo lazy-evaluation flags")?;
+        let count = |i: usize| {
+            i32::try_from(counts[i]).map_err(|_| CoreError::InvalidArgument(format!("{}: corrupt awake count", T::ID)))
+        };
+        // SAFETY: the data is ours and not borrowed elsewhere; `buffer` holds `nbuffer` bytes for
+        // this model (the length was checked above), and the scalars are plain values.
+        unsafe {
+            let d = self.data.ffi_mut();
+            std::ptr::copy_nonoverlapping(bytes.as_ptr(), d.buffer.cast::<u8>(), bytes.len());
+            d.time = time;
+            d.energy.copy_from_slice(&energy);
+            (d.ntree_awake, d.nbody_awake, d.nparent_awake, d.nv_awake) = (count(0)?, count(1)?, count(2)?, count(3)?);
+            (d.flg_energypos, d.flg_energyvel, d.flg_subtreevel, d.flg_rnepost) =
+                (flags[0], flags[1], flags[2], flags[3]);
+        }
+        Ok(())
+    }
+
     fn write_f32(&self, obs: &mut [f32]) {
         for (o, v) in obs.iter_mut().zip(&self.obs) {
             *o = *v as f32;
@@ -367,9 +424,42 @@ impl<T: MujocoTask> Env for MujocoEnv<T> {
         Ok(())
     }
 
+    fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
+        out.section(T::ID);
+        self.save_data(out);
+        out.f64s(&self.obs);
+        out.f64s(&self.reset_qpos);
+        out.f64s(&self.reset_qvel);
+        out.bool(self.ready);
+        out.rng(&self.rng);
+        Ok(())
+    }
+
+    fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
+        input.section(T::ID)?;
+        self.load_data(input)?;
+        input.f64s_into(&mut self.obs, "observation")?;
+        input.f64s_into(&mut self.reset_qpos, "reset positions")?;
+        input.f64s_into(&mut self.reset_qvel, "reset velocities")?;
+        self.ready = input.bool()?;
+        self.rng = input.rng()?;
+        Ok(())
+    }
+
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
         Some(Box::new(self.clone()))
     }
+}
+
+/// `mjData`'s array block (`nbuffer` bytes: the numeric arrays, no pointers).
+fn data_bytes(d: &mujoco_rs::mujoco_c::mjData) -> &[u8] {
+    let bytes = usize::try_from(d.nbuffer).unwrap_or(0);
+    if d.buffer.is_null() || bytes == 0 {
+        return &[];
+    }
+    // SAFETY: `buffer` is MuJoCo's live allocation of `nbuffer` bytes for this data, and the
+    // returned slice borrows `d`, so it cannot outlive the data.
+    unsafe { std::slice::from_raw_parts(d.buffer.cast::<u8>(), bytes) }
 }
 
 /// A draw from `U[low, high)`, as NumPy's `uniform`.

@@ -31,10 +31,12 @@ fn is_mujoco(id: &str) -> bool {
     id.ends_with("-v5")
 }
 
-#[test]
-fn every_non_mujoco_env_continues_bit_for_bit_from_a_snapshot() {
+/// Checks every registered env `select` picks: a snapshot taken after 37 steps and loaded into
+/// a fresh env (reset with another seed) continues for 400 steps exactly as the original;
+/// returns how many were checked.
+fn check_snapshots(select: impl Fn(&str) -> bool) -> usize {
     let mut checked = 0;
-    for entry in entries().iter().filter(|e| !is_mujoco(e.id)) {
+    for entry in entries().iter().filter(|e| select(e.id)) {
         let mut env = make(entry.id).expect("make").record_stats();
         env.reset(Some(3)).expect("reset");
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
@@ -60,7 +62,22 @@ fn every_non_mujoco_env_continues_bit_for_bit_from_a_snapshot() {
         assert_eq!(fresh.last_episode(), env.last_episode(), "{}", entry.id);
         checked += 1;
     }
+    checked
+}
+
+#[test]
+fn every_non_mujoco_env_continues_bit_for_bit_from_a_snapshot() {
+    let checked = check_snapshots(|id| !is_mujoco(id));
     assert!(checked >= 10, "only {checked} envs checked");
+}
+
+#[cfg(feature = "mujoco")]
+#[test]
+fn every_mujoco_env_continues_bit_for_bit_from_a_snapshot() {
+    // The whole simulator data goes into the snapshot: the derived quantities the next reward
+    // reads (body positions, contact forces) as well as the state and the solver's warm start.
+    let checked = check_snapshots(is_mujoco);
+    assert_eq!(checked, 9, "the nine v5 tasks");
 }
 
 #[test]

@@ -1,5 +1,6 @@
-"""Steps per second of one env.step called from Python: deeprl's CartPole-v1 against
-Gymnasium's own, in the same process (BENCHMARKS.md, "Stepping from Python").
+"""Steps per second from Python, deeprl's CartPole-v1 against Gymnasium's own in the same
+process (BENCHMARKS.md, "Stepping from Python"): one env.step, then a vector env of 4,096
+copies (`deeprl.make_vec` against Gymnasium's numpy-vectorised CartPole).
 
     .venv/bin/python crates/deeprl-py/benches/step_speed.py
 """
@@ -7,6 +8,7 @@ Gymnasium's own, in the same process (BENCHMARKS.md, "Stepping from Python").
 import time
 
 import gymnasium as gym
+import numpy as np
 
 import deeprl
 
@@ -21,6 +23,15 @@ def steps_per_second(env, n=100_000):
     return n / (time.perf_counter() - start)
 
 
+def vector_steps_per_second(env, n=300):
+    env.reset(seed=0)
+    actions = [np.zeros(env.num_envs, dtype=np.int64), np.ones(env.num_envs, dtype=np.int64)]
+    start = time.perf_counter()
+    for i in range(n):
+        env.step(actions[i % 2])
+    return n * env.num_envs / (time.perf_counter() - start)
+
+
 if __name__ == "__main__":
     with open("/proc/cpuinfo") as f:
         cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "unknown CPU")
@@ -32,3 +43,9 @@ if __name__ == "__main__":
     ]
     for name, env in rows:
         print(f"{name:<36} {steps_per_second(env):>12,.0f} steps/s")
+    vectors = [
+        ('deeprl.make_vec("CartPole-v1", 4096)', deeprl.make_vec("CartPole-v1", 4096)),
+        ("Gymnasium CartPoleVectorEnv, 4096", gym.make_vec("CartPole-v1", 4096, vectorization_mode="vector_entry_point")),
+    ]
+    for name, env in vectors:
+        print(f"{name:<36} {vector_steps_per_second(env):>12,.0f} steps/s")

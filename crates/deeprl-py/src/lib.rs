@@ -5,6 +5,7 @@
 //! (panics become `pyo3_runtime.PanicException`, never an abort).
 
 mod python_env;
+mod vec_env;
 
 use std::collections::HashMap;
 use std::fmt::Display;
@@ -418,6 +419,7 @@ impl PyAgent {
 #[pymodule]
 fn _deeprl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEnv>()?;
+    m.add_class::<vec_env::PyVecEnv>()?;
     m.add_class::<PyAgent>()?;
     m.add_function(wrap_pyfunction!(env_ids, m)?)?;
     m.add_function(wrap_pyfunction!(algorithms, m)?)?;

@@ -23,7 +23,7 @@ from gymnasium import spaces
 
 from . import _deeprl
 
-__all__ = ["DeeprlEnv", "Agent", "make", "train", "actor", "load", "env_ids", "algorithms", "register_envs"]
+__all__ = ["DeeprlEnv", "DeeprlVecEnv", "Agent", "make", "make_vec", "train", "actor", "load", "env_ids", "algorithms", "register_envs"]
 
 env_ids = _deeprl.env_ids
 algorithms = _deeprl.algorithms
@@ -131,6 +131,83 @@ def make(env_id: str, render_mode: Optional[str] = None, **options: Any) -> Deep
     """The registered environment `env_id` (with its time limit) as a `gymnasium.Env`;
     `options` are its Gymnasium keyword arguments (e.g. `map_name="8x8"`)."""
     return DeeprlEnv(env_id, render_mode=render_mode, **options)
+
+
+class DeeprlVecEnv(gym.vector.VectorEnv):
+    """`num_envs` copies of a registered environment as a `gymnasium.vector.VectorEnv`,
+    stepped in one Rust call (no per-env Python work) with Gymnasium 1.x's next-step autoreset:
+    a copy whose episode ended returns its final observation, and the next `step` resets it
+    (its action ignored) with reward 0 and both flags false. Arrays are fresh each call.
+
+    `reset(seed=s)` seeds copy `i` with `s + i` (as Gymnasium's vector envs do); a list gives
+    one seed per copy.
+    """
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, env_id: str, num_envs: int, **options: Any) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool):
+            raise ValueError(f"num_envs must be an integer, got {num_envs!r}")
+        self._env = _deeprl.VecEnv(env_id, int(num_envs), {k: _option_text(v) for k, v in options.items()})
+        self.env_id = env_id
+        self.num_envs = int(num_envs)
+        self.single_observation_space = _space(self._env.observation_space())
+        self.single_action_space = _space(self._env.action_space())
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        self.closed = False
+
+    def _observations(self, flat: np.ndarray) -> np.ndarray:
+        space = self.single_observation_space
+        if isinstance(space, spaces.Discrete):
+            return flat[:, 0].astype(np.int64)
+        if isinstance(space, spaces.Box):
+            return flat.reshape((self.num_envs,) + space.shape)
+        return flat.astype(space.dtype).reshape((self.num_envs,) + space.shape)
+
+    def reset(self, *, seed: Any = None, options: Optional[dict] = None):
+        if seed is None:
+            seeds = None
+        elif isinstance(seed, (int, np.integer)):
+            if seed < 0:
+                raise ValueError(f"seed must be non-negative, got {seed}")
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = [None if s is None else int(s) for s in seed]
+            if any(s is not None and s < 0 for s in seeds):
+                raise ValueError(f"seeds must be non-negative, got {seed!r}")
+        return self._observations(self._env.reset(seeds)), {}
+
+    def step(self, actions: Any):
+        space = self.single_action_space
+        if isinstance(space, spaces.Discrete):
+            array = np.asarray(actions)
+            if array.shape != (self.num_envs,) or not np.issubdtype(array.dtype, np.integer):
+                raise ValueError(f"{self.env_id}: expected {self.num_envs} integer actions, got shape {array.shape}"
+                                 f" of {array.dtype}")
+            array = np.ascontiguousarray(array, dtype=np.int64)
+            out = self._env.step_discrete(array - int(space.start) if space.start else array)
+        elif isinstance(space, spaces.Box):
+            array = np.asarray(actions, dtype=np.float32)
+            if array.shape != (self.num_envs,) + space.shape:
+                raise ValueError(f"{self.env_id}: expected actions of shape {(self.num_envs,) + space.shape},"
+                                 f" got {array.shape}")
+            out = self._env.step_continuous(np.ascontiguousarray(array.reshape(self.num_envs, -1)))
+        else:
+            array = np.asarray(actions, dtype=np.int64)
+            out = self._env.step_multi(np.ascontiguousarray(array.reshape(self.num_envs, -1)))
+        obs, rewards, terminated, truncated = out
+        return self._observations(obs), rewards, terminated, truncated, {}
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self._env.close()
+
+
+def make_vec(env_id: str, num_envs: int = 1, **options: Any) -> DeeprlVecEnv:
+    """`num_envs` copies of the registered `env_id` as one `gymnasium.vector.VectorEnv`
+    stepped in Rust (next-step autoreset); `options` as `make` takes them."""
+    return DeeprlVecEnv(env_id, num_envs, **options)
 
 
 def register_envs() -> None:

@@ -13,6 +13,13 @@ if [ ! -x .venv/bin/python ]; then
 fi
 echo "install-python: maturin, numpy, gymnasium, pytest, ray into .venv"
 .venv/bin/python -m pip install --quiet --disable-pip-version-check "maturin>=1.7,<2" "numpy>=1.21" "gymnasium>=1.0" pytest "ray>=2.9"
-echo "install-python: building deeprl-py (release) into .venv"
-(cd crates/deeprl-py && VIRTUAL_ENV="$PWD/../../.venv" ../../.venv/bin/maturin develop --release --quiet)
+# The MuJoCo tasks come along when libmujoco is in the project (scripts/install-mujoco.sh).
+FEATURES=()
+if [ -e .deps/mujoco/lib/libmujoco.so ] || [ -e .deps/mujoco/lib/libmujoco.dylib ]; then
+    FEATURES=(--features mujoco)
+    echo "install-python: building deeprl-py (release, with the MuJoCo tasks) into .venv"
+else
+    echo "install-python: building deeprl-py (release; no libmujoco in .deps, so no MuJoCo tasks) into .venv"
+fi
+(cd crates/deeprl-py && VIRTUAL_ENV="$PWD/../../.venv" ../../.venv/bin/maturin develop --release --quiet "${FEATURES[@]}")
 .venv/bin/python -c "import deeprl; print('install-python: deeprl', len(deeprl.env_ids()), 'environments,', len(deeprl.algorithms()), 'algorithms')"

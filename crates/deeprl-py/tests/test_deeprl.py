@@ -159,3 +159,19 @@ def test_python_env_problems_are_clear_errors(tmp_path):
         deeprl.train("ppo", env="NoSuchGymEnv-v9", steps=100, runs_dir=str(tmp_path))
     with pytest.raises(ValueError, match="Discrete|Box|action space"):
         deeprl.train("sac", env="gym:CartPole-v1", steps=100, runs_dir=str(tmp_path))
+
+
+def test_the_mujoco_tasks_come_with_the_package_when_libmujoco_is_installed():
+    # scripts/install-python.sh builds with the `mujoco` feature when install-mujoco.sh has run
+    # (the README's test command runs it first); the checker test above then covers them.
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[3]
+    if not (root / ".deps/mujoco/lib/libmujoco.so").exists():
+        pytest.skip("libmujoco is not installed in .deps (bash scripts/install-mujoco.sh)")
+    tasks = {"Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Humanoid-v5", "InvertedDoublePendulum-v5",
+             "InvertedPendulum-v5", "Reacher-v5", "Swimmer-v5", "Walker2d-v5"}
+    assert tasks <= set(deeprl.env_ids())
+    env = gym.make("deeprl/Hopper-v5")
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (11,) and env.action_space.shape == (3,)

@@ -18,6 +18,7 @@
 //! The networks are [`deeprl_nn::fast::FastMlp`]s with hand-written backward passes.
 
 pub mod ddpg;
+pub mod diayn;
 pub mod mbpo;
 pub mod mbpo_config;
 pub mod noise;
@@ -27,6 +28,7 @@ pub mod td3;
 pub mod td3_config;
 
 pub use ddpg::{Ddpg, DdpgConfig};
+pub use diayn::{Diayn, DiaynConfig};
 pub use mbpo::Mbpo;
 pub use mbpo_config::MbpoConfig;
 pub use sac::{Sac, SacConfig};

@@ -2,7 +2,7 @@
 //! the order `deeprl zoo` lists them.
 
 use super::{AlgoEntry, broker_env_options, dagger_expert, train_with};
-use crate::continuous::{Ddpg, DdpgConfig, Mbpo, MbpoConfig, Sac, SacConfig, Td3, Td3Config};
+use crate::continuous::{Ddpg, DdpgConfig, Diayn, DiaynConfig, Mbpo, MbpoConfig, Sac, SacConfig, Td3, Td3Config};
 use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, Impala, ImpalaConfig, R2d2, R2d2Config};
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
@@ -81,6 +81,12 @@ pub(super) static ALGORITHMS: &[AlgoEntry] = &[
         description: "SAC: max-entropy actor-critic, tanh-Gaussian policy, twin critics, auto temperature (notes §13)",
         train: |req| train_with::<SacConfig, Sac>(req, "sac", Sac::from_factory, Sac::load_from_factory),
         load: |dir, env| Ok(Box::new(Sac::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "diayn",
+        description: "DIAYN: skills without reward, SAC on log q(z|s) − log p(z) from a learned skill discriminator (notes §19.3)",
+        train: |req| train_with::<DiaynConfig, Diayn>(req, "diayn", Diayn::from_factory, Diayn::load_from_factory),
+        load: |dir, env| Ok(Box::new(Diayn::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "pets",

@@ -84,6 +84,7 @@ const CASES: &[Case] = &[
     case("trpo", "CartPole-v1", 3000, &[]),
     case("trpo", "Pendulum-v1", 3000, &[]),
     case("online_ac", "CartPole-v1", 1000, &[]),
+    case("diayn", "PointMaze-v0", 1200, &["sac.learning_starts=400", "sac.batch_size=64"]),
     case("bc", "CartPole-v1", 200, &[]),
     case("dagger", "CartPole-v1", 1000, &["initial_labels=250", "labels_per_iteration=250", "bc.gradient_steps=100"]),
     case("gail", "CartPole-v1", 2048, &[]),

@@ -9,6 +9,7 @@ mod cem_q;
 mod common;
 mod ddpg;
 mod deep_exploration;
+mod diayn;
 mod distributed;
 mod divergence;
 mod dqn;

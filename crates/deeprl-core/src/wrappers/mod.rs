@@ -15,6 +15,7 @@ mod observation;
 mod pixels;
 mod record_stats;
 mod record_visits;
+mod skill;
 mod time_limit;
 mod transform;
 
@@ -26,6 +27,7 @@ pub use observation::{FlattenObservation, FramePadding, FrameStack, OneHot};
 pub use pixels::{MAX_PIXEL_SIZE, PixelObservation, grey_downsample};
 pub use record_stats::{EpisodeStats, RecordEpisodeStatistics};
 pub use record_visits::{RecordVisits, SharedVisits, VisitGrid};
+pub use skill::SkillConditioned;
 pub use time_limit::TimeLimit;
 pub use transform::{ObservationFn, RewardFn, TransformObservation, TransformReward};
 

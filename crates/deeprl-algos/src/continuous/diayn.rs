@@ -13,7 +13,10 @@
 //! The skill's one-hot code is appended to the observation ([`SkillConditioned`]); on the
 //! plain environment (evaluation, `deeprl eval`) the agent acts as skill `eval_skill`, or the
 //! skill set with [`Diayn::set_skill`]. Logged: `train/discriminator_accuracy` and
-//! `train/skill_reward` (the mean of `r` over the minibatch; `ln K` is its maximum).
+//! `train/skill_reward` (the mean of `r` over the minibatch; `ln K` is its maximum). At the
+//! end of a run, `skills.png` (every skill's visited states) and `skills.json` (end points,
+//! cells covered, the discriminator's confidence; [`Diayn::skill_reports`]) go into the run
+//! directory.
 
 use std::path::Path;
 
@@ -100,6 +103,8 @@ pub struct Diayn {
     state_dim: usize,
     /// The skill the agent acts as on plain observations.
     skill: usize,
+    /// A copy of the plain environment for the skill map (none if it cannot be cloned).
+    plain_env: Option<Box<dyn Env>>,
     scratch: Scratch,
 }
 
@@ -119,6 +124,7 @@ impl Diayn {
         let config_toml = config_to_toml(&config)?;
         let state_dim = env.observation_space().flat_dim();
         let seeds = SeedSequence::new(seed);
+        let plain_env = env.boxed_clone();
         let wrapped = SkillConditioned::new(env, config.skills, seeds.component_seed("skill-prior"))?;
         let sac = Sac::named("diayn", config.sac.clone(), Box::new(wrapped), seed)?;
         let shape = MlpConfig {
@@ -135,7 +141,18 @@ impl Diayn {
         let adam = nn("the discriminator's Adam", fast::Adam::new(discriminator.num_params(), adam_config))?;
         let ws = nn("the discriminator's workspace", discriminator.workspace(config.sac.batch_size.max(1)))?;
         let skill = config.eval_skill;
-        Ok(Self { config, config_toml, sac, discriminator, adam, ws, state_dim, skill, scratch: Scratch::default() })
+        Ok(Self {
+            config,
+            config_toml,
+            sac,
+            discriminator,
+            adam,
+            ws,
+            state_dim,
+            skill,
+            plain_env,
+            scratch: Scratch::default(),
+        })
     }
 
     /// [`Diayn::new`] with the env from a factory (the registry's signature).
@@ -233,6 +250,89 @@ impl Diayn {
     }
 }
 
+/// What each skill does on the plain environment: deterministic rollouts from fixed starts.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct SkillReport {
+    /// The skill.
+    pub skill: usize,
+    /// Mean of the episodes' last observations.
+    pub mean_end: Vec<f32>,
+    /// Distinct unit cells (of observation coordinates 0 and 1) the rollouts visited.
+    pub cells: usize,
+    /// Mean `q_φ(z | s)` of this skill over the states it visited.
+    pub discriminator_confidence: f32,
+    /// The visited states (`[n × state_dim]`).
+    #[serde(skip)]
+    pub states: Vec<f32>,
+}
+
+impl Diayn {
+    /// Rolls every skill out deterministically for `episodes` episodes on `env` (the plain
+    /// environment; episode `e` starts from `reset(Some(1000 + e))`), restoring the acting skill.
+    pub fn skill_reports(&mut self, env: &mut dyn Env, episodes: u64) -> Result<Vec<SkillReport>> {
+        let (d, k) = (self.state_dim, self.config.skills);
+        let acting = self.skill;
+        let mut reports = Vec::with_capacity(k);
+        for z in 0..k {
+            self.skill = z;
+            let (mut states, mut end_sum) = (Vec::new(), vec![0.0f32; d]);
+            let mut obs = vec![0.0; d];
+            for e in 0..episodes {
+                env.reset_into(Some(1000 + e), &mut obs)?;
+                loop {
+                    let action = self.act(&obs, true)?;
+                    let outcome = env.step_into(&action, &mut obs)?;
+                    states.extend_from_slice(&obs);
+                    if outcome.terminated || outcome.truncated {
+                        break;
+                    }
+                }
+                end_sum.iter_mut().zip(&obs).for_each(|(s, o)| *s += o);
+            }
+            let probs = self.discriminate(&states)?;
+            let rows = (probs.len() / k).max(1);
+            let confidence = probs.chunks_exact(k).map(|p| p[z]).sum::<f32>() / rows as f32;
+            let cells: std::collections::BTreeSet<(i64, i64)> = states
+                .chunks_exact(d)
+                .map(|s| (s[0].floor() as i64, s.get(1).copied().unwrap_or(0.0).floor() as i64))
+                .collect();
+            reports.push(SkillReport {
+                skill: z,
+                mean_end: end_sum.iter().map(|s| s / episodes.max(1) as f32).collect(),
+                cells: cells.len(),
+                discriminator_confidence: confidence,
+                states,
+            });
+        }
+        self.skill = acting;
+        Ok(reports)
+    }
+
+    /// Writes `skills.json` and `skills.png` (each skill's visited states, coordinates 0 and 1)
+    /// into the run directory.
+    fn write_skill_map(&mut self, dir: &Path) -> Result<()> {
+        let Some(mut env) = self.plain_env.as_ref().and_then(|e| e.boxed_clone()) else { return Ok(()) };
+        let reports = self.skill_reports(env.as_mut(), 3)?;
+        let series: Vec<(String, Vec<(f64, f64)>)> = reports
+            .iter()
+            .map(|r| {
+                let points = r
+                    .states
+                    .chunks_exact(self.state_dim)
+                    .map(|s| (f64::from(s[0]), f64::from(s.get(1).copied().unwrap_or(0.0))));
+                (format!("skill {}", r.skill), points.collect())
+            })
+            .collect();
+        crate::harness::plot::plot_scatter(
+            &series,
+            "DIAYN skills (deterministic rollouts)",
+            ("observation 0", "observation 1"),
+            &dir.join("skills.png"),
+        )?;
+        crate::harness::run_dir::write_json_atomic(&dir.join("skills.json"), &reports)
+    }
+}
+
 fn softmax(logits: &[f32]) -> Vec<f32> {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let exps: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
@@ -283,8 +383,13 @@ impl Agent for Diayn {
         action
     }
 
+    /// Trains, then writes the skill map (`skills.png`, `skills.json`) into the run directory.
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {
-        off_policy::learn(self, total_steps, ctx)
+        off_policy::learn(self, total_steps, ctx)?;
+        match ctx.run_dir().map(|r| r.path().to_path_buf()) {
+            Some(dir) => self.write_skill_map(&dir),
+            None => Ok(()),
+        }
     }
 
     fn save(&self, dir: &Path) -> Result<()> {

@@ -1,36 +1,16 @@
 //! DIAYN (notes §19.3): with no reward at all, the skills of a fixed-seed run on the U maze end
-//! in distinct places and the discriminator tells them apart from the states they visit; the
-//! skill reward is `log q(z|s) − log p(z)` of the discriminator; config checks and refusals.
+//! in distinct places and the discriminator tells them apart from the states they visit; a
+//! registry run writes the skill map; config checks and refusals.
 
 use crate::common::{one_thread, quiet};
 
 use deeprl_algos::continuous::{Diayn, DiaynConfig};
-use deeprl_algos::harness::{Agent, AlgoConfig};
+use deeprl_algos::harness::{Agent, AlgoConfig, ProgressMode};
+use deeprl_algos::registry::{TrainRequest, train_request};
 use deeprl_core::Env;
 
 fn maze() -> Box<dyn Env> {
     deeprl_envs::make("PointMaze-v0").unwrap()
-}
-
-/// Deterministic rollouts of skill `z` on the plain maze: every visited state and the end points.
-fn rollouts(agent: &mut Diayn, z: usize, episodes: u64) -> (Vec<f32>, Vec<[f32; 2]>) {
-    agent.set_skill(z).unwrap();
-    let mut env = maze();
-    let (mut states, mut ends) = (Vec::new(), Vec::new());
-    let mut obs = vec![0.0; 2];
-    for e in 0..episodes {
-        env.reset_into(Some(1000 + e), &mut obs).unwrap();
-        loop {
-            let action = agent.act(&obs, true).unwrap();
-            let outcome = env.step_into(&action, &mut obs).unwrap();
-            states.extend_from_slice(&obs);
-            if outcome.terminated || outcome.truncated {
-                break;
-            }
-        }
-        ends.push([obs[0], obs[1]]);
-    }
-    (states, ends)
 }
 
 #[test]
@@ -39,22 +19,44 @@ fn diayn_skills_end_apart_and_the_discriminator_tells_them_apart() {
     let config = DiaynConfig { skills: 4, ..DiaynConfig::default() };
     let mut agent = Diayn::new(config, maze(), 0).unwrap();
     agent.learn(12_000, &mut quiet(12_000)).unwrap();
-    let mut centres = Vec::new();
-    for z in 0..4 {
-        let (states, ends) = rollouts(&mut agent, z, 3);
+    let reports = agent.skill_reports(maze().as_mut(), 3).unwrap();
+    for r in &reports {
         // The discriminator, shown the states skill z visits, names z.
-        let probs = agent.discriminate(&states).unwrap();
-        let own: f32 = probs.chunks_exact(4).map(|p| p[z]).sum::<f32>() / (probs.len() / 4) as f32;
-        assert!(own > 0.6, "skill {z}: mean q(z|s) {own} over its own states");
-        let n = ends.len() as f32;
-        centres.push([ends.iter().map(|e| e[0]).sum::<f32>() / n, ends.iter().map(|e| e[1]).sum::<f32>() / n]);
+        assert!(r.discriminator_confidence > 0.6, "skill {}: mean q(z|s) {}", r.skill, r.discriminator_confidence);
     }
-    for a in 0..4 {
-        for b in a + 1..4 {
-            let d = ((centres[a][0] - centres[b][0]).powi(2) + (centres[a][1] - centres[b][1]).powi(2)).sqrt();
-            assert!(d > 0.3, "skills {a} and {b} end {d} cells apart: {centres:?}");
+    for a in &reports {
+        for b in reports.iter().filter(|b| b.skill > a.skill) {
+            let d = ((a.mean_end[0] - b.mean_end[0]).powi(2) + (a.mean_end[1] - b.mean_end[1]).powi(2)).sqrt();
+            assert!(
+                d > 0.3,
+                "skills {} and {} end {d} cells apart: {:?} {:?}",
+                a.skill,
+                b.skill,
+                a.mean_end,
+                b.mean_end
+            );
         }
     }
+}
+
+#[test]
+fn a_diayn_run_writes_its_skill_map() {
+    one_thread();
+    let dir = std::env::temp_dir().join(format!("deeprl-diayn-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut request = TrainRequest::new("diayn", "PointMaze-v0");
+    request.steps = Some(600);
+    request.runs_dir = dir.clone();
+    request.progress = ProgressMode::Silent;
+    request.overrides = vec!["sac.learning_starts=300".into()];
+    let outcome = train_request(&request).unwrap();
+    assert!(outcome.run_dir.join("skills.png").exists());
+    let skills: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(outcome.run_dir.join("skills.json")).unwrap()).unwrap();
+    let skills = skills.as_array().unwrap();
+    assert_eq!(skills.len(), 4);
+    assert!(skills.iter().all(|s| s["cells"].as_u64().unwrap() >= 1 && s["mean_end"].as_array().unwrap().len() == 2));
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -100,6 +100,102 @@ pub struct TrainArgs {
     /// Threads for the neural-network layer.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Train several seeds, one run each: `0..16` (end excluded) or `0,3,7`. Each run is the
+    /// one `--seed S` would give.
+    #[arg(long, value_name = "SEEDS", conflicts_with_all = ["seed", "resume"])]
+    seeds: Option<String>,
+    /// With --seeds: runs trained at once, one per core (jobs × threads must fit the cores).
+    #[arg(long, default_value_t = 1, requires = "seeds")]
+    jobs: usize,
+}
+
+/// Parses `--seeds`: `A..B` (B excluded) or a comma-separated list, no repeats.
+fn parse_seeds(spec: &str) -> Result<Vec<u64>> {
+    let number = |s: &str| s.trim().parse::<u64>().with_context(|| format!("--seeds {spec}: `{s}` is not a seed"));
+    let seeds: Vec<u64> = match spec.split_once("..") {
+        Some((a, b)) => (number(a)?..number(b)?).collect(),
+        None => spec.split(',').map(number).collect::<Result<_>>()?,
+    };
+    if seeds.is_empty() || seeds.len() > 10_000 {
+        bail!("--seeds {spec}: give between 1 and 10,000 seeds, e.g. 0..8");
+    }
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+        bail!("--seeds {spec}: seed {} appears twice", w[0]);
+    }
+    Ok(seeds)
+}
+
+/// `deeprl train --seeds`: the request once per seed, `jobs` runs at a time on their own
+/// threads (each run as it would be alone: the network layer's helpers never split a product
+/// across two runs), then a table of the runs and their mean.
+fn train_seeds(request: &TrainRequest, seeds: &[u64], jobs: usize, threads: usize) -> Result<ExitCode> {
+    let cores = deeprl_core::resources::cores();
+    if jobs == 0 || jobs * threads > cores {
+        bail!(
+            "--jobs {jobs} with --threads {threads} needs {} cores; this machine gives the process {cores}",
+            jobs * threads
+        );
+    }
+    if request.broker.is_some() {
+        bail!("--seeds trains in one process; a learner over Redis takes one --seed");
+    }
+    let started = std::time::Instant::now();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results = std::sync::Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(seeds.len()) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(&seed) = seeds.get(i) else { break };
+                    let mut one = request.clone();
+                    one.seed = seed;
+                    let outcome = train_request(&one).map_err(|e| e.to_string());
+                    match &outcome {
+                        Ok(o) => eprintln!(
+                            "seed {seed}: eval {:.2} ± {:.2} ({})",
+                            o.eval.mean,
+                            o.eval.std,
+                            o.run_dir.display()
+                        ),
+                        Err(e) => eprintln!("seed {seed}: failed: {e}"),
+                    }
+                    if let Ok(mut r) = results.lock() {
+                        r.push((seed, outcome));
+                    }
+                }
+            });
+        }
+    });
+    let mut results = results.into_inner().map_err(|_| anyhow::anyhow!("a training thread panicked"))?;
+    results.sort_by_key(|r| r.0);
+    println!("{:<8} {:>12} {:>10} {:>9}  run", "seed", "eval mean", "eval std", "time (s)");
+    let mut means = Vec::new();
+    for (seed, outcome) in &results {
+        match outcome {
+            Ok(o) => {
+                means.push(o.eval.mean);
+                let t = o.summary.wall_time_s;
+                println!("{seed:<8} {:>12.2} {:>10.2} {t:>9.1}  {}", o.eval.mean, o.eval.std, o.run_dir.display());
+            }
+            Err(e) => println!("{seed:<8} failed: {e}"),
+        }
+    }
+    let n = means.len().max(1) as f64;
+    let mean = means.iter().sum::<f64>() / n;
+    let std = (means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / n).sqrt();
+    println!(
+        "{} of {} seeds trained: eval {mean:.2} ± {std:.2} across seeds, {:.1} s wall time with {jobs} job(s)",
+        means.len(),
+        seeds.len(),
+        started.elapsed().as_secs_f64()
+    );
+    if interrupt::interrupted() {
+        return Ok(ExitCode::from(130));
+    }
+    Ok(if means.len() == seeds.len() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
 /// `deeprl train`.
@@ -234,6 +330,10 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
     request.randomize = parse_ranges(&args.randomize)?;
     request.randomize_context = args.context;
     request.broker = broker;
+    if let Some(spec) = &args.seeds {
+        request.progress = ProgressMode::Silent;
+        return train_seeds(&request, &parse_seeds(spec)?, args.jobs, args.threads);
+    }
     let outcome = train_request(&request)?;
     let s = &outcome.summary;
     let interrupted = interrupt::interrupted();

@@ -189,3 +189,52 @@ fn zoo_lists_reinforce_with_its_cartpole_preset() {
         assert!(text.contains(line), "{line} missing from:\n{text}");
     }
 }
+
+/// A run's metrics without wall-clock values (the `time` column and `time/*` keys).
+fn metrics_without_time(run: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(run.join("metrics.csv")).expect("metrics.csv");
+    text.lines()
+        .map(|l| l.split(',').enumerate().filter(|(i, _)| *i != 1).map(|(_, f)| f).collect::<Vec<_>>().join(","))
+        .filter(|l| !l.contains(",time/"))
+        .collect()
+}
+
+#[test]
+fn seeds_train_side_by_side_and_each_run_is_the_one_its_seed_gives_alone() {
+    let runs = temp("seeds");
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let jobs = cores.min(2).to_string();
+    let common =
+        ["train", "ppo", "--env", "CartPole-v1", "--steps", "2048", "--eval-every", "1024", "--eval-episodes", "2"];
+    let runs_s = runs.join("together");
+    let args =
+        [&common[..], &["--seeds", "0..3", "--jobs", &jobs, "--runs-dir", runs_s.to_str().expect("utf-8")]].concat();
+    let out = deeprl(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("3 of 3 seeds trained"), "{}", stdout(&out));
+    for seed in 0..3 {
+        let together: Vec<PathBuf> = std::fs::read_dir(&runs_s)
+            .expect("runs")
+            .map(|e| e.expect("entry").path())
+            .filter(|p| {
+                p.file_name().is_some_and(|n| n.to_string_lossy().starts_with(&format!("ppo-CartPole-v1-{seed}-")))
+            })
+            .collect();
+        assert_eq!(together.len(), 1, "seed {seed}: {together:?}");
+        let alone_dir = runs.join(format!("alone-{seed}"));
+        let s = seed.to_string();
+        let args = [&common[..], &["--seed", &s, "--runs-dir", alone_dir.to_str().expect("utf-8")]].concat();
+        let out = deeprl(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert_eq!(metrics_without_time(&together[0]), metrics_without_time(&only_run(&alone_dir)), "seed {seed}");
+    }
+    // More jobs than cores, or a repeated seed, is refused before anything trains.
+    let too_many = (cores + 1).to_string();
+    let out = deeprl(
+        &[&common[..], &["--seeds", "0..4", "--jobs", &too_many, "--runs-dir", runs_s.to_str().expect("utf-8")]]
+            .concat(),
+    );
+    assert!(!out.status.success() && stderr(&out).contains("cores"), "{}", stderr(&out));
+    let out = deeprl(&[&common[..], &["--seeds", "1,2,1", "--runs-dir", runs_s.to_str().expect("utf-8")]].concat());
+    assert!(!out.status.success() && stderr(&out).contains("appears twice"), "{}", stderr(&out));
+}

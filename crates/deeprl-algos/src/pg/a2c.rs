@@ -110,6 +110,9 @@ pub struct A2cConfig {
     pub clip_obs: f64,
     /// Bound of normalised rewards.
     pub clip_reward: f64,
+    /// Layers that training leaves as they are (`["pi.0", "vf.0"]`, or a whole network `"pi"`):
+    /// fine-tuning only the rest of a transferred policy (`--init-from`, notes §15.1).
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for A2cConfig {
@@ -140,6 +143,7 @@ impl Default for A2cConfig {
             normalize_reward: false,
             clip_obs: 10.0,
             clip_reward: 10.0,
+            frozen_layers: Vec::new(),
         }
     }
 }
@@ -263,7 +267,8 @@ impl A2c {
             shared: config.shared_trunk,
         };
         let rollout = n * config.n_steps;
-        let net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, rollout)?;
+        let mut net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, rollout)?;
+        net.freeze(&config.frozen_layers)?;
         let sizes = net.param_sizes();
         let optim = if config.optimizer == A2cOptimizer::Adam {
             let adam = AdamConfig { lr: config.learning_rate, eps: config.optimizer_eps, ..AdamConfig::default() };

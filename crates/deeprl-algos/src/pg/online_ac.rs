@@ -89,6 +89,9 @@ pub struct OnlineAcConfig {
     pub clip_obs: f64,
     /// Bound of normalised rewards.
     pub clip_reward: f64,
+    /// Layers that training leaves as they are (`["pi.0", "vf.0"]`, or a whole network `"pi"`):
+    /// fine-tuning only the rest of a transferred policy (`--init-from`, notes §15.1).
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for OnlineAcConfig {
@@ -111,6 +114,7 @@ impl Default for OnlineAcConfig {
             normalize_reward: false,
             clip_obs: 10.0,
             clip_reward: 10.0,
+            frozen_layers: Vec::new(),
         }
     }
 }
@@ -271,7 +275,8 @@ impl OnlineAc {
             log_std_init: config.log_std_init,
             shared: false,
         };
-        let net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, n)?;
+        let mut net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, n)?;
+        net.freeze(&config.frozen_layers)?;
         // Buffers in `for_each_param` order: [policy, value, log-std (Gaussian only)].
         let lrs: Vec<f64> = net
             .param_sizes()

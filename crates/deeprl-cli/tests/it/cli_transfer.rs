@@ -259,3 +259,38 @@ fn two_experts_distil_into_one_student_that_keeps_nine_tenths_of_each() {
     ]);
     assert!(!out.status.success() && stderr(&out).contains("missing.safetensors"), "{}", stderr(&out));
 }
+
+#[test]
+fn a2c_and_online_actor_critic_fine_tune_with_frozen_layers_too() {
+    // The same `frozen_layers` key as PPO's, on the other learners of the shared actor-critic.
+    for algo in ["a2c", "online_ac"] {
+        let runs = temp(&format!("frozen-{algo}"));
+        let run = |extra: &[&str]| {
+            let mut args =
+                vec!["train", algo, "--env", "CartPole-v1", "--steps", "3000", "--quiet", "--eval-every", "0"];
+            args.extend_from_slice(&["--eval-episodes", "1", "--runs-dir", runs.to_str().expect("utf-8")]);
+            args.extend_from_slice(extra);
+            let out = deeprl(&args);
+            assert!(out.status.success(), "{algo} {extra:?}: {}", stderr(&out));
+            let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+            let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary line");
+            PathBuf::from(done["run_dir"].as_str().expect("run_dir"))
+        };
+        let source = run(&[]);
+        let from = source.to_str().expect("utf-8").to_string();
+        let tuned = run(&["--init-from", &from, "--seed", "1", "--set", r#"frozen_layers=["pi.0", "vf"]"#]);
+        let weights = |dir: PathBuf| deeprl_nn::read_checkpoint_tensors(&dir).expect("a checkpoint").1;
+        let (before, after) = (weights(source.join("checkpoints/final")), weights(tuned.join("checkpoints/final")));
+        let same = |name: &str| {
+            let values = |t: &deeprl_nn::candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            values(&before[name]) == values(&after[name])
+        };
+        assert!(
+            same("pi.0.weight") && same("pi.0.bias") && same("vf.0.weight") && same("vf.1.bias"),
+            "{algo}: frozen layers moved"
+        );
+        assert!(!same("pi.1.weight"), "{algo}: an unfrozen layer trains");
+        let out = deeprl(&["train", algo, "--env", "CartPole-v1", "--set", r#"frozen_layers=["pi.9"]"#, "--quiet"]);
+        assert!(!out.status.success() && stderr(&out).contains("the layers: pi.0"), "{algo}: {}", stderr(&out));
+    }
+}

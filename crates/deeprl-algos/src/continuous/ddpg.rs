@@ -73,6 +73,8 @@ pub struct DdpgConfig {
     pub rnd_learning_rate: f64,
     /// Bits of the SimHash code the `"counts"` bonus counts.
     pub count_bits: usize,
+    /// Layers training leaves as they are (`["actor.0", "critic0"]`), as TD3's key.
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for DdpgConfig {
@@ -100,6 +102,7 @@ impl Default for DdpgConfig {
             rnd_hidden_sizes: t.rnd_hidden_sizes,
             rnd_learning_rate: t.rnd_learning_rate,
             count_bits: t.count_bits,
+            frozen_layers: Vec::new(),
         }
     }
 }
@@ -133,6 +136,7 @@ impl DdpgConfig {
             rnd_hidden_sizes: self.rnd_hidden_sizes.clone(),
             rnd_learning_rate: self.rnd_learning_rate,
             count_bits: self.count_bits,
+            frozen_layers: self.frozen_layers.clone(),
         }
     }
 }

@@ -128,6 +128,8 @@ pub struct Sac {
     resample_explore: bool,
     /// Demonstration transitions mixed into every minibatch (`demo_path`).
     demos: Option<crate::off_policy::collect::DemoBuffer>,
+    /// `frozen_layers` of the actor (network 0) and the critics (1, 2).
+    frozen: critic::FrozenLayers,
 }
 
 impl Sac {
@@ -165,6 +167,8 @@ impl Sac {
             critic::build_net(&critic_cfg, "critic", &mut init_rng)?,
             critic::build_net(&critic_cfg, "critic", &mut init_rng)?,
         ];
+        let named = [("actor", &actor), ("critic0", &critics[0]), ("critic1", &critics[1])];
+        let frozen = critic::FrozenLayers::new(&config.frozen_layers, &named)?;
         let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
         let nn = |e| HarnessError::algorithm("creating the optimisers", e);
         let critic_adams = [
@@ -218,6 +222,7 @@ impl Sac {
             _ => None,
         };
         Ok(Self {
+            frozen,
             demos,
             sde,
             resample_explore: true,
@@ -487,6 +492,7 @@ impl Sac {
             critic_target_ws,
             target_entropy,
             sde,
+            frozen,
             ..
         } = self;
         let (b, od, ad) = (config.batch_size, core.obs_dim, core.act_dim);
@@ -562,10 +568,11 @@ impl Sac {
             let ([q0, q1], [g0, g1], [d0, d1]) = (&mut s.q, &mut s.grad_q, &mut s.critic_grads);
             critic::for_both_critics(
                 [(c0, w0, a0, q0, g0, d0), (c1, w1, a1, q1, g1, d1)],
-                |_, (net, ws, adam, q, grad_q, grads)| {
+                |i, (net, ws, adam, q, grad_q, grads)| {
                     q.copy_from_slice(critic::forward(net, critic_in, b, ws, "critic")?);
                     let loss = critic::mse_and_grad(q, target, 0.5, grad_q);
                     critic::backward(net, ws, grad_q, grads, "critic")?;
+                    frozen.zero(1 + i, grads);
                     critic::adam_step(adam, net, grads, "critic")?;
                     Ok(loss)
                 },
@@ -631,6 +638,7 @@ impl Sac {
             critic::backward(actor, actor_ws, &s.actor_grad_out, &mut s.actor_grads, "actor")?;
             clock.lap(phases, Phase::Actor);
         }
+        frozen.zero(0, &mut s.actor_grads);
         critic::adam_step(actor_adam, actor, &s.actor_grads, "actor")?;
         clock.lap(phases, Phase::ActorAdam);
 

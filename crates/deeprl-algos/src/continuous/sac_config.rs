@@ -61,6 +61,9 @@ pub struct SacConfig {
     /// Weight of the auxiliary behaviour-cloning loss −log π(a_demo | s_demo) on the
     /// demonstration rows, added to the actor loss (0: none).
     pub bc_coef: f64,
+    /// Layers training leaves as they are (`["actor.0", "critic0"]`: the checkpoint's network
+    /// names, a whole network without the index), for fine-tuning a transferred policy.
+    pub frozen_layers: Vec<String>,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
     /// `"counts"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
@@ -104,6 +107,7 @@ impl Default for SacConfig {
             demo_path: None,
             demo_ratio: 0.25,
             bc_coef: 0.0,
+            frozen_layers: Vec::new(),
             exploration_bonus: ExplorationBonus::None,
             intrinsic_coef: 0.1,
             intrinsic_anneal_steps: 0,

@@ -317,6 +317,8 @@ pub struct Td3 {
     second_lane: Option<Box<Lane>>,
     /// The Ornstein–Uhlenbeck process with `noise_type = "ornstein_uhlenbeck"`.
     ou_noise: Option<OrnsteinUhlenbeck>,
+    /// `frozen_layers` of the actor (network 0) and the critics (1, 2, ...).
+    frozen: critic::FrozenLayers,
 }
 
 impl Td3 {
@@ -360,6 +362,10 @@ impl Td3 {
         let critics = (0..config.n_critics)
             .map(|_| critic::build_net(&critic_cfg, "critic", &mut init_rng))
             .collect::<Result<Vec<_>>>()?;
+        let names: Vec<String> = (0..critics.len()).map(|i| format!("critic{i}")).collect();
+        let mut named = vec![("actor", &actor)];
+        named.extend(names.iter().map(String::as_str).zip(&critics));
+        let frozen = critic::FrozenLayers::new(&config.frozen_layers, &named)?;
         let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
         let nn = |e| HarnessError::algorithm("creating the optimisers", e);
         let actor_adam = fast::Adam::new(actor.num_params(), adam).map_err(nn)?;
@@ -374,6 +380,7 @@ impl Td3 {
             }
         };
         Ok(Self {
+            frozen,
             ou_noise,
             act_ws: critic::workspace(&actor, 1, "actor")?,
             noise: vec![0.0; b * act_dim],
@@ -538,6 +545,7 @@ impl OffPolicyAgent for Td3 {
             critics,
             critic_targets,
             critic_adams,
+            frozen,
             ..
         } = self;
         let b = config.batch_size;
@@ -588,8 +596,10 @@ impl OffPolicyAgent for Td3 {
                     &'a mut Vec<f32>,
                     &'a mut Vec<f32>,
                 );
-                let work = |_, (net, ws, adam, q, grad_q, grads): Parts<'_>| -> Result<f64> {
+                let frozen = &*frozen;
+                let work = |i: usize, (net, ws, adam, q, grad_q, grads): Parts<'_>| -> Result<f64> {
                     let squared_errors = critic_gradient(net, ws, critic_in, target, b, q, grad_q, grads)?;
+                    frozen.zero(1 + i, grads);
                     critic::adam_step(adam, net, grads, "critic")?;
                     Ok(squared_errors / b as f64)
                 };
@@ -603,10 +613,10 @@ impl OffPolicyAgent for Td3 {
                     }
                     (nets, wss, adams, qs, gs, ds) => {
                         let parts = nets.iter_mut().zip(wss.iter_mut()).zip(adams.iter_mut());
-                        for ((((net, ws), adam), q), (g, d)) in
-                            parts.zip(qs.iter_mut()).zip(gs.iter_mut().zip(ds.iter_mut()))
+                        for (i, ((((net, ws), adam), q), (g, d))) in
+                            parts.zip(qs.iter_mut()).zip(gs.iter_mut().zip(ds.iter_mut())).enumerate()
                         {
-                            critic_loss += work(0, (net, ws, adam, q, g, d))?;
+                            critic_loss += work(i, (net, ws, adam, q, g, d))?;
                         }
                     }
                 }
@@ -619,7 +629,7 @@ impl OffPolicyAgent for Td3 {
                 for (sq0, sq1) in lane.squared_errors.iter().zip(&second.squared_errors) {
                     critic_loss += (sq0 + sq1) / b as f64;
                 }
-                sum_and_step_critics(critics, critic_adams, &mut lane.critic_grads, &second.critic_grads)?;
+                sum_and_step_critics(critics, critic_adams, &mut lane.critic_grads, &second.critic_grads, frozen)?;
             }
         }
         clock.lap(phases, Phase::Critic);
@@ -645,6 +655,7 @@ impl OffPolicyAgent for Td3 {
             sum_partial_gradients(&mut lane.actor_grads, &second.actor_grads)?;
         }
         clock.lap(phases, Phase::Actor);
+        frozen.zero(0, &mut lane.actor_grads);
         critic::adam_step(actor_adam, actor, &lane.actor_grads, "actor")?;
         clock.lap(phases, Phase::ActorAdam);
 
@@ -672,9 +683,12 @@ fn sum_and_step_critics(
     adams: &mut [fast::Adam],
     grads: &mut [Vec<f32>],
     other: &[Vec<f32>],
+    frozen: &critic::FrozenLayers,
 ) -> Result<()> {
-    for (((net, adam), acc), other) in critics.iter_mut().zip(adams.iter_mut()).zip(grads.iter_mut()).zip(other) {
+    let parts = critics.iter_mut().zip(adams.iter_mut()).zip(grads.iter_mut()).zip(other);
+    for (i, (((net, adam), acc), other)) in parts.enumerate() {
         sum_partial_gradients(acc, other)?;
+        frozen.zero(1 + i, acc);
         critic::adam_step(adam, net, acc, "critic")?;
     }
     Ok(())

@@ -66,6 +66,9 @@ pub struct Td3Config {
     pub rnd_learning_rate: f64,
     /// Bits of the SimHash code the `"counts"` bonus counts.
     pub count_bits: usize,
+    /// Layers training leaves as they are (`["actor.0", "critic0"]`: the checkpoint's network
+    /// names, a whole network without the index), for fine-tuning a transferred policy.
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for Td3Config {
@@ -96,6 +99,7 @@ impl Default for Td3Config {
             rnd_hidden_sizes: vec![64, 64],
             rnd_learning_rate: 1e-3,
             count_bits: 16,
+            frozen_layers: Vec::new(),
         }
     }
 }

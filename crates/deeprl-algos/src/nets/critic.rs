@@ -235,6 +235,58 @@ pub fn polyak(target: &mut FastMlp, source: &FastMlp, tau: f64) -> Result<()> {
     fast::polyak_update(target, source, tau).map_err(|e| HarnessError::algorithm("target-network update", e))
 }
 
+/// Layers of a learner's networks that training leaves as they are (`frozen_layers`:
+/// `actor.0`, `critic1.2`, or a whole network `actor`; notes §15.1, fine-tuning only the rest
+/// of a transferred policy): their gradients are zeroed before each Adam step, so Adam, whose
+/// moments then stay 0, never moves them.
+#[derive(Clone, Debug, Default)]
+pub struct FrozenLayers {
+    /// `(start, end)` parameter ranges of each network, by its index in `new`'s list.
+    ranges: Vec<Vec<(usize, usize)>>,
+}
+
+impl FrozenLayers {
+    /// Resolves `names` against the networks `nets` (name, network); an unknown name is an
+    /// error listing the layers there are.
+    pub fn new(names: &[String], nets: &[(&str, &FastMlp)]) -> Result<Self> {
+        let mut ranges = vec![Vec::new(); nets.len()];
+        for name in names {
+            let (net, layer) = match name.split_once('.') {
+                Some((net, layer)) => (net, Some(layer)),
+                None => (name.as_str(), None),
+            };
+            let found = nets.iter().position(|(n, _)| *n == net).and_then(|k| {
+                let layers = nets[k].1.layers();
+                match layer {
+                    None => Some((k, 0, nets[k].1.num_params())),
+                    Some(l) => {
+                        l.parse::<usize>().ok().and_then(|i| layers.get(i)).map(|l| (k, l.weight_offset, l.end()))
+                    }
+                }
+            });
+            let Some((k, start, end)) = found else {
+                let all: Vec<String> =
+                    nets.iter().flat_map(|(p, n)| (0..n.layers().len()).map(move |i| format!("{p}.{i}"))).collect();
+                let whole: Vec<&str> = nets.iter().map(|(p, _)| *p).collect();
+                return Err(HarnessError::Config(format!(
+                    "frozen_layers: no layer `{name}` (the layers: {}; or a whole network: {})",
+                    all.join(", "),
+                    whole.join(", ")
+                )));
+            };
+            ranges[k].push((start, end));
+        }
+        Ok(Self { ranges })
+    }
+
+    /// Zeroes the frozen parts of network `net`'s gradient.
+    pub fn zero(&self, net: usize, grads: &mut [f32]) {
+        for &(start, end) in self.ranges.get(net).map_or(&[][..], Vec::as_slice) {
+            grads[start..end].fill(0.0);
+        }
+    }
+}
+
 /// One Adam step on a network, naming it in the error.
 pub fn adam_step(adam: &mut fast::Adam, net: &mut FastMlp, grads: &[f32], what: &str) -> Result<()> {
     adam.step(net.params_mut(), grads).map_err(|e| HarnessError::algorithm(format!("{what} Adam step"), e))

@@ -294,3 +294,39 @@ fn a2c_and_online_actor_critic_fine_tune_with_frozen_layers_too() {
         assert!(!out.status.success() && stderr(&out).contains("the layers: pi.0"), "{algo}: {}", stderr(&out));
     }
 }
+
+#[test]
+fn sac_and_td3_fine_tune_with_frozen_layers() {
+    for algo in ["sac", "td3"] {
+        let runs = temp(&format!("frozen-{algo}"));
+        let run = |extra: &[&str]| {
+            let mut args =
+                vec!["train", algo, "--env", "Pendulum-v1", "--steps", "600", "--quiet", "--eval-every", "0"];
+            args.extend_from_slice(&["--eval-episodes", "1", "--runs-dir", runs.to_str().expect("utf-8")]);
+            args.extend_from_slice(&["--set", "learning_starts=200", "--set", "actor_hidden=[32, 32]"]);
+            args.extend_from_slice(&["--set", "critic_hidden=[32, 32]"]);
+            args.extend_from_slice(extra);
+            let out = deeprl(&args);
+            assert!(out.status.success(), "{algo} {extra:?}: {}", stderr(&out));
+            let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+            let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary line");
+            PathBuf::from(done["run_dir"].as_str().expect("run_dir"))
+        };
+        let source = run(&[]);
+        let from = source.to_str().expect("utf-8").to_string();
+        let tuned = run(&["--init-from", &from, "--seed", "1", "--set", r#"frozen_layers=["actor.0", "critic0"]"#]);
+        let weights = |dir: PathBuf| deeprl_nn::read_checkpoint_tensors(&dir).expect("a checkpoint").1;
+        let (before, after) = (weights(source.join("checkpoints/final")), weights(tuned.join("checkpoints/final")));
+        let same = |name: &str| {
+            let values = |t: &deeprl_nn::candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            values(&before[name]) == values(&after[name])
+        };
+        assert!(
+            same("actor.0.weight") && same("critic0.0.weight") && same("critic0.2.bias"),
+            "{algo}: frozen layers moved"
+        );
+        assert!(!same("actor.1.weight") && !same("critic1.0.weight"), "{algo}: the other layers train");
+        let out = deeprl(&["train", algo, "--env", "Pendulum-v1", "--set", r#"frozen_layers=["critic7"]"#, "--quiet"]);
+        assert!(!out.status.success() && stderr(&out).contains("the layers: actor.0"), "{algo}: {}", stderr(&out));
+    }
+}

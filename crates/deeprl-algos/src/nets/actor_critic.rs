@@ -23,6 +23,7 @@ pub use crate::nets::actor_critic_loss::{
     LossCoefs, LossGrads, LossStats, MinibatchView, NetOutputs, NetSpec, PolicyHead, PolicyObjective,
     actor_critic_gradients, bc_gradients,
 };
+use crate::nets::critic::FrozenLayers;
 
 /// A standard normal draw (Box–Muller) from our generator.
 fn standard_normal(rng: &mut DeepRng) -> f32 {
@@ -54,8 +55,8 @@ pub struct ActorCritic {
     probs: Vec<f32>,
     /// Workspaces and buffers of the imitation term (empty until [`ActorCritic::enable_bc`]).
     bc: BcScratch,
-    /// Gradient ranges `(net, start, end)` held at zero: frozen layers ([`ActorCritic::freeze`]).
-    frozen: Vec<(usize, usize, usize)>,
+    /// Gradient ranges held at zero: frozen layers ([`ActorCritic::freeze`]).
+    frozen: FrozenLayers,
 }
 
 /// Scratch of the imitation term's forward and backward passes through the policy, separate
@@ -137,7 +138,7 @@ impl ActorCritic {
             d_trunk: [vec![0.0; rows * trunk_width], vec![0.0; rows * trunk_width]],
             probs: vec![0.0; head.out_dim()],
             bc: BcScratch::default(),
-            frozen: Vec::new(),
+            frozen: FrozenLayers::default(),
         })
     }
 
@@ -292,46 +293,14 @@ impl ActorCritic {
     /// (whose moments then stay 0) never moves them — fine-tuning only the rest (notes §15.1).
     /// Errors list the layers there are.
     pub fn freeze(&mut self, names: &[String]) -> Result<()> {
-        let prefixes = self.prefixes();
-        let mut ranges = Vec::new();
-        for name in names {
-            let (net, layer) = match name.split_once('.') {
-                Some((net, layer)) => (net, Some(layer)),
-                None => (name.as_str(), None),
-            };
-            let k = prefixes.iter().position(|p| *p == net);
-            let found = k.and_then(|k| {
-                let layers = self.nets[k].layers();
-                match layer {
-                    None => Some(vec![(k, 0, self.nets[k].num_params())]),
-                    Some(l) => {
-                        l.parse::<usize>().ok().and_then(|i| layers.get(i)).map(|l| vec![(k, l.weight_offset, l.end())])
-                    }
-                }
-            });
-            match found {
-                Some(r) => ranges.extend(r),
-                None => {
-                    let all: Vec<String> = prefixes
-                        .iter()
-                        .zip(&self.nets)
-                        .flat_map(|(p, n)| (0..n.layers().len()).map(move |i| format!("{p}.{i}")))
-                        .collect();
-                    return Err(HarnessError::Config(format!(
-                        "frozen_layers: no layer `{name}` (the layers: {}; or a whole network: {})",
-                        all.join(", "),
-                        prefixes.join(", ")
-                    )));
-                }
-            }
-        }
-        self.frozen = ranges;
+        let named: Vec<(&str, &FastMlp)> = self.prefixes().iter().copied().zip(&self.nets).collect();
+        self.frozen = FrozenLayers::new(names, &named)?;
         Ok(())
     }
 
     fn zero_frozen(&mut self) {
-        for &(k, start, end) in &self.frozen {
-            self.grads[k][start..end].fill(0.0);
+        for (k, grads) in self.grads.iter_mut().enumerate() {
+            self.frozen.zero(k, grads);
         }
     }
 

@@ -260,31 +260,46 @@ fn two_experts_distil_into_one_student_that_keeps_nine_tenths_of_each() {
     assert!(!out.status.success() && stderr(&out).contains("missing.safetensors"), "{}", stderr(&out));
 }
 
+/// Trains `algo` on `env` for `steps`, then fine-tunes it from that run (`--init-from`) with
+/// `frozen` as its `frozen_layers`; returns a test of whether a tensor kept its value.
+fn fine_tune_with_frozen_layers(
+    algo: &str,
+    env: &str,
+    steps: &str,
+    sets: &[&str],
+    frozen: &str,
+) -> impl Fn(&str) -> bool + use<> {
+    let runs = temp(&format!("frozen-{algo}"));
+    let run = |extra: &[&str]| {
+        let mut args = vec!["train", algo, "--env", env, "--steps", steps, "--quiet", "--eval-every", "0"];
+        args.extend_from_slice(&["--eval-episodes", "1", "--runs-dir", runs.to_str().expect("utf-8")]);
+        for set in sets {
+            args.extend_from_slice(&["--set", set]);
+        }
+        args.extend_from_slice(extra);
+        let out = deeprl(&args);
+        assert!(out.status.success(), "{algo} {extra:?}: {}", stderr(&out));
+        let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+        let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary line");
+        PathBuf::from(done["run_dir"].as_str().expect("run_dir"))
+    };
+    let source = run(&[]);
+    let from = source.to_str().expect("utf-8").to_string();
+    let frozen_set = format!("frozen_layers={frozen}");
+    let tuned = run(&["--init-from", &from, "--seed", "1", "--set", &frozen_set]);
+    let weights = |dir: PathBuf| deeprl_nn::read_checkpoint_tensors(&dir).expect("a checkpoint").1;
+    let (before, after) = (weights(source.join("checkpoints/final")), weights(tuned.join("checkpoints/final")));
+    move |name: &str| {
+        let values = |t: &deeprl_nn::candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        values(&before[name]) == values(&after[name])
+    }
+}
+
 #[test]
 fn a2c_and_online_actor_critic_fine_tune_with_frozen_layers_too() {
     // The same `frozen_layers` key as PPO's, on the other learners of the shared actor-critic.
     for algo in ["a2c", "online_ac"] {
-        let runs = temp(&format!("frozen-{algo}"));
-        let run = |extra: &[&str]| {
-            let mut args =
-                vec!["train", algo, "--env", "CartPole-v1", "--steps", "3000", "--quiet", "--eval-every", "0"];
-            args.extend_from_slice(&["--eval-episodes", "1", "--runs-dir", runs.to_str().expect("utf-8")]);
-            args.extend_from_slice(extra);
-            let out = deeprl(&args);
-            assert!(out.status.success(), "{algo} {extra:?}: {}", stderr(&out));
-            let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
-            let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary line");
-            PathBuf::from(done["run_dir"].as_str().expect("run_dir"))
-        };
-        let source = run(&[]);
-        let from = source.to_str().expect("utf-8").to_string();
-        let tuned = run(&["--init-from", &from, "--seed", "1", "--set", r#"frozen_layers=["pi.0", "vf"]"#]);
-        let weights = |dir: PathBuf| deeprl_nn::read_checkpoint_tensors(&dir).expect("a checkpoint").1;
-        let (before, after) = (weights(source.join("checkpoints/final")), weights(tuned.join("checkpoints/final")));
-        let same = |name: &str| {
-            let values = |t: &deeprl_nn::candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            values(&before[name]) == values(&after[name])
-        };
+        let same = fine_tune_with_frozen_layers(algo, "CartPole-v1", "3000", &[], r#"["pi.0", "vf"]"#);
         assert!(
             same("pi.0.weight") && same("pi.0.bias") && same("vf.0.weight") && same("vf.1.bias"),
             "{algo}: frozen layers moved"
@@ -297,30 +312,9 @@ fn a2c_and_online_actor_critic_fine_tune_with_frozen_layers_too() {
 
 #[test]
 fn sac_and_td3_fine_tune_with_frozen_layers() {
+    let sets = ["learning_starts=200", "actor_hidden=[32, 32]", "critic_hidden=[32, 32]"];
     for algo in ["sac", "td3"] {
-        let runs = temp(&format!("frozen-{algo}"));
-        let run = |extra: &[&str]| {
-            let mut args =
-                vec!["train", algo, "--env", "Pendulum-v1", "--steps", "600", "--quiet", "--eval-every", "0"];
-            args.extend_from_slice(&["--eval-episodes", "1", "--runs-dir", runs.to_str().expect("utf-8")]);
-            args.extend_from_slice(&["--set", "learning_starts=200", "--set", "actor_hidden=[32, 32]"]);
-            args.extend_from_slice(&["--set", "critic_hidden=[32, 32]"]);
-            args.extend_from_slice(extra);
-            let out = deeprl(&args);
-            assert!(out.status.success(), "{algo} {extra:?}: {}", stderr(&out));
-            let line = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
-            let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary line");
-            PathBuf::from(done["run_dir"].as_str().expect("run_dir"))
-        };
-        let source = run(&[]);
-        let from = source.to_str().expect("utf-8").to_string();
-        let tuned = run(&["--init-from", &from, "--seed", "1", "--set", r#"frozen_layers=["actor.0", "critic0"]"#]);
-        let weights = |dir: PathBuf| deeprl_nn::read_checkpoint_tensors(&dir).expect("a checkpoint").1;
-        let (before, after) = (weights(source.join("checkpoints/final")), weights(tuned.join("checkpoints/final")));
-        let same = |name: &str| {
-            let values = |t: &deeprl_nn::candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            values(&before[name]) == values(&after[name])
-        };
+        let same = fine_tune_with_frozen_layers(algo, "Pendulum-v1", "600", &sets, r#"["actor.0", "critic0"]"#);
         assert!(
             same("actor.0.weight") && same("critic0.0.weight") && same("critic0.2.bias"),
             "{algo}: frozen layers moved"

@@ -48,7 +48,7 @@ use crate::harness::config::{ConfigBuilder, config_to_toml};
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::shuffle;
-use crate::nets::actor_critic::{ActorCritic, LossCoefs, NetSpec, PolicyHead};
+use crate::nets::actor_critic::{ActorCritic, LossCoefs, NetSpec, PolicyHead, PolicyObjective};
 
 use super::discriminator::sigmoid;
 pub use super::discriminator::{Discriminator, DiscriminatorStats, GailReward, discriminator_loss_and_grads};
@@ -451,8 +451,10 @@ impl Gail {
         PpoSettings {
             n_epochs: c.n_epochs,
             batch_size: c.batch_size,
-            clip_range: c.clip_range as f32,
+            objective: PolicyObjective::Clipped { clip: c.clip_range as f32 },
             coefs: LossCoefs { vf_coef: c.vf_coef as f32, ent_coef: c.ent_coef as f32, clip_range_vf: None },
+            normalize_advantage: true,
+            target_kl: 0.0,
             max_grad_norm: c.max_grad_norm,
             learning_rate: lr,
         }

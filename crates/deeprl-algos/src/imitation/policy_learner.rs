@@ -6,20 +6,16 @@
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 
 use deeprl_core::Action;
-use deeprl_core::returns::normalize_advantages;
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::space::Space;
 use deeprl_nn::fast::Adam as FastAdam;
 use deeprl_nn::{AdamConfig, ParamStore};
 
-use crate::common::checkpoint::load_permutation;
 use crate::common::rollout::RolloutBuffer;
-use crate::harness::error::check_finite;
 use crate::harness::{HarnessError, Result};
-use crate::nets::actor_critic::shuffle;
-use crate::nets::actor_critic::{
-    ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective,
-};
+use crate::nets::actor_critic::{ActorCritic, NetSpec, PolicyHead};
+use crate::nets::ppo_update::PpoUpdater;
+pub use crate::nets::ppo_update::{PolicyUpdateStats, PpoSettings};
 
 /// Width of the action part of a discriminator/reward input for `space`: `n` for `Discrete(n)`
 /// (one-hot), the dimension for a `Box`.
@@ -108,59 +104,22 @@ pub(crate) fn restore_adam(store: &ParamStore, prefix: &str, opt: &mut FastAdam,
     opt.restore(&m, &v, steps).map_err(nn)
 }
 
-/// The PPO hyperparameters of one policy update.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PpoSettings {
-    /// Passes over the rollout.
-    pub n_epochs: usize,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Surrogate clip range ε (notes eq. 58).
-    pub clip_range: f32,
-    /// Value and entropy coefficients.
-    pub coefs: LossCoefs,
-    /// Global gradient-norm clip.
-    pub max_grad_norm: f64,
-    /// Adam learning rate of this update.
-    pub learning_rate: f64,
-}
-
-/// Scalars of one PPO update, averaged over its minibatches.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct PolicyUpdateStats {
-    /// Mean loss terms.
-    pub loss: LossStats,
-    /// Mean gradient norm before clipping.
-    pub grad_norm: f64,
-    /// Minibatch steps taken.
-    pub gradient_steps: usize,
-}
-
-/// An actor-critic ([`ActorCritic`], fused MLPs) with Adam and the PPO update (notes §8.6) on a
-/// filled [`RolloutBuffer`] whose advantages and returns are computed.
+/// An actor-critic ([`ActorCritic`], fused MLPs) with the shared PPO update ([`PpoUpdater`],
+/// notes §8.6) on a filled [`RolloutBuffer`] whose advantages and returns are computed.
 pub struct PolicyLearner {
     net: ActorCritic,
-    optimizers: Vec<FastAdam>,
-    minibatch_rng: DeepRng,
-    indices: Vec<usize>,
-    mb_obs: Vec<f32>,
-    mb_actions: Vec<f32>,
-    mb_old_log_probs: Vec<f32>,
-    mb_advantages: Vec<f32>,
-    mb_old_values: Vec<f32>,
-    mb_returns: Vec<f32>,
+    updater: PpoUpdater,
 }
 
 impl PolicyLearner {
     /// Writes the minibatch permutation (shuffled in place each epoch, so it carries over).
     pub fn save_snapshot(&self, out: &mut SnapshotWriter) {
-        out.usizes(&self.indices);
+        self.updater.save_snapshot(out);
     }
 
     /// Reads what [`save_snapshot`](Self::save_snapshot) wrote.
     pub fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        self.indices = load_permutation(input, self.indices.len(), "PPO minibatch permutation")?;
-        Ok(())
+        self.updater.load_snapshot(input)
     }
 
     /// Networks for `obs_dim` observations and `head` (initialised from the `policy-init` stream
@@ -177,25 +136,8 @@ impl PolicyLearner {
     ) -> Result<Self> {
         let minibatch_rng = seeds.rng("minibatch");
         let net = ActorCritic::new(obs_dim, head, spec, &mut seeds.rng("policy-init"), act_batch, batch_size)?;
-        let optimizers = net
-            .param_sizes()
-            .into_iter()
-            .map(|s| FastAdam::new(s, adam).map_err(|e| HarnessError::algorithm("building Adam", e)))
-            .collect::<Result<Vec<_>>>()?;
-        let b = batch_size.max(1);
-        let a = head.act_dim();
-        Ok(Self {
-            net,
-            optimizers,
-            minibatch_rng,
-            indices: Vec::new(),
-            mb_obs: vec![0.0; b * obs_dim],
-            mb_actions: vec![0.0; b * a],
-            mb_old_log_probs: vec![0.0; b],
-            mb_advantages: vec![0.0; b],
-            mb_old_values: vec![0.0; b],
-            mb_returns: vec![0.0; b],
-        })
+        let updater = PpoUpdater::new(&net, obs_dim, adam, batch_size, 0, minibatch_rng)?;
+        Ok(Self { net, updater })
     }
 
     /// The networks.
@@ -210,101 +152,31 @@ impl PolicyLearner {
 
     /// Adam steps taken.
     pub fn adam_steps(&self) -> u64 {
-        self.optimizers.first().map(FastAdam::steps).unwrap_or(0)
+        self.updater.adam_steps()
     }
 
     /// The generator that shuffles minibatches.
     pub fn minibatch_rng(&self) -> &DeepRng {
-        &self.minibatch_rng
+        self.updater.minibatch_rng()
     }
 
-    /// One PPO update: `n_epochs` passes of shuffled minibatches of the clipped surrogate, value
-    /// loss and entropy bonus (notes eq. 58–60) over `buffer` (advantages normalised per
-    /// minibatch). A NaN loss or gradient is an error naming the quantity and `step`.
+    /// One PPO update on `buffer` ([`PpoUpdater::update`]).
     pub fn update(&mut self, buffer: &RolloutBuffer, s: &PpoSettings, step: u64) -> Result<PolicyUpdateStats> {
-        for opt in &mut self.optimizers {
-            opt.set_learning_rate(s.learning_rate);
-        }
-        let (d, a) = (buffer.obs_dim, buffer.act_dim);
-        let total = buffer.len();
-        let b = s.batch_size.min(self.mb_old_log_probs.len()).max(1);
-        if self.indices.len() != total {
-            self.indices = (0..total).collect();
-        }
-        let objective = PolicyObjective::Clipped { clip: s.clip_range };
-        let mut out = PolicyUpdateStats::default();
-        for _ in 0..s.n_epochs {
-            shuffle(&mut self.indices, &mut self.minibatch_rng);
-            for start in (0..total).step_by(b) {
-                let idx = &self.indices[start..(start + b).min(total)];
-                let m = idx.len();
-                for (j, &i) in idx.iter().enumerate() {
-                    self.mb_obs[j * d..(j + 1) * d].copy_from_slice(&buffer.obs[i * d..(i + 1) * d]);
-                    self.mb_actions[j * a..(j + 1) * a].copy_from_slice(&buffer.actions[i * a..(i + 1) * a]);
-                    self.mb_old_log_probs[j] = buffer.log_probs[i];
-                    self.mb_advantages[j] = buffer.advantages[i];
-                    self.mb_old_values[j] = buffer.values[i];
-                    self.mb_returns[j] = buffer.returns[i];
-                }
-                if m > 1 {
-                    normalize_advantages(&mut self.mb_advantages[..m], 1e-8)?;
-                }
-                let view = MinibatchView {
-                    actions: &self.mb_actions[..m * a],
-                    old_log_probs: &self.mb_old_log_probs[..m],
-                    advantages: &self.mb_advantages[..m],
-                    old_values: &self.mb_old_values[..m],
-                    returns: &self.mb_returns[..m],
-                };
-                let stats = self.net.loss_and_grads(&self.mb_obs[..m * d], &view, objective, &s.coefs)?;
-                check_finite("the policy loss", stats.policy_loss, step)?;
-                check_finite("the value loss", stats.value_loss, step)?;
-                let norm = self.net.clip_grad_norm(s.max_grad_norm);
-                check_finite("the policy gradient norm", norm, step)?;
-                let optimizers = &mut self.optimizers;
-                self.net.for_each_param(|k, params, grads| {
-                    optimizers[k].step(params, grads).map_err(|e| HarnessError::algorithm("Adam step", e))
-                })?;
-                let l = &mut out.loss;
-                l.policy_loss += stats.policy_loss;
-                l.value_loss += stats.value_loss;
-                l.entropy += stats.entropy;
-                l.approx_kl += stats.approx_kl;
-                l.clip_fraction += stats.clip_fraction;
-                l.total += stats.total;
-                out.grad_norm += norm;
-                out.gradient_steps += 1;
-            }
-        }
-        if out.gradient_steps > 0 {
-            let n = out.gradient_steps as f64;
-            let l = &mut out.loss;
-            for v in [&mut l.policy_loss, &mut l.value_loss, &mut l.entropy, &mut l.approx_kl, &mut l.clip_fraction] {
-                *v /= n;
-            }
-            l.total /= n;
-            out.grad_norm /= n;
-        }
-        Ok(out)
+        self.updater.update(&mut self.net, buffer, s, step, |_| Ok(()))
     }
 
     /// Writes the weights (`pi.*`, `vf.*`, `log_std`) and Adam moments (`adam.K.m/v`) into `store`.
     pub fn write_store(&self, store: &mut ParamStore) -> Result<()> {
         let nn = |e| HarnessError::algorithm("saving the policy", e);
         store.extend(&self.net.to_param_store()?).map_err(nn)?;
-        for (k, opt) in self.optimizers.iter().enumerate() {
-            store_adam(store, &format!("adam.{k}"), opt)?;
-        }
-        Ok(())
+        self.updater.write_moments(store, "policy")
     }
 
     /// Restores what [`write_store`](Self::write_store) wrote, and the minibatch generator.
     pub fn restore(&mut self, store: &ParamStore, adam_steps: u64, minibatch_rng: DeepRng) -> Result<()> {
         self.net.load_param_store(store)?;
-        for (k, opt) in self.optimizers.iter_mut().enumerate() {
-            restore_adam(store, &format!("adam.{k}"), opt, adam_steps)?;
-        }
-        self.minibatch_rng = minibatch_rng;
+        self.updater.restore_moments(store, adam_steps, "policy")?;
+        self.updater.set_minibatch_rng(minibatch_rng);
         Ok(())
     }
 }

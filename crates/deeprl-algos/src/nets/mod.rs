@@ -2,6 +2,8 @@
 //!
 //! - [`actor_critic`]: [`ActorCritic`], the policy and value MLPs of the on-policy family (PPO,
 //!   A2C, TRPO/NPG, online actor-critic, GAIL, GCL) on the fused fast path;
+//! - [`ppo_update`]: [`PpoUpdater`](ppo_update::PpoUpdater), the PPO update of an [`ActorCritic`]
+//!   (PPO, GAIL and GCL step through it);
 //! - [`natural_gradient`]: Fisher-vector products, conjugate gradient and the trust-region
 //!   step of TRPO/NPG on an [`ActorCritic`]'s policy;
 //! - [`critic`]: the off-policy pieces (Q-network construction and input layout, Bellman
@@ -28,6 +30,7 @@ pub mod critic;
 pub mod ensemble;
 pub mod natural_gradient;
 pub mod policy;
+pub mod ppo_update;
 pub mod q_loss;
 pub mod qnet;
 pub mod recurrent_q;

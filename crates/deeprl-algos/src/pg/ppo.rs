@@ -13,7 +13,6 @@
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
 
-use deeprl_core::returns::normalize_advantages;
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_core::{Action, Env};
@@ -34,10 +33,10 @@ use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
-    ActorCritic, LossCoefs, LossStats, MinibatchView, NetSpec, PolicyHead, PolicyObjective,
-    read_actor_critic_checkpoint, shuffle,
+    ActorCritic, LossCoefs, LossStats, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint, shuffle,
 };
 use crate::nets::bonus::{IntrinsicCritic, IntrinsicStats};
+use crate::nets::ppo_update::{PpoSettings, PpoUpdater};
 
 pub use crate::pg::ppo_config::{PpoConfig, PpoObjective};
 
@@ -69,23 +68,15 @@ pub struct Ppo {
     seed: u64,
     env_id: String,
     net: ActorCritic,
-    optimizers: Vec<FastAdam>,
+    updater: PpoUpdater,
     collector: RolloutCollector,
     collector_started: bool,
     buffer: RolloutBuffer,
     episodes: Vec<EpisodeEnd>,
     action_rng: DeepRng,
-    minibatch_rng: DeepRng,
     eval_rng: DeepRng,
     step: u64,
     kl_coef: f64,
-    indices: Vec<usize>,
-    mb_obs: Vec<f32>,
-    mb_actions: Vec<f32>,
-    mb_old_log_probs: Vec<f32>,
-    mb_advantages: Vec<f32>,
-    mb_old_values: Vec<f32>,
-    mb_returns: Vec<f32>,
     obs_scratch: Vec<f32>,
     action_scratch: Vec<f32>,
     log_prob_scratch: Vec<f32>,
@@ -156,11 +147,8 @@ impl Ppo {
         let mut net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, config.batch_size)?;
         net.freeze(&config.frozen_layers)?;
         let adam = AdamConfig { lr: config.learning_rate, eps: config.adam_eps, ..AdamConfig::default() };
-        let optimizers = net
-            .param_sizes()
-            .into_iter()
-            .map(|s| FastAdam::new(s, adam).map_err(|e| HarnessError::algorithm("building Adam", e)))
-            .collect::<Result<Vec<_>>>()?;
+        let rollout_len = config.n_steps * n;
+        let updater = PpoUpdater::new(&net, d, adam, config.batch_size, rollout_len, seeds.rng("minibatch"))?;
         let obs_norm = config.normalize_obs.then(|| ObsNormalizer::new(d, config.clip_obs as f32));
         let reward_norm =
             config.normalize_reward.then(|| RewardNormalizer::new(n, config.gamma, config.clip_reward as f32));
@@ -180,24 +168,16 @@ impl Ppo {
             seed,
             env_id,
             net,
-            optimizers,
+            updater,
             collector,
             collector_started: false,
-            indices: (0..buffer.len()).collect(),
             log_prob_scratch: vec![0.0; buffer.len()],
             buffer,
             episodes: Vec::new(),
             action_rng: seeds.rng("action"),
-            minibatch_rng: seeds.rng("minibatch"),
             eval_rng: seeds.rng("eval-action"),
             step: 0,
             kl_coef: config.kl_coef_init,
-            mb_obs: vec![0.0; b * d],
-            mb_actions: vec![0.0; b * head.act_dim()],
-            mb_old_log_probs: vec![0.0; b],
-            mb_advantages: vec![0.0; b],
-            mb_old_values: vec![0.0; b],
-            mb_returns: vec![0.0; b],
             obs_scratch: vec![0.0; d],
             action_scratch: vec![0.0; head.act_dim()],
             demos: None,
@@ -324,94 +304,54 @@ impl Ppo {
         let c = &self.config;
         let lr = c.lr_schedule().value(fraction_done);
         let clip = c.clip_schedule().value(fraction_done) as f32;
-        for opt in &mut self.optimizers {
-            opt.set_learning_rate(lr);
-        }
         let objective = if c.objective == PpoObjective::KlPenalty {
             PolicyObjective::KlPenalty { beta: self.kl_coef as f32 }
         } else {
             PolicyObjective::Clipped { clip }
         };
-        let coefs = LossCoefs {
-            vf_coef: c.vf_coef as f32,
-            ent_coef: c.ent_coef as f32,
-            clip_range_vf: (c.clip_range_vf > 0.0).then_some(c.clip_range_vf as f32),
+        let settings = PpoSettings {
+            n_epochs: c.n_epochs,
+            batch_size: c.batch_size,
+            objective,
+            coefs: LossCoefs {
+                vf_coef: c.vf_coef as f32,
+                ent_coef: c.ent_coef as f32,
+                clip_range_vf: (c.clip_range_vf > 0.0).then_some(c.clip_range_vf as f32),
+            },
+            max_grad_norm: c.max_grad_norm,
+            learning_rate: lr,
+            normalize_advantage: c.normalize_advantage,
+            target_kl: c.target_kl,
         };
-        let (d, a) = (self.buffer.obs_dim, self.buffer.act_dim);
         let total = self.buffer.len();
-        let mut out = PpoUpdateStats { learning_rate: lr, clip_range: f64::from(clip), ..Default::default() };
         let bc_coef = c.bc_coef_at(self.updates);
         let demo_batch = c.demo_batch_size();
         let (mut bc_total, mut bc_batches) = (0.0, 0usize);
-        'epochs: for _ in 0..c.n_epochs {
-            shuffle(&mut self.indices, &mut self.minibatch_rng);
-            for start in (0..total).step_by(c.batch_size) {
-                let idx = &self.indices[start..(start + c.batch_size).min(total)];
-                let m = idx.len();
-                for (j, &i) in idx.iter().enumerate() {
-                    self.mb_obs[j * d..(j + 1) * d].copy_from_slice(&self.buffer.obs[i * d..(i + 1) * d]);
-                    self.mb_actions[j * a..(j + 1) * a].copy_from_slice(&self.buffer.actions[i * a..(i + 1) * a]);
-                    self.mb_old_log_probs[j] = self.buffer.log_probs[i];
-                    self.mb_advantages[j] = self.buffer.advantages[i];
-                    self.mb_old_values[j] = self.buffer.values[i];
-                    self.mb_returns[j] = self.buffer.returns[i];
-                }
-                if c.normalize_advantage && m > 1 {
-                    normalize_advantages(&mut self.mb_advantages[..m], 1e-8)?;
-                }
-                let view = MinibatchView {
-                    actions: &self.mb_actions[..m * a],
-                    old_log_probs: &self.mb_old_log_probs[..m],
-                    advantages: &self.mb_advantages[..m],
-                    old_values: &self.mb_old_values[..m],
-                    returns: &self.mb_returns[..m],
-                };
-                let stats = self.net.loss_and_grads(&self.mb_obs[..m * d], &view, objective, &coefs)?;
-                check_finite("the policy loss", stats.policy_loss, self.step)?;
-                check_finite("the value loss", stats.value_loss, self.step)?;
-                if c.target_kl > 0.0 && stats.approx_kl > 1.5 * c.target_kl {
-                    // SB3's early stop: this minibatch's step is not taken.
-                    out.early_stopped = true;
-                    break 'epochs;
-                }
-                if let Some(data) = self.demos.as_ref().filter(|_| bc_coef > 0.0) {
-                    // Notes §17.4: the imitation term λ_k · (−mean log π(a_demo|s_demo)) on a
-                    // uniform demonstration minibatch, added to this step's gradient.
-                    let rows = (0..demo_batch).map(|_| self.demo_rng.random_range(0..data.len()));
-                    copy_demo_rows(data, rows, &mut self.demo_obs, &mut self.demo_actions);
-                    self.collector.normalize_obs(&mut self.demo_obs);
-                    let nll = self.net.accumulate_bc_grads(&self.demo_obs, &self.demo_actions, bc_coef as f32)?;
-                    check_finite("the imitation loss", nll, self.step)?;
-                    bc_total += nll;
-                    bc_batches += 1;
-                }
-                // Global-norm clipping, applied by Adam as it reads each gradient.
-                let (norm, scale) = self.net.clip_scale(c.max_grad_norm);
-                check_finite("the gradient norm", norm, self.step)?;
-                let optimizers = &mut self.optimizers;
-                self.net.for_each_param(|k, params, grads| {
-                    optimizers[k].step_scaled(params, grads, scale).map_err(|e| HarnessError::algorithm("Adam step", e))
-                })?;
-                let s = &mut out.loss;
-                s.policy_loss += stats.policy_loss;
-                s.value_loss += stats.value_loss;
-                s.entropy += stats.entropy;
-                s.approx_kl += stats.approx_kl;
-                s.clip_fraction += stats.clip_fraction;
-                s.total += stats.total;
-                out.grad_norm += norm;
-                out.gradient_steps += 1;
+        let (demos, demo_rng, collector, step) = (&self.demos, &mut self.demo_rng, &self.collector, self.step);
+        let (demo_obs, demo_actions) = (&mut self.demo_obs, &mut self.demo_actions);
+        let update = self.updater.update(&mut self.net, &self.buffer, &settings, step, |net| {
+            if let Some(data) = demos.as_ref().filter(|_| bc_coef > 0.0) {
+                // Notes §17.4: the imitation term λ_k · (−mean log π(a_demo|s_demo)) on a
+                // uniform demonstration minibatch, added to this step's gradient.
+                let rows = (0..demo_batch).map(|_| demo_rng.random_range(0..data.len()));
+                copy_demo_rows(data, rows, demo_obs, demo_actions);
+                collector.normalize_obs(demo_obs);
+                let nll = net.accumulate_bc_grads(demo_obs, demo_actions, bc_coef as f32)?;
+                check_finite("the imitation loss", nll, step)?;
+                bc_total += nll;
+                bc_batches += 1;
             }
-        }
-        if out.gradient_steps > 0 {
-            let n = out.gradient_steps as f64;
-            let s = &mut out.loss;
-            for v in [&mut s.policy_loss, &mut s.value_loss, &mut s.entropy, &mut s.approx_kl, &mut s.clip_fraction] {
-                *v /= n;
-            }
-            s.total /= n;
-            out.grad_norm /= n;
-        }
+            Ok(())
+        })?;
+        let mut out = PpoUpdateStats {
+            loss: update.loss,
+            grad_norm: update.grad_norm,
+            learning_rate: lr,
+            clip_range: f64::from(clip),
+            gradient_steps: update.gradient_steps,
+            early_stopped: update.early_stopped,
+            ..Default::default()
+        };
         out.bc_coef = bc_coef;
         out.bc_loss = if bc_batches > 0 { bc_total / bc_batches as f64 } else { f64::NAN };
         self.updates += 1;
@@ -464,7 +404,7 @@ impl Ppo {
         agent.step = step;
         agent.kl_coef = extra.kl_coef;
         agent.action_rng = extra.action_rng.restore()?;
-        agent.minibatch_rng = extra.minibatch_rng.restore()?;
+        agent.updater.set_minibatch_rng(extra.minibatch_rng.restore()?);
         // Checkpoints from before demonstrations existed had no pre-training to do.
         agent.bc_pretrained = extra.bc_pretrained || agent.step > 0;
         agent.updates = extra.updates;
@@ -476,17 +416,8 @@ impl Ppo {
 
     /// Weights and Adam moments in one store (the layout the checkpoint holds).
     fn checkpoint_store(&self) -> Result<ParamStore> {
-        let nn = |e| HarnessError::algorithm("building the PPO checkpoint", e);
         let mut store = self.net.to_param_store()?;
-        for (k, opt) in self.optimizers.iter().enumerate() {
-            let (m, v) = opt.moments();
-            store
-                .insert_f64(&format!("adam.{k}.m"), &[m.len()], m.iter().map(|&x| f64::from(x)).collect())
-                .map_err(nn)?;
-            store
-                .insert_f64(&format!("adam.{k}.v"), &[v.len()], v.iter().map(|&x| f64::from(x)).collect())
-                .map_err(nn)?;
-        }
+        self.updater.write_moments(&mut store, "PPO")?;
         if let Some(intrinsic) = &self.intrinsic {
             intrinsic.insert_into(&mut store)?;
         }
@@ -497,16 +428,8 @@ impl Ppo {
         if let Some(intrinsic) = &mut self.intrinsic {
             intrinsic.restore_from(store, intrinsic_steps)?;
         }
-        let nn = |e| HarnessError::algorithm("restoring the PPO checkpoint", e);
         self.net.load_param_store(store)?;
-        for (k, opt) in self.optimizers.iter_mut().enumerate() {
-            let read = |name: String| -> Result<Vec<f32>> {
-                store.require(&name).and_then(|v| Ok(v.as_tensor().to_vec1::<f32>()?)).map_err(nn)
-            };
-            let (m, v) = (read(format!("adam.{k}.m"))?, read(format!("adam.{k}.v"))?);
-            opt.restore(&m, &v, adam_steps).map_err(nn)?;
-        }
-        Ok(())
+        self.updater.restore_moments(store, adam_steps, "PPO")
     }
 }
 
@@ -628,10 +551,10 @@ impl Agent for Ppo {
         meta.normalization = serde_json::to_value(&norm).map_err(json)?;
         let extra = PpoExtra {
             seed: self.seed,
-            adam_steps: self.optimizers.first().map(FastAdam::steps).unwrap_or(0),
+            adam_steps: self.updater.adam_steps(),
             kl_coef: self.kl_coef,
             action_rng: RngState::capture(&self.action_rng),
-            minibatch_rng: RngState::capture(&self.minibatch_rng),
+            minibatch_rng: RngState::capture(self.updater.minibatch_rng()),
             bc_pretrained: self.bc_pretrained,
             updates: self.updates,
             demo_rng: Some(RngState::capture(&self.demo_rng)),
@@ -644,8 +567,7 @@ impl Agent for Ppo {
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
         self.collector.save_snapshot(out)?;
         out.rng(&self.eval_rng);
-        // Each epoch shuffles the previous permutation, so it carries over between updates.
-        out.usizes(&self.indices);
+        self.updater.save_snapshot(out);
         if let Some(intrinsic) = &self.intrinsic {
             intrinsic.save_snapshot(out)?;
             out.rng(&self.intrinsic_rng);
@@ -656,9 +578,7 @@ impl Agent for Ppo {
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         self.collector.load_snapshot(input)?;
         self.eval_rng = input.rng()?;
-        let indices = input.usizes()?;
-        input.check_len(indices.len(), self.indices.len(), "PPO minibatch permutation")?;
-        self.indices = indices;
+        self.updater.load_snapshot(input)?;
         if let Some(intrinsic) = &mut self.intrinsic {
             intrinsic.load_snapshot(input)?;
             self.intrinsic_rng = input.rng()?;

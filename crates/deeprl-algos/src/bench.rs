@@ -308,7 +308,12 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 |bonus| train_with("ppo", "MountainCarSparse-v0", Some(300_000), vec![bonus], vec![], returns(0.9));
             vec![
                 deep_sea("boot_dqn", "size=10", 3_000, vec![]),
-                deep_sea("dqn", "size=10", 3_000, vec![]),
+                // DQN's DeepSea preset (RND on the sampled rewards, ε at 0 after 600 steps)
+                // with each bonus and without one.
+                deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=rnd"]),
+                deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=counts"]),
+                deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=none"]),
+                deep_sea("dqn", "size=20", 40_000, vec!["intrinsic_anneal_steps=30000"]),
                 // Size 14 for PPO: on size 10 its dithering finds the treasure by luck on one
                 // seed of three.
                 deep_sea("ppo", "size=14", 200_000, vec![]),

@@ -151,6 +151,11 @@ impl WeightSet {
         Ok(self)
     }
 
+    /// A set over the tensors of `store` (a loaded checkpoint), to read networks from.
+    pub fn from_store(store: ParamStore) -> Self {
+        Self { store }
+    }
+
     /// The store.
     pub fn store(&self) -> &ParamStore {
         &self.store

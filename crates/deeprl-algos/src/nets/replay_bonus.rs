@@ -26,6 +26,15 @@ use crate::nets::bonus::{BonusSettings, Novelty};
 /// Decay of the running mean square that scales RND's bonuses, per minibatch.
 const SCALE_DECAY: f64 = 0.99;
 
+/// The bonus weight at environment step `step`: falling linearly from 1 to 0 at `anneal_steps`
+/// (0: constant 1), so the policy turns from exploring to exploiting what it found.
+pub fn anneal_weight(step: u64, anneal_steps: u64) -> f32 {
+    match anneal_steps {
+        0 => 1.0,
+        t => (1.0 - step as f64 / t as f64).max(0.0) as f32,
+    }
+}
+
 /// Per-minibatch sums of what [`ReplayBonus`] logs, over `batches` minibatches.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct BonusSums {

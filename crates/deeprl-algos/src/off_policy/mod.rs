@@ -288,11 +288,7 @@ impl OffPolicyCore {
     pub(crate) fn sample(&mut self, rows: usize) -> Result<()> {
         self.buffer.sample_into(rows, &mut self.update_rng, &mut self.batch)?;
         if let Some(bonus) = &mut self.bonus {
-            // Linear decay of the bonus weight to 0 at `intrinsic_anneal_steps` (0: constant).
-            let weight = match self.bonus_anneal_steps {
-                0 => 1.0,
-                t => (1.0 - self.step as f64 / t as f64).max(0.0) as f32,
-            };
+            let weight = crate::nets::replay_bonus::anneal_weight(self.step, self.bonus_anneal_steps);
             bonus.add_to(&self.batch.next_obs, &mut self.batch.rewards, weight)?;
         }
         Ok(())

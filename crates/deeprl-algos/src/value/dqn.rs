@@ -33,13 +33,15 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
-use crate::common::checkpoint::RngState;
+use crate::common::checkpoint::{RngState, WeightSet};
 pub use crate::common::schedule::linear_schedule;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
+use crate::nets::bonus::ExplorationBonus;
 use crate::nets::q_loss::td_target_rows;
 pub use crate::nets::q_loss::{QLoss, greedy_next_values, huber, huber_grad, q_loss_and_gradient, td_targets};
 use crate::nets::qnet::{EncoderKind, FlushSubnormals, QNetSpec, QNetwork, argmax};
+use crate::nets::replay_bonus::{ReplayBonus, anneal_weight};
 
 pub use crate::value::dqn_config::{DoubleQ, DqnConfig, Exploration};
 
@@ -98,6 +100,8 @@ struct TrainStats {
     grad_norm: f64,
     q_taken: f64,
     count: u64,
+    /// The exploration bonus's sums (mean bonus, RND loss) and their minibatches.
+    bonus: (f64, f64, u64),
 }
 
 impl TrainStats {
@@ -138,6 +142,9 @@ struct DqnState {
     n_updates: u64,
     schedule_total: u64,
     rng: RngState,
+    /// Adam steps of the exploration bonus's predictor (RND).
+    #[serde(default)]
+    bonus_adam_steps: u64,
 }
 
 /// A DQN agent on one environment (auto-reset through a one-env [`SyncVecEnv`]).
@@ -173,6 +180,8 @@ pub struct Dqn {
     scratch: Scratch,
     /// Loss sums since they were last logged (kept across a checkpoint for exact resume).
     stats: TrainStats,
+    /// The exploration bonus added to sampled rewards (`exploration_bonus`), if any.
+    bonus: Option<ReplayBonus>,
 }
 
 impl std::fmt::Debug for Dqn {
@@ -230,6 +239,9 @@ impl Dqn {
         };
         let obs_dim = encoding.dim();
         let replay = Replay::new(&config, obs_dim)?;
+        let bonus_space = encoding.encoded_space(env.observation_space());
+        let mut bonus_rng = seeds.rng("exploration-bonus");
+        let bonus = ReplayBonus::new(&bonus_space, &config.bonus_settings(), config.batch_size, &mut bonus_rng)?;
         let env = SyncVecEnv::new(vec![env])?;
         Ok(Self {
             replay,
@@ -254,6 +266,7 @@ impl Dqn {
             probs: vec![0.0; n_actions],
             scratch: Scratch::default(),
             stats: TrainStats::default(),
+            bonus,
             encoding,
             config,
         })
@@ -290,8 +303,7 @@ impl Dqn {
             )));
         }
         let mut agent = Self::new(config, env, state.seed)?;
-        let template = ParamStore::cpu();
-        let mut template = template;
+        let mut template = ParamStore::cpu();
         for (name, t) in agent.named_tensors()? {
             template.insert(&name, &t).map_err(nn_err("preparing the checkpoint template"))?;
         }
@@ -306,6 +318,9 @@ impl Dqn {
         }
         if let Some(b) = &mut agent.q_b_target {
             b.load_tensors("q_b_target", &map).map_err(nn_err("loading the target of Q-network B"))?;
+        }
+        if let Some(bonus) = &mut agent.bonus {
+            bonus.load_weights(&WeightSet::from_store(template), state.bonus_adam_steps)?;
         }
         agent.step = state.step;
         agent.n_updates = state.n_updates;
@@ -324,6 +339,9 @@ impl Dqn {
         }
         if let Some(b) = &self.q_b_target {
             out.extend(b.tensors("q_b_target", false).map_err(nn_err("collecting the target of Q-network B"))?);
+        }
+        if let Some(bonus) = &self.bonus {
+            out.extend(bonus.weights(WeightSet::new())?.store().tensors());
         }
         Ok(out)
     }
@@ -469,6 +487,11 @@ impl Dqn {
             per.set_beta(beta.clamp(0.0, 1.0))?;
         }
         self.replay.sample_into(b, &mut self.rng, &mut s.batch)?;
+        if let Some(bonus) = &mut self.bonus {
+            // Notes §17.2.2: r⁺ = r + c_I · b(s') on the sampled successors.
+            let weight = anneal_weight(self.step, c.intrinsic_anneal_steps);
+            bonus.add_to(&s.batch.next_obs, &mut s.batch.rewards, weight)?;
+        }
         s.actions.clear();
         s.actions.extend(s.batch.actions.iter().map(|&a| a as usize));
         s.next_values.resize(b, 0.0);
@@ -548,6 +571,9 @@ impl Dqn {
         // The real successor: the final observation when the episode ended (auto-reset).
         let successor = batch.final_obs(0).unwrap_or(&batch.obs()[..raw_dim]);
         self.encoding.encode(successor, &mut self.next_obs)?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.observe(&self.next_obs)?;
+        }
         let reward = batch.rewards()[0] as f32;
         let episodes: Vec<(f64, usize)> =
             batch.episodes().iter().map(|e| e.recorded.unwrap_or((e.episode_return, e.length))).collect();
@@ -611,6 +637,11 @@ impl Agent for Dqn {
                 self.update_learning_rate();
                 let mut stats = std::mem::take(&mut self.stats);
                 let trained = self.train_phase(steps, &mut stats);
+                if let Some(sums) = self.bonus.as_mut().map(ReplayBonus::take_stats) {
+                    stats.bonus.0 += sums.reward;
+                    stats.bonus.1 += sums.rnd_loss.unwrap_or(0.0);
+                    stats.bonus.2 += sums.batches;
+                }
                 self.stats = stats;
                 trained?;
             }
@@ -624,6 +655,13 @@ impl Agent for Dqn {
                     ctx.log(self.step, "train/grad_norm", stats.grad_norm / k)?;
                     ctx.log(self.step, "train/q_taken_mean", stats.q_taken / k)?;
                     ctx.log(self.step, "train/n_updates", self.n_updates as f64)?;
+                    let (reward, rnd_loss, batches) = stats.bonus;
+                    if batches > 0 {
+                        ctx.log(self.step, "train/intrinsic_reward", reward / batches as f64)?;
+                        if self.config.exploration_bonus == ExplorationBonus::Rnd {
+                            ctx.log(self.step, "train/rnd_loss", rnd_loss / batches as f64)?;
+                        }
+                    }
                 }
             }
             let step = self.step;
@@ -642,6 +680,7 @@ impl Agent for Dqn {
             n_updates: self.n_updates,
             schedule_total: self.schedule_total,
             rng: RngState::capture(&self.rng),
+            bonus_adam_steps: self.bonus.as_ref().map_or(0, ReplayBonus::adam_steps),
         };
         let mut meta = CheckpointMeta::new("dqn", &self.env_id, self.step, &config_to_toml(&self.config)?);
         meta.extra = serde_json::to_value(&state)
@@ -668,6 +707,11 @@ impl Agent for Dqn {
         let s = &self.stats;
         out.f64s(&[s.loss, s.grad_norm, s.q_taken]);
         out.u64(s.count);
+        if let Some(bonus) = &self.bonus {
+            bonus.save_snapshot(out)?;
+            out.f64s(&[s.bonus.0, s.bonus.1]);
+            out.u64(s.bonus.2);
+        }
         Ok(())
     }
 
@@ -682,7 +726,15 @@ impl Agent for Dqn {
         self.target_synced_at = input.opt_u64()?;
         let mut sums = [0.0; 3];
         input.f64s_into(&mut sums, "DQN loss sums")?;
-        self.stats = TrainStats { loss: sums[0], grad_norm: sums[1], q_taken: sums[2], count: input.u64()? };
+        let count = input.u64()?;
+        let mut bonus_sums = (0.0, 0.0, 0);
+        if let Some(bonus) = &mut self.bonus {
+            bonus.load_snapshot(input)?;
+            let mut s = [0.0; 2];
+            input.f64s_into(&mut s, "DQN bonus sums")?;
+            bonus_sums = (s[0], s[1], input.u64()?);
+        }
+        self.stats = TrainStats { loss: sums[0], grad_norm: sums[1], q_taken: sums[2], count, bonus: bonus_sums };
         self.needs_reset = false;
         Ok(())
     }

@@ -6,6 +6,7 @@ use deeprl_nn::Activation;
 use serde::{Deserialize, Serialize};
 
 use crate::harness::config::AlgoConfig;
+use crate::nets::bonus::{BonusSettings, ExplorationBonus};
 use crate::nets::q_loss::QLoss;
 use crate::nets::qnet::EncoderKind;
 
@@ -41,6 +42,8 @@ pub enum Exploration {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DqnConfig {
+    /// Step budget of `deeprl train` when `--steps` is not given.
+    pub total_steps: u64,
     /// Adam learning rate (at the start of training).
     pub learning_rate: f64,
     /// If set, the learning rate falls linearly from `learning_rate` to this value over the
@@ -100,11 +103,27 @@ pub struct DqnConfig {
     pub activation: Activation,
     /// Observation encoder (`auto`: MLP for vectors, CNN for `[C, H, W]` images).
     pub encoder: EncoderKind,
+    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
+    /// `"counts"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
+    pub exploration_bonus: ExplorationBonus,
+    /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
+    pub intrinsic_coef: f64,
+    /// Environment steps over which `intrinsic_coef` falls linearly to 0 (0: constant).
+    pub intrinsic_anneal_steps: u64,
+    /// Output width of RND's target and predictor networks.
+    pub rnd_output_dim: usize,
+    /// Hidden widths of RND's networks.
+    pub rnd_hidden_sizes: Vec<usize>,
+    /// Adam learning rate of RND's predictor.
+    pub rnd_learning_rate: f64,
+    /// Bits of the SimHash code the `"counts"` bonus counts.
+    pub count_bits: usize,
 }
 
 impl Default for DqnConfig {
     fn default() -> Self {
         Self {
+            total_steps: 100_000,
             learning_rate: 1e-4,
             learning_rate_end: None,
             buffer_size: 1_000_000,
@@ -134,6 +153,29 @@ impl Default for DqnConfig {
             hidden_sizes: vec![64, 64],
             activation: Activation::Relu,
             encoder: EncoderKind::Auto,
+            exploration_bonus: ExplorationBonus::None,
+            intrinsic_coef: 0.1,
+            intrinsic_anneal_steps: 0,
+            rnd_output_dim: 64,
+            rnd_hidden_sizes: vec![64, 64],
+            rnd_learning_rate: 1e-3,
+            count_bits: 16,
+        }
+    }
+}
+
+impl DqnConfig {
+    /// The exploration-bonus keys (a replay bonus has no extrinsic weight or intrinsic discount).
+    pub fn bonus_settings(&self) -> BonusSettings<'_> {
+        BonusSettings {
+            kind: self.exploration_bonus,
+            intrinsic_coef: self.intrinsic_coef,
+            extrinsic_coef: 1.0,
+            gamma: 0.0,
+            output_dim: self.rnd_output_dim,
+            hidden: &self.rnd_hidden_sizes,
+            learning_rate: self.rnd_learning_rate,
+            count_bits: self.count_bits,
         }
     }
 }
@@ -191,6 +233,6 @@ impl AlgoConfig for DqnConfig {
         if self.dueling && self.hidden_sizes.is_empty() && self.encoder == EncoderKind::Mlp {
             return Err("dueling needs at least one hidden layer (hidden_sizes) to share".into());
         }
-        Ok(())
+        self.bonus_settings().validate()
     }
 }

@@ -95,6 +95,15 @@ impl ObsEncoding {
         }
     }
 
+    /// The space of the encoded observations, given the environment's `raw` one (what an
+    /// exploration bonus sees).
+    pub(super) fn encoded_space(&self, raw: &Space) -> Space {
+        match self {
+            ObsEncoding::Flat { .. } => raw.clone(),
+            ObsEncoding::OneHot { n } => Space::Box(deeprl_core::space::BoxSpace::uniform(0.0, 1.0, &[*n])),
+        }
+    }
+
     pub(super) fn shape(&self) -> Vec<usize> {
         match self {
             ObsEncoding::Flat { shape } => shape.clone(),

@@ -32,6 +32,7 @@ const CASES: &[Case] = &[
     case("reinforce", "CartPole-v1", 3000, &[]),
     case("reinforce", "Pendulum-v1", 3000, &[]),
     case("dqn", "CartPole-v1", 2000, &["learning_starts=500"]),
+    case("dqn", "DeepSea-v0", 1500, &["learning_starts=200"]),
     case("soft_q", "CartPole-v1", 2000, &["learning_starts=500"]),
     case("boot_dqn", "DeepSea-v0", 1000, &["n_heads=4"]),
     case("naf", "Pendulum-v1", 1000, &["learning_starts=400"]),

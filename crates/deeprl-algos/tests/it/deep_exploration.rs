@@ -149,6 +149,44 @@ fn bootstrapped_dqn_with_priors_solves_deep_sea_where_epsilon_greedy_dqn_never_f
     assert!(recent < 0.1 && report.mean < 0.5, "ε-greedy DQN: recent {recent}, eval {}", report.mean);
 }
 
+#[test]
+fn dqn_with_rnd_solves_deep_sea_where_the_same_dqn_without_the_bonus_never_does() {
+    use deeprl_algos::nets::bonus::ExplorationBonus;
+    one_thread();
+    // DeepSea-10, 6,000 steps (600 episodes), the zoo preset's settings: ε reaches 0 at step
+    // 600, so only the bonus explores. With RND seeds 0-2 end on the treasure path; with SimHash
+    // counts seeds 0 and 1; without a bonus none of them ever takes it.
+    let steps = 6000;
+    let run = |bonus| {
+        let config = DqnConfig {
+            exploration_bonus: bonus,
+            intrinsic_coef: 0.1,
+            intrinsic_anneal_steps: 4000,
+            learning_rate: 1e-3,
+            learning_starts: 100,
+            train_freq: 1,
+            target_update_interval: 100,
+            exploration_fraction: 0.1,
+            exploration_final_eps: 0.0,
+            ..DqnConfig::default()
+        };
+        let mut dqn = Dqn::new(config, deep_sea(10), 0).unwrap();
+        let mut ctx = quiet(steps);
+        dqn.learn(steps, &mut ctx).unwrap();
+        let logged = ctx.logger().latest("train/rnd_loss").is_some_and(f64::is_finite);
+        (evaluate_agent(deep_sea(10).as_mut(), &mut dqn, 5, 10_001).unwrap().mean, logged)
+    };
+    let (with_rnd, rnd_logged) = run(ExplorationBonus::Rnd);
+    let (without, _) = run(ExplorationBonus::None);
+    eprintln!("DQN DeepSea-10 {steps} steps: with RND {with_rnd:.3}, without {without:.3}");
+    assert!(with_rnd > 0.9, "DQN + RND greedy return {with_rnd}");
+    assert!(without < 0.5, "DQN without a bonus: greedy return {without}");
+    assert!(rnd_logged, "RND's distillation loss is not logged");
+    let bad = DqnConfig { exploration_bonus: ExplorationBonus::Rnd, intrinsic_coef: -1.0, ..DqnConfig::default() };
+    let err = Dqn::new(bad, deep_sea(5), 0).unwrap_err();
+    assert!(err.to_string().contains("intrinsic_coef"), "{err}");
+}
+
 // ---------------------------------------------------------------------------------------------
 // Random network distillation, the other bonus on DeepSea (notes §17.2).
 

@@ -14,11 +14,13 @@ impl Dqn {
     /// Whether a training phase may draw its mini-batches ahead and evaluate the target network
     /// on all their successors at once: uniform or n-step replay (sampling then draws nothing
     /// but the indices, and priorities do not change within the phase), a one-network target
-    /// (§7.2, or §7.3's first form) and the MLP back end.
+    /// (§7.2, or §7.3's first form), the MLP back end and no exploration bonus (it is added
+    /// per mini-batch, and RND's predictor steps on each).
     pub(super) fn batched_targets(&self) -> bool {
         matches!(self.replay, Replay::Uniform(_) | Replay::NStep(_))
             && matches!(self.config.double_q, DoubleQ::None | DoubleQ::Target)
             && self.q.spec().resolved_encoder() == EncoderKind::Mlp
+            && self.bonus.is_none()
     }
 
     /// One training phase of `steps` gradient steps, adding each step's figures to `stats`.

@@ -23,6 +23,8 @@ use deeprl_nn::optim::Optimizer;
 use deeprl_nn::{Activation, AdamConfig, CnnConfig, CnnEncoder, Init, Linear, MlpConfig, NnError, ParamStore, Result};
 use serde::{Deserialize, Serialize};
 
+use crate::nets::critic::FrozenLayers;
+
 /// Which network reads the observation.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -223,6 +225,8 @@ struct FastQ {
     /// (all of them unless it was split).
     train_rows: (usize, usize),
     adam: Option<(fast::Adam, fast::Adam)>,
+    /// Layers whose gradients are zeroed before each step (`frozen_layers`).
+    frozen: Option<FrozenLayers>,
 }
 
 impl FastQ {
@@ -255,6 +259,7 @@ impl FastQ {
             body,
             head,
             adam: None,
+            frozen: None,
         })
     }
 
@@ -313,13 +318,19 @@ impl FastQ {
     fn clip_and_step(&mut self, max_grad_norm: Option<f64>) -> Result<f64> {
         let (batch, first) = self.train_rows;
         let lane = &mut self.lane;
-        let norm = match self.second.as_deref() {
+        let mut norm = match self.second.as_deref() {
             // The two halves' partial gradients, summed (and squared) on both cores.
             Some(second) if first < batch => (fast::add_and_sum_of_squares(&mut lane.grads_body, &second.grads_body)?
                 + fast::add_and_sum_of_squares(&mut lane.grads_head, &second.grads_head)?)
             .sqrt(),
             _ => (sum_of_squares(&lane.grads_body) + sum_of_squares(&lane.grads_head)).sqrt(),
         };
+        if let Some(frozen) = &self.frozen {
+            // Frozen layers take no step (Adam's moments stay 0) and do not count in the norm.
+            frozen.zero(0, &mut lane.grads_body);
+            frozen.zero(1, &mut lane.grads_head);
+            norm = (sum_of_squares(&lane.grads_body) + sum_of_squares(&lane.grads_head)).sqrt();
+        }
         // §7.6: rescale the whole gradient to norm `max` when it is longer.
         let scale = match max_grad_norm {
             Some(max) if norm.is_finite() && norm > max => (max / norm) as f32,
@@ -507,6 +518,26 @@ impl QNetwork {
         match &self.backend {
             Backend::Fast(f) => f.nets().map(FastMlp::num_params).sum(),
             Backend::Candle(c) => c.store.num_scalars(),
+        }
+    }
+
+    /// Leaves the layers `names` as they are during training (`["mlp.0"]`, `["body", "head.0"]`:
+    /// the checkpoint's part names, a whole part without the index), for fine-tuning a
+    /// transferred network. An unknown name is an error listing the layers; the CNN back end
+    /// has no frozen layers.
+    pub fn freeze(&mut self, names: &[String]) -> crate::harness::Result<()> {
+        if names.is_empty() {
+            return Ok(());
+        }
+        match &mut self.backend {
+            Backend::Fast(f) => {
+                let parts: Vec<(&str, &FastMlp)> = f.part_names().iter().copied().zip(f.nets()).collect();
+                f.frozen = Some(FrozenLayers::new(names, &parts)?);
+                Ok(())
+            }
+            Backend::Candle(_) => Err(crate::harness::HarnessError::Config(
+                "frozen_layers: the CNN Q-network has none to freeze (the MLP one has)".into(),
+            )),
         }
     }
 

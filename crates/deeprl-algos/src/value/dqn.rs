@@ -221,6 +221,7 @@ impl Dqn {
         let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
         let mut q = QNetwork::new(&spec, max_batch, &mut init_rng).map_err(nn_err("building the Q-network"))?;
         q.enable_training(adam).map_err(nn_err("building the Q-network optimiser"))?;
+        q.freeze(&config.frozen_layers)?;
         // Target networks evaluate groups of mini-batches in chunks of about TARGET_CHUNK_ROWS rows.
         let target_batch = (TARGET_CHUNK_ROWS / max_batch).max(1) * max_batch;
         let target_of = |net: &QNetwork, rng: &mut DeepRng| -> Result<QNetwork> {
@@ -232,6 +233,7 @@ impl Dqn {
         let (q_b, q_b_target) = if config.double_q == DoubleQ::TwoNetwork {
             let mut b = QNetwork::new(&spec, max_batch, &mut init_rng).map_err(nn_err("building Q-network B"))?;
             b.enable_training(adam).map_err(nn_err("building the optimiser of Q-network B"))?;
+            b.freeze(&config.frozen_layers)?;
             let b_target = target_of(&b, &mut init_rng)?;
             (Some(b), Some(b_target))
         } else {

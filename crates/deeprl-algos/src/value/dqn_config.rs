@@ -103,6 +103,10 @@ pub struct DqnConfig {
     pub activation: Activation,
     /// Observation encoder (`auto`: MLP for vectors, CNN for `[C, H, W]` images).
     pub encoder: EncoderKind,
+    /// Layers training leaves as they are (`["mlp.0"]`; dueling: `["body", "head.0"]`: the
+    /// checkpoint's part names, a whole part without the index), for fine-tuning a transferred
+    /// Q-network (`--init-from`).
+    pub frozen_layers: Vec<String>,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
     /// `"counts"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
@@ -153,6 +157,7 @@ impl Default for DqnConfig {
             hidden_sizes: vec![64, 64],
             activation: Activation::Relu,
             encoder: EncoderKind::Auto,
+            frozen_layers: Vec::new(),
             exploration_bonus: ExplorationBonus::None,
             intrinsic_coef: 0.1,
             intrinsic_anneal_steps: 0,

@@ -324,3 +324,15 @@ fn sac_and_td3_fine_tune_with_frozen_layers() {
         assert!(!out.status.success() && stderr(&out).contains("the layers: actor.0"), "{algo}: {}", stderr(&out));
     }
 }
+
+#[test]
+fn dqn_fine_tunes_with_a_frozen_first_layer() {
+    // CartPole's preset trains every 256 steps; 1,500 steps with 500 random ones take a few
+    // phases. The frozen layer and its target copy keep the source's values bit for bit.
+    let sets = ["learning_starts=500", "hidden_sizes=[32, 32]"];
+    let same = fine_tune_with_frozen_layers("dqn", "CartPole-v1", "1500", &sets, r#"["mlp.0"]"#);
+    assert!(same("q.mlp.0.weight") && same("q.mlp.0.bias") && same("q_target.mlp.0.weight"), "frozen layer moved");
+    assert!(!same("q.mlp.1.weight") && !same("q.mlp.2.bias"), "the other layers train");
+    let out = deeprl(&["train", "dqn", "--env", "CartPole-v1", "--set", r#"frozen_layers=["mlp.5"]"#, "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("the layers: mlp.0, mlp.1, mlp.2"), "{}", stderr(&out));
+}

@@ -112,6 +112,8 @@ pub struct Diayn {
 struct Scratch {
     states: Vec<f32>,
     skills: Vec<usize>,
+    /// One row's `q_φ(· | s)`.
+    probs: Vec<f32>,
     grad_out: Vec<f32>,
     grads: Vec<f32>,
     conditioned: Vec<f32>,
@@ -200,12 +202,16 @@ impl Diayn {
 
     /// `q_φ(· | s)` for each row of `states` (`[n × state_dim]`): probabilities `[n × skills]`.
     pub fn discriminate(&mut self, states: &[f32]) -> Result<Vec<f32>> {
+        const CHUNK_ROWS: usize = 256;
         let (d, k) = (self.state_dim, self.config.skills);
-        let mut out = Vec::with_capacity(states.len() / d.max(1) * k);
-        let mut ws = nn("a workspace", self.discriminator.workspace(1))?;
-        for row in states.chunks_exact(d) {
-            let logits = nn("the discriminator", self.discriminator.forward_ws(row, 1, &mut ws))?;
-            out.extend(softmax(logits));
+        let rows = states.len() / d.max(1);
+        let mut out = vec![0.0; rows * k];
+        let mut ws = nn("a workspace", self.discriminator.workspace(CHUNK_ROWS.min(rows).max(1)))?;
+        for (chunk, probs) in states[..rows * d].chunks(CHUNK_ROWS * d).zip(out.chunks_mut(CHUNK_ROWS * k)) {
+            let logits = nn("the discriminator", self.discriminator.forward_ws(chunk, chunk.len() / d, &mut ws))?;
+            for (row, p) in logits.chunks_exact(k).zip(probs.chunks_exact_mut(k)) {
+                softmax_into(row, p);
+            }
         }
         Ok(out)
     }
@@ -229,15 +235,16 @@ impl Diayn {
         s.grad_out.resize(n * k, 0.0);
         let (mut reward_sum, mut correct) = (0.0, 0usize);
         let log_prior = -(k as f64).ln();
+        s.probs.resize(k, 0.0);
         for i in 0..n {
-            let row = &logits[i * k..(i + 1) * k];
-            let probs = softmax(row);
+            let probs = &mut s.probs;
+            softmax_into(&logits[i * k..(i + 1) * k], probs);
             let z = s.skills[i];
             let log_q = f64::from(probs[z].max(1e-12)).ln();
             let reward = log_q - log_prior; // §19.3: r(s, z) = log q(z | s) − log p(z)
             batch.rewards[i] = reward as f32;
             reward_sum += reward;
-            correct += usize::from(argmax(&probs) == z);
+            correct += usize::from(argmax(probs) == z);
             // ∂/∂logits of the mean cross-entropy −log q(z | s'): softmax − one-hot, over n.
             for (j, g) in s.grad_out[i * k..(i + 1) * k].iter_mut().enumerate() {
                 *g = (probs[j] - f32::from(u8::from(j == z))) / n as f32;
@@ -333,11 +340,14 @@ impl Diayn {
     }
 }
 
-fn softmax(logits: &[f32]) -> Vec<f32> {
+/// `out = softmax(logits)`, max-shifted.
+fn softmax_into(logits: &[f32], out: &mut [f32]) {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let exps: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
-    let total: f32 = exps.iter().sum();
-    exps.into_iter().map(|e| e / total).collect()
+    for (o, l) in out.iter_mut().zip(logits) {
+        *o = (l - max).exp();
+    }
+    let total: f32 = out.iter().sum();
+    out.iter_mut().for_each(|o| *o /= total);
 }
 
 fn argmax(values: &[f32]) -> usize {

@@ -384,11 +384,20 @@ pub struct BenchOptions {
     pub eval_episodes: usize,
     /// Folder receiving the run directories.
     pub runs_dir: PathBuf,
+    /// Profile each training run ([`deeprl_core::profile`]; [`profile_table`] reports it).
+    pub profile: bool,
 }
 
 impl Default for BenchOptions {
     fn default() -> Self {
-        Self { seeds: 5, steps: None, throughput_steps: None, eval_episodes: 20, runs_dir: PathBuf::from("runs/bench") }
+        Self {
+            seeds: 5,
+            steps: None,
+            throughput_steps: None,
+            eval_episodes: 20,
+            runs_dir: PathBuf::from("runs/bench"),
+            profile: false,
+        }
     }
 }
 
@@ -405,6 +414,8 @@ pub struct SeedResult {
     pub eval_return: f64,
     /// The run directory.
     pub run_dir: PathBuf,
+    /// Where the training time went (with [`BenchOptions::profile`]).
+    pub profile: Option<deeprl_core::profile::Totals>,
 }
 
 /// Throughput of a vector of environments stepped on worker threads.
@@ -479,6 +490,7 @@ pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&
             };
             let steps = &steps;
             let mut seeds = Vec::new();
+            deeprl_core::profile::enable(options.profile);
             for seed in 0..options.seeds.max(1) {
                 let mut request = TrainRequest::new(algo, job.env_id);
                 request.steps = options.steps.or(*steps);
@@ -492,19 +504,22 @@ pub fn run_job(job: &BenchJob, options: &BenchOptions, on_seed: &mut dyn FnMut(&
                 request.eval_episodes = options.eval_episodes.max(1);
                 request.checkpoint_every = 0;
                 let outcome = match redis_actors {
-                    Some(actors) => train_over_local_redis(request, actors, seed)?,
-                    None => train_request(&request)?,
+                    Some(actors) => train_over_local_redis(request, actors, seed),
+                    None => train_request(&request),
                 };
+                let outcome = outcome.inspect_err(|_| deeprl_core::profile::enable(false))?;
                 let result = SeedResult {
                     seed,
                     train_seconds: outcome.summary.wall_time_s,
                     steps: outcome.summary.steps,
                     eval_return: outcome.eval.mean,
                     run_dir: outcome.run_dir,
+                    profile: outcome.summary.profile,
                 };
                 on_seed(&result);
                 seeds.push(result);
             }
+            deeprl_core::profile::enable(false);
             let secs: Vec<f64> = seeds.iter().map(|s| s.train_seconds).collect();
             let rets: Vec<f64> = seeds.iter().map(|s| s.eval_return).collect();
             let median_seconds = median(&secs);
@@ -775,6 +790,38 @@ pub fn markdown_table(results: &[BenchResult]) -> String {
                 if r.passed { "yes" } else { "no" },
             ));
         }
+    }
+    out
+}
+
+/// A markdown table of where each profiled training row's time went, summed over its seeds:
+/// seconds and share of the training wall time per phase, and what no phase covers ("other":
+/// the algorithm's own loops, candle's networks, copies).
+pub fn profile_table(results: &[BenchResult]) -> String {
+    use deeprl_core::profile::Phase;
+    let mut out = String::from("| job | train s |");
+    for phase in Phase::ALL {
+        out.push_str(&format!(" {} |", phase.name()));
+    }
+    out.push_str(" other |\n|---|---|");
+    out.push_str(&"---|".repeat(Phase::ALL.len() + 1));
+    out.push('\n');
+    for r in results {
+        let profiled: Vec<_> = r.seeds.iter().filter_map(|s| s.profile.map(|p| (s.train_seconds, p))).collect();
+        if profiled.is_empty() {
+            continue;
+        }
+        let wall: f64 = profiled.iter().map(|(w, _)| w).sum();
+        let share = |s: f64| if wall > 0.0 { 100.0 * s / wall } else { 0.0 };
+        out.push_str(&format!("| {} | {wall:.2} |", r.job.name()));
+        let mut covered = 0.0;
+        for phase in Phase::ALL {
+            let s: f64 = profiled.iter().map(|(_, p)| p.of(phase)).sum();
+            covered += s;
+            out.push_str(&format!(" {s:.2} ({:.0}%) |", share(s)));
+        }
+        let other = (wall - covered).max(0.0);
+        out.push_str(&format!(" {other:.2} ({:.0}%) |\n", share(other)));
     }
     out
 }

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use deeprl_algos::bench::robustness::{self, RobustnessSetup};
-use deeprl_algos::bench::{BenchOptions, BenchResult, markdown_table, run_job, suite, write_json};
+use deeprl_algos::bench::{BenchOptions, BenchResult, markdown_table, profile_table, run_job, suite, write_json};
 
 /// Arguments of `deeprl bench`.
 #[derive(Args)]
@@ -47,6 +47,10 @@ pub struct BenchArgs {
     /// Exit non-zero when a row misses its target.
     #[arg(long)]
     strict: bool,
+    /// Also print where each training row's time went: environment, forward and backward
+    /// passes, optimiser, buffers, logging (the fast-path networks; candle's show as other).
+    #[arg(long)]
+    profile: bool,
     /// robustness, meta: where to write the plot (default: robustness.png or meta.png in --runs-dir).
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
@@ -83,6 +87,7 @@ pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
         throughput_steps: args.throughput_steps,
         eval_episodes: args.eval_episodes,
         runs_dir: args.runs_dir.clone(),
+        profile: args.profile,
     };
     let mut results: Vec<BenchResult> = Vec::new();
     for (i, job) in jobs.iter().enumerate() {
@@ -104,6 +109,9 @@ pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
         }
     }
     println!("{}", markdown_table(&results));
+    if args.profile {
+        println!("Where the training time went (all seeds):\n\n{}", profile_table(&results));
+    }
     let missed: Vec<String> = results.iter().filter(|r| !r.passed).map(|r| r.job.name()).collect();
     if !missed.is_empty() {
         eprintln!("missed target: {}", missed.join(", "));

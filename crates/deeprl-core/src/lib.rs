@@ -15,6 +15,7 @@ pub mod action;
 pub mod buffers;
 pub mod env;
 pub mod error;
+pub mod profile;
 pub mod render;
 pub mod resources;
 pub mod returns;

@@ -270,6 +270,7 @@ impl RolloutBuffer {
 
     /// GAE(λ) advantages and `returns = advantages + values` (notes eq. 51–52).
     pub fn compute_gae(&mut self, gamma: f32, lambda: f32) -> Result<()> {
+        let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Buffer);
         let mut advantages = std::mem::take(&mut self.advantages);
         let mut returns = std::mem::take(&mut self.returns);
         let result = gae_into(&self.rollout(), gamma, lambda, &mut advantages, &mut returns);

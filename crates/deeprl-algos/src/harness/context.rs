@@ -238,6 +238,8 @@ pub struct TrainSummary {
     pub final_checkpoint: Option<PathBuf>,
     /// Seconds of training.
     pub wall_time_s: f64,
+    /// Where the training time went, when the profile is on ([`deeprl_core::profile`]).
+    pub profile: Option<deeprl_core::profile::Totals>,
 }
 
 /// Everything an [`Agent`] reports to while it learns (see the module docs).
@@ -297,6 +299,10 @@ impl TrainContext {
 
     /// A context from its parts.
     pub fn new(run_dir: Option<RunDir>, logger: MetricsLogger, options: TrainOptions) -> Self {
+        if deeprl_core::profile::enabled() {
+            // The profile covers this run's training, not what ran before it.
+            deeprl_core::profile::reset();
+        }
         let mut log_period = Period::new(options.log_every);
         // On resume, the next rollout row is at the first multiple after the start.
         log_period.start_after(options.start_step);
@@ -503,6 +509,7 @@ impl TrainContext {
             stop_reason: self.stop.clone(),
             final_checkpoint,
             wall_time_s: self.logger.elapsed_s(),
+            profile: deeprl_core::profile::enabled().then(deeprl_core::profile::totals),
         })
     }
 }

@@ -139,6 +139,7 @@ impl MetricsLogger {
     /// Logs `key = value` at `step`. Keys must be non-empty and free of commas, quotes and line
     /// breaks (they are CSV fields).
     pub fn log(&mut self, step: u64, key: &str, value: f64) -> Result<()> {
+        let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Logging);
         check_key(key)?;
         let time = self.elapsed_s();
         if let Some(csv) = &mut self.csv {

@@ -132,6 +132,7 @@ impl Collector {
     /// The current observation (resetting the env first if an episode just ended).
     pub fn observation(&mut self) -> Result<&[f32]> {
         if self.needs_reset {
+            let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Env);
             self.env.reset_into(self.next_reset_seed.take(), &mut self.obs)?;
             self.needs_reset = false;
             self.episode_return = 0.0;
@@ -160,7 +161,10 @@ impl Collector {
         if let Action::Continuous(values) = &mut self.action {
             self.scaler.to_env(unit_action, values);
         }
-        let outcome = self.env.step_into(&self.action, &mut self.next_obs)?;
+        let outcome = {
+            let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Env);
+            self.env.step_into(&self.action, &mut self.next_obs)?
+        };
         for (c, &u) in self.unit_action.iter_mut().zip(unit_action) {
             *c = u.clamp(-1.0, 1.0);
         }

@@ -101,3 +101,50 @@ fn the_meta_suite_tables_every_method_over_seeds_with_a_plot() {
     assert_eq!(rows[0]["returns"].as_array().map(Vec::len), Some(2), "one curve per seed");
     assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
 }
+
+#[test]
+fn profile_reports_where_each_seeds_training_time_went() {
+    let dir = temp("profile");
+    let json = dir.join("bench.json");
+    let runs = dir.join("runs");
+    let out = deeprl(&[
+        "bench",
+        "pg",
+        "--only",
+        "ppo/CartPole",
+        "--steps",
+        "4096",
+        "--seeds",
+        "1",
+        "--eval-episodes",
+        "1",
+        "--profile",
+        "--runs-dir",
+        runs.to_str().expect("utf-8 path"),
+        "--json",
+        json.to_str().expect("utf-8 path"),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let table = text(&out.stdout);
+    assert!(
+        table.contains("| job | train s | env | forward | backward | optimizer | buffer | logging | other |"),
+        "{table}"
+    );
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).expect("valid json");
+    let profile = &results[0]["seeds"][0]["profile"];
+    let seconds: Vec<f64> = profile["seconds"].as_array().expect("seconds").iter().filter_map(|v| v.as_f64()).collect();
+    let calls: Vec<u64> = profile["calls"].as_array().expect("calls").iter().filter_map(|v| v.as_u64()).collect();
+    let train = results[0]["seeds"][0]["train_seconds"].as_f64().expect("train seconds");
+    // The preset steps 8 CartPoles together (512 vector steps in 4,096), acts with a forward
+    // pass per vector step, and updates 16 rollouts × 20 epochs × 1 minibatch, each a backward
+    // pass and an Adam step of the policy and of the value network.
+    assert_eq!(calls[0], 512 + 1, "vector steps and the first reset: {profile}");
+    assert!(calls[1] >= 512 && calls[2] >= 640 && calls[3] >= 640, "{profile}");
+    assert!(seconds.iter().all(|&s| s >= 0.0) && seconds.iter().sum::<f64>() <= train, "{profile} vs {train}");
+    // Without --profile nothing is recorded.
+    let plain =
+        deeprl(&["bench", "pg", "--only", "ppo/CartPole", "--steps", "2048", "--seeds", "1", "--eval-episodes", "1"]);
+    assert!(plain.status.success() && !text(&plain.stdout).contains("| job | train s | env |"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -246,6 +246,7 @@ impl NStepReplayBuffer {
 
     /// Records one step of environment `env`.
     pub fn add(&mut self, env: usize, t: &Transition<'_>) -> Result<()> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Buffer);
         self.accumulator.check_env(env)?;
         self.storage.check_transition(t)?;
         self.accumulator.push(env, t, &mut self.storage, &mut |_| {});
@@ -272,6 +273,7 @@ impl NStepReplayBuffer {
     /// Samples `batch_size` completed transitions uniformly with replacement into `batch`
     /// (`batch.discounts` holds each `γ^m`).
     pub fn sample_into<R: Rng + ?Sized>(&self, batch_size: usize, rng: &mut R, batch: &mut Batch) -> Result<()> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Buffer);
         self.storage.sample_into(batch_size, rng, batch)
     }
 

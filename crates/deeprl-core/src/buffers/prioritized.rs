@@ -147,6 +147,7 @@ impl PrioritizedReplayBuffer {
     /// Records one step. For one-step buffers `env` is not used (each transition stands
     /// alone); with n-step accumulation it says which environment the step came from.
     pub fn add(&mut self, env: usize, t: &Transition<'_>) -> Result<()> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Buffer);
         self.storage.check_transition(t)?;
         let mass = self.priorities.new_entry_mass();
         let priorities = &mut self.priorities;
@@ -210,6 +211,7 @@ impl PrioritizedReplayBuffer {
     /// replacement) into `batch`, with importance weights in `batch.weights` and slots in
     /// `batch.indices`.
     pub fn sample_into<R: Rng + ?Sized>(&self, batch_size: usize, rng: &mut R, batch: &mut Batch) -> Result<()> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Buffer);
         batch.reset(self.storage.obs_dim(), self.storage.action_dim(), batch_size);
         let storage = &self.storage;
         self.priorities.sample(self.len(), batch_size, rng, "prioritized replay buffer", |index, weight| {

@@ -253,6 +253,7 @@ impl ReplayBuffer {
 
     /// Adds one transition, overwriting the oldest when full, and returns its slot.
     pub fn add(&mut self, t: &Transition<'_>) -> Result<usize> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Buffer);
         self.check_transition(t)?;
         Ok(self.push(t, 1.0))
     }
@@ -269,6 +270,7 @@ impl ReplayBuffer {
 
     /// Samples `batch_size` transitions uniformly with replacement into `batch`.
     pub fn sample_into<R: Rng + ?Sized>(&self, batch_size: usize, rng: &mut R, batch: &mut Batch) -> Result<()> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Buffer);
         if self.len == 0 {
             return Err(CoreError::InvalidArgument("cannot sample from an empty replay buffer".into()));
         }

@@ -173,11 +173,13 @@ impl<E: Env> VecEnv for SyncVecEnv<E> {
     }
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&VecBatch> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Env);
         self.reset_all(seed)?;
         Ok(&self.batch)
     }
 
     fn step(&mut self, actions: &[Action]) -> Result<&VecBatch> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Env);
         self.step_all(actions)?;
         Ok(&self.batch)
     }

@@ -306,11 +306,13 @@ impl<E: Env + 'static> VecEnv for ThreadedVecEnv<E> {
     }
 
     fn reset(&mut self, seed: Option<u64>) -> Result<&VecBatch> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Env);
         self.broadcast(Command::Reset(seed))?;
         Ok(&self.batch)
     }
 
     fn step(&mut self, actions: &[Action]) -> Result<&VecBatch> {
+        let _profile = crate::profile::scope(crate::profile::Phase::Env);
         if actions.len() != self.num_envs {
             return Err(CoreError::Shape(format!(
                 "{} actions for a vector of {} environments",

@@ -134,6 +134,7 @@ impl Adam {
     /// as the step reads it: bit-identical to scaling `grads` in place (e.g. global-norm clipping)
     /// and then calling [`Adam::step`], without the extra pass over the gradient.
     pub fn step_scaled(&mut self, params: &mut [f32], grads: &[f32], grad_scale: f32) -> Result<()> {
+        let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Optimizer);
         check_lengths("fast::Adam::step", params.len(), grads.len())?;
         if !grad_scale.is_finite() {
             return Err(NnError::InvalidArgument(format!(
@@ -333,6 +334,7 @@ pub fn clip_grad_norm(grads: &mut [f32], max_norm: f64) -> Result<f64> {
 /// in two halves on two threads for a large network when [`super::parallel::two_threads`] (the
 /// same bits).
 pub fn polyak_update(target: &mut FastMlp, source: &FastMlp, tau: f64) -> Result<()> {
+    let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Optimizer);
     if !(0.0..=1.0).contains(&tau) {
         return Err(NnError::InvalidArgument(format!("fast::polyak_update: tau {tau} must lie in [0, 1]")));
     }

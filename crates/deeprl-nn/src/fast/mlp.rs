@@ -261,6 +261,7 @@ impl FastMlp {
             )));
         }
         let _flush = super::FlushSubnormals::new();
+        let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Forward);
         ws.batch = 0;
         ws.input[..x.len()].copy_from_slice(x);
         let n_layers = self.layers.len();
@@ -333,6 +334,7 @@ impl FastMlp {
         mut grad_input: Option<&mut [f32]>,
         accumulate: bool,
     ) -> Result<()> {
+        let _profile = deeprl_core::profile::scope(deeprl_core::profile::Phase::Backward);
         self.check_workspace(ws, "backward")?;
         let batch = ws.batch;
         if batch == 0 {

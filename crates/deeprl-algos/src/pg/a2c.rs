@@ -14,7 +14,7 @@ use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_core::{Action, Env};
 use deeprl_nn::fast::Adam as FastAdam;
-use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore, Schedule, load_checkpoint};
+use deeprl_nn::{AdamConfig, CheckpointMeta, ParamStore, load_checkpoint};
 use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
@@ -26,171 +26,15 @@ use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector,
 };
 use crate::common::rollout::{explained_variance, flat_to_action, replicate_env};
-use crate::common::schedule::{ScheduleKind, check_schedule};
 use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint,
 };
+use crate::nets::bonus::{ExplorationBonus, IntrinsicCritic, IntrinsicStats};
 
-/// A2C's hyperparameters (defaults: SB3's A2C).
-/// How A2C estimates advantages.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum A2cAdvantage {
-    /// GAE(λ) (notes eq. 51–52, with `gae_lambda`).
-    #[default]
-    Gae,
-    /// n-step returns minus the value (eq. 50, with `n_step_horizon`).
-    NStep,
-}
-
-/// A2C's optimiser.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum A2cOptimizer {
-    /// RMSprop with SB3's settings (α, ε).
-    #[default]
-    Rmsprop,
-    /// Adam.
-    Adam,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct A2cConfig {
-    /// Number of synchronous environments.
-    pub n_envs: usize,
-    /// Steps per environment per update.
-    pub n_steps: usize,
-    /// Discount γ.
-    pub gamma: f64,
-    /// `"gae"` (eq. 51–52, with `gae_lambda`) or `"n_step"` (eq. 50, with `n_step_horizon`).
-    pub advantage: A2cAdvantage,
-    /// GAE λ (1.0: bootstrapped returns to the end of the rollout).
-    pub gae_lambda: f64,
-    /// Horizon n of the n-step advantages (at most `n_steps`).
-    pub n_step_horizon: usize,
-    /// Learning rate at the start of training.
-    pub learning_rate: f64,
-    /// `"constant"`, `"linear"` or `"cosine"` from `learning_rate` to `learning_rate_end`.
-    pub learning_rate_schedule: ScheduleKind,
-    /// Learning rate at the end of training (for a varying schedule).
-    pub learning_rate_end: f64,
-    /// `"rmsprop"` or `"adam"`.
-    pub optimizer: A2cOptimizer,
-    /// RMSprop smoothing α.
-    pub rms_prop_alpha: f64,
-    /// RMSprop (or Adam) ε.
-    pub optimizer_eps: f64,
-    /// Entropy coefficient c₂.
-    pub ent_coef: f64,
-    /// Value-loss coefficient c₁.
-    pub vf_coef: f64,
-    /// Global gradient-norm clip.
-    pub max_grad_norm: f64,
-    /// Normalise the advantages of each batch.
-    pub normalize_advantage: bool,
-    /// Hidden widths.
-    pub hidden_sizes: Vec<usize>,
-    /// Hidden activation.
-    pub activation: Activation,
-    /// Orthogonal initialisation.
-    pub ortho_init: bool,
-    /// Initial log-std of a Gaussian policy.
-    pub log_std_init: f64,
-    /// Share one trunk between actor and critic (notes §5.4).
-    pub shared_trunk: bool,
-    /// Normalise observations with running statistics (saved in checkpoints).
-    pub normalize_obs: bool,
-    /// Scale rewards by the running std of the discounted return.
-    pub normalize_reward: bool,
-    /// Bound of normalised observations.
-    pub clip_obs: f64,
-    /// Bound of normalised rewards.
-    pub clip_reward: f64,
-    /// Layers that training leaves as they are (`["pi.0", "vf.0"]`, or a whole network `"pi"`):
-    /// fine-tuning only the rest of a transferred policy (`--init-from`, notes §15.1).
-    pub frozen_layers: Vec<String>,
-}
-
-impl Default for A2cConfig {
-    fn default() -> Self {
-        Self {
-            n_envs: 8,
-            n_steps: 5,
-            gamma: 0.99,
-            advantage: A2cAdvantage::Gae,
-            gae_lambda: 1.0,
-            n_step_horizon: 5,
-            learning_rate: 7e-4,
-            learning_rate_schedule: ScheduleKind::Constant,
-            learning_rate_end: 0.0,
-            optimizer: A2cOptimizer::Rmsprop,
-            rms_prop_alpha: 0.99,
-            optimizer_eps: 1e-5,
-            ent_coef: 0.0,
-            vf_coef: 0.5,
-            max_grad_norm: 0.5,
-            normalize_advantage: false,
-            hidden_sizes: vec![64, 64],
-            activation: Activation::Tanh,
-            ortho_init: true,
-            log_std_init: 0.0,
-            shared_trunk: false,
-            normalize_obs: false,
-            normalize_reward: false,
-            clip_obs: 10.0,
-            clip_reward: 10.0,
-            frozen_layers: Vec::new(),
-        }
-    }
-}
-
-impl A2cConfig {
-    /// The learning-rate schedule.
-    pub fn lr_schedule(&self) -> Schedule {
-        self.learning_rate_schedule.schedule(self.learning_rate, self.learning_rate_end)
-    }
-}
-
-impl AlgoConfig for A2cConfig {
-    fn validate(&self) -> std::result::Result<(), String> {
-        if self.n_envs == 0 || self.n_steps == 0 {
-            return Err("n_envs and n_steps must be at least 1".into());
-        }
-        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
-            return Err(format!("gamma {} and gae_lambda {} must lie in [0, 1]", self.gamma, self.gae_lambda));
-        }
-        if self.n_step_horizon == 0 || self.n_step_horizon > self.n_steps {
-            return Err(format!("n_step_horizon {} must be in 1..={} (n_steps)", self.n_step_horizon, self.n_steps));
-        }
-        check_schedule("learning_rate", self.learning_rate, self.learning_rate_end)?;
-        if !(0.0..1.0).contains(&self.rms_prop_alpha) {
-            return Err(format!("rms_prop_alpha {} must lie in [0, 1)", self.rms_prop_alpha));
-        }
-        for (name, v) in [("optimizer_eps", self.optimizer_eps), ("ent_coef", self.ent_coef), ("vf_coef", self.vf_coef)]
-        {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be finite and >= 0, got {v}"));
-            }
-        }
-        if !(self.max_grad_norm.is_finite() && self.max_grad_norm > 0.0) {
-            return Err(format!("max_grad_norm must be positive, got {}", self.max_grad_norm));
-        }
-        if self.hidden_sizes.contains(&0) || (self.shared_trunk && self.hidden_sizes.is_empty()) {
-            return Err(format!(
-                "hidden_sizes {:?} must be positive (and non-empty with shared_trunk)",
-                self.hidden_sizes
-            ));
-        }
-        if !(self.clip_obs > 0.0 && self.clip_reward > 0.0) {
-            return Err("clip_obs and clip_reward must be positive".into());
-        }
-        Ok(())
-    }
-}
+pub use crate::pg::a2c_config::{A2cAdvantage, A2cConfig, A2cOptimizer};
 
 /// RMSprop over a flat buffer, as torch defines it: v ← αv + (1−α)g², θ ← θ − lr·g/(√v + ε).
 #[derive(Clone, Debug)]
@@ -217,6 +61,9 @@ struct A2cExtra {
     seed: u64,
     adam_steps: u64,
     action_rng: RngState,
+    /// Adam steps of the exploration bonus's networks.
+    #[serde(default)]
+    intrinsic_adam_steps: u64,
 }
 
 /// An A2C agent.
@@ -235,6 +82,12 @@ pub struct A2c {
     step: u64,
     obs_scratch: Vec<f32>,
     action_scratch: Vec<f32>,
+    /// The exploration bonus's intrinsic return (with `exploration_bonus`).
+    intrinsic: Option<IntrinsicCritic>,
+    /// The intrinsic fit's minibatches.
+    intrinsic_rng: DeepRng,
+    /// What the bonus logged over the last rollout.
+    intrinsic_stats: IntrinsicStats,
 }
 
 impl A2c {
@@ -286,7 +139,16 @@ impl A2c {
             config.normalize_reward.then(|| RewardNormalizer::new(n, config.gamma, config.clip_reward as f32));
         let env_id = venv.spec().id.clone();
         let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
+        let intrinsic = IntrinsicCritic::new(
+            collector.vec_env().observation_space(),
+            &config.bonus_settings(),
+            (config.n_steps, n, rollout),
+            &mut seeds.rng("rnd-init"),
+        )?;
         Ok(Self {
+            intrinsic,
+            intrinsic_rng: seeds.rng("intrinsic-minibatch"),
+            intrinsic_stats: IntrinsicStats::default(),
             seed,
             env_id,
             net,
@@ -329,6 +191,12 @@ impl A2c {
         } else {
             self.buffer.compute_gae(gamma, c.gae_lambda as f32)?;
         }
+        if let Some(intrinsic) = &mut self.intrinsic {
+            // Notes §17.2: Â = c_E Â_E + c_I Â_I, the intrinsic part a non-episodic GAE under V_I.
+            let (obs, last) = (&self.buffer.obs, self.collector.current_obs());
+            let lambda = c.gae_lambda as f32;
+            self.intrinsic_stats.reward = intrinsic.add_advantages(obs, last, lambda, &mut self.buffer.advantages)?;
+        }
         if c.normalize_advantage && self.buffer.len() > 1 {
             deeprl_core::returns::normalize_advantages(&mut self.buffer.advantages, 1e-8)?;
         }
@@ -357,6 +225,12 @@ impl A2c {
                 slots[k].step(params, grads).map_err(|e| HarnessError::algorithm("Adam step", e))
             })?,
         }
+        if let Some(intrinsic) = &mut self.intrinsic {
+            let (epochs, stats) = (c.intrinsic_epochs, &mut self.intrinsic_stats);
+            intrinsic.fit(&self.buffer.obs, epochs, &mut self.intrinsic_rng, stats)?;
+            check_finite("the RND loss", stats.rnd_loss, self.step)?;
+            check_finite("the intrinsic value loss", stats.value_loss, self.step)?;
+        }
         Ok((stats.policy_loss, stats.value_loss, stats.entropy, norm))
     }
 
@@ -370,6 +244,9 @@ impl A2c {
                 }
             }
             Optim::Adam(slots) => put_adam_moments(&mut store, slots, "A2C")?,
+        }
+        if let Some(intrinsic) = &self.intrinsic {
+            intrinsic.insert_into(&mut store)?;
         }
         Ok(store)
     }
@@ -398,6 +275,9 @@ impl A2c {
                 }
             }
             Optim::Adam(slots) => restore_adam_moments(&store, slots, extra.adam_steps, "A2C")?,
+        }
+        if let Some(intrinsic) = &mut agent.intrinsic {
+            intrinsic.restore_from(&store, extra.intrinsic_adam_steps)?;
         }
         norm.restore(&mut agent.collector)?;
         agent.step = step;
@@ -462,6 +342,20 @@ impl Agent for A2c {
                         ctx.log(step, key, value)?;
                     }
                 }
+                let bonus = self.intrinsic.is_some();
+                let s = self.intrinsic_stats;
+                for (key, value) in [
+                    ("train/intrinsic_reward", s.reward),
+                    (
+                        "train/rnd_loss",
+                        if self.config.exploration_bonus == ExplorationBonus::Rnd { s.rnd_loss } else { f64::NAN },
+                    ),
+                    ("train/intrinsic_value_loss", s.value_loss),
+                ] {
+                    if bonus && value.is_finite() {
+                        ctx.log(step, key, value)?;
+                    }
+                }
             }
             if ctx.on_step(self, step)?.is_break() {
                 break;
@@ -473,12 +367,20 @@ impl Agent for A2c {
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
         self.collector.save_snapshot(out)?;
         out.rng(&self.eval_rng);
+        if let Some(intrinsic) = &self.intrinsic {
+            intrinsic.save_snapshot(out)?;
+            out.rng(&self.intrinsic_rng);
+        }
         Ok(())
     }
 
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         self.collector.load_snapshot(input)?;
         self.eval_rng = input.rng()?;
+        if let Some(intrinsic) = &mut self.intrinsic {
+            intrinsic.load_snapshot(input)?;
+            self.intrinsic_rng = input.rng()?;
+        }
         self.collector_started = true;
         Ok(())
     }
@@ -490,7 +392,12 @@ impl Agent for A2c {
             Optim::Adam(slots) => adam_steps(slots),
             Optim::RmsProp(_) => 0,
         };
-        let extra = A2cExtra { seed: self.seed, adam_steps, action_rng: RngState::capture(&self.action_rng) };
+        let extra = A2cExtra {
+            seed: self.seed,
+            adam_steps,
+            action_rng: RngState::capture(&self.action_rng),
+            intrinsic_adam_steps: self.intrinsic.as_ref().map_or(0, IntrinsicCritic::adam_steps),
+        };
         save_actor_critic_checkpoint(dir, &store, meta, "A2C", &self.collector, &extra)
     }
 }

@@ -1,6 +1,7 @@
 //! Policy-gradient algorithms, one file each.
 
 pub mod a2c;
+pub mod a2c_config;
 pub mod online_ac;
 pub mod policy_gradient;
 pub mod ppo;

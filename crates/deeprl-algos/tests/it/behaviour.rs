@@ -82,6 +82,7 @@ const CASES: &[Case] = &[
     case("ppo", "DeepSea-v0", 4096, &["n_steps=128"]),
     case("ppo", "MountainCarSparse-v0", 4096, &["n_steps=128", "exploration_bonus=counts"]),
     case("a2c", "CartPole-v1", 2000, &[]),
+    case("a2c", "DeepSea-v0", 2000, &[]),
     case("trpo", "CartPole-v1", 3000, &[]),
     case("trpo", "Pendulum-v1", 3000, &[]),
     case("online_ac", "CartPole-v1", 1000, &[]),

@@ -266,6 +266,34 @@ fn ppo_with_rnd_solves_deep_sea_14_and_plain_ppo_does_not() {
 }
 
 #[test]
+fn a2c_with_rnd_solves_deep_sea_14_and_plain_a2c_does_not() {
+    use deeprl_algos::nets::bonus::ExplorationBonus;
+    use deeprl_algos::pg::a2c::{A2c, A2cConfig};
+    one_thread();
+    // DeepSea-14, seed 0, 200k steps (3 s here), SB3's A2C with PPO's RND settings: 0.99 with
+    // the bonus (seeds 1 and 2 too); without it A2C settles on the free left moves (0 on seeds
+    // 0-2), as it does with SimHash counts.
+    let steps = 200_000;
+    let run = |bonus| {
+        let config = A2cConfig { exploration_bonus: bonus, ..A2cConfig::default() };
+        let mut agent = A2c::new(config, deep_sea(14), 0).unwrap();
+        let mut ctx = quiet(steps);
+        agent.learn(steps, &mut ctx).unwrap();
+        let logged = ctx.logger().latest("train/rnd_loss").is_some_and(f64::is_finite);
+        (evaluate_agent(deep_sea(14).as_mut(), &mut agent, 5, 10_001).unwrap().mean, logged)
+    };
+    let (with_rnd, logged) = run(ExplorationBonus::Rnd);
+    let (without, _) = run(ExplorationBonus::None);
+    eprintln!("A2C DeepSea-14 {steps} steps: with RND {with_rnd:.3}, without {without:.3}");
+    assert!(with_rnd > 0.9, "A2C + RND greedy return {with_rnd}");
+    assert!(without < 0.5, "plain A2C greedy return {without}");
+    assert!(logged, "RND's distillation loss is not logged");
+    let bad = A2cConfig { exploration_bonus: ExplorationBonus::Rnd, intrinsic_epochs: 0, ..A2cConfig::default() };
+    let Err(err) = A2c::new(bad, deep_sea(5), 0) else { panic!("intrinsic_epochs = 0 was accepted") };
+    assert!(err.to_string().contains("intrinsic_epochs"), "{err}");
+}
+
+#[test]
 fn ppo_with_rnd_or_counts_reaches_the_sparse_mountain_car_flag_where_plain_ppo_never_does() {
     use deeprl_algos::nets::bonus::ExplorationBonus;
     use deeprl_algos::pg::ppo::{Ppo, PpoConfig};

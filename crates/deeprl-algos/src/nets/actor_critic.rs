@@ -298,6 +298,11 @@ impl ActorCritic {
         Ok(())
     }
 
+    /// The frozen `(start, end)` parameter ranges of network `k` (in [`nets`](Self::nets)' order).
+    pub fn frozen_ranges(&self, k: usize) -> &[(usize, usize)] {
+        self.frozen.ranges(k)
+    }
+
     fn zero_frozen(&mut self) {
         for (k, grads) in self.grads.iter_mut().enumerate() {
             self.frozen.zero(k, grads);

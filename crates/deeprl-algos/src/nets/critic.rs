@@ -279,6 +279,11 @@ impl FrozenLayers {
         Ok(Self { ranges })
     }
 
+    /// The frozen `(start, end)` parameter ranges of network `net`.
+    pub fn ranges(&self, net: usize) -> &[(usize, usize)] {
+        self.ranges.get(net).map_or(&[][..], Vec::as_slice)
+    }
+
     /// Zeroes the frozen parts of network `net`'s gradient.
     pub fn zero(&self, net: usize, grads: &mut [f32]) {
         for &(start, end) in self.ranges.get(net).map_or(&[][..], Vec::as_slice) {

@@ -189,6 +189,8 @@ pub struct NaturalGradient {
     grad: Vec<f32>,
     direction: Vec<f32>,
     fisher_direction: Vec<f32>,
+    /// Parameter ranges the step leaves as they are (frozen layers).
+    frozen: Vec<(usize, usize)>,
 }
 
 impl NaturalGradient {
@@ -232,6 +234,7 @@ impl NaturalGradient {
             grad: vec![0.0; p],
             direction: vec![0.0; p],
             fisher_direction: vec![0.0; p],
+            frozen: Vec::new(),
         })
     }
 
@@ -453,6 +456,26 @@ impl NaturalGradient {
         Ok(CandidateEval { surrogate: surrogate / n as f64, kl: kl / n as f64 })
     }
 
+    /// Holds the flat parameter ranges `ranges` fixed: the step is solved in the subspace of
+    /// the other parameters (their gradient, and each Fisher-vector product, projected onto
+    /// it), so the frozen layers keep their values exactly.
+    pub fn freeze(&mut self, ranges: &[(usize, usize)]) -> Result<()> {
+        if let Some(&(start, end)) = ranges.iter().find(|&&(s, e)| s > e || e > self.theta_old.len()) {
+            return Err(HarnessError::InvalidArgument(format!(
+                "frozen range {start}..{end} outside the {} policy parameters",
+                self.theta_old.len()
+            )));
+        }
+        self.frozen = ranges.to_vec();
+        Ok(())
+    }
+
+    fn project(frozen: &[(usize, usize)], v: &mut [f32]) {
+        for &(start, end) in frozen {
+            v[start..end].fill(0.0);
+        }
+    }
+
     /// One policy step (see the module docs) from θ_old; the result is in
     /// [`theta_new`](Self::theta_new).
     pub fn step(&mut self, options: &StepOptions) -> Result<PolicyStep> {
@@ -466,6 +489,7 @@ impl NaturalGradient {
         let mut fisher_direction = std::mem::take(&mut self.fisher_direction);
         let result = (|| -> Result<()> {
             self.surrogate_gradient(&mut grad)?;
+            Self::project(&self.frozen, &mut grad);
             stats.grad_norm = dot(&grad, &grad).sqrt();
             if !stats.grad_norm.is_finite() {
                 // The caller knows the environment step and puts it in.
@@ -478,7 +502,11 @@ impl NaturalGradient {
             // s ≈ (F + λI)⁻¹ g (notes §8.4.2: the natural gradient F⁻¹∇J).
             let damping = options.cg_damping;
             stats.cg_iterations = conjugate_gradient(
-                |v, out| self.fisher_vector_product(v, damping, out),
+                |v, out| {
+                    self.fisher_vector_product(v, damping, out)?;
+                    Self::project(&self.frozen, out);
+                    Ok(())
+                },
                 &grad,
                 options.cg_iters,
                 CG_RESIDUAL_TOL,

@@ -104,6 +104,10 @@ pub struct TrpoConfig {
     pub clip_obs: f64,
     /// Bound of normalised rewards.
     pub clip_reward: f64,
+    /// Layers that training leaves as they are (`["pi.0", "vf"]`: the checkpoint's names, a
+    /// whole network without the index), for fine-tuning a transferred policy (`--init-from`);
+    /// the natural-gradient step is then solved over the other policy parameters only.
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for TrpoConfig {
@@ -133,6 +137,7 @@ impl Default for TrpoConfig {
             normalize_reward: false,
             clip_obs: 10.0,
             clip_reward: 10.0,
+            frozen_layers: Vec::new(),
         }
     }
 }
@@ -273,9 +278,11 @@ impl Trpo {
             log_std_init: config.log_std_init,
             shared: false,
         };
-        let net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, 1)?;
+        let mut net = ActorCritic::new(d, head, &spec, &mut seeds.rng("policy-init"), n, 1)?;
+        net.freeze(&config.frozen_layers)?;
         let rollout = n * config.n_steps;
-        let natural = NaturalGradient::new(&net.nets()[0], head, rollout)?;
+        let mut natural = NaturalGradient::new(&net.nets()[0], head, rollout)?;
+        natural.freeze(net.frozen_ranges(0))?;
         let value_net = &net.nets()[1];
         let adam = AdamConfig { lr: config.learning_rate, eps: config.adam_eps, ..AdamConfig::default() };
         let value_adam = FastAdam::new(value_net.num_params(), adam).map_err(nn)?;
@@ -405,6 +412,9 @@ impl Trpo {
                 let loss = loss / m as f64;
                 check_finite("the value loss", loss, self.step)?;
                 value_net.backward(&mut self.value_ws, &self.d_values[..m], &mut self.value_grads, None).map_err(nn)?;
+                for &(start, end) in self.net.frozen_ranges(1) {
+                    self.value_grads[start..end].fill(0.0);
+                }
                 let (adam, grads) = (&mut self.value_adam, &self.value_grads);
                 self.net.for_each_param(|k, params, _| {
                     if k == 1 {

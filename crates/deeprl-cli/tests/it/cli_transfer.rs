@@ -336,3 +336,14 @@ fn dqn_fine_tunes_with_a_frozen_first_layer() {
     let out = deeprl(&["train", "dqn", "--env", "CartPole-v1", "--set", r#"frozen_layers=["mlp.5"]"#, "--quiet"]);
     assert!(!out.status.success() && stderr(&out).contains("the layers: mlp.0, mlp.1, mlp.2"), "{}", stderr(&out));
 }
+
+#[test]
+fn trpo_fine_tunes_with_frozen_layers_in_its_natural_gradient_step() {
+    // The step is solved over the unfrozen policy parameters only (gradient and Fisher-vector
+    // products projected), and the value network's frozen layers take no Adam step.
+    let same = fine_tune_with_frozen_layers("trpo", "CartPole-v1", "2048", &["n_steps=512"], r#"["pi.0", "vf.1"]"#);
+    assert!(same("pi.0.weight") && same("pi.0.bias") && same("vf.1.weight"), "frozen layers moved");
+    assert!(!same("pi.1.weight") && !same("vf.0.weight"), "the other layers train");
+    let out = deeprl(&["train", "trpo", "--env", "CartPole-v1", "--set", r#"frozen_layers=["pi.4"]"#, "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("the layers: pi.0"), "{}", stderr(&out));
+}

@@ -60,7 +60,9 @@ pub struct ModelBackpropConfig {
     pub policy_updates: usize,
     /// Start states per policy step.
     pub batch_size: usize,
-    /// Steps the return is backpropagated through.
+    /// Steps the return is backpropagated through. 20 on Pendulum swings up on seeds 0-2
+    /// (−224 / −296 / −186); 30 did better on two seeds (−196 / −175) and lost the third to the
+    /// ill-conditioned long chain (−1355).
     pub horizon: usize,
     /// Discount of the model return.
     pub gamma: f64,
@@ -86,7 +88,7 @@ impl Default for ModelBackpropConfig {
             model_learning_rate: 1e-3,
             policy_updates: 300,
             batch_size: 256,
-            horizon: 30,
+            horizon: 20,
             gamma: 0.99,
             policy_hidden: vec![64, 64],
             learning_rate: 1e-3,

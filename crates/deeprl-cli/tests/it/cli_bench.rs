@@ -15,6 +15,20 @@ fn temp(name: &str) -> PathBuf {
     dir
 }
 
+/// Runs `deeprl bench pg --only ARGS…` with its runs and JSON under `dir`; returns the printed
+/// table and the JSON results.
+fn bench_pg_row(dir: &std::path::Path, only_and_args: &[&str]) -> (String, serde_json::Value) {
+    let (json, runs) = (dir.join("bench.json"), dir.join("runs"));
+    let mut args = vec!["bench", "pg", "--only"];
+    args.extend_from_slice(only_and_args);
+    args.extend_from_slice(&["--runs-dir", runs.to_str().expect("utf-8 path")]);
+    args.extend_from_slice(&["--json", json.to_str().expect("utf-8 path")]);
+    let out = deeprl(&args);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let results = serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).expect("valid json");
+    (text(&out.stdout), results)
+}
+
 #[test]
 fn throughput_rows_print_a_table_against_gymnasium() {
     let out = deeprl(&["bench", "envs", "--only", "CartPole", "--throughput-steps", "2000"]);
@@ -28,27 +42,8 @@ fn throughput_rows_print_a_table_against_gymnasium() {
 #[test]
 fn a_training_row_trains_each_seed_and_writes_json() {
     let dir = temp("train");
-    let json = dir.join("bench.json");
     let runs = dir.join("runs");
-    let out = deeprl(&[
-        "bench",
-        "pg",
-        "--only",
-        "a2c/CartPole",
-        "--steps",
-        "2000",
-        "--seeds",
-        "2",
-        "--eval-episodes",
-        "2",
-        "--runs-dir",
-        runs.to_str().expect("utf-8 path"),
-        "--json",
-        json.to_str().expect("utf-8 path"),
-    ]);
-    assert!(out.status.success(), "{}", text(&out.stderr));
-    let results: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).expect("valid json");
+    let (_, results) = bench_pg_row(&dir, &["a2c/CartPole", "--steps", "2000", "--seeds", "2", "--eval-episodes", "2"]);
     let seeds = results[0]["seeds"].as_array().expect("seeds array");
     assert_eq!(seeds.len(), 2);
     assert_eq!(seeds[1]["seed"], 1);
@@ -105,33 +100,10 @@ fn the_meta_suite_tables_every_method_over_seeds_with_a_plot() {
 #[test]
 fn profile_reports_where_each_seeds_training_time_went() {
     let dir = temp("profile");
-    let json = dir.join("bench.json");
-    let runs = dir.join("runs");
-    let out = deeprl(&[
-        "bench",
-        "pg",
-        "--only",
-        "ppo/CartPole",
-        "--steps",
-        "4096",
-        "--seeds",
-        "1",
-        "--eval-episodes",
-        "1",
-        "--profile",
-        "--runs-dir",
-        runs.to_str().expect("utf-8 path"),
-        "--json",
-        json.to_str().expect("utf-8 path"),
-    ]);
-    assert!(out.status.success(), "{}", text(&out.stderr));
-    let table = text(&out.stdout);
-    assert!(
-        table.contains("| job | train s | env | forward | backward | optimizer | buffer | logging | other |"),
-        "{table}"
-    );
-    let results: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).expect("json written")).expect("valid json");
+    let args = ["ppo/CartPole", "--steps", "4096", "--seeds", "1", "--eval-episodes", "1", "--profile"];
+    let (table, results) = bench_pg_row(&dir, &args);
+    let header = "| job | train s | env | forward | backward | optimizer | buffer | logging | other |";
+    assert!(table.contains(header), "{table}");
     let profile = &results[0]["seeds"][0]["profile"];
     let seconds: Vec<f64> = profile["seconds"].as_array().expect("seconds").iter().filter_map(|v| v.as_f64()).collect();
     let calls: Vec<u64> = profile["calls"].as_array().expect("calls").iter().filter_map(|v| v.as_u64()).collect();

@@ -76,6 +76,11 @@ pub struct TrainArgs {
     /// visitation.png (a heatmap) and visitation.json into the run directory
     #[arg(long)]
     visits: bool,
+    /// Print where the training time went (environment, forward and backward passes,
+    /// optimiser, buffers, logging; evaluations during training included) and write it to
+    /// profile.json in the run directory.
+    #[arg(long, conflicts_with = "seeds")]
+    profile: bool,
     /// Continue this run directory from its latest checkpoint.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["algo", "env", "config", "sets", "seed", "options"])]
     resume: Option<PathBuf>,
@@ -334,9 +339,16 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
         request.progress = ProgressMode::Silent;
         return train_seeds(&request, &parse_seeds(spec)?, args.jobs, args.threads);
     }
-    let outcome = train_request(&request)?;
+    deeprl_core::profile::enable(args.profile);
+    let outcome = train_request(&request);
+    deeprl_core::profile::enable(false);
+    let outcome = outcome?;
     let s = &outcome.summary;
     let interrupted = interrupt::interrupted();
+    let profile = s.profile.map(|p| profile_json(&p, s.wall_time_s));
+    if let Some(profile) = &profile {
+        deeprl_algos::harness::run_dir::write_json_atomic(&outcome.run_dir.join("profile.json"), profile)?;
+    }
     if args.quiet {
         let line = serde_json::json!({
             "event": "done",
@@ -349,6 +361,10 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
             "stopped": s.stop_reason.as_ref().map(ToString::to_string),
             "wall_time_s": s.wall_time_s,
         });
+        let mut line = line;
+        if let Some(profile) = profile {
+            line["profile"] = profile;
+        }
         println!("{line}");
     } else {
         println!("run: {}", outcome.run_dir.display());
@@ -362,11 +378,33 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
             outcome.eval.std,
             outcome.eval.returns.len()
         );
+        if let Some(p) = &s.profile {
+            let share = |x: f64| if s.wall_time_s > 0.0 { 100.0 * x / s.wall_time_s } else { 0.0 };
+            let phases: Vec<String> = deeprl_core::profile::Phase::ALL
+                .iter()
+                .map(|&ph| format!("{} {:.2} s ({:.0}%)", ph.name(), p.of(ph), share(p.of(ph))))
+                .collect();
+            let other = (s.wall_time_s - p.sum()).max(0.0);
+            println!("profile: {}, other {other:.2} s ({:.0}%)", phases.join(", "), share(other));
+        }
         if interrupted {
             println!("resume with: deeprl train --resume {}", outcome.run_dir.display());
         }
     }
     Ok(if interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+/// The profile of a run as JSON: seconds and scope counts per phase, and the rest of the wall time.
+fn profile_json(p: &deeprl_core::profile::Totals, wall_time_s: f64) -> serde_json::Value {
+    let mut phases = serde_json::Map::new();
+    for (i, phase) in deeprl_core::profile::Phase::ALL.iter().enumerate() {
+        phases.insert(phase.name().into(), serde_json::json!({ "seconds": p.seconds[i], "calls": p.calls[i] }));
+    }
+    serde_json::json!({
+        "wall_time_s": wall_time_s,
+        "phases": phases,
+        "other_seconds": (wall_time_s - p.sum()).max(0.0),
+    })
 }
 
 /// Which checkpoint of a run to load.

@@ -114,6 +114,31 @@ fn profile_reports_where_each_seeds_training_time_went() {
     assert_eq!(calls[0], 512 + 1, "vector steps and the first reset: {profile}");
     assert!(calls[1] >= 512 && calls[2] >= 640 && calls[3] >= 640, "{profile}");
     assert!(seconds.iter().all(|&s| s >= 0.0) && seconds.iter().sum::<f64>() <= train, "{profile} vs {train}");
+    // `deeprl train --profile` prints the same phases and writes them beside the run.
+    let runs = dir.join("train-runs");
+    let runs = runs.to_str().expect("utf-8 path");
+    let out = deeprl(&[
+        "train",
+        "ppo",
+        "--env",
+        "CartPole-v1",
+        "--steps",
+        "4096",
+        "--quiet",
+        "--profile",
+        "--runs-dir",
+        runs,
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let line = text(&out.stdout).lines().last().unwrap_or_default().to_string();
+    let done: serde_json::Value = serde_json::from_str(&line).expect("a JSON summary line");
+    assert_eq!(done["profile"]["phases"]["env"]["calls"], 513, "{done}");
+    let run = PathBuf::from(done["run_dir"].as_str().expect("run_dir"));
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("profile.json")).expect("profile.json")).expect("json");
+    assert_eq!(written, done["profile"]);
+    let out = deeprl(&["train", "ppo", "--env", "CartPole-v1", "--seeds", "0..2", "--profile"]);
+    assert!(!out.status.success() && text(&out.stderr).contains("--profile"), "{}", text(&out.stderr));
     // Without --profile nothing is recorded.
     let plain =
         deeprl(&["bench", "pg", "--only", "ppo/CartPole", "--steps", "2048", "--seeds", "1", "--eval-episodes", "1"]);

@@ -314,6 +314,8 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=counts"]),
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=none"]),
                 deep_sea("dqn", "size=20", 40_000, vec!["intrinsic_anneal_steps=30000"]),
+                deep_sea("soft_q", "size=10", 6_000, vec!["exploration_bonus=rnd"]),
+                deep_sea("soft_q", "size=10", 6_000, vec!["exploration_bonus=none"]),
                 // Size 14 for PPO: on size 10 its dithering finds the treasure by luck on one
                 // seed of three.
                 deep_sea("ppo", "size=14", 200_000, vec![]),

@@ -384,21 +384,27 @@ pub(crate) fn q_weight_set(name: &str, net: &FastMlp, target: &FastMlp, adam: &f
 }
 
 /// Loads what [`q_weight_set`] saved into the `algo` checkpoint in `dir` into `net`, `target`
-/// and `adam` (its step count from the metadata's `adam_steps`); returns the metadata, for the
-/// rest of the agent's state.
+/// and `adam` (its step count from the metadata's `adam_steps`), and the exploration bonus's
+/// networks if there is one (saved by [`ReplayBonus::weights`], steps in `bonus_adam_steps`);
+/// returns the metadata, for the rest of the agent's state.
 pub(crate) fn load_q_weights(
     dir: &Path,
     algo: &str,
     name: &str,
-    net: &mut FastMlp,
-    target: &mut FastMlp,
-    adam: &mut fast::Adam,
+    (net, target, adam): (&mut FastMlp, &mut FastMlp, &mut fast::Adam),
+    bonus: Option<&mut ReplayBonus>,
 ) -> Result<deeprl_nn::CheckpointMeta> {
-    let weights = q_weight_set(name, net, target, adam)?;
+    let mut weights = q_weight_set(name, net, target, adam)?;
+    if let Some(bonus) = &bonus {
+        weights = bonus.weights(weights)?;
+    }
     let meta = crate::common::checkpoint::load_weights(dir, &weights, algo)?;
     weights.load_net(name, net)?;
     weights.load_net(&format!("{name}_target"), target)?;
     weights.load_adam(name, adam, crate::common::checkpoint::extra_field(&meta.extra, "adam_steps")?)?;
+    if let Some(bonus) = bonus {
+        bonus.load_weights(&weights, crate::common::checkpoint::extra_field(&meta.extra, "bonus_adam_steps")?)?;
+    }
     Ok(meta)
 }
 

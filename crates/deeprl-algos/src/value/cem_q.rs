@@ -578,8 +578,13 @@ impl CemQ {
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
         let (config, seed) = off_policy::checkpoint_config::<CemQConfig>(dir, "cem_q")?;
         let mut agent = Self::new(config, env, seed)?;
-        let meta =
-            off_policy::load_q_weights(dir, "cem_q", "q", &mut agent.q_net, &mut agent.target_net, &mut agent.adam)?;
+        let meta = off_policy::load_q_weights(
+            dir,
+            "cem_q",
+            "q",
+            (&mut agent.q_net, &mut agent.target_net, &mut agent.adam),
+            None,
+        )?;
         agent.core.restore(&meta)?;
         Ok(agent)
     }

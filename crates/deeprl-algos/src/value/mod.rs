@@ -19,6 +19,7 @@ pub mod fqi;
 pub mod naf;
 pub use crate::nets::qnet;
 pub mod soft_q;
+pub mod soft_q_config;
 
 pub use dqn::{Dqn, DqnConfig};
 pub use qnet::{QNetSpec, QNetwork};

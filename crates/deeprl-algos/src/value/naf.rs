@@ -490,8 +490,13 @@ impl Naf {
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
         let (config, seed) = off_policy::checkpoint_config::<NafConfig>(dir, "naf")?;
         let mut agent = Self::new(config, env, seed)?;
-        let meta =
-            off_policy::load_q_weights(dir, "naf", "naf", &mut agent.net, &mut agent.target_net, &mut agent.adam)?;
+        let meta = off_policy::load_q_weights(
+            dir,
+            "naf",
+            "naf",
+            (&mut agent.net, &mut agent.target_net, &mut agent.adam),
+            None,
+        )?;
         agent.core.restore(&meta)?;
         Ok(agent)
     }

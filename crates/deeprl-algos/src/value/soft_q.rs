@@ -31,9 +31,8 @@ use deeprl_core::{Action, Env};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, AdamConfig, MlpConfig};
 use rand::RngExt;
-use serde::{Deserialize, Serialize};
 
-use super::dqn::{QLoss, q_loss_and_gradient, td_targets};
+use super::dqn::{q_loss_and_gradient, td_targets};
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::checkpoint::{load_single_env, save_single_env};
@@ -42,128 +41,11 @@ use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::critic;
 use crate::nets::qnet::argmax;
+use crate::nets::replay_bonus::{ReplayBonus, anneal_weight};
 use crate::off_policy::collect::LossMeans;
 use crate::off_policy::{load_q_weights, q_weight_set};
 
-/// Soft Q-learning hyperparameters; the DQN-shaped ones default to SB3's DQN values.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SoftQConfig {
-    /// Step budget when the command line gives none.
-    pub total_steps: u64,
-    /// Adam learning rate.
-    pub learning_rate: f64,
-    /// If set, the learning rate falls linearly from `learning_rate` to this value over the
-    /// budget, set once per training round; unset: constant.
-    pub learning_rate_end: Option<f64>,
-    /// Steps summed per target (§7.4); 1: the one-step soft backup.
-    pub n_steps: usize,
-    /// Replay buffer capacity (transitions).
-    pub buffer_size: usize,
-    /// Steps of uniform random actions before training starts.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Target-network Polyak coefficient: θ' ← (1 − τ) θ' + τ θ (1: a hard copy).
-    pub tau: f64,
-    /// Discount factor.
-    pub gamma: f64,
-    /// Train every this many environment steps.
-    pub train_freq: u64,
-    /// Gradient steps per training round; −1: one per environment step since the last round.
-    pub gradient_steps: i64,
-    /// Environment steps between target-network updates.
-    pub target_update_interval: u64,
-    /// Temperature α at the start of training.
-    pub alpha_initial: f64,
-    /// Temperature α after annealing (equal to `alpha_initial` for a fixed α).
-    pub alpha_final: f64,
-    /// Fraction of the budget over which α falls linearly from `alpha_initial` to `alpha_final`.
-    pub alpha_fraction: f64,
-    /// Largest global gradient L2 norm (0 disables clipping).
-    pub max_grad_norm: f64,
-    /// Regression loss on the soft TD error.
-    pub loss: QLoss,
-    /// Threshold of the Huber loss.
-    pub huber_delta: f64,
-    /// Hidden widths of the Q-network.
-    pub hidden_sizes: Vec<usize>,
-    /// Hidden activation of the Q-network.
-    pub activation: Activation,
-}
-
-impl Default for SoftQConfig {
-    fn default() -> Self {
-        Self {
-            total_steps: 100_000,
-            learning_rate: 1e-4,
-            learning_rate_end: None,
-            n_steps: 1,
-            buffer_size: 1_000_000,
-            learning_starts: 100,
-            batch_size: 32,
-            tau: 1.0,
-            gamma: 0.99,
-            train_freq: 4,
-            gradient_steps: 1,
-            target_update_interval: 10_000,
-            alpha_initial: 0.1,
-            alpha_final: 0.1,
-            alpha_fraction: 0.1,
-            max_grad_norm: 10.0,
-            loss: QLoss::Huber,
-            huber_delta: 1.0,
-            hidden_sizes: vec![64, 64],
-            activation: Activation::Relu,
-        }
-    }
-}
-
-impl AlgoConfig for SoftQConfig {
-    fn validate(&self) -> std::result::Result<(), String> {
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return Err(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
-        }
-        if let Some(end) = self.learning_rate_end
-            && !(end.is_finite() && end >= 0.0)
-        {
-            return Err(format!("learning_rate_end must be finite and >= 0, got {end}"));
-        }
-        if self.buffer_size == 0 || self.batch_size == 0 || self.n_steps == 0 {
-            return Err("buffer_size, batch_size and n_steps must be at least 1".into());
-        }
-        if self.train_freq == 0 || self.target_update_interval == 0 {
-            return Err("train_freq and target_update_interval must be at least 1".into());
-        }
-        if self.gradient_steps == 0 || self.gradient_steps < -1 {
-            return Err(format!("gradient_steps must be >= 1 or -1, got {}", self.gradient_steps));
-        }
-        if !(self.tau > 0.0 && self.tau <= 1.0) {
-            return Err(format!("tau must lie in (0, 1], got {}", self.tau));
-        }
-        for (name, v) in [("gamma", self.gamma), ("alpha_fraction", self.alpha_fraction)] {
-            if !(0.0..=1.0).contains(&v) {
-                return Err(format!("{name} must lie in [0, 1], got {v}"));
-            }
-        }
-        for (name, v) in [
-            ("alpha_initial", self.alpha_initial),
-            ("alpha_final", self.alpha_final),
-            ("huber_delta", self.huber_delta),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be finite and > 0, got {v}"));
-            }
-        }
-        if !(self.max_grad_norm.is_finite() && self.max_grad_norm >= 0.0) {
-            return Err(format!("max_grad_norm must be finite and >= 0 (0 disables), got {}", self.max_grad_norm));
-        }
-        if self.hidden_sizes.contains(&0) {
-            return Err(format!("hidden_sizes must be positive, got {:?}", self.hidden_sizes));
-        }
-        Ok(())
-    }
-}
+pub use crate::value::soft_q_config::SoftQConfig;
 
 // ---------------------------------------------------------------------------------------------
 // The soft backup and the Boltzmann policy, as plain functions (unit-tested by hand).
@@ -266,6 +148,8 @@ pub struct SoftQ {
     episode_length: usize,
     probs: Vec<f64>,
     scratch: Scratch,
+    /// The exploration bonus added to sampled rewards (`exploration_bonus`), if any.
+    bonus: Option<ReplayBonus>,
 }
 
 impl std::fmt::Debug for SoftQ {
@@ -304,6 +188,8 @@ impl SoftQ {
         let adam = fast::Adam::new(q.num_params(), adam)
             .map_err(|e| HarnessError::algorithm("creating the Q-network optimiser", e))?;
         let b = config.batch_size;
+        let mut bonus_rng = seeds.rng("exploration-bonus");
+        let bonus = ReplayBonus::new(env.observation_space(), &config.bonus_settings(), b, &mut bonus_rng)?;
         let scratch = Scratch {
             actions: vec![0; b],
             next_values: vec![0.0; b],
@@ -346,6 +232,7 @@ impl SoftQ {
             episode_length: 0,
             probs: vec![0.0; n_actions],
             scratch,
+            bonus,
             config,
             config_toml,
         })
@@ -441,7 +328,8 @@ impl SoftQ {
         let config: SoftQConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
         let seed = crate::common::checkpoint::extra_field(&meta.extra, "seed")?;
         let mut agent = Self::new(config, env, seed)?;
-        let meta = load_q_weights(dir, "soft_q", "q", &mut agent.q, &mut agent.q_target, &mut agent.adam)?;
+        let nets = (&mut agent.q, &mut agent.q_target, &mut agent.adam);
+        let meta = load_q_weights(dir, "soft_q", "q", nets, agent.bonus.as_mut())?;
         let extra = &meta.extra;
         agent.step = meta.step;
         agent.n_updates = crate::common::checkpoint::extra_field(extra, "n_updates")?;
@@ -469,10 +357,16 @@ impl SoftQ {
             n_actions,
             step,
             n_updates,
+            bonus,
             ..
         } = self;
         let (b, n) = (config.batch_size, *n_actions);
         buffer.sample_into(b, update_rng, &mut s.batch)?;
+        if let Some(bonus) = bonus {
+            // Notes §17.2.2: r⁺ = r + c_I · b(s') on the sampled successors.
+            let weight = anneal_weight(*step, config.intrinsic_anneal_steps);
+            bonus.add_to(&s.batch.next_obs, &mut s.batch.rewards, weight)?;
+        }
         for (a, &v) in s.actions.iter_mut().zip(&s.batch.actions) {
             *a = v as usize;
         }
@@ -509,6 +403,9 @@ impl SoftQ {
     /// truncation), records a finished episode; returns whether the episode ended.
     fn env_step(&mut self, action: usize, ctx: &mut TrainContext) -> Result<bool> {
         let outcome = self.env.step_into(&Action::Discrete(action), &mut self.next_obs)?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.observe(&self.next_obs)?;
+        }
         self.buffer.add(
             0,
             &Transition {
@@ -579,6 +476,12 @@ impl Agent for SoftQ {
                         let loss = self.gradient_step(alpha)?;
                         losses.add("train/loss", loss);
                     }
+                    if let Some(sums) = self.bonus.as_mut().map(ReplayBonus::take_stats).filter(|s| s.batches > 0) {
+                        losses.add_sum("train/intrinsic_reward", sums.reward, sums.batches);
+                        if let Some(loss) = sums.rnd_loss {
+                            losses.add_sum("train/rnd_loss", loss, sums.batches);
+                        }
+                    }
                     losses.add("train/alpha", f64::from(alpha));
                     losses.add("train/learning_rate", self.learning_rate());
                     losses.flush(ctx, self.step)?;
@@ -599,6 +502,7 @@ impl Agent for SoftQ {
 
     fn save(&self, dir: &Path) -> Result<()> {
         let extra = serde_json::json!({
+            "bonus_adam_steps": self.bonus.as_ref().map_or(0, ReplayBonus::adam_steps),
             "seed": self.seed,
             "n_updates": self.n_updates,
             "schedule_total": self.schedule_total,
@@ -607,7 +511,10 @@ impl Agent for SoftQ {
             "update_rng": RngState::capture(&self.update_rng),
             "adam_steps": self.adam.steps(),
         });
-        let weights = q_weight_set("q", &self.q, &self.q_target, &self.adam)?;
+        let mut weights = q_weight_set("q", &self.q, &self.q_target, &self.adam)?;
+        if let Some(bonus) = &self.bonus {
+            weights = bonus.weights(weights)?;
+        }
         crate::common::checkpoint::save_weights(
             dir,
             &weights,
@@ -623,6 +530,9 @@ impl Agent for SoftQ {
         let episode = (self.episode_return, self.episode_length);
         save_single_env(out, self.env.as_ref(), &self.obs, episode, self.needs_reset, self.next_reset_seed)?;
         self.buffer.save_snapshot(out);
+        if let Some(bonus) = &self.bonus {
+            bonus.save_snapshot(out)?;
+        }
         Ok(())
     }
 
@@ -630,6 +540,10 @@ impl Agent for SoftQ {
         let episode = (&mut self.episode_return, &mut self.episode_length);
         let (obs, needs_reset, seed) = (&mut self.obs, &mut self.needs_reset, &mut self.next_reset_seed);
         load_single_env(input, self.env.as_mut(), obs, episode, needs_reset, seed)?;
-        Ok(self.buffer.load_snapshot(input)?)
+        self.buffer.load_snapshot(input)?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.load_snapshot(input)?;
+        }
+        Ok(())
     }
 }

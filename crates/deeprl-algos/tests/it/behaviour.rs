@@ -34,6 +34,7 @@ const CASES: &[Case] = &[
     case("dqn", "CartPole-v1", 2000, &["learning_starts=500"]),
     case("dqn", "DeepSea-v0", 1500, &["learning_starts=200"]),
     case("soft_q", "CartPole-v1", 2000, &["learning_starts=500"]),
+    case("soft_q", "DeepSea-v0", 1500, &["learning_starts=200"]),
     case("boot_dqn", "DeepSea-v0", 1000, &["n_heads=4"]),
     case("naf", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("cem_q", "Pendulum-v1", 700, &["learning_starts=400"]),

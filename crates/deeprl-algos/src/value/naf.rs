@@ -31,6 +31,7 @@ use crate::harness::Agent;
 use crate::harness::callbacks::TrainContext;
 use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{HarnessError, Result};
+use crate::nets::bonus::{BonusSettings, ExplorationBonus};
 use crate::nets::critic;
 use crate::off_policy;
 use crate::off_policy::collect::{LossMeans, TrainFreqUnit, TrainSchedule};
@@ -110,6 +111,21 @@ pub struct NafConfig {
     pub exploration_noise: f64,
     /// Mean reversion θ of the Ornstein–Uhlenbeck noise (per step, in (0, 1]).
     pub ou_theta: f64,
+    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
+    /// `"counts"`; see [`crate::nets::replay_bonus`].
+    pub exploration_bonus: ExplorationBonus,
+    /// Weight `c_I` of the bonus: `r + c_I · b(s')`.
+    pub intrinsic_coef: f64,
+    /// Environment steps over which `intrinsic_coef` falls linearly to 0 (0: constant).
+    pub intrinsic_anneal_steps: u64,
+    /// Output width of RND's target and predictor networks.
+    pub rnd_output_dim: usize,
+    /// Hidden widths of RND's networks.
+    pub rnd_hidden_sizes: Vec<usize>,
+    /// Adam learning rate of RND's predictor.
+    pub rnd_learning_rate: f64,
+    /// Bits of the SimHash code the `"counts"` bonus counts.
+    pub count_bits: usize,
 }
 
 impl Default for NafConfig {
@@ -133,11 +149,32 @@ impl Default for NafConfig {
             noise: NoiseKind::Gaussian,
             exploration_noise: 0.2,
             ou_theta: 0.15,
+            exploration_bonus: ExplorationBonus::None,
+            intrinsic_coef: 0.1,
+            intrinsic_anneal_steps: 0,
+            rnd_output_dim: 64,
+            rnd_hidden_sizes: vec![64, 64],
+            rnd_learning_rate: 1e-3,
+            count_bits: 16,
         }
     }
 }
 
 impl NafConfig {
+    /// The exploration-bonus keys (a replay bonus has no extrinsic weight or intrinsic discount).
+    pub fn bonus_settings(&self) -> BonusSettings<'_> {
+        BonusSettings {
+            kind: self.exploration_bonus,
+            intrinsic_coef: self.intrinsic_coef,
+            extrinsic_coef: 1.0,
+            gamma: 0.0,
+            output_dim: self.rnd_output_dim,
+            hidden: &self.rnd_hidden_sizes,
+            learning_rate: self.rnd_learning_rate,
+            count_bits: self.count_bits,
+        }
+    }
+
     /// The keys every off-policy agent shares (NAF's one network stands for actor and critic).
     fn settings(&self) -> OffPolicySettings<'_> {
         OffPolicySettings {
@@ -161,6 +198,7 @@ impl NafConfig {
 impl AlgoConfig for NafConfig {
     fn validate(&self) -> std::result::Result<(), String> {
         self.settings().validate()?;
+        self.bonus_settings().validate()?;
         validate_loss_and_noise(self.loss, self.huber_delta, self.max_grad_norm, self.exploration_noise, self.ou_theta)
     }
 }
@@ -422,7 +460,11 @@ impl Naf {
     pub fn new(config: NafConfig, env: Box<dyn Env>, seed: u64) -> Result<Self> {
         config.validate().map_err(HarnessError::InvalidConfig)?;
         let seeds = SeedSequence::new(seed);
-        let core = OffPolicyCore::new("naf", env, &seeds, &config.settings())?;
+        let core = OffPolicyCore::new("naf", env, &seeds, &config.settings())?.with_bonus(
+            &config.bonus_settings(),
+            config.intrinsic_anneal_steps,
+            &seeds,
+        )?;
         let (obs_dim, act_dim) = (core.obs_dim, core.act_dim);
         let raw_dim = NafHead::raw_dim(act_dim);
         let net_cfg = critic::relu_mlp(obs_dim, &config.hidden, raw_dim, Activation::Identity);
@@ -495,7 +537,7 @@ impl Naf {
             "naf",
             "naf",
             (&mut agent.net, &mut agent.target_net, &mut agent.adam),
-            None,
+            agent.core.bonus.as_mut(),
         )?;
         agent.core.restore(&meta)?;
         Ok(agent)
@@ -597,6 +639,7 @@ impl Agent for Naf {
 
     fn save(&self, dir: &Path) -> Result<()> {
         let weights = off_policy::q_weight_set("naf", &self.net, &self.target_net, &self.adam)?;
+        let weights = self.core.bonus_weights(weights)?;
         self.core.save(dir, &weights, &config_to_toml(&self.config)?, off_policy::adam_steps_extra(&self.adam))
     }
 

@@ -353,15 +353,16 @@ fn ppo_with_rnd_or_counts_reaches_the_sparse_mountain_car_flag_where_plain_ppo_n
 }
 
 /// Cells of the 64 × 64 visitation map SAC covers in `steps` on the U maze, with `bonus`.
-fn sac_maze_coverage(bonus: &str, steps: u64, runs: &std::path::Path) -> (usize, u64) {
+fn maze_coverage(algo: &str, sets: &[&str], bonus: &str, steps: u64, runs: &std::path::Path) -> (usize, u64) {
     use deeprl_algos::harness::ProgressMode;
     use deeprl_algos::registry::{TrainRequest, train_request};
-    let mut request = TrainRequest::new("sac", "PointMaze-v0");
+    let mut request = TrainRequest::new(algo, "PointMaze-v0");
     (request.steps, request.runs_dir, request.progress) = (Some(steps), runs.to_path_buf(), ProgressMode::Silent);
     (request.eval_every, request.checkpoint_every, request.eval_episodes) = (0, 0, 1);
     request.record_visits = true;
-    request.overrides = ["actor_hidden=[64, 64]", "critic_hidden=[64, 64]", "intrinsic_coef=1"]
+    request.overrides = sets
         .iter()
+        .chain(&["intrinsic_coef=1"])
         .map(|s| s.to_string())
         .chain([format!("exploration_bonus={bonus}")])
         .collect();
@@ -378,12 +379,26 @@ fn sac_with_rnd_covers_more_of_the_point_maze_than_plain_sac_and_writes_its_heat
     let runs = std::env::temp_dir().join(format!("deeprl-maze-coverage-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&runs);
     let steps = 10_000;
-    let (with_rnd, visits) = sac_maze_coverage("rnd", steps, &runs);
-    let (without, _) = sac_maze_coverage("none", steps, &runs);
+    let sets = ["actor_hidden=[64, 64]", "critic_hidden=[64, 64]"];
+    let (with_rnd, visits) = maze_coverage("sac", &sets, "rnd", steps, &runs);
+    let (without, _) = maze_coverage("sac", &sets, "none", steps, &runs);
     eprintln!("SAC on the U maze, {steps} steps: {with_rnd} cells with RND, {without} without (of 4096)");
     // Every step and reset is counted: 10k steps, at least 100 episodes (more if some reach the goal).
     assert!((steps + 100..steps + 200).contains(&visits), "{visits} visits");
     // 946 and 812 cells here (20k steps: 1041 and 839).
     assert!(with_rnd as f64 > 1.1 * without as f64, "RND {with_rnd} cells, plain SAC {without}");
+    std::fs::remove_dir_all(&runs).unwrap();
+}
+
+#[test]
+fn naf_with_rnd_covers_more_of_the_point_maze_than_plain_naf() {
+    one_thread();
+    let runs = std::env::temp_dir().join(format!("deeprl-naf-maze-coverage-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&runs);
+    // The same bonus through the off-policy core: 577 cells with RND, 371 without, in 10k steps.
+    let (with_rnd, _) = maze_coverage("naf", &[], "rnd", 10_000, &runs);
+    let (without, _) = maze_coverage("naf", &[], "none", 10_000, &runs);
+    eprintln!("NAF on the U maze: {with_rnd} cells with RND, {without} without (of 4096)");
+    assert!(with_rnd as f64 > 1.2 * without as f64, "RND {with_rnd} cells, plain NAF {without}");
     std::fs::remove_dir_all(&runs).unwrap();
 }

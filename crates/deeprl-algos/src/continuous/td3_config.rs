@@ -107,16 +107,11 @@ impl Default for Td3Config {
 impl Td3Config {
     /// The exploration-bonus keys (a replay bonus has no extrinsic weight or intrinsic discount).
     pub fn bonus_settings(&self) -> BonusSettings<'_> {
-        BonusSettings {
-            kind: self.exploration_bonus,
-            intrinsic_coef: self.intrinsic_coef,
-            extrinsic_coef: 1.0,
-            gamma: 0.0,
-            output_dim: self.rnd_output_dim,
-            hidden: &self.rnd_hidden_sizes,
-            learning_rate: self.rnd_learning_rate,
-            count_bits: self.count_bits,
-        }
+        BonusSettings::replay(self.exploration_bonus, self.intrinsic_coef, &self.rnd_hidden_sizes).with_rnd(
+            self.rnd_output_dim,
+            self.rnd_learning_rate,
+            self.count_bits,
+        )
     }
 
     /// The keys every off-policy agent shares.

@@ -72,7 +72,27 @@ pub struct BonusSettings<'a> {
     pub count_bits: usize,
 }
 
-impl BonusSettings<'_> {
+impl<'a> BonusSettings<'a> {
+    /// A replay learner's bonus (added to sampled rewards: no extrinsic weight or intrinsic
+    /// discount) of `kind` and weight `intrinsic_coef`, RND's networks `hidden` wide.
+    pub fn replay(kind: ExplorationBonus, intrinsic_coef: f64, hidden: &'a [usize]) -> Self {
+        Self {
+            kind,
+            intrinsic_coef,
+            extrinsic_coef: 1.0,
+            gamma: 0.0,
+            output_dim: 64,
+            hidden,
+            learning_rate: 1e-3,
+            count_bits: 16,
+        }
+    }
+
+    /// These settings with RND's output width and learning rate and the counts' code bits.
+    pub fn with_rnd(self, output_dim: usize, learning_rate: f64, count_bits: usize) -> Self {
+        Self { output_dim, learning_rate, count_bits, ..self }
+    }
+
     /// Checks the keys, naming them.
     pub fn validate(&self) -> std::result::Result<(), String> {
         if self.kind == ExplorationBonus::None {

@@ -6,8 +6,6 @@
 use deeprl_core::buffers::Batch;
 use serde::{Deserialize, Serialize};
 
-use crate::nets::qnet::argmax;
-
 /// The regression loss on the TD error `δ = Q(s, a) − y`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -109,4 +107,14 @@ pub fn value_rescale_inv(x: f32, epsilon: f32) -> f32 {
     let (x, e) = (f64::from(x), f64::from(epsilon));
     let root = if e > 0.0 { ((1.0 + 4.0 * e * (x.abs() + 1.0 + e)).sqrt() - 1.0) / (2.0 * e) } else { x.abs() + 1.0 };
     (x.signum() * (root * root - 1.0)) as f32
+}
+/// Index of the largest value (the first on ties), 0 for an empty slice.
+pub fn argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in values.iter().enumerate().skip(1) {
+        if v > values[best] {
+            best = i;
+        }
+    }
+    best
 }

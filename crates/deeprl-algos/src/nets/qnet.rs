@@ -795,16 +795,7 @@ impl QNetwork {
 /// every forward, backward and Adam step); re-exported for callers that used it from here.
 pub use deeprl_nn::fast::FlushSubnormals;
 
-/// Index of the largest value (the first on ties), 0 for an empty slice.
-pub fn argmax(values: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &v) in values.iter().enumerate().skip(1) {
-        if v > values[best] {
-            best = i;
-        }
-    }
-    best
-}
+pub use crate::nets::q_loss::argmax;
 
 #[cfg(test)]
 mod tests {

@@ -148,7 +148,8 @@ fn robustness(args: &BenchArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `deeprl bench meta`: the meta-RL methods on Navigation2D-v0 goals over seeds.
+/// `deeprl bench meta`: the meta-RL methods over seeds: MAML and its relatives on
+/// Navigation2D-v0 goals, RL² on random bandits.
 fn meta(args: &BenchArgs) -> Result<ExitCode> {
     use deeprl_algos::bench::meta;
     use deeprl_algos::meta::maml::MetaMethod;
@@ -174,8 +175,26 @@ fn meta(args: &BenchArgs) -> Result<ExitCode> {
     }
     meta::plot(&rows, &plot)?;
     println!("wrote {}", plot.display());
+    // RL² on the bandit family: --steps sets its PPO iterations too, --eval-episodes its
+    // evaluation bandits (×100: a trial is a handful of pulls).
+    let mut rl2 = deeprl_algos::meta::rl2::Rl2Config::default();
+    if let Some(steps) = args.steps {
+        rl2.iterations = usize::try_from(steps).context("--steps")?;
+    }
+    rl2.eval_trials = 100 * args.eval_episodes.max(1);
+    eprintln!(
+        "meta: RL² on {}-armed Bernoulli bandits, {} pulls, {} PPO iterations of {} trials, {} evaluation bandits",
+        rl2.arms, rl2.pulls, rl2.iterations, rl2.trials_per_batch, rl2.eval_trials
+    );
+    let bandit_rows = meta::run_bandits(&rl2, args.seeds.max(1), &mut |seed, outcome| {
+        let shown: Vec<String> =
+            outcome.curves.iter().map(|c| format!("{} {:.3}", c.strategy, c.final_regret())).collect();
+        eprintln!("    RL² seed {seed}: regret per trial {} ({:.1} s)", shown.join(", "), outcome.seconds);
+    })?;
+    println!("{}", meta::bandit_markdown(&bandit_rows, &rl2));
     if let Some(path) = &args.json {
-        deeprl_algos::harness::run_dir::write_json_atomic(path, &rows)?;
+        let value = serde_json::json!({"navigation": rows, "bandit": bandit_rows});
+        deeprl_algos::harness::run_dir::write_json_atomic(path, &value)?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -17,11 +17,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 #[derive(Args)]
 pub struct MetaArgs {
     /// The task family: sinusoid (regression, Finn et al. 2017: amplitude 0.1–5, phase 0–π, x in
-    /// ±5) or navigation (RL: Navigation2D-v0 with a random goal in the unit square per task).
+    /// ±5), navigation (RL: Navigation2D-v0 with a random goal in the unit square per task) or
+    /// bandit (RL²: K-armed Bernoulli bandits with U(0, 1) arm means, a trial of `pulls` pulls each).
     family: String,
-    /// maml (second order), first_order, reptile, pretrained (joint training), or all.
-    #[arg(long, default_value = "maml")]
-    method: String,
+    /// maml (second order), first_order, reptile, pretrained (joint training), or all (default:
+    /// maml); rl2 on bandit (its only method).
+    #[arg(long)]
+    method: Option<String>,
     /// Meta-updates (default: the config's, 70,000 as in the paper).
     #[arg(long)]
     iterations: Option<usize>,
@@ -55,7 +57,8 @@ pub fn meta(args: &MetaArgs) -> Result<ExitCode> {
     match args.family.as_str() {
         "sinusoid" => sinusoid(args),
         "navigation" => navigation(args),
-        other => bail!("unknown task family `{other}`: the families are: sinusoid, navigation"),
+        "bandit" => bandit(args),
+        other => bail!("unknown task family `{other}`: the families are: sinusoid, navigation, bandit"),
     }
 }
 
@@ -112,7 +115,7 @@ fn sinusoid(args: &MetaArgs) -> Result<ExitCode> {
     }
     let known = [MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Reptile, MetaMethod::Pretrained];
     let (mut curves, mut records) = (Vec::new(), Vec::new());
-    for method in methods(&args.method, &known)? {
+    for method in methods(args.method.as_deref().unwrap_or("maml"), &known)? {
         let run = MamlConfig { method, ..config.clone() };
         let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"))?;
         let outcome: MetaOutcome = meta_train(&run, &SinusoidTasks, args.seed, &mut |i, loss| {
@@ -150,7 +153,7 @@ fn navigation(args: &MetaArgs) -> Result<ExitCode> {
     }
     let known = [MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Pretrained];
     let (mut curves, mut records) = (Vec::new(), Vec::new());
-    for method in methods(&args.method, &known)? {
+    for method in methods(args.method.as_deref().unwrap_or("maml"), &known)? {
         let run = MamlRlConfig { method, ..config.clone() };
         let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"))?;
         let outcome = meta_train_navigation(&run, args.seed, &mut |i, ret| {
@@ -174,5 +177,47 @@ fn navigation(args: &MetaArgs) -> Result<ExitCode> {
     }
     let labels = ("2-D navigation: return while adapting to a new goal", ("policy-gradient steps", "return"));
     write_outputs(args, &curves, labels, records)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `deeprl meta bandit`: RL² on random Bernoulli bandits, against Thompson sampling, UCB1 and
+/// uniform pulls on the same evaluation bandits.
+fn bandit(args: &MetaArgs) -> Result<ExitCode> {
+    use deeprl_algos::meta::rl2::{Rl2Config, meta_train_bandits};
+    if let Some(method) = args.method.as_deref().filter(|m| !matches!(*m, "rl2" | "all")) {
+        bail!("--method {method}: the bandit family has one method, rl2");
+    }
+    let mut config: Rl2Config = load_config(None, args.config.as_deref(), &args.sets)?;
+    if let Some(n) = args.iterations {
+        config.iterations = n;
+    }
+    let bar = progress_bar(args.quiet, config.iterations, "RL²".into())?;
+    let (_, outcome) = meta_train_bandits(&config, args.seed, &mut |i, regret| {
+        bar.set_position(i as u64);
+        bar.set_message(format!("regret {regret:.2}"));
+    })?;
+    bar.finish_and_clear();
+    let shown: Vec<String> = outcome.curves.iter().map(|c| format!("{} {:.3}", c.strategy, c.final_regret())).collect();
+    println!(
+        "RL² on {}-armed bandits, {} pulls: mean regret per trial {} ({:.1} s, {} evaluation bandits)",
+        config.arms,
+        config.pulls,
+        shown.join(", "),
+        outcome.seconds,
+        config.eval_trials
+    );
+    if let Some(path) = &args.plot {
+        let series: Vec<(String, Vec<(f64, f64)>)> = outcome
+            .curves
+            .iter()
+            .map(|c| (c.strategy.clone(), c.regret.iter().enumerate().map(|(t, &r)| ((t + 1) as f64, r)).collect()))
+            .collect();
+        let title = format!("RL² on {}-armed Bernoulli bandits: regret within a trial", config.arms);
+        plot_lines(&series, &title, ("pull", "mean cumulative regret"), path)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.json {
+        write_json_atomic(path, &serde_json::json!({"method": "rl2", "config": config, "outcome": outcome}))?;
+    }
     Ok(ExitCode::SUCCESS)
 }

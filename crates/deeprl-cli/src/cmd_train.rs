@@ -658,7 +658,8 @@ pub fn zoo(args: &ZooArgs) -> Result<ExitCode> {
     println!("{:<12} presets: {}", "", presets.join(", "));
     println!(
         "meta-learners (deeprl meta FAMILY --method M): maml, first_order, reptile, pretrained on sinusoid; \
-         maml, first_order, pretrained on navigation (Navigation2D-v0 goals)"
+         maml, first_order, pretrained on navigation (Navigation2D-v0 goals); \
+         rl2 on bandit (5-armed Bernoulli bandits, 10 pulls a trial)"
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -69,6 +69,7 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    deeprl_nn::retain_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Envs(args) => cmd_env::envs(&args),

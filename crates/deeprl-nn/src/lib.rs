@@ -66,6 +66,21 @@ pub use vae::{Decoder, ElboTerms, Vae, VaeConfig};
 /// Re-export of candle's core crate, so users need no direct dependency.
 pub use candle_core;
 
+/// Keeps the memory the allocator frees for reuse instead of handing it back to the kernel
+/// (glibc: a 512 MiB trim threshold and a 64 MiB top pad; a no-op elsewhere). Candle allocates
+/// a fresh buffer for every intermediate tensor and frees it at once; with glibc's defaults the
+/// top of the heap goes back to the kernel and is faulted in again by the next operation, which
+/// made a third of RL²'s training time system time and doubled it. The CLI calls this first.
+pub fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters (under glibc's own lock); the values are
+    // valid for these options.
+    unsafe {
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
+
 /// Fixes the number of threads candle uses on the CPU to `n` (≥ 1): sets `RAYON_NUM_THREADS`
 /// and `CANDLE_NUM_THREADS` and builds the rayon global pool with `n` threads. Also sets the
 /// thread count of the hand-written path's matrix products ([`fast::gemm::set_threads`]): with

@@ -1,5 +1,6 @@
 //! `deeprl bench meta`: the meta-RL methods on the same task family over seeds (notes §18):
-//! returns on fresh Navigation2D-v0 goals before and after adaptation, and wall time.
+//! returns on fresh Navigation2D-v0 goals before and after adaptation (MAML and its relatives),
+//! regret on fresh bandits within a trial (RL² against Thompson sampling and UCB1), wall time.
 
 use std::path::Path;
 
@@ -9,6 +10,7 @@ use crate::harness::Result;
 use crate::harness::plot::plot_lines;
 use crate::meta::maml::MetaMethod;
 use crate::meta::maml_rl::{MamlRlConfig, meta_train_navigation};
+use crate::meta::rl2::{Rl2Config, Rl2Outcome, meta_train_bandits};
 
 /// One method's results over the seeds.
 #[derive(Clone, Debug, Serialize)]
@@ -94,4 +96,74 @@ pub fn plot(rows: &[MetaBenchRow], out: &Path) -> Result<()> {
         ("policy-gradient steps", "return"),
         out,
     )
+}
+
+/// One strategy's trial regret on the bandit family over the seeds (RL² and the §17.1 baselines).
+#[derive(Clone, Debug, Serialize)]
+pub struct BanditBenchRow {
+    /// `rl2`, `thompson`, `ucb` or `uniform`.
+    pub strategy: String,
+    /// Mean regret of a whole trial on the evaluation bandits, per seed.
+    pub regret: Vec<f64>,
+    /// Mean regret after the first pull, per seed.
+    pub first_pull: Vec<f64>,
+    /// RL²'s meta-training seconds per seed (empty for the baselines).
+    pub seconds: Vec<f64>,
+}
+
+/// Meta-trains RL² with `config` for `seeds` seeds (0, 1, …) and gathers every strategy's regret
+/// on each seed's evaluation bandits; `on_seed` hears each finished `(seed, outcome)`.
+pub fn run_bandits(
+    config: &Rl2Config,
+    seeds: u64,
+    on_seed: &mut dyn FnMut(u64, &Rl2Outcome),
+) -> Result<Vec<BanditBenchRow>> {
+    let mut rows: Vec<BanditBenchRow> = Vec::new();
+    for seed in 0..seeds {
+        let (_, outcome) = meta_train_bandits(config, seed, &mut |_, _| {})?;
+        on_seed(seed, &outcome);
+        for curve in &outcome.curves {
+            let row = match rows.iter_mut().position(|r| r.strategy == curve.strategy) {
+                Some(i) => &mut rows[i],
+                None => {
+                    rows.push(BanditBenchRow {
+                        strategy: curve.strategy.clone(),
+                        regret: Vec::new(),
+                        first_pull: Vec::new(),
+                        seconds: Vec::new(),
+                    });
+                    rows.last_mut().expect("just pushed")
+                }
+            };
+            row.regret.push(curve.final_regret());
+            row.first_pull.push(curve.regret.first().copied().unwrap_or(0.0));
+            if curve.strategy == "rl2" {
+                row.seconds.push(outcome.seconds);
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// The markdown table of [`run_bandits`]' rows (mean ± population sd over seeds).
+pub fn bandit_markdown(rows: &[BanditBenchRow], config: &Rl2Config) -> String {
+    let mut out = format!(
+        "| strategy | regret after pull 1 | regret per trial ({} pulls) | meta-training per seed |\n|---|---|---|---|\n",
+        config.pulls
+    );
+    for row in rows {
+        let cell = |v: &[f64]| {
+            let (m, sd) = mean_sd(v);
+            format!("{m:.3} ± {sd:.3}")
+        };
+        let secs = if row.seconds.is_empty() { "–".to_string() } else { format!("{:.1} s", mean_sd(&row.seconds).0) };
+        out.push_str(&format!(
+            "| {} ({} seeds) | {} | {} | {secs} |\n",
+            row.strategy,
+            row.regret.len(),
+            cell(&row.first_pull),
+            cell(&row.regret)
+        ));
+    }
+    out
 }

@@ -36,3 +36,26 @@ fn maml_rl_walks_to_a_new_goal_after_one_policy_gradient_step() {
     assert!(maml[1] > maml[0] + 15.0 && maml[1] > -25.0, "MAML before/after one step: {maml:?}");
     assert!(maml[1] > pretrained[1] + 5.0, "MAML {maml:?} against multi-task training {pretrained:?}");
 }
+
+#[test]
+fn rl2_learns_to_explore_new_bandits_better_than_thompson_sampling() {
+    // Notes §15 item 3a (RNN-based meta-learning; Duan et al. 2016, Table 1: 5 arms, 10 pulls).
+    // Seed 0, 100 PPO iterations of 128 trials: RL² 2.07 mean regret per trial on 1,000 fresh
+    // bandits, Thompson sampling 2.46, UCB1 2.59, uniform pulls 3.27 (seeds 1–3: 2.24, 2.21, 2.29
+    // against 2.51, 2.44, 2.55).
+    use deeprl_algos::meta::rl2::{Rl2Config, meta_train_bandits};
+    deeprl_nn::retain_freed_memory();
+    let config = Rl2Config { iterations: 100, trials_per_batch: 128, eval_trials: 1000, ..Rl2Config::default() };
+    let (_, outcome) = meta_train_bandits(&config, 0, &mut |_, _| {}).expect("RL² trains");
+    let regret = |s: &str| outcome.final_regret(s).expect("every strategy is evaluated");
+    let (rl2, thompson, ucb, uniform) = (regret("rl2"), regret("thompson"), regret("ucb"), regret("uniform"));
+    assert!(rl2 < 0.9 * thompson && rl2 < ucb, "RL² {rl2:.3}, Thompson {thompson:.3}, UCB1 {ucb:.3}");
+    assert!(rl2 < 0.7 * uniform, "RL² {rl2:.3} against uniform pulls {uniform:.3}");
+    let first = outcome.training_regret.first().expect("progress").1;
+    let last = outcome.training_regret.last().expect("progress").1;
+    assert!(last < first - 0.5, "training regret {first:.3} → {last:.3}");
+    // The same seed gives the same policy, bit for bit.
+    let short = Rl2Config { iterations: 3, trials_per_batch: 16, eval_trials: 50, ..Rl2Config::default() };
+    let curves = || meta_train_bandits(&short, 7, &mut |_, _| {}).expect("RL² trains").1.curves;
+    assert_eq!(curves(), curves());
+}

@@ -91,9 +91,14 @@ fn the_meta_suite_tables_every_method_over_seeds_with_a_plot() {
     for row in ["| Maml (2 seeds) |", "| FirstOrder (2 seeds) |", "| Pretrained (2 seeds) |"] {
         assert!(table.contains(row), "{row} missing:\n{table}");
     }
-    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for row in ["| rl2 (2 seeds) |", "| thompson (2 seeds) |", "| ucb (2 seeds) |", "| uniform (2 seeds) |"] {
+        assert!(table.contains(row), "{row} missing:\n{table}");
+    }
+    let value: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = &value["navigation"];
     assert_eq!(rows.as_array().map(Vec::len), Some(3));
     assert_eq!(rows[0]["returns"].as_array().map(Vec::len), Some(2), "one curve per seed");
+    assert_eq!(value["bandit"][0]["regret"].as_array().map(Vec::len), Some(2), "RL²'s regret per seed");
     assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
 }
 

@@ -129,7 +129,7 @@ fn transfer_across_spaces_keeps_the_fitting_layers_and_refusals_say_why() {
 }
 
 #[test]
-fn meta_sinusoid_reports_adaptation_curves_and_refuses_bad_settings() {
+fn meta_learners_report_adaptation_curves_and_refuse_bad_settings() {
     let dir = temp("meta");
     let (plot, out_json) = (dir.join("curves.png"), dir.join("meta.json"));
     let out = deeprl(&[
@@ -174,11 +174,28 @@ fn meta_sinusoid_reports_adaptation_curves_and_refuses_bad_settings() {
         "{}",
         stderr(&out)
     );
+    let (plot, out_json) = (dir.join("rl2.png"), dir.join("rl2.json"));
+    let mut args = vec!["meta", "bandit", "--iterations", "2", "--set", "trials_per_batch=8", "--set", "eval_trials=4"];
+    args.extend_from_slice(&["--quiet", "--plot", plot.to_str().unwrap(), "--json", out_json.to_str().unwrap()]);
+    let out = deeprl(&args);
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).contains("RL² on 5-armed bandits"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
+    let curves = &json(&out_json)["outcome"]["curves"];
+    let names: Vec<&str> = curves.as_array().unwrap().iter().filter_map(|c| c["strategy"].as_str()).collect();
+    assert_eq!(names, ["rl2", "thompson", "ucb", "uniform"]);
+    assert_eq!(curves[0]["regret"].as_array().map(Vec::len), Some(10), "one point per pull");
     for (args, says) in [
         (vec!["meta", "sinusoid", "--method", "maml2"], "maml, first_order, reptile"),
         (vec!["meta", "sinusoid", "--set", "shots=0"], "shots must be at least 1"),
         (vec!["meta", "sinusoid", "--set", "shot=3"], "shots"),
-        (vec!["meta", "circles"], "the families are: sinusoid, navigation"),
+        (vec!["meta", "circles"], "the families are: sinusoid, navigation, bandit"),
+        (vec!["meta", "bandit", "--method", "maml"], "the bandit family has one method, rl2"),
+        (vec!["meta", "bandit", "--set", "arms=1"], "arms must be at least 2"),
+        (vec!["meta", "bandit", "--set", "trials_per_batch=4"], "at least two trials per minibatch"),
         (vec!["meta", "navigation", "--method", "reptile"], "maml, first_order, pretrained"),
         (vec!["meta", "navigation", "--set", "episodes=1"], "episodes must be at least 2"),
     ] {

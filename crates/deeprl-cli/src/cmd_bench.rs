@@ -184,14 +184,14 @@ fn meta(args: &BenchArgs) -> Result<ExitCode> {
     rl2.eval_trials = 100 * args.eval_episodes.max(1);
     eprintln!(
         "meta: RL² on {}-armed Bernoulli bandits, {} pulls, {} PPO iterations of {} trials, {} evaluation bandits",
-        rl2.arms, rl2.pulls, rl2.iterations, rl2.trials_per_batch, rl2.eval_trials
+        rl2.actions, rl2.episodes, rl2.iterations, rl2.trials_per_batch, rl2.eval_trials
     );
-    let bandit_rows = meta::run_bandits(&rl2, args.seeds.max(1), &mut |seed, outcome| {
+    let bandit_rows = meta::run_rl2(&rl2, args.seeds.max(1), &mut |seed, outcome| {
         let shown: Vec<String> =
             outcome.curves.iter().map(|c| format!("{} {:.3}", c.strategy, c.final_regret())).collect();
         eprintln!("    RL² seed {seed}: regret per trial {} ({:.1} s)", shown.join(", "), outcome.seconds);
     })?;
-    println!("{}", meta::bandit_markdown(&bandit_rows, &rl2));
+    println!("{}", meta::rl2_markdown(&bandit_rows, &rl2));
     if let Some(path) = &args.json {
         let value = serde_json::json!({"navigation": rows, "bandit": bandit_rows});
         deeprl_algos::harness::run_dir::write_json_atomic(path, &value)?;

@@ -18,10 +18,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub struct MetaArgs {
     /// The task family: sinusoid (regression, Finn et al. 2017: amplitude 0.1–5, phase 0–π, x in
     /// ±5), navigation (RL: Navigation2D-v0 with a random goal in the unit square per task) or
-    /// bandit (RL²: K-armed Bernoulli bandits with U(0, 1) arm means, a trial of `pulls` pulls each).
+    /// bandit (RL²: 5-armed Bernoulli bandits with U(0, 1) arm means, 10 pulls a trial) or mdp
+    /// (RL²: random MDPs of 3 states and 2 actions, 10 episodes of 3 steps a trial).
     family: String,
     /// maml (second order), first_order, reptile, pretrained (joint training), or all (default:
-    /// maml); rl2 on bandit (its only method).
+    /// maml); rl2 on bandit and mdp (their only method).
     #[arg(long)]
     method: Option<String>,
     /// Meta-updates (default: the config's, 70,000 as in the paper).
@@ -57,8 +58,8 @@ pub fn meta(args: &MetaArgs) -> Result<ExitCode> {
     match args.family.as_str() {
         "sinusoid" => sinusoid(args),
         "navigation" => navigation(args),
-        "bandit" => bandit(args),
-        other => bail!("unknown task family `{other}`: the families are: sinusoid, navigation, bandit"),
+        "bandit" | "mdp" => rl2(args),
+        other => bail!("unknown task family `{other}`: the families are: sinusoid, navigation, bandit, mdp"),
     }
 }
 
@@ -180,28 +181,36 @@ fn navigation(args: &MetaArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `deeprl meta bandit`: RL² on random Bernoulli bandits, against Thompson sampling, UCB1 and
-/// uniform pulls on the same evaluation bandits.
-fn bandit(args: &MetaArgs) -> Result<ExitCode> {
-    use deeprl_algos::meta::rl2::{Rl2Config, meta_train_bandits};
+/// `deeprl meta bandit|mdp`: RL² on random Bernoulli bandits or random tabular MDPs, against
+/// the baselines that learn within a trial (Thompson sampling and UCB1, or PSRL; and uniform
+/// actions) on the same evaluation tasks.
+fn rl2(args: &MetaArgs) -> Result<ExitCode> {
+    use deeprl_algos::meta::rl2::{Rl2Config, meta_train};
+    let family = args.family.as_str();
     if let Some(method) = args.method.as_deref().filter(|m| !matches!(*m, "rl2" | "all")) {
-        bail!("--method {method}: the bandit family has one method, rl2");
+        bail!("--method {method}: the {family} family has one method, rl2");
     }
-    let mut config: Rl2Config = load_config(None, args.config.as_deref(), &args.sets)?;
+    let base = if family == "mdp" { Rl2Config::tabular_mdp() } else { Rl2Config::bandit() };
+    let preset: toml::Table = toml::from_str(&deeprl_algos::harness::config::config_to_toml(&base)?)?;
+    let mut config: Rl2Config = load_config(Some(&preset), args.config.as_deref(), &args.sets)?;
     if let Some(n) = args.iterations {
         config.iterations = n;
     }
     let bar = progress_bar(args.quiet, config.iterations, "RL²".into())?;
-    let (_, outcome) = meta_train_bandits(&config, args.seed, &mut |i, regret| {
+    let (_, outcome) = meta_train(&config, args.seed, &mut |i, regret| {
         bar.set_position(i as u64);
         bar.set_message(format!("regret {regret:.2}"));
     })?;
     bar.finish_and_clear();
     let shown: Vec<String> = outcome.curves.iter().map(|c| format!("{} {:.3}", c.strategy, c.final_regret())).collect();
+    let (task, unit) = if config.is_bandit() {
+        (format!("{}-armed bandits, {} pulls", config.actions, config.episodes), "pull")
+    } else {
+        let (s, a, e, h) = (config.states, config.actions, config.episodes, config.episode_steps);
+        (format!("MDPs of {s} states and {a} actions, {e} episodes of {h} steps"), "episode")
+    };
     println!(
-        "RL² on {}-armed bandits, {} pulls: mean regret per trial {} ({:.1} s, {} evaluation bandits)",
-        config.arms,
-        config.pulls,
+        "RL² on {task}: mean regret per trial {} ({:.1} s, {} evaluation tasks)",
         shown.join(", "),
         outcome.seconds,
         config.eval_trials
@@ -212,8 +221,8 @@ fn bandit(args: &MetaArgs) -> Result<ExitCode> {
             .iter()
             .map(|c| (c.strategy.clone(), c.regret.iter().enumerate().map(|(t, &r)| ((t + 1) as f64, r)).collect()))
             .collect();
-        let title = format!("RL² on {}-armed Bernoulli bandits: regret within a trial", config.arms);
-        plot_lines(&series, &title, ("pull", "mean cumulative regret"), path)?;
+        let title = format!("RL² on {task}: regret within a trial");
+        plot_lines(&series, &title, (unit, "mean cumulative regret"), path)?;
         println!("wrote {}", path.display());
     }
     if let Some(path) = &args.json {

@@ -659,7 +659,7 @@ pub fn zoo(args: &ZooArgs) -> Result<ExitCode> {
     println!(
         "meta-learners (deeprl meta FAMILY --method M): maml, first_order, reptile, pretrained on sinusoid; \
          maml, first_order, pretrained on navigation (Navigation2D-v0 goals); \
-         rl2 on bandit (5-armed Bernoulli bandits, 10 pulls a trial)"
+         rl2 on bandit (5-armed Bernoulli bandits, 10 pulls a trial) and mdp (random 3-state MDPs, 10 episodes)"
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -10,7 +10,7 @@ use crate::harness::Result;
 use crate::harness::plot::plot_lines;
 use crate::meta::maml::MetaMethod;
 use crate::meta::maml_rl::{MamlRlConfig, meta_train_navigation};
-use crate::meta::rl2::{Rl2Config, Rl2Outcome, meta_train_bandits};
+use crate::meta::rl2::{Rl2Config, Rl2Outcome, meta_train};
 
 /// One method's results over the seeds.
 #[derive(Clone, Debug, Serialize)]
@@ -98,35 +98,31 @@ pub fn plot(rows: &[MetaBenchRow], out: &Path) -> Result<()> {
     )
 }
 
-/// One strategy's trial regret on the bandit family over the seeds (RL² and the §17.1 baselines).
+/// One strategy's trial regret on RL²'s task family over the seeds (RL² and the baselines).
 #[derive(Clone, Debug, Serialize)]
-pub struct BanditBenchRow {
-    /// `rl2`, `thompson`, `ucb` or `uniform`.
+pub struct Rl2BenchRow {
+    /// `rl2`, `thompson`, `ucb`, `psrl` or `uniform`.
     pub strategy: String,
-    /// Mean regret of a whole trial on the evaluation bandits, per seed.
+    /// Mean regret of a whole trial on the evaluation tasks, per seed.
     pub regret: Vec<f64>,
-    /// Mean regret after the first pull, per seed.
+    /// Mean regret after the first episode, per seed.
     pub first_pull: Vec<f64>,
     /// RL²'s meta-training seconds per seed (empty for the baselines).
     pub seconds: Vec<f64>,
 }
 
 /// Meta-trains RL² with `config` for `seeds` seeds (0, 1, …) and gathers every strategy's regret
-/// on each seed's evaluation bandits; `on_seed` hears each finished `(seed, outcome)`.
-pub fn run_bandits(
-    config: &Rl2Config,
-    seeds: u64,
-    on_seed: &mut dyn FnMut(u64, &Rl2Outcome),
-) -> Result<Vec<BanditBenchRow>> {
-    let mut rows: Vec<BanditBenchRow> = Vec::new();
+/// on each seed's evaluation tasks; `on_seed` hears each finished `(seed, outcome)`.
+pub fn run_rl2(config: &Rl2Config, seeds: u64, on_seed: &mut dyn FnMut(u64, &Rl2Outcome)) -> Result<Vec<Rl2BenchRow>> {
+    let mut rows: Vec<Rl2BenchRow> = Vec::new();
     for seed in 0..seeds {
-        let (_, outcome) = meta_train_bandits(config, seed, &mut |_, _| {})?;
+        let (_, outcome) = meta_train(config, seed, &mut |_, _| {})?;
         on_seed(seed, &outcome);
         for curve in &outcome.curves {
             let row = match rows.iter_mut().position(|r| r.strategy == curve.strategy) {
                 Some(i) => &mut rows[i],
                 None => {
-                    rows.push(BanditBenchRow {
+                    rows.push(Rl2BenchRow {
                         strategy: curve.strategy.clone(),
                         regret: Vec::new(),
                         first_pull: Vec::new(),
@@ -145,11 +141,11 @@ pub fn run_bandits(
     Ok(rows)
 }
 
-/// The markdown table of [`run_bandits`]' rows (mean ± population sd over seeds).
-pub fn bandit_markdown(rows: &[BanditBenchRow], config: &Rl2Config) -> String {
+/// The markdown table of [`run_rl2`]' rows (mean ± population sd over seeds).
+pub fn rl2_markdown(rows: &[Rl2BenchRow], config: &Rl2Config) -> String {
     let mut out = format!(
-        "| strategy | regret after pull 1 | regret per trial ({} pulls) | meta-training per seed |\n|---|---|---|---|\n",
-        config.pulls
+        "| strategy | regret after episode 1 | regret per trial ({} episodes) | meta-training per seed |\n|---|---|---|---|\n",
+        config.episodes
     );
     for row in rows {
         let cell = |v: &[f64]| {

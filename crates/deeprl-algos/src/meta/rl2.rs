@@ -1,9 +1,10 @@
 //! RL² (Duan et al. 2016; notes §15 item 3a, §19.6.1: RNN-based meta-learning): the fast learner
 //! is a recurrent policy's hidden state, carried across a whole trial of one task; the slow
-//! learner is PPO on the trial's return. Here the tasks are K-armed Bernoulli bandits with arm
-//! means drawn from U(0, 1), a trial is `pulls` pulls of one bandit, and the GRU reads
-//! `(one-hot previous arm, previous reward, fraction of the trial elapsed)`, so what it has
-//! learnt about this bandit can live only in `h`. Per iteration, on a batch of fresh bandits:
+//! learner is PPO on the trial's return. A task is a random finite MDP (a Bernoulli bandit in the
+//! one-state, one-step case, [`super::rl2_tasks`]); a trial is several episodes of it, and the GRU
+//! reads `(one-hot state, one-hot previous action, previous reward, episode-start flag, fraction
+//! of the trial elapsed)` without being reset between episodes, so what it has learnt about this
+//! task can live only in `h`. Per iteration, on a batch of fresh tasks:
 //!
 //! ```text
 //! h_t = GRU(x_t, h_{t−1}),  a_t ~ softmax(W_π h_t),  V(h_t) = W_v h_t
@@ -11,13 +12,14 @@
 //! L   = −E[min(ρ_t Â_t, clip(ρ_t, 1 ± ε) Â_t)] + c_v E[(V − R̂)²] − c_H E[H π]   (eq. 58–60)
 //! ```
 //!
-//! with backpropagation through the whole trial. The evaluation plays fresh bandits and compares
-//! the mean pseudo-regret `Σ_t (max_a μ_a − μ_{a_t})` with Thompson sampling, UCB1 and uniform
-//! pulls (notes §17.1) on the same bandits.
+//! with backpropagation through the whole trial. The evaluation plays fresh tasks and compares the
+//! mean regret `Σ_episodes (V*(s_0) − Σ_t r̄(s_t, a_t))` (expected rewards; on a bandit the
+//! pseudo-regret) with strategies that learn within the trial from scratch: Thompson sampling and
+//! UCB1 on bandits (§17.1), posterior sampling (PSRL, §17.2.5) on MDPs, and uniform actions.
 
 use std::time::Instant;
 
-use deeprl_control::exploration::{BanditAgent, BanditStrategy, RewardModel};
+use deeprl_control::exploration::FiniteMdp;
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_nn::candle_core::{D, Device, Tensor};
 use deeprl_nn::{Adam, AdamConfig, GruEncoder, Init, Linear, Optimizer, ParamStore};
@@ -25,6 +27,7 @@ use rand::RngExt;
 use serde::Serialize;
 
 pub use super::rl2_config::Rl2Config;
+use super::rl2_tasks::{Baseline, TrialWalker, baseline_regret, draw_tasks};
 use crate::harness::{AlgoConfig, HarnessError, Result, check_finite};
 
 /// The recurrent policy: a GRU over the trial with a categorical head and a value head.
@@ -33,19 +36,21 @@ pub struct Rl2Policy {
     gru: GruEncoder,
     pi: Linear,
     value: Linear,
-    arms: usize,
+    states: usize,
+    actions: usize,
 }
 
 impl Rl2Policy {
-    /// A fresh policy for `arms` arms with a GRU of width `hidden`, drawn from `rng`.
-    pub fn new(arms: usize, hidden: usize, rng: &mut DeepRng) -> Result<Self> {
+    /// A fresh policy for tasks of `states` states and `actions` actions with a GRU of width
+    /// `hidden`, drawn from `rng`.
+    pub fn new(states: usize, actions: usize, hidden: usize, rng: &mut DeepRng) -> Result<Self> {
         let mut store = ParamStore::cpu();
-        let gru = GruEncoder::new(&mut store, "gru", arms + 2, hidden, rng)?;
+        let gru = GruEncoder::new(&mut store, "gru", states + actions + 3, hidden, rng)?;
         gru.orthogonal_init(1.0, rng)?;
         // A near-uniform first policy (small output gain), as in PPO's heads.
-        let pi = Linear::new(&mut store, "pi", hidden, arms, Init::Orthogonal { gain: 0.01 }, rng)?;
+        let pi = Linear::new(&mut store, "pi", hidden, actions, Init::Orthogonal { gain: 0.01 }, rng)?;
         let value = Linear::new(&mut store, "vf", hidden, 1, Init::Orthogonal { gain: 1.0 }, rng)?;
-        Ok(Self { store, gru, pi, value, arms })
+        Ok(Self { store, gru, pi, value, states, actions })
     }
 
     /// The parameters (`gru.*`, `pi.*`, `vf.*`).
@@ -53,9 +58,9 @@ impl Rl2Policy {
         &self.store
     }
 
-    /// Width of one input: the previous arm one-hot, the previous reward, the elapsed fraction.
+    /// Width of one input (see the module docs).
     fn input_dim(&self) -> usize {
-        self.arms + 2
+        self.states + self.actions + 3
     }
 
     /// Logits `[N, K]` and values `[N]` of hidden states `[N, H]`.
@@ -66,15 +71,33 @@ impl Rl2Policy {
     }
 }
 
-/// Writes the input of pull `t` of `pulls` (after arm `prev` paid `reward`; none before the first).
-fn write_input(x: &mut [f32], prev: Option<(usize, f32)>, t: usize, pulls: usize) {
+/// What the policy saw before a step: the previous action and reward, and whether the previous
+/// step ended an episode (none before the trial's first step).
+#[derive(Clone, Copy)]
+struct Previous {
+    action: usize,
+    reward: f32,
+    episode_ended: bool,
+}
+
+/// Writes the input of step `t` of a trial of `trial_steps` in `state` (layout: state one-hot,
+/// previous-action one-hot, previous reward, episode-start flag, elapsed fraction).
+fn write_input(
+    x: &mut [f32],
+    (states, actions): (usize, usize),
+    state: usize,
+    prev: Option<Previous>,
+    t: usize,
+    trial_steps: usize,
+) {
     x.fill(0.0);
-    let k = x.len() - 2;
-    if let Some((arm, reward)) = prev {
-        x[arm] = 1.0;
-        x[k] = reward;
+    x[state] = 1.0;
+    if let Some(p) = prev {
+        x[states + p.action] = 1.0;
+        x[states + actions] = p.reward;
+        x[states + actions + 1] = f32::from(u8::from(p.episode_ended));
     }
-    x[k + 1] = t as f32 / pulls as f32;
+    x[states + actions + 2] = t as f32 / trial_steps as f32;
 }
 
 /// Trials played side by side; every array is time-major (`[t * trials + b]`).
@@ -85,30 +108,38 @@ struct Trials {
     log_probs: Vec<f32>,
     values: Vec<f32>,
     rewards: Vec<f32>,
-    /// Mean cumulative pseudo-regret after each pull.
+    /// Mean cumulative regret after each episode.
     regret_curve: Vec<f64>,
 }
 
-/// Plays one trial on each bandit of `tasks` (each a vector of arm means) with `policy`.
-fn play(policy: &Rl2Policy, tasks: &[Vec<f64>], pulls: usize, rng: &mut DeepRng) -> Result<Trials> {
-    let (n, dim, k) = (tasks.len(), policy.input_dim(), policy.arms);
+/// Plays one trial of each task of `tasks` with `policy`.
+fn play(policy: &Rl2Policy, tasks: &[FiniteMdp], config: &Rl2Config, rng: &mut DeepRng) -> Result<Trials> {
+    let (n, dim, k, horizon) = (tasks.len(), policy.input_dim(), policy.actions, config.episode_steps);
+    let steps = config.trial_steps();
     let mut trials = Trials {
         n,
-        inputs: vec![0.0; pulls * n * dim],
-        actions: vec![0; pulls * n],
-        log_probs: vec![0.0; pulls * n],
-        values: vec![0.0; pulls * n],
-        rewards: vec![0.0; pulls * n],
-        regret_curve: vec![0.0; pulls],
+        inputs: vec![0.0; steps * n * dim],
+        actions: vec![0; steps * n],
+        log_probs: vec![0.0; steps * n],
+        values: vec![0.0; steps * n],
+        rewards: vec![0.0; steps * n],
+        regret_curve: vec![0.0; config.episodes],
     };
-    let best: Vec<f64> = tasks.iter().map(|m| m.iter().copied().fold(f64::NEG_INFINITY, f64::max)).collect();
+    let mut walkers: Vec<TrialWalker> = tasks.iter().map(|m| TrialWalker::new(m.clone(), horizon)).collect();
     let mut h = policy.gru.zero_state(n)?;
-    let mut regret = 0.0;
-    for t in 0..pulls {
+    for t in 0..steps {
         let at = t * n;
-        for b in 0..n {
-            let prev = (t > 0).then(|| (trials.actions[at - n + b] as usize, trials.rewards[at - n + b]));
-            write_input(&mut trials.inputs[(at + b) * dim..(at + b + 1) * dim], prev, t, pulls);
+        for (b, walker) in walkers.iter_mut().enumerate() {
+            if t % horizon == 0 {
+                walker.begin_episode(rng);
+            }
+            let prev = (t > 0).then(|| Previous {
+                action: trials.actions[at - n + b] as usize,
+                reward: trials.rewards[at - n + b],
+                episode_ended: t % horizon == 0,
+            });
+            let x = &mut trials.inputs[(at + b) * dim..(at + b + 1) * dim];
+            write_input(x, (policy.states, k), walker.state, prev, t, steps);
         }
         let x = Tensor::from_slice(&trials.inputs[at * dim..(at + n) * dim], (n, dim), &Device::Cpu)
             .map_err(deeprl_nn::NnError::from)?;
@@ -119,46 +150,41 @@ fn play(policy: &Rl2Policy, tasks: &[Vec<f64>], pulls: usize, rng: &mut DeepRng)
         for (b, row) in rows.iter().enumerate() {
             let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let total: f32 = row.iter().map(|l| (l - max).exp()).sum();
-            let (u, mut arm, mut cumulative) = (rng.random::<f32>() * total, k - 1, 0.0);
+            let (u, mut action, mut cumulative) = (rng.random::<f32>() * total, k - 1, 0.0);
             for (a, l) in row.iter().enumerate() {
                 cumulative += (l - max).exp();
                 if u < cumulative {
-                    arm = a;
+                    action = a;
                     break;
                 }
             }
-            let mean = tasks[b][arm];
-            trials.actions[at + b] = arm as u32;
-            trials.log_probs[at + b] = row[arm] - max - total.ln();
+            trials.actions[at + b] = action as u32;
+            trials.log_probs[at + b] = row[action] - max - total.ln();
             trials.values[at + b] = values[b];
-            trials.rewards[at + b] = f32::from(rng.random::<f64>() < mean);
-            regret += best[b] - mean;
+            trials.rewards[at + b] = walkers[b].step(action, rng) as f32;
         }
-        trials.regret_curve[t] = regret / n as f64;
+        if (t + 1) % horizon == 0 {
+            trials.regret_curve[t / horizon] = walkers.iter().map(TrialWalker::regret).sum::<f64>() / n as f64;
+        }
     }
     Ok(trials)
 }
 
-/// GAE(γ, λ) advantages of each trial (eq. 51–52; a trial ends after its last pull).
-fn advantages(trials: &Trials, gamma: f32, lambda: f32) -> Vec<f32> {
-    let (n, pulls) = (trials.n, trials.rewards.len() / trials.n);
-    let mut adv = vec![0.0f32; pulls * n];
-    for b in 0..n {
-        let mut running = 0.0;
-        for t in (0..pulls).rev() {
-            let i = t * n + b;
-            let next_value = if t + 1 < pulls { trials.values[i + n] } else { 0.0 };
-            let delta = trials.rewards[i] + gamma * next_value - trials.values[i];
-            running = delta + gamma * lambda * running;
-            adv[i] = running;
-        }
-    }
-    adv
-}
-
-/// Random U(0, 1) arm means for `n` bandits.
-fn draw_tasks(n: usize, arms: usize, rng: &mut DeepRng) -> Vec<Vec<f64>> {
-    (0..n).map(|_| (0..arms).map(|_| rng.random::<f64>()).collect()).collect()
+/// GAE(γ, λ) advantages and returns of each trial (eq. 51–52; a trial ends after its last step,
+/// and episodes within it do not cut the return: what exploring early earns comes later).
+fn advantages(trials: &Trials, gamma: f32, lambda: f32) -> Result<deeprl_core::returns::AdvantageEstimate> {
+    let (n, len) = (trials.n, trials.rewards.len());
+    let terminated: Vec<bool> = (0..len).map(|i| i >= len - n).collect();
+    let rollout = deeprl_core::returns::Rollout {
+        num_envs: n,
+        rewards: &trials.rewards,
+        values: &trials.values,
+        terminated: &terminated,
+        truncated: &vec![false; len],
+        final_values: &[],
+        last_values: &vec![0.0; n],
+    };
+    Ok(deeprl_core::returns::gae(&rollout, gamma, lambda)?)
 }
 
 /// PPO's epochs over one batch of trials (minibatches of whole trials, backpropagated through
@@ -170,8 +196,9 @@ fn ppo_update(
     trials: &Trials,
     rng: &mut DeepRng,
 ) -> Result<f64> {
-    let (n, dim, pulls) = (trials.n, policy.input_dim(), config.pulls);
-    let adv = advantages(trials, config.gamma as f32, config.gae_lambda as f32);
+    let (n, dim, pulls) = (trials.n, policy.input_dim(), config.trial_steps());
+    let estimate = advantages(trials, config.gamma as f32, config.gae_lambda as f32)?;
+    let (adv, returns) = (&estimate.advantages, &estimate.returns);
     let mb = n / config.n_minibatches;
     let (mut loss_sum, mut count) = (0.0, 0);
     let mut order: Vec<usize> = (0..n).collect();
@@ -188,7 +215,7 @@ fn ppo_update(
                     batch.actions.push(trials.actions[i]);
                     batch.old_log_probs.push(trials.log_probs[i]);
                     batch.advantages.push(adv[i]);
-                    batch.returns.push(adv[i] + trials.values[i]);
+                    batch.returns.push(returns[i]);
                 }
             }
             // Advantages normalised per minibatch, as SB3's PPO does.
@@ -252,32 +279,12 @@ fn minibatch_loss(
     Ok(loss().map_err(nn)?)
 }
 
-/// Mean cumulative pseudo-regret after each pull of a §17.1 strategy on `tasks`.
-fn strategy_regret(strategy: BanditStrategy, tasks: &[Vec<f64>], pulls: usize, seed: u64) -> Result<Vec<f64>> {
-    let mut curve = vec![0.0; pulls];
-    let mut rng = SeedSequence::new(seed).rng("rl2.baseline-rewards");
-    for (i, means) in tasks.iter().enumerate() {
-        let best = means.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let mut agent = BanditAgent::new(means.len(), strategy, RewardModel::Bernoulli, seed ^ i as u64)
-            .map_err(|e| HarnessError::algorithm("a baseline bandit agent", e))?;
-        let mut regret = 0.0;
-        for slot in curve.iter_mut() {
-            let arm = agent.select();
-            let reward = f64::from(u8::from(rng.random::<f64>() < means[arm]));
-            agent.update(arm, reward).map_err(|e| HarnessError::algorithm("a baseline bandit agent", e))?;
-            regret += best - means[arm];
-            *slot += regret / tasks.len() as f64;
-        }
-    }
-    Ok(curve)
-}
-
-/// One strategy's mean cumulative pseudo-regret after each pull of the evaluation trials.
+/// One strategy's mean cumulative regret after each episode of the evaluation trials.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RegretCurve {
-    /// `rl2`, `thompson`, `ucb` or `uniform`.
+    /// `rl2`, `thompson`, `ucb`, `psrl` or `uniform`.
     pub strategy: String,
-    /// `regret[t]`: the mean of `Σ_{s ≤ t} (max_a μ_a − μ_{a_s})` over the trials.
+    /// `regret[e]`: the mean over the trials of the regret of episodes 0 ..= e.
     pub regret: Vec<f64>,
 }
 
@@ -288,10 +295,10 @@ impl RegretCurve {
     }
 }
 
-/// What [`meta_train_bandits`] measured.
+/// What [`meta_train`] measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct Rl2Outcome {
-    /// RL² and the §17.1 strategies on the same fresh bandits (RL² first).
+    /// RL² and the baselines on the same fresh tasks (RL² first).
     pub curves: Vec<RegretCurve>,
     /// `(iteration, mean trial regret)` of the training batches, every 1% of the iterations.
     pub training_regret: Vec<(usize, f64)>,
@@ -300,22 +307,22 @@ pub struct Rl2Outcome {
 }
 
 impl Rl2Outcome {
-    /// The mean trial regret of `strategy` (`rl2`, `thompson`, `ucb`, `uniform`), if it was run.
+    /// The mean trial regret of `strategy`, if it was run.
     pub fn final_regret(&self, strategy: &str) -> Option<f64> {
         self.curves.iter().find(|c| c.strategy == strategy).map(RegretCurve::final_regret)
     }
 }
 
-/// Meta-trains an RL² policy on random bandits and evaluates it against Thompson sampling, UCB1
-/// and uniform pulls on fresh ones; `progress(iteration, mean trial regret)` every 1%.
-pub fn meta_train_bandits(
+/// Meta-trains an RL² policy on random tasks and evaluates it against the baselines on fresh
+/// ones; `progress(iteration, mean trial regret)` every 1% of the iterations.
+pub fn meta_train(
     config: &Rl2Config,
     seed: u64,
     progress: &mut dyn FnMut(usize, f64),
 ) -> Result<(Rl2Policy, Rl2Outcome)> {
     config.validate().map_err(HarnessError::InvalidConfig)?;
     let seeds = SeedSequence::new(seed);
-    let policy = Rl2Policy::new(config.arms, config.hidden_size, &mut seeds.rng("rl2.init"))?;
+    let policy = Rl2Policy::new(config.states, config.actions, config.hidden_size, &mut seeds.rng("rl2.init"))?;
     let mut adam =
         Adam::new(&policy.store, AdamConfig { lr: config.learning_rate, eps: 1e-5, ..AdamConfig::default() })?;
     let (mut task_rng, mut act_rng, mut update_rng) =
@@ -324,8 +331,8 @@ pub fn meta_train_bandits(
     let (mut regret_sum, mut since, mut training_regret) = (0.0, 0, Vec::new());
     let start = Instant::now();
     for iteration in 1..=config.iterations {
-        let tasks = draw_tasks(config.trials_per_batch, config.arms, &mut task_rng);
-        let trials = play(&policy, &tasks, config.pulls, &mut act_rng)?;
+        let tasks = draw_tasks(config.trials_per_batch, config, &mut task_rng)?;
+        let trials = play(&policy, &tasks, config, &mut act_rng)?;
         regret_sum += trials.regret_curve.last().copied().unwrap_or(0.0);
         since += 1;
         ppo_update(&policy, &mut adam, config, &trials, &mut update_rng)?;
@@ -341,22 +348,18 @@ pub fn meta_train_bandits(
     Ok((policy, outcome))
 }
 
-/// RL², Thompson sampling, UCB1 and uniform pulls on `config.eval_trials` fresh bandits (their
-/// own seed stream, so every method meets the same bandits).
+/// RL² and the baselines that apply (Thompson sampling and UCB1 on bandits, PSRL on MDPs,
+/// uniform actions on both) on `config.eval_trials` fresh tasks of their own seed stream, so
+/// every method meets the same tasks.
 pub fn evaluate(policy: &Rl2Policy, config: &Rl2Config, seed: u64) -> Result<Vec<RegretCurve>> {
     let seeds = SeedSequence::new(seed);
-    let tasks = draw_tasks(config.eval_trials, config.arms, &mut seeds.rng("rl2.eval-tasks"));
-    let rl2 = play(policy, &tasks, config.pulls, &mut seeds.rng("rl2.eval-actions"))?.regret_curve;
-    // Uniform pulls: each pull costs max μ − mean μ in expectation.
-    let gap = tasks.iter().map(|m| m.iter().copied().fold(0.0, f64::max) - m.iter().sum::<f64>() / m.len() as f64);
-    let gap = gap.sum::<f64>() / tasks.len() as f64;
+    let tasks = draw_tasks(config.eval_trials, config, &mut seeds.rng("rl2.eval-tasks"))?;
+    let rl2 = play(policy, &tasks, config, &mut seeds.rng("rl2.eval-actions"))?.regret_curve;
     let mut curves = vec![RegretCurve { strategy: "rl2".into(), regret: rl2 }];
-    for strategy in [BanditStrategy::Thompson, BanditStrategy::Ucb { c: 1.0 }] {
-        let regret = strategy_regret(strategy, &tasks, config.pulls, seed)?;
-        curves.push(RegretCurve { strategy: strategy.name().into(), regret });
+    for baseline in Baseline::for_config(config) {
+        let regret = baseline_regret(baseline, &tasks, config, seed)?;
+        curves.push(RegretCurve { strategy: baseline.name().into(), regret });
     }
-    let uniform = (1..=config.pulls).map(|t| t as f64 * gap).collect();
-    curves.push(RegretCurve { strategy: "uniform".into(), regret: uniform });
     Ok(curves)
 }
 
@@ -365,28 +368,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn gae_of_a_hand_worked_trial() {
-        // One trial of 2 pulls: r = (1, 0), V = (0.5, 0.25), γ = 1, λ = 0.5.
-        // δ_1 = 0 − 0.25 = −0.25; δ_0 = 1 + 0.25 − 0.5 = 0.75; Â_0 = 0.75 + 0.5·(−0.25) = 0.625.
+    fn a_trial_is_one_return_across_its_episodes() {
+        // Two trials of 2 steps, time-major: r = (1, 0 | 0, 1), V = 0.5 everywhere, γ = 1,
+        // λ = 0.5. Trial 0: δ_1 = 0 − 0.5, δ_0 = 1 + 0.5 − 0.5 = 1, Â_0 = 1 + 0.5·(−0.5) = 0.75.
         let trials = Trials {
-            n: 1,
+            n: 2,
             inputs: vec![],
-            actions: vec![0, 0],
-            log_probs: vec![0.0; 2],
-            values: vec![0.5, 0.25],
-            rewards: vec![1.0, 0.0],
+            actions: vec![0; 4],
+            log_probs: vec![0.0; 4],
+            values: vec![0.5; 4],
+            rewards: vec![1.0, 0.0, 0.0, 1.0],
             regret_curve: vec![],
         };
-        let adv = advantages(&trials, 1.0, 0.5);
-        assert!((adv[0] - 0.625).abs() < 1e-6 && (adv[1] + 0.25).abs() < 1e-6, "{adv:?}");
+        let e = advantages(&trials, 1.0, 0.5).unwrap();
+        assert!((e.advantages[0] - 0.75).abs() < 1e-6 && (e.advantages[2] + 0.5).abs() < 1e-6, "{e:?}");
+        assert!((e.returns[0] - 1.25).abs() < 1e-6);
     }
 
     #[test]
-    fn inputs_carry_the_previous_pull() {
-        let mut x = vec![9.0; 5];
-        write_input(&mut x, Some((1, 1.0)), 2, 4);
-        assert_eq!(x, vec![0.0, 1.0, 0.0, 1.0, 0.5]);
-        write_input(&mut x, None, 0, 4);
-        assert_eq!(x, vec![0.0; 5]);
+    fn inputs_carry_the_state_and_the_previous_step() {
+        // 2 states, 2 actions: [s0, s1, a0, a1, reward, episode start, elapsed].
+        let mut x = vec![9.0; 7];
+        let prev = Previous { action: 1, reward: 1.0, episode_ended: true };
+        write_input(&mut x, (2, 2), 1, Some(prev), 2, 4);
+        assert_eq!(x, vec![0.0, 1.0, 0.0, 1.0, 1.0, 1.0, 0.5]);
+        write_input(&mut x, (2, 2), 0, None, 0, 4);
+        assert_eq!(x, vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     }
 }

@@ -1,20 +1,28 @@
-//! The settings of RL² ([`super::rl2`]), with their defaults and checks.
+//! The settings of RL² ([`super::rl2`]), with their defaults and checks. A task is a random
+//! finite MDP of `states × actions` (each `P(· | s, a)` from a flat Dirichlet, Bernoulli rewards
+//! with means from U(0, 1)) and a trial is `episodes` episodes of `episode_steps` steps of one;
+//! with one state and one-step episodes it is a Bernoulli bandit of `actions` arms pulled
+//! `episodes` times ([`Rl2Config::bandit`], the default).
 
 use serde::{Deserialize, Serialize};
 
 use crate::harness::AlgoConfig;
 
-/// Settings of [`super::rl2::meta_train_bandits`].
+/// Settings of [`super::rl2::meta_train`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Rl2Config {
-    /// Arms K of every bandit.
-    pub arms: usize,
-    /// Pulls per trial (the horizon the policy learns to explore within).
-    pub pulls: usize,
+    /// States of every task (1: a bandit).
+    pub states: usize,
+    /// Actions of every task (a bandit's arms).
+    pub actions: usize,
+    /// Steps per episode (1: a bandit's pulls).
+    pub episode_steps: usize,
+    /// Episodes per trial (a bandit's pulls): the horizon the policy learns to explore within.
+    pub episodes: usize,
     /// Width of the GRU's hidden state.
     pub hidden_size: usize,
-    /// Trials (fresh bandits) per PPO iteration.
+    /// Trials (fresh tasks) per PPO iteration.
     pub trials_per_batch: usize,
     /// PPO iterations.
     pub iterations: usize,
@@ -36,15 +44,24 @@ pub struct Rl2Config {
     pub ent_coef: f64,
     /// Global gradient-norm limit.
     pub max_grad_norm: f64,
-    /// Fresh bandits of the final evaluation.
+    /// Fresh tasks of the final evaluation.
     pub eval_trials: usize,
 }
 
 impl Default for Rl2Config {
     fn default() -> Self {
+        Self::bandit()
+    }
+}
+
+impl Rl2Config {
+    /// 5-armed Bernoulli bandits, 10 pulls a trial (Duan et al. 2016's smallest bandit setting).
+    pub fn bandit() -> Self {
         Self {
-            arms: 5,
-            pulls: 10,
+            states: 1,
+            actions: 5,
+            episode_steps: 1,
+            episodes: 10,
             hidden_size: 64,
             trials_per_batch: 256,
             iterations: 300,
@@ -60,15 +77,47 @@ impl Default for Rl2Config {
             eval_trials: 2000,
         }
     }
+
+    /// Random MDPs of 3 states and 2 actions, 10 episodes of 3 steps a trial.
+    pub fn tabular_mdp() -> Self {
+        Self {
+            states: 3,
+            actions: 2,
+            episode_steps: 3,
+            episodes: 10,
+            trials_per_batch: 128,
+            iterations: 500,
+            eval_trials: 1000,
+            ..Self::bandit()
+        }
+    }
+
+    /// One state and one-step episodes: a bandit.
+    pub fn is_bandit(&self) -> bool {
+        self.states == 1 && self.episode_steps == 1
+    }
+
+    /// Steps of a whole trial.
+    pub fn trial_steps(&self) -> usize {
+        self.episodes * self.episode_steps
+    }
 }
 
 impl AlgoConfig for Rl2Config {
     fn validate(&self) -> std::result::Result<(), String> {
-        if self.arms < 2 {
-            return Err(format!("arms must be at least 2, got {}", self.arms));
+        if self.actions < 2 {
+            return Err(format!("actions must be at least 2, got {}", self.actions));
+        }
+        if self.states.saturating_mul(self.states).saturating_mul(self.actions) > 1 << 24 {
+            return Err(format!(
+                "states² × actions = {}² × {} transition probabilities per task is more than RL²'s tabular tasks hold (2^24)",
+                self.states, self.actions
+            ));
         }
         for (name, v) in [
-            ("pulls", self.pulls),
+            ("states", self.states),
+            ("episode_steps", self.episode_steps),
+            ("episodes", self.episodes),
             ("hidden_size", self.hidden_size),
             ("n_epochs", self.n_epochs),
             ("n_minibatches", self.n_minibatches),

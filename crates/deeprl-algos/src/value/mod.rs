@@ -12,6 +12,7 @@
 pub mod boot_dqn;
 pub mod boot_dqn_config;
 pub mod cem_q;
+pub mod cem_q_config;
 pub mod dqn;
 pub mod dqn_config;
 mod dqn_replay;

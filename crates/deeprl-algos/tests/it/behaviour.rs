@@ -39,6 +39,12 @@ const CASES: &[Case] = &[
     case("naf", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("naf", "PointMaze-v0", 1000, &["learning_starts=400", "exploration_bonus=rnd"]),
     case("cem_q", "Pendulum-v1", 700, &["learning_starts=400"]),
+    case(
+        "cem_q",
+        "PointMaze-v0",
+        700,
+        &["learning_starts=400", "exploration_bonus=rnd", "intrinsic_anneal_steps=1000"],
+    ),
     case("ddpg", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("td3", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("td3", "PointMaze-v0", 1000, &["learning_starts=400", "exploration_bonus=counts", "intrinsic_coef=1"]),

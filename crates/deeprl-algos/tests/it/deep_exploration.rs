@@ -391,14 +391,17 @@ fn sac_with_rnd_covers_more_of_the_point_maze_than_plain_sac_and_writes_its_heat
 }
 
 #[test]
-fn naf_with_rnd_covers_more_of_the_point_maze_than_plain_naf() {
+fn naf_and_cem_q_with_rnd_cover_more_of_the_point_maze_than_without() {
     one_thread();
     let runs = std::env::temp_dir().join(format!("deeprl-naf-maze-coverage-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&runs);
-    // The same bonus through the off-policy core: 577 cells with RND, 371 without, in 10k steps.
-    let (with_rnd, _) = maze_coverage("naf", &[], "rnd", 10_000, &runs);
-    let (without, _) = maze_coverage("naf", &[], "none", 10_000, &runs);
-    eprintln!("NAF on the U maze: {with_rnd} cells with RND, {without} without (of 4096)");
-    assert!(with_rnd as f64 > 1.2 * without as f64, "RND {with_rnd} cells, plain NAF {without}");
+    // The same bonus through the off-policy core, in 10k steps: NAF 577 cells with RND, 371
+    // without; CEM-Q 1023 and 800.
+    for (algo, ratio) in [("naf", 1.2), ("cem_q", 1.15)] {
+        let (with_rnd, _) = maze_coverage(algo, &[], "rnd", 10_000, &runs);
+        let (without, _) = maze_coverage(algo, &[], "none", 10_000, &runs);
+        eprintln!("{algo} on the U maze: {with_rnd} cells with RND, {without} without (of 4096)");
+        assert!(with_rnd as f64 > ratio * without as f64, "{algo}: RND {with_rnd} cells, without {without}");
+    }
     std::fs::remove_dir_all(&runs).unwrap();
 }

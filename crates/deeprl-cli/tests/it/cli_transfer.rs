@@ -188,13 +188,27 @@ fn meta_learners_report_adaptation_curves_and_refuse_bad_settings() {
     let names: Vec<&str> = curves.as_array().unwrap().iter().filter_map(|c| c["strategy"].as_str()).collect();
     assert_eq!(names, ["rl2", "thompson", "ucb", "uniform"]);
     assert_eq!(curves[0]["regret"].as_array().map(Vec::len), Some(10), "one point per pull");
+    let out = deeprl(&[
+        "meta",
+        "mdp",
+        "--iterations",
+        "2",
+        "--set",
+        "trials_per_batch=8",
+        "--set",
+        "eval_trials=4",
+        "--quiet",
+    ]);
+    let shown = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && shown.contains("MDPs of 3 states") && shown.contains("psrl"), "{}", stderr(&out));
     for (args, says) in [
         (vec!["meta", "sinusoid", "--method", "maml2"], "maml, first_order, reptile"),
         (vec!["meta", "sinusoid", "--set", "shots=0"], "shots must be at least 1"),
         (vec!["meta", "sinusoid", "--set", "shot=3"], "shots"),
-        (vec!["meta", "circles"], "the families are: sinusoid, navigation, bandit"),
+        (vec!["meta", "circles"], "the families are: sinusoid, navigation, bandit, mdp"),
         (vec!["meta", "bandit", "--method", "maml"], "the bandit family has one method, rl2"),
-        (vec!["meta", "bandit", "--set", "arms=1"], "arms must be at least 2"),
+        (vec!["meta", "bandit", "--set", "actions=1"], "actions must be at least 2"),
+        (vec!["meta", "mdp", "--set", "arms=3"], "unknown config key `arms`"),
         (vec!["meta", "bandit", "--set", "trials_per_batch=4"], "at least two trials per minibatch"),
         (vec!["meta", "navigation", "--method", "reptile"], "maml, first_order, pretrained"),
         (vec!["meta", "navigation", "--set", "episodes=1"], "episodes must be at least 2"),

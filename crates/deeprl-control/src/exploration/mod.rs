@@ -2,6 +2,8 @@
 //!
 //! - [`bandit`]: the bandit strategies of §17.1 — ε-greedy, UCB (optimism), Thompson
 //!   sampling (posterior sampling) and information-directed sampling — and their regret;
+//! - [`psrl`]: posterior sampling for finite-horizon tabular MDPs (§17.2.5), and random finite
+//!   MDPs solved by backward induction (RL²'s task family and its baseline);
 //! - [`information`]: entropy and mutual-information estimators, and empowerment exactly
 //!   (Blahut–Arimoto) and by its variational bound (§19.1);
 //! - count-based bonuses for RL (§17.2–17.3) are an environment wrapper of `deeprl-core`,
@@ -10,6 +12,7 @@
 
 pub mod bandit;
 pub mod information;
+pub mod psrl;
 mod special;
 
 use thiserror::Error;
@@ -18,6 +21,7 @@ pub use bandit::{BanditAgent, BanditReport, BanditStrategy, RewardModel, arm_mea
 pub use deeprl_core::wrappers::{
     BonusFunction, CountBasedBonus, CountBonus, SimHash, StateKey, VisitCounts, pseudo_count,
 };
+pub use psrl::{FiniteMdp, PsrlAgent};
 pub use special::{beta_entropy, digamma, ln_gamma, normal_entropy};
 
 /// Everything that can go wrong in the exploration methods.

@@ -1,7 +1,7 @@
 //! RL² (Duan et al. 2016; notes §15 item 3a, §19.6.1: RNN-based meta-learning): the fast learner
 //! is a recurrent policy's hidden state, carried across a whole trial of one task; the slow
 //! learner is PPO on the trial's return. A task is a random finite MDP (a Bernoulli bandit in the
-//! one-state, one-step case, [`super::rl2_tasks`]); a trial is several episodes of it, and the GRU
+//! one-state, one-step case, `meta::rl2_tasks`); a trial is several episodes of it, and the GRU
 //! reads `(one-hot state, one-hot previous action, previous reward, episode-start flag, fraction
 //! of the trial elapsed)` without being reset between episodes, so what it has learnt about this
 //! task can live only in `h`. Per iteration, on a batch of fresh tasks:

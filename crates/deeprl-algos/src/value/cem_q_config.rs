@@ -187,7 +187,7 @@ impl AlgoConfig for CemQConfig {
     }
 }
 
-/// The settings of an [`ActionMaximizer`].
+/// The settings of an [`ActionMaximizer`](super::cem_q::ActionMaximizer).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ArgmaxSettings {
     /// Sampling or CEM.

@@ -315,6 +315,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 // with each bonus and without one.
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=counts"]),
+                deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=ex2"]),
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=none"]),
                 deep_sea("dqn", "size=20", 40_000, vec!["intrinsic_anneal_steps=30000"]),
                 deep_sea("soft_q", "size=10", 6_000, vec!["exploration_bonus=rnd"]),
@@ -324,12 +325,14 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("ppo", "size=14", 200_000, vec![]),
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=counts"]),
+                deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=ex2"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("boot_dqn", "size=20", 20_000, vec![]),
                 deep_sea("ppo", "size=20", 400_000, vec![]),
                 train("ppo", "MountainCarSparse-v0", Some(300_000), None, returns(0.9)),
                 sparse_car("exploration_bonus=counts"),
+                sparse_car("exploration_bonus=ex2"),
                 sparse_car("exploration_bonus=none"),
             ]
         }

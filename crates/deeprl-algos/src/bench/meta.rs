@@ -106,7 +106,7 @@ pub struct Rl2BenchRow {
     /// Mean regret of a whole trial on the evaluation tasks, per seed.
     pub regret: Vec<f64>,
     /// Mean regret after the first episode, per seed.
-    pub first_pull: Vec<f64>,
+    pub first_episode: Vec<f64>,
     /// RL²'s meta-training seconds per seed (empty for the baselines).
     pub seconds: Vec<f64>,
 }
@@ -125,14 +125,14 @@ pub fn run_rl2(config: &Rl2Config, seeds: u64, on_seed: &mut dyn FnMut(u64, &Rl2
                     rows.push(Rl2BenchRow {
                         strategy: curve.strategy.clone(),
                         regret: Vec::new(),
-                        first_pull: Vec::new(),
+                        first_episode: Vec::new(),
                         seconds: Vec::new(),
                     });
                     rows.last_mut().expect("just pushed")
                 }
             };
             row.regret.push(curve.final_regret());
-            row.first_pull.push(curve.regret.first().copied().unwrap_or(0.0));
+            row.first_episode.push(curve.regret.first().copied().unwrap_or(0.0));
             if curve.strategy == "rl2" {
                 row.seconds.push(outcome.seconds);
             }
@@ -157,7 +157,7 @@ pub fn rl2_markdown(rows: &[Rl2BenchRow], config: &Rl2Config) -> String {
             "| {} ({} seeds) | {} | {} | {secs} |\n",
             row.strategy,
             row.regret.len(),
-            cell(&row.first_pull),
+            cell(&row.first_episode),
             cell(&row.regret)
         ));
     }

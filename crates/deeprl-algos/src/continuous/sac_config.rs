@@ -64,8 +64,8 @@ pub struct SacConfig {
     /// Layers training leaves as they are (`["actor.0", "critic0"]`: the checkpoint's network
     /// names, a whole network without the index), for fine-tuning a transferred policy.
     pub frozen_layers: Vec<String>,
-    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
-    /// `"counts"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
+    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
+    /// `"counts"` or `"ex2"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,

@@ -1,6 +1,7 @@
 //! Exploration bonuses for deep learners (notes §17.2): random network distillation (Burda et
-//! al., 2019), visit counts of SimHash codes (Tang et al., 2017; §17.2.3), and the intrinsic
-//! return either feeds an on-policy learner.
+//! al., 2019), visit counts of SimHash codes (Tang et al., 2017; §17.2.3), EX2's exemplar
+//! densities (Fu et al., 2017; §17.2.4, [`crate::nets::ex2`]), and the intrinsic return any of
+//! them feeds an on-policy learner.
 //!
 //! **Counts.** `B(N(φ(s')))` with `φ` deeprl-core's `StateKey::for_space` (a SimHash code;
 //! exact counts for discrete observations) and MBIE-EB's `B(N) = 1/√N`, counted on arrival. The hash reads
@@ -37,6 +38,7 @@ use serde::{Deserialize, Serialize};
 use crate::harness::{HarnessError, Result};
 use crate::nets::actor_critic::shuffle;
 use crate::nets::critic;
+use crate::nets::ex2::Ex2;
 
 /// Which exploration bonus a learner adds to its rewards (config key `exploration_bonus`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -49,6 +51,19 @@ pub enum ExplorationBonus {
     Rnd,
     /// SimHash visit counts, `1/√N(φ(s'))`.
     Counts,
+    /// EX2's amortised exemplar model: `−log p̂(s)` from a discriminator ([`crate::nets::ex2`]).
+    Ex2,
+}
+
+impl ExplorationBonus {
+    /// The metric key of the bonus model's own training loss (`None` for counts or no bonus).
+    pub fn model_loss_key(self) -> Option<&'static str> {
+        match self {
+            Self::Rnd => Some("train/rnd_loss"),
+            Self::Ex2 => Some("train/ex2_loss"),
+            Self::None | Self::Counts => None,
+        }
+    }
 }
 
 /// The bonus keys of a learner's config (a view, checked in one place).
@@ -249,11 +264,13 @@ impl Rnd {
 /// A checkpointed part and its name.
 type Named<'a, T> = (&'static str, &'a T);
 
-/// Where the bonuses come from: RND's prediction error or SimHash visit counts (the on-policy
+/// Where the bonuses come from: RND's prediction error, SimHash visit counts or EX2's
+/// discriminator (the on-policy
 /// [`IntrinsicCritic`] and the replay learners' `ReplayBonus` share it).
 pub(crate) enum Novelty {
     Rnd(Box<Rnd>),
     Counts(CountBasedBonus),
+    Ex2(Box<Ex2>),
 }
 
 impl Novelty {
@@ -272,6 +289,9 @@ impl Novelty {
                 let key = StateKey::for_space(obs_space, s.count_bits, rand::RngExt::random(rng))?;
                 Self::Counts(CountBasedBonus::new(key, BonusFunction::MbieEb, 1.0)?)
             }
+            ExplorationBonus::Ex2 => {
+                Self::Ex2(Box::new(Ex2::new(obs_space.flat_dim(), (s.hidden, s.learning_rate), max_batch, rng)?))
+            }
         }))
     }
 
@@ -279,6 +299,7 @@ impl Novelty {
     pub(crate) fn save_snapshot(&self, out: &mut SnapshotWriter) -> Result<()> {
         match self {
             Self::Rnd(rnd) => rnd.save_stats(out),
+            Self::Ex2(ex2) => ex2.save_stats(out),
             Self::Counts(counts) => out.str(
                 &serde_json::to_string(counts.counts())
                     .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
@@ -291,6 +312,7 @@ impl Novelty {
     pub(crate) fn load_snapshot(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         match self {
             Self::Rnd(rnd) => rnd.load_stats(input),
+            Self::Ex2(ex2) => ex2.load_stats(input),
             Self::Counts(counts) => {
                 let text = input.string()?;
                 let saved: VisitCounts = serde_json::from_str(&text)
@@ -329,7 +351,8 @@ pub struct IntrinsicCritic {
 pub struct IntrinsicStats {
     /// Mean normalised bonus.
     pub reward: f64,
-    /// Mean distillation loss over the fit.
+    /// Mean loss of the bonus model over the fit: RND's distillation or EX2's discriminator
+    /// cross-entropy (0 for counts).
     pub rnd_loss: f64,
     /// Mean squared error of `V_I` over the fit.
     pub value_loss: f64,
@@ -390,6 +413,10 @@ impl IntrinsicCritic {
                 rnd.observe(&self.next_obs);
                 rnd.bonus(&self.next_obs, &mut self.rewards)?;
             }
+            Novelty::Ex2(ex2) => {
+                ex2.observe(&self.next_obs);
+                ex2.bonus(&self.next_obs, &mut self.rewards)?;
+            }
             // Counted on arrival, in time order (notes §17.2.3).
             Novelty::Counts(counts) => {
                 for (r, s) in self.rewards.iter_mut().zip(self.next_obs.chunks_exact(d)) {
@@ -443,8 +470,10 @@ impl IntrinsicCritic {
                 for (j, &i) in chunk.iter().enumerate() {
                     self.mb_obs[j * d..(j + 1) * d].copy_from_slice(&self.next_obs[i * d..(i + 1) * d]);
                 }
-                if let Novelty::Rnd(rnd) = &mut self.novelty {
-                    rnd_sum += rnd.train(&self.mb_obs[..m * d])?;
+                match &mut self.novelty {
+                    Novelty::Rnd(rnd) => rnd_sum += rnd.train(&self.mb_obs[..m * d])?,
+                    Novelty::Ex2(ex2) => rnd_sum += ex2.train(&self.mb_obs[..m * d])?,
+                    Novelty::Counts(_) => {}
                 }
                 v_sum += loss;
                 batches += 1;
@@ -458,10 +487,18 @@ impl IntrinsicCritic {
     /// The networks and Adam optimisers to checkpoint, by name.
     fn parts(&self) -> (Vec<Named<'_, FastMlp>>, Vec<Named<'_, fast::Adam>>) {
         let (mut nets, mut adams) = (vec![("rnd.value", &self.value)], vec![("rnd.value_adam", &self.adam)]);
-        if let Novelty::Rnd(rnd) = &self.novelty {
-            let (target, predictor, adam) = rnd.parts();
-            nets.extend([("rnd.target", target), ("rnd.predictor", predictor)]);
-            adams.push(("rnd.predictor_adam", adam));
+        match &self.novelty {
+            Novelty::Rnd(rnd) => {
+                let (target, predictor, adam) = rnd.parts();
+                nets.extend([("rnd.target", target), ("rnd.predictor", predictor)]);
+                adams.push(("rnd.predictor_adam", adam));
+            }
+            Novelty::Ex2(ex2) => {
+                let (discriminator, adam) = ex2.parts();
+                nets.push(("ex2.discriminator", discriminator));
+                adams.push(("ex2.discriminator_adam", adam));
+            }
+            Novelty::Counts(_) => {}
         }
         (nets, adams)
     }
@@ -494,11 +531,20 @@ impl IntrinsicCritic {
         self.value.load_from_store(store, "rnd.value").map_err(nn)?;
         let (m, v) = (read("rnd.value_adam.m".into())?, read("rnd.value_adam.v".into())?);
         self.adam.restore(&m, &v, adam_steps).map_err(nn)?;
-        if let Novelty::Rnd(rnd) = &mut self.novelty {
-            rnd.target.load_from_store(store, "rnd.target").map_err(nn)?;
-            rnd.predictor.load_from_store(store, "rnd.predictor").map_err(nn)?;
-            let (m, v) = (read("rnd.predictor_adam.m".into())?, read("rnd.predictor_adam.v".into())?);
-            rnd.adam.restore(&m, &v, adam_steps).map_err(nn)?;
+        match &mut self.novelty {
+            Novelty::Rnd(rnd) => {
+                rnd.target.load_from_store(store, "rnd.target").map_err(nn)?;
+                rnd.predictor.load_from_store(store, "rnd.predictor").map_err(nn)?;
+                let (m, v) = (read("rnd.predictor_adam.m".into())?, read("rnd.predictor_adam.v".into())?);
+                rnd.adam.restore(&m, &v, adam_steps).map_err(nn)?;
+            }
+            Novelty::Ex2(ex2) => {
+                let (discriminator, adam) = ex2.parts_mut();
+                discriminator.load_from_store(store, "ex2.discriminator").map_err(nn)?;
+                let (m, v) = (read("ex2.discriminator_adam.m".into())?, read("ex2.discriminator_adam.v".into())?);
+                adam.restore(&m, &v, adam_steps).map_err(nn)?;
+            }
+            Novelty::Counts(_) => {}
         }
         Ok(())
     }

@@ -28,6 +28,7 @@ pub mod actor_critic_loss;
 pub mod bonus;
 pub mod critic;
 pub mod ensemble;
+pub mod ex2;
 pub mod natural_gradient;
 pub mod policy;
 pub mod ppo_update;

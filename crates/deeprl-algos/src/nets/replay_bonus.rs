@@ -10,6 +10,9 @@
 //!   the square root of a running mean of their squares (decay 0.99 per minibatch), which keeps
 //!   the bonus of a novel state large next to familiar ones without the all-time scale that
 //!   starved PPO (see [`crate::nets::bonus`]).
+//! - **EX2**: `exp(logit D(s', s') / 2)` of the exemplar discriminator
+//!   ([`Ex2`](crate::nets::ex2::Ex2)), which takes one step on each minibatch's successors; scaled
+//!   like RND's errors.
 //!
 //! The bonus is episodic here (cut by the transition's own `terminated` flag, as the reward
 //! is): a replay learner has one critic, and the sum goes into it.
@@ -40,8 +43,9 @@ pub fn anneal_weight(step: u64, anneal_steps: u64) -> f32 {
 pub struct BonusSums {
     /// Sum of the mean bonus added to the rewards (after `c_I`): `train/intrinsic_reward`.
     pub reward: f64,
-    /// Sum of RND's distillation losses (RND only): `train/rnd_loss`.
-    pub rnd_loss: Option<f64>,
+    /// The bonus model's metric key and the sum of its training losses: RND's distillation
+    /// (`train/rnd_loss`) or EX2's cross-entropy (`train/ex2_loss`); none for counts.
+    pub rnd_loss: Option<(&'static str, f64)>,
     /// Minibatches summed.
     pub batches: u64,
 }
@@ -83,6 +87,7 @@ impl ReplayBonus {
                 counts.visit(key);
             }
             Novelty::Rnd(rnd) => rnd.observe(next_obs),
+            Novelty::Ex2(ex2) => ex2.observe(next_obs),
         }
         Ok(())
     }
@@ -112,18 +117,13 @@ impl ReplayBonus {
             }
             Novelty::Rnd(rnd) => {
                 rnd.bonus(next_obs, b)?;
-                let batch_sq = b.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / rows as f64;
-                // The first minibatch sets the scale; later ones move it by 1 − decay.
-                self.scale_sq = if self.scale_sq > 0.0 {
-                    SCALE_DECAY * self.scale_sq + (1.0 - SCALE_DECAY) * batch_sq
-                } else {
-                    batch_sq
-                };
-                let scale = self.scale_sq.sqrt().max(1e-8) as f32;
-                for x in b.iter_mut() {
-                    *x /= scale;
-                }
+                Self::rescale(&mut self.scale_sq, b);
                 rnd_loss = rnd.train(next_obs)?;
+            }
+            Novelty::Ex2(ex2) => {
+                ex2.bonus(next_obs, b)?;
+                Self::rescale(&mut self.scale_sq, b);
+                rnd_loss = ex2.train(next_obs)?;
             }
         }
         let mut sum = 0.0f64;
@@ -138,11 +138,27 @@ impl ReplayBonus {
         Ok(())
     }
 
+    /// Divides a minibatch's raw bonuses by the root of the running mean of their squares (the
+    /// first minibatch sets it; later ones move it by 1 − decay).
+    fn rescale(scale_sq: &mut f64, b: &mut [f32]) {
+        let batch_sq = b.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / b.len().max(1) as f64;
+        *scale_sq = if *scale_sq > 0.0 { SCALE_DECAY * *scale_sq + (1.0 - SCALE_DECAY) * batch_sq } else { batch_sq };
+        let scale = scale_sq.sqrt().max(1e-8) as f32;
+        for x in b.iter_mut() {
+            *x /= scale;
+        }
+    }
+
     /// The sums since the last call and the number of minibatches they cover (see
     /// [`BonusSums`]).
     pub fn take_stats(&mut self) -> BonusSums {
         let (reward, rnd_loss, batches) = std::mem::take(&mut self.pending);
-        BonusSums { reward, rnd_loss: matches!(self.source, Novelty::Rnd(_)).then_some(rnd_loss), batches }
+        let key = match self.source {
+            Novelty::Rnd(_) => Some("train/rnd_loss"),
+            Novelty::Ex2(_) => Some("train/ex2_loss"),
+            Novelty::Counts(_) => None,
+        };
+        BonusSums { reward, rnd_loss: key.map(|key| (key, rnd_loss)), batches }
     }
 
     /// Adds RND's networks and its predictor's Adam moments to `w` as `bonus.*` (counts have
@@ -153,17 +169,29 @@ impl ReplayBonus {
                 let (target, predictor, adam) = rnd.parts();
                 w.net("bonus.target", target)?.net("bonus.predictor", predictor)?.adam("bonus.predictor", adam)
             }
+            Novelty::Ex2(ex2) => {
+                let (discriminator, adam) = ex2.parts();
+                w.net("bonus.discriminator", discriminator)?.adam("bonus.discriminator", adam)
+            }
             Novelty::Counts(_) => Ok(w),
         }
     }
 
     /// Restores what [`weights`](Self::weights) saved, with `adam_steps` predictor steps.
     pub fn load_weights(&mut self, w: &WeightSet, adam_steps: u64) -> Result<()> {
-        if let Novelty::Rnd(rnd) = &mut self.source {
-            let (target, predictor, adam) = rnd.parts_mut();
-            w.load_net("bonus.target", target)?;
-            w.load_net("bonus.predictor", predictor)?;
-            w.load_adam("bonus.predictor", adam, adam_steps)?;
+        match &mut self.source {
+            Novelty::Rnd(rnd) => {
+                let (target, predictor, adam) = rnd.parts_mut();
+                w.load_net("bonus.target", target)?;
+                w.load_net("bonus.predictor", predictor)?;
+                w.load_adam("bonus.predictor", adam, adam_steps)?;
+            }
+            Novelty::Ex2(ex2) => {
+                let (discriminator, adam) = ex2.parts_mut();
+                w.load_net("bonus.discriminator", discriminator)?;
+                w.load_adam("bonus.discriminator", adam, adam_steps)?;
+            }
+            Novelty::Counts(_) => {}
         }
         Ok(())
     }
@@ -172,6 +200,7 @@ impl ReplayBonus {
     pub fn adam_steps(&self) -> u64 {
         match &self.source {
             Novelty::Rnd(rnd) => rnd.parts().2.steps(),
+            Novelty::Ex2(ex2) => ex2.parts().1.steps(),
             Novelty::Counts(_) => 0,
         }
     }

@@ -482,8 +482,8 @@ pub(crate) fn learn<A: OffPolicyAgent>(agent: &mut A, total_steps: u64, ctx: &mu
             core.losses = losses;
             if let Some(sums) = core.bonus.as_mut().map(ReplayBonus::take_stats).filter(|s| s.batches > 0) {
                 core.losses.add_sum("train/intrinsic_reward", sums.reward, sums.batches);
-                if let Some(loss) = sums.rnd_loss {
-                    core.losses.add_sum("train/rnd_loss", loss, sums.batches);
+                if let Some((key, loss)) = sums.rnd_loss {
+                    core.losses.add_sum(key, loss, sums.batches);
                 }
             }
             core.update_seconds += started.elapsed().as_secs_f64();

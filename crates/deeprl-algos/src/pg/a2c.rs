@@ -32,7 +32,7 @@ use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint,
 };
-use crate::nets::bonus::{ExplorationBonus, IntrinsicCritic, IntrinsicStats};
+use crate::nets::bonus::{IntrinsicCritic, IntrinsicStats};
 
 pub use crate::pg::a2c_config::{A2cAdvantage, A2cConfig, A2cOptimizer};
 
@@ -228,7 +228,7 @@ impl A2c {
         if let Some(intrinsic) = &mut self.intrinsic {
             let (epochs, stats) = (c.intrinsic_epochs, &mut self.intrinsic_stats);
             intrinsic.fit(&self.buffer.obs, epochs, &mut self.intrinsic_rng, stats)?;
-            check_finite("the RND loss", stats.rnd_loss, self.step)?;
+            check_finite("the bonus model's loss", stats.rnd_loss, self.step)?;
             check_finite("the intrinsic value loss", stats.value_loss, self.step)?;
         }
         Ok((stats.policy_loss, stats.value_loss, stats.entropy, norm))
@@ -346,10 +346,10 @@ impl Agent for A2c {
                 let s = self.intrinsic_stats;
                 for (key, value) in [
                     ("train/intrinsic_reward", s.reward),
-                    (
-                        "train/rnd_loss",
-                        if self.config.exploration_bonus == ExplorationBonus::Rnd { s.rnd_loss } else { f64::NAN },
-                    ),
+                    match self.config.exploration_bonus.model_loss_key() {
+                        Some(key) => (key, s.rnd_loss),
+                        None => ("train/rnd_loss", f64::NAN),
+                    },
                     ("train/intrinsic_value_loss", s.value_loss),
                 ] {
                     if bonus && value.is_finite() {

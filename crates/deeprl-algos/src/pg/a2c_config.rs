@@ -88,8 +88,8 @@ pub struct A2cConfig {
     /// Layers that training leaves as they are (`["pi.0", "vf.0"]`, or a whole network `"pi"`):
     /// fine-tuning only the rest of a transferred policy (`--init-from`, notes §15.1).
     pub frozen_layers: Vec<String>,
-    /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"` or
-    /// `"counts"` (SimHash visit counts); see [`crate::nets::bonus::IntrinsicCritic`].
+    /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"`,
+    /// `"counts"` or `"ex2"` (SimHash visit counts); see [`crate::nets::bonus::IntrinsicCritic`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per rollout).
     pub intrinsic_coef: f64,

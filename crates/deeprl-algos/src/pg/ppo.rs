@@ -508,7 +508,10 @@ impl Agent for Ppo {
                 intrinsic.fit(&self.buffer.obs, epochs, &mut self.intrinsic_rng, &mut intrinsic_stats)?;
                 for (key, value) in [
                     ("train/intrinsic_reward", intrinsic_stats.reward),
-                    ("train/rnd_loss", intrinsic_stats.rnd_loss),
+                    (
+                        self.config.exploration_bonus.model_loss_key().unwrap_or("train/rnd_loss"),
+                        intrinsic_stats.rnd_loss,
+                    ),
                     ("train/intrinsic_value_loss", intrinsic_stats.value_loss),
                 ] {
                     check_finite(key, value, self.step)?;

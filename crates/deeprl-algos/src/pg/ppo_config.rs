@@ -107,8 +107,8 @@ pub struct PpoConfig {
     pub bc_coef_decay: f64,
     /// Demonstration minibatch size for pre-training and the imitation loss (0: `batch_size`).
     pub bc_batch_size: usize,
-    /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"` or
-    /// `"counts"` (SimHash visit counts).
+    /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"`,
+    /// `"counts"` or `"ex2"` (SimHash visit counts).
     pub exploration_bonus: ExplorationBonus,
     /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per rollout).
     pub intrinsic_coef: f64,

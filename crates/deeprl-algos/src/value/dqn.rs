@@ -37,7 +37,6 @@ use crate::common::checkpoint::{RngState, WeightSet};
 pub use crate::common::schedule::linear_schedule;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
-use crate::nets::bonus::ExplorationBonus;
 use crate::nets::q_loss::td_target_rows;
 pub use crate::nets::q_loss::{QLoss, greedy_next_values, huber, huber_grad, q_loss_and_gradient, td_targets};
 use crate::nets::qnet::{EncoderKind, FlushSubnormals, QNetSpec, QNetwork, argmax};
@@ -641,7 +640,7 @@ impl Agent for Dqn {
                 let trained = self.train_phase(steps, &mut stats);
                 if let Some(sums) = self.bonus.as_mut().map(ReplayBonus::take_stats) {
                     stats.bonus.0 += sums.reward;
-                    stats.bonus.1 += sums.rnd_loss.unwrap_or(0.0);
+                    stats.bonus.1 += sums.rnd_loss.map_or(0.0, |(_, loss)| loss);
                     stats.bonus.2 += sums.batches;
                 }
                 self.stats = stats;
@@ -660,8 +659,8 @@ impl Agent for Dqn {
                     let (reward, rnd_loss, batches) = stats.bonus;
                     if batches > 0 {
                         ctx.log(self.step, "train/intrinsic_reward", reward / batches as f64)?;
-                        if self.config.exploration_bonus == ExplorationBonus::Rnd {
-                            ctx.log(self.step, "train/rnd_loss", rnd_loss / batches as f64)?;
+                        if let Some(key) = self.config.exploration_bonus.model_loss_key() {
+                            ctx.log(self.step, key, rnd_loss / batches as f64)?;
                         }
                     }
                 }

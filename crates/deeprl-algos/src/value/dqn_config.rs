@@ -107,8 +107,8 @@ pub struct DqnConfig {
     /// checkpoint's part names, a whole part without the index), for fine-tuning a transferred
     /// Q-network (`--init-from`).
     pub frozen_layers: Vec<String>,
-    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
-    /// `"counts"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
+    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
+    /// `"counts"` or `"ex2"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,

@@ -478,8 +478,8 @@ impl Agent for SoftQ {
                     }
                     if let Some(sums) = self.bonus.as_mut().map(ReplayBonus::take_stats).filter(|s| s.batches > 0) {
                         losses.add_sum("train/intrinsic_reward", sums.reward, sums.batches);
-                        if let Some(loss) = sums.rnd_loss {
-                            losses.add_sum("train/rnd_loss", loss, sums.batches);
+                        if let Some((key, loss)) = sums.rnd_loss {
+                            losses.add_sum(key, loss, sums.batches);
                         }
                     }
                     losses.add("train/alpha", f64::from(alpha));

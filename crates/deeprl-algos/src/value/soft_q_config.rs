@@ -53,8 +53,8 @@ pub struct SoftQConfig {
     pub hidden_sizes: Vec<usize>,
     /// Hidden activation of the Q-network.
     pub activation: Activation,
-    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"` or
-    /// `"counts"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
+    /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
+    /// `"counts"` or `"ex2"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,

@@ -391,17 +391,18 @@ fn sac_with_rnd_covers_more_of_the_point_maze_than_plain_sac_and_writes_its_heat
 }
 
 #[test]
-fn naf_and_cem_q_with_rnd_cover_more_of_the_point_maze_than_without() {
+fn naf_and_cem_q_with_rnd_or_ex2_cover_more_of_the_point_maze_than_without() {
     one_thread();
     let runs = std::env::temp_dir().join(format!("deeprl-naf-maze-coverage-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&runs);
-    // The same bonus through the off-policy core, in 10k steps: NAF 577 cells with RND, 371
-    // without; CEM-Q 1023 and 800.
-    for (algo, ratio) in [("naf", 1.2), ("cem_q", 1.15)] {
-        let (with_rnd, _) = maze_coverage(algo, &[], "rnd", 10_000, &runs);
-        let (without, _) = maze_coverage(algo, &[], "none", 10_000, &runs);
-        eprintln!("{algo} on the U maze: {with_rnd} cells with RND, {without} without (of 4096)");
-        assert!(with_rnd as f64 > ratio * without as f64, "{algo}: RND {with_rnd} cells, without {without}");
+    // The replay bonuses through the off-policy core, in 10k steps: NAF 577 cells with RND, 643
+    // with EX2's exemplar model, 371 without; CEM-Q 1023 with RND, 800 without.
+    let (naf_without, _) = maze_coverage("naf", &[], "none", 10_000, &runs);
+    for (algo, bonus, ratio) in [("naf", "rnd", 1.2), ("naf", "ex2", 1.3), ("cem_q", "rnd", 1.15)] {
+        let (with_bonus, _) = maze_coverage(algo, &[], bonus, 10_000, &runs);
+        let without = if algo == "naf" { naf_without } else { maze_coverage(algo, &[], "none", 10_000, &runs).0 };
+        eprintln!("{algo} on the U maze: {with_bonus} cells with {bonus}, {without} without (of 4096)");
+        assert!(with_bonus as f64 > ratio * without as f64, "{algo}: {bonus} {with_bonus} cells, without {without}");
     }
     std::fs::remove_dir_all(&runs).unwrap();
 }

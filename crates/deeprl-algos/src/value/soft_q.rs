@@ -125,6 +125,8 @@ pub struct SoftQ {
     q: FastMlp,
     q_target: FastMlp,
     adam: fast::Adam,
+    /// The parameter ranges `frozen_layers` names; their gradients are zeroed before each step.
+    frozen: critic::FrozenLayers,
     train_ws: Workspace,
     target_ws: Workspace,
     act_ws: Workspace,
@@ -184,6 +186,7 @@ impl SoftQ {
             .activation(config.activation)
             .output_activation(Activation::Identity);
         let q = critic::build_net(&net_config, "Q", &mut init_rng)?;
+        let frozen = critic::FrozenLayers::new(&config.frozen_layers, &[("q", &q)])?;
         let adam = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
         let adam = fast::Adam::new(q.num_params(), adam)
             .map_err(|e| HarnessError::algorithm("creating the Q-network optimiser", e))?;
@@ -213,6 +216,7 @@ impl SoftQ {
             q_target: q.clone(),
             q,
             adam,
+            frozen,
             explore_rng: seeds.rng("exploration"),
             update_rng: seeds.rng("replay"),
             next_reset_seed: Some(seeds.env_seed(0)),
@@ -351,6 +355,7 @@ impl SoftQ {
             q,
             q_target,
             adam,
+            frozen,
             train_ws,
             target_ws,
             update_rng,
@@ -390,6 +395,7 @@ impl SoftQ {
         );
         crate::harness::error::check_finite("soft Q loss", loss, *step)?;
         critic::backward(q, train_ws, &s.grad_q, &mut s.grads, "Q")?;
+        frozen.zero(0, &mut s.grads);
         if config.max_grad_norm > 0.0 {
             fast::clip_grad_norm(&mut s.grads, config.max_grad_norm)
                 .map_err(|e| HarnessError::algorithm("clipping the Q gradient", e))?;

@@ -53,8 +53,11 @@ pub struct SoftQConfig {
     pub hidden_sizes: Vec<usize>,
     /// Hidden activation of the Q-network.
     pub activation: Activation,
+    /// Layers training leaves as they are (`["q.0"]`, or the whole network `["q"]`), for
+    /// fine-tuning a transferred Q-network (`--init-from`, notes §15.1).
+    pub frozen_layers: Vec<String>,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` or `"ex2"` (SimHash visit counts); see [`crate::nets::replay_bonus`].
+    /// `"counts"` (SimHash visit counts) or `"ex2"` (EX2's exemplar model); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,
@@ -93,6 +96,7 @@ impl Default for SoftQConfig {
             huber_delta: 1.0,
             hidden_sizes: vec![64, 64],
             activation: Activation::Relu,
+            frozen_layers: Vec::new(),
             exploration_bonus: ExplorationBonus::None,
             intrinsic_coef: 0.1,
             intrinsic_anneal_steps: 0,

@@ -357,7 +357,7 @@ fn sac_and_td3_fine_tune_with_frozen_layers() {
 }
 
 #[test]
-fn dqn_fine_tunes_with_a_frozen_first_layer() {
+fn dqn_and_soft_q_fine_tune_with_a_frozen_first_layer() {
     // CartPole's preset trains every 256 steps; 1,500 steps with 500 random ones take a few
     // phases. The frozen layer and its target copy keep the source's values bit for bit.
     let sets = ["learning_starts=500", "hidden_sizes=[32, 32]"];
@@ -366,6 +366,12 @@ fn dqn_fine_tunes_with_a_frozen_first_layer() {
     assert!(!same("q.mlp.1.weight") && !same("q.mlp.2.bias"), "the other layers train");
     let out = deeprl(&["train", "dqn", "--env", "CartPole-v1", "--set", r#"frozen_layers=["mlp.5"]"#, "--quiet"]);
     assert!(!out.status.success() && stderr(&out).contains("the layers: mlp.0, mlp.1, mlp.2"), "{}", stderr(&out));
+    // Soft Q-learning's one network, `q`, the same way.
+    let same = fine_tune_with_frozen_layers("soft_q", "CartPole-v1", "1500", &sets, r#"["q.0"]"#);
+    assert!(same("q.0.weight") && same("q.0.bias") && same("q_target.0.weight"), "soft Q's frozen layer moved");
+    assert!(!same("q.1.weight") && !same("q.2.bias"), "soft Q's other layers train");
+    let out = deeprl(&["train", "soft_q", "--env", "CartPole-v1", "--set", r#"frozen_layers=["q.7"]"#, "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("the layers: q.0, q.1, q.2"), "{}", stderr(&out));
 }
 
 #[test]

@@ -115,18 +115,46 @@ struct FlatOptimizer {
     params: ParamStore,
     adam: Adam,
     flat: Vec<f32>,
+    /// Ranges of the flat vector whose gradients are zeroed (`frozen_layers`).
+    frozen: Vec<(usize, usize)>,
 }
 
 impl FlatOptimizer {
     fn new(params: ParamStore, lr: f64) -> Result<Self> {
         let n = params.num_scalars();
         let adam = nn("building Adam", Adam::with_lr(n, lr))?;
-        Ok(Self { params, adam, flat: vec![0.0; n] })
+        Ok(Self { params, adam, flat: vec![0.0; n], frozen: Vec::new() })
+    }
+
+    /// Freezes the parameters of the layers `names` (`pi.K` or the whole `pi`) that belong to
+    /// this store; returns the names it did not hold.
+    fn freeze<'n>(&mut self, names: &'n [String]) -> Vec<&'n String> {
+        let mut left = Vec::new();
+        for name in names {
+            let mut offset = 0;
+            let mut found = false;
+            for (var_name, var) in self.params.iter() {
+                let len = var.elem_count();
+                let layer = var_name.rsplit_once('.').map_or(var_name, |(layer, _)| layer);
+                if var_name == name.as_str() || layer == name.as_str() || var_name.starts_with(&format!("{name}.")) {
+                    self.frozen.push((offset, offset + len));
+                    found = true;
+                }
+                offset += len;
+            }
+            if !found {
+                left.push(name);
+            }
+        }
+        left
     }
 
     /// Clips (if `max_norm > 0`) and applies the gradients in `grads`; returns the norm before clipping.
     fn step(&mut self, grads: &GradStore, max_norm: f64) -> Result<f64> {
         let mut g: Vec<f32> = to_host("flattening gradients", flatten_grads(grads, &self.params))?;
+        for &(start, end) in &self.frozen {
+            g[start..end].fill(0.0);
+        }
         let norm = if max_norm > 0.0 {
             nn("clipping gradients", fast::clip_grad_norm(&mut g, max_norm))?
         } else {
@@ -146,6 +174,7 @@ impl FlatOptimizer {
 /// into the parameter store after each fit.
 struct ValueFit {
     net: fast::FastMlp,
+    frozen: crate::nets::critic::FrozenLayers,
     adam: Adam,
     grads: Vec<f32>,
     grad_out: Vec<f32>,
@@ -157,7 +186,8 @@ impl ValueFit {
         let net = value.to_fast()?;
         let n = net.num_params();
         let adam = nn("building Adam", Adam::with_lr(n, lr))?;
-        Ok(Self { net, adam, grads: vec![0.0; n], grad_out: Vec::new(), workspace: None })
+        let frozen = crate::nets::critic::FrozenLayers::default();
+        Ok(Self { net, frozen, adam, grads: vec![0.0; n], grad_out: Vec::new(), workspace: None })
     }
 
     /// `steps` full-batch Adam steps on mean((V(s) − target)²); returns the loss before the last step.
@@ -180,6 +210,7 @@ impl ValueFit {
             loss /= b as f64;
             crate::harness::check_finite("value loss", loss, at_step)?;
             nn("value backward pass", self.net.backward(ws, &self.grad_out, &mut self.grads, None))?;
+            self.frozen.zero(0, &mut self.grads);
             if max_norm > 0.0 {
                 nn("clipping gradients", fast::clip_grad_norm(&mut self.grads, max_norm))?;
             }
@@ -257,11 +288,31 @@ impl Reinforce {
             )?),
             _ => None,
         };
-        let policy_opt = FlatOptimizer::new(store.subset("pi."), config.learning_rate)?;
-        let value_opt = match &value {
+        let mut policy_opt = FlatOptimizer::new(store.subset("pi."), config.learning_rate)?;
+        let mut value_opt = match &value {
             Some(v) => Some(ValueFit::new(v, config.value_learning_rate)?),
             None => None,
         };
+        // Notes §15.1: fine-tune only the unfrozen layers of a transferred policy.
+        let value_names: Vec<String> = policy_opt.freeze(&config.frozen_layers).into_iter().cloned().collect();
+        if !value_names.is_empty() {
+            let Some(opt) = &mut value_opt else {
+                let layers: Vec<String> = policy_opt.params.names();
+                return Err(HarnessError::Config(format!(
+                    "frozen_layers: no layer `{}` (the policy's parameters: {}; no value network without a baseline)",
+                    value_names[0],
+                    layers.join(", ")
+                )));
+            };
+            opt.frozen =
+                crate::nets::critic::FrozenLayers::new(&value_names, &[("vf", &opt.net)]).map_err(|e| match e {
+                    HarnessError::Config(m) => HarnessError::Config(format!(
+                        "{m}; or a policy parameter: {}",
+                        policy_opt.params.names().join(", ")
+                    )),
+                    other => other,
+                })?;
+        }
         Ok(Self {
             traces: (0..config.num_envs).map(|_| EnvTrace::default()).collect(),
             config,

@@ -45,6 +45,9 @@ pub struct ReinforceConfig {
     pub value_steps: usize,
     /// Hidden layer widths of the policy and value networks.
     pub hidden_sizes: Vec<usize>,
+    /// Layers training leaves as they are (`["pi.0"]`, `["vf"]`: the checkpoint's names, a whole
+    /// network without the index), for fine-tuning a transferred policy (`--init-from`, §15.1).
+    pub frozen_layers: Vec<String>,
     /// Hidden activation (`tanh`, `relu`, `elu`).
     pub activation: Activation,
     /// Global gradient-norm clip (0 disables).
@@ -74,6 +77,7 @@ impl Default for ReinforceConfig {
             value_learning_rate: 0.005,
             value_steps: 10,
             hidden_sizes: vec![64, 64],
+            frozen_layers: Vec::new(),
             activation: Activation::Tanh,
             max_grad_norm: 0.0,
             entropy_coef: 0.0,

@@ -375,7 +375,7 @@ fn dqn_and_soft_q_fine_tune_with_a_frozen_first_layer() {
 }
 
 #[test]
-fn trpo_fine_tunes_with_frozen_layers_in_its_natural_gradient_step() {
+fn trpo_and_reinforce_fine_tune_with_frozen_layers() {
     // The step is solved over the unfrozen policy parameters only (gradient and Fisher-vector
     // products projected), and the value network's frozen layers take no Adam step.
     let same = fine_tune_with_frozen_layers("trpo", "CartPole-v1", "2048", &["n_steps=512"], r#"["pi.0", "vf.1"]"#);
@@ -383,4 +383,10 @@ fn trpo_fine_tunes_with_frozen_layers_in_its_natural_gradient_step() {
     assert!(!same("pi.1.weight") && !same("vf.0.weight"), "the other layers train");
     let out = deeprl(&["train", "trpo", "--env", "CartPole-v1", "--set", r#"frozen_layers=["pi.4"]"#, "--quiet"]);
     assert!(!out.status.success() && stderr(&out).contains("the layers: pi.0"), "{}", stderr(&out));
+    // REINFORCE: its flat Adam skips the frozen policy parameters, its value fit the frozen layers.
+    let same = fine_tune_with_frozen_layers("reinforce", "CartPole-v1", "3000", &[], r#"["pi.0", "vf.2"]"#);
+    assert!(same("pi.0.weight") && same("pi.0.bias") && same("vf.2.weight"), "REINFORCE's frozen layers moved");
+    assert!(!same("pi.1.weight") && !same("vf.0.weight"), "REINFORCE's other layers train");
+    let out = deeprl(&["train", "reinforce", "--env", "CartPole-v1", "--set", r#"frozen_layers=["pi.7"]"#, "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("a policy parameter: pi.0.bias"), "{}", stderr(&out));
 }

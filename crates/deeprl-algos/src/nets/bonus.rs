@@ -137,9 +137,6 @@ impl<'a> BonusSettings<'a> {
     }
 }
 
-/// Bound of the whitened RND inputs (the paper's).
-const OBS_CLIP: f32 = 5.0;
-
 /// Random network distillation: the novelty bonus of states (see the module docs).
 pub struct Rnd {
     target: FastMlp,
@@ -182,13 +179,7 @@ impl Rnd {
     }
 
     fn whiten(&mut self, obs: &[f32]) -> usize {
-        let rows = obs.len() / self.obs_stats.dim();
-        let w = &mut self.whitened[..obs.len()];
-        w.copy_from_slice(obs);
-        for row in w.chunks_exact_mut(self.obs_stats.dim()) {
-            self.obs_stats.normalize(row, 1e-8, Some(OBS_CLIP));
-        }
-        rows
+        critic::whiten_rows(&self.obs_stats, obs, &mut self.whitened)
     }
 
     /// Raw bonuses `‖ĝ(s) − g(s)‖² / d` of the states in `obs`, into `out` (one per row).

@@ -10,6 +10,7 @@
 
 use deeprl_core::Space;
 use deeprl_core::seeding::DeepRng;
+use deeprl_core::wrappers::RunningMeanStd;
 use deeprl_nn::fast::gemm::{Mat, matmul};
 use deeprl_nn::fast::{self, FastMlp, Workspace};
 use deeprl_nn::{Activation, MlpConfig};
@@ -96,6 +97,20 @@ pub fn write_critic_input(obs: &[f32], actions: &[f32], obs_dim: usize, act_dim:
         row[..obs_dim].copy_from_slice(o);
         row[obs_dim..].copy_from_slice(a);
     }
+}
+
+/// Bound of the whitened inputs of the bonus models (RND's paper's).
+pub const WHITENED_CLIP: f32 = 5.0;
+
+/// Copies the rows of `obs` into `out` whitened by `stats` and clipped to ±[`WHITENED_CLIP`]
+/// (the inputs of RND and EX2); returns the number of rows.
+pub fn whiten_rows(stats: &RunningMeanStd, obs: &[f32], out: &mut [f32]) -> usize {
+    let w = &mut out[..obs.len()];
+    w.copy_from_slice(obs);
+    for row in w.chunks_exact_mut(stats.dim()) {
+        stats.normalize(row, 1e-8, Some(WHITENED_CLIP));
+    }
+    obs.len() / stats.dim()
 }
 
 /// Forward pass into `ws`, returning the output; errors name the network.

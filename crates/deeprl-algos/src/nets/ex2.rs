@@ -28,9 +28,6 @@ use rand_distr::{Distribution, StandardNormal};
 use crate::harness::{HarnessError, Result};
 use crate::nets::critic;
 
-/// Bound of the whitened inputs (RND's).
-const OBS_CLIP: f32 = 5.0;
-
 /// Standard deviation of the noise on the positive (and negative) partners, whitened units.
 const NOISE_STD: f32 = 0.1;
 
@@ -85,13 +82,7 @@ impl Ex2 {
     }
 
     fn whiten(&mut self, obs: &[f32]) -> usize {
-        let d = self.obs_stats.dim();
-        let w = &mut self.whitened[..obs.len()];
-        w.copy_from_slice(obs);
-        for row in w.chunks_exact_mut(d) {
-            self.obs_stats.normalize(row, 1e-8, Some(OBS_CLIP));
-        }
-        obs.len() / d
+        critic::whiten_rows(&self.obs_stats, obs, &mut self.whitened)
     }
 
     /// Bonuses `exp(logit D(s, s) / 2)` of the states in `obs`, into `out` (one per row).

@@ -53,6 +53,8 @@ pub struct BonusSums {
 /// The exploration bonus of a replay learner (see the module docs).
 pub struct ReplayBonus {
     source: Novelty,
+    /// The metric key of the bonus model's loss (`ExplorationBonus::model_loss_key`).
+    loss_key: Option<&'static str>,
     coef: f32,
     bonuses: Vec<f32>,
     /// Running mean square of RND's raw bonuses (an exponential average; 0 before the first
@@ -71,6 +73,7 @@ impl ReplayBonus {
         let Some(source) = Novelty::new(obs_space, s, batch_size, rng)? else { return Ok(None) };
         Ok(Some(Self {
             source,
+            loss_key: s.kind.model_loss_key(),
             coef: s.intrinsic_coef as f32,
             bonuses: vec![0.0; batch_size],
             scale_sq: 0.0,
@@ -153,12 +156,7 @@ impl ReplayBonus {
     /// [`BonusSums`]).
     pub fn take_stats(&mut self) -> BonusSums {
         let (reward, rnd_loss, batches) = std::mem::take(&mut self.pending);
-        let key = match self.source {
-            Novelty::Rnd(_) => Some("train/rnd_loss"),
-            Novelty::Ex2(_) => Some("train/ex2_loss"),
-            Novelty::Counts(_) => None,
-        };
-        BonusSums { reward, rnd_loss: key.map(|key| (key, rnd_loss)), batches }
+        BonusSums { reward, rnd_loss: self.loss_key.map(|key| (key, rnd_loss)), batches }
     }
 
     /// Adds RND's networks and its predictor's Adam moments to `w` as `bonus.*` (counts have

@@ -8,7 +8,8 @@
 //! dropped, so the point slides along walls (a move is shorter than a cell, so it never
 //! tunnels through one). Each episode starts at the start cell's centre plus uniform noise of
 //! ±0.1 on each axis; reaching within `goal_radius` of the goal cell's centre pays `+1` and
-//! ends the episode; every other step pays 0.
+//! ends the episode; every other step pays 0. With `goal=false` nothing pays and only the
+//! time limit ends an episode (a maze to learn in without rewards, notes §19).
 //!
 //! Layouts (`layout=`): `u` (the goal behind one wall, 6 cells of corridor, 100 steps) and
 //! `snake` (a corridor of 16 cells folded twice, 300 steps), where a uniform random policy
@@ -34,6 +35,11 @@ pub const POINT_MAZE_OPTIONS: &[EnvOption] = &[
         "0.5",
         "distance from the goal cell's centre that counts as arriving (0.5: entering its half of the cell)",
     ),
+    EnvOption::new(
+        "goal",
+        "true",
+        "false: no goal (reward 0, episodes end only at the time limit), for learning without rewards (§19)",
+    ),
 ];
 
 /// The `u` layout.
@@ -53,7 +59,10 @@ pub fn build_point_maze(options: &EnvOptions, time_limit: bool) -> Result<Box<dy
             )));
         }
     };
-    let env = PointMaze::new(map, options.f64_or("max_speed", 0.2)?, options.f64_or("goal_radius", 0.5)?, limit)?;
+    let mut env = PointMaze::new(map, options.f64_or("max_speed", 0.2)?, options.f64_or("goal_radius", 0.5)?, limit)?;
+    if !options.bool_or("goal", true)? {
+        env = env.without_goal();
+    }
     Ok(finish(env, time_limit))
 }
 
@@ -71,6 +80,8 @@ pub struct PointMaze {
     goal: (f64, f64),
     max_speed: f64,
     goal_radius: f64,
+    /// Whether arriving at the goal pays and ends the episode (`goal=false`: never).
+    has_goal: bool,
     pos: (f64, f64),
     ready: bool,
     rng: DeepRng,
@@ -128,10 +139,18 @@ impl PointMaze {
             goal,
             max_speed,
             goal_radius,
+            has_goal: true,
             pos: start,
             ready: false,
             rng: DeepRng::seed_from_u64(0),
         })
+    }
+
+    /// The maze without its goal: every step pays 0 and only the time limit ends an episode.
+    pub fn without_goal(mut self) -> Self {
+        self.has_goal = false;
+        self.spec.reward_threshold = None;
+        self
     }
 
     /// The centre of the goal cell.
@@ -159,6 +178,9 @@ impl PointMaze {
     }
 
     fn arrived(&self) -> bool {
+        if !self.has_goal {
+            return false;
+        }
         let (dx, dy) = (self.pos.0 - self.goal.0, self.pos.1 - self.goal.1);
         dx * dx + dy * dy <= self.goal_radius * self.goal_radius
     }
@@ -231,7 +253,9 @@ impl Env for PointMaze {
                 }
             }
         }
-        frame.fill_circle(self.goal.0 * cell, self.goal.1 * cell, self.goal_radius * cell, GOAL);
+        if self.has_goal {
+            frame.fill_circle(self.goal.0 * cell, self.goal.1 * cell, self.goal_radius * cell, GOAL);
+        }
         frame.fill_circle(self.pos.0 * cell, self.pos.1 * cell, 0.15 * cell, AGENT);
         Some(frame)
     }
@@ -316,6 +340,33 @@ mod tests {
         let (r, done, _) = go(env.as_mut(), -1.0, -0.2, 40);
         assert_eq!((r, done), (1.0, true), "left along the bottom corridor into the goal");
         assert!(env.step_into(&Action::Continuous(vec![0.0, 0.0]), &mut obs).is_err(), "needs a reset");
+    }
+
+    #[test]
+    fn without_its_goal_the_maze_pays_nothing_and_runs_to_the_time_limit() {
+        let options = EnvOptions::from_pairs(&[("goal", "false")]).unwrap();
+        let mut env = build_point_maze(&options, true).unwrap();
+        assert_eq!(env.spec().reward_threshold, None);
+        let mut obs = vec![0.0; 2];
+        env.reset_into(Some(3), &mut obs).unwrap();
+        // The route that arrives with the goal on (the test above) passes through it here.
+        let mut path = vec![(1.0, 0.0, 20), (0.0, 1.0, 20), (-1.0, -0.2, 40)];
+        path.push((0.0, 0.0, 19));
+        let (mut total, mut steps) = (0.0, 0);
+        for (dx, dy, n) in path {
+            for _ in 0..n {
+                let out = env.step_into(&Action::Continuous(vec![dx, dy]), &mut obs).unwrap();
+                total += out.reward;
+                steps += 1;
+                assert!(!out.terminated, "no goal to arrive at");
+                if out.truncated {
+                    assert_eq!(steps, 100, "the U maze's time limit");
+                }
+            }
+        }
+        assert_eq!(total, 0.0);
+        assert!(obs[0] < 2.0 && obs[1] > 3.0, "the point went through the goal cell: {obs:?}");
+        assert!(build_point_maze(&EnvOptions::from_pairs(&[("goal", "maybe")]).unwrap(), true).is_err());
     }
 
     #[test]

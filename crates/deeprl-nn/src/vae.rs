@@ -430,6 +430,84 @@ impl Vae {
         Ok(())
     }
 
+    /// The optimisers of the encoder, the decoder and the decoder's log σ (for checkpoints).
+    pub fn adams(&self) -> (&Adam, &Adam, &Adam) {
+        (&self.encoder_adam, &self.decoder_adam, &self.log_std_adam)
+    }
+
+    /// Mutable access to the optimisers (restoring a checkpoint's moments).
+    pub fn adams_mut(&mut self) -> (&mut Adam, &mut Adam, &mut Adam) {
+        (&mut self.encoder_adam, &mut self.decoder_adam, &mut self.log_std_adam)
+    }
+
+    /// An importance-sampled estimate of `log p_θ(x|c)` for each row, with `q_φ(z|x, c)` as the
+    /// proposal (Burda et al.'s bound, tight as `samples` grows, the ELBO at one sample):
+    ///
+    /// `log p(x) ≈ log (1/K) Σ_k p(x|z_k) p(z_k) / q(z_k|x)`, `z_k ~ q(z|x)`.
+    ///
+    /// Writes `rows` values into `out`; changes no parameter.
+    pub fn log_likelihood(
+        &mut self,
+        x: &[f32],
+        cond: &[f32],
+        rows: usize,
+        samples: usize,
+        rng: &mut DeepRng,
+        out: &mut [f64],
+    ) -> Result<()> {
+        self.check(x, cond, rows)?;
+        let (d, q, c) = (self.config.data_dim, self.config.latent_dim, self.config.cond_dim);
+        let k = samples.max(1);
+        if out.len() != rows {
+            return Err(NnError::Shape(format!("VAE log-likelihood: {} outputs for {rows} rows", out.len())));
+        }
+        let (mut mu, mut log_std) = (vec![0.0; rows * q], vec![0.0; rows * q]);
+        self.encode(x, cond, rows, &mut mu, &mut log_std)?;
+        // Row r's K draws are decoder rows r·K … r·K + K − 1.
+        let eps = normals(rng, rows * k * q);
+        let mut z = vec![0.0; rows * k * q];
+        let mut log_weights = vec![0.0f64; rows * k];
+        for r in 0..rows {
+            for j in 0..k {
+                let (zi, e) =
+                    (&mut z[(r * k + j) * q..(r * k + j + 1) * q], &eps[(r * k + j) * q..(r * k + j + 1) * q]);
+                let mut log_ratio = 0.0;
+                for i in 0..q {
+                    let (m, ls) = (mu[r * q + i], log_std[r * q + i]);
+                    zi[i] = m + ls.exp() * e[i];
+                    // log p(z) − log q(z|x): the ε² terms of q and the z² of the prior.
+                    let (zf, ef) = (f64::from(zi[i]), f64::from(e[i]));
+                    log_ratio += -0.5 * zf * zf + 0.5 * ef * ef + f64::from(ls);
+                }
+                log_weights[r * k + j] = log_ratio;
+            }
+        }
+        let cond_rep: Vec<f32> =
+            (0..rows * k).flat_map(|i| cond[(i / k) * c..(i / k + 1) * c].iter().copied()).collect();
+        let mut dec = vec![0.0; rows * k * d];
+        self.ensure_workspaces(rows * k)?;
+        concat_rows(&z, q, &cond_rep, c, rows * k, &mut self.scratch.decoder_in);
+        let raw = self.decoder.forward_ws(&self.scratch.decoder_in, rows * k, &mut self.decoder_ws)?;
+        dec.copy_from_slice(raw);
+        for (r, value) in out.iter_mut().enumerate() {
+            let xr = &x[r * d..(r + 1) * d];
+            let lw = &mut log_weights[r * k..(r + 1) * k];
+            for (j, w) in lw.iter_mut().enumerate() {
+                let mean = &dec[(r * k + j) * d..(r * k + j + 1) * d];
+                *w += match self.config.decoder {
+                    Decoder::Bernoulli => bernoulli_log_density(xr, mean),
+                    _ => gaussian_log_density(xr, mean, &self.log_std),
+                };
+            }
+            let max = lw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            *value = max + (lw.iter().map(|w| (w - max).exp()).sum::<f64>() / k as f64).ln();
+        }
+        if out.iter().any(|v| !v.is_finite()) {
+            return Err(NnError::InvalidArgument("VAE log-likelihood is not finite".into()));
+        }
+        Ok(())
+    }
+
     /// One training step: fresh noise from `rng`, the ELBO's gradient, an Adam step.
     pub fn train_step(&mut self, x: &[f32], cond: &[f32], rows: usize, rng: &mut DeepRng) -> Result<ElboTerms> {
         let eps = normals(rng, rows * self.config.latent_dim);

@@ -9,6 +9,8 @@
 //! - [`mbpo`]: model-based policy optimisation, SAC trained on short branches rolled out in a
 //!   learned ensemble ([`crate::nets::ensemble`]) from real states (notes §11.4), its config in
 //!   [`mbpo_config`];
+//! - [`diayn`] (§19.3) and [`skew_fit`] (§19.2, its config in [`skew_fit_config`]): SAC learning
+//!   without reward, on skill- or goal-conditioned observations;
 //! - [`noise`]: Gaussian and Ornstein–Uhlenbeck exploration noise for DDPG and TD3;
 //!
 //! What they share lives below them: [`crate::nets::critic`] (action scaling, targets, losses and
@@ -24,6 +26,8 @@ pub mod mbpo_config;
 pub mod noise;
 pub mod sac;
 pub mod sac_config;
+pub mod skew_fit;
+pub mod skew_fit_config;
 pub mod td3;
 pub mod td3_config;
 
@@ -32,4 +36,6 @@ pub use diayn::{Diayn, DiaynConfig};
 pub use mbpo::Mbpo;
 pub use mbpo_config::MbpoConfig;
 pub use sac::{Sac, SacConfig};
+pub use skew_fit::SkewFit;
+pub use skew_fit_config::SkewFitConfig;
 pub use td3::{Td3, Td3Config};

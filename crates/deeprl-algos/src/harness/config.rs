@@ -358,6 +358,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("sac", include_str!("../../../../zoo/sac.toml")),
     ("mbpo", include_str!("../../../../zoo/mbpo.toml")),
     ("diayn", include_str!("../../../../zoo/diayn.toml")),
+    ("skew_fit", include_str!("../../../../zoo/skew_fit.toml")),
     ("model_backprop", include_str!("../../../../zoo/model_backprop.toml")),
     ("ppo", include_str!("../../../../zoo/ppo.toml")),
     ("a2c", include_str!("../../../../zoo/a2c.toml")),

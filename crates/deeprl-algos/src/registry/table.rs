@@ -2,7 +2,9 @@
 //! the order `deeprl zoo` lists them.
 
 use super::{AlgoEntry, broker_env_options, dagger_expert, train_with};
-use crate::continuous::{Ddpg, DdpgConfig, Diayn, DiaynConfig, Mbpo, MbpoConfig, Sac, SacConfig, Td3, Td3Config};
+use crate::continuous::{
+    Ddpg, DdpgConfig, Diayn, DiaynConfig, Mbpo, MbpoConfig, Sac, SacConfig, SkewFit, SkewFitConfig, Td3, Td3Config,
+};
 use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, Impala, ImpalaConfig, R2d2, R2d2Config};
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
@@ -87,6 +89,14 @@ pub(super) static ALGORITHMS: &[AlgoEntry] = &[
         description: "DIAYN: skills without reward, SAC on log q(z|s) − log p(z) from a learned skill discriminator (notes §19.3)",
         train: |req| train_with::<DiaynConfig, Diayn>(req, "diayn", Diayn::from_factory, Diayn::load_from_factory),
         load: |dir, env| Ok(Box::new(Diayn::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "skew_fit",
+        description: "Skew-Fit: reaching goals without reward, SAC on goals from a VAE refit with weights p(x)^α (notes §19.2)",
+        train: |req| {
+            train_with::<SkewFitConfig, SkewFit>(req, "skew_fit", SkewFit::from_factory, SkewFit::load_from_factory)
+        },
+        load: |dir, env| Ok(Box::new(SkewFit::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "pets",

@@ -97,6 +97,12 @@ const CASES: &[Case] = &[
     case("trpo", "Pendulum-v1", 3000, &[]),
     case("online_ac", "CartPole-v1", 1000, &[]),
     case("diayn", "PointMaze-v0", 1200, &["sac.learning_starts=400", "sac.batch_size=64"]),
+    case(
+        "skew_fit",
+        "PointMaze-v0",
+        1200,
+        &["sac.learning_starts=400", "sac.batch_size=64", "vae_every=300", "vae_steps=20", "vae_candidates=256"],
+    ),
     case("bc", "CartPole-v1", 200, &[]),
     case("dagger", "CartPole-v1", 1000, &["initial_labels=250", "labels_per_iteration=250", "bc.gradient_steps=100"]),
     case("gail", "CartPole-v1", 2048, &[]),

@@ -35,6 +35,7 @@ mod ppo_hopper;
 mod r2d2;
 mod reinforce;
 mod sac;
+mod skew_fit;
 mod soft_q;
 mod tabular;
 mod td3;

@@ -5,6 +5,8 @@
 //!
 //! - [`plugin_entropy`] / [`miller_madow_entropy`] and [`plugin_mutual_information`]: from visit
 //!   counts of discrete states (or binned continuous ones);
+//! - [`grid_entropy`]: the plug-in entropy of the cells of a grid over a box that continuous
+//!   samples fall in;
 //! - [`knn_entropy`]: the Kozachenko–Leonenko nearest-neighbour estimate for continuous
 //!   samples, `Ĥ = ψ(N) − ψ(k) + log V_d + (d/N) Σ_i log ε_i` with `ε_i` the distance from
 //!   sample `i` to its `k`-th neighbour and `V_d` the volume of the unit ball;
@@ -49,6 +51,33 @@ pub fn miller_madow_entropy(counts: &[u64]) -> f64 {
         return 0.0;
     }
     plugin_entropy(counts) + (seen.saturating_sub(1)) as f64 / (2.0 * n as f64)
+}
+
+/// [`plugin_entropy`] of the grid cells that `samples` (rows of `dim`) fall in, the box
+/// `[low, high]` cut into `bins` equal cells per axis (points outside count in the edge cells):
+/// the entropy of a continuous distribution at that resolution, robust to repeated points,
+/// at most `dim · ln bins`.
+pub fn grid_entropy(samples: &[f64], dim: usize, low: &[f64], high: &[f64], bins: usize) -> Result<f64> {
+    if dim == 0 || samples.is_empty() || !samples.len().is_multiple_of(dim) {
+        return Err(invalid("samples", format!("{} values do not make rows of {dim}", samples.len())));
+    }
+    if samples.iter().any(|v| !v.is_finite()) {
+        return Err(invalid("samples", "samples must be finite"));
+    }
+    if low.len() != dim || high.len() != dim || low.iter().zip(high).any(|(l, h)| !(l.is_finite() && h > l)) {
+        return Err(invalid("bounds", format!("need {dim} finite bounds with low < high")));
+    }
+    if bins == 0 {
+        return Err(invalid("bins", "needs at least 1 bin per axis"));
+    }
+    let mut cells = std::collections::BTreeMap::<Vec<usize>, u64>::new();
+    for row in samples.chunks_exact(dim) {
+        let key = (0..dim)
+            .map(|j| (((row[j] - low[j]) / (high[j] - low[j]) * bins as f64).floor().max(0.0) as usize).min(bins - 1))
+            .collect();
+        *cells.entry(key).or_default() += 1;
+    }
+    Ok(plugin_entropy(&cells.into_values().collect::<Vec<_>>()))
 }
 
 /// `I(X; Y) = H(X) + H(Y) − H(X, Y)` of the empirical joint distribution `joint[x][y]`.
@@ -344,6 +373,21 @@ mod tests {
         assert!((est - 3.0 * 3f64.ln()).abs() < 0.1, "uniform: {est}");
         assert!(knn_entropy(&[1.0, 2.0], 1, 2).is_err(), "k must be below the sample count");
         assert!(knn_entropy(&[1.0, f64::NAN, 3.0], 1, 1).is_err());
+    }
+
+    #[test]
+    fn grid_entropy_counts_cells_and_clamps_points_outside_the_box() {
+        // One point at each cell centre of a 4 × 4 grid over [0, 2]²: uniform, H = ln 16.
+        let grid: Vec<f64> = (0..16).flat_map(|i| [0.25 + 0.5 * (i % 4) as f64, 0.25 + 0.5 * (i / 4) as f64]).collect();
+        let h = grid_entropy(&grid, 2, &[0.0, 0.0], &[2.0, 2.0], 4).unwrap();
+        assert!((h - 16f64.ln()).abs() < 1e-12, "{h}");
+        // Repeated points (a point pinned in a corner) give a finite value: two cells, half each.
+        let pinned = [0.0, 0.0, 0.0, 0.0, -5.0, -5.0, 1.9, 1.9, 1.9, 1.9, 9.0, 9.0];
+        let h = grid_entropy(&pinned, 2, &[0.0, 0.0], &[2.0, 2.0], 4).unwrap();
+        assert!((h - 2f64.ln()).abs() < 1e-12, "{h}");
+        assert!(grid_entropy(&grid, 2, &[0.0], &[2.0], 4).is_err());
+        assert!(grid_entropy(&grid, 2, &[0.0, 0.0], &[2.0, 2.0], 0).is_err());
+        assert!(grid_entropy(&[f64::NAN, 0.0], 2, &[0.0, 0.0], &[2.0, 2.0], 4).is_err());
     }
 
     #[test]

@@ -10,6 +10,7 @@
 mod actions;
 mod count_bonus;
 mod domain_randomization;
+mod goal;
 mod normalize;
 mod observation;
 mod pixels;
@@ -22,6 +23,7 @@ mod transform;
 pub use actions::{ClipAction, RescaleAction};
 pub use count_bonus::{BonusFunction, CountBasedBonus, CountBonus, SimHash, StateKey, VisitCounts, pseudo_count};
 pub use domain_randomization::{DomainRandomization, ParameterRange, SharedParameterLog};
+pub use goal::{GoalConditioned, GoalPool, SharedGoalPool, goal_reward};
 pub use normalize::{NormalizeObservation, NormalizeReward, RunningMeanStd};
 pub use observation::{FlattenObservation, FramePadding, FrameStack, OneHot};
 pub use pixels::{MAX_PIXEL_SIZE, PixelObservation, grey_downsample};

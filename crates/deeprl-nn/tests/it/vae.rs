@@ -1,7 +1,8 @@
 //! The VAE (notes §12) against closed forms: the analytic KL against Monte Carlo, the ELBO's
 //! gradient against finite differences, a linear-Gaussian VAE against the probabilistic-PCA
 //! maximum-likelihood solution (Tipping & Bishop, 1999) with its ELBO below the exact
-//! log-likelihood, and a conditional VAE sampling the right mode of a bimodal toy.
+//! log-likelihood, the importance-sampled log-likelihood against a linear VAE's exact marginal,
+//! and a conditional VAE sampling the right mode of a bimodal toy.
 
 use deeprl_core::seeding::DeepRng;
 use deeprl_nn::vae::{Decoder, Vae, VaeConfig, gaussian_log_density, kl_to_standard_normal, normals};
@@ -223,6 +224,43 @@ fn linear_gaussian_vae_recovers_probabilistic_pca() {
     assert!(ll_model > ll_ml - 0.01, "the VAE's model is the ML model: {ll_model} vs {ll_ml}");
     assert!(elbo <= ll_model + 0.005, "ELBO {elbo} above log p(x) {ll_model}");
     assert!(elbo > ll_model - 0.05, "the linear VAE's bound is nearly tight: {elbo} vs {ll_model}");
+}
+
+#[test]
+fn importance_sampled_log_likelihood_approaches_the_exact_marginal() {
+    // A linear VAE part-way through training: its decoder defines the Gaussian marginal
+    // N(b, W Wᵀ + σ² I) exactly, while its encoder is not yet the true posterior, so the ELBO
+    // sits well below log p(x) and the importance-weighted estimate closes the gap.
+    let (d, q, n) = (3, 1, 200);
+    let mut r = rng(21);
+    let (z, noise) = (normals(&mut r, n * q), normals(&mut r, n * d));
+    let x: Vec<f32> = (0..n * d).map(|i| [1.2f32, -0.7, 0.4][i % d] * z[i / d] + 0.2 * noise[i]).collect();
+    let config = VaeConfig { learning_rate: 1e-2, ..VaeConfig::new(d, q, &[]) };
+    let mut vae = Vae::new(config, &mut rng(22)).unwrap();
+    let mut train_rng = rng(23);
+    for _ in 0..60 {
+        vae.train_step(&x, &[], n, &mut train_rng).unwrap();
+    }
+    let sigma2 = f64::from(vae.decoder_log_std()[0]).exp().powi(2);
+    let (weights, bias) = vae.decoder().layer(0).unwrap();
+    let w: Vec<f64> = weights.iter().map(|&v| f64::from(v)).collect();
+    let cov: Vec<Vec<f64>> =
+        (0..d).map(|i| (0..d).map(|j| w[i] * w[j] + if i == j { sigma2 } else { 0.0 }).collect()).collect();
+    let b: Vec<f64> = bias.iter().map(|&v| f64::from(v)).collect();
+    let x64: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+    let exact = gaussian_mean_log_likelihood(&x64, d, &b, &cov);
+    let mean_ll = |vae: &mut Vae, k: usize| {
+        let mut out = vec![0.0; n];
+        vae.log_likelihood(&x, &[], n, k, &mut rng(24), &mut out).unwrap();
+        out.iter().sum::<f64>() / n as f64
+    };
+    let (one, many) = (mean_ll(&mut vae, 1), mean_ll(&mut vae, 2_000));
+    let elbo = vae.elbo(&x, &[], n, 50, &mut rng(25)).unwrap().elbo;
+    eprintln!("exact {exact:.4}, IW K=2000 {many:.4}, K=1 {one:.4}, ELBO {elbo:.4}");
+    assert!(exact - elbo > 0.015, "the test needs a loose ELBO: {elbo} vs {exact}");
+    assert!((one - elbo).abs() < 0.03, "one importance sample is the ELBO: {one} vs {elbo}");
+    assert!((many - exact).abs() < 0.1 * (exact - elbo), "K = 2000 estimate {many} vs exact {exact}");
+    assert!(many <= exact + 0.01, "the estimate is a lower bound in expectation: {many} vs {exact}");
 }
 
 #[test]

@@ -316,6 +316,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=counts"]),
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=ex2"]),
+                deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=density"]),
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=none"]),
                 deep_sea("dqn", "size=20", 40_000, vec!["intrinsic_anneal_steps=30000"]),
                 deep_sea("soft_q", "size=10", 6_000, vec!["exploration_bonus=rnd"]),
@@ -326,6 +327,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=counts"]),
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=ex2"]),
+                deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=density"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("boot_dqn", "size=20", 20_000, vec![]),
@@ -333,6 +335,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 train("ppo", "MountainCarSparse-v0", Some(300_000), None, returns(0.9)),
                 sparse_car("exploration_bonus=counts"),
                 sparse_car("exploration_bonus=ex2"),
+                sparse_car("exploration_bonus=density"),
                 sparse_car("exploration_bonus=none"),
             ]
         }

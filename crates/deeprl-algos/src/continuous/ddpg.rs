@@ -59,7 +59,7 @@ pub struct DdpgConfig {
     /// Hidden widths of the critic.
     pub critic_hidden: Vec<usize>,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` or `"ex2"`; see [`crate::nets::replay_bonus`].
+    /// `"counts"`, `"ex2"` or `"density"`; see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,

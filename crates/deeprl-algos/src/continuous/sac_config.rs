@@ -65,7 +65,7 @@ pub struct SacConfig {
     /// names, a whole network without the index), for fine-tuning a transferred policy.
     pub frozen_layers: Vec<String>,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` (SimHash visit counts) or `"ex2"` (EX2's exemplar model); see [`crate::nets::replay_bonus`].
+    /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a mixture density's pseudo-counts); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,

@@ -52,7 +52,7 @@ pub struct Td3Config {
     /// Hidden widths of each critic.
     pub critic_hidden: Vec<usize>,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` or `"ex2"`; see [`crate::nets::replay_bonus`].
+    /// `"counts"`, `"ex2"` or `"density"`; see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,

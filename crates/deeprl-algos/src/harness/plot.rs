@@ -364,7 +364,7 @@ pub fn plot_runs_metric(run_dirs: &[PathBuf], key: &str, out: &Path) -> Result<(
             .configure_mesh()
             .x_desc("environment steps")
             .x_label_formatter(&|x| format_steps(*x))
-            .y_desc("return")
+            .y_desc(key)
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 18))
             .draw()

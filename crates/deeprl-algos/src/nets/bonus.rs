@@ -1,7 +1,8 @@
 //! Exploration bonuses for deep learners (notes §17.2): random network distillation (Burda et
 //! al., 2019), visit counts of SimHash codes (Tang et al., 2017; §17.2.3), EX2's exemplar
-//! densities (Fu et al., 2017; §17.2.4, [`crate::nets::ex2`]), and the intrinsic return any of
-//! them feeds an on-policy learner.
+//! densities (Fu et al., 2017; §17.2.4, [`crate::nets::ex2`]), pseudo-counts of a learned density
+//! model (Bellemare et al., 2016; §17.2.2, [`crate::nets::density`]), and the intrinsic return
+//! any of them feeds an on-policy learner.
 //!
 //! **Counts.** `B(N(φ(s')))` with `φ` deeprl-core's `StateKey::for_space` (a SimHash code;
 //! exact counts for discrete observations) and MBIE-EB's `B(N) = 1/√N`, counted on arrival. The hash reads
@@ -38,6 +39,7 @@ use serde::{Deserialize, Serialize};
 use crate::harness::{HarnessError, Result};
 use crate::nets::actor_critic::shuffle;
 use crate::nets::critic;
+use crate::nets::density::DensityModel;
 use crate::nets::ex2::Ex2;
 
 /// Which exploration bonus a learner adds to its rewards (config key `exploration_bonus`).
@@ -53,6 +55,9 @@ pub enum ExplorationBonus {
     Counts,
     /// EX2's amortised exemplar model: `−log p̂(s)` from a discriminator ([`crate::nets::ex2`]).
     Ex2,
+    /// Pseudo-counts of a learned mixture density with its recoding probability, `1/√N̂(s')`
+    /// ([`crate::nets::density`]).
+    Density,
 }
 
 impl ExplorationBonus {
@@ -61,6 +66,7 @@ impl ExplorationBonus {
         match self {
             Self::Rnd => Some("train/rnd_loss"),
             Self::Ex2 => Some("train/ex2_loss"),
+            Self::Density => Some("train/density_nll"),
             Self::None | Self::Counts => None,
         }
     }
@@ -262,6 +268,7 @@ pub(crate) enum Novelty {
     Rnd(Box<Rnd>),
     Counts(CountBasedBonus),
     Ex2(Box<Ex2>),
+    Density(Box<DensityModel>),
 }
 
 impl Novelty {
@@ -283,6 +290,7 @@ impl Novelty {
             ExplorationBonus::Ex2 => {
                 Self::Ex2(Box::new(Ex2::new(obs_space.flat_dim(), (s.hidden, s.learning_rate), max_batch, rng)?))
             }
+            ExplorationBonus::Density => Self::Density(Box::new(DensityModel::new(obs_space.flat_dim(), rng)?)),
         }))
     }
 
@@ -291,6 +299,7 @@ impl Novelty {
         match self {
             Self::Rnd(rnd) => rnd.save_stats(out),
             Self::Ex2(ex2) => ex2.save_stats(out),
+            Self::Density(density) => density.save_stats(out),
             Self::Counts(counts) => out.str(
                 &serde_json::to_string(counts.counts())
                     .map_err(|e| HarnessError::InvalidArgument(format!("saving the visit counts: {e}")))?,
@@ -304,6 +313,7 @@ impl Novelty {
         match self {
             Self::Rnd(rnd) => rnd.load_stats(input),
             Self::Ex2(ex2) => ex2.load_stats(input),
+            Self::Density(density) => density.load_stats(input),
             Self::Counts(counts) => {
                 let text = input.string()?;
                 let saved: VisitCounts = serde_json::from_str(&text)
@@ -408,6 +418,10 @@ impl IntrinsicCritic {
                 ex2.observe(&self.next_obs);
                 ex2.bonus(&self.next_obs, &mut self.rewards)?;
             }
+            Novelty::Density(density) => {
+                density.observe(&self.next_obs);
+                density.bonus(&self.next_obs, &mut self.rewards)?;
+            }
             // Counted on arrival, in time order (notes §17.2.3).
             Novelty::Counts(counts) => {
                 for (r, s) in self.rewards.iter_mut().zip(self.next_obs.chunks_exact(d)) {
@@ -464,6 +478,7 @@ impl IntrinsicCritic {
                 match &mut self.novelty {
                     Novelty::Rnd(rnd) => rnd_sum += rnd.train(&self.mb_obs[..m * d])?,
                     Novelty::Ex2(ex2) => rnd_sum += ex2.train(&self.mb_obs[..m * d])?,
+                    Novelty::Density(density) => rnd_sum += density.train(&self.mb_obs[..m * d])?,
                     Novelty::Counts(_) => {}
                 }
                 v_sum += loss;
@@ -489,7 +504,7 @@ impl IntrinsicCritic {
                 nets.push(("ex2.discriminator", discriminator));
                 adams.push(("ex2.discriminator_adam", adam));
             }
-            Novelty::Counts(_) => {}
+            Novelty::Counts(_) | Novelty::Density(_) => {}
         }
         (nets, adams)
     }
@@ -535,7 +550,7 @@ impl IntrinsicCritic {
                 let (m, v) = (read("ex2.discriminator_adam.m".into())?, read("ex2.discriminator_adam.v".into())?);
                 adam.restore(&m, &v, adam_steps).map_err(nn)?;
             }
-            Novelty::Counts(_) => {}
+            Novelty::Counts(_) | Novelty::Density(_) => {}
         }
         Ok(())
     }

@@ -27,6 +27,7 @@ pub mod actor_critic;
 pub mod actor_critic_loss;
 pub mod bonus;
 pub mod critic;
+pub mod density;
 pub mod ensemble;
 pub mod ex2;
 pub mod natural_gradient;

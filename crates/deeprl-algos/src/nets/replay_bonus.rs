@@ -91,6 +91,7 @@ impl ReplayBonus {
             }
             Novelty::Rnd(rnd) => rnd.observe(next_obs),
             Novelty::Ex2(ex2) => ex2.observe(next_obs),
+            Novelty::Density(density) => density.observe(next_obs),
         }
         Ok(())
     }
@@ -127,6 +128,11 @@ impl ReplayBonus {
                 ex2.bonus(next_obs, b)?;
                 Self::rescale(&mut self.scale_sq, b);
                 rnd_loss = ex2.train(next_obs)?;
+            }
+            Novelty::Density(density) => {
+                density.bonus(next_obs, b)?;
+                Self::rescale(&mut self.scale_sq, b);
+                rnd_loss = density.train(next_obs)?;
             }
         }
         let mut sum = 0.0f64;
@@ -171,7 +177,7 @@ impl ReplayBonus {
                 let (discriminator, adam) = ex2.parts();
                 w.net("bonus.discriminator", discriminator)?.adam("bonus.discriminator", adam)
             }
-            Novelty::Counts(_) => Ok(w),
+            Novelty::Counts(_) | Novelty::Density(_) => Ok(w),
         }
     }
 
@@ -189,7 +195,7 @@ impl ReplayBonus {
                 w.load_net("bonus.discriminator", discriminator)?;
                 w.load_adam("bonus.discriminator", adam, adam_steps)?;
             }
-            Novelty::Counts(_) => {}
+            Novelty::Counts(_) | Novelty::Density(_) => {}
         }
         Ok(())
     }
@@ -199,7 +205,7 @@ impl ReplayBonus {
         match &self.source {
             Novelty::Rnd(rnd) => rnd.parts().2.steps(),
             Novelty::Ex2(ex2) => ex2.parts().1.steps(),
-            Novelty::Counts(_) => 0,
+            Novelty::Counts(_) | Novelty::Density(_) => 0,
         }
     }
 

@@ -108,7 +108,7 @@ pub struct PpoConfig {
     /// Demonstration minibatch size for pre-training and the imitation loss (0: `batch_size`).
     pub bc_batch_size: usize,
     /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` (SimHash visit counts) or `"ex2"` (EX2's exemplar model).
+    /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a mixture density's pseudo-counts).
     pub exploration_bonus: ExplorationBonus,
     /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per rollout).
     pub intrinsic_coef: f64,

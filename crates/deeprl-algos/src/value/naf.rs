@@ -112,7 +112,7 @@ pub struct NafConfig {
     /// Mean reversion θ of the Ornstein–Uhlenbeck noise (per step, in (0, 1]).
     pub ou_theta: f64,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` or `"ex2"`; see [`crate::nets::replay_bonus`].
+    /// `"counts"`, `"ex2"` or `"density"`; see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')`.
     pub intrinsic_coef: f64,

@@ -57,7 +57,7 @@ pub struct SoftQConfig {
     /// fine-tuning a transferred Q-network (`--init-from`, notes §15.1).
     pub frozen_layers: Vec<String>,
     /// Exploration bonus added to the sampled rewards (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` (SimHash visit counts) or `"ex2"` (EX2's exemplar model); see [`crate::nets::replay_bonus`].
+    /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a mixture density's pseudo-counts); see [`crate::nets::replay_bonus`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
     pub intrinsic_coef: f64,

@@ -178,7 +178,9 @@ fn dqn_with_density_pseudo_counts_solves_deep_sea_where_the_same_dqn_without_the
     };
     let (with_density, logged) = run(ExplorationBonus::Density);
     let (without, _) = run(ExplorationBonus::None);
-    eprintln!("DQN DeepSea-10 {steps} steps, seed 1: with density pseudo-counts {with_density:.3}, without {without:.3}");
+    eprintln!(
+        "DQN DeepSea-10 {steps} steps, seed 1: with density pseudo-counts {with_density:.3}, without {without:.3}"
+    );
     assert!(with_density > 0.9, "DQN + density greedy return {with_density}");
     assert!(without < 0.5, "DQN without a bonus: greedy return {without}");
     assert!(logged, "the density model's negative log-likelihood is not logged");

@@ -304,7 +304,7 @@ mod tests {
                 let mut m = mix.clone();
                 [&mut m.means, &mut m.log_stds][which][i] += delta;
                 m.refresh();
-                m.log_density(&x, &mut vec![0.0; COMPONENTS])
+                m.log_density(&x, &mut [0.0; COMPONENTS])
             };
             let numeric = (bump(h) - bump(-h)) / (2.0 * h);
             let analytic = [&grad.means, &grad.log_stds][which][i];
@@ -314,7 +314,7 @@ mod tests {
         // The recoding density evaluated in place equals the updated mixture's.
         let mut stepped = mix.clone();
         stepped.update(&grad, 1.0, 0.01);
-        let want = stepped.log_density(&x, &mut vec![0.0; COMPONENTS]);
+        let want = stepped.log_density(&x, &mut [0.0; COMPONENTS]);
         let mut j = joint.clone();
         let got = mix.recoded_log_density(&x, &mut j, log_p, 0.01);
         assert!((got - want).abs() < 1e-4 && got > log_p, "recoded {got} vs {want} (before {log_p})");

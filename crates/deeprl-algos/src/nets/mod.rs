@@ -31,6 +31,7 @@ pub mod density;
 pub mod ensemble;
 pub mod ex2;
 pub mod natural_gradient;
+pub mod on_policy_bonus;
 pub mod policy;
 pub mod ppo_update;
 pub mod q_loss;

@@ -32,7 +32,7 @@ use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint,
 };
-use crate::nets::bonus::{IntrinsicCritic, IntrinsicStats};
+use crate::nets::on_policy_bonus::OnPolicyBonus;
 
 pub use crate::pg::a2c_config::{A2cAdvantage, A2cConfig, A2cOptimizer};
 
@@ -83,11 +83,7 @@ pub struct A2c {
     obs_scratch: Vec<f32>,
     action_scratch: Vec<f32>,
     /// The exploration bonus's intrinsic return (with `exploration_bonus`).
-    intrinsic: Option<IntrinsicCritic>,
-    /// The intrinsic fit's minibatches.
-    intrinsic_rng: DeepRng,
-    /// What the bonus logged over the last rollout.
-    intrinsic_stats: IntrinsicStats,
+    bonus: Option<OnPolicyBonus>,
 }
 
 impl A2c {
@@ -139,16 +135,10 @@ impl A2c {
             config.normalize_reward.then(|| RewardNormalizer::new(n, config.gamma, config.clip_reward as f32));
         let env_id = venv.spec().id.clone();
         let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
-        let intrinsic = IntrinsicCritic::new(
-            collector.vec_env().observation_space(),
-            &config.bonus_settings(),
-            (config.n_steps, n, rollout),
-            &mut seeds.rng("rnd-init"),
-        )?;
+        let space = collector.vec_env().observation_space();
+        let bonus = OnPolicyBonus::new(space, &config.bonus_settings(), (config.n_steps, n, rollout), &seeds)?;
         Ok(Self {
-            intrinsic,
-            intrinsic_rng: seeds.rng("intrinsic-minibatch"),
-            intrinsic_stats: IntrinsicStats::default(),
+            bonus,
             seed,
             env_id,
             net,
@@ -191,11 +181,10 @@ impl A2c {
         } else {
             self.buffer.compute_gae(gamma, c.gae_lambda as f32)?;
         }
-        if let Some(intrinsic) = &mut self.intrinsic {
+        if let Some(bonus) = &mut self.bonus {
             // Notes §17.2: Â = c_E Â_E + c_I Â_I, the intrinsic part a non-episodic GAE under V_I.
             let (obs, last) = (&self.buffer.obs, self.collector.current_obs());
-            let lambda = c.gae_lambda as f32;
-            self.intrinsic_stats.reward = intrinsic.add_advantages(obs, last, lambda, &mut self.buffer.advantages)?;
+            bonus.add_advantages(obs, last, c.gae_lambda as f32, &mut self.buffer.advantages)?;
         }
         if c.normalize_advantage && self.buffer.len() > 1 {
             deeprl_core::returns::normalize_advantages(&mut self.buffer.advantages, 1e-8)?;
@@ -225,11 +214,8 @@ impl A2c {
                 slots[k].step(params, grads).map_err(|e| HarnessError::algorithm("Adam step", e))
             })?,
         }
-        if let Some(intrinsic) = &mut self.intrinsic {
-            let (epochs, stats) = (c.intrinsic_epochs, &mut self.intrinsic_stats);
-            intrinsic.fit(&self.buffer.obs, epochs, &mut self.intrinsic_rng, stats)?;
-            check_finite("the bonus model's loss", stats.rnd_loss, self.step)?;
-            check_finite("the intrinsic value loss", stats.value_loss, self.step)?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.fit(&self.buffer.obs, c.intrinsic_epochs, self.step)?;
         }
         Ok((stats.policy_loss, stats.value_loss, stats.entropy, norm))
     }
@@ -245,8 +231,8 @@ impl A2c {
             }
             Optim::Adam(slots) => put_adam_moments(&mut store, slots, "A2C")?,
         }
-        if let Some(intrinsic) = &self.intrinsic {
-            intrinsic.insert_into(&mut store)?;
+        if let Some(bonus) = &self.bonus {
+            bonus.insert_into(&mut store)?;
         }
         Ok(store)
     }
@@ -276,8 +262,8 @@ impl A2c {
             }
             Optim::Adam(slots) => restore_adam_moments(&store, slots, extra.adam_steps, "A2C")?,
         }
-        if let Some(intrinsic) = &mut agent.intrinsic {
-            intrinsic.restore_from(&store, extra.intrinsic_adam_steps)?;
+        if let Some(bonus) = &mut agent.bonus {
+            bonus.restore_from(&store, extra.intrinsic_adam_steps)?;
         }
         norm.restore(&mut agent.collector)?;
         agent.step = step;
@@ -342,19 +328,8 @@ impl Agent for A2c {
                         ctx.log(step, key, value)?;
                     }
                 }
-                let bonus = self.intrinsic.is_some();
-                let s = self.intrinsic_stats;
-                for (key, value) in [
-                    ("train/intrinsic_reward", s.reward),
-                    match self.config.exploration_bonus.model_loss_key() {
-                        Some(key) => (key, s.rnd_loss),
-                        None => ("train/rnd_loss", f64::NAN),
-                    },
-                    ("train/intrinsic_value_loss", s.value_loss),
-                ] {
-                    if bonus && value.is_finite() {
-                        ctx.log(step, key, value)?;
-                    }
+                for (key, value) in self.bonus.as_ref().map(OnPolicyBonus::metrics).into_iter().flatten() {
+                    ctx.log(step, key, value)?;
                 }
             }
             if ctx.on_step(self, step)?.is_break() {
@@ -367,9 +342,8 @@ impl Agent for A2c {
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
         self.collector.save_snapshot(out)?;
         out.rng(&self.eval_rng);
-        if let Some(intrinsic) = &self.intrinsic {
-            intrinsic.save_snapshot(out)?;
-            out.rng(&self.intrinsic_rng);
+        if let Some(bonus) = &self.bonus {
+            bonus.save_snapshot(out)?;
         }
         Ok(())
     }
@@ -377,9 +351,8 @@ impl Agent for A2c {
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
         self.collector.load_snapshot(input)?;
         self.eval_rng = input.rng()?;
-        if let Some(intrinsic) = &mut self.intrinsic {
-            intrinsic.load_snapshot(input)?;
-            self.intrinsic_rng = input.rng()?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.load_snapshot(input)?;
         }
         self.collector_started = true;
         Ok(())
@@ -396,7 +369,7 @@ impl Agent for A2c {
             seed: self.seed,
             adam_steps,
             action_rng: RngState::capture(&self.action_rng),
-            intrinsic_adam_steps: self.intrinsic.as_ref().map_or(0, IntrinsicCritic::adam_steps),
+            intrinsic_adam_steps: self.bonus.as_ref().map_or(0, OnPolicyBonus::adam_steps),
         };
         save_actor_critic_checkpoint(dir, &store, meta, "A2C", &self.collector, &extra)
     }

@@ -35,7 +35,7 @@ use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, LossStats, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint, shuffle,
 };
-use crate::nets::bonus::{IntrinsicCritic, IntrinsicStats};
+use crate::nets::on_policy_bonus::OnPolicyBonus;
 use crate::nets::ppo_update::{PpoSettings, PpoUpdater};
 
 pub use crate::pg::ppo_config::{PpoConfig, PpoObjective};
@@ -89,9 +89,7 @@ pub struct Ppo {
     demo_obs: Vec<f32>,
     demo_actions: Vec<f32>,
     /// The exploration bonus's intrinsic return (with `exploration_bonus`).
-    intrinsic: Option<IntrinsicCritic>,
-    /// The intrinsic fit's minibatches.
-    intrinsic_rng: DeepRng,
+    bonus: Option<OnPolicyBonus>,
 }
 
 /// Scalars of one PPO update, averaged over its minibatches.
@@ -156,15 +154,10 @@ impl Ppo {
         let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
         let buffer = RolloutBuffer::new(config.n_steps, n, d, head.act_dim());
         let b = config.batch_size;
-        let intrinsic = IntrinsicCritic::new(
-            collector.vec_env().observation_space(),
-            &config.bonus_settings(),
-            (config.n_steps, n, b),
-            &mut seeds.rng("rnd-init"),
-        )?;
+        let space = collector.vec_env().observation_space();
+        let bonus = OnPolicyBonus::new(space, &config.bonus_settings(), (config.n_steps, n, b), &seeds)?;
         let mut agent = Self {
-            intrinsic,
-            intrinsic_rng: seeds.rng("intrinsic-minibatch"),
+            bonus,
             seed,
             env_id,
             net,
@@ -418,15 +411,15 @@ impl Ppo {
     fn checkpoint_store(&self) -> Result<ParamStore> {
         let mut store = self.net.to_param_store()?;
         self.updater.write_moments(&mut store, "PPO")?;
-        if let Some(intrinsic) = &self.intrinsic {
-            intrinsic.insert_into(&mut store)?;
+        if let Some(bonus) = &self.bonus {
+            bonus.insert_into(&mut store)?;
         }
         Ok(store)
     }
 
     fn restore_from_store(&mut self, store: &ParamStore, adam_steps: u64, intrinsic_steps: u64) -> Result<()> {
-        if let Some(intrinsic) = &mut self.intrinsic {
-            intrinsic.restore_from(store, intrinsic_steps)?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.restore_from(store, intrinsic_steps)?;
         }
         self.net.load_param_store(store)?;
         self.updater.restore_moments(store, adam_steps, "PPO")
@@ -495,26 +488,16 @@ impl Agent for Ppo {
                 ctx.record_episode(start + (e.row as u64 + 1) * n_envs, e.episode_return, e.length)?;
             }
             self.buffer.compute_gae(self.config.gamma as f32, self.config.gae_lambda as f32)?;
-            let mut intrinsic_stats = IntrinsicStats::default();
-            if let Some(intrinsic) = &mut self.intrinsic {
+            if let Some(bonus) = &mut self.bonus {
+                // Notes §17.2: Â = c_E Â_E + c_I Â_I, the intrinsic part a non-episodic GAE under V_I.
                 let (obs, last) = (&self.buffer.obs, self.collector.current_obs());
-                let lambda = self.config.gae_lambda as f32;
-                intrinsic_stats.reward = intrinsic.add_advantages(obs, last, lambda, &mut self.buffer.advantages)?;
+                bonus.add_advantages(obs, last, self.config.gae_lambda as f32, &mut self.buffer.advantages)?;
             }
             let fraction_done = self.step as f64 / total_steps.max(1) as f64;
             let stats = self.update(fraction_done)?;
-            if let Some(intrinsic) = &mut self.intrinsic {
-                let epochs = self.config.n_epochs;
-                intrinsic.fit(&self.buffer.obs, epochs, &mut self.intrinsic_rng, &mut intrinsic_stats)?;
-                for (key, value) in [
-                    ("train/intrinsic_reward", intrinsic_stats.reward),
-                    (
-                        self.config.exploration_bonus.model_loss_key().unwrap_or("train/rnd_loss"),
-                        intrinsic_stats.rnd_loss,
-                    ),
-                    ("train/intrinsic_value_loss", intrinsic_stats.value_loss),
-                ] {
-                    check_finite(key, value, self.step)?;
+            if let Some(bonus) = &mut self.bonus {
+                bonus.fit(&self.buffer.obs, self.config.n_epochs, self.step)?;
+                for (key, value) in bonus.metrics() {
                     ctx.log(self.step, key, value)?;
                 }
             }
@@ -561,7 +544,7 @@ impl Agent for Ppo {
             bc_pretrained: self.bc_pretrained,
             updates: self.updates,
             demo_rng: Some(RngState::capture(&self.demo_rng)),
-            intrinsic_adam_steps: self.intrinsic.as_ref().map_or(0, IntrinsicCritic::adam_steps),
+            intrinsic_adam_steps: self.bonus.as_ref().map_or(0, OnPolicyBonus::adam_steps),
         };
         meta.extra = serde_json::to_value(&extra).map_err(json)?;
         save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the PPO checkpoint", e))
@@ -571,9 +554,8 @@ impl Agent for Ppo {
         self.collector.save_snapshot(out)?;
         out.rng(&self.eval_rng);
         self.updater.save_snapshot(out);
-        if let Some(intrinsic) = &self.intrinsic {
-            intrinsic.save_snapshot(out)?;
-            out.rng(&self.intrinsic_rng);
+        if let Some(bonus) = &self.bonus {
+            bonus.save_snapshot(out)?;
         }
         Ok(())
     }
@@ -582,9 +564,8 @@ impl Agent for Ppo {
         self.collector.load_snapshot(input)?;
         self.eval_rng = input.rng()?;
         self.updater.load_snapshot(input)?;
-        if let Some(intrinsic) = &mut self.intrinsic {
-            intrinsic.load_snapshot(input)?;
-            self.intrinsic_rng = input.rng()?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.load_snapshot(input)?;
         }
         self.collector_started = true;
         Ok(())

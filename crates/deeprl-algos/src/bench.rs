@@ -330,6 +330,8 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=density"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=none"]),
+                deep_sea("trpo", "size=14", 200_000, vec![]),
+                deep_sea("trpo", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("boot_dqn", "size=20", 20_000, vec![]),
                 deep_sea("ppo", "size=20", 400_000, vec![]),
                 train("ppo", "MountainCarSparse-v0", Some(300_000), None, returns(0.9)),

@@ -9,3 +9,4 @@ pub mod ppo_config;
 pub mod reinforce;
 pub mod reinforce_config;
 pub mod trpo;
+pub mod trpo_config;

@@ -17,7 +17,8 @@
 //!    without a line search.
 //!
 //! The critic is fitted separately with Adam: `n_critic_updates` epochs of shuffled minibatches
-//! of mean((V − R)²) on the GAE returns. The networks are PPO's [`ActorCritic`] (separate policy
+//! of mean((V − R)²) on the GAE returns. With `exploration_bonus` the intrinsic advantages of
+//! [`OnPolicyBonus`] (§17.2) join the extrinsic ones before the step, as in PPO and A2C. The networks are PPO's [`ActorCritic`] (separate policy
 //! and value MLPs on [`deeprl_nn::fast`], a state-independent log-std for Gaussian policies).
 
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
@@ -28,7 +29,7 @@ use deeprl_core::returns::normalize_advantages;
 use deeprl_core::seeding::{DeepRng, SeedSequence, mix64};
 use deeprl_core::vec_env::{SyncVecEnv, VecEnv};
 use deeprl_nn::fast::{Adam as FastAdam, Workspace};
-use deeprl_nn::{Activation, AdamConfig, CheckpointMeta, ParamStore};
+use deeprl_nn::{AdamConfig, CheckpointMeta, ParamStore};
 use deeprl_nn::{load_checkpoint, save_checkpoint};
 use serde::{Deserialize, Serialize};
 
@@ -43,161 +44,13 @@ use crate::harness::config::config_to_toml;
 use crate::harness::error::check_finite;
 use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{ActorCritic, NetSpec, PolicyHead, read_actor_critic_checkpoint, shuffle};
+use crate::nets::on_policy_bonus::OnPolicyBonus;
+
+pub use crate::pg::trpo_config::TrpoConfig;
 
 pub use crate::nets::natural_gradient::{
     CandidateEval, NaturalGradient, PolicyBatch, PolicyStep, StepOptions, StepRule, conjugate_gradient,
 };
-
-// =============================================================================================
-// TRPO / NPG agent
-// =============================================================================================
-
-/// TRPO's (and NPG's) hyperparameters (defaults: sb3-contrib's TRPO).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrpoConfig {
-    /// `"trpo"` (line search, notes §8.5) or `"npg"` (the natural-gradient step, §8.4.2).
-    pub mode: StepRule,
-    /// Number of synchronous environments.
-    pub n_envs: usize,
-    /// Steps per environment per rollout (one policy step per rollout).
-    pub n_steps: usize,
-    /// Minibatch size of the critic fit.
-    pub batch_size: usize,
-    /// Passes of the critic fit over each rollout.
-    pub n_critic_updates: usize,
-    /// Discount γ.
-    pub gamma: f64,
-    /// GAE λ.
-    pub gae_lambda: f64,
-    /// Adam learning rate of the critic.
-    pub learning_rate: f64,
-    /// Adam ε of the critic.
-    pub adam_eps: f64,
-    /// The KL limit ε on mean KL(π_old ‖ π_new).
-    pub max_kl: f64,
-    /// Conjugate-gradient iterations.
-    pub cg_iters: usize,
-    /// Damping λ of the Fisher (`F + λI`).
-    pub cg_damping: f64,
-    /// Candidates tried by the line search.
-    pub line_search_max_iter: usize,
-    /// Shrink factor of each line-search candidate, in (0, 1).
-    pub line_search_shrink: f64,
-    /// NPG only: fixed step size α of θ + α F⁻¹g; 0 uses √(2ε / gᵀF⁻¹g).
-    pub npg_learning_rate: f64,
-    /// Normalise the advantages of each rollout.
-    pub normalize_advantage: bool,
-    /// Hidden widths of the policy and value networks.
-    pub hidden_sizes: Vec<usize>,
-    /// Hidden activation.
-    pub activation: Activation,
-    /// Orthogonal initialisation.
-    pub ortho_init: bool,
-    /// Initial log-std of a Gaussian policy.
-    pub log_std_init: f64,
-    /// Normalise observations with running statistics (saved in checkpoints).
-    pub normalize_obs: bool,
-    /// Scale rewards by the running std of the discounted return.
-    pub normalize_reward: bool,
-    /// Bound of normalised observations.
-    pub clip_obs: f64,
-    /// Bound of normalised rewards.
-    pub clip_reward: f64,
-    /// Layers that training leaves as they are (`["pi.0", "vf"]`: the checkpoint's names, a
-    /// whole network without the index), for fine-tuning a transferred policy (`--init-from`);
-    /// the natural-gradient step is then solved over the other policy parameters only.
-    pub frozen_layers: Vec<String>,
-}
-
-impl Default for TrpoConfig {
-    fn default() -> Self {
-        Self {
-            mode: StepRule::Trpo,
-            n_envs: 1,
-            n_steps: 2048,
-            batch_size: 128,
-            n_critic_updates: 10,
-            gamma: 0.99,
-            gae_lambda: 0.95,
-            learning_rate: 1e-3,
-            adam_eps: 1e-5,
-            max_kl: 0.01,
-            cg_iters: 15,
-            cg_damping: 0.1,
-            line_search_max_iter: 10,
-            line_search_shrink: 0.8,
-            npg_learning_rate: 0.0,
-            normalize_advantage: true,
-            hidden_sizes: vec![64, 64],
-            activation: Activation::Tanh,
-            ortho_init: true,
-            log_std_init: 0.0,
-            normalize_obs: false,
-            normalize_reward: false,
-            clip_obs: 10.0,
-            clip_reward: 10.0,
-            frozen_layers: Vec::new(),
-        }
-    }
-}
-
-impl TrpoConfig {
-    /// The policy-step options this config describes.
-    pub fn step_options(&self) -> StepOptions {
-        StepOptions {
-            rule: self.mode,
-            max_kl: self.max_kl,
-            cg_iters: self.cg_iters,
-            cg_damping: self.cg_damping,
-            line_search_max_iter: self.line_search_max_iter,
-            line_search_shrink: self.line_search_shrink,
-            npg_learning_rate: self.npg_learning_rate,
-            step_scale: 1.0,
-        }
-    }
-}
-
-impl AlgoConfig for TrpoConfig {
-    fn validate(&self) -> std::result::Result<(), String> {
-        let rollout = self.n_envs * self.n_steps;
-        if self.n_envs == 0 || self.n_steps == 0 {
-            return Err("n_envs and n_steps must be at least 1".into());
-        }
-        if self.batch_size == 0 || self.batch_size > rollout {
-            return Err(format!("batch_size {} must be in 1..={rollout} (n_envs × n_steps)", self.batch_size));
-        }
-        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
-            return Err(format!("gamma {} and gae_lambda {} must lie in [0, 1]", self.gamma, self.gae_lambda));
-        }
-        for (name, v) in [("learning_rate", self.learning_rate), ("max_kl", self.max_kl), ("adam_eps", self.adam_eps)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} must be finite and positive, got {v}"));
-            }
-        }
-        for (name, v) in [("cg_damping", self.cg_damping), ("npg_learning_rate", self.npg_learning_rate)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} must be finite and >= 0, got {v}"));
-            }
-        }
-        if self.cg_iters == 0 || self.line_search_max_iter == 0 {
-            return Err(format!(
-                "cg_iters ({}) and line_search_max_iter ({}) must be at least 1",
-                self.cg_iters, self.line_search_max_iter
-            ));
-        }
-        if !(self.line_search_shrink > 0.0 && self.line_search_shrink < 1.0) {
-            return Err(format!("line_search_shrink must lie in (0, 1), got {}", self.line_search_shrink));
-        }
-        if self.hidden_sizes.contains(&0) {
-            return Err(format!("hidden_sizes {:?} must be positive", self.hidden_sizes));
-        }
-        if !(self.clip_obs > 0.0 && self.clip_reward > 0.0) {
-            return Err("clip_obs and clip_reward must be positive".into());
-        }
-        Ok(())
-    }
-}
 
 /// What the TRPO checkpoint keeps besides the weights.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -206,6 +59,9 @@ struct TrpoExtra {
     adam_steps: u64,
     action_rng: RngState,
     minibatch_rng: RngState,
+    /// Adam steps of the exploration bonus's networks (absent in checkpoints without one).
+    #[serde(default)]
+    intrinsic_adam_steps: u64,
 }
 
 /// Scalars of one TRPO update.
@@ -246,6 +102,8 @@ pub struct Trpo {
     d_values: Vec<f32>,
     obs_scratch: Vec<f32>,
     action_scratch: Vec<f32>,
+    /// The exploration bonus's intrinsic return (with `exploration_bonus`).
+    bonus: Option<OnPolicyBonus>,
 }
 
 impl Trpo {
@@ -295,7 +153,10 @@ impl Trpo {
         let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
         let buffer = RolloutBuffer::new(config.n_steps, n, d, head.act_dim());
         let b = config.batch_size;
+        let space = collector.vec_env().observation_space();
+        let bonus = OnPolicyBonus::new(space, &config.bonus_settings(), (config.n_steps, n, b), &seeds)?;
         Ok(Self {
+            bonus,
             seed,
             env_id,
             net,
@@ -355,6 +216,11 @@ impl Trpo {
         // Notes eq. 51–52: GAE(λ) advantages, returns = advantages + values.
         self.buffer.compute_gae(self.config.gamma as f32, self.config.gae_lambda as f32)?;
         self.advantages.copy_from_slice(&self.buffer.advantages);
+        if let Some(bonus) = &mut self.bonus {
+            // Notes §17.2: Â = c_E Â_E + c_I Â_I, the intrinsic part a non-episodic GAE under V_I.
+            let (obs, last) = (&self.buffer.obs, self.collector.current_obs());
+            bonus.add_advantages(obs, last, self.config.gae_lambda as f32, &mut self.advantages)?;
+        }
         if self.config.normalize_advantage && total > 1 {
             normalize_advantages(&mut self.advantages, 1e-8)?;
         }
@@ -380,6 +246,9 @@ impl Trpo {
             })?;
         }
         let value_loss = self.fit_critic()?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.fit(&self.buffer.obs, self.config.intrinsic_epochs, self.step)?;
+        }
         let explained_variance = explained_variance(&self.buffer.values, &self.buffer.returns);
         Ok(TrpoUpdateStats { policy, value_loss, explained_variance })
     }
@@ -451,6 +320,9 @@ impl Trpo {
         let store = agent.checkpoint_store()?;
         load_checkpoint(dir, &store).map_err(|e| HarnessError::algorithm("loading the TRPO weights", e))?;
         agent.restore_from_store(&store, extra.adam_steps)?;
+        if let Some(bonus) = &mut agent.bonus {
+            bonus.restore_from(&store, extra.intrinsic_adam_steps)?;
+        }
         norm.restore(&mut agent.collector)?;
         agent.collector_started = false;
         agent.step = step;
@@ -466,6 +338,9 @@ impl Trpo {
         let (m, v) = self.value_adam.moments();
         store.insert_f64("critic_adam.m", &[m.len()], m.iter().map(|&x| f64::from(x)).collect()).map_err(nn)?;
         store.insert_f64("critic_adam.v", &[v.len()], v.iter().map(|&x| f64::from(x)).collect()).map_err(nn)?;
+        if let Some(bonus) = &self.bonus {
+            bonus.insert_into(&mut store)?;
+        }
         Ok(store)
     }
 
@@ -536,6 +411,9 @@ impl Agent for Trpo {
                     ctx.log(step, key, value)?;
                 }
             }
+            for (key, value) in self.bonus.as_ref().map(OnPolicyBonus::metrics).into_iter().flatten() {
+                ctx.log(step, key, value)?;
+            }
             if ctx.on_step(self, step)?.is_break() {
                 break;
             }
@@ -547,6 +425,9 @@ impl Agent for Trpo {
         self.collector.save_snapshot(out)?;
         out.rng(&self.eval_rng);
         out.usizes(&self.indices);
+        if let Some(bonus) = &self.bonus {
+            bonus.save_snapshot(out)?;
+        }
         Ok(())
     }
 
@@ -554,6 +435,9 @@ impl Agent for Trpo {
         self.collector.load_snapshot(input)?;
         self.eval_rng = input.rng()?;
         self.indices = load_permutation(input, self.indices.len(), "minibatch permutation")?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.load_snapshot(input)?;
+        }
         self.collector_started = true;
         Ok(())
     }
@@ -569,6 +453,7 @@ impl Agent for Trpo {
             adam_steps: self.value_adam.steps(),
             action_rng: RngState::capture(&self.action_rng),
             minibatch_rng: RngState::capture(&self.minibatch_rng),
+            intrinsic_adam_steps: self.bonus.as_ref().map_or(0, OnPolicyBonus::adam_steps),
         };
         meta.extra = serde_json::to_value(&extra).map_err(json)?;
         save_checkpoint(dir, &store, &meta).map_err(|e| HarnessError::algorithm("saving the TRPO checkpoint", e))

@@ -97,6 +97,7 @@ const CASES: &[Case] = &[
     case("a2c", "MountainCarSparse-v0", 2000, &["exploration_bonus=ex2"]),
     case("trpo", "CartPole-v1", 3000, &[]),
     case("trpo", "Pendulum-v1", 3000, &[]),
+    case("trpo", "DeepSea-v0", 4096, &["n_steps=512", "batch_size=64"]),
     case("online_ac", "CartPole-v1", 1000, &[]),
     case("diayn", "PointMaze-v0", 1200, &["sac.learning_starts=400", "sac.batch_size=64"]),
     case(

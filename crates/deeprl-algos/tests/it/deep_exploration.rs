@@ -362,6 +362,33 @@ fn a2c_with_rnd_solves_deep_sea_14_and_plain_a2c_does_not() {
 }
 
 #[test]
+fn trpo_with_rnd_solves_deep_sea_14_and_plain_trpo_does_not() {
+    use deeprl_algos::nets::bonus::ExplorationBonus;
+    use deeprl_algos::pg::trpo::{Trpo, TrpoConfig};
+    one_thread();
+    // DeepSea-14, seed 0, 200k steps (about 16 s here), sb3-contrib's TRPO with the bonus of
+    // PPO and A2C joining the surrogate's advantages: 0.99 (seeds 1 and 2 too); plain TRPO 0.
+    let steps = 200_000;
+    let run = |bonus| {
+        let config = TrpoConfig { exploration_bonus: bonus, ..TrpoConfig::default() };
+        let mut agent = Trpo::new(config, deep_sea(14), 0).unwrap();
+        let mut ctx = quiet(steps);
+        agent.learn(steps, &mut ctx).unwrap();
+        let logged = ctx.logger().latest("train/intrinsic_reward").is_some_and(f64::is_finite);
+        (evaluate_agent(deep_sea(14).as_mut(), &mut agent, 5, 10_001).unwrap().mean, logged)
+    };
+    let (with_rnd, logged) = run(ExplorationBonus::Rnd);
+    let (without, _) = run(ExplorationBonus::None);
+    eprintln!("TRPO DeepSea-14 {steps} steps: with RND {with_rnd:.3}, without {without:.3}");
+    assert!(with_rnd > 0.9, "TRPO + RND greedy return {with_rnd}");
+    assert!(without < 0.5, "plain TRPO greedy return {without}");
+    assert!(logged, "the intrinsic reward is not logged");
+    let bad = TrpoConfig { exploration_bonus: ExplorationBonus::Rnd, intrinsic_epochs: 0, ..TrpoConfig::default() };
+    let Err(err) = Trpo::new(bad, deep_sea(5), 0) else { panic!("intrinsic_epochs = 0 was accepted") };
+    assert!(err.to_string().contains("intrinsic_epochs"), "{err}");
+}
+
+#[test]
 fn ppo_with_rnd_or_counts_reaches_the_sparse_mountain_car_flag_where_plain_ppo_never_does() {
     use deeprl_algos::nets::bonus::ExplorationBonus;
     use deeprl_algos::pg::ppo::{Ppo, PpoConfig};

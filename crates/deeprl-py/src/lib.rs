@@ -227,7 +227,10 @@ fn algorithms() -> Vec<&'static str> {
 }
 
 /// Trains as `deeprl train` does (zoo preset, config overrides as `key=value` strings, run
-/// directory under `runs_dir`), with the GIL released; returns what it produced.
+/// directory under `runs_dir`), with the GIL released; returns what it produced. As the CLI,
+/// it first asks glibc to keep freed memory for reuse (`deeprl_nn::retain_freed_memory`:
+/// candle's per-operation buffers otherwise go back to the kernel and fault in again, which
+/// doubled RL²'s training time); the setting holds for the rest of the process.
 #[pyfunction]
 #[pyo3(signature = (algo, env, steps=None, seed=0, overrides=Vec::new(), env_options=None, runs_dir="runs".into(),
     eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None,
@@ -256,6 +259,7 @@ fn train<'py>(
     randomize: Vec<String>,
     context: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
+    deeprl_nn::retain_freed_memory();
     let mut request = TrainRequest::new(algo, env);
     request.init_from = init_from;
     request.reinit = reinit;

@@ -515,6 +515,11 @@ impl NaturalGradient {
             self.fisher_vector_product(&direction, damping, &mut fisher_direction)?;
             let s_f_s = dot(&direction, &fisher_direction);
             let g_s = dot(&grad, &direction);
+            if s_f_s == 0.0 && g_s == 0.0 {
+                // The gradient is within CG's residual tolerance of 0 (advantages of ~0 on every
+                // state): the solve stops at s = 0 and there is nothing to step along.
+                return Ok(());
+            }
             if !(s_f_s.is_finite() && s_f_s > 0.0 && g_s.is_finite()) {
                 return Err(HarnessError::algorithm(
                     "the policy step",

@@ -149,6 +149,34 @@ fn bootstrapped_dqn_with_priors_solves_deep_sea_where_epsilon_greedy_dqn_never_f
     assert!(recent < 0.1 && report.mean < 0.5, "ε-greedy DQN: recent {recent}, eval {}", report.mean);
 }
 
+/// DQN with `bonus` on DeepSea-10 for `steps` (the zoo preset's settings: ε at 0 from step
+/// 600, the bonus annealed to 0 by step 4,000), seed `seed`: the greedy return and whether
+/// `loss_key` was logged.
+fn dqn_on_deep_sea_10(
+    bonus: deeprl_algos::nets::bonus::ExplorationBonus,
+    seed: u64,
+    steps: u64,
+    loss_key: &str,
+) -> (f64, bool) {
+    let config = DqnConfig {
+        exploration_bonus: bonus,
+        intrinsic_coef: 0.1,
+        intrinsic_anneal_steps: 4000,
+        learning_rate: 1e-3,
+        learning_starts: 100,
+        train_freq: 1,
+        target_update_interval: 100,
+        exploration_fraction: 0.1,
+        exploration_final_eps: 0.0,
+        ..DqnConfig::default()
+    };
+    let mut dqn = Dqn::new(config, deep_sea(10), seed).unwrap();
+    let mut ctx = quiet(steps);
+    dqn.learn(steps, &mut ctx).unwrap();
+    let logged = ctx.logger().latest(loss_key).is_some_and(f64::is_finite);
+    (evaluate_agent(deep_sea(10).as_mut(), &mut dqn, 5, 10_001).unwrap().mean, logged)
+}
+
 #[test]
 fn dqn_with_density_pseudo_counts_solves_deep_sea_where_the_same_dqn_without_the_bonus_does_not() {
     use deeprl_algos::nets::bonus::ExplorationBonus;
@@ -157,27 +185,8 @@ fn dqn_with_density_pseudo_counts_solves_deep_sea_where_the_same_dqn_without_the
     // (notes §17.2.2) lead DQN to the treasure path (seeds 1 and 2 of `deeprl bench
     // exploration`; seed 0 not); without a bonus it never takes it.
     let steps = 6000;
-    let run = |bonus| {
-        let config = DqnConfig {
-            exploration_bonus: bonus,
-            intrinsic_coef: 0.1,
-            intrinsic_anneal_steps: 4000,
-            learning_rate: 1e-3,
-            learning_starts: 100,
-            train_freq: 1,
-            target_update_interval: 100,
-            exploration_fraction: 0.1,
-            exploration_final_eps: 0.0,
-            ..DqnConfig::default()
-        };
-        let mut dqn = Dqn::new(config, deep_sea(10), 1).unwrap();
-        let mut ctx = quiet(steps);
-        dqn.learn(steps, &mut ctx).unwrap();
-        let logged = ctx.logger().latest("train/density_nll").is_some_and(f64::is_finite);
-        (evaluate_agent(deep_sea(10).as_mut(), &mut dqn, 5, 10_001).unwrap().mean, logged)
-    };
-    let (with_density, logged) = run(ExplorationBonus::Density);
-    let (without, _) = run(ExplorationBonus::None);
+    let (with_density, logged) = dqn_on_deep_sea_10(ExplorationBonus::Density, 1, steps, "train/density_nll");
+    let (without, _) = dqn_on_deep_sea_10(ExplorationBonus::None, 1, steps, "train/density_nll");
     eprintln!(
         "DQN DeepSea-10 {steps} steps, seed 1: with density pseudo-counts {with_density:.3}, without {without:.3}"
     );
@@ -194,27 +203,8 @@ fn dqn_with_rnd_solves_deep_sea_where_the_same_dqn_without_the_bonus_never_does(
     // 600, so only the bonus explores. With RND seeds 0-2 end on the treasure path; with SimHash
     // counts seeds 0 and 1; without a bonus none of them ever takes it.
     let steps = 6000;
-    let run = |bonus| {
-        let config = DqnConfig {
-            exploration_bonus: bonus,
-            intrinsic_coef: 0.1,
-            intrinsic_anneal_steps: 4000,
-            learning_rate: 1e-3,
-            learning_starts: 100,
-            train_freq: 1,
-            target_update_interval: 100,
-            exploration_fraction: 0.1,
-            exploration_final_eps: 0.0,
-            ..DqnConfig::default()
-        };
-        let mut dqn = Dqn::new(config, deep_sea(10), 0).unwrap();
-        let mut ctx = quiet(steps);
-        dqn.learn(steps, &mut ctx).unwrap();
-        let logged = ctx.logger().latest("train/rnd_loss").is_some_and(f64::is_finite);
-        (evaluate_agent(deep_sea(10).as_mut(), &mut dqn, 5, 10_001).unwrap().mean, logged)
-    };
-    let (with_rnd, rnd_logged) = run(ExplorationBonus::Rnd);
-    let (without, _) = run(ExplorationBonus::None);
+    let (with_rnd, rnd_logged) = dqn_on_deep_sea_10(ExplorationBonus::Rnd, 0, steps, "train/rnd_loss");
+    let (without, _) = dqn_on_deep_sea_10(ExplorationBonus::None, 0, steps, "train/rnd_loss");
     eprintln!("DQN DeepSea-10 {steps} steps: with RND {with_rnd:.3}, without {without:.3}");
     assert!(with_rnd > 0.9, "DQN + RND greedy return {with_rnd}");
     assert!(without < 0.5, "DQN without a bonus: greedy return {without}");

@@ -31,6 +31,9 @@ pub struct MbpoConfig {
     pub actor_hidden: Vec<usize>,
     /// Hidden widths of each critic.
     pub critic_hidden: Vec<usize>,
+    /// SAC's layers that training leaves as they are (`["actor.0", "critic0"]`: the checkpoint's
+    /// names), for fine-tuning a transferred policy (`--init-from`); the model trains in full.
+    pub frozen_layers: Vec<String>,
     /// Initial entropy coefficient α.
     pub ent_coef_init: f64,
     /// Tune α towards the target entropy.
@@ -83,6 +86,7 @@ impl Default for MbpoConfig {
             tau: 0.005,
             gamma: 0.99,
             gradient_steps: 10,
+            frozen_layers: Vec::new(),
             actor_hidden: vec![128, 128],
             critic_hidden: vec![128, 128],
             ent_coef_init: 1.0,
@@ -125,6 +129,7 @@ impl MbpoConfig {
             target_entropy_per_dim: self.target_entropy_per_dim,
             actor_hidden: self.actor_hidden.clone(),
             critic_hidden: self.critic_hidden.clone(),
+            frozen_layers: self.frozen_layers.clone(),
             ..SacConfig::default()
         }
     }

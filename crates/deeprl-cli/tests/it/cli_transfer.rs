@@ -342,7 +342,7 @@ fn a2c_and_online_actor_critic_fine_tune_with_frozen_layers_too() {
 }
 
 #[test]
-fn sac_and_td3_fine_tune_with_frozen_layers() {
+fn sac_td3_and_mbpo_fine_tune_with_frozen_layers() {
     let sets = ["learning_starts=200", "actor_hidden=[32, 32]", "critic_hidden=[32, 32]"];
     for algo in ["sac", "td3"] {
         let same = fine_tune_with_frozen_layers(algo, "Pendulum-v1", "600", &sets, r#"["actor.0", "critic0"]"#);
@@ -353,7 +353,19 @@ fn sac_and_td3_fine_tune_with_frozen_layers() {
         assert!(!same("actor.1.weight") && !same("critic1.0.weight"), "{algo}: the other layers train");
         let out = deeprl(&["train", algo, "--env", "Pendulum-v1", "--set", r#"frozen_layers=["critic7"]"#, "--quiet"]);
         assert!(!out.status.success() && stderr(&out).contains("the layers: actor.0"), "{algo}: {}", stderr(&out));
-    }
+    } // MBPO's SAC the same way, its dynamics ensemble training in full.
+    let sets = [
+        "learning_starts=200",
+        "actor_hidden=[32, 32]",
+        "critic_hidden=[32, 32]",
+        "model_hidden=[32, 32]",
+        "ensemble_size=2",
+        "model_train_freq=200",
+        "rollouts_per_step=4",
+    ];
+    let same = fine_tune_with_frozen_layers("mbpo", "Pendulum-v1", "600", &sets, r#"["actor.0", "critic0"]"#);
+    assert!(same("actor.0.weight") && same("critic0.0.weight"), "MBPO: frozen layers moved");
+    assert!(!same("actor.1.weight") && !same("critic1.0.weight"), "MBPO: the other layers train");
 }
 
 #[test]

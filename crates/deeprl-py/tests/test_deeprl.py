@@ -1,6 +1,8 @@
 """The Python package as a user runs it: Gymnasium's own checker on every environment, the
 registry entry point, bad input as exceptions, and training, loading and evaluating an agent."""
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -121,6 +123,17 @@ def test_bootstrapped_dqn_explores_deep_sea_from_python_with_env_options(tmp_pat
             break
     assert abs(total - 0.99) < 1e-6, total
 
+
+def test_skew_fit_learns_goals_without_reward_from_python(tmp_path):
+    # The goal-less U maze (env option goal=false): two VAE refits in 3,000 steps, the goal
+    # entropy logged; the agent loads back and pursues its eval goal on plain observations.
+    run = deeprl.train("skew_fit", env="PointMaze-v0", steps=3000, env_options={"goal": False},
+                       config={"vae_steps": 20}, runs_dir=str(tmp_path), eval_episodes=1)
+    metrics = (Path(run["run_dir"]) / "metrics.csv").read_text()
+    assert metrics.count("train/goal_entropy") >= 2, metrics[:200]
+    agent = deeprl.load(run["run_dir"])
+    assert agent.algo == "skew_fit"
+    assert agent.predict(np.array([1.5, 1.5], dtype=np.float32)).shape == (2,)
 
 def test_ppo_trains_on_gymnasiums_own_cart_pole(tmp_path):
     # Gymnasium's CartPole-v1, stepped in Python by the Rust learner.

@@ -1,7 +1,7 @@
 //! Skew-Fit (Pong et al., 2020; notes §19.2): learning to reach goals without any reward, with
 //! goals proposed by a generative model of the states seen so far, skewed towards rare ones.
 //!
-//! 1. Propose a goal: `z_g ~ p(z)`, `x_g = μ_θ(z_g)` from a VAE over visited states; each
+//! 1. Propose a goal: `z_g ~ p(z)`, `x_g ~ p_θ(x | z_g)` from a VAE over visited states; each
 //!    episode pursues the next proposed goal ([`GoalConditioned`]).
 //! 2. Attempt to reach it: SAC learns `π(a | x, x_g)` on `r = −‖x' − x_g‖`; half of each
 //!    replayed minibatch is relabelled with freshly proposed goals (rewards recomputed), so every
@@ -28,7 +28,7 @@ use std::sync::{Arc, Mutex};
 
 use deeprl_core::seeding::{DeepRng, SeedSequence};
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
-use deeprl_core::wrappers::{GoalConditioned, GoalPool, SharedGoalPool, goal_reward};
+use deeprl_core::wrappers::{GoalConditioned, GoalPool, SharedGoalPool, goal_reward, lock_goal_pool};
 use deeprl_core::{Action, Env, Space};
 use deeprl_nn::{Vae, VaeConfig};
 use rand::RngExt;
@@ -168,7 +168,7 @@ impl SkewFit {
         agent.rng = crate::common::checkpoint::extra_field::<RngState>(extra, "skew_fit_rng")?.restore()?;
         agent.vae_rounds = crate::common::checkpoint::extra_field(extra, "vae_rounds")?;
         let goals: Vec<f32> = crate::common::checkpoint::extra_field(extra, "goal_pool")?;
-        agent.pool.lock().unwrap_or_else(|p| p.into_inner()).replace(&goals)?;
+        lock_goal_pool(&agent.pool).replace(&goals)?;
         Ok(agent)
     }
 
@@ -229,8 +229,7 @@ impl SkewFit {
         let states: Vec<f32> = drawn.next_obs.chunks_exact(width).flat_map(|row| row[..d].iter().copied()).collect();
         let mut log_p = vec![0.0; n];
         nn("scoring states", self.vae.log_likelihood(&states, &[], n, c.iw_samples, &mut self.rng, &mut log_p))?;
-        let visited: Vec<f32> = states[..ENTROPY_SAMPLES.min(n) * d].to_vec();
-        losses.add("train/state_entropy", self.goal_entropy(&visited)?);
+        losses.add("train/state_entropy", self.goal_entropy(&states[..ENTROPY_SAMPLES.min(n) * d])?);
         let weights = skew_weights(&log_p, self.config.skew_alpha);
         let cumulative: Vec<f64> = weights
             .iter()
@@ -253,7 +252,7 @@ impl SkewFit {
         losses.add("train/goal_entropy", self.goal_entropy(&goals[..ENTROPY_SAMPLES * d])?);
         losses.add("train/vae_elbo", elbo / self.config.vae_steps.max(1) as f64);
         let pool_goals = &goals[..self.config.goal_pool * d];
-        self.pool.lock().unwrap_or_else(|p| p.into_inner()).replace(pool_goals)?;
+        lock_goal_pool(&self.pool).replace(pool_goals)?;
         self.vae_rounds += 1;
         Ok(())
     }
@@ -263,14 +262,17 @@ impl SkewFit {
     fn relabel(&mut self) -> Result<f64> {
         let d = self.state_dim;
         let fraction = self.config.relabel_fraction;
-        let pool = self.pool.lock().unwrap_or_else(|p| p.into_inner()).goals().to_vec();
-        let batch = &mut OffPolicyAgent::core(&mut self.sac).batch;
+        // Read in place: the pool changes only in the training round, between gradient steps.
+        let Self { pool, sac, rng, .. } = self;
+        let guard = lock_goal_pool(pool);
+        let pool = guard.goals();
+        let batch = &mut OffPolicyAgent::core(sac).batch;
         let (mut total, n) = (0.0, batch.rewards.len());
         for i in 0..n {
             let (obs, next) =
                 (&mut batch.obs[i * 2 * d..(i + 1) * 2 * d], &mut batch.next_obs[i * 2 * d..(i + 1) * 2 * d]);
-            if !pool.is_empty() && self.rng.random::<f64>() < fraction {
-                let k = self.rng.random_range(0..pool.len() / d);
+            if !pool.is_empty() && rng.random::<f64>() < fraction {
+                let k = rng.random_range(0..pool.len() / d);
                 obs[d..].copy_from_slice(&pool[k * d..(k + 1) * d]);
                 next[d..].copy_from_slice(&pool[k * d..(k + 1) * d]);
             }
@@ -347,8 +349,7 @@ impl Agent for SkewFit {
         own.insert("vae_adam_steps".into(), serde_json::json!([a.steps(), b.steps(), c.steps()]));
         own.insert("skew_fit_rng".into(), serde_json::json!(RngState::capture(&self.rng)));
         own.insert("vae_rounds".into(), self.vae_rounds.into());
-        let goals = self.pool.lock().unwrap_or_else(|p| p.into_inner()).goals().to_vec();
-        own.insert("goal_pool".into(), serde_json::json!(goals));
+        own.insert("goal_pool".into(), serde_json::json!(lock_goal_pool(&self.pool).goals()));
         self.sac.off_policy_core().save(dir, &self.weight_set()?, &self.config_toml, own)
     }
 

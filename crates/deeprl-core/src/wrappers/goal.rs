@@ -80,8 +80,9 @@ impl GoalPool {
 /// A [`GoalPool`] shared between a learner and the environment it acts in.
 pub type SharedGoalPool = Arc<Mutex<GoalPool>>;
 
-fn lock(pool: &SharedGoalPool) -> MutexGuard<'_, GoalPool> {
-    // A panic elsewhere cannot leave the pool half-written: every write is one `replace`.
+/// Locks a shared pool (a panic elsewhere cannot leave it half-written: every write is one
+/// [`GoalPool::replace`], so a poisoned lock is taken as it is).
+pub fn lock_goal_pool(pool: &SharedGoalPool) -> MutexGuard<'_, GoalPool> {
     pool.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
@@ -104,10 +105,10 @@ impl<E: Env> GoalConditioned<E> {
             return Err(CoreError::InvalidArgument(format!("{id}: goals need Box observations")));
         };
         let d = b.dim();
-        if lock(&pool).dim() != d {
+        if lock_goal_pool(&pool).dim() != d {
             return Err(CoreError::Shape(format!(
                 "{id}: goals of {} values for observations of {d}",
-                lock(&pool).dim()
+                lock_goal_pool(&pool).dim()
             )));
         }
         let mut low = b.low.clone();
@@ -153,7 +154,7 @@ impl<E: Env> Env for GoalConditioned<E> {
 
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         self.inner.reset_into(seed, &mut self.inner_obs)?;
-        if !lock(&self.pool).take_into(&mut self.goal) {
+        if !lock_goal_pool(&self.pool).take_into(&mut self.goal) {
             self.goal.copy_from_slice(&self.inner_obs);
         }
         self.write(obs)
@@ -175,7 +176,7 @@ impl<E: Env> Env for GoalConditioned<E> {
         out.section("GoalConditioned");
         out.f32s(&self.inner_obs);
         out.f32s(&self.goal);
-        let pool = lock(&self.pool);
+        let pool = lock_goal_pool(&self.pool);
         out.f32s(&pool.goals);
         out.usize(pool.next);
         Ok(())
@@ -188,7 +189,7 @@ impl<E: Env> Env for GoalConditioned<E> {
         input.f32s_into(&mut self.goal, "the goal")?;
         let goals = input.f32s()?;
         let next = input.usize()?;
-        let mut pool = lock(&self.pool);
+        let mut pool = lock_goal_pool(&self.pool);
         pool.replace(&goals)?;
         if next > pool.len() {
             return Err(CoreError::InvalidArgument(format!("a snapshot's next goal {next} of {}", pool.len())));
@@ -202,7 +203,7 @@ impl<E: Env> Env for GoalConditioned<E> {
         let inner = self.inner.boxed_clone()?;
         Some(Box::new(GoalConditioned {
             inner,
-            pool: Arc::new(Mutex::new(lock(&self.pool).clone())),
+            pool: Arc::new(Mutex::new(lock_goal_pool(&self.pool).clone())),
             goal: self.goal.clone(),
             inner_obs: self.inner_obs.clone(),
             observation_space: self.observation_space.clone(),

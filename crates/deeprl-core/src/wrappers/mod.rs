@@ -23,7 +23,7 @@ mod transform;
 pub use actions::{ClipAction, RescaleAction};
 pub use count_bonus::{BonusFunction, CountBasedBonus, CountBonus, SimHash, StateKey, VisitCounts, pseudo_count};
 pub use domain_randomization::{DomainRandomization, ParameterRange, SharedParameterLog};
-pub use goal::{GoalConditioned, GoalPool, SharedGoalPool, goal_reward};
+pub use goal::{GoalConditioned, GoalPool, SharedGoalPool, goal_reward, lock_goal_pool};
 pub use normalize::{NormalizeObservation, NormalizeReward, RunningMeanStd};
 pub use observation::{FlattenObservation, FramePadding, FrameStack, OneHot};
 pub use pixels::{MAX_PIXEL_SIZE, PixelObservation, grey_downsample};

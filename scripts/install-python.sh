@@ -12,7 +12,10 @@ if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
 echo "install-python: maturin, numpy, gymnasium, pytest, ray into .venv"
-.venv/bin/python -m pip install --quiet --disable-pip-version-check "maturin>=1.7,<2" "numpy>=1.21" "gymnasium>=1.0" pytest "ray>=2.9"
+# Pinned to the versions the tests last passed with, so a release on PyPI cannot change a CI run;
+# pip retries a dropped connection rather than failing the run.
+.venv/bin/python -m pip install --quiet --disable-pip-version-check --retries 10 --timeout 60 \
+    "maturin==1.16.0" "numpy==2.4.6" "gymnasium==1.4.0" "pytest==9.2.0" "ray==2.61.0"
 # The MuJoCo tasks come along when libmujoco is in the project (scripts/install-mujoco.sh).
 FEATURES=()
 if [ -e .deps/mujoco/lib/libmujoco.so ] || [ -e .deps/mujoco/lib/libmujoco.dylib ]; then

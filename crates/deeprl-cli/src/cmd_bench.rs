@@ -175,6 +175,22 @@ fn meta(args: &BenchArgs) -> Result<ExitCode> {
     }
     meta::plot(&rows, &plot)?;
     println!("wrote {}", plot.display());
+    // PEARL on its own goal family (the paper's semicircle) and on MAML's square.
+    use deeprl_algos::meta::pearl::{GoalFamily, PearlConfig};
+    let mut pearl = PearlConfig { eval_tasks: args.eval_episodes.max(1), ..PearlConfig::default() };
+    if let Some(steps) = args.steps {
+        pearl.iterations = usize::try_from(steps).context("--steps")?;
+    }
+    eprintln!(
+        "meta: PEARL on Navigation2D-v0, {} rounds of {} gradient steps, {} evaluation goals",
+        pearl.iterations, pearl.gradient_steps, pearl.eval_tasks
+    );
+    let families = [GoalFamily::Semicircle, GoalFamily::Square];
+    let pearl_rows = meta::run_pearl(&pearl, &families, args.seeds.max(1), &mut |goals, seed, returns, seconds| {
+        let shown: Vec<String> = returns.iter().map(|r| format!("{r:.1}")).collect();
+        eprintln!("    PEARL {goals:?} seed {seed}: {} ({seconds:.1} s)", shown.join(" → "));
+    })?;
+    println!("{}", meta::pearl_markdown(&pearl_rows, pearl.eval_episodes));
     // RL² on the bandit family: --steps sets its PPO iterations too, --eval-episodes its
     // evaluation bandits (×100: a trial is a handful of pulls).
     let mut rl2 = deeprl_algos::meta::rl2::Rl2Config::default();
@@ -193,7 +209,7 @@ fn meta(args: &BenchArgs) -> Result<ExitCode> {
     })?;
     println!("{}", meta::rl2_markdown(&bandit_rows, &rl2));
     if let Some(path) = &args.json {
-        let value = serde_json::json!({"navigation": rows, "bandit": bandit_rows});
+        let value = serde_json::json!({"navigation": rows, "pearl": pearl_rows, "bandit": bandit_rows});
         deeprl_algos::harness::run_dir::write_json_atomic(path, &value)?;
     }
     Ok(ExitCode::SUCCESS)

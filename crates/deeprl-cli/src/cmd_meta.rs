@@ -22,7 +22,8 @@ pub struct MetaArgs {
     /// (RL²: random MDPs of 3 states and 2 actions, 10 episodes of 3 steps a trial).
     family: String,
     /// maml (second order), first_order, reptile, pretrained (joint training), or all (default:
-    /// maml); rl2 on bandit and mdp (their only method).
+    /// maml); pearl on navigation (its own settings: latent_dim, meta_batch, kl_weight, ...); rl2
+    /// on bandit and mdp (their only method).
     #[arg(long)]
     method: Option<String>,
     /// Meta-updates (default: the config's, 70,000 as in the paper).
@@ -57,6 +58,7 @@ pub fn meta(args: &MetaArgs) -> Result<ExitCode> {
     unsafe { deeprl_nn::set_num_threads(args.threads) }.context("--threads")?;
     match args.family.as_str() {
         "sinusoid" => sinusoid(args),
+        "navigation" if args.method.as_deref() == Some("pearl") => pearl(args),
         "navigation" => navigation(args),
         "bandit" | "mdp" => rl2(args),
         other => bail!("unknown task family `{other}`: the families are: sinusoid, navigation, bandit, mdp"),
@@ -154,7 +156,9 @@ fn navigation(args: &MetaArgs) -> Result<ExitCode> {
     }
     let known = [MetaMethod::Maml, MetaMethod::FirstOrder, MetaMethod::Pretrained];
     let (mut curves, mut records) = (Vec::new(), Vec::new());
-    for method in methods(args.method.as_deref().unwrap_or("maml"), &known)? {
+    let chosen = methods(args.method.as_deref().unwrap_or("maml"), &known)
+        .map_err(|e| anyhow::anyhow!("{e}; or pearl (on its own: its settings differ)"))?;
+    for method in chosen {
         let run = MamlRlConfig { method, ..config.clone() };
         let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"))?;
         let outcome = meta_train_navigation(&run, args.seed, &mut |i, ret| {
@@ -178,6 +182,46 @@ fn navigation(args: &MetaArgs) -> Result<ExitCode> {
     }
     let labels = ("2-D navigation: return while adapting to a new goal", ("policy-gradient steps", "return"));
     write_outputs(args, &curves, labels, records)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `deeprl meta navigation --method pearl`: PEARL on the 2-D navigation goals, its return on
+/// fresh goals against the episodes of context it has seen.
+fn pearl(args: &MetaArgs) -> Result<ExitCode> {
+    use deeprl_algos::meta::pearl::{PearlConfig, meta_train_pearl};
+    let mut config: PearlConfig = load_config(None, args.config.as_deref(), &args.sets)?;
+    if let Some(n) = args.iterations {
+        config.iterations = n;
+    }
+    let bar = progress_bar(args.quiet, config.iterations, "PEARL".into())?;
+    bar.set_style(
+        ProgressStyle::with_template("{msg:>16} [{bar:30}] {pos}/{len} rounds, {elapsed} ({eta} left)")?
+            .progress_chars("=> "),
+    );
+    let outcome = meta_train_pearl(&config, args.seed, &mut |round, ret| {
+        bar.set_position(round as u64);
+        bar.set_message(format!("return {ret:.1}"));
+    })?;
+    bar.finish_and_clear();
+    let r = &outcome.returns;
+    let shown: Vec<String> = r.iter().map(|v| format!("{v:.1}")).collect();
+    println!(
+        "PEARL: return before adaptation (z from the prior) {:.1}, after 1 episode of context {:.1} (episodes 1..{}: {}; {:.1} s, {} goals)",
+        r[0],
+        r.get(1).copied().unwrap_or(f64::NAN),
+        r.len(),
+        shown.join(", "),
+        outcome.seconds,
+        config.eval_tasks
+    );
+    if let Some(path) = &args.plot {
+        let series = vec![("PEARL".to_string(), r.iter().enumerate().map(|(k, &v)| (k as f64, v)).collect())];
+        plot_lines(&series, "2-D navigation: PEARL on new goals", ("episodes of context", "return"), path)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.json {
+        write_json_atomic(path, &serde_json::json!({"method": "pearl", "config": config, "outcome": outcome}))?;
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -10,6 +10,7 @@ use crate::harness::Result;
 use crate::harness::plot::plot_lines;
 use crate::meta::maml::MetaMethod;
 use crate::meta::maml_rl::{MamlRlConfig, meta_train_navigation};
+use crate::meta::pearl::{GoalFamily, PearlConfig, meta_train_pearl};
 use crate::meta::rl2::{Rl2Config, Rl2Outcome, meta_train};
 
 /// One method's results over the seeds.
@@ -96,6 +97,65 @@ pub fn plot(rows: &[MetaBenchRow], out: &Path) -> Result<()> {
         ("policy-gradient steps", "return"),
         out,
     )
+}
+
+/// PEARL's results on one goal family over the seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct PearlBenchRow {
+    /// The goal family.
+    pub goals: GoalFamily,
+    /// `returns[seed][k]`: the mean return on the evaluation goals of the episode after `k`
+    /// episodes of context.
+    pub returns: Vec<Vec<f64>>,
+    /// Meta-training seconds per seed.
+    pub seconds: Vec<f64>,
+}
+
+/// Hears each finished PEARL run: `(goal family, seed, returns of episodes 1, 2, …, seconds)`.
+pub type OnPearlSeed<'a> = dyn FnMut(GoalFamily, u64, &[f64], f64) + 'a;
+
+/// Meta-trains PEARL with `config` on each goal family of `families` for `seeds` seeds;
+/// `on_seed` hears each finished `(family, seed, returns, seconds)`.
+pub fn run_pearl(
+    config: &PearlConfig,
+    families: &[GoalFamily],
+    seeds: u64,
+    on_seed: &mut OnPearlSeed<'_>,
+) -> Result<Vec<PearlBenchRow>> {
+    let mut rows = Vec::new();
+    for &goals in families {
+        let run = PearlConfig { goals, ..config.clone() };
+        let mut row = PearlBenchRow { goals, returns: Vec::new(), seconds: Vec::new() };
+        for seed in 0..seeds {
+            let outcome = meta_train_pearl(&run, seed, &mut |_, _| {})?;
+            on_seed(goals, seed, &outcome.returns, outcome.seconds);
+            row.returns.push(outcome.returns);
+            row.seconds.push(outcome.seconds);
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// The markdown table of [`run_pearl`]'s rows: the return of each episode on a fresh goal
+/// (mean ± population sd over seeds), and meta-training time per seed.
+pub fn pearl_markdown(rows: &[PearlBenchRow], episodes: usize) -> String {
+    let mut out = String::from("| goals | episode 1 (z from the prior) |");
+    for k in 1..episodes {
+        out.push_str(&format!(" after {k} episode{} of context |", if k == 1 { "" } else { "s" }));
+    }
+    out.push_str(" meta-training per seed |\n|---|");
+    out.push_str(&"---|".repeat(episodes + 1));
+    out.push('\n');
+    for row in rows {
+        out.push_str(&format!("| {:?} ({} seeds) |", row.goals, row.returns.len()));
+        for k in 0..episodes {
+            let (m, sd) = mean_sd(&row.returns.iter().filter_map(|r| r.get(k).copied()).collect::<Vec<_>>());
+            out.push_str(&format!(" {m:.1} ± {sd:.1} |"));
+        }
+        out.push_str(&format!(" {:.1} s |\n", mean_sd(&row.seconds).0));
+    }
+    out
 }
 
 /// One strategy's trial regret on RL²'s task family over the seeds (RL² and the baselines).

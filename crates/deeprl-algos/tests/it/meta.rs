@@ -38,6 +38,18 @@ fn maml_rl_walks_to_a_new_goal_after_one_policy_gradient_step() {
 }
 
 #[test]
+fn pearl_infers_a_new_goal_from_one_episode_of_context() {
+    // Seed 0, 40 rounds of 100 gradient steps on 40 goals of the semicircle: the first episode
+    // on a fresh goal (z from the prior) scores about −48 (standing still: −50); after one
+    // episode of context about −24, after two about −16.
+    use deeprl_algos::meta::pearl::{PearlConfig, meta_train_pearl};
+    let config = PearlConfig { iterations: 40, ..PearlConfig::default() };
+    let returns = meta_train_pearl(&config, 0, &mut |_, _| {}).expect("meta-training runs").returns;
+    assert!(returns[1] > returns[0] + 15.0, "no adaptation from one episode of context: {returns:?}");
+    assert!(returns[2] > -25.0, "after two episodes of context: {returns:?}");
+}
+
+#[test]
 fn rl2_learns_to_explore_new_bandits_better_than_thompson_sampling() {
     // Notes §15 item 3a (RNN-based meta-learning; Duan et al. 2016's 5 arms, 10 pulls).
     // Seed 0, 100 PPO iterations of 128 trials: RL² 2.12 mean regret per trial on 1,000 fresh

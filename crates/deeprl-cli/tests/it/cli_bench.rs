@@ -91,6 +91,9 @@ fn the_meta_suite_tables_every_method_over_seeds_with_a_plot() {
     for row in ["| Maml (2 seeds) |", "| FirstOrder (2 seeds) |", "| Pretrained (2 seeds) |"] {
         assert!(table.contains(row), "{row} missing:\n{table}");
     }
+    for row in ["| Semicircle (2 seeds) |", "| Square (2 seeds) |"] {
+        assert!(table.contains(row), "PEARL's {row} missing:\n{table}");
+    }
     for row in ["| rl2 (2 seeds) |", "| thompson (2 seeds) |", "| ucb (2 seeds) |", "| uniform (2 seeds) |"] {
         assert!(table.contains(row), "{row} missing:\n{table}");
     }
@@ -98,6 +101,7 @@ fn the_meta_suite_tables_every_method_over_seeds_with_a_plot() {
     let rows = &value["navigation"];
     assert_eq!(rows.as_array().map(Vec::len), Some(3));
     assert_eq!(rows[0]["returns"].as_array().map(Vec::len), Some(2), "one curve per seed");
+    assert_eq!(value["pearl"][0]["returns"][1].as_array().map(Vec::len), Some(3), "PEARL's episodes 1 to 3");
     assert_eq!(value["bandit"][0]["regret"].as_array().map(Vec::len), Some(2), "RL²'s regret per seed");
     assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
 }

@@ -174,6 +174,17 @@ fn meta_learners_report_adaptation_curves_and_refuse_bad_settings() {
         "{}",
         stderr(&out)
     );
+    let (plot, out_json) = (dir.join("pearl.png"), dir.join("pearl.json"));
+    let mut args = vec!["meta", "navigation", "--method", "pearl", "--iterations", "2", "--set", "train_tasks=3"];
+    args.extend_from_slice(&["--set", "eval_tasks=2", "--set", "gradient_steps=5", "--set", "goals=\"square\""]);
+    args.extend_from_slice(&["--quiet", "--plot", plot.to_str().unwrap(), "--json", out_json.to_str().unwrap()]);
+    let out = deeprl(&args);
+    let shown = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && shown.contains("PEARL: return before adaptation"), "{}", stderr(&out));
+    assert!(std::fs::metadata(&plot).unwrap().len() > 1000);
+    let pearl = json(&out_json);
+    assert_eq!(pearl["config"]["goals"], "square");
+    assert_eq!(pearl["outcome"]["returns"].as_array().map(Vec::len), Some(3), "episodes 1 to 3 of a new goal");
     let (plot, out_json) = (dir.join("rl2.png"), dir.join("rl2.json"));
     let mut args = vec!["meta", "bandit", "--iterations", "2", "--set", "trials_per_batch=8", "--set", "eval_trials=4"];
     args.extend_from_slice(&["--quiet", "--plot", plot.to_str().unwrap(), "--json", out_json.to_str().unwrap()]);
@@ -212,6 +223,9 @@ fn meta_learners_report_adaptation_curves_and_refuse_bad_settings() {
         (vec!["meta", "bandit", "--set", "trials_per_batch=4"], "at least two trials per minibatch"),
         (vec!["meta", "navigation", "--method", "reptile"], "maml, first_order, pretrained"),
         (vec!["meta", "navigation", "--set", "episodes=1"], "episodes must be at least 2"),
+        (vec!["meta", "navigation", "--method", "pearl", "--set", "latent_dim=0"], "latent_dim must be at least 1"),
+        (vec!["meta", "navigation", "--method", "pearl", "--set", "goals=\"ring\""], "semicircle"),
+        (vec!["meta", "navigation", "--method", "pearl", "--set", "episodes=3"], "unknown config key `episodes`"),
     ] {
         let out = deeprl(&args);
         assert!(!out.status.success() && stderr(&out).contains(says), "{args:?}: {}", stderr(&out));

@@ -19,6 +19,8 @@
 //! - [`replay_bonus`]: the same bonuses added to the sampled rewards of a replay learner;
 //! - [`squashed_gaussian`]: SAC's tanh-squashed Gaussian (and gSDE) sample, log-probability
 //!   and gradients on host arrays;
+//! - [`product_of_gaussians`]: the normalised product of diagonal Gaussian factors, its
+//!   backward pass and its KL to the prior (PEARL's posterior over the task);
 //! - [`policy`]: [`PolicyNet`] (MLP + categorical or diagonal-Gaussian head) and [`ValueNet`] on
 //!   candle, with their host snapshots for allocation-free rollouts (REINFORCE, behaviour
 //!   cloning).
@@ -34,6 +36,7 @@ pub mod natural_gradient;
 pub mod on_policy_bonus;
 pub mod policy;
 pub mod ppo_update;
+pub mod product_of_gaussians;
 pub mod q_loss;
 pub mod qnet;
 pub mod recurrent_q;

@@ -300,6 +300,25 @@ fn train<'py>(
     Ok(d)
 }
 
+/// Meta-trains as `deeprl meta FAMILY --method METHOD` does, with the GIL released; returns
+/// the record `{"family", "method", "config", "outcome"}` as JSON text (the Python side parses it).
+#[pyfunction]
+#[pyo3(signature = (family, method=None, seed=0, iterations=None, overrides=Vec::new()))]
+fn meta(
+    py: Python<'_>,
+    family: &str,
+    method: Option<String>,
+    seed: u64,
+    iterations: Option<usize>,
+    overrides: Vec<String>,
+) -> PyResult<String> {
+    deeprl_nn::retain_freed_memory();
+    let record = py
+        .detach(|| deeprl_algos::meta::job::run_meta_job(family, method.as_deref(), seed, iterations, &overrides))
+        .map_err(err)?;
+    Ok(record.to_string())
+}
+
 fn broker_settings(url: &str, run: &str, max_len: usize) -> PyResult<BrokerSettings> {
     let mut settings = BrokerSettings::new(url, run).map_err(err)?;
     if max_len == 0 {
@@ -429,5 +448,6 @@ fn _deeprl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(algorithms, m)?)?;
     m.add_function(wrap_pyfunction!(train, m)?)?;
     m.add_function(wrap_pyfunction!(actor, m)?)?;
+    m.add_function(wrap_pyfunction!(meta, m)?)?;
     Ok(())
 }

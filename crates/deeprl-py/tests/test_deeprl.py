@@ -135,6 +135,23 @@ def test_skew_fit_learns_goals_without_reward_from_python(tmp_path):
     assert agent.algo == "skew_fit"
     assert agent.predict(np.array([1.5, 1.5], dtype=np.float32)).shape == (2,)
 
+def test_meta_learners_run_from_python_and_pearl_adapts_to_a_new_goal():
+    # The Rust test's run (seed 0, 40 rounds on the semicircle of goals): one episode of
+    # context takes a fresh goal from about -48 to -24.
+    record = deeprl.meta("navigation", method="pearl", iterations=40)
+    returns = record["outcome"]["returns"]
+    assert record["config"]["goals"] == "semicircle" and len(returns) == 3
+    assert returns[1] > returns[0] + 15, returns
+    bandit = deeprl.meta("bandit", iterations=2, config={"trials_per_batch": 8, "eval_trials": 4})
+    assert [c["strategy"] for c in bandit["outcome"]["curves"]] == ["rl2", "thompson", "ucb", "uniform"]
+    maml = deeprl.meta("sinusoid", method="first_order", iterations=2, config={"eval_tasks": 2})
+    assert len(maml["outcome"]["curve"]["mse"]) == maml["config"]["eval_steps"] + 1
+    with pytest.raises(ValueError, match="one of maml, first_order, pretrained, pearl"):
+        deeprl.meta("navigation", method="reptile")
+    with pytest.raises(ValueError, match="latent_dim must be at least 1"):
+        deeprl.meta("navigation", method="pearl", config={"latent_dim": 0})
+
+
 def test_ppo_trains_on_gymnasiums_own_cart_pole(tmp_path):
     # Gymnasium's CartPole-v1, stepped in Python by the Rust learner.
     run = deeprl.train("ppo", env="gym:CartPole-v1", seed=1, runs_dir=str(tmp_path), eval_episodes=5)

@@ -15,6 +15,7 @@ Runs, metrics and checkpoints are the CLI's (`deeprl eval RUN` reads what `train
 from __future__ import annotations
 
 import copy
+import json
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 import gymnasium as gym
@@ -23,7 +24,7 @@ from gymnasium import spaces
 
 from . import _deeprl
 
-__all__ = ["DeeprlEnv", "DeeprlVecEnv", "Agent", "make", "make_vec", "train", "actor", "load", "env_ids", "algorithms", "register_envs"]
+__all__ = ["DeeprlEnv", "DeeprlVecEnv", "Agent", "make", "make_vec", "train", "meta", "actor", "load", "env_ids", "algorithms", "register_envs"]
 
 env_ids = _deeprl.env_ids
 algorithms = _deeprl.algorithms
@@ -356,6 +357,19 @@ def _range_text(name: str, value: Any) -> str:
             raise ValueError(f"randomize[{name!r}]: give (low, high) or a number, got {value!r}")
         return f"{name}={float(value[0])!r}:{float(value[1])!r}"
     return f"{name}={float(value)!r}"
+
+
+def meta(family: str, method: Optional[str] = None, seed: int = 0, iterations: Optional[int] = None,
+         config: Optional[Mapping[str, Any]] = None) -> dict:
+    """Meta-trains as `deeprl meta FAMILY --method METHOD` does and returns
+    `{"family", "method", "config", "outcome"}`: `family` is sinusoid (MAML, first_order,
+    reptile, pretrained), navigation (maml, first_order, pretrained, or pearl), bandit or mdp
+    (rl2); `config` overrides the method's settings (`{"goals": "square"}` for PEARL), and
+    `iterations` its meta-updates (PEARL: rounds; RL²: PPO iterations). The outcome holds the
+    adaptation curve: `outcome["curve"]` for MAML and its relatives, `outcome["returns"]`
+    (episode 1, 2, … on a new goal) for PEARL, `outcome["curves"]` (regret) for RL²."""
+    overrides = [f"{k}={_config_text(v)}" for k, v in (config or {}).items()]
+    return json.loads(_deeprl.meta(family, method, seed, iterations, overrides))
 
 
 def actor(redis: str, run: str = "deeprl", actor_id: int = 0, seed: int = 0,

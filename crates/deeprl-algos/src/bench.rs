@@ -333,6 +333,12 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("trpo", "size=14", 200_000, vec![]),
                 deep_sea("trpo", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("boot_dqn", "size=20", 20_000, vec![]),
+                deep_sea(
+                    "boot_dqn",
+                    "size=20",
+                    20_000,
+                    vec!["exploration_bonus=counts", "intrinsic_anneal_steps=15000"],
+                ),
                 deep_sea("ppo", "size=20", 400_000, vec![]),
                 train("ppo", "MountainCarSparse-v0", Some(300_000), None, returns(0.9)),
                 sparse_car("exploration_bonus=counts"),

@@ -36,6 +36,7 @@ use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::critic;
 use crate::nets::qnet::argmax;
+use crate::nets::replay_bonus::{ReplayBonus, anneal_weight};
 use crate::off_policy::checkpoint_config;
 use crate::off_policy::collect::LossMeans;
 
@@ -239,6 +240,8 @@ pub struct BootDqn {
     losses: LossMeans,
     batch: Batch,
     q_sum: Vec<f32>,
+    /// The exploration bonus added to sampled rewards (`exploration_bonus`), if any.
+    bonus: Option<ReplayBonus>,
 }
 
 impl std::fmt::Debug for BootDqn {
@@ -284,6 +287,8 @@ impl BootDqn {
             .collect::<Result<Vec<_>>>()?;
         let layout = RowLayout { heads: k, n_actions };
         let b = config.batch_size;
+        let bonus_rng = &mut seeds.rng("exploration-bonus");
+        let bonus = ReplayBonus::new(env.observation_space(), &config.bonus_settings(), b, bonus_rng)?;
         Ok(Self {
             buffer: ReplayBuffer::new(config.buffer_size, obs_dim, layout.width())?,
             lanes: [Lane::new(&members[0].net, b, heads_per_net)?, Lane::new(&members[0].net, b, heads_per_net)?],
@@ -312,6 +317,7 @@ impl BootDqn {
             losses: LossMeans::default(),
             batch: Batch::new(),
             q_sum: vec![0.0; n_actions],
+            bonus,
             config,
         })
     }
@@ -397,8 +403,13 @@ impl BootDqn {
     /// One gradient step of every network on one minibatch; returns the loss. With two threads
     /// each half of the members trains on its own core (the same bits as one thread).
     fn gradient_step(&mut self) -> Result<f64> {
-        let Self { config, buffer, batch, members, lanes, update_rng, layout, heads_per_net, .. } = self;
+        let Self { config, buffer, batch, members, lanes, update_rng, layout, heads_per_net, bonus, .. } = self;
         buffer.sample_into(config.batch_size, update_rng, batch)?;
+        if let Some(bonus) = bonus {
+            // Notes §17.2.2: r⁺ = r + c_I · b(s') on the sampled successors, for every member.
+            let weight = anneal_weight(self.step, config.intrinsic_anneal_steps);
+            bonus.add_to(&batch.next_obs, &mut batch.rewards, weight)?;
+        }
         let step = Step {
             batch,
             layout: *layout,
@@ -443,6 +454,9 @@ impl BootDqn {
     /// Steps the env with `action`, stores the transition with fresh masks and its priors.
     fn env_step(&mut self, action: usize, ctx: &mut TrainContext) -> Result<()> {
         let outcome = self.env.step_into(&Action::Discrete(action), &mut self.next_obs)?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.observe(&self.next_obs)?;
+        }
         let (k, a) = (self.layout.heads, self.layout.n_actions);
         let row = &mut self.row;
         row[0] = action as f32;
@@ -475,7 +489,10 @@ impl BootDqn {
             w = w.net(&format!("q{j}"), &m.net)?.net(&format!("q{j}_target"), &m.target)?;
             w = w.net(&format!("prior{j}"), &m.prior)?.adam(&format!("q{j}"), &m.adam)?;
         }
-        Ok(w)
+        match &self.bonus {
+            Some(bonus) => bonus.weights(w),
+            None => Ok(w),
+        }
     }
 
     /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
@@ -499,6 +516,9 @@ impl BootDqn {
             weights.load_net(&format!("q{j}_target"), &mut m.target)?;
             weights.load_net(&format!("prior{j}"), &mut m.prior)?;
             weights.load_adam(&format!("q{j}"), &mut m.adam, adam_steps)?;
+        }
+        if let Some(bonus) = &mut agent.bonus {
+            bonus.load_weights(&weights, extra_field(e, "bonus_adam_steps")?)?;
         }
         agent.step = meta.step;
         agent.n_updates = extra_field(e, "n_updates")?;
@@ -553,6 +573,12 @@ impl Agent for BootDqn {
             {
                 let loss = self.gradient_step()?;
                 self.losses.add("train/loss", loss);
+                if let Some(sums) = self.bonus.as_mut().map(ReplayBonus::take_stats).filter(|s| s.batches > 0) {
+                    self.losses.add_sum("train/intrinsic_reward", sums.reward, sums.batches);
+                    if let Some((key, loss)) = sums.rnd_loss {
+                        self.losses.add_sum(key, loss, sums.batches);
+                    }
+                }
             }
             if self.step.is_multiple_of(1000) {
                 self.losses.add("train/epsilon", self.epsilon());
@@ -576,6 +602,7 @@ impl Agent for BootDqn {
             "mask_rng": RngState::capture(&self.mask_rng),
             "update_rng": RngState::capture(&self.update_rng),
             "adam_steps": self.members[0].adam.steps(),
+            "bonus_adam_steps": self.bonus.as_ref().map_or(0, ReplayBonus::adam_steps),
         });
         let weights = self.weight_set()?;
         crate::common::checkpoint::save_weights(
@@ -594,7 +621,10 @@ impl Agent for BootDqn {
         out.f32s(&self.obs_prior);
         self.buffer.save_snapshot(out);
         self.losses.save_snapshot(out);
-        Ok(())
+        match &self.bonus {
+            Some(bonus) => bonus.save_snapshot(out),
+            None => Ok(()),
+        }
     }
 
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
@@ -603,6 +633,10 @@ impl Agent for BootDqn {
         load_single_env(input, self.env.as_mut(), obs, episode, needs_reset, seed)?;
         input.f32s_into(&mut self.obs_prior, "the priors at the current observation")?;
         self.buffer.load_snapshot(input)?;
-        self.losses.load_snapshot(input)
+        self.losses.load_snapshot(input)?;
+        match &mut self.bonus {
+            Some(bonus) => bonus.load_snapshot(input),
+            None => Ok(()),
+        }
     }
 }

@@ -4,6 +4,7 @@ use deeprl_nn::Activation;
 use serde::{Deserialize, Serialize};
 
 use crate::harness::config::AlgoConfig;
+use crate::nets::bonus::{BonusSettings, ExplorationBonus};
 
 /// Bootstrapped DQN hyperparameters (defaults: bsuite's `boot_dqn` agent).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -41,6 +42,32 @@ pub struct BootDqnConfig {
     pub hidden_sizes: Vec<usize>,
     /// Hidden activation.
     pub activation: Activation,
+    /// Exploration bonus added to the sampled rewards of every member (notes §17.2): `"none"`,
+    /// `"rnd"`, `"counts"`, `"ex2"` or `"density"`; see [`crate::nets::replay_bonus`].
+    pub exploration_bonus: ExplorationBonus,
+    /// Weight `c_I` of the bonus: `r + c_I · b(s')`.
+    pub intrinsic_coef: f64,
+    /// Environment steps over which `intrinsic_coef` falls linearly to 0 (0: constant).
+    pub intrinsic_anneal_steps: u64,
+    /// Output width of RND's target and predictor networks.
+    pub rnd_output_dim: usize,
+    /// Hidden widths of RND's networks.
+    pub rnd_hidden_sizes: Vec<usize>,
+    /// Adam learning rate of RND's predictor.
+    pub rnd_learning_rate: f64,
+    /// Bits of the SimHash code the `"counts"` bonus counts.
+    pub count_bits: usize,
+}
+
+impl BootDqnConfig {
+    /// The exploration-bonus keys (a replay bonus has no extrinsic weight or intrinsic discount).
+    pub fn bonus_settings(&self) -> BonusSettings<'_> {
+        BonusSettings::replay(self.exploration_bonus, self.intrinsic_coef, &self.rnd_hidden_sizes).with_rnd(
+            self.rnd_output_dim,
+            self.rnd_learning_rate,
+            self.count_bits,
+        )
+    }
 }
 
 impl Default for BootDqnConfig {
@@ -62,6 +89,13 @@ impl Default for BootDqnConfig {
             max_grad_norm: 0.0,
             hidden_sizes: vec![50, 50],
             activation: Activation::Relu,
+            exploration_bonus: ExplorationBonus::None,
+            intrinsic_coef: 0.1,
+            intrinsic_anneal_steps: 0,
+            rnd_output_dim: 64,
+            rnd_hidden_sizes: vec![64, 64],
+            rnd_learning_rate: 1e-3,
+            count_bits: 16,
         }
     }
 }
@@ -94,6 +128,6 @@ impl AlgoConfig for BootDqnConfig {
         if self.hidden_sizes.contains(&0) {
             return Err(format!("hidden_sizes must be positive, got {:?}", self.hidden_sizes));
         }
-        Ok(())
+        self.bonus_settings().validate()
     }
 }

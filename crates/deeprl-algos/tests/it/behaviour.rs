@@ -38,6 +38,7 @@ const CASES: &[Case] = &[
     case("soft_q", "CartPole-v1", 2000, &["learning_starts=500"]),
     case("soft_q", "DeepSea-v0", 1500, &["learning_starts=200"]),
     case("boot_dqn", "DeepSea-v0", 1000, &["n_heads=4"]),
+    case("boot_dqn", "MountainCarSparse-v0", 1000, &["n_heads=4", "exploration_bonus=rnd"]),
     case("naf", "Pendulum-v1", 1000, &["learning_starts=400"]),
     case("naf", "PointMaze-v0", 1000, &["learning_starts=400", "exploration_bonus=rnd"]),
     case("cem_q", "Pendulum-v1", 700, &["learning_starts=400"]),

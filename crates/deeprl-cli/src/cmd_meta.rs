@@ -78,11 +78,13 @@ fn methods(arg: &str, known: &[MetaMethod]) -> Result<Vec<MetaMethod>> {
     }
 }
 
-fn progress_bar(quiet: bool, len: usize, name: String) -> Result<ProgressBar> {
+fn progress_bar(quiet: bool, len: usize, name: String, unit: &str) -> Result<ProgressBar> {
     let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(len as u64) };
     bar.set_style(
-        ProgressStyle::with_template("{msg:>16} [{bar:30}] {pos}/{len} meta-updates, {elapsed} ({eta} left)")?
-            .progress_chars("=> "),
+        ProgressStyle::with_template(&format!(
+            "{{msg:>16}} [{{bar:30}}] {{pos}}/{{len}} {unit}, {{elapsed}} ({{eta}} left)"
+        ))?
+        .progress_chars("=> "),
     );
     bar.set_message(name);
     Ok(bar)
@@ -120,7 +122,7 @@ fn sinusoid(args: &MetaArgs) -> Result<ExitCode> {
     let (mut curves, mut records) = (Vec::new(), Vec::new());
     for method in methods(args.method.as_deref().unwrap_or("maml"), &known)? {
         let run = MamlConfig { method, ..config.clone() };
-        let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"))?;
+        let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"), "meta-updates")?;
         let outcome: MetaOutcome = meta_train(&run, &SinusoidTasks, args.seed, &mut |i, loss| {
             bar.set_position(i as u64);
             bar.set_message(format!("loss {loss:.3}"));
@@ -160,7 +162,7 @@ fn navigation(args: &MetaArgs) -> Result<ExitCode> {
         .map_err(|e| anyhow::anyhow!("{e}; or pearl (on its own: its settings differ)"))?;
     for method in chosen {
         let run = MamlRlConfig { method, ..config.clone() };
-        let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"))?;
+        let bar = progress_bar(args.quiet, run.iterations, format!("{method:?}"), "meta-updates")?;
         let outcome = meta_train_navigation(&run, args.seed, &mut |i, ret| {
             bar.set_position(i as u64);
             bar.set_message(format!("return {ret:.1}"));
@@ -193,11 +195,7 @@ fn pearl(args: &MetaArgs) -> Result<ExitCode> {
     if let Some(n) = args.iterations {
         config.iterations = n;
     }
-    let bar = progress_bar(args.quiet, config.iterations, "PEARL".into())?;
-    bar.set_style(
-        ProgressStyle::with_template("{msg:>16} [{bar:30}] {pos}/{len} rounds, {elapsed} ({eta} left)")?
-            .progress_chars("=> "),
-    );
+    let bar = progress_bar(args.quiet, config.iterations, "PEARL".into(), "rounds")?;
     let outcome = meta_train_pearl(&config, args.seed, &mut |round, ret| {
         bar.set_position(round as u64);
         bar.set_message(format!("return {ret:.1}"));
@@ -234,13 +232,11 @@ fn rl2(args: &MetaArgs) -> Result<ExitCode> {
     if let Some(method) = args.method.as_deref().filter(|m| !matches!(*m, "rl2" | "all")) {
         bail!("--method {method}: the {family} family has one method, rl2");
     }
-    let base = if family == "mdp" { Rl2Config::tabular_mdp() } else { Rl2Config::bandit() };
-    let preset: toml::Table = toml::from_str(&deeprl_algos::harness::config::config_to_toml(&base)?)?;
-    let mut config: Rl2Config = load_config(Some(&preset), args.config.as_deref(), &args.sets)?;
+    let mut config = Rl2Config::load(family == "mdp", args.config.as_deref(), &args.sets)?;
     if let Some(n) = args.iterations {
         config.iterations = n;
     }
-    let bar = progress_bar(args.quiet, config.iterations, "RL²".into())?;
+    let bar = progress_bar(args.quiet, config.iterations, "RL²".into(), "meta-updates")?;
     let (_, outcome) = meta_train(&config, args.seed, &mut |i, regret| {
         bar.set_position(i as u64);
         bar.set_message(format!("regret {regret:.2}"));

@@ -10,7 +10,6 @@ use super::maml_rl::{MamlRlConfig, meta_train_navigation};
 use super::pearl::{PearlConfig, meta_train_pearl};
 use super::rl2::Rl2Config;
 use super::sinusoid::SinusoidTasks;
-use crate::harness::config::config_to_toml;
 use crate::harness::{HarnessError, Result, load_config};
 
 /// The task families and each one's methods (the first is the default).
@@ -79,10 +78,7 @@ pub fn run_meta_job(
             record(family, method, &config, &meta_train(&config, &SinusoidTasks, seed, silent)?)
         }
         _ => {
-            let base = if family == "mdp" { Rl2Config::tabular_mdp() } else { Rl2Config::bandit() };
-            let preset: toml::Table = toml::from_str(&config_to_toml(&base)?)
-                .map_err(|e| HarnessError::InvalidArgument(format!("RL²'s preset: {e}")))?;
-            let mut config: Rl2Config = load_config(Some(&preset), None, overrides)?;
+            let mut config = Rl2Config::load(family == "mdp", None, overrides)?;
             config.iterations = iterations.unwrap_or(config.iterations);
             let (_, outcome) = super::rl2::meta_train(&config, seed, silent)?;
             record(family, method, &config, &outcome)

@@ -92,7 +92,10 @@ struct Learner {
     actor: FastMlp,
     critics: [FastMlp; 2],
     targets: [FastMlp; 2],
-    adams: Vec<fast::Adam>,
+    encoder_adam: fast::Adam,
+    actor_adam: fast::Adam,
+    critic_adams: [fast::Adam; 2],
+    alpha_adam: fast::Adam,
     log_alpha: [f32; 1],
     encoder_ws: Workspace,
     actor_ws: Workspace,
@@ -129,13 +132,8 @@ impl Learner {
         let targets = critics.clone();
         let adam_config = AdamConfig { lr: config.learning_rate, ..AdamConfig::default() };
         let adam = |n| fast::Adam::new(n, adam_config).map_err(|e| HarnessError::algorithm("Adam", e));
-        let adams = vec![
-            adam(encoder.num_params())?,
-            adam(actor.num_params())?,
-            adam(critics[0].num_params())?,
-            adam(critics[1].num_params())?,
-            adam(1)?,
-        ];
+        let (encoder_adam, actor_adam) = (adam(encoder.num_params())?, adam(actor.num_params())?);
+        let critic_adams = [adam(critics[0].num_params())?, adam(critics[1].num_params())?];
         let context_rows = config.meta_batch * config.context_size;
         Ok(Self {
             latent: l,
@@ -152,7 +150,10 @@ impl Learner {
             actor,
             critics,
             targets,
-            adams,
+            encoder_adam,
+            actor_adam,
+            critic_adams,
+            alpha_adam: adam(1)?,
             log_alpha: [0.0],
         })
     }
@@ -292,7 +293,7 @@ impl Learner {
             self.critics[i]
                 .backward(&mut self.critic_ws[i], &grad_q, &mut grads, Some(&mut grad_in))
                 .map_err(|e| HarnessError::algorithm("critic backward pass", e))?;
-            critic::adam_step(&mut self.adams[2 + i], &mut self.critics[i], &grads, "critic")?;
+            critic::adam_step(&mut self.critic_adams[i], &mut self.critics[i], &grads, "critic")?;
             for (r, row) in grad_in.chunks_exact(OBS + ACT + l).enumerate() {
                 let g = &mut grad_z[(r / b) * l..(r / b + 1) * l];
                 g.iter_mut().zip(&row[OBS + ACT..]).for_each(|(g, x)| *g += x);
@@ -317,7 +318,7 @@ impl Learner {
         }
         let mut grads = self.encoder.zero_grads();
         critic::backward(&self.encoder, &mut self.encoder_ws, &grad_factors, &mut grads, "encoder")?;
-        critic::adam_step(&mut self.adams[0], &mut self.encoder, &grads, "encoder")?;
+        critic::adam_step(&mut self.encoder_adam, &mut self.encoder, &grads, "encoder")?;
 
         // Actor: mean(α log π(a|s, z̄) − min_i Q_i(s, a, z̄)) through the updated critics.
         for (r, row) in batch.iter().enumerate() {
@@ -350,11 +351,11 @@ impl Learner {
         actor_output_grad(&sample, &dq_da, alpha, ACT, &mut grad_head);
         let mut grads = self.actor.zero_grads();
         critic::backward(&self.actor, &mut self.actor_ws, &grad_head, &mut grads, "actor")?;
-        critic::adam_step(&mut self.adams[1], &mut self.actor, &grads, "actor")?;
+        critic::adam_step(&mut self.actor_adam, &mut self.actor, &grads, "actor")?;
 
         // Temperature towards the target entropy −|A|, then the target critics.
         let (_, grad_alpha) = temperature_loss_and_grad(self.log_alpha[0], &log_probs, -(ACT as f32));
-        self.adams[4]
+        self.alpha_adam
             .step(&mut self.log_alpha, &[grad_alpha])
             .map_err(|e| HarnessError::algorithm("temperature Adam step", e))?;
         for i in 0..2 {

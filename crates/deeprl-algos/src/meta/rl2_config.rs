@@ -6,7 +6,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::harness::AlgoConfig;
+use std::path::Path;
+
+use crate::harness::config::config_to_toml;
+use crate::harness::{AlgoConfig, HarnessError, Result, load_config};
 
 /// Settings of [`super::rl2::meta_train`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,6 +58,15 @@ impl Default for Rl2Config {
 }
 
 impl Rl2Config {
+    /// The settings of the `bandit` or `mdp` family: its preset, then `file`, then `overrides`
+    /// (`key=value`), as `deeprl meta bandit|mdp --config --set` reads them.
+    pub fn load(mdp: bool, file: Option<&Path>, overrides: &[String]) -> Result<Self> {
+        let base = if mdp { Self::tabular_mdp() } else { Self::bandit() };
+        let preset: toml::Table = toml::from_str(&config_to_toml(&base)?)
+            .map_err(|e| HarnessError::InvalidArgument(format!("RL²'s preset: {e}")))?;
+        load_config(Some(&preset), file, overrides)
+    }
+
     /// 5-armed Bernoulli bandits, 10 pulls a trial (Duan et al. 2016's smallest bandit setting).
     pub fn bandit() -> Self {
         Self {

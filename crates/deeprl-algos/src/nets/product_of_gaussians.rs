@@ -9,6 +9,8 @@
 //! with `σ²_n = max(softplus(raw_n), 1e-7)` from a network's raw output. Forward, backward and
 //! the KL to the standard normal prior, on host arrays.
 
+use super::squashed_gaussian::softplus;
+
 /// Lower bound of each factor's variance (the PEARL paper's clamp).
 pub const MIN_VARIANCE: f32 = 1e-7;
 
@@ -50,11 +52,6 @@ pub fn product_of_gaussians_backward(
             grad[latent + d] = if var_n > MIN_VARIANCE { -grad_p * p * p * sigmoid } else { 0.0 };
         }
     }
-}
-
-/// log(1 + eˣ), without overflow.
-fn softplus(x: f32) -> f32 {
-    if x > 20.0 { x } else { x.exp().ln_1p() }
 }
 
 /// KL(N(μ, σ²) ‖ N(0, I)) = ½ Σ (σ² + μ² − 1 − ln σ²).

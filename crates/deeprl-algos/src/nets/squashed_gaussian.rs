@@ -40,7 +40,7 @@ pub fn squashed_gaussian_sample(
 }
 
 /// log(1 + eˣ), without overflow.
-fn softplus(x: f32) -> f32 {
+pub(crate) fn softplus(x: f32) -> f32 {
     if x > 20.0 {
         x
     } else if x < -20.0 {

@@ -17,7 +17,8 @@
 //! waiting thread scheduled): the learner reads the stream in a thread of its own, so the
 //! read overlaps its update, and publishes and acknowledges without waiting for the replies
 //! (read later, when they are long back); an actor's send, backpressure check, version poll
-//! and parameter fetch are one round trip.
+//! and parameter fetch are one request whose reply the actor reads before its next send
+//! ([`super::redis_actor`]).
 //!
 //! Connection losses (a Redis restart) are retried with exponential backoff for
 //! `retry_for`, said once per outage; a server error (wrong password, ...) fails at once.
@@ -31,7 +32,7 @@ use std::time::{Duration, Instant};
 use redis::{Client, Connection, ConnectionAddr, IntoConnectionInfo, RedisResult, Value};
 use serde::{Deserialize, Serialize};
 
-use crate::distributed::transport::{ActorTransport, Delivery, LearnerTransport, ParamsPoll};
+use crate::distributed::transport::{Delivery, LearnerTransport};
 use crate::harness::{HarnessError, Result};
 use std::sync::Arc;
 
@@ -57,7 +58,7 @@ impl std::fmt::Debug for BrokerSettings {
     }
 }
 
-fn transport_err(what: impl Into<String>) -> HarnessError {
+pub(super) fn transport_err(what: impl Into<String>) -> HarnessError {
     HarnessError::Transport(what.into())
 }
 
@@ -125,14 +126,14 @@ impl BrokerSettings {
         &self.redacted
     }
 
-    fn key(&self, name: &str) -> String {
+    pub(super) fn key(&self, name: &str) -> String {
         format!("deeprl:{}:{name}", self.run)
     }
 }
 
 /// A connection that reconnects with backoff.
-struct Link {
-    settings: BrokerSettings,
+pub(super) struct Link {
+    pub(super) settings: BrokerSettings,
     client: Client,
     conn: Option<Connection>,
     /// Replies of posted requests not read yet.
@@ -169,7 +170,7 @@ fn tls_client(_info: redis::ConnectionInfo, _path: &std::path::Path, redacted: &
 }
 
 impl Link {
-    fn open(settings: &BrokerSettings) -> Result<Self> {
+    pub(super) fn open(settings: &BrokerSettings) -> Result<Self> {
         let bad_url = |e: redis::RedisError| transport_err(format!("{}: {e}", settings.redacted));
         let info = settings.url.as_str().into_connection_info().map_err(bad_url)?;
         // Small request/reply exchanges: Nagle's delay would stall each round trip.
@@ -205,6 +206,54 @@ impl Link {
         self.run(what, |c| pipe.exec(c))
     }
 
+    /// Sends `pipe` and leaves its replies for [`Link::replies`]; `false` (nothing sent) when
+    /// no connection is up or the write failed, for the caller to send it the waiting way.
+    pub(super) fn send_unanswered(&mut self, pipe: &redis::Pipeline) -> bool {
+        let Some(conn) = self.conn.as_mut() else { return false };
+        match Self::drain(conn, &mut self.owed).and_then(|()| conn.send_packed_command(&pipe.get_packed_pipeline())) {
+            Ok(()) => true,
+            Err(_) => {
+                self.conn = None;
+                self.owed = 0;
+                false
+            }
+        }
+    }
+
+    /// The `n` replies of a request [`Link::send_unanswered`] sent, waiting for them (at most
+    /// `timeout`, if given). `Ok(None)`: the connection dropped first (it is closed; the
+    /// request may or may not have run). A server error in a reply is an error, after every
+    /// reply is read.
+    pub(super) fn replies(&mut self, n: usize, timeout: Option<Duration>) -> Result<Option<Vec<Value>>> {
+        let Some(conn) = self.conn.as_mut() else { return Ok(None) };
+        if timeout.is_some() && conn.set_read_timeout(timeout).is_err() {
+            self.conn = None;
+            return Ok(None);
+        }
+        let (mut out, mut failed) = (Vec::with_capacity(n), None);
+        for _ in 0..n {
+            match conn.recv_response() {
+                Ok(v) => out.push(v),
+                Err(e) if is_connection_error(&e) => {
+                    self.conn = None;
+                    self.owed = 0;
+                    return Ok(None);
+                }
+                Err(e) => {
+                    failed.get_or_insert(e);
+                    out.push(Value::Nil);
+                }
+            }
+        }
+        if timeout.is_some() && conn.set_read_timeout(None).is_err() {
+            self.conn = None;
+        }
+        match failed {
+            Some(e) => Err(transport_err(format!("{}: {e}", self.settings.redacted))),
+            None => Ok(Some(out)),
+        }
+    }
+
     /// Reads the replies of posted requests; a server error in one (say, the run's keys lost
     /// in a restart) is handled by the next request, which sees it too.
     fn drain(conn: &mut Connection, owed: &mut usize) -> RedisResult<()> {
@@ -219,7 +268,7 @@ impl Link {
     }
 
     /// Runs `f` on a live connection, reconnecting with backoff while the server is away.
-    fn run<T>(&mut self, what: &str, mut f: impl FnMut(&mut Connection) -> RedisResult<T>) -> Result<T> {
+    pub(super) fn run<T>(&mut self, what: &str, mut f: impl FnMut(&mut Connection) -> RedisResult<T>) -> Result<T> {
         let started = Instant::now();
         let mut delay = Duration::from_millis(50);
         let mut said = false;
@@ -386,7 +435,7 @@ fn spawn_reader(settings: &BrokerSettings, consumer: String, count: usize) -> (R
     (rx, stop)
 }
 
-fn bytes_of(v: &Value) -> Option<Vec<u8>> {
+pub(super) fn bytes_of(v: &Value) -> Option<Vec<u8>> {
     match v {
         Value::BulkString(b) => Some(b.clone()),
         Value::SimpleString(s) => Some(s.clone().into_bytes()),
@@ -586,175 +635,6 @@ impl LearnerTransport for RedisLearner {
 
     fn describe(&self) -> String {
         format!("redis {} (run `{}`)", self.link.settings.redacted, self.link.settings.run)
-    }
-}
-
-/// An actor's end over Redis.
-pub struct RedisActor {
-    link: Link,
-    /// The parameters' version and the run's state as the last send saw them (one round
-    /// trip per unroll carries the send, the backpressure check and the version poll).
-    seen_version: Option<u64>,
-    /// Parameters the last send fetched because they were newer than the actor's.
-    fetched: Option<(u64, Arc<Vec<u8>>)>,
-    /// The version the actor last took.
-    have: Option<u64>,
-    done: bool,
-}
-
-/// Returns `{version}`, or `{version, parameters}` when the published version differs from
-/// `ARGV[1]` (nothing before the first publication): an actor's send polls the version and
-/// fetches new parameters in the same round trip, the parameters only when they changed.
-const POLL_PARAMS: &str = r"
-local v = redis.call('GET', KEYS[1])
-if not v then return {} end
-if v ~= ARGV[1] then return {v, redis.call('GET', KEYS[2])} end
-return {v}
-";
-
-impl RedisActor {
-    /// Connects and waits up to `wait` for a learner to publish its run spec.
-    pub fn connect(settings: &BrokerSettings, wait: Duration) -> Result<(Self, RunSpec)> {
-        let mut link = Link::open(settings)?;
-        let key = settings.key("spec");
-        let started = Instant::now();
-        let mut said = false;
-        loop {
-            let spec: Option<String> = link.run("reading the run spec", |c| redis::cmd("GET").arg(&key).query(c))?;
-            if let Some(json) = spec {
-                let spec: RunSpec = serde_json::from_str(&json)
-                    .map_err(|e| HarnessError::Message(format!("run spec at {key}: {e}")))?;
-                return Ok((Self { link, seen_version: None, fetched: None, have: None, done: false }, spec));
-            }
-            if started.elapsed() > wait {
-                return Err(transport_err(format!(
-                    "{}: no learner has published run `{}` within {:.0} s (start `deeprl learner` first)",
-                    settings.redacted,
-                    settings.run,
-                    wait.as_secs_f64()
-                )));
-            }
-            if !said {
-                eprintln!("redis {}: waiting for a learner of run `{}`", settings.redacted, settings.run);
-                said = true;
-            }
-            std::thread::sleep(Duration::from_millis(200));
-        }
-    }
-}
-
-impl ActorTransport for RedisActor {
-    fn send(&mut self, bytes: Vec<u8>) -> Result<bool> {
-        if self.done {
-            return Ok(false);
-        }
-        let s = &self.link.settings;
-        let (stream, state, version_key) = (s.key("experience"), s.key("state"), s.key("params_version"));
-        let (max_len, cap) = (s.max_len, 2 * s.max_len);
-        let (params_key, have) = (s.key("params"), self.have.map_or(String::new(), |h| h.to_string()));
-        let (_, len, run_state, polled): (Value, usize, Option<String>, Value) =
-            self.link.run("sending an unroll", |c| {
-                redis::pipe()
-                    .cmd("XADD")
-                    .arg(&stream)
-                    .arg("MAXLEN")
-                    .arg("~")
-                    .arg(cap)
-                    .arg("*")
-                    .arg("m")
-                    .arg(bytes.as_slice())
-                    .cmd("XLEN")
-                    .arg(&stream)
-                    .get(&state)
-                    .cmd("EVAL")
-                    .arg(POLL_PARAMS)
-                    .arg(2)
-                    .arg(&version_key)
-                    .arg(&params_key)
-                    .arg(&have)
-                    .query(c)
-            })?;
-        let polled = match &polled {
-            Value::Array(items) => items.as_slice(),
-            _ => &[],
-        };
-        let version = polled
-            .first()
-            .and_then(bytes_of)
-            .and_then(|v| std::str::from_utf8(&v).ok().and_then(|v| v.parse::<u64>().ok()));
-        if let (Some(v), Some(p)) = (version, polled.get(1).and_then(bytes_of)) {
-            self.fetched = Some((v, Arc::new(p)));
-        }
-        self.seen_version = version;
-        if run_state.as_deref() == Some("done") {
-            self.done = true;
-            return Ok(true);
-        }
-        let (mut len, mut pause) = (len, Duration::from_micros(500));
-        while len >= max_len {
-            // The learner is behind (or restarting): wait before the next unroll rather than
-            // grow the stream; the actor's next unroll is then fresher too. The pause doubles
-            // (to 16 ms) so a waiting actor leaves the cores to the learner and the server.
-            std::thread::sleep(pause);
-            pause = (pause * 2).min(Duration::from_millis(16));
-            let (l, run_state): (usize, Option<String>) = self.link.run("checking the experience stream", |c| {
-                redis::pipe().cmd("XLEN").arg(&stream).get(&state).query(c)
-            })?;
-            if run_state.as_deref() == Some("done") {
-                self.done = true;
-                break;
-            }
-            len = l;
-        }
-        Ok(true)
-    }
-
-    fn params(&mut self, have: Option<u64>, at_least: u64, timeout: Duration) -> Result<ParamsPoll> {
-        let (version_key, params_key, state) = (
-            self.link.settings.key("params_version"),
-            self.link.settings.key("params"),
-            self.link.settings.key("state"),
-        );
-        let deadline = Instant::now() + timeout;
-        let mut fresh = false;
-        if let Some((v, bytes)) = self.fetched.take()
-            && v >= at_least
-            && have.is_none_or(|h| v > h)
-        {
-            self.have = Some(v);
-            return Ok(ParamsPoll::New(v, bytes));
-        }
-        loop {
-            if self.done {
-                return Ok(ParamsPoll::Closed);
-            }
-            if let Some(v) = self.seen_version
-                && v >= at_least
-                && have.is_none_or(|h| v > h)
-            {
-                let bytes: Option<Vec<u8>> =
-                    self.link.run("fetching the parameters", |c| redis::cmd("GET").arg(&params_key).query(c))?;
-                if let Some(bytes) = bytes {
-                    self.have = Some(v);
-                    return Ok(ParamsPoll::New(v, Arc::new(bytes)));
-                }
-            }
-            if fresh && Instant::now() >= deadline {
-                return Ok(ParamsPoll::Unchanged);
-            }
-            if timeout.is_zero() {
-                // The last send just looked: no extra round trip for a poll that may not wait.
-                return Ok(ParamsPoll::Unchanged);
-            }
-            if fresh {
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            let (version, run_state): (Option<u64>, Option<String>) =
-                self.link.run("polling the parameters", |c| redis::pipe().get(&version_key).get(&state).query(c))?;
-            self.seen_version = version;
-            self.done = run_state.as_deref() == Some("done");
-            fresh = true;
-        }
     }
 }
 

@@ -3,7 +3,8 @@
 //!
 //! - [`message`]: the versioned, checksummed messages (unrolls, parameters);
 //! - [`transport`]: the learner/actor traits and the in-process backend (channels);
-//! - [`broker`]: the Redis backend (streams with a consumer group, versioned parameters);
+//! - [`broker`]: the Redis backend (streams with a consumer group, versioned parameters): the
+//!   learner's end, and in [`redis_actor`] the actors' (pipelined sends);
 //! - [`unroll`]: an actor's experience collection;
 //! - [`impala`]: IMPALA's learner with V-trace; [`impala_actor`]: its config and actors' loop;
 //! - [`a3c`]: A3C, workers sending gradients;
@@ -24,6 +25,7 @@ pub mod impala_actor;
 pub mod message;
 pub mod r2d2;
 pub mod r2d2_actor;
+pub mod redis_actor;
 pub mod remote;
 pub mod replay_learner;
 pub mod sequences;
@@ -33,8 +35,9 @@ pub mod unroll;
 
 pub use a3c::{A3c, A3cConfig};
 pub use apex::{Apex, ApexConfig};
-pub use broker::{BrokerSettings, RedisActor, RedisLearner, RunSpec};
+pub use broker::{BrokerSettings, RedisLearner, RunSpec};
 pub use impala::{Impala, ImpalaConfig, UpdateStats};
 pub use impala_actor::{ActorSetup, run_actor};
 pub use r2d2::{R2d2, R2d2Config};
+pub use redis_actor::RedisActor;
 pub use remote::run_remote_actor;

@@ -11,10 +11,11 @@ use deeprl_envs::registry::EnvOptions;
 use crate::common::EnvFn;
 use crate::distributed::a3c::{A3cConfig, run_worker};
 use crate::distributed::apex::{ApexConfig, run_apex_actor};
-use crate::distributed::broker::{BrokerSettings, RedisActor};
+use crate::distributed::broker::BrokerSettings;
 use crate::distributed::impala::ImpalaConfig;
 use crate::distributed::impala_actor::run_actor;
 use crate::distributed::r2d2::{R2d2Config, run_r2d2_actor};
+use crate::distributed::redis_actor::RedisActor;
 use crate::harness::config::ConfigBuilder;
 use crate::harness::{HarnessError, Result};
 

@@ -354,6 +354,55 @@ fn a_redis_restart_is_retried_with_backoff_on_both_sides() {
 }
 
 #[test]
+fn an_actors_send_reads_its_reply_at_the_next_send_and_survives_a_restart_in_between() {
+    use deeprl_algos::distributed::transport::{ActorTransport, ParamsPoll};
+    use deeprl_algos::distributed::{BrokerSettings, RedisActor};
+    let mut server = RedisServer::start("pipelined");
+    let spec = r#"{"algo":"impala","env_id":"CartPole-v1","config":""}"#;
+    for (key, value) in [("spec", spec), ("params_version", "3"), ("params", "p3"), ("state", "running")] {
+        assert!(server.cli(&["SET", &format!("deeprl:pipe:{key}"), value]).status.success());
+    }
+    let settings = BrokerSettings::new(&server.url(), "pipe").expect("settings");
+    let (mut actor, got) = RedisActor::connect(&settings, Duration::from_secs(10)).expect("connects");
+    assert_eq!(got.env_id, "CartPole-v1");
+    let stream = |server: &RedisServer| {
+        String::from_utf8_lossy(&server.cli(&["XRANGE", "deeprl:pipe:experience", "-", "+"]).stdout).to_string()
+    };
+    assert!(actor.send(b"one".to_vec()).expect("send"));
+    // The reply (with version 3's parameters) is not read yet, and a poll that may not wait
+    // makes no round trip of its own.
+    assert_eq!(actor.params(None, 0, Duration::ZERO).expect("poll"), ParamsPoll::Unchanged);
+    assert!(actor.send(b"two".to_vec()).expect("send"));
+    assert_eq!(
+        actor.params(None, 0, Duration::ZERO).expect("poll"),
+        ParamsPoll::New(3, std::sync::Arc::new(b"p3".to_vec())),
+        "the first send's reply brought the parameters"
+    );
+    let before = stream(&server);
+    assert!(before.contains("one") && before.contains("two"), "{before}");
+
+    // The server goes away (losing every key) with `three` sent and its reply unread: the next
+    // send sends it again, to the restarted server, before its own.
+    assert!(actor.send(b"three".to_vec()).expect("send"));
+    server.stop();
+    std::thread::sleep(Duration::from_millis(300));
+    server.spawn();
+    assert!(actor.send(b"four".to_vec()).expect("send after the restart"));
+    drop(actor);
+    let after = stream(&server);
+    assert!(after.contains("three") && after.contains("four") && !after.contains("two"), "{after}");
+    assert!(after.find("three") < after.find("four"), "{after}");
+
+    // The learner is done: the next send says so instead of sending.
+    assert!(server.cli(&["SET", "deeprl:pipe:spec", spec]).status.success());
+    assert!(server.cli(&["SET", "deeprl:pipe:state", "done"]).status.success());
+    let (mut actor, _) = RedisActor::connect(&settings, Duration::from_secs(10)).expect("connects");
+    assert!(actor.send(b"five".to_vec()).expect("send"), "the first send cannot know yet");
+    assert!(!actor.send(b"six".to_vec()).expect("send"), "its reply said done");
+    assert!(!stream(&server).contains("six"));
+}
+
+#[test]
 fn actors_make_the_environment_with_the_learners_options() {
     let server = RedisServer::start("options");
     let runs = temp("impala-redis-options");

@@ -227,9 +227,11 @@ pub struct BrokerArgs {
     /// Name of the run learner and actors share (the Redis key prefix deeprl:RUN:).
     #[arg(long, default_value = "deeprl", value_name = "RUN")]
     run: String,
-    /// Unconsumed unrolls the stream may hold before actors wait: more keeps a slow learner
-    /// busy, fewer keeps the actors' policy fresher.
-    #[arg(long, default_value_t = 16)]
+    /// Unconsumed messages the stream may hold before actors wait (a learner's value holds
+    /// for its actors): more keeps a slow learner busy, fewer keeps the actors' policy
+    /// fresher (IMPALA's policy lag is about half of it, in updates; at least twice its
+    /// batch_unrolls).
+    #[arg(long, default_value_t = 8)]
     max_len: usize,
     /// PEM file of the CA a rediss:// (TLS) server's certificate is signed by, for a private
     /// CA (default: $DEEPRL_REDIS_CA, else the public web roots).

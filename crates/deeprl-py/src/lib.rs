@@ -234,7 +234,7 @@ fn algorithms() -> Vec<&'static str> {
 #[pyfunction]
 #[pyo3(signature = (algo, env, steps=None, seed=0, overrides=Vec::new(), env_options=None, runs_dir="runs".into(),
     eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None,
-    redis=None, run="deeprl".into(), max_len=16, init_from=None, reinit=Vec::new(), randomize=Vec::new(), context=false))]
+    redis=None, run="deeprl".into(), max_len=8, init_from=None, reinit=Vec::new(), randomize=Vec::new(), context=false))]
 #[allow(clippy::too_many_arguments)]
 fn train<'py>(
     py: Python<'py>,

@@ -44,6 +44,21 @@ pub trait RolloutPolicy {
     /// The state values of `n` observations `obs [n × obs_dim]` into `values [n]`.
     fn values(&mut self, obs: &[f32], n: usize, values: &mut [f32]) -> Result<()>;
 
+    /// [`act_and_value`](Self::act_and_value) without the values, for callers that do not
+    /// use them (the distributed actors: their learner computes values itself); a policy
+    /// with a separate value network skips its forward pass.
+    fn act(
+        &mut self,
+        obs: &[f32],
+        n: usize,
+        rng: &mut DeepRng,
+        actions: &mut [f32],
+        log_probs: &mut [f32],
+    ) -> Result<()> {
+        let mut values = vec![0.0; n];
+        self.act_and_value(obs, n, rng, actions, log_probs, &mut values)
+    }
+
     /// Told after each step of the distributed actors' collector which environments' episodes
     /// ended (`ended [n]`), so a recurrent policy can reset their state; stateless policies
     /// ignore it.

@@ -115,7 +115,7 @@ impl BrokerSettings {
             url: url.to_string(),
             redacted,
             run: run.to_string(),
-            max_len: 16,
+            max_len: 8,
             retry_for: Duration::from_secs(60),
             ca_file: None,
         })
@@ -338,6 +338,10 @@ pub struct RunSpec {
     /// Options the environment is made with (`--option k=v`), so actors build the same one.
     #[serde(default)]
     pub env_options: Vec<(String, String)>,
+    /// The learner's cap on the experience stream, which its actors follow (the learner owns
+    /// the run); absent from older learners' specs, when actors keep their own.
+    #[serde(default)]
+    pub max_len: Option<usize>,
 }
 
 /// The learner's end over Redis.
@@ -649,7 +653,13 @@ pub fn connect_learner<C: serde::Serialize>(
     fresh: bool,
 ) -> Result<Box<dyn crate::distributed::transport::LearnerTransport>> {
     let config = crate::harness::config::config_to_toml(config)?;
-    let spec = RunSpec { algo: algo.into(), env_id: env_id.into(), config, env_options: env_options.to_vec() };
+    let spec = RunSpec {
+        algo: algo.into(),
+        env_id: env_id.into(),
+        config,
+        env_options: env_options.to_vec(),
+        max_len: Some(broker.max_len),
+    };
     Ok(Box::new(RedisLearner::connect(broker, &spec, fresh)?))
 }
 

@@ -136,6 +136,15 @@ impl Impala {
         fresh: bool,
         env_options: &[(String, String)],
     ) -> Result<Self> {
+        let batch = self.config.batch_unrolls;
+        if broker.max_len < 2 * batch {
+            // Actors would stop while the learner holds one batch and wait for it to be used.
+            return Err(HarnessError::InvalidArgument(format!(
+                "the stream cap (--max-len {}) must be at least twice batch_unrolls ({batch}): give --max-len {}",
+                broker.max_len,
+                2 * batch
+            )));
+        }
         let learner = connect_learner(broker, "impala", &self.env_id, &self.config, env_options, fresh)?;
         Ok(self.with_transport(learner))
     }

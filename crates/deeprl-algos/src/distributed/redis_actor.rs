@@ -9,7 +9,9 @@
 //! which V-trace (IMPALA) and the replay learners' priorities are there to absorb.
 //!
 //! A connection lost before the reply sends the message again, the waiting way with backoff:
-//! delivery is at least once (a message the server had stored before the loss arrives twice).
+//! delivery is at least once (a message the server had stored before the loss arrives twice),
+//! except for the last message of an actor that stops. The learner's run spec sets the
+//! stream's cap (`max_len`) its actors wait at.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -63,6 +65,9 @@ impl RedisActor {
             if let Some(json) = spec {
                 let spec: RunSpec = serde_json::from_str(&json)
                     .map_err(|e| HarnessError::Message(format!("run spec at {key}: {e}")))?;
+                if let Some(max_len) = spec.max_len.filter(|&m| m > 0) {
+                    link.settings.max_len = max_len;
+                }
                 let actor = Self { link, seen_version: None, fetched: None, have: None, done: false, in_flight: None };
                 return Ok((actor, spec));
             }

@@ -17,7 +17,6 @@ pub struct UnrollCollector {
     obs: Vec<f32>,
     flat_actions: Vec<f32>,
     env_actions: Vec<Action>,
-    values: Vec<f32>,
     ended: Vec<bool>,
     obs_dim: usize,
     act_dim: usize,
@@ -34,7 +33,6 @@ impl UnrollCollector {
             obs,
             flat_actions: vec![0.0; n * act_dim],
             env_actions: Vec::with_capacity(n),
-            values: vec![0.0; n],
             ended: Vec::with_capacity(n),
             obs_dim,
             act_dim,
@@ -82,7 +80,7 @@ impl UnrollCollector {
             u.obs.extend_from_slice(&self.obs);
             let actions = &mut u.actions[t * n * a..(t + 1) * n * a];
             let log_probs = &mut u.behaviour_log_probs[t * n..(t + 1) * n];
-            policy.act_and_value(&self.obs, n, rng, actions, log_probs, &mut self.values)?;
+            policy.act(&self.obs, n, rng, actions, log_probs)?;
             self.flat_actions.copy_from_slice(actions);
             if let Space::Box(b) = self.venv.action_space() {
                 // The env gets the sample clipped to its bounds; the unroll keeps the sample,

@@ -241,6 +241,11 @@ impl ActorCritic {
 
     /// Forward pass of `n ≤ batch capacity` rows into `head_out` / `value_out`.
     fn forward(&mut self, obs: &[f32], n: usize, train: bool) -> Result<()> {
+        self.forward_heads(obs, n, train, true)
+    }
+
+    /// The forward pass, of the value head too when `value` (else `value_out` is stale).
+    fn forward_heads(&mut self, obs: &[f32], n: usize, train: bool, value: bool) -> Result<()> {
         let nn = |e| HarnessError::algorithm("actor-critic forward pass", e);
         let k = self.head.out_dim();
         let ws = if train { &mut self.train_ws } else { &mut self.act_ws };
@@ -250,11 +255,15 @@ impl ActorCritic {
             let (pi_ws, vf_ws) = rest.split_at_mut(1);
             let h = self.nets[0].forward_ws(obs, n, &mut trunk_ws[0]).map_err(nn)?;
             self.nets[1].forward(h, n, &mut pi_ws[0], head_out).map_err(nn)?;
-            self.nets[2].forward(h, n, &mut vf_ws[0], value_out).map_err(nn)?;
+            if value {
+                self.nets[2].forward(h, n, &mut vf_ws[0], value_out).map_err(nn)?;
+            }
         } else {
             let (pi_ws, vf_ws) = ws.split_at_mut(1);
             self.nets[0].forward(obs, n, &mut pi_ws[0], head_out).map_err(nn)?;
-            self.nets[1].forward(obs, n, &mut vf_ws[0], value_out).map_err(nn)?;
+            if value {
+                self.nets[1].forward(obs, n, &mut vf_ws[0], value_out).map_err(nn)?;
+            }
         }
         Ok(())
     }
@@ -582,6 +591,25 @@ impl RolloutPolicy for ActorCritic {
         }
         self.forward(obs, n, false)?;
         values.copy_from_slice(&self.value_out[..n]);
+        self.pick_actions(n, false, rng, actions, Some(log_probs));
+        Ok(())
+    }
+
+    fn act(
+        &mut self,
+        obs: &[f32],
+        n: usize,
+        rng: &mut DeepRng,
+        actions: &mut [f32],
+        log_probs: &mut [f32],
+    ) -> Result<()> {
+        if n > self.act_batch {
+            return Err(HarnessError::InvalidArgument(format!(
+                "acting on {n} observations, the networks were built for {}",
+                self.act_batch
+            )));
+        }
+        self.forward_heads(obs, n, false, false)?;
         self.pick_actions(n, false, rng, actions, Some(log_probs));
         Ok(())
     }

@@ -381,17 +381,22 @@ fn an_actors_send_reads_its_reply_at_the_next_send_and_survives_a_restart_in_bet
     let before = stream(&server);
     assert!(before.contains("one") && before.contains("two"), "{before}");
 
-    // The server goes away (losing every key) with `three` sent and its reply unread: the next
-    // send sends it again, to the restarted server, before its own.
+    // The server goes away (losing every key) with `three` sent and its reply unread, then
+    // comes back. `three` may have been stored (and lost) before the kill; `four` goes out on
+    // the dead connection, and its lost reply makes the next send send it again, before its
+    // own, to the restarted server.
     assert!(actor.send(b"three".to_vec()).expect("send"));
     server.stop();
     std::thread::sleep(Duration::from_millis(300));
     server.spawn();
     assert!(actor.send(b"four".to_vec()).expect("send after the restart"));
-    drop(actor);
+    assert!(actor.send(b"five".to_vec()).expect("send after the restart"));
+    // A poll that may wait reads the reply in flight first.
+    assert_eq!(actor.params(Some(3), 0, Duration::from_millis(50)).expect("poll"), ParamsPoll::Unchanged);
     let after = stream(&server);
-    assert!(after.contains("three") && after.contains("four") && !after.contains("two"), "{after}");
-    assert!(after.find("three") < after.find("four"), "{after}");
+    assert!(after.contains("four") && after.contains("five") && !after.contains("two"), "{after}");
+    assert!(after.find("four") < after.find("five"), "{after}");
+    drop(actor);
 
     // The learner is done: the next send says so instead of sending.
     assert!(server.cli(&["SET", "deeprl:pipe:spec", spec]).status.success());
@@ -453,6 +458,15 @@ fn a_learner_refuses_a_remote_server_without_a_password_before_connecting() {
         .output()
         .expect("runs");
     assert!(String::from_utf8_lossy(&out.stderr).contains("only impala"), "{}", String::from_utf8_lossy(&out.stderr));
+    // A stream cap that would make the actors wait for every batch to be used.
+    let out = deeprl_cmd(
+        &["learner", "impala", "--env", "CartPole-v1", "--runs-dir", dir, "--max-len", "3"],
+        "redis://127.0.0.1:1",
+    )
+    .output()
+    .expect("runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("at least twice batch_unrolls (2): give --max-len 4"), "{err}");
 }
 
 #[cfg(feature = "redis-tls")]

@@ -314,7 +314,7 @@ def train(
     progress: bool = False,
     redis: Optional[str] = None,
     run: str = "deeprl",
-    max_len: int = 16,
+    max_len: int = 8,
     init_from: Optional[str] = None,
     reinit: Sequence[str] = (),
     randomize: Optional[Mapping[str, Any]] = None,

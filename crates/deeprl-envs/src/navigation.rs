@@ -5,6 +5,10 @@
 //! The observation is the position; an action is a velocity, clipped to `[−0.1, 0.1]` on each
 //! axis and added to the position; the reward is the negative distance to the goal; an episode
 //! ends on arriving within 0.01 of the goal (on both axes) or after 100 steps.
+//!
+//! Two options serve unsupervised skill discovery and meta-RL (§19.3–19.4): `arena = b` walls
+//! the plane in at `[−b, b]²` (a step into a wall stops there), and `reward_free = true` drops
+//! the goal (reward 0, no arrival), so a DIAYN run sees only the dynamics.
 
 use deeprl_core::env::{check_action, check_state};
 use deeprl_core::render::{Rgb, RgbFrame};
@@ -19,6 +23,8 @@ use crate::options::{EnvOption, EnvOptions, finish};
 pub const NAVIGATION_OPTIONS: &[EnvOption] = &[
     EnvOption::new("goal_x", "0.25", "the goal's x, in [-0.5, 0.5]"),
     EnvOption::new("goal_y", "0.25", "the goal's y, in [-0.5, 0.5]"),
+    EnvOption::new("arena", "0", "walls at [-arena, arena] on both axes (0: the open plane)"),
+    EnvOption::new("reward_free", "false", "no goal: reward 0 and no arrival (skill discovery)"),
 ];
 
 /// Largest velocity along each axis.
@@ -28,7 +34,14 @@ pub const ARRIVAL: f64 = 0.01;
 
 /// The registry's builder for `Navigation2D-v0`.
 pub fn build_navigation(options: &EnvOptions, time_limit: bool) -> Result<Box<dyn Env>> {
-    let env = Navigation2D::new((options.f64_or("goal_x", 0.25)?, options.f64_or("goal_y", 0.25)?))?;
+    let mut env = Navigation2D::new((options.f64_or("goal_x", 0.25)?, options.f64_or("goal_y", 0.25)?))?;
+    let arena = options.f64_or("arena", 0.0)?;
+    if arena != 0.0 {
+        env = env.with_arena(arena)?;
+    }
+    if options.bool_or("reward_free", false)? {
+        env = env.reward_free();
+    }
     Ok(finish(env, time_limit))
 }
 
@@ -39,6 +52,10 @@ pub struct Navigation2D {
     observation_space: Space,
     action_space: Space,
     goal: (f64, f64),
+    /// Half-width of the walled square, if any.
+    arena: Option<f64>,
+    /// Whether the goal counts (reward and arrival).
+    rewarded: bool,
     pos: (f64, f64),
     ready: bool,
 }
@@ -58,9 +75,29 @@ impl Navigation2D {
             observation_space: Space::Box(BoxSpace::uniform(f32::NEG_INFINITY, f32::INFINITY, &[2])),
             action_space: Space::Box(BoxSpace::uniform(-MAX_VELOCITY as f32, MAX_VELOCITY as f32, &[2])),
             goal,
+            arena: None,
+            rewarded: true,
             pos: (0.0, 0.0),
             ready: false,
         })
+    }
+
+    /// The same task inside walls at `[−half_width, half_width]²` (at least 0.5, so every goal
+    /// of the family stays reachable).
+    pub fn with_arena(mut self, half_width: f64) -> Result<Self> {
+        if !(half_width.is_finite() && half_width >= 0.5) {
+            return Err(CoreError::InvalidArgument(format!(
+                "Navigation2D-v0: arena {half_width} must be at least 0.5 (or 0 for none)"
+            )));
+        }
+        self.arena = Some(half_width);
+        Ok(self)
+    }
+
+    /// The dynamics alone: reward 0 and no arrival, for skill discovery.
+    pub fn reward_free(mut self) -> Self {
+        self.rewarded = false;
+        self
     }
 
     /// The goal.
@@ -114,10 +151,16 @@ impl Env for Navigation2D {
         // Out-of-range velocities are clipped, as the MAML point environment does.
         self.pos.0 += f64::from(a[0]).clamp(-MAX_VELOCITY, MAX_VELOCITY);
         self.pos.1 += f64::from(a[1]).clamp(-MAX_VELOCITY, MAX_VELOCITY);
+        if let Some(b) = self.arena {
+            self.pos = (self.pos.0.clamp(-b, b), self.pos.1.clamp(-b, b));
+        }
+        self.write_obs(obs);
+        if !self.rewarded {
+            return Ok(StepOutcome { reward: 0.0, terminated: false, truncated: false });
+        }
         let (dx, dy) = (self.pos.0 - self.goal.0, self.pos.1 - self.goal.1);
         let arrived = dx.abs() < ARRIVAL && dy.abs() < ARRIVAL;
         self.ready = !arrived;
-        self.write_obs(obs);
         Ok(StepOutcome { reward: -(dx * dx + dy * dy).sqrt(), terminated: arrived, truncated: false })
     }
 
@@ -194,6 +237,27 @@ impl Env for Navigation2D {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn walls_stop_the_point_and_a_reward_free_point_never_arrives() {
+        let mut env = Navigation2D::new((0.1, 0.0)).unwrap().with_arena(0.5).unwrap().reward_free();
+        let mut obs = [0.0f32; 2];
+        env.reset_into(None, &mut obs).unwrap();
+        for t in 0..8 {
+            let o = env.step_into(&Action::Continuous(vec![0.1, -0.1]), &mut obs).unwrap();
+            assert_eq!((o.reward, o.terminated), (0.0, false), "step {t}: no goal, no reward");
+        }
+        // 8 steps of 0.1 from the origin: the walls at ±0.5 hold it.
+        assert_eq!(obs, [0.5, -0.5]);
+        assert!(Navigation2D::new((0.0, 0.0)).unwrap().with_arena(0.4).is_err(), "goals must stay inside");
+        let opts = EnvOptions::from_pairs(&[("arena", "1"), ("reward_free", "true")]).unwrap();
+        let mut built = build_navigation(&opts, true).unwrap();
+        built.reset_into(None, &mut obs).unwrap();
+        for _ in 0..20 {
+            built.step_into(&Action::Continuous(vec![-0.1, 0.1]), &mut obs).unwrap();
+        }
+        assert_eq!(obs, [-1.0, 1.0]);
+    }
 
     #[test]
     fn the_point_walks_clipped_steps_pays_minus_the_distance_and_stops_at_the_goal() {

@@ -7,6 +7,7 @@
 //! - [`demonstrations`] and [`expert`]: the demonstration format and the experts that label it
 //!   (imitation learning, demonstrations in PPO's and SAC's replay);
 //! - [`schedule`]: learning-rate schedules named in configs;
+//! - [`skills`]: a DIAYN run's skill discriminator read back as task rewards (§19.4);
 //! - [`transfer`]: forward transfer of weights between checkpoints (`--init-from`, §15.1).
 
 pub mod checkpoint;
@@ -14,6 +15,7 @@ pub mod demonstrations;
 pub mod expert;
 pub mod rollout;
 pub mod schedule;
+pub mod skills;
 pub mod transfer;
 
 /// Makes one environment of a run; algorithms call it once per vector-env slot (and the harness

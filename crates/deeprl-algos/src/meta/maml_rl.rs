@@ -21,6 +21,11 @@
 //!
 //! averaged over the meta-batch, with Adam on θ (the paper used TRPO for the outer step). Like
 //! the paper's MAML-RL, the gradient through the pre-update sampling distribution is left out.
+//!
+//! Unsupervised meta-RL (§19.4, Gupta et al. 2018): with `tasks = "skills"` the meta-training
+//! tasks are proposed by a DIAYN run on the reward-free point (`skills_run`), task `z` paying
+//! `r_z(s') = log q_φ(z | s') − log p(z)` ([`SkillDiscriminator`]); the evaluation is on goals
+//! all the same, so the learned initialisation is judged on tasks it never saw.
 
 use std::time::Instant;
 
@@ -33,7 +38,25 @@ use rand::RngExt;
 use serde::{Deserialize, Serialize};
 
 use super::maml::{MetaMethod, split_map};
+use crate::common::skills::SkillDiscriminator;
 use crate::harness::{AlgoConfig, HarnessError, Result};
+
+/// Where the meta-training tasks come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskSource {
+    /// Goals uniform in the unit square, reward −distance (MAML's tasks).
+    Goals,
+    /// The skills of the DIAYN run `skills_run`, reward `log q(z | s') + ln K` (§19.4).
+    Skills,
+}
+
+/// One task: a goal, or a skill of the discriminator.
+#[derive(Clone, Copy, Debug)]
+enum Task {
+    Goal((f64, f64)),
+    Skill(usize),
+}
 
 /// Settings of [`meta_train_navigation`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -61,6 +84,13 @@ pub struct MamlRlConfig {
     pub eval_tasks: usize,
     /// Adaptation steps the evaluation reports (0 through this).
     pub eval_steps: usize,
+    /// Meta-training tasks: goals, or skills (unsupervised meta-RL); evaluation is on goals.
+    pub tasks: TaskSource,
+    /// With `tasks = "skills"`: the DIAYN run on `Navigation2D-v0` (reward_free) whose skills
+    /// are the tasks.
+    pub skills_run: String,
+    /// Walls at `[−arena, arena]²` for every episode (0: the open plane, MAML's setting).
+    pub arena: f64,
 }
 
 impl Default for MamlRlConfig {
@@ -77,6 +107,9 @@ impl Default for MamlRlConfig {
             iterations: 200,
             eval_tasks: 40,
             eval_steps: 3,
+            tasks: TaskSource::Goals,
+            skills_run: String::new(),
+            arena: 0.0,
         }
     }
 }
@@ -106,6 +139,12 @@ impl AlgoConfig for MamlRlConfig {
         if self.hidden_sizes.contains(&0) {
             return Err("hidden_sizes must all be positive".into());
         }
+        if !(self.arena == 0.0 || self.arena >= 0.5) {
+            return Err(format!("arena must be 0 (none) or at least 0.5, got {}", self.arena));
+        }
+        if self.tasks == TaskSource::Skills && self.skills_run.is_empty() {
+            return Err("tasks = \"skills\" needs skills_run, a DIAYN run on Navigation2D-v0 (reward_free)".into());
+        }
         Ok(())
     }
 }
@@ -121,11 +160,27 @@ struct Batch {
     mean_return: f64,
 }
 
-/// Samples `config.episodes` episodes on `goal` with mean network `params` and turns them into
-/// the surrogate's data (see the module docs).
-fn sample(net: &HvpMlp, params: &[f32], config: &MamlRlConfig, goal: (f64, f64), rng: &mut DeepRng) -> Result<Batch> {
+/// The point for `task`: its goal, or reward-free for a skill; inside the config's walls.
+fn task_env(config: &MamlRlConfig, task: Task) -> Result<Navigation2D> {
+    let env = match task {
+        Task::Goal(goal) => Navigation2D::new(goal)?,
+        Task::Skill(_) => Navigation2D::new((0.0, 0.0))?.reward_free(),
+    };
+    Ok(if config.arena > 0.0 { env.with_arena(config.arena)? } else { env })
+}
+
+/// Samples `config.episodes` episodes on `task` with mean network `params` and turns them into
+/// the surrogate's data (see the module docs); a skill's rewards come from `skills`.
+fn sample(
+    net: &HvpMlp,
+    params: &[f32],
+    config: &MamlRlConfig,
+    task: Task,
+    skills: Option<&SkillDiscriminator>,
+    rng: &mut DeepRng,
+) -> Result<Batch> {
     let n = config.episodes;
-    let mut envs: Vec<Navigation2D> = (0..n).map(|_| Navigation2D::new(goal)).collect::<deeprl_core::Result<_>>()?;
+    let mut envs: Vec<Navigation2D> = (0..n).map(|_| task_env(config, task)).collect::<Result<_>>()?;
     let horizon = envs[0].spec().max_episode_steps.unwrap_or(100);
     let mut obs = vec![0.0f32; 2 * n];
     for (env, o) in envs.iter_mut().zip(obs.chunks_mut(2)) {
@@ -150,6 +205,9 @@ fn sample(net: &HvpMlp, params: &[f32], config: &MamlRlConfig, goal: (f64, f64),
         if !alive.iter().any(|&a| a) {
             break;
         }
+    }
+    if let Task::Skill(z) = task {
+        skill_rewards(&mut steps, &obs, z, skills)?;
     }
     // Rewards-to-go, minus the mean over the episodes still running at each time step (§4's baseline).
     let rtg: Vec<Vec<f64>> = steps
@@ -190,6 +248,31 @@ fn sample(net: &HvpMlp, params: &[f32], config: &MamlRlConfig, goal: (f64, f64),
     let weights = adv.iter().map(|a| ((a - m) / sd * scale) as f32).collect();
     let mean_return = steps.iter().map(|ep| ep.iter().map(|s| s.2).sum::<f64>()).sum::<f64>() / n as f64;
     Ok(Batch { obs: batch_obs, actions: batch_actions, weights, mean_return })
+}
+
+/// Replaces each step's reward by skill `z`'s, `r_z(s')` of the state the step reached (the next
+/// step's observation, or `last` after an episode's final step).
+fn skill_rewards(
+    steps: &mut [Vec<Transition>],
+    last: &[f32],
+    z: usize,
+    skills: Option<&SkillDiscriminator>,
+) -> Result<()> {
+    let Some(skills) = skills else {
+        return Err(HarnessError::InvalidArgument("a skill task without its discriminator".into()));
+    };
+    let mut reached: Vec<f32> = Vec::new();
+    for (i, ep) in steps.iter().enumerate() {
+        for t in 0..ep.len() {
+            reached.extend_from_slice(ep.get(t + 1).map_or(&last[2 * i..2 * i + 2], |next| &next.0[..]));
+        }
+    }
+    let mut rewards = vec![0.0; reached.len() / 2];
+    skills.rewards(&reached, z, &mut rewards)?;
+    for (step, r) in steps.iter_mut().flatten().zip(rewards) {
+        step.2 = r;
+    }
+    Ok(())
 }
 
 /// A standard normal draw (Box–Muller).
@@ -252,7 +335,7 @@ pub fn evaluate_navigation(
         let g = goal(rng);
         let mut theta = params.to_vec();
         for (s, slot) in returns.iter_mut().enumerate() {
-            let batch = sample(net, &theta, config, g, rng)?;
+            let batch = sample(net, &theta, config, Task::Goal(g), None, rng)?;
             *slot += batch.mean_return / config.eval_tasks as f64;
             if s < config.eval_steps {
                 surrogate(net, &theta, &batch, None, &mut grad, &mut [])?;
@@ -269,21 +352,22 @@ fn task_meta_gradient(
     net: &HvpMlp,
     config: &MamlRlConfig,
     params: &[f32],
-    goal: (f64, f64),
+    task: Task,
+    skills: Option<&SkillDiscriminator>,
     seed: u64,
 ) -> Result<(Vec<f32>, f64)> {
     use rand::SeedableRng;
     let mut rng = DeepRng::seed_from_u64(seed);
     let n = params.len();
     let (mut g_tr, mut v, mut hv, mut scratch) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
-    let train = sample(net, params, config, goal, &mut rng)?;
+    let train = sample(net, params, config, task, skills, &mut rng)?;
     surrogate(net, params, &train, None, &mut g_tr, &mut [])?;
     if config.method == MetaMethod::Pretrained {
         return Ok((g_tr, train.mean_return));
     }
     let adapted: Vec<f32> =
         params.iter().zip(&g_tr).map(|(p, g)| p - (config.inner_lr * f64::from(*g)) as f32).collect();
-    let test = sample(net, &adapted, config, goal, &mut rng)?;
+    let test = sample(net, &adapted, config, task, skills, &mut rng)?;
     surrogate(net, &adapted, &test, None, &mut v, &mut [])?;
     if config.method == MetaMethod::Maml {
         // (I − α ∇²L_tr(θ)) v, the chain rule through the inner step.
@@ -306,6 +390,19 @@ pub fn meta_train_navigation(
     sizes.push(2);
     let net =
         HvpMlp::new(&sizes, HvpActivation::Relu).map_err(|e| HarnessError::algorithm("building the policy", e))?;
+    let skills = match config.tasks {
+        TaskSource::Goals => None,
+        TaskSource::Skills => {
+            let d = SkillDiscriminator::from_run(std::path::Path::new(&config.skills_run), 2)?;
+            if d.env_id != "Navigation2D-v0" {
+                return Err(HarnessError::InvalidArgument(format!(
+                    "skills_run {}: skills of {}, not of Navigation2D-v0",
+                    config.skills_run, d.env_id
+                )));
+            }
+            Some(d)
+        }
+    };
     let seeds = SeedSequence::new(seed);
     let mut params = net.init(&mut seeds.rng("meta.init"));
     // A small output layer, so the first episodes move little whatever the goal.
@@ -323,8 +420,16 @@ pub fn meta_train_navigation(
         meta_grad.iter_mut().for_each(|g| *g = 0.0);
         // Each task samples with a generator of its own, so the tasks can run on both cores
         // (--threads 2) and be summed in task order: the same bits either way.
-        let tasks: Vec<((f64, f64), u64)> = (0..config.meta_batch).map(|_| (goal(&mut rng), rng.random())).collect();
-        let one = |&(g, seed): &((f64, f64), u64)| task_meta_gradient(&net, config, &params, g, seed);
+        let tasks: Vec<(Task, u64)> = (0..config.meta_batch)
+            .map(|_| {
+                let task = match &skills {
+                    Some(d) => Task::Skill(rng.random_range(0..d.skills())),
+                    None => Task::Goal(goal(&mut rng)),
+                };
+                (task, rng.random())
+            })
+            .collect();
+        let one = |&(task, seed): &(Task, u64)| task_meta_gradient(&net, config, &params, task, skills.as_ref(), seed);
         for (g, ret) in split_map(&tasks, one)? {
             return_sum += ret;
             meta_grad.iter_mut().zip(&g).for_each(|(m, g)| *m += g / config.meta_batch as f32);

@@ -1,6 +1,7 @@
 //! Meta-learning (notes §15, §18) on the sinusoid regression tasks of the MAML paper: a MAML
 //! initialisation adapts to a new sinusoid in one gradient step on 10 points; joint training on
-//! all tasks ("pretrained") does not.
+//! all tasks ("pretrained") does not. Also MAML-RL, PEARL, RL² and unsupervised meta-RL on DIAYN
+//! skills (§19.4).
 
 use deeprl_algos::meta::maml::{MamlConfig, MetaMethod, meta_train};
 use deeprl_algos::meta::sinusoid::SinusoidTasks;
@@ -88,4 +89,46 @@ fn rl2_adapts_within_a_trial_of_a_new_tabular_mdp() {
     assert!(total(&psrl) < total(&uniform), "PSRL learns within the trial too: {psrl:?}");
     let later = (total(&rl2) - rl2[0]) / (rl2.len() - 1) as f64;
     assert!(later < 0.85 * rl2[0], "regret per episode: first {:.3}, later {later:.3}", rl2[0]);
+}
+
+#[test]
+fn unsupervised_meta_rl_on_diayn_skills_adapts_to_new_goals_better_than_no_meta_training() {
+    // Notes §19.4 (Gupta et al. 2018): skills found by DIAYN on the reward-free walled point
+    // (8 skills, 10k steps) are the only meta-training tasks (r_z = log q(z|s') + ln 8);
+    // MAML on them (40 meta-updates of 10 skill tasks) is then evaluated on 20 goals it never
+    // saw: about −34 after one policy-gradient step, where the same initialisation without
+    // meta-training gets −55 (MAML meta-trained on the goals themselves: −14).
+    use deeprl_algos::harness::{AlgoConfig, ProgressMode};
+    use deeprl_algos::meta::maml_rl::{MamlRlConfig, TaskSource, meta_train_navigation};
+    use deeprl_algos::registry::{TrainRequest, train_request};
+    crate::common::one_thread();
+    let dir = std::env::temp_dir().join(format!("deeprl-uml-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut request = TrainRequest::new("diayn", "Navigation2D-v0");
+    request.env_options =
+        deeprl_envs::options::EnvOptions::from_pairs(&[("arena", "1"), ("reward_free", "true")]).unwrap();
+    request.overrides = vec!["skills=8".into()];
+    request.steps = Some(10_000);
+    request.eval_every = 0;
+    request.runs_dir = dir.clone();
+    request.progress = ProgressMode::Silent;
+    let skills_run = train_request(&request).expect("DIAYN trains").run_dir;
+    let base = MamlRlConfig { arena: 1.0, eval_tasks: 20, eval_steps: 1, ..MamlRlConfig::default() };
+    let unsupervised = MamlRlConfig {
+        tasks: TaskSource::Skills,
+        skills_run: skills_run.to_string_lossy().into_owned(),
+        iterations: 40,
+        ..base.clone()
+    };
+    let uml = meta_train_navigation(&unsupervised, 0, &mut |_, _| {}).expect("meta-trains on skills").curve.returns;
+    let scratch = meta_train_navigation(&MamlRlConfig { iterations: 0, ..base }, 0, &mut |_, _| {})
+        .expect("evaluates the initialisation")
+        .curve
+        .returns;
+    eprintln!("after one step on a new goal: unsupervised {uml:?}, no meta-training {scratch:?}");
+    assert!(uml[1] > scratch[1] + 12.0, "unsupervised meta-RL {uml:?} against no meta-training {scratch:?}");
+    // Skill tasks without a DIAYN run are refused with what to give.
+    let err = MamlRlConfig { tasks: TaskSource::Skills, ..MamlRlConfig::default() }.validate().unwrap_err();
+    assert!(err.contains("skills_run"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -462,3 +462,35 @@ fn naf_and_cem_q_with_rnd_or_ex2_cover_more_of_the_point_maze_than_without() {
     }
     std::fs::remove_dir_all(&runs).unwrap();
 }
+
+#[test]
+fn dqn_with_rnd_solves_deep_sea_from_pixels_where_the_same_dqn_without_the_bonus_never_does() {
+    use deeprl_algos::nets::bonus::ExplorationBonus;
+    one_thread();
+    // DeepSea-10 seen as its 20×20 grey render (`pixels=20`: each cell 2×2 pixels, the agent
+    // white, the treasure yellow, the sea blue; 400 inputs instead of the one-hot grid), 6,000
+    // steps with the same DQN as above: RND's predictor runs on the pixels too.
+    let pixel_sea = || deeprl_envs::registry::make_with("DeepSea-v0", &[("size", "10"), ("pixels", "20")]).unwrap();
+    let run = |bonus| {
+        let config = DqnConfig {
+            exploration_bonus: bonus,
+            intrinsic_coef: 0.1,
+            intrinsic_anneal_steps: 4000,
+            learning_rate: 1e-3,
+            learning_starts: 100,
+            train_freq: 1,
+            target_update_interval: 100,
+            exploration_fraction: 0.1,
+            exploration_final_eps: 0.0,
+            ..DqnConfig::default()
+        };
+        let mut dqn = Dqn::new(config, pixel_sea(), 0).unwrap();
+        assert_eq!(pixel_sea().observation_space().flat_dim(), 400);
+        dqn.learn(6000, &mut quiet(6000)).unwrap();
+        evaluate_agent(pixel_sea().as_mut(), &mut dqn, 5, 10_001).unwrap().mean
+    };
+    let (with_rnd, without) = (run(ExplorationBonus::Rnd), run(ExplorationBonus::None));
+    eprintln!("DQN on DeepSea-10 pixels, 6k steps: with RND {with_rnd:.3}, without {without:.3}");
+    assert!(with_rnd > 0.9, "DQN + RND from pixels: greedy return {with_rnd}");
+    assert!(without < 0.5, "DQN from pixels without a bonus: greedy return {without}");
+}

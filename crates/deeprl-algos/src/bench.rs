@@ -307,6 +307,9 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             let deep_sea = |algo, size, steps, overrides| {
                 train_with(algo, "DeepSea-v0", Some(steps), overrides, vec![size], returns(0.9))
             };
+            let pixel_sea = |overrides| {
+                train_with("dqn", "DeepSea-v0", Some(6_000), overrides, vec!["size=10", "pixels=20"], returns(0.9))
+            };
             let sparse_car =
                 |bonus| train_with("ppo", "MountainCarSparse-v0", Some(300_000), vec![bonus], vec![], returns(0.9));
             vec![
@@ -319,6 +322,9 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=density"]),
                 deep_sea("dqn", "size=10", 6_000, vec!["exploration_bonus=none"]),
                 deep_sea("dqn", "size=20", 40_000, vec!["intrinsic_anneal_steps=30000"]),
+                // The same from DeepSea-10's 20×20 grey render (400 pixels, not the one-hot grid).
+                pixel_sea(vec!["exploration_bonus=rnd"]),
+                pixel_sea(vec!["exploration_bonus=none"]),
                 deep_sea("soft_q", "size=10", 6_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("soft_q", "size=10", 6_000, vec!["exploration_bonus=none"]),
                 // Size 14 for PPO: on size 10 its dithering finds the treasure by luck on one

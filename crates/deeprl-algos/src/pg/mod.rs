@@ -8,5 +8,6 @@ pub mod ppo;
 pub mod ppo_config;
 pub mod reinforce;
 pub mod reinforce_config;
+pub mod reinforce_optim;
 pub mod trpo;
 pub mod trpo_config;

@@ -573,6 +573,19 @@ impl ActorCritic {
     }
 }
 
+impl ActorCritic {
+    /// Acting takes at most the `act_batch` rows the networks' workspaces were built for.
+    fn check_act_batch(&self, n: usize) -> Result<()> {
+        if n > self.act_batch {
+            return Err(HarnessError::InvalidArgument(format!(
+                "acting on {n} observations, the networks were built for {}",
+                self.act_batch
+            )));
+        }
+        Ok(())
+    }
+}
+
 impl RolloutPolicy for ActorCritic {
     fn act_and_value(
         &mut self,
@@ -583,12 +596,7 @@ impl RolloutPolicy for ActorCritic {
         log_probs: &mut [f32],
         values: &mut [f32],
     ) -> Result<()> {
-        if n > self.act_batch {
-            return Err(HarnessError::InvalidArgument(format!(
-                "acting on {n} observations, the networks were built for {}",
-                self.act_batch
-            )));
-        }
+        self.check_act_batch(n)?;
         self.forward(obs, n, false)?;
         values.copy_from_slice(&self.value_out[..n]);
         self.pick_actions(n, false, rng, actions, Some(log_probs));
@@ -603,12 +611,7 @@ impl RolloutPolicy for ActorCritic {
         actions: &mut [f32],
         log_probs: &mut [f32],
     ) -> Result<()> {
-        if n > self.act_batch {
-            return Err(HarnessError::InvalidArgument(format!(
-                "acting on {n} observations, the networks were built for {}",
-                self.act_batch
-            )));
-        }
+        self.check_act_batch(n)?;
         self.forward_heads(obs, n, false, false)?;
         self.pick_actions(n, false, rng, actions, Some(log_probs));
         Ok(())

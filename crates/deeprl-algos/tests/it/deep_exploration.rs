@@ -152,13 +152,9 @@ fn bootstrapped_dqn_with_priors_solves_deep_sea_where_epsilon_greedy_dqn_never_f
 /// DQN with `bonus` on DeepSea-10 for `steps` (the zoo preset's settings: ε at 0 from step
 /// 600, the bonus annealed to 0 by step 4,000), seed `seed`: the greedy return and whether
 /// `loss_key` was logged.
-fn dqn_on_deep_sea_10(
-    bonus: deeprl_algos::nets::bonus::ExplorationBonus,
-    seed: u64,
-    steps: u64,
-    loss_key: &str,
-) -> (f64, bool) {
-    let config = DqnConfig {
+/// DQN's DeepSea preset with `bonus`: ε at 0 after 600 steps, the bonus annealed by step 4,000.
+fn deep_sea_dqn(bonus: deeprl_algos::nets::bonus::ExplorationBonus) -> DqnConfig {
+    DqnConfig {
         exploration_bonus: bonus,
         intrinsic_coef: 0.1,
         intrinsic_anneal_steps: 4000,
@@ -169,8 +165,16 @@ fn dqn_on_deep_sea_10(
         exploration_fraction: 0.1,
         exploration_final_eps: 0.0,
         ..DqnConfig::default()
-    };
-    let mut dqn = Dqn::new(config, deep_sea(10), seed).unwrap();
+    }
+}
+
+fn dqn_on_deep_sea_10(
+    bonus: deeprl_algos::nets::bonus::ExplorationBonus,
+    seed: u64,
+    steps: u64,
+    loss_key: &str,
+) -> (f64, bool) {
+    let mut dqn = Dqn::new(deep_sea_dqn(bonus), deep_sea(10), seed).unwrap();
     let mut ctx = quiet(steps);
     dqn.learn(steps, &mut ctx).unwrap();
     let logged = ctx.logger().latest(loss_key).is_some_and(f64::is_finite);
@@ -472,19 +476,7 @@ fn dqn_with_rnd_solves_deep_sea_from_pixels_where_the_same_dqn_without_the_bonus
     // steps with the same DQN as above: RND's predictor runs on the pixels too.
     let pixel_sea = || deeprl_envs::registry::make_with("DeepSea-v0", &[("size", "10"), ("pixels", "20")]).unwrap();
     let run = |bonus| {
-        let config = DqnConfig {
-            exploration_bonus: bonus,
-            intrinsic_coef: 0.1,
-            intrinsic_anneal_steps: 4000,
-            learning_rate: 1e-3,
-            learning_starts: 100,
-            train_freq: 1,
-            target_update_interval: 100,
-            exploration_fraction: 0.1,
-            exploration_final_eps: 0.0,
-            ..DqnConfig::default()
-        };
-        let mut dqn = Dqn::new(config, pixel_sea(), 0).unwrap();
+        let mut dqn = Dqn::new(deep_sea_dqn(bonus), pixel_sea(), 0).unwrap();
         assert_eq!(pixel_sea().observation_space().flat_dim(), 400);
         dqn.learn(6000, &mut quiet(6000)).unwrap();
         evaluate_agent(pixel_sea().as_mut(), &mut dqn, 5, 10_001).unwrap().mean

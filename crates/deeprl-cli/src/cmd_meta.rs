@@ -35,7 +35,10 @@ pub struct MetaArgs {
     /// TOML file of settings (shots, inner_lr, inner_steps, meta_batch, meta_lr, hidden_sizes, ...).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// A setting, e.g. --set shots=5. Repeatable.
+    /// A setting, e.g. --set shots=5. Repeatable. On navigation, --set tasks=skills --set
+    /// skills_run=RUN meta-trains on the skills of a DIAYN run instead of goals (unsupervised
+    /// meta-RL, §19.4; `deeprl train diayn --env Navigation2D-v0 -o reward_free=true`), still
+    /// evaluated on goals; --set arena=1 walls the point in.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
     /// Write the adaptation curves as a PNG.

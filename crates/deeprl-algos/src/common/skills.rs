@@ -39,7 +39,7 @@ impl SkillDiscriminator {
             .map_err(|e| HarnessError::algorithm(format!("reading the skills of {}", run.display()), e))?;
         if meta.algorithm != "diayn" {
             return Err(bad(format!(
-                "a {} run, not a DIAYN run (train one with `deeprl train diayn`)",
+                "its checkpoint is {}'s, not DIAYN's (train a DIAYN run with `deeprl train diayn`)",
                 meta.algorithm
             )));
         }

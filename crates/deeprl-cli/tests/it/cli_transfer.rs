@@ -226,6 +226,9 @@ fn meta_learners_report_adaptation_curves_and_refuse_bad_settings() {
         (vec!["meta", "navigation", "--method", "pearl", "--set", "latent_dim=0"], "latent_dim must be at least 1"),
         (vec!["meta", "navigation", "--method", "pearl", "--set", "goals=\"ring\""], "semicircle"),
         (vec!["meta", "navigation", "--method", "pearl", "--set", "episodes=3"], "unknown config key `episodes`"),
+        (vec!["meta", "navigation", "--set", "tasks=skills"], "needs skills_run, a DIAYN run"),
+        (vec!["meta", "navigation", "--set", "tasks=skills", "--set", "skills_run=no-such-run"], "no-such-run"),
+        (vec!["meta", "navigation", "--set", "arena=0.3"], "arena must be 0 (none) or at least 0.5"),
     ] {
         let out = deeprl(&args);
         assert!(!out.status.success() && stderr(&out).contains(says), "{args:?}: {}", stderr(&out));

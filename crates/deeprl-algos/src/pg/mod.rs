@@ -3,6 +3,7 @@
 pub mod a2c;
 pub mod a2c_config;
 pub mod online_ac;
+pub mod online_ac_config;
 pub mod policy_gradient;
 pub mod ppo;
 pub mod ppo_config;

@@ -574,6 +574,6 @@ impl Agent for Reinforce {
         meta.extra = serde_json::to_value(&state)
             .map_err(|e| HarnessError::InvalidArgument(format!("serialising the training state: {e}")))?;
         nn("saving the weights", save_checkpoint(dir, &self.store, &meta))?;
-        save_optimizers(dir, &self.env_id, self.step, &self.policy_opt, self.value_opt.as_ref())
+        save_optimizers(dir, (NAME, &self.env_id, self.step), &self.policy_opt, self.value_opt.as_ref())
     }
 }

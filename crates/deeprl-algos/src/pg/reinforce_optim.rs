@@ -139,11 +139,11 @@ impl ValueFit {
     }
 }
 
-/// Writes the Adam moments of `policy` and `value` into the checkpoint `dir`'s [`OPTIMIZER_DIR`].
+/// Writes the Adam moments of `policy` and `value` into the checkpoint `dir`'s [`OPTIMIZER_DIR`]
+/// (its metadata names the algorithm, env and step).
 pub(crate) fn save_optimizers(
     dir: &Path,
-    env_id: &str,
-    step: u64,
+    (algo, env_id, step): (&str, &str, u64),
     policy: &FlatOptimizer,
     value: Option<&ValueFit>,
 ) -> Result<()> {
@@ -160,7 +160,7 @@ pub(crate) fn save_optimizers(
         put("vf.m", m)?;
         put("vf.v", v)?;
     }
-    let meta = CheckpointMeta::new(super::reinforce::NAME, env_id, step, "");
+    let meta = CheckpointMeta::new(algo, env_id, step, "");
     nn("saving the optimiser state", save_checkpoint(&dir.join(OPTIMIZER_DIR), &store, &meta))
 }
 

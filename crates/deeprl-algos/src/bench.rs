@@ -334,6 +334,10 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=counts"]),
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=ex2"]),
                 deep_sea("ppo", "size=14", 200_000, vec!["exploration_bonus=density"]),
+                // Online actor-critic's DeepSea preset (RND on each step's reward).
+                deep_sea("online_ac", "size=10", 20_000, vec![]),
+                deep_sea("online_ac", "size=10", 20_000, vec!["exploration_bonus=counts"]),
+                deep_sea("online_ac", "size=10", 20_000, vec!["exploration_bonus=none"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("trpo", "size=14", 200_000, vec![]),

@@ -15,6 +15,11 @@
 //! The networks are PPO's [`ActorCritic`] (fused MLPs with hand-derived loss gradients), and
 //! the per-step collection is the shared [`RolloutCollector`] with one-step rollouts, so
 //! observation/reward normalisation and the truncation bootstrap are the same as A2C's.
+//!
+//! With `exploration_bonus`, each step's reward becomes `r + c_I · b(s')` before the TD error
+//! (notes §17.2.2), the replay learners' bonus ([`ReplayBonus`]) on the step's `n_envs`
+//! transitions; a step that ended its episode gets none (its successor is the next episode's
+//! start).
 
 use deeprl_core::snapshot::{SnapshotReader, SnapshotWriter};
 use std::path::Path;
@@ -28,6 +33,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
+use crate::common::checkpoint::WeightSet;
 use crate::common::checkpoint::{adam_steps, put_adam_moments, restore_adam_moments, save_actor_critic_checkpoint};
 use crate::common::rollout::{
     EpisodeEnd, NormalizationState, ObsNormalizer, RewardNormalizer, RolloutBuffer, RolloutCollector, RolloutPolicy,
@@ -39,6 +45,7 @@ use crate::harness::{Agent, AlgoConfig, HarnessError, Result, TrainContext};
 use crate::nets::actor_critic::{
     ActorCritic, LossCoefs, MinibatchView, NetSpec, PolicyHead, PolicyObjective, read_actor_critic_checkpoint,
 };
+use crate::nets::replay_bonus::{ReplayBonus, anneal_weight};
 pub use crate::pg::online_ac_config::{OnlineAcConfig, OnlineAcOptimizer};
 
 /// A batch of transitions for [`OnlineAc::update_on`], one row per environment.
@@ -86,6 +93,9 @@ struct OnlineAcExtra {
     seed: u64,
     adam_steps: u64,
     action_rng: RngState,
+    /// Adam steps of the exploration bonus's predictor (RND).
+    #[serde(default)]
+    intrinsic_adam_steps: u64,
 }
 
 /// Running sums of the update scalars between two log rows.
@@ -96,6 +106,8 @@ struct LogWindow {
     /// The last measured gradient norm.
     grad_norm: f64,
     count: u64,
+    /// Sums of the exploration bonus's mean reward and model loss, and their steps.
+    bonus: ([f64; 2], u64),
 }
 
 impl LogWindow {
@@ -134,6 +146,10 @@ pub struct OnlineAc {
     value_scratch: Vec<f32>,
     /// Update scalars since the last log row (kept across a checkpoint for exact resume).
     window: LogWindow,
+    /// The exploration bonus added to each step's rewards (`exploration_bonus`), if any.
+    bonus: Option<ReplayBonus>,
+    /// The rewards of the step before the bonus.
+    reward_scratch: Vec<f32>,
 }
 
 impl OnlineAc {
@@ -200,7 +216,11 @@ impl OnlineAc {
             config.normalize_reward.then(|| RewardNormalizer::new(n, config.gamma, config.clip_reward as f32));
         let env_id = venv.spec().id.clone();
         let collector = RolloutCollector::new(venv, obs_norm, reward_norm)?;
+        let space = collector.vec_env().observation_space();
+        let bonus = ReplayBonus::new(space, &config.bonus_settings(), n, &mut seeds.rng("exploration-bonus"))?;
         Ok(Self {
+            bonus,
+            reward_scratch: vec![0.0; n],
             seed,
             env_id,
             net,
@@ -360,11 +380,41 @@ impl OnlineAc {
         })
     }
 
+    /// Notes §17.2.2: `r⁺ = r + c_I · b(s')` on the step just collected, each environment's
+    /// arrival recorded first; a step that ended its episode keeps its reward.
+    fn add_bonus(&mut self) -> Result<()> {
+        let Some(bonus) = &mut self.bonus else { return Ok(()) };
+        let next = self.collector.current_obs();
+        let d = next.len() / self.reward_scratch.len().max(1);
+        for row in next.chunks_exact(d.max(1)) {
+            bonus.observe(row)?;
+        }
+        self.reward_scratch.copy_from_slice(&self.buffer.rewards);
+        bonus.add_to(next, &mut self.buffer.rewards, anneal_weight(self.step, self.config.intrinsic_anneal_steps))?;
+        let sums = bonus.take_stats();
+        let w = &mut self.window.bonus;
+        w.0[0] += sums.reward;
+        w.0[1] += sums.rnd_loss.map_or(0.0, |(_, loss)| loss);
+        w.1 += sums.batches;
+        let buf = &mut self.buffer;
+        for (i, r) in buf.rewards.iter_mut().enumerate() {
+            if buf.terminated[i] || buf.truncated[i] {
+                *r = self.reward_scratch[i];
+            }
+        }
+        Ok(())
+    }
+
     /// Weights and optimiser state in one store.
     fn checkpoint_store(&self) -> Result<ParamStore> {
         let mut store = self.net.to_param_store()?;
         if let Optim::Adam(slots) = &self.optim {
             put_adam_moments(&mut store, slots, LABEL)?;
+        }
+        if let Some(bonus) = &self.bonus {
+            for (name, t) in bonus.weights(WeightSet::new())?.store().tensors() {
+                store.insert(&name, &t).map_err(|e| HarnessError::algorithm("saving the bonus weights", e))?;
+            }
         }
         Ok(store)
     }
@@ -388,6 +438,9 @@ impl OnlineAc {
         agent.net.load_param_store(&store)?;
         if let Optim::Adam(slots) = &mut agent.optim {
             restore_adam_moments(&store, slots, extra.adam_steps, LABEL)?;
+        }
+        if let Some(bonus) = &mut agent.bonus {
+            bonus.load_weights(&WeightSet::from_store(store), extra.intrinsic_adam_steps)?;
         }
         norm.restore(&mut agent.collector)?;
         agent.step = step;
@@ -424,6 +477,9 @@ impl Agent for OnlineAc {
             self.episodes.clear();
             // One step of every environment: s, a, log π(a|s), V(s), r, flags, V(s').
             self.collector.collect(&mut self.net, &mut self.action_rng, &mut self.buffer, &mut self.episodes)?;
+            if self.bonus.is_some() {
+                self.add_bonus()?;
+            }
             let start = self.step;
             self.step += n_envs;
             for e in &self.episodes {
@@ -449,6 +505,13 @@ impl Agent for OnlineAc {
                 if window.grad_norm.is_finite() {
                     ctx.log(step, "train/grad_norm", window.grad_norm)?;
                 }
+                let ([reward, loss], batches) = window.bonus;
+                if batches > 0 {
+                    ctx.log(step, "train/intrinsic_reward", reward / batches as f64)?;
+                    if let Some(key) = self.config.exploration_bonus.model_loss_key() {
+                        ctx.log(step, key, loss / batches as f64)?;
+                    }
+                }
             }
             if ctx.on_step(self, step)?.is_break() {
                 break;
@@ -466,6 +529,11 @@ impl Agent for OnlineAc {
         out.f64s(&w.sums);
         out.f64(w.grad_norm);
         out.u64(w.count);
+        if let Some(bonus) = &self.bonus {
+            bonus.save_snapshot(out)?;
+            out.f64s(&w.bonus.0);
+            out.u64(w.bonus.1);
+        }
         Ok(())
     }
 
@@ -476,6 +544,11 @@ impl Agent for OnlineAc {
         input.f64s_into(&mut self.window.sums, "online AC log sums")?;
         self.window.grad_norm = input.f64()?;
         self.window.count = input.u64()?;
+        if let Some(bonus) = &mut self.bonus {
+            bonus.load_snapshot(input)?;
+            input.f64s_into(&mut self.window.bonus.0, "online AC bonus sums")?;
+            self.window.bonus.1 = input.u64()?;
+        }
         self.collector_started = true;
         Ok(())
     }
@@ -487,7 +560,12 @@ impl Agent for OnlineAc {
             Optim::Adam(slots) => adam_steps(slots),
             Optim::Sgd(_) => 0,
         };
-        let extra = OnlineAcExtra { seed: self.seed, adam_steps, action_rng: RngState::capture(&self.action_rng) };
+        let extra = OnlineAcExtra {
+            seed: self.seed,
+            adam_steps,
+            action_rng: RngState::capture(&self.action_rng),
+            intrinsic_adam_steps: self.bonus.as_ref().map_or(0, ReplayBonus::adam_steps),
+        };
         save_actor_critic_checkpoint(dir, &store, meta, LABEL, &self.collector, &extra)
     }
 }

@@ -1,10 +1,12 @@
 //! The online actor-critic's settings ([`super::online_ac`]): networks, learning rates and
-//! optimiser, the I-factor, normalisation, frozen layers.
+//! optimiser, the I-factor, normalisation, frozen layers, and the exploration-bonus keys
+//! (notes §17.2) it shares with the replay learners.
 
 use deeprl_nn::Activation;
 use serde::{Deserialize, Serialize};
 
 use crate::harness::AlgoConfig;
+use crate::nets::bonus::{BonusSettings, ExplorationBonus};
 
 /// The online actor-critic's optimiser.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -58,6 +60,33 @@ pub struct OnlineAcConfig {
     /// Layers that training leaves as they are (`["pi.0", "vf.0"]`, or a whole network `"pi"`):
     /// fine-tuning only the rest of a transferred policy (`--init-from`, notes §15.1).
     pub frozen_layers: Vec<String>,
+    /// Exploration bonus added to each step's reward (notes §17.2): `"none"`, `"rnd"`,
+    /// `"counts"` (SimHash visit counts), `"ex2"` or `"density"`; see
+    /// [`crate::nets::replay_bonus`] (an online step is a minibatch of its `n_envs` transitions).
+    pub exploration_bonus: ExplorationBonus,
+    /// Weight `c_I` of the bonus: `r + c_I · b(s')` (RND's bonuses have unit running RMS).
+    pub intrinsic_coef: f64,
+    /// Environment steps over which `intrinsic_coef` falls linearly to 0 (0: constant).
+    pub intrinsic_anneal_steps: u64,
+    /// Output width of RND's target and predictor networks.
+    pub rnd_output_dim: usize,
+    /// Hidden widths of RND's networks.
+    pub rnd_hidden_sizes: Vec<usize>,
+    /// Adam learning rate of RND's predictor.
+    pub rnd_learning_rate: f64,
+    /// Bits of the SimHash code the `"counts"` bonus counts.
+    pub count_bits: usize,
+}
+
+impl OnlineAcConfig {
+    /// The exploration-bonus keys (a reward bonus: no extrinsic weight or intrinsic discount).
+    pub fn bonus_settings(&self) -> BonusSettings<'_> {
+        BonusSettings::replay(self.exploration_bonus, self.intrinsic_coef, &self.rnd_hidden_sizes).with_rnd(
+            self.rnd_output_dim,
+            self.rnd_learning_rate,
+            self.count_bits,
+        )
+    }
 }
 
 impl Default for OnlineAcConfig {
@@ -81,6 +110,13 @@ impl Default for OnlineAcConfig {
             clip_obs: 10.0,
             clip_reward: 10.0,
             frozen_layers: Vec::new(),
+            exploration_bonus: ExplorationBonus::None,
+            intrinsic_coef: 0.1,
+            intrinsic_anneal_steps: 0,
+            rnd_output_dim: 64,
+            rnd_hidden_sizes: vec![64, 64],
+            rnd_learning_rate: 1e-3,
+            count_bits: 16,
         }
     }
 }
@@ -113,6 +149,6 @@ impl AlgoConfig for OnlineAcConfig {
         if !(self.clip_obs > 0.0 && self.clip_reward > 0.0) {
             return Err("clip_obs and clip_reward must be positive".into());
         }
-        Ok(())
+        self.bonus_settings().validate()
     }
 }

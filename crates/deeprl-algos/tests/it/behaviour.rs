@@ -100,6 +100,7 @@ const CASES: &[Case] = &[
     case("trpo", "Pendulum-v1", 3000, &[]),
     case("trpo", "DeepSea-v0", 4096, &["n_steps=512", "batch_size=64"]),
     case("online_ac", "CartPole-v1", 1000, &[]),
+    case("online_ac", "MountainCarSparse-v0", 1000, &["exploration_bonus=rnd"]),
     case("diayn", "PointMaze-v0", 1200, &["sac.learning_starts=400", "sac.batch_size=64"]),
     case(
         "skew_fit",

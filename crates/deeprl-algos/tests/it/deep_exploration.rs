@@ -486,3 +486,30 @@ fn dqn_with_rnd_solves_deep_sea_from_pixels_where_the_same_dqn_without_the_bonus
     assert!(with_rnd > 0.9, "DQN + RND from pixels: greedy return {with_rnd}");
     assert!(without < 0.5, "DQN from pixels without a bonus: greedy return {without}");
 }
+
+#[test]
+fn online_actor_critic_with_rnd_solves_deep_sea_where_it_never_does_alone() {
+    use deeprl_algos::nets::bonus::ExplorationBonus;
+    use deeprl_algos::pg::online_ac::{OnlineAc, OnlineAcConfig};
+    one_thread();
+    // DeepSea-10, 20,000 one-step updates (2,000 episodes): with RND on each step's reward,
+    // annealed to 0 by step 10,000, seeds 0-2 end on the treasure path (SimHash counts too);
+    // without a bonus the softmax policy never finds it.
+    let run = |bonus| {
+        let config =
+            OnlineAcConfig { exploration_bonus: bonus, intrinsic_anneal_steps: 10_000, ..OnlineAcConfig::default() };
+        let mut agent = OnlineAc::new(config, deep_sea(10), 0).unwrap();
+        let mut ctx = quiet(20_000);
+        agent.learn(20_000, &mut ctx).unwrap();
+        let logged = ctx.logger().latest("train/rnd_loss").is_some_and(f64::is_finite);
+        (evaluate_agent(deep_sea(10).as_mut(), &mut agent, 5, 10_001).unwrap().mean, logged)
+    };
+    let ((with_rnd, logged), (without, _)) = (run(ExplorationBonus::Rnd), run(ExplorationBonus::None));
+    eprintln!("online AC on DeepSea-10, 20k steps: with RND {with_rnd:.3}, without {without:.3}");
+    assert!(with_rnd > 0.9, "online AC + RND: greedy return {with_rnd}");
+    assert!(without < 0.5, "online AC without a bonus: greedy return {without}");
+    assert!(logged, "RND's distillation loss is not logged");
+    let bad =
+        OnlineAcConfig { exploration_bonus: ExplorationBonus::Rnd, intrinsic_coef: -1.0, ..OnlineAcConfig::default() };
+    assert!(OnlineAc::new(bad, deep_sea(5), 0).err().unwrap().to_string().contains("intrinsic_coef"));
+}

@@ -385,8 +385,7 @@ impl OnlineAc {
     fn add_bonus(&mut self) -> Result<()> {
         let Some(bonus) = &mut self.bonus else { return Ok(()) };
         let next = self.collector.current_obs();
-        let d = next.len() / self.reward_scratch.len().max(1);
-        for row in next.chunks_exact(d.max(1)) {
+        for row in next.chunks_exact(self.obs_scratch.len()) {
             bonus.observe(row)?;
         }
         self.reward_scratch.copy_from_slice(&self.buffer.rewards);
@@ -477,9 +476,7 @@ impl Agent for OnlineAc {
             self.episodes.clear();
             // One step of every environment: s, a, log π(a|s), V(s), r, flags, V(s').
             self.collector.collect(&mut self.net, &mut self.action_rng, &mut self.buffer, &mut self.episodes)?;
-            if self.bonus.is_some() {
-                self.add_bonus()?;
-            }
+            self.add_bonus()?;
             let start = self.step;
             self.step += n_envs;
             for e in &self.episodes {

@@ -360,6 +360,8 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("diayn", include_str!("../../../../zoo/diayn.toml")),
     ("skew_fit", include_str!("../../../../zoo/skew_fit.toml")),
     ("model_backprop", include_str!("../../../../zoo/model_backprop.toml")),
+    ("gps", include_str!("../../../../zoo/gps.toml")),
+    ("plato", include_str!("../../../../zoo/plato.toml")),
     ("ppo", include_str!("../../../../zoo/ppo.toml")),
     ("a2c", include_str!("../../../../zoo/a2c.toml")),
     ("trpo", include_str!("../../../../zoo/trpo.toml")),

@@ -6,14 +6,27 @@
 //!   through the learned model (§11.2);
 //! - [`generative`]: `deeprl vae`, a VAE of an environment's observations or frames, or a
 //!   conditional VAE of its dynamics `p(s'|s, a)` (§12, on [`deeprl_nn::vae`]);
+//! - [`guided`]: what guided policy search and PLATO share (the known model, `o(x)`, the
+//!   policy-closeness cost iLQR pays, the distilled policy);
+//! - [`gps`]: guided policy search, iLQR and a neural policy tied by dual descent (§11.3;
+//!   settings in [`gps_config`]);
+//! - [`plato`]: PLATO, DAgger with an adaptive MPC teacher that stays near the learner
+//!   (§11.3.1; settings in [`plato_config`]);
 //! - [`pets`]: PETS, MPC with the cross-entropy method through the learned ensemble (§10.2–10.3).
 
 pub mod backprop;
 pub mod generative;
+pub mod gps;
+pub mod gps_config;
+pub mod guided;
 pub mod particles;
 pub mod pets;
+pub mod plato;
+pub mod plato_config;
 
 pub use crate::nets::ensemble::{EnsembleSettings, FitReport, ModelData, ProbabilisticEnsemble};
 pub use backprop::{ModelBackprop, ModelBackpropConfig};
+pub use gps::{Gps, GpsConfig};
 pub use particles::ParticleModel;
 pub use pets::{Pets, PetsConfig};
+pub use plato::{Plato, PlatoConfig};

@@ -9,7 +9,7 @@ use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, Impala, ImpalaConfig,
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
 use crate::imitation::{Bc, BcConfig, Dagger, DaggerConfig};
-use crate::model_based::{ModelBackprop, ModelBackpropConfig, Pets, PetsConfig};
+use crate::model_based::{Gps, GpsConfig, ModelBackprop, ModelBackpropConfig, Pets, PetsConfig, Plato, PlatoConfig};
 use crate::pg::a2c::{A2c, A2cConfig};
 use crate::pg::online_ac::{OnlineAc, OnlineAcConfig};
 use crate::pg::ppo::{Ppo, PpoConfig};
@@ -116,6 +116,18 @@ pub(super) static ALGORITHMS: &[AlgoEntry] = &[
             )
         },
         load: |dir, env| Ok(Box::new(ModelBackprop::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "gps",
+        description: "Guided policy search: iLQR on the known dynamics teaches a neural policy, tied by dual descent (notes §11.3)",
+        train: |req| train_with::<GpsConfig, Gps>(req, "gps", Gps::from_factory, Gps::load_from_factory),
+        load: |dir, env| Ok(Box::new(Gps::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "plato",
+        description: "PLATO: DAgger from an iLQR-MPC teacher, acting by an adaptive teacher kept near the learner (notes §11.3.1)",
+        train: |req| train_with::<PlatoConfig, Plato>(req, "plato", Plato::from_factory, Plato::load_from_factory),
+        load: |dir, env| Ok(Box::new(Plato::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "mbpo",

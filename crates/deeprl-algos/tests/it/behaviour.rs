@@ -88,6 +88,18 @@ const CASES: &[Case] = &[
         500,
         &["initial_random_steps=200", "train_freq=100", "policy_updates=5", "horizon=5", "batch_size=16"],
     ),
+    case(
+        "gps",
+        "Pendulum-v1",
+        1000,
+        &["conditions=2", "ilqr_iterations=3", "init_mpc_horizon=10", "samples=1", "epochs=2", "policy_hidden=[16]"],
+    ),
+    case(
+        "plato",
+        "Pendulum-v1",
+        500,
+        &["fit_every=100", "mpc_horizon=10", "mpc_iterations=2", "epochs=2", "policy_hidden=[16]"],
+    ),
     case("ppo", "CartPole-v1", 2048, &[]),
     case("ppo", "Pendulum-v1", 2048, &["n_steps=256"]),
     case("ppo", "DeepSea-v0", 4096, &["n_steps=128"]),

@@ -17,6 +17,7 @@ mod exploration;
 mod fqi;
 mod gail;
 mod gcl;
+mod gps;
 mod harness;
 mod imitation;
 mod imitation_ppo;

@@ -248,6 +248,18 @@ impl Ilqr {
         self.cost
     }
 
+    /// The Levenberg regulariser `μ` the next solve starts from (it carries over between
+    /// solves, so a warm-started solver's state is its plan and `μ`).
+    pub fn mu(&self) -> f64 {
+        self.mu
+    }
+
+    /// Sets `μ` (restoring a saved solver); clamped into `[mu_min, mu_max]`.
+    pub fn set_mu(&mut self, mu: f64) {
+        self.mu =
+            if mu.is_finite() { mu.clamp(self.options.mu_min, self.options.mu_max) } else { self.options.mu_init };
+    }
+
     /// Replaces the plan by `controls` (`T × m`), clamped into the bounds.
     pub fn set_controls(&mut self, controls: &[f64]) -> Result<()> {
         if controls.len() != self.u.len() {
@@ -584,6 +596,32 @@ impl IlqrMpc {
     pub fn last_summary(&self) -> Option<IlqrSummary> {
         self.last
     }
+
+    /// What the next [`act`](Self::act) continues from: the plan, `μ`, and whether the
+    /// episode has started (a learner's resume snapshot holds it).
+    pub fn plan_state(&self) -> IlqrPlanState {
+        IlqrPlanState { controls: self.solver.controls().to_vec(), mu: self.solver.mu(), started: self.started }
+    }
+
+    /// Continues from a saved [`plan_state`](Self::plan_state); errors if the plan does not
+    /// fit this solver.
+    pub fn restore_plan_state(&mut self, state: &IlqrPlanState) -> Result<()> {
+        self.solver.set_controls(&state.controls)?;
+        self.solver.set_mu(state.mu);
+        self.started = state.started;
+        Ok(())
+    }
+}
+
+/// The state of an [`IlqrMpc`] between two steps ([`IlqrMpc::plan_state`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct IlqrPlanState {
+    /// The plan `u_0 … u_{T−1}` (`T × m`).
+    pub controls: Vec<f64>,
+    /// The regulariser `μ`.
+    pub mu: f64,
+    /// Whether the episode's first (multistart) solve has run.
+    pub started: bool,
 }
 
 /// Solves `min_k ½ kᵀ(Q_uu + μI)k + kᵀQ_u` subject to `low ≤ û + k ≤ high` by an active

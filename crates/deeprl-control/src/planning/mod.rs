@@ -37,7 +37,7 @@ pub use collocation_mpc::CollocationMpc;
 pub use dynamics::{
     CostDerivatives, DifferentiableDynamics, DynamicsModel, FiniteDifference, SimulatorModel, Transition,
 };
-pub use ilqr::{Ilqr, IlqrMpc, IlqrOptions, IlqrSummary};
+pub use ilqr::{Ilqr, IlqrMpc, IlqrOptions, IlqrPlanState, IlqrSummary};
 pub use linalg::Mat;
 pub use lqr::{LqrProblem, LqrSolution, LqrStage};
 pub use mcts::{Mcts, MctsOptions, RolloutPolicy, UniformRollout};

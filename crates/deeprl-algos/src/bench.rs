@@ -274,6 +274,11 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             train("pets", "Pendulum-v1", Some(2_000), None, returns(-250.0)),
             // Version 2.0: the policy learned by backpropagation through the model (§11.2).
             train("model_backprop", "Pendulum-v1", Some(3_000), None, returns(-300.0)),
+            // Guided policy search and PLATO (§11.3): iLQR on the known dynamics as the teacher
+            // of a policy that is then scored acting alone; LQR's cost on the LQ task is −8.9.
+            train("gps", "LinearGaussian-v0", Some(16_000), None, Target::default()),
+            train("gps", "Pendulum-v1", Some(32_000), None, Target::default()),
+            train("plato", "Pendulum-v1", Some(4_000), None, returns(-250.0)),
             // MBPO against SAC (its defaults) at the same number of real steps.
             train("mbpo", "Pendulum-v1", Some(5_000), None, returns(-200.0)),
             train("sac", "Pendulum-v1", Some(5_000), None, Target::default()),

@@ -345,6 +345,9 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("online_ac", "size=10", 20_000, vec!["exploration_bonus=none"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=rnd"]),
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=none"]),
+                // REINFORCE's DeepSea preset (SimHash counts as an intrinsic return-to-go).
+                deep_sea("reinforce", "size=14", 200_000, vec![]),
+                deep_sea("reinforce", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("trpo", "size=14", 200_000, vec![]),
                 deep_sea("trpo", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("boot_dqn", "size=20", 20_000, vec![]),

@@ -555,6 +555,11 @@ impl IntrinsicCritic {
         Ok(())
     }
 
+    /// States per rollout (`n_steps × n_envs`).
+    pub fn rollout_len(&self) -> usize {
+        self.rewards.len()
+    }
+
     /// Adam steps of the intrinsic networks (one per minibatch, both optimisers alike).
     pub fn adam_steps(&self) -> u64 {
         self.adam.steps()

@@ -55,6 +55,32 @@ impl OnPolicyBonus {
         Ok(())
     }
 
+    /// [`add_advantages`](Self::add_advantages) for a rollout laid out environment by
+    /// environment (`[N][T]`, REINFORCE's batch): transposed to `[T][N]` and back.
+    pub fn add_advantages_env_major(
+        &mut self,
+        obs: &[f32],
+        last_obs: &[f32],
+        n_envs: usize,
+        lambda: f32,
+        advantages: &mut [f32],
+    ) -> Result<()> {
+        let steps = advantages.len() / n_envs.max(1);
+        let width = obs.len() / advantages.len().max(1);
+        let obs_t = transpose_rows(obs, n_envs, steps, width);
+        let mut adv_t = transpose_rows(advantages, n_envs, steps, 1);
+        self.add_advantages(&obs_t, last_obs, lambda, &mut adv_t)?;
+        advantages.copy_from_slice(&transpose_rows(&adv_t, steps, n_envs, 1));
+        Ok(())
+    }
+
+    /// [`fit`](Self::fit) on a rollout laid out environment by environment (`[N][T]`).
+    pub fn fit_env_major(&mut self, obs: &[f32], n_envs: usize, epochs: usize, step: u64) -> Result<()> {
+        let len = self.critic.rollout_len();
+        let steps = len / n_envs.max(1);
+        self.fit(&transpose_rows(obs, n_envs, steps, obs.len() / len.max(1)), epochs, step)
+    }
+
     /// `epochs` passes fitting `V_I` and the bonus model on the rollout's states; a loss that is
     /// not finite is a [`Diverged`](crate::harness::HarnessError::Diverged) error at `step`.
     pub fn fit(&mut self, obs: &[f32], epochs: usize, step: u64) -> Result<()> {
@@ -99,5 +125,31 @@ impl OnPolicyBonus {
         self.critic.load_snapshot(input)?;
         self.rng = input.rng()?;
         Ok(())
+    }
+}
+
+/// The `[b][a]` layout of rows of `width` values laid out `[a][b]` (`a` blocks of `b` rows).
+fn transpose_rows(x: &[f32], a: usize, b: usize, width: usize) -> Vec<f32> {
+    let mut out = vec![0.0; x.len()];
+    for i in 0..a {
+        for j in 0..b {
+            let (src, dst) = ((i * b + j) * width, (j * a + i) * width);
+            out[dst..dst + width].copy_from_slice(&x[src..src + width]);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::transpose_rows;
+
+    #[test]
+    fn transposing_rows_swaps_the_blocks_and_back() {
+        // 2 environments × 3 steps of 2 values, environment-major.
+        let env_major: Vec<f32> = (0..12).map(|v| v as f32).collect();
+        let step_major = transpose_rows(&env_major, 2, 3, 2);
+        assert_eq!(step_major, [0.0, 1.0, 6.0, 7.0, 2.0, 3.0, 8.0, 9.0, 4.0, 5.0, 10.0, 11.0]);
+        assert_eq!(transpose_rows(&step_major, 3, 2, 2), env_major);
     }
 }

@@ -17,6 +17,11 @@
 //!    Π_{t'≤t} π_θ(a_t'|s_t') / π_old(a_t'|s_t') (eq. 26, §4.4), truncated at
 //!    `importance_weight_clip`.
 //!
+//! With `exploration_bonus` (batches of steps only), the advantages become `c_E A + c_I A_I`:
+//! an intrinsic return-to-go of the bonuses of each step's successor (RND, SimHash counts, EX2
+//! or a density's pseudo-counts), non-episodic and bootstrapped at the batch end from its own
+//! value `V_I` (notes §17.2; [`OnPolicyBonus`], shared with A2C, PPO and TRPO).
+//!
 //! Discrete actions use a Categorical policy, continuous ones a diagonal Gaussian
 //! ([`PolicyNet`]).
 
@@ -36,6 +41,7 @@ use crate::common::EnvFn;
 use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
 use crate::harness::error::with_context as nn;
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
+use crate::nets::on_policy_bonus::OnPolicyBonus;
 use crate::nets::policy::{PolicyNet, PolicySnapshot, ValueNet};
 pub use crate::pg::reinforce_config::{Baseline, ReinforceConfig};
 pub use crate::pg::reinforce_optim::OPTIMIZER_DIR;
@@ -65,6 +71,9 @@ pub struct Batch {
     pub weights: Vec<f32>,
     /// Advantages after baseline and normalisation `[B]`.
     pub advantages: Vec<f32>,
+    /// The observations after the batch's last step, one row per environment (in batches of
+    /// steps; the exploration bonus's successors of the last steps).
+    pub last_obs: Vec<f32>,
 }
 
 impl Batch {
@@ -88,6 +97,7 @@ impl Batch {
         self.returns.clear();
         self.weights.clear();
         self.advantages.clear();
+        self.last_obs.clear();
     }
 }
 
@@ -115,6 +125,9 @@ struct TrainingState {
     act_rng_word_pos: String,
     policy_adam_steps: u64,
     value_adam_steps: Option<u64>,
+    /// Adam steps of the exploration bonus's networks.
+    #[serde(default)]
+    intrinsic_adam_steps: u64,
 }
 
 /// A REINFORCE agent: policy, optional value baseline, optimisers, environments, counters.
@@ -135,6 +148,8 @@ pub struct Reinforce {
     updates: u64,
     traces: Vec<EnvTrace>,
     batch: Batch,
+    /// The exploration bonus's intrinsic return (with `exploration_bonus`).
+    bonus: Option<OnPolicyBonus>,
 }
 
 impl Reinforce {
@@ -198,7 +213,10 @@ impl Reinforce {
                     other => other,
                 })?;
         }
+        let (steps, n) = (config.steps_per_env(), config.num_envs);
+        let bonus = OnPolicyBonus::new(&obs_space, &config.bonus_settings(), (steps, n, steps * n), &seeds)?;
         Ok(Self {
+            bonus,
             traces: (0..config.num_envs).map(|_| EnvTrace::default()).collect(),
             config,
             seed,
@@ -234,7 +252,11 @@ impl Reinforce {
             HarnessError::parse(dir.join(deeprl_nn::checkpoint::META_FILE), format!("training state: {e}"))
         })?;
         let mut agent = Self::new(config, make_env, state.seed)?;
-        nn("loading the weights", load_checkpoint(dir, &agent.store))?;
+        let store = agent.checkpoint_store()?;
+        nn("loading the weights", load_checkpoint(dir, &store))?;
+        if let Some(bonus) = &mut agent.bonus {
+            bonus.restore_from(&store, state.intrinsic_adam_steps)?;
+        }
         if let Some(opt) = &mut agent.value_opt {
             nn("loading the value weights", opt.net.load_from_store(&agent.store, "vf"))?;
         }
@@ -326,7 +348,7 @@ impl Reinforce {
             trace.bootstrap_at.clear();
         }
         let by_episodes = self.config.episodes_per_batch > 0;
-        let steps_per_env = self.config.steps_per_batch.div_ceil(n);
+        let steps_per_env = self.config.steps_per_env();
         // Episodes mode: environment i runs `quota[i]` whole episodes.
         let quota: Vec<usize> = (0..n)
             .map(|i| self.config.episodes_per_batch / n + usize::from(i < self.config.episodes_per_batch % n))
@@ -397,6 +419,9 @@ impl Reinforce {
             Some(v) => Some(v.snapshot(1)?),
             None => None,
         };
+        if !by_episodes {
+            self.batch.last_obs.extend_from_slice(&obs);
+        }
         for trace in &self.traces {
             let offset = self.batch.rewards.len();
             self.batch.obs.extend_from_slice(&trace.obs);
@@ -446,6 +471,11 @@ impl Reinforce {
                     batch.advantages.iter_mut().zip(&v).for_each(|(a, v)| *a -= v);
                 }
             }
+        }
+        if let Some(bonus) = &mut self.bonus {
+            // §17.2: c_E A_E + c_I A_I, the intrinsic return-to-go (λ = 1) bootstrapped from V_I.
+            let n = self.config.num_envs;
+            bonus.add_advantages_env_major(&batch.obs, &batch.last_obs, n, 1.0, &mut batch.advantages)?;
         }
         if self.config.normalize_advantages && b > 1 {
             deeprl_core::returns::normalize_advantages(&mut batch.advantages, 1e-8)?;
@@ -506,6 +536,18 @@ impl Reinforce {
     }
 }
 
+impl Reinforce {
+    /// The networks a checkpoint holds: the policy and value (shared with the agent) and the
+    /// exploration bonus's.
+    fn checkpoint_store(&self) -> Result<ParamStore> {
+        let mut store = self.store.clone();
+        if let Some(bonus) = &self.bonus {
+            bonus.insert_into(&mut store)?;
+        }
+        Ok(store)
+    }
+}
+
 /// The value of a scalar tensor, or an error naming the quantity and step if it is not finite.
 fn scalar(t: &Tensor, what: &str, step: u64) -> Result<f64> {
     let v: f32 = nn(what, t.to_dtype(deeprl_nn::candle_core::DType::F32).and_then(|t| t.to_scalar()))?;
@@ -542,6 +584,13 @@ impl Agent for Reinforce {
             if let Some(v) = value_loss {
                 ctx.log(step, "train/value_loss", v)?;
             }
+            if let Some(bonus) = &mut self.bonus {
+                let (n, epochs) = (self.config.num_envs, self.config.intrinsic_epochs);
+                bonus.fit_env_major(&self.batch.obs, n, epochs, step)?;
+                for (key, value) in bonus.metrics() {
+                    ctx.log(step, key, value)?;
+                }
+            }
             ctx.log(step, "train/batch_steps", self.batch.len() as f64)?;
             if ctx.on_step(self, step)?.is_break() {
                 break;
@@ -554,11 +603,18 @@ impl Agent for Reinforce {
     /// the checkpoint alone continues the run exactly; the section marks that it was checked.
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {
         out.section("Reinforce");
-        Ok(())
+        match &self.bonus {
+            Some(bonus) => bonus.save_snapshot(out),
+            None => Ok(()),
+        }
     }
 
     fn load_resume_state(&mut self, input: &mut SnapshotReader<'_>) -> Result<()> {
-        Ok(input.section("Reinforce")?)
+        input.section("Reinforce")?;
+        match &mut self.bonus {
+            Some(bonus) => bonus.load_snapshot(input),
+            None => Ok(()),
+        }
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
@@ -569,11 +625,12 @@ impl Agent for Reinforce {
             act_rng_word_pos: self.act_rng.get_word_pos().to_string(),
             policy_adam_steps: self.policy_opt.adam.steps(),
             value_adam_steps: self.value_opt.as_ref().map(|o| o.adam.steps()),
+            intrinsic_adam_steps: self.bonus.as_ref().map_or(0, OnPolicyBonus::adam_steps),
         };
         let mut meta = CheckpointMeta::new(NAME, &self.env_id, self.step, &config_to_toml(&self.config)?);
         meta.extra = serde_json::to_value(&state)
             .map_err(|e| HarnessError::InvalidArgument(format!("serialising the training state: {e}")))?;
-        nn("saving the weights", save_checkpoint(dir, &self.store, &meta))?;
+        nn("saving the weights", save_checkpoint(dir, &self.checkpoint_store()?, &meta))?;
         save_optimizers(dir, (NAME, &self.env_id, self.step), &self.policy_opt, self.value_opt.as_ref())
     }
 }

@@ -1,9 +1,11 @@
-//! REINFORCE's hyperparameters and its baselines (notes §4.3.1).
+//! REINFORCE's hyperparameters and its baselines (notes §4.3.1), with the exploration-bonus
+//! keys (notes §17.2) that add an intrinsic return to its advantages, as A2C's and PPO's do.
 
 use deeprl_nn::Activation;
 use serde::{Deserialize, Serialize};
 
 use crate::harness::config::AlgoConfig;
+use crate::nets::bonus::{BonusSettings, ExplorationBonus};
 
 /// What is subtracted from the step weights (§4.3.1).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -60,6 +62,27 @@ pub struct ReinforceConfig {
     pub importance_weight_clip: f64,
     /// Safety cap on the steps of one environment within a batch of whole episodes.
     pub max_batch_steps_per_env: usize,
+    /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"`,
+    /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a
+    /// mixture density's pseudo-counts); see [`crate::nets::bonus::IntrinsicCritic`]. Needs
+    /// batches of `steps_per_batch` steps: the intrinsic return runs on across episodes.
+    pub exploration_bonus: ExplorationBonus,
+    /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per batch).
+    pub intrinsic_coef: f64,
+    /// Weight of the extrinsic advantages (with a bonus).
+    pub extrinsic_coef: f64,
+    /// Discount of the (non-episodic) intrinsic return.
+    pub intrinsic_gamma: f64,
+    /// Passes over each batch fitting the intrinsic value and the bonus model.
+    pub intrinsic_epochs: usize,
+    /// Output width of RND's target and predictor networks.
+    pub rnd_output_dim: usize,
+    /// Hidden widths of RND's networks and the intrinsic value network.
+    pub rnd_hidden_sizes: Vec<usize>,
+    /// Adam learning rate of RND's predictor and the intrinsic value network.
+    pub rnd_learning_rate: f64,
+    /// Bits of the SimHash code the `"counts"` bonus counts.
+    pub count_bits: usize,
 }
 
 impl Default for ReinforceConfig {
@@ -84,7 +107,37 @@ impl Default for ReinforceConfig {
             policy_epochs: 1,
             importance_weight_clip: 10.0,
             max_batch_steps_per_env: 100_000,
+            exploration_bonus: ExplorationBonus::None,
+            intrinsic_coef: 0.1,
+            extrinsic_coef: 2.0,
+            intrinsic_gamma: 0.99,
+            intrinsic_epochs: 1,
+            rnd_output_dim: 64,
+            rnd_hidden_sizes: vec![64, 64],
+            rnd_learning_rate: 1e-3,
+            count_bits: 16,
         }
+    }
+}
+
+impl ReinforceConfig {
+    /// The exploration-bonus keys.
+    pub fn bonus_settings(&self) -> BonusSettings<'_> {
+        BonusSettings {
+            kind: self.exploration_bonus,
+            intrinsic_coef: self.intrinsic_coef,
+            extrinsic_coef: self.extrinsic_coef,
+            gamma: self.intrinsic_gamma,
+            output_dim: self.rnd_output_dim,
+            hidden: &self.rnd_hidden_sizes,
+            learning_rate: self.rnd_learning_rate,
+            count_bits: self.count_bits,
+        }
+    }
+
+    /// Steps each environment takes per batch of `steps_per_batch` steps.
+    pub fn steps_per_env(&self) -> usize {
+        self.steps_per_batch.div_ceil(self.num_envs.max(1))
     }
 }
 
@@ -127,6 +180,18 @@ impl AlgoConfig for ReinforceConfig {
         if self.max_batch_steps_per_env == 0 {
             return Err("max_batch_steps_per_env must be at least 1".into());
         }
-        Ok(())
+        if self.exploration_bonus != ExplorationBonus::None {
+            if self.episodes_per_batch > 0 {
+                return Err(format!(
+                    "exploration_bonus = {:?} needs batches of steps_per_batch steps (episodes_per_batch = 0): \
+                     its intrinsic return runs on across episodes",
+                    self.exploration_bonus
+                ));
+            }
+            if self.intrinsic_epochs == 0 {
+                return Err("intrinsic_epochs must be at least 1 with an exploration bonus".into());
+            }
+        }
+        self.bonus_settings().validate()
     }
 }

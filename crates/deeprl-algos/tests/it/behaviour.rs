@@ -31,6 +31,7 @@ const fn case(algo: &'static str, env: &'static str, steps: u64, overrides: &'st
 const CASES: &[Case] = &[
     case("reinforce", "CartPole-v1", 3000, &[]),
     case("reinforce", "Pendulum-v1", 3000, &[]),
+    case("reinforce", "MountainCarSparse-v0", 3000, &["steps_per_batch=1000", "exploration_bonus=rnd"]),
     case("dqn", "CartPole-v1", 2000, &["learning_starts=500"]),
     case("dqn", "DeepSea-v0", 1500, &["learning_starts=200"]),
     case("dqn", "MountainCarSparse-v0", 1500, &["learning_starts=200", "exploration_bonus=ex2"]),

@@ -6,6 +6,7 @@
 use crate::common;
 
 use common::{one_thread, quiet};
+use deeprl_algos::common::EnvFn;
 use deeprl_algos::harness::Agent;
 use deeprl_algos::harness::evaluate::evaluate_agent;
 use deeprl_algos::value::boot_dqn::{BootDqn, BootDqnConfig, RowLayout, ensemble_targets, masked_loss_and_grad};
@@ -353,6 +354,40 @@ fn a2c_with_rnd_solves_deep_sea_14_and_plain_a2c_does_not() {
     let bad = A2cConfig { exploration_bonus: ExplorationBonus::Rnd, intrinsic_epochs: 0, ..A2cConfig::default() };
     let Err(err) = A2c::new(bad, deep_sea(5), 0) else { panic!("intrinsic_epochs = 0 was accepted") };
     assert!(err.to_string().contains("intrinsic_epochs"), "{err}");
+}
+
+#[test]
+fn reinforce_with_counts_solves_deep_sea_14_and_plain_reinforce_does_not() {
+    use deeprl_algos::nets::bonus::ExplorationBonus;
+    use deeprl_algos::pg::reinforce::{Reinforce, ReinforceConfig};
+    one_thread();
+    // DeepSea-14, seed 0, 200k steps (about 8 s here), the CartPole REINFORCE (8 envs, batches of
+    // 4,000 steps, a value baseline) with SimHash counts as an intrinsic return-to-go: 0.99 (seeds
+    // 1 and 2 too); plain REINFORCE 0 on seeds 0-2. RND did not help it (−0.01 on seed 0).
+    let steps = 200_000;
+    let run = |bonus| {
+        let config = ReinforceConfig { exploration_bonus: bonus, ..ReinforceConfig::default() };
+        let make: EnvFn = std::sync::Arc::new(|| Ok(deep_sea(14)));
+        let mut agent = Reinforce::new(config, &make, 0).unwrap();
+        let mut ctx = quiet(steps);
+        agent.learn(steps, &mut ctx).unwrap();
+        let logged = ctx.logger().latest("train/intrinsic_reward").is_some_and(f64::is_finite);
+        (evaluate_agent(deep_sea(14).as_mut(), &mut agent, 5, 10_001).unwrap().mean, logged)
+    };
+    let (with_counts, logged) = run(ExplorationBonus::Counts);
+    let (without, _) = run(ExplorationBonus::None);
+    eprintln!("REINFORCE DeepSea-14 {steps} steps: with counts {with_counts:.3}, without {without:.3}");
+    assert!(with_counts > 0.9, "REINFORCE + counts greedy return {with_counts}");
+    assert!(without < 0.5, "plain REINFORCE greedy return {without}");
+    assert!(logged, "the intrinsic reward is not logged");
+    let bad = ReinforceConfig {
+        exploration_bonus: ExplorationBonus::Counts,
+        episodes_per_batch: 8,
+        ..ReinforceConfig::default()
+    };
+    let make: EnvFn = std::sync::Arc::new(|| Ok(deep_sea(5)));
+    let Err(err) = Reinforce::new(bad, &make, 0) else { panic!("a bonus with batches of episodes was accepted") };
+    assert!(err.to_string().contains("episodes_per_batch"), "{err}");
 }
 
 #[test]

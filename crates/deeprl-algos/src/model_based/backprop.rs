@@ -74,6 +74,9 @@ pub struct ModelBackpropConfig {
     pub max_grad_norm: f64,
     /// Exploration noise in the real environment (fraction of each action's half range).
     pub exploration_std: f64,
+    /// Policy layers training leaves as they are (`["policy.0"]`, or the whole `"policy"`), for
+    /// fine-tuning a transferred policy (`--init-from`, notes §15.1); the model trains in full.
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for ModelBackpropConfig {
@@ -94,6 +97,7 @@ impl Default for ModelBackpropConfig {
             learning_rate: 1e-3,
             max_grad_norm: 10.0,
             exploration_std: 0.1,
+            frozen_layers: Vec::new(),
         }
     }
 }
@@ -162,6 +166,8 @@ pub struct ModelBackprop {
     data: ModelData,
     policy: FastMlp,
     adam: fast::Adam,
+    /// `frozen_layers` of the policy.
+    frozen: critic::FrozenLayers,
     act_ws: Workspace,
     unroll: Unroll,
     explore_rng: DeepRng,
@@ -215,6 +221,7 @@ impl ModelBackprop {
         let adam =
             fast::Adam::new(policy.num_params(), AdamConfig { lr: config.learning_rate, ..AdamConfig::default() })
                 .map_err(|e| HarnessError::algorithm("policy Adam", e))?;
+        let frozen = critic::FrozenLayers::new(&config.frozen_layers, &[("policy", &policy)])?;
         let (b, h) = (config.batch_size, config.horizon);
         let unroll = Unroll {
             policy_ws: (0..h).map(|_| critic::workspace(&policy, b, "policy")).collect::<Result<_>>()?,
@@ -241,6 +248,7 @@ impl ModelBackprop {
             next_obs: vec![0.0; obs_dim],
             policy,
             adam,
+            frozen,
             unroll,
             ensemble,
             env,
@@ -382,6 +390,7 @@ impl ModelBackprop {
             // Ascent: Adam minimises −J.
             let grads = &mut self.unroll.grads;
             grads.iter_mut().for_each(|g| *g = -*g);
+            self.frozen.zero(0, grads);
             let norm = fast::clip_grad_norm(grads, self.config.max_grad_norm)
                 .map_err(|e| HarnessError::algorithm("policy gradient clip", e))?;
             critic::adam_step(&mut self.adam, &mut self.policy, grads, "policy")?;

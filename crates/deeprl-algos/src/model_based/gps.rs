@@ -88,12 +88,12 @@ impl Gps {
         let obs_dim = env.observation_space().flat_dim();
         let act_dim = low.len();
         let seeds = SeedSequence::new(seed);
-        let policy = DistilledPolicy::new(
+        let policy = DistilledPolicy::with_frozen(
             obs_dim,
             &config.policy_hidden,
-            low,
-            high,
+            (low, high),
             config.learning_rate,
+            &config.frozen_layers,
             &mut seeds.rng("policy-init"),
         )?;
         // The conditions: the environment's own start states.

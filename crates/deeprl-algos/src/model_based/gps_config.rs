@@ -55,6 +55,9 @@ pub struct GpsConfig {
     pub epochs: usize,
     /// Regression minibatch.
     pub batch_size: usize,
+    /// Policy layers the regression leaves as they are (`["policy.0"]`, or the whole
+    /// `"policy"`), for fine-tuning a transferred policy (`--init-from`, notes §15.1).
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for GpsConfig {
@@ -76,6 +79,7 @@ impl Default for GpsConfig {
             learning_rate: 1e-3,
             epochs: 20,
             batch_size: 64,
+            frozen_layers: Vec::new(),
         }
     }
 }

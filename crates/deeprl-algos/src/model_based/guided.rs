@@ -131,6 +131,8 @@ impl StateObserver {
 pub struct DistilledPolicy {
     net: FastMlp,
     adam: fast::Adam,
+    /// Layers the regression leaves as they are (`frozen_layers`, for fine-tuning).
+    frozen: critic::FrozenLayers,
     ws: Workspace,
     low: Vec<f32>,
     high: Vec<f32>,
@@ -146,11 +148,25 @@ impl DistilledPolicy {
         lr: f64,
         rng: &mut DeepRng,
     ) -> Result<Self> {
+        Self::with_frozen(obs_dim, hidden, (low, high), lr, &[], rng)
+    }
+
+    /// [`new`](Self::new) with the layers `frozen` (`["policy.0"]`) left as they are by
+    /// [`fit`](Self::fit), for fine-tuning a transferred policy (notes §15.1).
+    pub fn with_frozen(
+        obs_dim: usize,
+        hidden: &[usize],
+        (low, high): (Vec<f32>, Vec<f32>),
+        lr: f64,
+        frozen: &[String],
+        rng: &mut DeepRng,
+    ) -> Result<Self> {
         let cfg = critic::relu_mlp(obs_dim, hidden, low.len(), Activation::Identity);
         let net = critic::build_net(&cfg, "policy", rng)?;
         let adam = fast::Adam::new(net.num_params(), AdamConfig { lr, ..AdamConfig::default() })
             .map_err(|e| HarnessError::algorithm("policy Adam", e))?;
-        Ok(Self { ws: critic::workspace(&net, 1, "policy")?, net, adam, low, high })
+        let frozen = critic::FrozenLayers::new(frozen, &[("policy", &net)])?;
+        Ok(Self { ws: critic::workspace(&net, 1, "policy")?, net, adam, frozen, low, high })
     }
 
     /// The network.
@@ -217,6 +233,7 @@ impl DistilledPolicy {
                 sum += critic::mse_and_grad(out, &y, 1.0, &mut grad_out);
                 count += 1;
                 critic::backward(&self.net, &mut ws, &grad_out, &mut grads, "policy")?;
+                self.frozen.zero(0, &mut grads);
                 critic::adam_step(&mut self.adam, &mut self.net, &grads, "policy")?;
             }
             last = sum / count.max(1) as f64;

@@ -76,12 +76,12 @@ impl Plato {
         let observer = StateObserver::of(env.as_ref(), "plato")?;
         let (obs_dim, act_dim) = (env.observation_space().flat_dim(), low.len());
         let seeds = SeedSequence::new(seed);
-        let policy = DistilledPolicy::new(
+        let policy = DistilledPolicy::with_frozen(
             obs_dim,
             &config.policy_hidden,
-            low,
-            high,
+            (low, high),
             config.learning_rate,
+            &config.frozen_layers,
             &mut seeds.rng("policy-init"),
         )?;
         let planner = |stream: u64| mpc(&config, model.state_dim(), act_dim, bounds.clone(), mix64(seed ^ stream));

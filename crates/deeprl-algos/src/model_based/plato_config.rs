@@ -33,6 +33,9 @@ pub struct PlatoConfig {
     pub epochs: usize,
     /// Regression minibatch.
     pub batch_size: usize,
+    /// Policy layers the regression leaves as they are (`["policy.0"]`, or the whole
+    /// `"policy"`), for fine-tuning a transferred policy (`--init-from`, notes §15.1).
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for PlatoConfig {
@@ -49,6 +52,7 @@ impl Default for PlatoConfig {
             learning_rate: 1e-3,
             epochs: 10,
             batch_size: 64,
+            frozen_layers: Vec::new(),
         }
     }
 }

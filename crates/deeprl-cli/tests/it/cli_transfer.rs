@@ -386,6 +386,34 @@ fn sac_td3_and_mbpo_fine_tune_with_frozen_layers() {
 }
 
 #[test]
+fn model_based_policy_learners_fine_tune_with_frozen_layers() {
+    // Model-based v2.0's policy (its dynamics ensemble trains in full), and the policies GPS and
+    // PLATO distil from iLQR: the frozen layer keeps the source's values bit for bit.
+    let backprop = [
+        "initial_random_steps=200",
+        "train_freq=100",
+        "ensemble_size=2",
+        "model_hidden=[16, 16]",
+        "policy_updates=3",
+        "horizon=5",
+        "batch_size=16",
+    ];
+    let gps = ["conditions=2", "ilqr_iterations=2", "policy_hidden=[16]", "epochs=2"];
+    let plato = ["fit_every=100", "mpc_horizon=10", "mpc_iterations=2", "policy_hidden=[16]", "epochs=2"];
+    for (algo, env, steps, sets) in [
+        ("model_backprop", "Pendulum-v1", "400", &backprop[..]),
+        ("gps", "LinearGaussian-v0", "400", &gps[..]),
+        ("plato", "Pendulum-v1", "300", &plato[..]),
+    ] {
+        let same = fine_tune_with_frozen_layers(algo, env, steps, sets, r#"["policy.0"]"#);
+        assert!(same("policy.0.weight") && same("policy.0.bias"), "{algo}: the frozen layer moved");
+        assert!(!same("policy.1.weight"), "{algo}: the other layer trains");
+    }
+    let out = deeprl(&["train", "plato", "--env", "Pendulum-v1", "--set", r#"frozen_layers=["policy.7"]"#, "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("the layers: policy.0"), "{}", stderr(&out));
+}
+
+#[test]
 fn dqn_and_soft_q_fine_tune_with_a_frozen_first_layer() {
     // CartPole's preset trains every 256 steps; 1,500 steps with 500 random ones take a few
     // phases. The frozen layer and its target copy keep the source's values bit for bit.

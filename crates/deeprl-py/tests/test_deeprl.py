@@ -124,6 +124,16 @@ def test_bootstrapped_dqn_explores_deep_sea_from_python_with_env_options(tmp_pat
     assert abs(total - 0.99) < 1e-6, total
 
 
+def test_guided_policy_search_runs_from_python_on_the_lq_task(tmp_path):
+    # The zoo preset (a linear policy, 16,000 steps, under a second): -6.5 over the evaluation
+    # episodes, as `deeprl train gps --env LinearGaussian-v0`; doing nothing costs about -1,400.
+    run = deeprl.train("gps", env="LinearGaussian-v0", runs_dir=str(tmp_path))
+    assert run["eval_mean"] > -8.0, run
+    agent = deeprl.load(run["run_dir"])
+    assert agent.algo == "gps"
+    assert agent.predict(np.array([1.0, 0.0], dtype=np.float32)).shape == (1,)
+
+
 def test_skew_fit_learns_goals_without_reward_from_python(tmp_path):
     # The goal-less U maze (env option goal=false): two VAE refits in 3,000 steps, the goal
     # entropy logged; the agent loads back and pursues its eval goal on plain observations.

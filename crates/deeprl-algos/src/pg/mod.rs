@@ -8,6 +8,7 @@ pub mod policy_gradient;
 pub mod ppo;
 pub mod ppo_config;
 pub mod reinforce;
+pub mod reinforce_batch;
 pub mod reinforce_config;
 pub mod reinforce_optim;
 pub mod trpo;

@@ -203,6 +203,20 @@ impl DistilledPolicy {
         Ok(())
     }
 
+    /// The agent's action for `obs` (`algo` on `env_id` names a wrong observation width).
+    pub fn act_on(&mut self, obs: &[f32], algo: &str, env_id: &str) -> Result<deeprl_core::Action> {
+        let want = self.net.input_dim();
+        if obs.len() != want {
+            return Err(HarnessError::InvalidArgument(format!(
+                "{algo}: observation of {} values, the policy expects {want} ({env_id})",
+                obs.len()
+            )));
+        }
+        let mut action = vec![0.0f32; self.low.len()];
+        self.act(obs, &mut action)?;
+        Ok(deeprl_core::Action::Continuous(action))
+    }
+
     /// `epochs` passes of minibatch Adam on `mean ‖π_θ(o_i) − y_i‖²` over the rows of `obs`
     /// and `targets`, shuffled by `rng`; returns the last epoch's mean loss.
     pub fn fit(&mut self, obs: &[f32], targets: &[f32], epochs: usize, batch: usize, rng: &mut DeepRng) -> Result<f64> {

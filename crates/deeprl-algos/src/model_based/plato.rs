@@ -252,17 +252,7 @@ impl Agent for Plato {
     }
 
     fn act(&mut self, obs: &[f32], _deterministic: bool) -> Result<Action> {
-        if obs.len() != self.obs_dim {
-            return Err(HarnessError::InvalidArgument(format!(
-                "plato: observation of {} values, the policy expects {} ({})",
-                obs.len(),
-                self.obs_dim,
-                self.env_id
-            )));
-        }
-        let mut action = vec![0.0f32; self.act_dim];
-        self.policy.act(obs, &mut action)?;
-        Ok(Action::Continuous(action))
+        self.policy.act_on(obs, "plato", &self.env_id)
     }
 
     fn learn(&mut self, total_steps: u64, ctx: &mut TrainContext) -> Result<()> {

@@ -277,7 +277,7 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             // Guided policy search and PLATO (§11.3): iLQR on the known dynamics as the teacher
             // of a policy that is then scored acting alone; LQR's cost on the LQ task is −8.9.
             train("gps", "LinearGaussian-v0", Some(16_000), None, Target::default()),
-            train("gps", "Pendulum-v1", Some(32_000), None, Target::default()),
+            train("gps", "Pendulum-v1", Some(64_000), None, returns(-300.0)),
             train("plato", "Pendulum-v1", Some(4_000), None, returns(-250.0)),
             // MBPO against SAC (its defaults) at the same number of real steps.
             train("mbpo", "Pendulum-v1", Some(5_000), None, returns(-200.0)),

@@ -6,8 +6,9 @@
 //! Each iteration, for every training condition (a start state `x_0` drawn by the environment's
 //! own reset):
 //! 1. **trajectory step**: iLQR minimises `L̄` over the controls (warm-started from the last
-//!    plan; the first plan is what iLQR-MPC does from the start), with the environment's own
-//!    dynamics as the model ([`KnownDynamics`]);
+//!    plan; the first plan is what iLQR-MPC does from the start, pulled towards the policy
+//!    fitted on the conditions before so that all take one mode of the task), with the
+//!    environment's own dynamics as the model ([`KnownDynamics`]);
 //! 2. **policy step**: `θ` minimises `L̄` over all conditions' states, which for fixed `τ, λ` is
 //!    the regression of `π_θ(o(x_t))` onto `u_t − λ_t/ρ` (supervised learning);
 //! 3. **dual step**: `λ_t ← λ_t + ρ (π_θ(x_t) − u_t)`, and `ρ` grows by `rho_growth` up to
@@ -166,10 +167,11 @@ impl Gps {
         let mut nominal = Vec::with_capacity(conditions);
         let (mut inputs, mut targets) = (Vec::new(), Vec::new());
         let (mut surrogate, mut real_cost) = (0.0, 0.0);
+        let mut first_trajectories = (Vec::new(), Vec::new());
         for c in 0..conditions {
             let mpc_start = first && self.config.init_mpc_horizon > 0;
             if mpc_start {
-                self.plans[c] = self.mpc_trajectory(c)?;
+                self.plans[c] = self.mpc_trajectory(c, &mut first_trajectories)?;
             }
             let options = IlqrOptions {
                 horizon,
@@ -296,9 +298,12 @@ impl Gps {
         self.bounds.as_ref().map_or(u, |(lo, hi)| u.clamp(lo[j], hi[j]))
     }
 
-    /// The controls iLQR-MPC applies over the horizon from condition `c`'s start, in the model
-    /// and on the task's own cost: the first trajectory of the condition.
-    fn mpc_trajectory(&mut self, c: usize) -> Result<Vec<f64>> {
+    /// The controls iLQR-MPC applies over the horizon from condition `c`'s start, in the model:
+    /// the first trajectory of the condition. With `init_kl_weight` > 0 the planner pays
+    /// `λ/2 ‖u − π(o(x))‖²` to the policy fitted (10 passes) on the first trajectories of the
+    /// conditions before `c` (their observations and controls, gathered in `first`), so all of
+    /// them take one mode of the task (the same swing direction), which a single policy can fit.
+    fn mpc_trajectory(&mut self, c: usize, first: &mut (Vec<f32>, Vec<f32>)) -> Result<Vec<f64>> {
         let (n, m) = (self.model.state_dim(), self.act_dim);
         let options = IlqrOptions {
             horizon: self.config.init_mpc_horizon,
@@ -311,11 +316,25 @@ impl Gps {
         let mut mpc = IlqrMpc::new(n, m, options, 5)?;
         let (mut x, mut next) = (self.starts[c].clone(), vec![0.0; n]);
         let mut plan = Vec::with_capacity(self.horizon * m);
+        let mut obs = vec![0.0f32; self.obs_dim];
+        let lambda = self.config.init_kl_weight;
         for _ in 0..self.horizon {
-            let u = mpc.act(&mut self.model, &x)?;
-            plan.extend_from_slice(u);
-            self.model.step(&x, &plan[plan.len() - m..], &mut next)?;
+            // After the first condition, plan near the policy fitted to the ones before.
+            let u = if c > 0 && lambda > 0.0 {
+                let mut near = PolicyPenalty::new(&mut self.model, &mut self.observer, &mut self.policy, lambda, None);
+                mpc.act(&mut near, &x)?.to_vec()
+            } else {
+                mpc.act(&mut self.model, &x)?.to_vec()
+            };
+            self.observer.observe(&x, &mut obs)?;
+            first.0.extend_from_slice(&obs);
+            first.1.extend(u.iter().map(|&v| v as f32));
+            plan.extend_from_slice(&u);
+            self.model.step(&x, &u, &mut next)?;
             x.copy_from_slice(&next);
+        }
+        if lambda > 0.0 {
+            self.policy.fit(&first.0, &first.1, 10, self.config.batch_size, &mut self.fit_rng)?;
         }
         Ok(plan)
     }

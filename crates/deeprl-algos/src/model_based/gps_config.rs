@@ -24,6 +24,12 @@ pub struct GpsConfig {
     /// every start tried, with up to 8 restarts), where MPC's receding 40-step plans swing up
     /// (120–240) and full-horizon iLQR then keeps and refines that trajectory.
     pub init_mpc_horizon: usize,
+    /// `λ` of the first trajectories' pull towards the policy fitted on the conditions before
+    /// (0: each condition planned on its own). On Pendulum-v1 independent first trajectories
+    /// swing up in contradicting directions, and with 16 conditions the regression never fitted
+    /// them (loss 0.5–0.7; fresh-start evaluation about −1,150 on seeds 0 and 1); with the pull,
+    /// −247 / −309 / −206 on seeds 0–2 (24 conditions: −265 / −765 / −214).
+    pub init_kl_weight: f64,
     /// Random restarts of the first solve of each condition (it finds local optima).
     pub restarts: usize,
     /// The penalty weight `ρ` of the first iteration.
@@ -63,11 +69,12 @@ pub struct GpsConfig {
 impl Default for GpsConfig {
     fn default() -> Self {
         Self {
-            total_steps: 32_000,
-            conditions: 8,
+            total_steps: 64_000,
+            conditions: 16,
             horizon: 0,
             ilqr_iterations: 30,
             init_mpc_horizon: 40,
+            init_kl_weight: 1.0,
             restarts: 4,
             rho_init: 0.1,
             rho_growth: 1.5,
@@ -95,6 +102,9 @@ impl AlgoConfig for GpsConfig {
             if v == 0 {
                 return Err(format!("{name} must be at least 1"));
             }
+        }
+        if !(self.init_kl_weight.is_finite() && self.init_kl_weight >= 0.0) {
+            return Err(format!("init_kl_weight must be finite and ≥ 0, got {}", self.init_kl_weight));
         }
         for (name, v) in [("rho_init", self.rho_init), ("rho_max", self.rho_max), ("learning_rate", self.learning_rate)]
         {

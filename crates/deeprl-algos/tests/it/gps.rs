@@ -63,12 +63,12 @@ fn pendulum() -> Box<dyn Env> {
     deeprl_envs::make("Pendulum-v1").unwrap()
 }
 
-/// GPS's policy acting alone from its training conditions reproduces its guiding trajectories
-/// (from fresh starts it generalises less well: BENCHMARKS.md).
+/// GPS's policy acting alone from its training conditions reproduces its guiding trajectories,
+/// and swings up from most fresh starts too (BENCHMARKS.md).
 #[test]
 fn gps_distils_the_pendulum_swing_up_from_its_training_conditions() {
     one_thread();
-    let steps = 32_000;
+    let steps = 64_000;
     let mut agent = Gps::new(GpsConfig::default(), pendulum(), 0).unwrap();
     agent.learn(steps, &mut quiet(steps)).unwrap();
     let mut env = pendulum();
@@ -89,8 +89,12 @@ fn gps_distils_the_pendulum_swing_up_from_its_training_conditions() {
     }
     let mean = returns.iter().sum::<f64>() / returns.len() as f64;
     eprintln!("GPS Pendulum-v1 from its conditions: {returns:.0?}, mean {mean:.1}");
-    // Measured −165 (the trajectories: −164); hanging still scores about −1,200.
+    // Measured −183 (the trajectories' own returns); hanging still scores about −1,200.
     assert!(mean >= -250.0, "GPS policy from its training conditions: {returns:?}");
+    let fresh = evaluate_agent(pendulum().as_mut(), &mut agent, 10, 10_001).unwrap();
+    eprintln!("GPS Pendulum-v1 from fresh starts: {:.1} ± {:.1}", fresh.mean, fresh.std);
+    // Measured −182 (seeds 1 and 2 in BENCHMARKS.md); 8 independently planned conditions gave −284.
+    assert!(fresh.mean >= -300.0, "GPS policy from fresh starts: {}", fresh.mean);
 }
 
 #[test]

@@ -141,9 +141,13 @@ impl Plato {
     fn plan(&mut self, x: &[f64], action: &mut [f32]) -> Result<()> {
         let m = self.act_dim;
         // The adaptive teacher: cost + λ/2 ‖u − π_θ(o(x))‖² (no learner before the first fit).
-        let lambda = if self.fits == 0 { 0.0 } else { self.config.kl_weight };
-        let mut adaptive = PolicyPenalty::new(&mut self.model, &mut self.observer, &mut self.policy, lambda, None);
-        let planned = self.adaptive.act(&mut adaptive, x)?.to_vec();
+        let planned = if self.fits == 0 {
+            self.adaptive.act(&mut self.model, x)?.to_vec()
+        } else {
+            let lambda = self.config.kl_weight;
+            let mut adaptive = PolicyPenalty::new(&mut self.model, &mut self.observer, &mut self.policy, lambda, None);
+            self.adaptive.act(&mut adaptive, x)?.to_vec()
+        };
         // The teacher: iLQR on the cost alone, started from the adaptive plan. iLQR is local, and
         // the swing-up's optimal controls are not unique (pump left or right first; near the top
         // the cheap torque leaves the cost flat), so a teacher warm-started from its own past

@@ -46,7 +46,7 @@ pub fn record(args: &RecordArgs) -> Result<ExitCode> {
         WhichCheckpoint::Final => CheckpointKind::Final,
         WhichCheckpoint::Best => CheckpointKind::Best,
     };
-    let mut loaded = load_agent(&args.run, kind, None)?;
+    let mut loaded = load_agent(&args.run, kind, crate::gym_env::recorded_env_fn(&args.run)?)?;
     for note in &loaded.notes {
         eprintln!("note: {note}");
     }

@@ -19,6 +19,7 @@ use deeprl_algos::registry::{
 
 use crate::cmd_env::parse_options;
 use crate::gif_writer::write_gif;
+use crate::gym_env::{self, run_dir_of};
 
 /// Sets the number of threads candle uses (`--threads`, default 1) before any tensor work.
 fn set_threads(n: usize) -> Result<()> {
@@ -308,14 +309,6 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
     if args.eval_episodes == 0 {
         bail!("--eval-episodes must be at least 1");
     }
-    if let Some(id) = args.env.as_deref().and_then(|e| e.strip_prefix("gym:")) {
-        bail!(
-            "--env gym:{id}: Python (Gymnasium) environments run from the Python package, not yet from the \
-             CLI: `bash scripts/install-python.sh`, then in `.venv/bin/python`: \
-             deeprl.train(\"{}\", env=\"gym:{id}\")",
-            args.algo.as_deref().unwrap_or("ppo")
-        );
-    }
     let mut request = TrainRequest::new(args.algo.as_deref().unwrap_or(""), args.env.as_deref().unwrap_or(""));
     request.env_options = parse_options(&args.options)?;
     request.config_file = args.config.clone();
@@ -337,6 +330,14 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
     request.randomize = parse_ranges(&args.randomize)?;
     request.randomize_context = args.context;
     request.broker = broker;
+    if let Some(id) = args.env.as_deref().and_then(gym_env::gym_id) {
+        gym_env::check_no_options(id, &args.options, &args.randomize)?;
+        request.env_fn = Some(gym_env::env_fn(id)?);
+    } else if let Some(run) = &args.resume
+        && args.env.is_none()
+    {
+        request.env_fn = gym_env::recorded_env_fn(run)?;
+    }
     if let Some(spec) = &args.seeds {
         request.progress = ProgressMode::Silent;
         return train_seeds(&request, &parse_seeds(spec)?, args.jobs, args.threads);
@@ -467,7 +468,10 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let other_env = if args.env.is_some() || !args.randomize.is_empty() {
+    let other_env = if let Some(id) = args.env.as_deref().and_then(gym_env::gym_id) {
+        gym_env::check_no_options(id, &args.options, &args.randomize)?;
+        Some(gym_env::env_fn(id)?)
+    } else if args.env.is_some() || !args.randomize.is_empty() {
         let info = TrainInfo::read(&run_dir_of(&args.run)).ok();
         let context = info.as_ref().is_some_and(|i| i.randomize_context);
         let (id, options) = match (&args.env, &info) {
@@ -481,9 +485,18 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
         };
         Some(randomized_env_fn(&registry_env_fn(&id, &options), &ranges, context, None))
     } else {
-        None
+        gym_env::recorded_env_fn(&args.run)?
     };
-    let transfer = other_env.is_some();
+    // A gym: run's own env (made again from its train.json) is no transfer.
+    let transfer = args.env.is_some() || !args.randomize.is_empty();
+    // The loader cannot make a custom env to compare spaces with; a gym: run's can be.
+    if transfer
+        && let Some(other) = &other_env
+        && let Some(own) = gym_env::recorded_env_fn(&args.run)?
+        && let Some(why) = deeprl_algos::registry::transfer::space_mismatch(own()?.as_ref(), other()?.as_ref())
+    {
+        bail!("{}: {why}; a policy acts on another environment only with the same spaces", args.run.display());
+    }
     let mut loaded = load_agent(&args.run, args.checkpoint.kind(), other_env).with_context(|| match &args.env {
         Some(id) => format!("loading {} to act on {id}", args.run.display()),
         None => format!("loading {}", args.run.display()),
@@ -500,14 +513,6 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
     }
     print_report(&report, &loaded.checkpoint, args.json)?;
     Ok(ExitCode::SUCCESS)
-}
-
-/// The run directory of `path`: itself, or the run a checkpoint folder sits in.
-fn run_dir_of(path: &std::path::Path) -> PathBuf {
-    match path.parent().and_then(std::path::Path::parent) {
-        Some(run) if !path.join(deeprl_algos::registry::TRAIN_INFO_FILE).is_file() => run.to_path_buf(),
-        _ => path.to_path_buf(),
-    }
 }
 
 fn print_report(report: &EvalReport, checkpoint: &std::path::Path, json: bool) -> Result<()> {
@@ -558,7 +563,7 @@ pub fn render(args: &RenderArgs) -> Result<ExitCode> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let mut loaded = load_agent(&args.run, args.checkpoint.kind(), None)?;
+    let mut loaded = load_agent(&args.run, args.checkpoint.kind(), gym_env::recorded_env_fn(&args.run)?)?;
     for note in &loaded.notes {
         eprintln!("note: {note}");
     }

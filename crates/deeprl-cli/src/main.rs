@@ -10,6 +10,7 @@ mod cmd_tabular;
 mod cmd_train;
 mod cmd_vae;
 mod gif_writer;
+mod gym_env;
 
 use std::process::ExitCode;
 

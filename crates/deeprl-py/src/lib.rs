@@ -4,20 +4,19 @@
 //! numpy values, and every Rust error comes back as a Python `ValueError` naming the problem
 //! (panics become `pyo3_runtime.PanicException`, never an abort).
 
-mod python_env;
 mod vec_env;
 
 use std::collections::HashMap;
 use std::fmt::Display;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use deeprl_algos::common::EnvFn;
 use deeprl_algos::distributed::{BrokerSettings, run_remote_actor};
 use deeprl_algos::harness::{Agent, CheckpointKind, ProgressMode, evaluate_agent};
 use deeprl_algos::registry::{TrainRequest, eval_seed, load_agent, train_request};
-use deeprl_core::{Action, BoxSpace, Env, EnvSpec, Space};
+use deeprl_core::{Action, Env, Space};
 use deeprl_envs::registry::{EnvOptions, entries, make_with_options};
+use deeprl_pyenv::python_env_fn;
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -51,54 +50,6 @@ fn space_dict<'py>(py: Python<'py>, space: &Space) -> PyResult<Bound<'py, PyDict
         }
     }
     Ok(d)
-}
-
-/// Reads a space from the dict the Python side made of a Gymnasium space.
-fn space_from_dict(d: &Bound<'_, PyAny>) -> PyResult<Space> {
-    let kind: String = d.get_item("kind")?.extract()?;
-    Ok(match kind.as_str() {
-        "discrete" => Space::Discrete(d.get_item("n")?.extract()?),
-        "box" => {
-            let low: Vec<f32> = d.get_item("low")?.extract()?;
-            let high: Vec<f32> = d.get_item("high")?.extract()?;
-            let shape: Vec<usize> = d.get_item("shape")?.extract()?;
-            if low.len() != high.len() || shape.iter().product::<usize>() != low.len() {
-                return Err(PyValueError::new_err(format!(
-                    "a Box space with {} low and {} high values for shape {shape:?}",
-                    low.len(),
-                    high.len()
-                )));
-            }
-            Space::Box(BoxSpace { low, high, shape })
-        }
-        "multi_discrete" => Space::MultiDiscrete(d.get_item("nvec")?.extract()?),
-        "multi_binary" => Space::MultiBinary(d.get_item("n")?.extract()?),
-        other => return Err(PyValueError::new_err(format!("unsupported space kind {other}"))),
-    })
-}
-
-/// An environment factory over a Python callable that returns `deeprl._PythonEnvAdapter`s,
-/// with the id and spaces of a first copy (made here, so a bad env fails before training).
-fn python_env_fn(py: Python<'_>, factory: Py<PyAny>) -> PyResult<(EnvFn, String)> {
-    let probe = factory.call0(py)?;
-    let probe = probe.bind(py);
-    let mut spec = EnvSpec::new(probe.getattr("id")?.extract::<String>()?);
-    spec.max_episode_steps = probe.getattr("max_episode_steps")?.extract()?;
-    spec.reward_threshold = probe.getattr("reward_threshold")?.extract()?;
-    let observation_space = space_from_dict(&probe.getattr("observation_space_dict")?)?;
-    let action_space = space_from_dict(&probe.getattr("action_space_dict")?)?;
-    let id = spec.id.clone();
-    let env_fn: EnvFn = Arc::new(move || {
-        Python::attach(|py| {
-            let adapter = factory.call0(py).map_err(|e| {
-                deeprl_core::CoreError::InvalidArgument(format!("{}: making the Python environment: {e}", spec.id))
-            })?;
-            let env =
-                python_env::PythonEnv::new(adapter, spec.clone(), observation_space.clone(), action_space.clone());
-            Ok(Box::new(env) as Box<dyn Env>)
-        })
-    });
-    Ok((env_fn, id))
 }
 
 /// Reads an action for `space` from a Python value: an int for `Discrete`, a sequence of

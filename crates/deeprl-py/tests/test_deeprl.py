@@ -168,8 +168,12 @@ def test_ppo_trains_on_gymnasiums_own_cart_pole(tmp_path):
     assert run["eval_mean"] >= 475, run
     agent = deeprl.load(run["run_dir"], env="gym:CartPole-v1")
     assert agent.evaluate(episodes=3)["mean"] >= 475
+    # The run records `gym:CartPole-v1`, so loading it makes the env again by itself...
+    assert deeprl.load(run["run_dir"]).evaluate(episodes=1)["mean"] >= 475
+    # ...which a factory's env cannot be.
+    factory_run = deeprl.train("ppo", env=lambda: gym.make("CartPole-v1"), steps=256, runs_dir=str(tmp_path))
     with pytest.raises(ValueError, match="custom environment"):
-        deeprl.load(run["run_dir"]).evaluate(episodes=1)
+        deeprl.load(factory_run["run_dir"]).evaluate(episodes=1)
 
 
 class _Raises(gym.Env):

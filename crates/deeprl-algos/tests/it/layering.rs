@@ -153,11 +153,19 @@ fn find_cycle(graph: &BTreeMap<Vec<String>, BTreeSet<Vec<String>>>) -> Option<Ve
     None
 }
 
-const CRATES: &[&str] =
-    &["deeprl-core", "deeprl-envs", "deeprl-nn", "deeprl-control", "deeprl-algos", "deeprl-cli", "deeprl-py"];
+const CRATES: &[&str] = &[
+    "deeprl-core",
+    "deeprl-envs",
+    "deeprl-nn",
+    "deeprl-control",
+    "deeprl-algos",
+    "deeprl-pyenv",
+    "deeprl-cli",
+    "deeprl-py",
+];
 
-/// Crates of one file, which cannot hold an import cycle.
-const SINGLE_FILE: &[&str] = &["deeprl-py"];
+/// Crates of a root and a leaf module or two, too small for the scan's sanity check.
+const SINGLE_FILE: &[&str] = &["deeprl-pyenv", "deeprl-py"];
 
 #[test]
 fn no_file_imports_a_file_that_imports_it_back() {

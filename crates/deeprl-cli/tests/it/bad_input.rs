@@ -104,7 +104,7 @@ fn bad_input_is_refused_naming_the_problem_and_changes_nothing() {
     // (arguments, what the message must name)
     let cases: Vec<(Vec<String>, &str)> = vec![
         (vec!["train".into(), "ppo".into(), "--env".into(), "NoSuchEnv-v0".into()], "NoSuchEnv-v0"),
-        (vec!["train".into(), "ppo".into(), "--env".into(), "gym:LunarLander-v3".into()], "install-python.sh"),
+        (vec!["train".into(), "ppo".into(), "--env".into(), "gym:NoSuchGymEnv-v0".into()], "gym:NoSuchGymEnv-v0"),
         (vec!["train".into(), "pp0".into(), "--env".into(), "CartPole-v1".into()], "did you mean `ppo`"),
         (
             vec!["train".into(), "ppo".into(), "--env".into(), "CartPole-v1".into(), "--steps".into(), "0".into()],

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 from typing import Any, Callable, Mapping, Optional, Sequence
 
 import gymnasium as gym
@@ -23,6 +24,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import _deeprl
+from ._gym_bridge import PythonEnvAdapter, gym_factory
 
 __all__ = ["DeeprlEnv", "DeeprlVecEnv", "Agent", "make", "make_vec", "train", "meta", "actor", "load", "env_ids", "algorithms", "register_envs"]
 
@@ -222,62 +224,7 @@ def register_envs() -> None:
 register_envs()
 
 
-def _space_dict(space: spaces.Space, what: str) -> dict:
-    """A Gymnasium space as the dict the Rust side reads (Box, Discrete from 0, MultiDiscrete,
-    MultiBinary); any other space is a ValueError naming it."""
-    if isinstance(space, spaces.Box):
-        low = np.broadcast_to(space.low, space.shape).astype(np.float32).ravel()
-        high = np.broadcast_to(space.high, space.shape).astype(np.float32).ravel()
-        return {"kind": "box", "low": low.tolist(), "high": high.tolist(), "shape": list(space.shape)}
-    if isinstance(space, spaces.Discrete):
-        return {"kind": "discrete", "n": int(space.n)}
-    if isinstance(space, spaces.MultiDiscrete) and np.all(space.start == 0):
-        return {"kind": "multi_discrete", "nvec": [int(n) for n in np.ravel(space.nvec)]}
-    if isinstance(space, spaces.MultiBinary):
-        return {"kind": "multi_binary", "n": int(np.prod(space.shape))}
-    raise ValueError(f"{what} space {space} is not supported (Box, Discrete, MultiDiscrete, MultiBinary)")
-
-
-class _PythonEnvAdapter:
-    """What the Rust learners call to step a Python `gymnasium.Env`: `reset(seed)` and
-    `step(action)` return flat float32 observations, actions are converted back to the env's
-    space (a Discrete action offset by its `start`)."""
-
-    def __init__(self, env: Any) -> None:
-        if not isinstance(env, gym.Env):
-            raise ValueError(f"expected a gymnasium.Env, got {type(env).__name__}")
-        self.env = env
-        self.obs_space = env.observation_space
-        self.act_space = env.action_space
-        self.observation_space_dict = _space_dict(self.obs_space, "observation")
-        self.action_space_dict = _space_dict(self.act_space, "action")
-        spec = env.spec
-        self.id = spec.id if spec is not None else type(env.unwrapped).__name__
-        self.max_episode_steps = spec.max_episode_steps if spec is not None else None
-        self.reward_threshold = spec.reward_threshold if spec is not None else None
-
-    def _flat(self, obs: Any) -> np.ndarray:
-        if isinstance(self.obs_space, spaces.Discrete):
-            return np.array([obs - self.obs_space.start], dtype=np.float32)
-        return np.ascontiguousarray(np.asarray(obs, dtype=np.float32).ravel())
-
-    def reset(self, seed: Optional[int]) -> np.ndarray:
-        obs, _ = self.env.reset(seed=seed)
-        return self._flat(obs)
-
-    def step(self, action: Any):
-        space = self.act_space
-        if isinstance(space, spaces.Discrete):
-            action = int(action) + int(space.start)
-        elif isinstance(space, spaces.Box):
-            action = np.asarray(action, dtype=space.dtype).reshape(space.shape)
-        else:
-            action = np.asarray(action, dtype=space.dtype).reshape(space.shape)
-        obs, reward, terminated, truncated, _ = self.env.step(action)
-        return self._flat(obs), float(reward), bool(terminated), bool(truncated)
-
-
-def _python_env_factory(env: Any) -> Optional[Callable[[], _PythonEnvAdapter]]:
+def _python_env_factory(env: Any) -> Optional[Callable[[], PythonEnvAdapter]]:
     """`None` for a registered deeprl id; otherwise a factory of adapters over the Python env
     that `env` names: `"gym:ID"` or an id only Gymnasium knows, a `gymnasium.Env` (deep-copied
     for each copy the learner makes) or a callable returning one."""
@@ -288,14 +235,14 @@ def _python_env_factory(env: Any) -> Optional[Callable[[], _PythonEnvAdapter]]:
             return None
         else:
             gym_id = env
-        if gym_id not in gym.registry:
+        if not env.startswith("gym:") and gym_id not in gym.registry:
             raise ValueError(f"unknown environment {env!r}: not a deeprl id and not registered with Gymnasium")
-        return lambda: _PythonEnvAdapter(gym.make(gym_id))
+        return gym_factory(gym_id)
     if isinstance(env, gym.Env):
-        _PythonEnvAdapter(env)  # checks the spaces now, not inside training
-        return lambda: _PythonEnvAdapter(copy.deepcopy(env))
+        PythonEnvAdapter(env)  # checks the spaces now, not inside training
+        return lambda: PythonEnvAdapter(copy.deepcopy(env))
     if callable(env):
-        return lambda: _PythonEnvAdapter(env())
+        return lambda: PythonEnvAdapter(env())
     raise ValueError(f"env must be an environment id, a gymnasium.Env or a factory, got {type(env).__name__}")
 
 
@@ -404,9 +351,21 @@ class Agent:
         return self._inner.evaluate(episodes, seed)
 
 
+def _recorded_gym_env(path: str) -> Optional[str]:
+    """The `gym:ID` a run directory's train.json records, if that is what it trained on."""
+    try:
+        with open(os.path.join(str(path), "train.json"), encoding="utf-8") as f:
+            env_id = json.load(f).get("env_id", "")
+    except (OSError, ValueError):
+        return None  # no run directory (a checkpoint folder) or no train.json: the loader says
+    return env_id if isinstance(env_id, str) and env_id.startswith("gym:") else None
+
+
 def load(path: str, env: Any = None) -> Agent:
     """Loads a run directory's best checkpoint (else final, else the newest complete one) or a
-    checkpoint folder. A run trained on a Python environment needs `env` again (as `train`
-    takes it) to evaluate."""
+    checkpoint folder. A run trained on a Gymnasium id (`gym:ID`) makes its env again; one
+    trained on another Python environment needs `env` again (as `train` takes it)."""
+    if env is None:
+        env = _recorded_gym_env(path)
     factory = None if env is None else _python_env_factory(env)
     return Agent(_deeprl.Agent.load(str(path), factory))

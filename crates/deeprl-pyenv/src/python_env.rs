@@ -1,8 +1,6 @@
-//! A Python environment as a deeprl [`Env`]: the learners in Rust step a `gymnasium.Env`
-//! through the adapter `deeprl._PythonEnvAdapter` (`python/deeprl/__init__.py`), which
-//! flattens observations to float32 and converts actions back to the env's space. Each call
-//! takes the GIL for the duration of one `reset` or `step`; an exception inside the env
-//! comes back as a [`CoreError`] naming the env and the Python error.
+//! A Python environment as a deeprl [`Env`], through its adapter (`_gym_bridge.PythonEnvAdapter`).
+//! Each call takes the GIL for the duration of one `reset` or `step`; an exception inside the
+//! env comes back as a [`CoreError`] naming the env and the Python error.
 
 use deeprl_core::{Action, CoreError, Env, EnvSpec, Space, StepOutcome};
 use numpy::{PyArray1, PyReadonlyArray1, PyUntypedArrayMethods};
@@ -21,7 +19,7 @@ fn python_error(id: &str, what: &str, e: PyErr) -> CoreError {
 }
 
 impl PythonEnv {
-    /// Wraps `adapter` (a `deeprl._PythonEnvAdapter`) whose spaces are `observation_space`
+    /// Wraps `adapter` (a `PythonEnvAdapter`) whose spaces are `observation_space`
     /// and `action_space` (as the adapter's `space_dicts` reported them).
     pub fn new(adapter: Py<PyAny>, spec: EnvSpec, observation_space: Space, action_space: Space) -> Self {
         Self { adapter, spec, observation_space, action_space }

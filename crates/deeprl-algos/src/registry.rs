@@ -133,6 +133,9 @@ pub struct TrainRequest {
     pub eval_every: u64,
     /// Episodes per evaluation (during training and at the end).
     pub eval_episodes: usize,
+    /// Stop once an evaluation during training reaches this mean return (SB3's
+    /// `StopTrainingOnRewardThreshold`); needs `eval_every > 0`. On resume: the run's own unless given.
+    pub stop_at: Option<f64>,
     /// Steps between periodic checkpoints (0: only `best` and `final`).
     pub checkpoint_every: u64,
     /// Periodic checkpoints kept (0 keeps all).
@@ -181,6 +184,7 @@ impl TrainRequest {
             progress: ProgressMode::Bar,
             eval_every: 10_000,
             eval_episodes: 10,
+            stop_at: None,
             checkpoint_every: 50_000,
             keep_checkpoints: 3,
             use_zoo: true,
@@ -255,6 +259,9 @@ pub struct TrainInfo {
     /// Whether the randomised parameters are appended to the observations.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub randomize_context: bool,
+    /// The mean evaluation return that ends training early, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_at: Option<f64>,
 }
 
 fn default_true() -> bool {
@@ -325,6 +332,16 @@ pub fn train_request(request: &TrainRequest) -> Result<TrainOutcome> {
         Some(dir) => TrainInfo::read(dir)?.algo,
         None => request.algo.clone(),
     };
+    if let Some(threshold) = request.stop_at {
+        if !threshold.is_finite() {
+            return Err(HarnessError::InvalidArgument(format!("--stop-at {threshold}: give a finite return")));
+        }
+        if request.eval_every == 0 && request.resume.is_none() {
+            return Err(HarnessError::InvalidArgument(
+                "--stop-at watches the evaluations during training: give --eval-every N too".into(),
+            ));
+        }
+    }
     if request.broker.is_some() && request.env_fn.is_some() {
         return Err(HarnessError::InvalidArgument(
             "remote actors make their environments from the registry by id: a learner over a broker needs a \
@@ -407,6 +424,9 @@ where
                 }
                 info.total_steps = steps;
             }
+            if request.stop_at.is_some() {
+                info.stop_at = request.stop_at;
+            }
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
             (run, info, agent, Some(latest.meta))
         }
@@ -467,6 +487,7 @@ where
                 resume_state: request.resume_state,
                 randomize: request.randomize.iter().map(ToString::to_string).collect(),
                 randomize_context: request.randomize_context,
+                stop_at: request.stop_at,
             };
             write_json_atomic(&run.path().join(TRAIN_INFO_FILE), &info)?;
             (run, info, agent, None)
@@ -483,9 +504,12 @@ where
     };
     let eval_seed = eval_seed(info.seed);
     if info.eval_every > 0 {
-        ctx.add_callback(
-            EvalCallback::new(env_fn()?, info.eval_every, info.eval_episodes, eval_seed).with_best(previous_best),
-        );
+        let eval =
+            EvalCallback::new(env_fn()?, info.eval_every, info.eval_episodes, eval_seed).with_best(previous_best);
+        ctx.add_callback(match info.stop_at {
+            Some(threshold) => eval.stop_at(threshold),
+            None => eval,
+        });
     }
     if info.checkpoint_every > 0 {
         ctx.add_callback(CheckpointCallback::new(info.checkpoint_every, info.keep_checkpoints));

@@ -63,6 +63,10 @@ pub struct TrainArgs {
     /// Episodes per evaluation.
     #[arg(long, default_value_t = 10)]
     eval_episodes: usize,
+    /// Stop once an evaluation during training reaches this mean return (the budget becomes a
+    /// limit), e.g. --stop-at 475 on CartPole-v1.
+    #[arg(long, value_name = "RETURN", allow_negative_numbers = true)]
+    stop_at: Option<f64>,
     /// Steps between periodic checkpoints (0: only best and final).
     #[arg(long, default_value_t = 50_000)]
     checkpoint_every: u64,
@@ -321,6 +325,7 @@ fn train_over(args: &TrainArgs, broker: Option<BrokerSettings>) -> Result<ExitCo
         if args.quiet { ProgressMode::JsonLines { min_interval: Duration::from_secs(1) } } else { ProgressMode::Bar };
     request.eval_every = args.eval_every;
     request.eval_episodes = args.eval_episodes;
+    request.stop_at = args.stop_at;
     request.checkpoint_every = args.checkpoint_every;
     request.use_zoo = !args.no_zoo;
     request.resume_state = !args.no_resume_state;

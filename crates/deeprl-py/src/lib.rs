@@ -185,7 +185,8 @@ fn algorithms() -> Vec<&'static str> {
 #[pyfunction]
 #[pyo3(signature = (algo, env, steps=None, seed=0, overrides=Vec::new(), env_options=None, runs_dir="runs".into(),
     eval_every=0, eval_episodes=10, checkpoint_every=0, use_zoo=true, progress=false, env_factory=None,
-    redis=None, run="deeprl".into(), max_len=8, init_from=None, reinit=Vec::new(), randomize=Vec::new(), context=false))]
+    redis=None, run="deeprl".into(), max_len=8, init_from=None, reinit=Vec::new(), randomize=Vec::new(), context=false,
+    stop_at=None))]
 #[allow(clippy::too_many_arguments)]
 fn train<'py>(
     py: Python<'py>,
@@ -209,6 +210,7 @@ fn train<'py>(
     reinit: Vec<String>,
     randomize: Vec<String>,
     context: bool,
+    stop_at: Option<f64>,
 ) -> PyResult<Bound<'py, PyDict>> {
     deeprl_nn::retain_freed_memory();
     let mut request = TrainRequest::new(algo, env);
@@ -233,6 +235,7 @@ fn train<'py>(
     request.runs_dir = runs_dir;
     request.eval_every = eval_every;
     request.eval_episodes = eval_episodes.max(1);
+    request.stop_at = stop_at;
     request.checkpoint_every = checkpoint_every;
     request.use_zoo = use_zoo;
     request.progress = if progress { ProgressMode::Bar } else { ProgressMode::Silent };

@@ -60,10 +60,10 @@ def test_a_python_learner_learns_from_python_actors_over_redis(redis_url, tmp_pa
     ]
     for t in threads:
         t.start()
-    # Real threads over a real server: the workers' lag varies, so the budget leaves room (one
-    # CI run peaked at 250.8 by 300k frames).
-    result = deeprl.train("a3c", env="CartPole-v1", steps=500_000, redis=redis_url, run="py",
-                          runs_dir=str(tmp_path), eval_every=20_000)
+    # Real threads over a real server: the workers' lag varies from run to run (one CI run peaked
+    # at 250.8 by 300k frames), so the budget is a generous limit and the run stops at 475.
+    result = deeprl.train("a3c", env="CartPole-v1", steps=1_500_000, redis=redis_url, run="py",
+                          runs_dir=str(tmp_path), eval_every=20_000, stop_at=475.0)
     for t in threads:
         t.join(timeout=60)
     assert len(sent) == 2 and all(n > 0 for n in sent)
@@ -93,8 +93,10 @@ def test_ray_launches_the_learner_and_actors_on_a_local_cluster(redis_url, tmp_p
     try:
         with pytest.raises(ValueError, match="need 5 CPUs"):
             deeprl.distributed.launch("impala", env="CartPole-v1", redis=redis_url, actors=4)
+        # Asynchronous actors: a generous limit, stopping at 475.
         result = deeprl.distributed.launch("apex", env="CartPole-v1", redis=redis_url, actors=2, run="ray",
-                                           steps=250_000, eval_every=25_000, runs_dir=str(tmp_path))
+                                           steps=750_000, eval_every=25_000, runs_dir=str(tmp_path),
+                                           stop_at=475.0)
     finally:
         ray.shutdown()
     assert len(result["actor_messages"]) == 2 and all(n > 0 for n in result["actor_messages"])

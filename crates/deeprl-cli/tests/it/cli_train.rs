@@ -238,3 +238,31 @@ fn seeds_train_side_by_side_and_each_run_is_the_one_its_seed_gives_alone() {
     let out = deeprl(&[&common[..], &["--seeds", "1,2,1", "--runs-dir", runs_s.to_str().expect("utf-8")]].concat());
     assert!(!out.status.success() && stderr(&out).contains("appears twice"), "{}", stderr(&out));
 }
+
+#[test]
+fn stop_at_ends_training_once_an_evaluation_reaches_the_return() {
+    let runs = temp("stop-at");
+    let runs_s = runs.to_str().expect("utf-8");
+    let base = ["train", "ppo", "--env", "CartPole-v1", "--steps", "100000", "--quiet", "--runs-dir", runs_s];
+    let with = |extra: &[&str]| deeprl(&[&base[..], extra].concat());
+    let out = with(&["--eval-every", "2048", "--eval-episodes", "3", "--stop-at", "150"]);
+    assert!(out.status.success(), "train failed: {}", stderr(&out));
+    let last = stdout(&out).lines().last().unwrap_or_default().to_string();
+    let summary: serde_json::Value = serde_json::from_str(&last).expect("the last line is JSON");
+    let steps = summary["steps"].as_u64().expect("steps");
+    assert!(steps < 100_000, "stopped at the threshold, not the budget: {summary}");
+    assert!(summary["stopped"].as_str().is_some_and(|s| s.contains("150")), "{summary}");
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(only_run(&runs).join("train.json")).expect("train.json"))
+            .expect("json");
+    assert_eq!(info["stop_at"], 150.0);
+
+    for (extra, names) in [
+        (&["--eval-every", "0", "--stop-at", "150"][..], "--eval-every"),
+        (&["--eval-every", "100", "--stop-at", "NaN"], "finite"),
+    ] {
+        let out = with(extra);
+        assert!(!out.status.success() && stderr(&out).contains(names), "{extra:?}: {}", stderr(&out));
+    }
+    assert_eq!(std::fs::read_dir(&runs).expect("runs").count(), 1, "refused requests make no run");
+}

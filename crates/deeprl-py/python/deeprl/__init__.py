@@ -266,6 +266,7 @@ def train(
     reinit: Sequence[str] = (),
     randomize: Optional[Mapping[str, Any]] = None,
     context: bool = False,
+    stop_at: Optional[float] = None,
 ) -> dict:
     """Trains `algo` as `deeprl train` does (the zoo preset for the env unless
     `use_zoo=False`, then `config` over it) and returns `{"run_dir", "steps", "episodes",
@@ -275,6 +276,9 @@ def train(
     steps through the interpreter: `"gym:ID"` (or an id only Gymnasium knows), a
     `gymnasium.Env` (deep-copied for each copy the learner makes) or a callable returning
     one. A space the algorithm cannot handle is a `ValueError`.
+
+    `stop_at=R` ends training once an evaluation (every `eval_every` steps) reaches mean return
+    `R`, so `steps` becomes a limit (`deeprl train --stop-at`).
 
     With `redis="redis://:PASSWORD@HOST:PORT"` this process is the learner of run `run` on that
     server (`deeprl learner`; impala, a3c, apex and r2d2): actors join with `deeprl.actor(...)`,
@@ -293,7 +297,7 @@ def train(
     ranges = [_range_text(k, v) for k, v in (randomize or {}).items()]
     return _deeprl.train(
         algo, env_name, steps, seed, overrides, options, runs_dir, eval_every, eval_episodes, checkpoint_every,
-        use_zoo, progress, factory, redis, run, max_len, init_from, list(reinit), ranges, context,
+        use_zoo, progress, factory, redis, run, max_len, init_from, list(reinit), ranges, context, stop_at,
     )
 
 

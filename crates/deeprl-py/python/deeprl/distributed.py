@@ -44,13 +44,14 @@ def launch(
     eval_every: int = 0,
     eval_episodes: int = 10,
     checkpoint_every: int = 0,
+    stop_at: Optional[float] = None,
     actor_options: Optional[Mapping[str, Any]] = None,
     learner_options: Optional[Mapping[str, Any]] = None,
 ) -> dict:
     """Starts one learner and `actors` actors of `algo` as Ray tasks (on a running Ray, or a
     local one `ray.init()` starts), waits for the learner to finish and for the actors to stop,
     and returns the learner's result (`deeprl.train`'s dict) with `"actor_messages"`, the
-    number each actor sent. `actor_options` / `learner_options` go to `.options()` of the
+    number each actor sent (`stop_at` ends the run at that evaluation return, as in `train`). `actor_options` / `learner_options` go to `.options()` of the
     tasks (`num_cpus`, `resources`, ...). The run directory is written where the learner runs."""
     if algo not in DISTRIBUTED_ALGORITHMS:
         raise ValueError(f"{algo!r} has no distributed form; choose one of {', '.join(DISTRIBUTED_ALGORITHMS)}")
@@ -76,7 +77,7 @@ def launch(
     def learner_task() -> dict:
         return _train(algo, env, steps=steps, seed=seed, config=config, runs_dir=runs_dir,
                       eval_every=eval_every, eval_episodes=eval_episodes,
-                      checkpoint_every=checkpoint_every, redis=redis, run=run)
+                      checkpoint_every=checkpoint_every, redis=redis, run=run, stop_at=stop_at)
 
     @ray.remote
     def actor_task(actor_id: int) -> int:

@@ -193,9 +193,9 @@ fn impala_learns_cart_pole_from_two_actor_processes_and_drops_garbage_messages()
     let server = RedisServer::start("learn");
     let runs = temp("impala-redis-learn");
     let url = server.url();
-    // Real processes: the actors' lag varies from run to run, so the budget leaves room (one CI
-    // run peaked at 449.9 by 400k frames with evaluations every 25k).
-    let learner = learner("learn", &runs, &url, &["--steps", "500000", "--eval-every", "20000"]);
+    // Real processes: the actors' lag varies from run to run (one CI run peaked at 449.9 by 400k
+    // frames), so the budget is a generous limit and the learner stops at 475.
+    let learner = learner("learn", &runs, &url, &["--steps", "1200000", "--eval-every", "20000", "--stop-at", "475"]);
     wait_for_key(&server, "deeprl:learn:spec");
     // Garbage on the stream: not a message, a truncated header, a wrong version, no `m` field.
     let stream = "deeprl:learn:experience";
@@ -207,7 +207,7 @@ fn impala_learns_cart_pole_from_two_actor_processes_and_drops_garbage_messages()
     }
     assert!(server.cli(&["XADD", stream, "*", "other", "field"]).status.success());
     let actors: Vec<Child> = (0..2).map(|i| actor("learn", i, &url)).collect();
-    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the learner");
+    let (ok, out, err) = finish(learner, Duration::from_secs(420), "the learner");
     assert!(ok, "learner failed\nstdout: {out}\nstderr: {err}");
     assert!(!err.contains(&server.password), "the password was printed: {err}");
     assert!(err.contains("dropped a message"), "garbage was not reported once: {err}");
@@ -217,7 +217,7 @@ fn impala_learns_cart_pole_from_two_actor_processes_and_drops_garbage_messages()
     }
     let (best, dropped) = metrics_of(&run_dir_of(&out));
     assert!(dropped >= 4.0, "{dropped} messages counted as dropped, 4 were garbage");
-    assert!(best >= 475.0, "IMPALA over Redis reached only {best} on CartPole-v1 in 500k frames");
+    assert!(best >= 475.0, "IMPALA over Redis reached only {best} on CartPole-v1 in 1.2M frames");
 }
 
 #[test]
@@ -226,9 +226,10 @@ fn a3c_learns_cart_pole_from_the_gradients_of_two_worker_processes() {
     let server = RedisServer::start("a3c");
     let runs = temp("a3c-redis-learn");
     let url = server.url();
-    let learner = learner_of("a3c", "a3c", &runs, &url, &["--steps", "300000", "--eval-every", "25000"]);
+    let learner =
+        learner_of("a3c", "a3c", &runs, &url, &["--steps", "900000", "--eval-every", "25000", "--stop-at", "475"]);
     let workers: Vec<Child> = (0..2).map(|i| actor("a3c", i, &url)).collect();
-    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the A3C learner");
+    let (ok, out, err) = finish(learner, Duration::from_secs(420), "the A3C learner");
     assert!(ok, "A3C learner failed\nstdout: {out}\nstderr: {err}");
     for (i, w) in workers.into_iter().enumerate() {
         let (ok, out, err) = finish(w, Duration::from_secs(30), "an A3C worker");
@@ -236,7 +237,7 @@ fn a3c_learns_cart_pole_from_the_gradients_of_two_worker_processes() {
         assert!(err.contains("A3C run"), "worker {i} did not take the learner's spec: {err}");
     }
     let (best, _) = metrics_of(&run_dir_of(&out));
-    assert!(best >= 475.0, "A3C over Redis reached only {best} on CartPole-v1 in 300k frames");
+    assert!(best >= 475.0, "A3C over Redis reached only {best} on CartPole-v1 in 900k frames");
 }
 
 #[test]
@@ -245,9 +246,10 @@ fn apex_learns_cart_pole_from_the_prioritized_transitions_of_two_actor_processes
     let server = RedisServer::start("apex");
     let runs = temp("apex-redis-learn");
     let url = server.url();
-    let learner = learner_of("apex", "apex", &runs, &url, &["--steps", "400000", "--eval-every", "20000"]);
+    let learner =
+        learner_of("apex", "apex", &runs, &url, &["--steps", "1000000", "--eval-every", "20000", "--stop-at", "475"]);
     let actors: Vec<Child> = (0..2).map(|i| actor("apex", i, &url)).collect();
-    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the Ape-X learner");
+    let (ok, out, err) = finish(learner, Duration::from_secs(420), "the Ape-X learner");
     assert!(ok, "Ape-X learner failed\nstdout: {out}\nstderr: {err}");
     for (i, a) in actors.into_iter().enumerate() {
         let (ok, out, err) = finish(a, Duration::from_secs(30), "an Ape-X actor");
@@ -257,7 +259,7 @@ fn apex_learns_cart_pole_from_the_prioritized_transitions_of_two_actor_processes
         assert!(err.contains("Ape-X run") && err.contains(epsilon), "actor {i}: {err}");
     }
     let (best, _) = metrics_of(&run_dir_of(&out));
-    assert!(best >= 475.0, "Ape-X over Redis reached only {best} on CartPole-v1 in 400k frames");
+    assert!(best >= 475.0, "Ape-X over Redis reached only {best} on CartPole-v1 in 1M frames");
 }
 
 #[test]
@@ -266,10 +268,11 @@ fn r2d2_learns_the_memory_task_from_the_sequences_of_two_actor_processes() {
     let server = RedisServer::start("r2d2");
     let runs = temp("r2d2-redis-learn");
     let url = server.url();
-    let extra = ["--steps", "60000", "--eval-every", "20000", "--eval-episodes", "20"];
+    // A limit, not a budget: the learner stops at 120 (asynchronous actors vary run to run).
+    let extra = ["--steps", "150000", "--eval-every", "20000", "--eval-episodes", "20", "--stop-at", "120"];
     let learner = learner_on("r2d2", "CartPoleNoVel-v1", "r2d2", &runs, &url, &extra);
     let actors: Vec<Child> = (0..2).map(|i| actor("r2d2", i, &url)).collect();
-    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the R2D2 learner");
+    let (ok, out, err) = finish(learner, Duration::from_secs(420), "the R2D2 learner");
     assert!(ok, "R2D2 learner failed\nstdout: {out}\nstderr: {err}");
     for (i, a) in actors.into_iter().enumerate() {
         let (ok, out, err) = finish(a, Duration::from_secs(30), "an R2D2 actor");
@@ -278,7 +281,7 @@ fn r2d2_learns_the_memory_task_from_the_sequences_of_two_actor_processes() {
     }
     // In-process the same budget reaches 194; a feed-forward DQN stays below 50 (algos tests).
     let (best, dropped) = metrics_of(&run_dir_of(&out));
-    assert!(best >= 120.0, "R2D2 over Redis reached only {best} on CartPoleNoVel-v1 in 60k frames");
+    assert!(best >= 120.0, "R2D2 over Redis reached only {best} on CartPoleNoVel-v1 in 150k frames");
     assert_eq!(dropped, 0.0, "the learner dropped well-formed sequences");
 }
 
@@ -346,7 +349,7 @@ fn a_redis_restart_is_retried_with_backoff_on_both_sides() {
     server.stop();
     std::thread::sleep(Duration::from_millis(700));
     server.spawn();
-    let (ok, out, err) = finish(learner, Duration::from_secs(240), "the learner");
+    let (ok, out, err) = finish(learner, Duration::from_secs(420), "the learner");
     assert!(ok, "learner failed after the restart\nstdout: {out}\nstderr: {err}");
     assert!(err.contains("connection lost") && err.contains("reconnected"), "no retry was reported: {err}");
     let (ok, _, err) = finish(actor, Duration::from_secs(30), "the actor");

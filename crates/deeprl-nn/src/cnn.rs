@@ -164,9 +164,8 @@ impl CnnEncoder {
             if c.input_scale == 1.0 { x.clone() } else { (x * c.input_scale).ctx(|| "input scaling".into())? };
         for (i, conv) in self.convs.iter().enumerate() {
             let s = conv.spec;
-            h = h
-                .conv2d(&conv.weight, s.padding, s.stride, 1, 1)
-                .and_then(|y| y.broadcast_add(&conv.bias.reshape((1, s.out_channels, 1, 1))?))
+            h = crate::conv::conv2d(&h, &conv.weight, s.stride, s.padding)?
+                .broadcast_add(&conv.bias.reshape((1, s.out_channels, 1, 1)).ctx(|| "conv bias".into())?)
                 .ctx(|| format!("CNN {}: conv {i}", self.name))?;
             h = c.activation.apply(&h)?;
         }

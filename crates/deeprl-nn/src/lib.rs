@@ -32,6 +32,7 @@
 
 pub mod checkpoint;
 pub mod cnn;
+pub mod conv;
 pub mod distributions;
 pub mod error;
 pub mod fast;

@@ -1,12 +1,15 @@
-"""The `deeprl` binary built with the `python` feature (the README's test command builds it so):
-`--env gym:ID` trains on Gymnasium's own env in the interpreter the binary embeds, and `eval`,
-`train --resume` and `deeprl.load` make that env again from the run alone."""
+"""Gymnasium's own environments: the `deeprl` binary built with the `python` feature (the
+README's test command builds it so) trains on them with `--env gym:ID` in the interpreter it
+embeds, and `eval`, `train --resume` and `deeprl.load` make the env again from the run alone;
+LunarLander with its zoo preset; Atari games with the DQN papers' preprocessing."""
 
 import json
 import os
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
 
 import deeprl
 
@@ -59,3 +62,37 @@ def test_the_cli_says_what_is_wrong_with_a_gymnasium_env(tmp_path):
                          venv=str(tmp_path / "other-venv"))
     assert wrong_venv.returncode != 0 and "another Python" in wrong_venv.stderr, wrong_venv.stderr
     assert not any(p.name.startswith("ppo-") for p in tmp_path.iterdir())  # no half-made runs
+
+
+def test_ppo_lands_gymnasiums_lunar_lander_with_its_zoo_preset(tmp_path):
+    # zoo/ppo.toml's gym:LunarLander-v3 (RL-Zoo's settings) for 300k of its 1M steps: seed 0
+    # lands at 186.6 here (random play scores about -180); the full budget is BENCHMARKS.md's.
+    run = deeprl.train("ppo", env="gym:LunarLander-v3", steps=300_000, seed=0, runs_dir=str(tmp_path))
+    assert run["eval_mean"] >= 100, run
+
+
+def test_atari_games_come_preprocessed_and_a_lost_life_ends_only_the_learners_episode():
+    from deeprl._gym_bridge import gym_factory
+
+    adapter = gym_factory("ALE/Breakout-v5")()
+    assert adapter.id == "gym:ALE/Breakout-v5"
+    space = adapter.observation_space_dict
+    assert space["shape"] == [4, 84, 84] and min(space["low"]) == 0 and max(space["high"]) == 255
+    assert adapter.action_space_dict == {"kind": "discrete", "n": 4}
+    obs = adapter.reset(7)
+    assert obs.shape == (4 * 84 * 84,) and obs.dtype == np.float32
+    ale = adapter.env.unwrapped.ale
+    assert ale.lives() == 5
+    rng = np.random.default_rng(0)
+    rewards = set()
+    for lives_left in (4, 3):
+        terminated = truncated = False
+        while not (terminated or truncated):
+            obs, reward, terminated, truncated = adapter.step(int(rng.integers(4)))
+            rewards.add(reward)
+        assert terminated and ale.lives() == lives_left  # one life, not the game
+        adapter.reset(None)
+        assert ale.lives() == lives_left, "an unseeded reset continues the game"
+    assert rewards <= {-1.0, 0.0, 1.0}, "rewards are clipped to their sign"
+    adapter.reset(3)
+    assert ale.lives() == 5, "a seeded reset starts a new game"

@@ -68,10 +68,13 @@ pub use vae::{Decoder, ElboTerms, Vae, VaeConfig};
 pub use candle_core;
 
 /// Keeps the memory the allocator frees for reuse instead of handing it back to the kernel
-/// (glibc: a 512 MiB trim threshold and a 64 MiB top pad; a no-op elsewhere). Candle allocates
-/// a fresh buffer for every intermediate tensor and frees it at once; with glibc's defaults the
-/// top of the heap goes back to the kernel and is faulted in again by the next operation, which
-/// made a third of RL²'s training time system time and doubled it. The CLI calls this first.
+/// (glibc: a 512 MiB trim threshold, a 64 MiB top pad and buffers up to 32 MiB from the heap
+/// rather than their own mappings; a no-op elsewhere). Candle allocates a fresh buffer for every
+/// intermediate tensor and frees it at once; with glibc's defaults the top of the heap goes back
+/// to the kernel and is faulted in again by the next operation, which made a third of RL²'s
+/// training time system time and doubled it. Setting the trim threshold also fixes glibc's
+/// mmap threshold at 128 KiB, so without the third setting every CNN activation (MiBs) was
+/// mapped and unmapped anew: a quarter of Atari DQN's time. The CLI calls this first.
 pub fn retain_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets allocator parameters (under glibc's own lock); the values are
@@ -79,6 +82,7 @@ pub fn retain_freed_memory() {
     unsafe {
         libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
         libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
     }
 }
 

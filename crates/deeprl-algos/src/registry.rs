@@ -617,19 +617,25 @@ pub fn load_agent(path: &Path, kind: CheckpointKind, env_fn: Option<EnvFn>) -> R
     }
     // On another environment (direct transfer) the spaces must be the run's own.
     if other_env && let Some(info) = info.as_ref().filter(|i| !i.custom_env) {
-        let own = info.env_fn()?()?;
-        if let Some(why) = transfer::space_mismatch(own.as_ref(), env_fn()?.as_ref()) {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{}: {why}; a policy acts on another environment only with the same spaces (to adapt it, \
-                 fine-tune: deeprl train {} --env ID --init-from RUN)",
-                checkpoint.display(),
-                meta.algo
-            )));
-        }
+        refuse_other_spaces(&checkpoint, &meta.algo, &info.env_fn()?, &env_fn)?;
     }
     let entry = find(&meta.algo)?;
     let agent = (entry.load)(&checkpoint, &env_fn)?;
     Ok(LoadedAgent { agent, env_fn, checkpoint, run_dir, info, notes })
+}
+
+/// Refuses to act with the policy of `checkpoint` (trained by `algo` on `own`'s environment) on
+/// `other`'s environment unless their spaces agree. [`load_agent`] checks this itself for runs on
+/// registered environments; a caller that can remake a custom run's environment checks it here.
+pub fn refuse_other_spaces(checkpoint: &Path, algo: &str, own: &EnvFn, other: &EnvFn) -> Result<()> {
+    match transfer::space_mismatch(own()?.as_ref(), other()?.as_ref()) {
+        None => Ok(()),
+        Some(why) => Err(HarnessError::InvalidArgument(format!(
+            "{}: {why}; a policy acts on another environment only with the same spaces (to adapt it, \
+             fine-tune: deeprl train {algo} --env ID --init-from RUN)",
+            checkpoint.display()
+        ))),
+    }
 }
 
 /// Makes one environment with `env_fn` (for evaluation and rendering).

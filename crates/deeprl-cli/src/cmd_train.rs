@@ -498,9 +498,9 @@ pub fn eval(args: &EvalArgs) -> Result<ExitCode> {
     if transfer
         && let Some(other) = &other_env
         && let Some(own) = gym_env::recorded_env_fn(&args.run)?
-        && let Some(why) = deeprl_algos::registry::transfer::space_mismatch(own()?.as_ref(), other()?.as_ref())
+        && let Ok(info) = TrainInfo::read(&run_dir_of(&args.run))
     {
-        bail!("{}: {why}; a policy acts on another environment only with the same spaces", args.run.display());
+        deeprl_algos::registry::refuse_other_spaces(&args.run, &info.algo, &own, other)?;
     }
     let mut loaded = load_agent(&args.run, args.checkpoint.kind(), other_env).with_context(|| match &args.env {
         Some(id) => format!("loading {} to act on {id}", args.run.display()),

@@ -83,9 +83,9 @@ impl Geometry {
             for i in 0..k {
                 for j in 0..k {
                     let row = &mut cols[((c * k + i) * k + j) * positions..][..positions];
+                    let (lo, hi, first) = self.columns(j);
                     for y in 0..self.out_h {
                         let dst = &mut row[y * self.out_w..(y + 1) * self.out_w];
-                        let (lo, hi, first) = self.columns(j);
                         match self.source(y, i, self.height) {
                             Some(sy) if lo < hi => {
                                 let src = &plane[sy * self.width + first..];
@@ -111,8 +111,8 @@ impl Geometry {
             for i in 0..k {
                 for j in 0..k {
                     let row = &cols[((c * k + i) * k + j) * positions..][..positions];
+                    let (lo, hi, first) = self.columns(j);
                     for y in 0..self.out_h {
-                        let (lo, hi, first) = self.columns(j);
                         let Some(sy) = self.source(y, i, self.height).filter(|_| lo < hi) else { continue };
                         let dst = &mut plane[sy * self.width + first..];
                         for (d, v) in

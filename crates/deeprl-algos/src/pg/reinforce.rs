@@ -278,14 +278,7 @@ impl Reinforce {
         let reset_seed = mix64(self.seeds.component_seed("reinforce-env-reset") ^ batch_key);
         let mut rng = DeepRng::seed_from_u64(mix64(self.seeds.component_seed("reinforce-rollout") ^ batch_key));
         let mut snapshot = self.policy.snapshot(n)?;
-        for trace in &mut self.traces {
-            trace.obs.clear();
-            trace.actions.clear();
-            trace.log_probs.clear();
-            trace.rewards.clear();
-            trace.ends.clear();
-            trace.bootstrap_at.clear();
-        }
+        self.traces.iter_mut().for_each(EnvTrace::clear);
         let by_episodes = self.config.episodes_per_batch > 0;
         let steps_per_env = self.config.steps_per_env();
         // Episodes mode: environment i runs `quota[i]` whole episodes.

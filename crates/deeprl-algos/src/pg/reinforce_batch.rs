@@ -63,3 +63,15 @@ pub(crate) struct EnvTrace {
     /// (position, observation to bootstrap from) for truncated or cut episodes.
     pub(crate) bootstrap_at: Vec<(usize, Vec<f32>)>,
 }
+
+impl EnvTrace {
+    /// Empties every field (keeping the allocations).
+    pub(crate) fn clear(&mut self) {
+        self.obs.clear();
+        self.actions.clear();
+        self.log_probs.clear();
+        self.rewards.clear();
+        self.ends.clear();
+        self.bootstrap_at.clear();
+    }
+}

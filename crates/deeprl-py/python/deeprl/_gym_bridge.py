@@ -130,7 +130,7 @@ def gym_factory(gym_id: str) -> Callable[[], PythonEnvAdapter]:
     preprocessing of `atari`); an id Gymnasium does not know is a ValueError (after importing the
     module a `module:Env-v0` id names, as `gymnasium.make` does)."""
     if is_atari(gym_id):
-        atari(gym_id).close()  # a missing emulator or game fails here, not inside training
+        # A missing emulator or game fails in the first copy the caller makes (before training).
         return lambda: PythonEnvAdapter(atari(gym_id), id=f"gym:{gym_id}")
     name = gym_id
     if ":" in gym_id:

@@ -25,10 +25,13 @@ pub const NAVIGATION_OPTIONS: &[EnvOption] = &[
     EnvOption::new("goal_y", "0.25", "the goal's y, in [-0.5, 0.5]"),
     EnvOption::new("arena", "0", "walls at [-arena, arena] on both axes (0: the open plane)"),
     EnvOption::new("reward_free", "false", "no goal: reward 0 and no arrival (skill discovery)"),
+    EnvOption::new("marker", "4", "radius of the point's disc in the 256x256 render, in pixels (learning from pixels)"),
 ];
 
 /// Largest velocity along each axis.
 pub const MAX_VELOCITY: f64 = 0.1;
+/// Radius of the point's disc in the 256×256 render (pixels).
+pub const DEFAULT_MARKER: f64 = 4.0;
 /// Distance on both axes within which the goal counts as reached.
 pub const ARRIVAL: f64 = 0.01;
 
@@ -42,6 +45,7 @@ pub fn build_navigation(options: &EnvOptions, time_limit: bool) -> Result<Box<dy
     if options.bool_or("reward_free", false)? {
         env = env.reward_free();
     }
+    env = env.with_marker(options.f64_or("marker", DEFAULT_MARKER)?)?;
     Ok(finish(env, time_limit))
 }
 
@@ -56,6 +60,8 @@ pub struct Navigation2D {
     arena: Option<f64>,
     /// Whether the goal counts (reward and arrival).
     rewarded: bool,
+    /// Radius of the point's disc when rendered.
+    marker: f64,
     pos: (f64, f64),
     ready: bool,
 }
@@ -77,6 +83,7 @@ impl Navigation2D {
             goal,
             arena: None,
             rewarded: true,
+            marker: DEFAULT_MARKER,
             pos: (0.0, 0.0),
             ready: false,
         })
@@ -91,6 +98,17 @@ impl Navigation2D {
             )));
         }
         self.arena = Some(half_width);
+        Ok(self)
+    }
+
+    /// The same task rendered with the point as a disc of `radius` pixels (in `(0, 64]`), so
+    /// that downsampled frames show where it is (a 32×32 frame of the default disc holds it in
+    /// under one pixel).
+    pub fn with_marker(mut self, radius: f64) -> Result<Self> {
+        if !(radius.is_finite() && radius > 0.0 && radius <= 64.0) {
+            return Err(CoreError::InvalidArgument(format!("Navigation2D-v0: marker {radius} must lie in (0, 64]")));
+        }
+        self.marker = radius;
         Ok(self)
     }
 
@@ -172,7 +190,7 @@ impl Env for Navigation2D {
         let to_px = |v: f64| (v + 1.0) * scale;
         let mut frame = RgbFrame::new(size, size, FLOOR);
         frame.fill_circle(to_px(self.goal.0), to_px(-self.goal.1), 6.0, GOAL);
-        frame.fill_circle(to_px(self.pos.0), to_px(-self.pos.1), 4.0, AGENT);
+        frame.fill_circle(to_px(self.pos.0), to_px(-self.pos.1), self.marker, AGENT);
         Some(frame)
     }
 

@@ -359,6 +359,7 @@ pub const ZOO_FILES: &[(&str, &str)] = &[
     ("mbpo", include_str!("../../../../zoo/mbpo.toml")),
     ("diayn", include_str!("../../../../zoo/diayn.toml")),
     ("skew_fit", include_str!("../../../../zoo/skew_fit.toml")),
+    ("planet", include_str!("../../../../zoo/planet.toml")),
     ("model_backprop", include_str!("../../../../zoo/model_backprop.toml")),
     ("gps", include_str!("../../../../zoo/gps.toml")),
     ("plato", include_str!("../../../../zoo/plato.toml")),

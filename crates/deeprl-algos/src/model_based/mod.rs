@@ -12,15 +12,20 @@
 //!   settings in [`gps_config`]);
 //! - [`plato`]: PLATO, DAgger with an adaptive MPC teacher that stays near the learner
 //!   (§11.3.1; settings in [`plato_config`]);
-//! - [`pets`]: PETS, MPC with the cross-entropy method through the learned ensemble (§10.2–10.3).
+//! - [`pets`]: PETS, MPC with the cross-entropy method through the learned ensemble (§10.2–10.3);
+//! - [`planet`]: PlaNet, CEM-MPC in the latent space of a recurrent state-space model learned
+//!   from pixels (§10.4; settings in [`planet_config`], its data and planning model in [`latent`]).
 
 pub mod backprop;
 pub mod generative;
 pub mod gps;
 pub mod gps_config;
 pub mod guided;
+pub mod latent;
 pub mod particles;
 pub mod pets;
+pub mod planet;
+pub mod planet_config;
 pub mod plato;
 pub mod plato_config;
 
@@ -29,4 +34,5 @@ pub use backprop::{ModelBackprop, ModelBackpropConfig};
 pub use gps::{Gps, GpsConfig};
 pub use particles::ParticleModel;
 pub use pets::{Pets, PetsConfig};
+pub use planet::{Planet, PlanetConfig};
 pub use plato::{Plato, PlatoConfig};

@@ -13,6 +13,9 @@
 //!   head), and [`q_loss`], the TD targets and losses on it (DQN, soft Q, FQI, Ape-X);
 //! - [`ensemble`]: [`ProbabilisticEnsemble`](ensemble::ProbabilisticEnsemble), the learned
 //!   dynamics-and-reward model with uncertainty (notes §10.3) of PETS and MBPO;
+//! - [`rssm`]: [`Rssm`](rssm::Rssm), a recurrent state-space model of observation sequences
+//!   (deterministic GRU path, stochastic latent, decoder and reward heads, sequence ELBO) on
+//!   candle (PlaNet, notes §10.4);
 //! - [`recurrent_q`]: [`RecurrentQNet`], a GRU and an MLP head `Q(h_t, ·)` on candle (R2D2);
 //! - [`bonus`]: exploration bonuses (random network distillation, SimHash counts) and the
 //!   intrinsic return and value function they give an on-policy learner (notes §17.2);
@@ -41,6 +44,7 @@ pub mod q_loss;
 pub mod qnet;
 pub mod recurrent_q;
 pub mod replay_bonus;
+pub mod rssm;
 pub mod squashed_gaussian;
 
 pub use actor_critic::{ActorCritic, NetSpec, PolicyHead};

@@ -9,7 +9,9 @@ use crate::distributed::{A3c, A3cConfig, Apex, ApexConfig, Impala, ImpalaConfig,
 use crate::imitation::gail::{Gail, GailConfig};
 use crate::imitation::gcl::{Gcl, GclConfig};
 use crate::imitation::{Bc, BcConfig, Dagger, DaggerConfig};
-use crate::model_based::{Gps, GpsConfig, ModelBackprop, ModelBackpropConfig, Pets, PetsConfig, Plato, PlatoConfig};
+use crate::model_based::{
+    Gps, GpsConfig, ModelBackprop, ModelBackpropConfig, Pets, PetsConfig, Planet, PlanetConfig, Plato, PlatoConfig,
+};
 use crate::pg::a2c::{A2c, A2cConfig};
 use crate::pg::online_ac::{OnlineAc, OnlineAcConfig};
 use crate::pg::ppo::{Ppo, PpoConfig};
@@ -103,6 +105,12 @@ pub(super) static ALGORITHMS: &[AlgoEntry] = &[
         description: "PETS: MPC with CEM through a learned probabilistic ensemble of dynamics models (notes §10.3)",
         train: |req| train_with::<PetsConfig, Pets>(req, "pets", Pets::from_factory, Pets::load_from_factory),
         load: |dir, env| Ok(Box::new(Pets::load_from_factory(dir, env)?)),
+    },
+    AlgoEntry {
+        name: "planet",
+        description: "PlaNet: CEM-MPC in the latent space of a recurrent state-space model learned from pixels (notes §10.4)",
+        train: |req| train_with::<PlanetConfig, Planet>(req, "planet", Planet::from_factory, Planet::load_from_factory),
+        load: |dir, env| Ok(Box::new(Planet::load_from_factory(dir, env)?)),
     },
     AlgoEntry {
         name: "model_backprop",

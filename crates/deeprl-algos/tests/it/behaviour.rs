@@ -5,7 +5,8 @@
 //! The fingerprint is every metrics row but wall time (`time` column, `time/*` keys), plus
 //! the final evaluation's returns. A refactor that claims to preserve behaviour keeps these
 //! files unchanged; a change that is meant to move numbers regenerates them with
-//! `DEEPRL_BLESS=1 cargo test --release -p deeprl-algos --test behaviour` and says why in its
+//! `DEEPRL_BLESS=1 cargo test --release -p deeprl-algos --test behaviour` (one algorithm's cases:
+//! `DEEPRL_BEHAVIOUR_ONLY=ALGO`) and says why in its
 //! commit.
 
 use std::path::{Path, PathBuf};
@@ -21,10 +22,12 @@ struct Case {
     env: &'static str,
     steps: u64,
     overrides: &'static [&'static str],
+    /// Env options (`--option`), e.g. pixels for the algorithms that learn from images.
+    env_options: &'static [(&'static str, &'static str)],
 }
 
 const fn case(algo: &'static str, env: &'static str, steps: u64, overrides: &'static [&'static str]) -> Case {
-    Case { algo, env, steps, overrides }
+    Case { algo, env, steps, overrides, env_options: &[] }
 }
 
 /// Budgets are a few updates' worth: enough that losses, targets and optimiser state move.
@@ -121,6 +124,25 @@ const CASES: &[Case] = &[
         1200,
         &["sac.learning_starts=400", "sac.batch_size=64", "vae_every=300", "vae_steps=20", "vae_candidates=256"],
     ),
+    Case {
+        algo: "planet",
+        env: "Navigation2D-v0",
+        steps: 300,
+        overrides: &[
+            "seed_episodes=1",
+            "updates_per_episode=3",
+            "batch_size=4",
+            "sequence_length=8",
+            "deter_size=8",
+            "stoch_size=4",
+            "hidden_size=16",
+            "embed_size=8",
+            "population=20",
+            "cem_iterations=2",
+            "horizon=4",
+        ],
+        env_options: &[("pixels", "8")],
+    },
     case("bc", "CartPole-v1", 200, &[]),
     case("dagger", "CartPole-v1", 1000, &["initial_labels=250", "labels_per_iteration=250", "bc.gradient_steps=100"]),
     case("gail", "CartPole-v1", 2048, &[]),
@@ -184,6 +206,7 @@ fn run_case(case: &Case, demos: &Path, runs: &Path) -> (String, PathBuf) {
     request.checkpoint_every = case.steps / 2;
     request.keep_checkpoints = 0;
     request.overrides = case.overrides.iter().map(|s| s.to_string()).collect();
+    request.env_options = deeprl_envs::registry::EnvOptions::from_pairs(case.env_options).unwrap();
     if let Some(key) = demo_key(case.algo) {
         request.overrides.push(format!("{key}={}", demos.display()));
     }
@@ -268,7 +291,11 @@ fn fixed_seed_runs_reproduce_their_fingerprints() {
     let bless = std::env::var_os("DEEPRL_BLESS").is_some();
     let mut mismatches = Vec::new();
     let mut resumes_checked = 0;
-    for case in CASES {
+    // DEEPRL_BEHAVIOUR_ONLY=ALGO runs (or blesses) one algorithm's cases alone.
+    let only = std::env::var("DEEPRL_BEHAVIOUR_ONLY").ok();
+    let cases: Vec<&Case> = CASES.iter().filter(|c| only.as_deref().is_none_or(|a| a == c.algo)).collect();
+    assert!(!cases.is_empty(), "no behaviour case for DEEPRL_BEHAVIOUR_ONLY={only:?}");
+    for &case in &cases {
         let (got, run) = run_case(case, &demos, &dir.join("runs"));
         // Exact resume: the run interrupted after its first checkpoint and resumed finishes
         // with the same fingerprint as the uninterrupted one.
@@ -312,7 +339,12 @@ fn fixed_seed_runs_reproduce_their_fingerprints() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
-    assert!(resumes_checked >= CASES.len() - 2 - APPROXIMATE_RESUME.len(), "only {resumes_checked} resumes checked");
+    if only.is_none() {
+        assert!(
+            resumes_checked >= CASES.len() - 2 - APPROXIMATE_RESUME.len(),
+            "only {resumes_checked} resumes checked"
+        );
+    }
     assert!(mismatches.is_empty(), "behaviour changed:\n{}", mismatches.join("\n"));
 }
 

@@ -29,6 +29,7 @@ mod mujoco_learning;
 mod naf;
 mod online_ac;
 mod pets;
+mod planet;
 mod planning;
 mod ppo;
 mod ppo_acrobot;

@@ -226,6 +226,28 @@ pub fn read_meta(dir: &std::path::Path, algo: &str) -> Result<deeprl_nn::Checkpo
     Ok(meta)
 }
 
+/// [`read_meta`] for an agent about to be rebuilt on `env`: also refuses a checkpoint of
+/// another environment, and returns the saved config parsed (unknown keys refused).
+pub fn read_meta_and_config<
+    C: crate::harness::config::AlgoConfig + serde::de::DeserializeOwned + serde::Serialize + Default,
+>(
+    dir: &std::path::Path,
+    algo: &str,
+    env: &dyn deeprl_core::Env,
+) -> Result<(deeprl_nn::CheckpointMeta, C)> {
+    let meta = read_meta(dir, algo)?;
+    if meta.env_id != env.spec().id {
+        return Err(HarnessError::InvalidArgument(format!(
+            "{} holds a {algo} agent for {}, not {}",
+            dir.display(),
+            meta.env_id,
+            env.spec().id
+        )));
+    }
+    let config = crate::harness::config::ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+    Ok((meta, config))
+}
+
 /// A field of a checkpoint's `extra` JSON, deserialised, or an error naming it.
 pub fn extra_field<T: serde::de::DeserializeOwned>(extra: &serde_json::Value, key: &str) -> Result<T> {
     let value =

@@ -37,7 +37,7 @@ use super::particles::ParticleModel;
 use crate::common::EnvFn;
 use crate::common::checkpoint::{RngState, WeightSet};
 use crate::common::checkpoint::{load_single_env, save_single_env};
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::ensemble::{EnsembleSettings, ModelData, ProbabilisticEnsemble};
 use crate::off_policy::collect::LossMeans;
@@ -375,16 +375,8 @@ impl Pets {
 
     /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = crate::common::checkpoint::read_meta(dir, "pets")?;
-        if meta.env_id != env.spec().id {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a pets agent for {}, not {}",
-                dir.display(),
-                meta.env_id,
-                env.spec().id
-            )));
-        }
-        let config: PetsConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let (meta, config): (_, PetsConfig) =
+            crate::common::checkpoint::read_meta_and_config(dir, "pets", env.as_ref())?;
         let seed = crate::common::checkpoint::extra_field(&meta.extra, "seed")?;
         let mut agent = Self::new(config, env, seed)?;
         let data_len: usize = crate::common::checkpoint::extra_field(&meta.extra, "data_len")?;

@@ -15,7 +15,9 @@
 //!
 //! The observations must be images: `--option pixels=32` turns any rendering env into grey
 //! 32×32 frames. §10.4.2's alternative, predicting the frames themselves with `p(o' | o, a)`,
-//! is PETS on the same observations (`deeprl train pets --option pixels=16 --option frame_stack=2`).
+//! is PETS on the same observations (`deeprl train pets --option pixels=16 --option frame_stack=2`):
+//! its ensemble then predicts 512 values per step, and it plans at about one step per second
+//! here, the "much larger models" cost the notes warn of.
 
 use std::path::Path;
 
@@ -29,7 +31,7 @@ use super::latent::{EpisodeSequences, LatentModel, WindowBatch};
 pub use super::planet_config::PlanetConfig;
 use crate::common::EnvFn;
 use crate::common::checkpoint::{RngState, WeightSet, extra_field, load_single_env, save_single_env};
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::error::{check_finite, with_context};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::rssm::{Rssm, SequenceBatch};
@@ -238,16 +240,8 @@ impl Planet {
 
     /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = crate::common::checkpoint::read_meta(dir, "planet")?;
-        if meta.env_id != env.spec().id {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a planet agent for {}, not {}",
-                dir.display(),
-                meta.env_id,
-                env.spec().id
-            )));
-        }
-        let config: PlanetConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let (meta, config): (_, PlanetConfig) =
+            crate::common::checkpoint::read_meta_and_config(dir, "planet", env.as_ref())?;
         let mut agent = Self::new(config, env, extra_field(&meta.extra, "seed")?)?;
         let (frames, episodes): (usize, usize) =
             (extra_field(&meta.extra, "frames")?, extra_field(&meta.extra, "episodes")?);

@@ -37,7 +37,7 @@ use crate::common::EnvFn;
 use crate::common::checkpoint::RngState;
 use crate::common::checkpoint::{load_single_env, save_single_env};
 use crate::common::schedule::linear_schedule;
-use crate::harness::config::{AlgoConfig, ConfigBuilder, config_to_toml};
+use crate::harness::config::{AlgoConfig, config_to_toml};
 use crate::harness::{Agent, HarnessError, Result, TrainContext};
 use crate::nets::critic;
 use crate::nets::qnet::argmax;
@@ -320,16 +320,8 @@ impl SoftQ {
 
     /// Loads an agent saved by [`Agent::save`] in `dir`, to act or to resume training on `env`.
     pub fn load(dir: &Path, env: Box<dyn Env>) -> Result<Self> {
-        let meta = crate::common::checkpoint::read_meta(dir, "soft_q")?;
-        if meta.env_id != env.spec().id {
-            return Err(HarnessError::InvalidArgument(format!(
-                "{} holds a soft_q agent for {}, not {}",
-                dir.display(),
-                meta.env_id,
-                env.spec().id
-            )));
-        }
-        let config: SoftQConfig = ConfigBuilder::new()?.toml_str(&meta.config, "checkpoint config")?.build()?;
+        let (meta, config): (_, SoftQConfig) =
+            crate::common::checkpoint::read_meta_and_config(dir, "soft_q", env.as_ref())?;
         let seed = crate::common::checkpoint::extra_field(&meta.extra, "seed")?;
         let mut agent = Self::new(config, env, seed)?;
         let nets = (&mut agent.q, &mut agent.q_target, &mut agent.adam);

@@ -179,14 +179,16 @@ impl Planet {
         &self.model
     }
 
-    /// The first action of a CEM plan from `belief` (step 3 of the module docs).
-    fn plan(&mut self, belief: &[f32], training: bool) -> Result<Vec<f32>> {
-        let start: Vec<f64> = belief.iter().map(|&v| f64::from(v)).collect();
-        let (planner, rng) = if training {
-            (&mut self.train_planner, &mut self.model_rng)
+    /// The first action of a CEM plan from the training belief or `act`'s (step 3 of the
+    /// module docs).
+    fn plan(&mut self, training: bool) -> Result<Vec<f32>> {
+        let (belief, planner, rng) = if training {
+            (Some(&self.belief), &mut self.train_planner, &mut self.model_rng)
         } else {
-            (&mut self.act_planner, &mut self.act_rng)
+            (self.act_belief.as_ref(), &mut self.act_planner, &mut self.act_rng)
         };
+        let belief = belief.ok_or_else(|| HarnessError::InvalidArgument("planet: planning before any frame".into()))?;
+        let start: Vec<f64> = belief.iter().map(|&v| f64::from(v)).collect();
         let mut model = LatentModel::new(&self.model, &self.action_space, rng);
         let first = planner.act(&mut model, &start)?;
         Ok(first.iter().map(|&v| v as f32).collect())
@@ -284,8 +286,8 @@ impl Agent for Planet {
         }
         if self.act_hold == 0 {
             let belief = self.model.observe(self.act_belief.as_deref(), &self.act_action, obs, &mut self.act_rng)?;
-            self.act_action = self.plan(&belief, false)?;
             self.act_belief = Some(belief);
+            self.act_action = self.plan(false)?;
             self.act_hold = self.config.action_repeat;
         }
         self.act_hold -= 1;
@@ -315,9 +317,7 @@ impl Agent for Planet {
                     *a = self.explore_rng.random_range(lo..=hi);
                 }
             } else {
-                let belief = std::mem::take(&mut self.belief);
-                self.action = self.plan(&belief, true)?;
-                self.belief = belief;
+                self.action = self.plan(true)?;
                 self.means.add("train/predicted_return", self.train_planner.last_predicted_return());
                 let noise = deeprl_nn::vae::normals(&mut self.explore_rng, self.action.len());
                 for (((a, n), &lo), &hi) in self.action.iter_mut().zip(noise).zip(&self.low).zip(&self.high) {
@@ -325,8 +325,9 @@ impl Agent for Planet {
                 }
             }
             let (mut reward, mut done) = (0.0, false);
+            let held = Action::Continuous(self.action.clone());
             for _ in 0..self.config.action_repeat {
-                let outcome = self.env.step_into(&Action::Continuous(self.action.clone()), &mut self.next_obs)?;
+                let outcome = self.env.step_into(&held, &mut self.next_obs)?;
                 reward += outcome.reward;
                 self.step += 1;
                 self.episode_return += outcome.reward;

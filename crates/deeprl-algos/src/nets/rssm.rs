@@ -256,7 +256,9 @@ impl Rssm {
         }
         let dev = Device::Cpu;
         let obs = Tensor::from_slice(batch.obs, (t_len, b, obs_dim), &dev)?;
-        let embed = self.encoder.forward(&(obs.reshape((n, obs_dim))? - 0.5)?)?.reshape((t_len, b, self.spec.embed))?;
+        // Frames centred once: the encoder's input and the decoder's target.
+        let centred = (obs.reshape((n, obs_dim))? - 0.5)?;
+        let embed = self.encoder.forward(&centred)?.reshape((t_len, b, self.spec.embed))?;
         let actions = Tensor::from_slice(batch.actions, (t_len, b, act_dim), &dev)?;
         let mut h = Tensor::zeros((b, deter), DType::F32, &dev)?;
         let mut z = Tensor::zeros((b, stoch), DType::F32, &dev)?;
@@ -277,7 +279,7 @@ impl Rssm {
         let states = Tensor::stack(&states, 0)?.reshape((n, deter + stoch))?;
         let mask = Tensor::from_slice(batch.mask, n, &dev)?;
         let valid = batch.mask.iter().map(|&m| f64::from(m)).sum::<f64>().max(1.0);
-        let recon = (self.decoder.forward(&states)? - (obs.reshape((n, obs_dim))? - 0.5)?)?.sqr()?.sum(1)?;
+        let recon = (self.decoder.forward(&states)? - &centred)?.sqr()?.sum(1)?;
         let recon = ((recon * &mask)?.sum_all()? * (0.5 / valid))?;
         // The reward of action t is read from the state after it (step t + 1), so the last step's
         // reward has no state in this window and the first state predicts nothing.

@@ -347,6 +347,8 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 deep_sea("a2c", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 // REINFORCE's DeepSea preset (SimHash counts as an intrinsic return-to-go).
                 deep_sea("reinforce", "size=14", 200_000, vec![]),
+                // The same bonus over batches of 280 whole episodes (about 4,000 steps).
+                deep_sea("reinforce", "size=14", 200_000, vec!["episodes_per_batch=280"]),
                 deep_sea("reinforce", "size=14", 200_000, vec!["exploration_bonus=none"]),
                 deep_sea("trpo", "size=14", 200_000, vec![]),
                 deep_sea("trpo", "size=14", 200_000, vec!["exploration_bonus=none"]),

@@ -345,6 +345,9 @@ pub struct IntrinsicCritic {
     indices: Vec<usize>,
     mb_obs: Vec<f32>,
     mb_grad: Vec<f32>,
+    /// Rollouts of varying length ([`IntrinsicCritic::add_advantages_segments`]): no minibatch
+    /// permutation carries over between them.
+    ragged: bool,
 }
 
 /// What [`IntrinsicCritic`] logs for one rollout.
@@ -388,10 +391,18 @@ impl IntrinsicCritic {
             indices: (0..len).collect(),
             mb_obs: vec![0.0; batch_size * obs_dim],
             mb_grad: vec![0.0; batch_size],
+            ragged: false,
             novelty,
             value,
             adam,
         }))
+    }
+
+    /// The critic for batches of whole episodes, whose length varies from one to the next
+    /// ([`add_advantages_segments`](Self::add_advantages_segments)).
+    pub fn with_varying_rollouts(mut self) -> Self {
+        self.ragged = true;
+        self
     }
 
     /// Turns a rollout's extrinsic advantages `[T][N]` into `c_E A_E + c_I A_I`: bonuses of each
@@ -409,27 +420,7 @@ impl IntrinsicCritic {
         let len = self.rewards.len();
         self.next_obs[..(len - n) * d].copy_from_slice(&obs[n * d..]);
         self.next_obs[(len - n) * d..].copy_from_slice(last_obs);
-        match &mut self.novelty {
-            Novelty::Rnd(rnd) => {
-                rnd.observe(&self.next_obs);
-                rnd.bonus(&self.next_obs, &mut self.rewards)?;
-            }
-            Novelty::Ex2(ex2) => {
-                ex2.observe(&self.next_obs);
-                ex2.bonus(&self.next_obs, &mut self.rewards)?;
-            }
-            Novelty::Density(density) => {
-                density.observe(&self.next_obs);
-                density.bonus(&self.next_obs, &mut self.rewards)?;
-            }
-            // Counted on arrival, in time order (notes §17.2.3).
-            Novelty::Counts(counts) => {
-                for (r, s) in self.rewards.iter_mut().zip(self.next_obs.chunks_exact(d)) {
-                    *r = counts.visit(counts.key(s)?) as f32;
-                }
-            }
-        }
-        Rnd::normalize_rewards(&mut self.rewards);
+        self.score_successors(d)?;
         self.values.copy_from_slice(critic::forward(&self.value, obs, len, &mut self.ws, "V_I")?);
         self.last_values.copy_from_slice(critic::forward(&self.value, last_obs, n, &mut self.ws, "V_I")?);
         let rollout = Rollout {
@@ -448,6 +439,120 @@ impl IntrinsicCritic {
             *a = c_e * *a + c_i * ai;
         }
         Ok(self.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / len as f64)
+    }
+
+    /// [`add_advantages`](Self::add_advantages) for a batch of whole episodes laid out
+    /// environment by environment (REINFORCE's): `segments[k]` rows (at least one) of the k-th
+    /// environment's steps in order, and `successors[k]` the state it held after the last of them.
+    /// Any total length; each segment is a column of its own, its intrinsic GAE bootstrapped from
+    /// `V_I` of its successor. Returns the mean normalised bonus.
+    pub fn add_advantages_segments(
+        &mut self,
+        obs: &[f32],
+        segments: &[usize],
+        successors: &[f32],
+        lambda: f32,
+        advantages: &mut [f32],
+    ) -> Result<f64> {
+        let len: usize = segments.iter().sum();
+        let d = obs.len() / len.max(1);
+        if len == 0 || segments.contains(&0) || advantages.len() != len || obs.len() != len * d {
+            return Err(HarnessError::InvalidArgument(format!(
+                "intrinsic advantages: segments {segments:?} do not fit {} advantages and {} observation values",
+                advantages.len(),
+                obs.len()
+            )));
+        }
+        if successors.len() != segments.len() * d {
+            return Err(HarnessError::InvalidArgument(format!(
+                "intrinsic advantages: {} successor values for {} segments of {d}-value states",
+                successors.len(),
+                segments.len()
+            )));
+        }
+        self.resize_rollout(len, segments.len(), d)?;
+        let mut start = 0;
+        for (k, &rows) in segments.iter().enumerate() {
+            let (a, b) = (start * d, (start + rows) * d);
+            self.next_obs[a..b - d].copy_from_slice(&obs[a + d..b]);
+            self.next_obs[b - d..b].copy_from_slice(&successors[k * d..(k + 1) * d]);
+            start += rows;
+        }
+        self.score_successors(d)?;
+        self.values.copy_from_slice(critic::forward(&self.value, obs, len, &mut self.ws, "V_I")?);
+        self.last_values.copy_from_slice(critic::forward(
+            &self.value,
+            successors,
+            segments.len(),
+            &mut self.ws,
+            "V_I",
+        )?);
+        let mut start = 0;
+        for (k, &rows) in segments.iter().enumerate() {
+            let span = start..start + rows;
+            let rollout = Rollout {
+                num_envs: 1,
+                rewards: &self.rewards[span.clone()],
+                values: &self.values[span.clone()],
+                terminated: &self.never[span.clone()],
+                truncated: &self.never[span.clone()],
+                final_values: &[],
+                last_values: &self.last_values[k..k + 1],
+            };
+            // Notes eq. 51–52 down one environment's steps, never cut at its episode ends.
+            gae_into(&rollout, self.gamma, lambda, &mut self.advantages[span.clone()], &mut self.returns[span])?;
+            start += rows;
+        }
+        let (c_e, c_i) = self.coefs;
+        for (a, ai) in advantages.iter_mut().zip(&self.advantages) {
+            *a = c_e * *a + c_i * ai;
+        }
+        Ok(self.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / len as f64)
+    }
+
+    /// The bonuses of the successor states in `next_obs` (`d` values each) into `rewards`,
+    /// divided by their standard deviation.
+    fn score_successors(&mut self, d: usize) -> Result<()> {
+        match &mut self.novelty {
+            Novelty::Rnd(rnd) => {
+                rnd.observe(&self.next_obs);
+                rnd.bonus(&self.next_obs, &mut self.rewards)?;
+            }
+            Novelty::Ex2(ex2) => {
+                ex2.observe(&self.next_obs);
+                ex2.bonus(&self.next_obs, &mut self.rewards)?;
+            }
+            Novelty::Density(density) => {
+                density.observe(&self.next_obs);
+                density.bonus(&self.next_obs, &mut self.rewards)?;
+            }
+            // Counted on arrival, in the rollout's order (notes §17.2.3).
+            Novelty::Counts(counts) => {
+                for (r, s) in self.rewards.iter_mut().zip(self.next_obs.chunks_exact(d)) {
+                    *r = counts.visit(counts.key(s)?) as f32;
+                }
+            }
+        }
+        Rnd::normalize_rewards(&mut self.rewards);
+        Ok(())
+    }
+
+    /// Buffers for a rollout of `len` states of `d` values in `columns` segments (batches of
+    /// whole episodes vary in length). The minibatch order starts afresh: there is no previous
+    /// permutation of a rollout of another length to carry over.
+    fn resize_rollout(&mut self, len: usize, columns: usize, d: usize) -> Result<()> {
+        for buffer in [&mut self.rewards, &mut self.values, &mut self.advantages, &mut self.returns] {
+            buffer.resize(len, 0.0);
+        }
+        self.never.resize(len, false);
+        self.next_obs.resize(len * d, 0.0);
+        self.last_values.resize(columns, 0.0);
+        self.indices.clear();
+        self.indices.extend(0..len);
+        if self.ws.max_batch() < len {
+            self.ws = critic::workspace(&self.value, len, "V_I")?;
+        }
+        Ok(())
     }
 
     /// `epochs` passes of minibatches over the rollout's states `obs`: `V_I` regressed on the
@@ -579,8 +684,10 @@ impl IntrinsicCritic {
         input.section("IntrinsicCritic")?;
         self.novelty.load_snapshot(input)?;
         let indices = input.usizes()?;
-        input.check_len(indices.len(), self.indices.len(), "intrinsic minibatch permutation")?;
-        self.indices = indices;
+        if !self.ragged {
+            input.check_len(indices.len(), self.indices.len(), "intrinsic minibatch permutation")?;
+            self.indices = indices;
+        }
         Ok(())
     }
 }

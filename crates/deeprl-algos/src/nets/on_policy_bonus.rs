@@ -47,6 +47,33 @@ impl OnPolicyBonus {
         }))
     }
 
+    /// [`new`](Self::new) for batches of whole episodes (REINFORCE's `episodes_per_batch`) from
+    /// `n_envs` environments, whose length varies: fitted in minibatches of `minibatch` states.
+    pub fn for_whole_episodes(
+        obs_space: &Space,
+        settings: &BonusSettings<'_>,
+        (n_envs, minibatch): (usize, usize),
+        seeds: &SeedSequence,
+    ) -> Result<Option<Self>> {
+        let bonus = Self::new(obs_space, settings, (1, n_envs, minibatch), seeds)?;
+        Ok(bonus.map(|b| Self { critic: b.critic.with_varying_rollouts(), ..b }))
+    }
+
+    /// [`add_advantages`](Self::add_advantages) for a batch of whole episodes, environment by
+    /// environment: `segments` rows each, `successors` the state after each one's last step
+    /// (see [`IntrinsicCritic::add_advantages_segments`]).
+    pub fn add_advantages_segments(
+        &mut self,
+        obs: &[f32],
+        segments: &[usize],
+        successors: &[f32],
+        lambda: f32,
+        advantages: &mut [f32],
+    ) -> Result<()> {
+        self.stats.reward = self.critic.add_advantages_segments(obs, segments, successors, lambda, advantages)?;
+        Ok(())
+    }
+
     /// `Â ← c_E Â + c_I Â_I` for the rollout's states `obs` (its last observations
     /// `last_obs`): the bonuses of each step's successor and their non-episodic GAE(λ) under
     /// `V_I` (§17.2; see [`IntrinsicCritic::add_advantages`]).
@@ -142,7 +169,45 @@ fn transpose_rows(x: &[f32], a: usize, b: usize, width: usize) -> Vec<f32> {
 
 #[cfg(test)]
 mod tests {
-    use super::transpose_rows;
+    use super::{OnPolicyBonus, transpose_rows};
+    use crate::nets::bonus::{BonusSettings, ExplorationBonus};
+    use deeprl_core::seeding::SeedSequence;
+    use deeprl_core::space::{BoxSpace, Space};
+
+    #[test]
+    fn whole_episode_segments_give_the_columns_of_a_rollout_of_steps() {
+        // 3 environments × 4 steps of 2-value states: as one [T][N] rollout, and as three
+        // environment-major segments with the same successors. Same networks (same seed), the
+        // same states seen, so RND's bonuses and V_I, and each column's intrinsic GAE, agree.
+        let (n, t, d) = (3, 4, 2);
+        let space = Space::Box(BoxSpace::uniform(-1.0, 1.0, &[d]));
+        let settings = BonusSettings::replay(ExplorationBonus::Rnd, 0.5, &[16]).with_rnd(8, 1e-3, 16);
+        let settings = BonusSettings { gamma: 0.9, ..settings };
+        let seeds = SeedSequence::new(7);
+        let env_major: Vec<f32> = (0..n * t * d).map(|i| ((i * 37 % 11) as f32 / 5.5) - 1.0).collect();
+        let successors: Vec<f32> = (0..n * d).map(|i| 0.1 * i as f32 - 0.2).collect();
+        let extrinsic: Vec<f32> = (0..n * t).map(|i| i as f32 * 0.25 - 1.0).collect();
+
+        let mut steps = OnPolicyBonus::new(&space, &settings, (t, n, n * t), &seeds).unwrap().unwrap();
+        let mut adv_steps = extrinsic.clone();
+        steps.add_advantages_env_major(&env_major, &successors, n, 0.95, &mut adv_steps).unwrap();
+
+        let mut episodes = OnPolicyBonus::for_whole_episodes(&space, &settings, (n, 8), &seeds).unwrap().unwrap();
+        let mut adv_segments = extrinsic.clone();
+        episodes.add_advantages_segments(&env_major, &[t; 3], &successors, 0.95, &mut adv_segments).unwrap();
+        for (i, (a, b)) in adv_steps.iter().zip(&adv_segments).enumerate() {
+            assert!((a - b).abs() < 1e-5, "row {i}: steps {a}, segments {b}");
+        }
+        assert!(adv_steps.iter().zip(&extrinsic).any(|(a, e)| (a - 0.5 * e).abs() > 1e-3), "no intrinsic part");
+        // Segments of other lengths fit too (a batch of whole episodes), and wrong shapes are refused.
+        let mut adv = extrinsic.clone();
+        episodes.add_advantages_segments(&env_major, &[5, 6, 1], &successors, 0.95, &mut adv).unwrap();
+        episodes.fit(&env_major, 2, 100).unwrap();
+        let err = episodes.add_advantages_segments(&env_major, &[5, 6, 2], &successors, 0.95, &mut adv).unwrap_err();
+        assert!(err.to_string().contains("segments"), "{err}");
+        let err = episodes.add_advantages_segments(&env_major, &[6, 6], &successors, 0.95, &mut adv).unwrap_err();
+        assert!(err.to_string().contains("successor"), "{err}");
+    }
 
     #[test]
     fn transposing_rows_swaps_the_blocks_and_back() {

@@ -17,10 +17,12 @@
 //!    Π_{t'≤t} π_θ(a_t'|s_t') / π_old(a_t'|s_t') (eq. 26, §4.4), truncated at
 //!    `importance_weight_clip`.
 //!
-//! With `exploration_bonus` (batches of steps only), the advantages become `c_E A + c_I A_I`:
-//! an intrinsic return-to-go of the bonuses of each step's successor (RND, SimHash counts, EX2
-//! or a density's pseudo-counts), non-episodic and bootstrapped at the batch end from its own
-//! value `V_I` (notes §17.2; [`OnPolicyBonus`], shared with A2C, PPO and TRPO).
+//! With `exploration_bonus`, the advantages become `c_E A + c_I A_I`: an intrinsic return-to-go
+//! of the bonuses of each step's successor (RND, SimHash counts, EX2 or a density's
+//! pseudo-counts), non-episodic and bootstrapped where each environment's part of the batch
+//! ends from its own value `V_I` (notes §17.2; [`OnPolicyBonus`], shared with A2C, PPO and
+//! TRPO). In batches of whole episodes that part runs on past the environment's episode ends
+//! to the state after its last one.
 //!
 //! Discrete actions use a Categorical policy, continuous ones a diagonal Gaussian
 //! ([`PolicyNet`]).
@@ -53,6 +55,10 @@ use crate::pg::reinforce_optim::{FlatOptimizer, ValueFit, load_optimizers, save_
 pub const NAME: &str = "reinforce";
 
 pub use crate::pg::policy_gradient::{episode_returns, per_decision_weights, pseudo_loss, rewards_to_go};
+
+/// States per minibatch fitting the exploration bonus on batches of whole episodes (their
+/// length varies; a batch of steps is fitted whole).
+const EPISODE_BATCH_BONUS_MINIBATCH: usize = 1024;
 
 /// What a checkpoint's `meta.json` keeps besides weights and config.
 #[derive(Serialize, Deserialize)]
@@ -153,7 +159,12 @@ impl Reinforce {
                 })?;
         }
         let (steps, n) = (config.steps_per_env(), config.num_envs);
-        let bonus = OnPolicyBonus::new(&obs_space, &config.bonus_settings(), (steps, n, steps * n), &seeds)?;
+        let bonus = if config.episodes_per_batch > 0 {
+            let shape = (n, EPISODE_BATCH_BONUS_MINIBATCH);
+            OnPolicyBonus::for_whole_episodes(&obs_space, &config.bonus_settings(), shape, &seeds)?
+        } else {
+            OnPolicyBonus::new(&obs_space, &config.bonus_settings(), (steps, n, steps * n), &seeds)?
+        };
         Ok(Self {
             bonus,
             traces: (0..config.num_envs).map(|_| EnvTrace::default()).collect(),
@@ -324,9 +335,13 @@ impl Reinforce {
                     if by_episodes && finished[i] >= quota[i] {
                         active[i] = false;
                     }
+                    if !active[i] || last_step {
+                        trace.successor.extend_from_slice(out.obs_row(i).unwrap_or(&[]));
+                    }
                 } else if last_step {
                     // The batch ends mid-episode: bootstrap from the next state.
                     trace.ends.push(true);
+                    trace.successor.extend_from_slice(out.obs_row(i).unwrap_or(&[]));
                     if bootstrap {
                         let next = out.obs_row(i).unwrap_or(&[]).to_vec();
                         trace.bootstrap_at.push((pos, next));
@@ -356,6 +371,10 @@ impl Reinforce {
         }
         for trace in &self.traces {
             let offset = self.batch.rewards.len();
+            if by_episodes && !trace.rewards.is_empty() {
+                self.batch.segments.push(trace.rewards.len());
+                self.batch.last_obs.extend_from_slice(&trace.successor);
+            }
             self.batch.obs.extend_from_slice(&trace.obs);
             self.batch.actions.extend_from_slice(&trace.actions);
             self.batch.log_probs.extend_from_slice(&trace.log_probs);
@@ -406,8 +425,18 @@ impl Reinforce {
         }
         if let Some(bonus) = &mut self.bonus {
             // §17.2: c_E A_E + c_I A_I, the intrinsic return-to-go (λ = 1) bootstrapped from V_I.
-            let n = self.config.num_envs;
-            bonus.add_advantages_env_major(&batch.obs, &batch.last_obs, n, 1.0, &mut batch.advantages)?;
+            if batch.segments.is_empty() {
+                let n = self.config.num_envs;
+                bonus.add_advantages_env_major(&batch.obs, &batch.last_obs, n, 1.0, &mut batch.advantages)?;
+            } else {
+                bonus.add_advantages_segments(
+                    &batch.obs,
+                    &batch.segments,
+                    &batch.last_obs,
+                    1.0,
+                    &mut batch.advantages,
+                )?;
+            }
         }
         if self.config.normalize_advantages && b > 1 {
             deeprl_core::returns::normalize_advantages(&mut batch.advantages, 1e-8)?;
@@ -518,7 +547,12 @@ impl Agent for Reinforce {
             }
             if let Some(bonus) = &mut self.bonus {
                 let (n, epochs) = (self.config.num_envs, self.config.intrinsic_epochs);
-                bonus.fit_env_major(&self.batch.obs, n, epochs, step)?;
+                if self.batch.segments.is_empty() {
+                    bonus.fit_env_major(&self.batch.obs, n, epochs, step)?;
+                } else {
+                    // The critic's buffers keep the batch's own order.
+                    bonus.fit(&self.batch.obs, epochs, step)?;
+                }
                 for (key, value) in bonus.metrics() {
                     ctx.log(step, key, value)?;
                 }

@@ -21,9 +21,11 @@ pub struct Batch {
     pub weights: Vec<f32>,
     /// Advantages after baseline and normalisation `[B]`.
     pub advantages: Vec<f32>,
-    /// The observations after the batch's last step, one row per environment (in batches of
-    /// steps; the exploration bonus's successors of the last steps).
+    /// The observations after each environment's last step in the batch, one row per
+    /// environment with steps (the exploration bonus's successors of the last steps).
     pub last_obs: Vec<f32>,
+    /// Steps of each environment with any, in order (batches of whole episodes).
+    pub segments: Vec<usize>,
 }
 
 impl Batch {
@@ -49,6 +51,7 @@ impl Batch {
         self.weights.clear();
         self.advantages.clear();
         self.last_obs.clear();
+        self.segments.clear();
     }
 }
 
@@ -62,6 +65,8 @@ pub(crate) struct EnvTrace {
     pub(crate) ends: Vec<bool>,
     /// (position, observation to bootstrap from) for truncated or cut episodes.
     pub(crate) bootstrap_at: Vec<(usize, Vec<f32>)>,
+    /// The observation the environment held after its last step of the batch.
+    pub(crate) successor: Vec<f32>,
 }
 
 impl EnvTrace {
@@ -73,5 +78,6 @@ impl EnvTrace {
         self.rewards.clear();
         self.ends.clear();
         self.bootstrap_at.clear();
+        self.successor.clear();
     }
 }

@@ -64,8 +64,9 @@ pub struct ReinforceConfig {
     pub max_batch_steps_per_env: usize,
     /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"`,
     /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a
-    /// mixture density's pseudo-counts); see [`crate::nets::bonus::IntrinsicCritic`]. Needs
-    /// batches of `steps_per_batch` steps: the intrinsic return runs on across episodes.
+    /// mixture density's pseudo-counts); see [`crate::nets::bonus::IntrinsicCritic`]. The
+    /// intrinsic return runs on across episodes, in batches of whole episodes too (down each
+    /// environment's part of the batch).
     pub exploration_bonus: ExplorationBonus,
     /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per batch).
     pub intrinsic_coef: f64,
@@ -180,17 +181,8 @@ impl AlgoConfig for ReinforceConfig {
         if self.max_batch_steps_per_env == 0 {
             return Err("max_batch_steps_per_env must be at least 1".into());
         }
-        if self.exploration_bonus != ExplorationBonus::None {
-            if self.episodes_per_batch > 0 {
-                return Err(format!(
-                    "exploration_bonus = {:?} needs batches of steps_per_batch steps (episodes_per_batch = 0): \
-                     its intrinsic return runs on across episodes",
-                    self.exploration_bonus
-                ));
-            }
-            if self.intrinsic_epochs == 0 {
-                return Err("intrinsic_epochs must be at least 1 with an exploration bonus".into());
-            }
+        if self.exploration_bonus != ExplorationBonus::None && self.intrinsic_epochs == 0 {
+            return Err("intrinsic_epochs must be at least 1 with an exploration bonus".into());
         }
         self.bonus_settings().validate()
     }

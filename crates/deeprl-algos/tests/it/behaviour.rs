@@ -35,6 +35,7 @@ const CASES: &[Case] = &[
     case("reinforce", "CartPole-v1", 3000, &[]),
     case("reinforce", "Pendulum-v1", 3000, &[]),
     case("reinforce", "MountainCarSparse-v0", 3000, &["steps_per_batch=1000", "exploration_bonus=rnd"]),
+    case("reinforce", "DeepSea-v0", 3000, &["episodes_per_batch=40", "exploration_bonus=counts"]),
     case("dqn", "CartPole-v1", 2000, &["learning_starts=500"]),
     case("dqn", "DeepSea-v0", 1500, &["learning_starts=200"]),
     case("dqn", "MountainCarSparse-v0", 1500, &["learning_starts=200", "exploration_bonus=ex2"]),

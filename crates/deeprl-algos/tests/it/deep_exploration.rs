@@ -363,10 +363,12 @@ fn reinforce_with_counts_solves_deep_sea_14_and_plain_reinforce_does_not() {
     one_thread();
     // DeepSea-14, seed 0, 200k steps (about 8 s here), the CartPole REINFORCE (8 envs, batches of
     // 4,000 steps, a value baseline) with SimHash counts as an intrinsic return-to-go: 0.99 (seeds
-    // 1 and 2 too); plain REINFORCE 0 on seeds 0-2. RND did not help it (−0.01 on seed 0).
+    // 1 and 2 too); plain REINFORCE 0 on seeds 0-2. RND did not help it (−0.01 on seed 0). In
+    // batches of 280 whole episodes (about 4,000 steps) the same: 0.99 with counts on seeds 0-2
+    // (6 s), 0 without, −0.01 with RND.
     let steps = 200_000;
-    let run = |bonus| {
-        let config = ReinforceConfig { exploration_bonus: bonus, ..ReinforceConfig::default() };
+    let run = |bonus, episodes_per_batch| {
+        let config = ReinforceConfig { exploration_bonus: bonus, episodes_per_batch, ..ReinforceConfig::default() };
         let make: EnvFn = std::sync::Arc::new(|| Ok(deep_sea(14)));
         let mut agent = Reinforce::new(config, &make, 0).unwrap();
         let mut ctx = quiet(steps);
@@ -374,20 +376,20 @@ fn reinforce_with_counts_solves_deep_sea_14_and_plain_reinforce_does_not() {
         let logged = ctx.logger().latest("train/intrinsic_reward").is_some_and(f64::is_finite);
         (evaluate_agent(deep_sea(14).as_mut(), &mut agent, 5, 10_001).unwrap().mean, logged)
     };
-    let (with_counts, logged) = run(ExplorationBonus::Counts);
-    let (without, _) = run(ExplorationBonus::None);
-    eprintln!("REINFORCE DeepSea-14 {steps} steps: with counts {with_counts:.3}, without {without:.3}");
+    let (with_counts, logged) = run(ExplorationBonus::Counts, 0);
+    let (without, _) = run(ExplorationBonus::None, 0);
+    let (episodes_with_counts, episodes_logged) = run(ExplorationBonus::Counts, 280);
+    eprintln!(
+        "REINFORCE DeepSea-14 {steps} steps: with counts {with_counts:.3}, without {without:.3}; \
+         batches of 280 episodes with counts {episodes_with_counts:.3}"
+    );
     assert!(with_counts > 0.9, "REINFORCE + counts greedy return {with_counts}");
     assert!(without < 0.5, "plain REINFORCE greedy return {without}");
-    assert!(logged, "the intrinsic reward is not logged");
-    let bad = ReinforceConfig {
-        exploration_bonus: ExplorationBonus::Counts,
-        episodes_per_batch: 8,
-        ..ReinforceConfig::default()
-    };
-    let make: EnvFn = std::sync::Arc::new(|| Ok(deep_sea(5)));
-    let Err(err) = Reinforce::new(bad, &make, 0) else { panic!("a bonus with batches of episodes was accepted") };
-    assert!(err.to_string().contains("episodes_per_batch"), "{err}");
+    assert!(
+        episodes_with_counts > 0.9,
+        "REINFORCE + counts on batches of episodes: greedy return {episodes_with_counts}"
+    );
+    assert!(logged && episodes_logged, "the intrinsic reward is not logged");
 }
 
 #[test]

@@ -51,6 +51,10 @@ pub struct BenchArgs {
     /// passes, optimiser, buffers, logging (the fast-path networks; candle's show as other).
     #[arg(long)]
     profile: bool,
+    /// robustness: the task (CartPole-v1, its pole length; InvertedPendulum-v5, its motor's
+    /// force, MuJoCo's `gain_scale`).
+    #[arg(long, default_value = "CartPole-v1", value_name = "ID")]
+    env: String,
     /// robustness, meta: where to write the plot (default: robustness.png or meta.png in --runs-dir).
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
@@ -62,6 +66,9 @@ pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
     unsafe { deeprl_nn::set_num_threads(args.threads) }.context("--threads")?;
     if args.eval_episodes == 0 {
         bail!("--eval-episodes must be at least 1");
+    }
+    if args.suite != "robustness" && args.env != "CartPole-v1" {
+        bail!("--env chooses the task of `deeprl bench robustness` only; suite `{}` has its own", args.suite);
     }
     if args.suite == "robustness" {
         return robustness(args);
@@ -125,7 +132,7 @@ pub fn bench(args: &BenchArgs) -> Result<ExitCode> {
 /// `deeprl bench robustness`: PPO on CartPole-v1 trained on the nominal pole and with its length
 /// randomised, both scored across the range.
 fn robustness(args: &BenchArgs) -> Result<ExitCode> {
-    let mut setup = RobustnessSetup::default();
+    let mut setup = RobustnessSetup::for_env(&args.env)?;
     if let Some(steps) = args.steps {
         setup.steps = steps;
     }

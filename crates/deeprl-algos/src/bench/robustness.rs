@@ -12,7 +12,7 @@ use serde::Serialize;
 use crate::harness::evaluate::evaluate_agent;
 use crate::harness::plot::plot_lines;
 use crate::harness::run_dir::CheckpointKind;
-use crate::harness::{ProgressMode, Result};
+use crate::harness::{HarnessError, ProgressMode, Result};
 use crate::registry::transfer::randomized_env_fn;
 use crate::registry::{TrainRequest, eval_seed, load_agent, registry_env_fn, train_request};
 
@@ -41,6 +41,29 @@ impl Default for RobustnessSetup {
             range: "length=0.25:2.5".into(),
             grid: vec![0.25, 0.5, 1.0, 1.5, 2.0, 2.5],
             steps: 200_000,
+        }
+    }
+}
+
+impl RobustnessSetup {
+    /// The comparison for `env_id`: CartPole-v1's pole length ([`Default`]), or PPO on
+    /// InvertedPendulum-v5 with the cart motor's force scaled by `gain_scale` in [0.05, 1]: the
+    /// nominal policy drops the pole at a tenth of the force.
+    pub fn for_env(env_id: &str) -> Result<Self> {
+        match env_id {
+            "CartPole-v1" => Ok(Self::default()),
+            "InvertedPendulum-v5" => Ok(Self {
+                algo: "ppo".into(),
+                env_id: env_id.into(),
+                range: "gain_scale=0.1:1".into(),
+                grid: vec![0.1, 0.15, 0.2, 0.3, 0.5, 1.0],
+                steps: 100_000,
+            }),
+            other => Err(HarnessError::InvalidArgument(format!(
+                "bench robustness has no setup for `{other}` (it has CartPole-v1 and InvertedPendulum-v5; \
+                 `deeprl train ALGO --env ID --randomize NAME=LOW:HIGH` then `deeprl eval RUN --randomize NAME=V` \
+                 compares any other)"
+            ))),
         }
     }
 }

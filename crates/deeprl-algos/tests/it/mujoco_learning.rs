@@ -74,3 +74,26 @@ fn pets_learns_to_keep_inverted_pendulum_up() -> Result<()> {
     assert!(report.mean >= 150.0, "PETS InvertedPendulum-v5 evaluation {} after {steps} steps", report.mean);
     Ok(())
 }
+
+#[test]
+fn ppo_trained_with_weak_motors_balances_where_the_nominal_policy_drops_the_pole() -> Result<()> {
+    use deeprl_algos::bench::robustness::{RobustnessSetup, run};
+    one_thread();
+    // `deeprl bench robustness --env InvertedPendulum-v5` on seed 0 (about 5 s): PPO trained with
+    // the cart motor's force scaled by gain_scale ∈ [0.1, 1] against PPO trained at 1, scored at
+    // 0.1 and at 1. Measured: nominal 27.6 at a tenth of the force, randomised 1000 at both
+    // (seeds 1 and 2 in BENCHMARKS.md).
+    let setup = RobustnessSetup { grid: vec![0.1, 1.0], ..RobustnessSetup::for_env("InvertedPendulum-v5")? };
+    let dir = std::env::temp_dir().join(format!("deeprl-robustness-{}", std::process::id()));
+    let report = run(&setup, 1, 5, &dir);
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = report?;
+    let (nominal, randomized) = (&report.nominal, &report.randomized);
+    eprintln!("InvertedPendulum-v5 gain 0.1 / 1: nominal {nominal:?}, randomised {randomized:?}");
+    assert!(nominal[0][0] < 200.0, "the nominal policy at a tenth of the force: {}", nominal[0][0]);
+    assert!(nominal[1][0] >= 950.0, "the nominal policy on the nominal model: {}", nominal[1][0]);
+    assert!(randomized[0][0] >= 950.0, "the randomised policy at a tenth of the force: {}", randomized[0][0]);
+    assert!(randomized[1][0] >= 950.0, "the randomised policy on the nominal model: {}", randomized[1][0]);
+    assert!(RobustnessSetup::for_env("Hopper-v5").is_err(), "no setup for Hopper");
+    Ok(())
+}

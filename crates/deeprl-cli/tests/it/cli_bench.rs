@@ -69,6 +69,17 @@ fn a_filter_matching_nothing_is_an_error() {
 }
 
 #[test]
+fn robustness_names_its_tasks_and_env_belongs_to_it_alone() {
+    let out = deeprl(&["bench", "robustness", "--env", "Hopper-v5"]);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(err.contains("CartPole-v1 and InvertedPendulum-v5"), "{err}");
+    let out = deeprl(&["bench", "pg", "--env", "InvertedPendulum-v5"]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("`deeprl bench robustness` only"), "{}", text(&out.stderr));
+}
+
+#[test]
 fn the_meta_suite_tables_every_method_over_seeds_with_a_plot() {
     let dir = temp("meta");
     let (json, plot) = (dir.join("meta.json"), dir.join("meta.png"));

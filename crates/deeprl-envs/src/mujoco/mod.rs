@@ -24,6 +24,7 @@ mod hopper;
 mod humanoid;
 mod inverted_double_pendulum;
 mod inverted_pendulum;
+mod parameters;
 mod reacher;
 mod render;
 mod swimmer;
@@ -35,6 +36,7 @@ pub use hopper::{HOPPER_ENTRY, HopperTask};
 pub use humanoid::{HUMANOID_ENTRY, HumanoidTask};
 pub use inverted_double_pendulum::{INVERTED_DOUBLE_PENDULUM_ENTRY, InvertedDoublePendulumTask};
 pub use inverted_pendulum::{INVERTED_PENDULUM_ENTRY, InvertedPendulumTask};
+pub use parameters::PhysicsScales;
 pub use reacher::{REACHER_ENTRY, ReacherTask};
 pub use render::View;
 pub use swimmer::{SWIMMER_ENTRY, SwimmerTask};
@@ -144,6 +146,12 @@ pub struct MujocoEnv<T: MujocoTask> {
     rng: DeepRng,
     dt: f64,
     ready: bool,
+    /// The shared compiled model of the vendored XML.
+    nominal: Arc<MjModel>,
+    /// The physical parameters set ([`Env::set_parameter`]) and those the simulated model has:
+    /// a new model is made at the next reset or step after they differ.
+    scales: PhysicsScales,
+    applied: PhysicsScales,
 }
 
 impl<T: MujocoTask> std::fmt::Debug for MujocoEnv<T> {
@@ -216,6 +224,7 @@ impl<T: MujocoTask> MujocoEnv<T> {
             model.actuator_ctrlrange().iter().map(|r| (r[0] as f32, r[1] as f32)).unzip();
         let dt = model.opt().timestep * task.frame_skip() as f64;
         let data = MjData::new(Arc::clone(&model));
+        let nominal = model;
         let init_qpos = data.qpos().to_vec();
         let init_qvel = data.qvel().to_vec();
         let spec = EnvSpec {
@@ -237,6 +246,9 @@ impl<T: MujocoTask> MujocoEnv<T> {
             rng: default_rng(),
             dt,
             ready: false,
+            nominal,
+            scales: PhysicsScales::default(),
+            applied: PhysicsScales::default(),
         };
         env.data.forward();
         env.task.write_observation(&env.data, &mut env.obs);
@@ -343,6 +355,21 @@ impl<T: MujocoTask> MujocoEnv<T> {
         Ok(())
     }
 
+    /// Simulates with the model of the scales set, if they changed since the last reset or step.
+    fn apply_scales(&mut self) -> Result<()> {
+        if self.scales != self.applied {
+            let model = self.scales.model(&self.nominal);
+            self.data.try_swap_model(model).map_err(|e| {
+                CoreError::InvalidArgument(format!(
+                    "{}: the scaled model does not fit the simulator's data: {e}",
+                    T::ID
+                ))
+            })?;
+            self.applied = self.scales;
+        }
+        Ok(())
+    }
+
     fn write_f32(&self, obs: &mut [f32]) {
         for (o, v) in obs.iter_mut().zip(&self.obs) {
             *o = *v as f32;
@@ -385,6 +412,7 @@ impl<T: MujocoTask> Env for MujocoEnv<T> {
     fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) -> Result<()> {
         check_obs_len(T::ID, obs, self.obs.len())?;
         maybe_reseed(&mut self.rng, seed);
+        self.apply_scales()?;
         self.reset_qpos.copy_from_slice(&self.init_qpos);
         self.reset_qvel.copy_from_slice(&self.init_qvel);
         self.task.reset_state(&mut self.rng, &mut self.reset_qpos, &mut self.reset_qvel);
@@ -403,6 +431,7 @@ impl<T: MujocoTask> Env for MujocoEnv<T> {
             return Err(needs_reset(T::ID));
         }
         check_obs_len(T::ID, obs, self.obs.len())?;
+        self.apply_scales()?;
         let outcome = self.simulate(values);
         self.write_f32(obs);
         Ok(outcome)
@@ -419,6 +448,7 @@ impl<T: MujocoTask> Env for MujocoEnv<T> {
     fn set_state(&mut self, state: &[f64], obs: &mut [f32]) -> Result<()> {
         check_state(T::ID, state, self.init_qpos.len() + self.init_qvel.len())?;
         check_obs_len(T::ID, obs, self.obs.len())?;
+        self.apply_scales()?;
         self.load_state(Some(state));
         self.write_f32(obs);
         Ok(())
@@ -444,6 +474,17 @@ impl<T: MujocoTask> Env for MujocoEnv<T> {
         self.ready = input.bool()?;
         self.rng = input.rng()?;
         Ok(())
+    }
+
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        self.scales.parameters()
+    }
+
+    /// Takes effect at the next reset or step; snapshots leave it to the caller (the domain
+    /// randomisation wrapper saves and sets its draws again).
+    fn set_parameter(&mut self, name: &str, value: f64) -> Result<()> {
+        deeprl_core::env::check_parameter(T::ID, &self.parameters(), name, value)?;
+        self.scales.set(name, value)
     }
 
     fn boxed_clone(&self) -> Option<Box<dyn Env>> {
@@ -591,6 +632,66 @@ fn finish<T: MujocoTask>(task: T, time_limit: bool) -> Result<Box<dyn Env>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `qacc` of the upright pole at rest with cart control `u` minus that with none: `M⁻¹ f`
+    /// alone (gravity, damping and Coriolis terms cancel).
+    fn control_acceleration(env: &mut InvertedPendulum, u: f64) -> Vec<f64> {
+        let mut obs = vec![0.0f32; 4];
+        let mut qacc = |ctrl: f64| {
+            env.set_state(&[0.0; 4], &mut obs).unwrap();
+            env.data.ctrl_mut()[0] = ctrl;
+            env.data.forward();
+            env.data.qacc().to_vec()
+        };
+        let (with, without) = (qacc(u), qacc(0.0));
+        with.iter().zip(&without).map(|(a, b)| a - b).collect()
+    }
+
+    #[test]
+    fn physical_scales_scale_masses_frictions_and_forces_and_1_is_the_shared_model() {
+        let mut env = InvertedPendulum::new(InvertedPendulumTask::default()).unwrap();
+        let total = env.model().body_subtreemass()[0];
+        let friction = env.model().geom_friction()[0][0];
+        let nominal = control_acceleration(&mut env, 0.5);
+        assert!(nominal[0].abs() > 1.0, "the control moves the cart: {nominal:?}");
+        // Twice the mass (inertia included): the same force, half the acceleration.
+        env.set_parameter("mass_scale", 2.0).unwrap();
+        let heavy = control_acceleration(&mut env, 0.5);
+        assert!((env.model().body_subtreemass()[0] - 2.0 * total).abs() < 1e-12, "mj_setConst's subtree mass");
+        for (h, n) in heavy.iter().zip(&nominal) {
+            assert!((h - n / 2.0).abs() < 1e-9 * n.abs().max(1.0), "mass x2: {heavy:?} against {nominal:?}");
+        }
+        // Twice the gear on the nominal mass: twice the acceleration.
+        env.set_parameter("mass_scale", 1.0).unwrap();
+        env.set_parameter("gain_scale", 2.0).unwrap();
+        env.set_parameter("friction_scale", 0.5).unwrap();
+        let strong = control_acceleration(&mut env, 0.5);
+        for (s, n) in strong.iter().zip(&nominal) {
+            assert!((s - 2.0 * n).abs() < 1e-9 * n.abs().max(1.0), "gain x2: {strong:?} against {nominal:?}");
+        }
+        assert_eq!(env.model().geom_friction()[0][0], 0.5 * friction);
+        let names: Vec<&str> = env.parameters().iter().map(|(n, _)| *n).collect();
+        assert_eq!(names, ["mass_scale", "friction_scale", "gain_scale"]);
+        assert_eq!(env.parameters()[2].1, 2.0);
+        // Back to 1: the shared model again, and the same episode as a fresh env's.
+        env.set_parameter("gain_scale", 1.0).unwrap();
+        env.set_parameter("friction_scale", 1.0).unwrap();
+        let mut fresh = InvertedPendulum::new(InvertedPendulumTask::default()).unwrap();
+        let (mut a, mut b) = (vec![0.0f32; 4], vec![0.0f32; 4]);
+        env.reset_into(Some(3), &mut a).unwrap();
+        fresh.reset_into(Some(3), &mut b).unwrap();
+        assert!(std::ptr::eq(env.model(), fresh.model()), "nominal scales simulate the shared model");
+        for t in 0..20 {
+            let action = Action::Continuous(vec![(t as f32 * 0.7).sin()]);
+            env.step_into(&action, &mut a).unwrap();
+            fresh.step_into(&action, &mut b).unwrap();
+            assert_eq!(a, b, "step {t}");
+        }
+        let err = env.set_parameter("mass", 2.0).unwrap_err().to_string();
+        assert!(err.contains("mass_scale, friction_scale, gain_scale"), "{err}");
+        let err = env.set_parameter("gain_scale", 0.0).unwrap_err().to_string();
+        assert!(err.contains("finite and positive"), "{err}");
+    }
 
     #[test]
     fn range_options_parse_low_colon_high() {

@@ -170,6 +170,10 @@ fn train_with(
     BenchJob { env_id, kind: JobKind::Train { algo, steps, overrides, env_options }, anchor: None, target, long: false }
 }
 
+/// Navigation2D-v0 as PlaNet's CI test sees it: 16×16 grey frames, a point drawn large enough
+/// to show in them, a 0.5-wide arena.
+const PLANET_REACH: &[&str] = &["pixels=16", "marker=32", "arena=0.5"];
+
 /// Model-based RL version 0.5 (notes §10.1) as PETS overrides: 1,000 random steps, one fit,
 /// open-loop plans, one deterministic model.
 const LADDER_V05: &[&str] = &[
@@ -282,6 +286,14 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
             // MBPO against SAC (its defaults) at the same number of real steps.
             train("mbpo", "Pendulum-v1", Some(5_000), None, returns(-200.0)),
             train("sac", "Pendulum-v1", Some(5_000), None, Target::default()),
+            // PlaNet (§10.4): planning in the latent space of a model learned from frames alone;
+            // the reach task from 16×16 frames (standing still −35.4), and the Pendulum swing-up
+            // from 32×32 frames (about 30 minutes a seed, so a long row).
+            train_with("planet", "Navigation2D-v0", Some(2_000), vec![], PLANET_REACH.to_vec(), returns(-20.0)),
+            BenchJob {
+                long: true,
+                ..train_with("planet", "Pendulum-v1", Some(20_000), vec![], vec!["pixels=32"], returns(-250.0))
+            },
         ],
         "distributed" => {
             let frames = 300_000;

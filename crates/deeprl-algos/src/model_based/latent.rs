@@ -139,6 +139,16 @@ impl EpisodeSequences {
         Ok(())
     }
 
+    /// The frames and the actions held after them of the last finished episode.
+    pub fn last_closed_episode(&self) -> Option<(&[f32], &[f32])> {
+        let e = self.closed_episodes().checked_sub(1)?;
+        let (first, end) = (self.starts[e], self.starts.get(e + 1).copied().unwrap_or(self.rewards.len()));
+        Some((
+            &self.frames[first * self.obs_dim..end * self.obs_dim],
+            &self.actions[first * self.act_dim..end * self.act_dim],
+        ))
+    }
+
     /// Adds the store to `weights` under `prefix` (its lengths go in the checkpoint's extra).
     pub fn save_into(&self, weights: WeightSet, prefix: &str) -> Result<WeightSet> {
         let starts: Vec<f32> = self.starts.iter().map(|&s| s as f32).collect();
@@ -176,6 +186,63 @@ impl EpisodeSequences {
         self.last_closed = true;
         Ok(())
     }
+}
+
+/// An open-loop prediction (the picture PlaNet's paper shows of its model): the true frames
+/// of an episode and the model's, reconstructions while it filters, predictions after.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct OpenLoop {
+    /// Frames filtered before predicting.
+    pub context: usize,
+    /// The episode's frames, `[T, obs_dim]`.
+    #[serde(skip)]
+    pub truth: Vec<f32>,
+    /// The decoded beliefs, `[T, obs_dim]`: posterior beliefs for the first `context`, the
+    /// prior's alone under the actions taken after that.
+    #[serde(skip)]
+    pub decoded: Vec<f32>,
+    /// Mean squared error per frame of `decoded` against `truth`.
+    pub squared_error: Vec<f64>,
+}
+
+/// [`OpenLoop`] over the first `context + horizon` frames of an episode (`frames`, `actions`
+/// as [`EpisodeSequences::last_closed_episode`] gives them): the belief filtered with the
+/// encoder for `context` frames, then carried by the prior alone, latents drawn from `rng`.
+pub fn open_loop(
+    model: &Rssm,
+    (frames, actions): (&[f32], &[f32]),
+    context: usize,
+    horizon: usize,
+    rng: &mut DeepRng,
+) -> Result<OpenLoop> {
+    let spec = model.spec();
+    let (od, ad) = (spec.obs_dim, spec.act_dim);
+    let len = (context + horizon).min(frames.len() / od.max(1)).min(actions.len() / ad.max(1));
+    let context = context.clamp(1, len.max(1));
+    if len == 0 {
+        return Err(HarnessError::InvalidArgument("open-loop prediction: an empty episode".into()));
+    }
+    let nn = |e| HarnessError::algorithm("PlaNet open-loop prediction", e);
+    let mut beliefs = Vec::with_capacity(len * model.state_dim());
+    let mut belief = model.observe(None, &vec![0.0; ad], &frames[..od], rng).map_err(nn)?;
+    beliefs.extend_from_slice(&belief);
+    for t in 1..len {
+        let action = &actions[(t - 1) * ad..t * ad];
+        belief = if t < context {
+            model.observe(Some(&belief), action, &frames[t * od..(t + 1) * od], rng).map_err(nn)?
+        } else {
+            model.imagine(&belief, action, rng).map_err(nn)?.0
+        };
+        beliefs.extend_from_slice(&belief);
+    }
+    let decoded = model.decode(&beliefs).map_err(nn)?;
+    let truth = frames[..len * od].to_vec();
+    let squared_error = decoded
+        .chunks_exact(od)
+        .zip(truth.chunks_exact(od))
+        .map(|(d, t)| d.iter().zip(t).map(|(d, t)| f64::from(d - t).powi(2)).sum::<f64>() / od as f64)
+        .collect();
+    Ok(OpenLoop { context, truth, decoded, squared_error })
 }
 
 /// The latent model as a planning model: a state is `[h, z]`, a step imagines one decision

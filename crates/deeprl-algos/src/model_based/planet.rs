@@ -14,7 +14,9 @@
 //!    §10.4.1), with Gaussian exploration noise while collecting data.
 //!
 //! The observations must be images: `--option pixels=32` turns any rendering env into grey
-//! 32×32 frames. §10.4.2's alternative, predicting the frames themselves with `p(o' | o, a)`,
+//! 32×32 frames. A run ends by writing `open_loop.png` and `open_loop.json` into its directory:
+//! the last episode's frames above the model's (5 reconstructions, then 15 frames the prior
+//! imagines alone under the actions taken) and each one's squared error. §10.4.2's alternative, predicting the frames themselves with `p(o' | o, a)`,
 //! is PETS on the same observations (`deeprl train pets --option pixels=16 --option frame_stack=2`):
 //! its ensemble then predicts 512 values per step, and it plans at about one step per second
 //! here, the "much larger models" cost the notes warn of.
@@ -27,7 +29,7 @@ use deeprl_core::{Action, Env, Space};
 use deeprl_nn::{Adam, AdamConfig, Optimizer, clip_grad_norm, grad_norm};
 use rand::RngExt;
 
-use super::latent::{EpisodeSequences, LatentModel, WindowBatch};
+use super::latent::{EpisodeSequences, LatentModel, OpenLoop, WindowBatch};
 pub use super::planet_config::PlanetConfig;
 use crate::common::EnvFn;
 use crate::common::checkpoint::{RngState, WeightSet, extra_field, load_single_env, save_single_env};
@@ -228,6 +230,32 @@ impl Planet {
         self.means.flush(ctx, self.step)
     }
 
+    /// The model's open-loop prediction of the last finished episode: 5 frames filtered, then
+    /// 15 imagined by the prior alone under the actions taken ([`super::latent::open_loop`]);
+    /// `None` before the first episode ends.
+    pub fn open_loop(&self) -> Result<Option<OpenLoop>> {
+        let Some(episode) = self.data.last_closed_episode() else { return Ok(None) };
+        // Its own generator: the picture never moves the training streams.
+        let mut rng = SeedSequence::new(self.seed).rng("planet-open-loop");
+        Ok(Some(super::latent::open_loop(&self.model, episode, 5, 15, &mut rng)?))
+    }
+
+    /// Writes `open_loop.png` (the true frames above the model's, when the frames are square
+    /// grey images) and `open_loop.json` (the squared error of each) into `dir`; returns
+    /// whether it wrote them. Training writes them into the run directory at its end.
+    pub fn write_open_loop(&self, dir: &Path) -> Result<bool> {
+        let od = self.model.spec().obs_dim;
+        let size = (od as f64).sqrt().round() as usize;
+        let Some(prediction) = self.open_loop()?.filter(|_| size * size == od) else { return Ok(false) };
+        crate::harness::plot::plot_grey_frames(
+            &[&prediction.truth, &prediction.decoded],
+            size,
+            &dir.join("open_loop.png"),
+        )?;
+        crate::harness::run_dir::write_json_atomic(&dir.join("open_loop.json"), &prediction)?;
+        Ok(true)
+    }
+
     fn check_obs(&self, obs: &[f32]) -> Result<()> {
         if obs.len() != self.obs.len() {
             return Err(HarnessError::InvalidArgument(format!(
@@ -354,7 +382,10 @@ impl Agent for Planet {
                 break;
             }
         }
-        Ok(())
+        match ctx.run_dir().map(|r| r.path().to_path_buf()) {
+            Some(dir) => self.write_open_loop(&dir).map(|_| ()),
+            None => Ok(()),
+        }
     }
 
     fn save_resume_state(&self, out: &mut SnapshotWriter) -> Result<()> {

@@ -61,4 +61,41 @@ fn planet_reaches_a_goal_it_sees_only_in_pixels() {
     // straight to the goal and staying about −1.
     // Seed 0 measured −8.1 ± 8.3 (−0.9, −3.8, −19.7: two of three reach the goal) in 116 s.
     assert!(report.mean >= -20.0, "PlaNet reach-from-pixels evaluation {} after {steps} steps", report.mean);
+    // The open-loop picture: the model's frames against the episode's, filtered then imagined.
+    // Measured (seed 0): the 15 imagined frames' squared error 0.0074 against 0.0134 for a
+    // blank frame of the background (the point left out); the 5 filtered ones, at the start
+    // of the episode where the data are thinnest, 0.0155 (blurred).
+    let prediction = agent.open_loop().unwrap().expect("a finished episode");
+    let frames = prediction.truth.len() / 256;
+    let blank: Vec<f64> = prediction
+        .truth
+        .chunks_exact(256)
+        .map(|f| {
+            let mut sorted = f.to_vec();
+            sorted.sort_by(f32::total_cmp);
+            let background = sorted[128];
+            f.iter().map(|v| f64::from(v - background).powi(2)).sum::<f64>() / 256.0
+        })
+        .collect();
+    let err = &prediction.squared_error;
+    assert!(frames > 5 && err.len() == frames, "{frames} frames, {} errors", err.len());
+    let (imagined, blank) = (mean(&err[5..]), mean(&blank[5..]));
+    eprintln!(
+        "open loop: imagined {imagined:.5}, a blank background frame {blank:.5}, filtered {:.5}",
+        mean(&err[..5])
+    );
+    assert!(imagined < 0.8 * blank, "imagined frames {imagined} against a blank frame's {blank}");
+    let dir = std::env::temp_dir().join(format!("deeprl-planet-open-loop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    assert!(agent.write_open_loop(&dir).unwrap(), "square frames give a picture");
+    let png = image::open(dir.join("open_loop.png")).unwrap();
+    // The frames of 16 + 2 pixels, two rows, each pixel 4 × 4.
+    assert_eq!((png.width() as usize, png.height()), (frames * 18 * 4, 2 * 18 * 4));
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("open_loop.json")).unwrap()).unwrap();
+    assert_eq!(json["context"], 5);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
 }

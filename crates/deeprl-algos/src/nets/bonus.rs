@@ -434,11 +434,7 @@ impl IntrinsicCritic {
         };
         // Notes eq. 51–52 on the intrinsic rewards, never cut at episode ends.
         gae_into(&rollout, self.gamma, lambda, &mut self.advantages, &mut self.returns)?;
-        let (c_e, c_i) = self.coefs;
-        for (a, ai) in advantages.iter_mut().zip(&self.advantages) {
-            *a = c_e * *a + c_i * ai;
-        }
-        Ok(self.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / len as f64)
+        Ok(self.combine(advantages))
     }
 
     /// [`add_advantages`](Self::add_advantages) for a batch of whole episodes laid out
@@ -503,11 +499,17 @@ impl IntrinsicCritic {
             gae_into(&rollout, self.gamma, lambda, &mut self.advantages[span.clone()], &mut self.returns[span])?;
             start += rows;
         }
+        Ok(self.combine(advantages))
+    }
+
+    /// `Â ← c_E Â + c_I Â_I` with the intrinsic advantages just computed; returns the mean
+    /// normalised bonus.
+    fn combine(&self, advantages: &mut [f32]) -> f64 {
         let (c_e, c_i) = self.coefs;
         for (a, ai) in advantages.iter_mut().zip(&self.advantages) {
             *a = c_e * *a + c_i * ai;
         }
-        Ok(self.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / len as f64)
+        self.rewards.iter().map(|&r| f64::from(r)).sum::<f64>() / self.rewards.len() as f64
     }
 
     /// The bonuses of the successor states in `next_obs` (`d` values each) into `rewards`,

@@ -133,3 +133,43 @@ fn vector_envs_continue_bit_for_bit_and_threaded_equals_sync() {
     }
     assert_eq!(traces[0], traces[1], "threaded and sync vectors stepped apart");
 }
+
+#[cfg(feature = "mujoco")]
+#[test]
+fn randomised_mujoco_physics_continue_bit_for_bit_from_a_snapshot() {
+    use deeprl_core::wrappers::{DomainRandomization, ParameterRange};
+    // The scaled model is not in the env's snapshot: the randomisation wrapper's draws are, and
+    // loading sets them again, so the rebuilt model simulates the same steps.
+    let randomised = || {
+        let ranges: Vec<ParameterRange> = ["mass_scale=0.5:2", "gain_scale=0.5:1.5", "friction_scale=0.5:1.5"]
+            .iter()
+            .map(|r| r.parse().unwrap())
+            .collect();
+        DomainRandomization::new(make("Hopper-v5").expect("make"), ranges).expect("Hopper's parameters")
+    };
+    let mut env = randomised();
+    env.reset(Some(3)).expect("reset");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    // Past the first episode's end, so a second draw is in use at the snapshot.
+    trace(&mut env, &mut rng, 150);
+    let drawn = env.parameters();
+    assert!(drawn.iter().all(|(_, v)| *v != 1.0), "drawn parameters in use: {drawn:?}");
+    let mut w = SnapshotWriter::new();
+    env.save_snapshot(&mut w).expect("save");
+    let bytes = w.into_bytes();
+    let mut after = rng.clone();
+    let expected = trace(&mut env, &mut after, 400);
+
+    let mut fresh = randomised();
+    fresh.reset(Some(999)).expect("reset");
+    let mut r = SnapshotReader::new(&bytes);
+    fresh.load_snapshot(&mut r).expect("load");
+    r.finish().expect("nothing left over");
+    assert_eq!(fresh.parameters(), drawn);
+    let got = trace(&mut fresh, &mut rng, 400);
+    assert!(
+        got == expected,
+        "diverged after the snapshot at value {:?}",
+        got.iter().zip(&expected).position(|(a, b)| a != b)
+    );
+}

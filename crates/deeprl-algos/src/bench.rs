@@ -377,6 +377,10 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 sparse_car("exploration_bonus=ex2"),
                 sparse_car("exploration_bonus=density"),
                 sparse_car("exploration_bonus=none"),
+                // The sparse U maze with continuous actions: SAC's preset (RND, annealed to 0 by
+                // 20k steps, γ = 0.95) against the same SAC without the bonus.
+                train("sac", "PointMaze-v0", Some(40_000), None, returns(0.9)),
+                train_with("sac", "PointMaze-v0", Some(40_000), vec!["exploration_bonus=none"], vec![], returns(0.9)),
             ]
         }
         "mujoco" => {

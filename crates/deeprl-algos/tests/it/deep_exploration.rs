@@ -456,6 +456,8 @@ fn maze_coverage(algo: &str, sets: &[&str], bonus: &str, steps: u64, runs: &std:
     let mut request = TrainRequest::new(algo, "PointMaze-v0");
     (request.steps, request.runs_dir, request.progress) = (Some(steps), runs.to_path_buf(), ProgressMode::Silent);
     (request.eval_every, request.checkpoint_every, request.eval_episodes) = (0, 0, 1);
+    // The algorithms' defaults, not SAC's PointMaze preset (its own test below).
+    request.use_zoo = false;
     request.record_visits = true;
     request.overrides = sets
         .iter()
@@ -484,6 +486,28 @@ fn sac_with_rnd_covers_more_of_the_point_maze_than_plain_sac_and_writes_its_heat
     assert!((steps + 100..steps + 200).contains(&visits), "{visits} visits");
     // 946 and 812 cells here (20k steps: 1041 and 839).
     assert!(with_rnd as f64 > 1.1 * without as f64, "RND {with_rnd} cells, plain SAC {without}");
+    std::fs::remove_dir_all(&runs).unwrap();
+}
+
+#[test]
+fn sac_with_rnd_learns_to_reach_the_point_maze_goal_and_holds_it() {
+    use deeprl_algos::harness::ProgressMode;
+    use deeprl_algos::registry::{TrainRequest, train_request};
+    one_thread();
+    // SAC's PointMaze-v0 preset (RND annealed to 0 by 20k steps, γ = 0.95), seed 0, 40k steps
+    // (about 60 s here): the greedy policy reaches the goal behind the wall in 5 of 5 episodes
+    // (seeds 1 and 2 too). The same SAC without the bonus never reaches it in training on seeds
+    // 0 and 1 (BENCHMARKS.md); with γ = 0.99 the bonus's stream, which the goal cuts, made SAC
+    // find the goal and then avoid it.
+    let runs = std::env::temp_dir().join(format!("deeprl-maze-goal-{}", std::process::id()));
+    let mut request = TrainRequest::new("sac", "PointMaze-v0");
+    (request.runs_dir, request.progress) = (runs.clone(), ProgressMode::Silent);
+    (request.eval_every, request.checkpoint_every, request.eval_episodes) = (0, 0, 5);
+    let outcome = train_request(&request).unwrap();
+    let (mean, steps) = (outcome.eval.mean, outcome.summary.steps);
+    eprintln!("SAC preset on the U maze, {steps} steps: greedy return {mean}");
+    assert_eq!(steps, 40_000, "the preset's budget");
+    assert!(mean >= 0.9, "SAC + RND on the U maze: greedy return {mean}");
     std::fs::remove_dir_all(&runs).unwrap();
 }
 

@@ -395,6 +395,8 @@ pub fn suite(name: &str) -> Result<Vec<BenchJob>> {
                 throughput("Ant-v5", None, None),
                 throughput("Humanoid-v5", None, None),
                 train("ppo", "InvertedPendulum-v5", Some(60_000), None, returns(950.0)),
+                // MBPO (§11.4) on the same task, its preset: 5,000 real steps.
+                train("mbpo", "InvertedPendulum-v5", Some(5_000), None, returns(950.0)),
             ];
             let mut long = vec![
                 train("sac", "HalfCheetah-v5", Some(300_000), zoo(9535.0), returns(5000.0)),

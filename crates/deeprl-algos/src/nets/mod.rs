@@ -17,8 +17,9 @@
 //!   (deterministic GRU path, stochastic latent, decoder and reward heads, sequence ELBO) on
 //!   candle (PlaNet, notes §10.4);
 //! - [`recurrent_q`]: [`RecurrentQNet`], a GRU and an MLP head `Q(h_t, ·)` on candle (R2D2);
-//! - [`bonus`]: exploration bonuses (random network distillation, SimHash counts) and the
-//!   intrinsic return and value function they give an on-policy learner (notes §17.2);
+//! - [`bonus`]: exploration bonuses (random network distillation, SimHash counts, EX2, density
+//!   pseudo-counts) (notes §17.2); [`intrinsic_critic`]: the intrinsic return and value function
+//!   they give an on-policy learner;
 //! - [`replay_bonus`]: the same bonuses added to the sampled rewards of a replay learner;
 //! - [`squashed_gaussian`]: SAC's tanh-squashed Gaussian (and gSDE) sample, log-probability
 //!   and gradients on host arrays;
@@ -35,6 +36,7 @@ pub mod critic;
 pub mod density;
 pub mod ensemble;
 pub mod ex2;
+pub mod intrinsic_critic;
 pub mod natural_gradient;
 pub mod on_policy_bonus;
 pub mod policy;

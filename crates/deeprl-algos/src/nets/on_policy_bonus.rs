@@ -14,7 +14,8 @@ use deeprl_nn::ParamStore;
 
 use crate::harness::Result;
 use crate::harness::error::check_finite;
-use crate::nets::bonus::{BonusSettings, IntrinsicCritic, IntrinsicStats};
+use crate::nets::bonus::BonusSettings;
+use crate::nets::intrinsic_critic::{IntrinsicCritic, IntrinsicStats};
 
 /// An on-policy learner's exploration bonus (see the module docs).
 pub struct OnPolicyBonus {

@@ -89,7 +89,7 @@ pub struct A2cConfig {
     /// fine-tuning only the rest of a transferred policy (`--init-from`, notes §15.1).
     pub frozen_layers: Vec<String>,
     /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"`,
-    /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a mixture density's pseudo-counts); see [`crate::nets::bonus::IntrinsicCritic`].
+    /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a mixture density's pseudo-counts); see [`crate::nets::intrinsic_critic::IntrinsicCritic`].
     pub exploration_bonus: ExplorationBonus,
     /// Weight of the intrinsic advantages (with a bonus; its bonuses have unit std per rollout).
     pub intrinsic_coef: f64,

@@ -64,7 +64,7 @@ pub struct ReinforceConfig {
     pub max_batch_steps_per_env: usize,
     /// Exploration bonus added as an intrinsic return (notes §17.2): `"none"`, `"rnd"`,
     /// `"counts"` (SimHash visit counts), `"ex2"` (EX2's exemplar model) or `"density"` (a
-    /// mixture density's pseudo-counts); see [`crate::nets::bonus::IntrinsicCritic`]. The
+    /// mixture density's pseudo-counts); see [`crate::nets::intrinsic_critic::IntrinsicCritic`]. The
     /// intrinsic return runs on across episodes, in batches of whole episodes too (down each
     /// environment's part of the batch).
     pub exploration_bonus: ExplorationBonus,

@@ -94,6 +94,9 @@ pub struct PetsConfig {
     /// Refit the model every `train_freq` steps on all data so far (version 1.0 onwards);
     /// false fits once, on the random data only (version 0.5).
     pub refit: bool,
+    /// Model layers the fits leave as they are (`["model0.0"]`, or a whole member `"model1"`),
+    /// for fine-tuning a transferred ensemble (`--init-from`, notes §15.1).
+    pub frozen_layers: Vec<String>,
 }
 
 impl Default for PetsConfig {
@@ -121,6 +124,7 @@ impl Default for PetsConfig {
             cem_initial_std: 0.5,
             replan_every: 1,
             refit: true,
+            frozen_layers: Vec::new(),
         }
     }
 }
@@ -273,8 +277,9 @@ impl Pets {
         let obs_dim = env.observation_space().flat_dim();
         let act_dim = action_space.flat_dim();
         let seeds = SeedSequence::new(seed);
-        let ensemble =
+        let mut ensemble =
             ProbabilisticEnsemble::new(config.ensemble_settings(), obs_dim, act_dim, &mut seeds.rng("model-init"))?;
+        ensemble.freeze(&config.frozen_layers)?;
         Ok(Self {
             train_planner: config.planner(&action_space, seeds.component_seed("train-planner"))?,
             act_planner: config.planner(&action_space, seeds.component_seed("act-planner"))?,

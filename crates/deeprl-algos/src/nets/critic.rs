@@ -299,6 +299,22 @@ impl FrozenLayers {
         self.ranges.get(net).map_or(&[][..], Vec::as_slice)
     }
 
+    /// The frozen values of network `net`'s `params`, in range order (for
+    /// [`restore`](Self::restore) after an optimiser step that moves them anyway: an L2 weight
+    /// penalty inside Adam's gradient).
+    pub fn save(&self, net: usize, params: &[f32]) -> Vec<f32> {
+        self.ranges(net).iter().flat_map(|&(start, end)| params[start..end].iter().copied()).collect()
+    }
+
+    /// Writes back what [`save`](Self::save) took.
+    pub fn restore(&self, net: usize, saved: &[f32], params: &mut [f32]) {
+        let mut at = 0;
+        for &(start, end) in self.ranges(net) {
+            params[start..end].copy_from_slice(&saved[at..at + end - start]);
+            at += end - start;
+        }
+    }
+
     /// Zeroes the frozen parts of network `net`'s gradient.
     pub fn zero(&self, net: usize, grads: &mut [f32]) {
         for &(start, end) in self.ranges.get(net).map_or(&[][..], Vec::as_slice) {

@@ -297,6 +297,8 @@ pub struct ProbabilisticEnsemble {
     /// horizon like an unwanted discount).
     terminations_seen: bool,
     grads: Vec<f32>,
+    /// Layers every fit leaves as they are (`freeze`).
+    frozen: critic::FrozenLayers,
     batch_x: Vec<f32>,
     batch_y: Vec<f32>,
     batch_done: Vec<f32>,
@@ -357,6 +359,7 @@ impl ProbabilisticEnsemble {
             plan_x: Vec::new(),
             terminations_seen: false,
             grads: members[0].zero_grads(),
+            frozen: critic::FrozenLayers::default(),
             batch_x: vec![0.0; b * in_dim],
             batch_y: vec![0.0; b * out_dim],
             batch_done: vec![0.0; b],
@@ -429,6 +432,16 @@ impl ProbabilisticEnsemble {
         moments(&sy, &syy, &mut self.target_mean, &mut self.target_std);
     }
 
+    /// Keeps the layers `names` of the members (`"model0.1"`, or a whole member `"model2"`) as
+    /// they are in every later fit, for fine-tuning a transferred model (notes §15.1); an
+    /// unknown name is an error listing the layers.
+    pub fn freeze(&mut self, names: &[String]) -> Result<()> {
+        let labels: Vec<String> = (0..self.members.len()).map(|k| format!("model{k}")).collect();
+        let nets: Vec<(&str, &FastMlp)> = labels.iter().map(String::as_str).zip(&self.members).collect();
+        self.frozen = critic::FrozenLayers::new(names, &nets)?;
+        Ok(())
+    }
+
     /// Fits every member to `data` by maximum likelihood: `epochs` passes' worth of
     /// mini-batches (at least one), each member drawing its own rows with replacement.
     pub fn fit(&mut self, data: &ModelData, epochs: usize, rng: &mut DeepRng, step: u64) -> Result<FitReport> {
@@ -489,7 +502,11 @@ impl ProbabilisticEnsemble {
                 }
                 crate::harness::error::check_finite("dynamics model likelihood", nll + bce, step)?;
                 critic::backward(net, &mut self.train_ws, &self.grad_out, &mut self.grads, "model")?;
+                self.frozen.zero(k, &mut self.grads);
+                // The weight penalty inside Adam's gradient would still shrink a frozen layer.
+                let kept = self.frozen.save(k, net.params());
                 critic::adam_step(&mut self.adams[k], net, &self.grads, "model")?;
+                self.frozen.restore(k, &kept, net.params_mut());
                 nll_sum += nll;
                 mse_sum += mse;
                 bce_sum += bce;

@@ -411,6 +411,23 @@ fn model_based_policy_learners_fine_tune_with_frozen_layers() {
     }
     let out = deeprl(&["train", "plato", "--env", "Pendulum-v1", "--set", r#"frozen_layers=["policy.7"]"#, "--quiet"]);
     assert!(!out.status.success() && stderr(&out).contains("the layers: policy.0"), "{}", stderr(&out));
+    // PETS plans with its ensemble alone: a member's layer stays as transferred (through
+    // PETS's weight penalty too) while the rest of the ensemble trains.
+    let pets = [
+        "initial_random_steps=100",
+        "train_freq=100",
+        "ensemble_size=2",
+        "hidden_sizes=[16, 16]",
+        "particles=2",
+        "horizon=5",
+        "population=20",
+        "cem_iterations=2",
+    ];
+    let same = fine_tune_with_frozen_layers("pets", "Pendulum-v1", "300", &pets, r#"["model0.0"]"#);
+    assert!(same("model0.0.weight") && same("model0.0.bias"), "pets: the frozen layer moved");
+    assert!(!same("model0.1.weight") && !same("model1.0.weight"), "pets: the other layers train");
+    let out = deeprl(&["train", "pets", "--env", "Pendulum-v1", "--set", r#"frozen_layers=["model9"]"#, "--quiet"]);
+    assert!(!out.status.success() && stderr(&out).contains("the layers: model0.0"), "{}", stderr(&out));
 }
 
 #[test]

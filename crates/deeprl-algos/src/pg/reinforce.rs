@@ -335,13 +335,15 @@ impl Reinforce {
                     if by_episodes && finished[i] >= quota[i] {
                         active[i] = false;
                     }
-                    if !active[i] || last_step {
+                    if by_episodes && (!active[i] || last_step) {
                         trace.successor.extend_from_slice(out.obs_row(i).unwrap_or(&[]));
                     }
                 } else if last_step {
                     // The batch ends mid-episode: bootstrap from the next state.
                     trace.ends.push(true);
-                    trace.successor.extend_from_slice(out.obs_row(i).unwrap_or(&[]));
+                    if by_episodes {
+                        trace.successor.extend_from_slice(out.obs_row(i).unwrap_or(&[]));
+                    }
                     if bootstrap {
                         let next = out.obs_row(i).unwrap_or(&[]).to_vec();
                         trace.bootstrap_at.push((pos, next));

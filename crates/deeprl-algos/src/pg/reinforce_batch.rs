@@ -65,7 +65,8 @@ pub(crate) struct EnvTrace {
     pub(crate) ends: Vec<bool>,
     /// (position, observation to bootstrap from) for truncated or cut episodes.
     pub(crate) bootstrap_at: Vec<(usize, Vec<f32>)>,
-    /// The observation the environment held after its last step of the batch.
+    /// The observation the environment held after its last step of the batch (batches of
+    /// whole episodes; a batch of steps keeps them in [`Batch::last_obs`] directly).
     pub(crate) successor: Vec<f32>,
 }
 
